@@ -1,0 +1,384 @@
+"""The compiled plant kernel: finger + object + disturbance, RK4 over batches.
+
+Everything the simulation needs per step is here, written once in scalar form
+and compiled with numba (DESIGN §7). Python-facing wrappers live in
+:mod:`funnelgrasp.sim.integrators`; the readable numpy model in
+:mod:`funnelgrasp.plant.model` is the independent reference the tests compare
+against.
+
+State ``x`` (length :data:`N_STATES`): ``[q_p, q_d, q̇_p, q̇_d, s, ṡ]`` where
+``s`` is the object's displacement along its slide [m] (zero for a fixed or
+absent object).
+
+Input ``u`` (length :data:`N_INPUTS`): ``[F_a, τ_p, τ_d, F_x, F_y]``: tendon
+tension [N] (used as given: the caller enforces ``F_a ≥ 0``), direct joint
+torques [N·m] (the paper's idealised actuation), and a world-frame force on the
+fingertip [N].
+
+Parameters ``p`` have shape ``(N, N_PARAMS)`` or ``(1, N_PARAMS)`` (shared by
+the whole batch); build rows with :func:`funnelgrasp.plant.objects.pack_plant_params`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+# ----------------------------------------------------------------- layout
+N_STATES = 6
+N_INPUTS = 5
+N_FINGER_PARAMS = 12
+(
+    P_L_P,
+    P_L_D,
+    P_R_P,
+    P_R_D,
+    P_M_P,
+    P_M_D,
+    P_K_P,
+    P_K_D,
+    P_Q_P0,
+    P_Q_D0,
+    P_D_P,
+    P_D_D,
+) = range(12)
+(
+    P_HAS_OBJECT,
+    P_CENTER_X,
+    P_CENTER_Y,
+    P_RADIUS,
+    P_PAD_RADIUS,
+    P_CONTACT_STIFFNESS,
+    P_CONTACT_DAMPING,
+    P_CONTACT_EXPONENT,
+    P_FRICTION,
+    P_FRICTION_VELOCITY,
+    P_INVERSE_MASS,
+    P_SLIDE_X,
+    P_SLIDE_Y,
+    P_SLIDE_STIFFNESS,
+    P_SLIDE_DAMPING,
+) = range(12, 27)
+(
+    P_DIST_OFFSET_P,
+    P_DIST_OFFSET_D,
+    P_DIST_AMPLITUDE_P,
+    P_DIST_AMPLITUDE_D,
+    P_DIST_FREQUENCY,
+    P_DIST_PHASE,
+    P_DIST_START,
+    P_DIST_B_P,
+    P_DIST_B_D,
+) = range(27, 36)
+N_PARAMS = 36
+
+#: Per-sample status codes written by the integrators.
+STATUS_OK = 0
+STATUS_DIVERGED = 1
+#: [rad] and [rad/s]: a state beyond these bounds counts as diverged.
+MAX_ANGLE = 1.0e3
+MAX_RATE = 1.0e6
+#: Below this many samples the serial kernel is used (no thread start-up cost).
+PARALLEL_THRESHOLD = 512
+
+#: Contact outputs per link: normal force, world force (x, y), penetration,
+#: contact point distance along the link.
+N_CONTACT_OUTPUTS = 10
+
+_jit = numba.njit(cache=True, fastmath=False, nogil=True)
+
+
+@_jit
+def _link_contact(px, py, ex, ey, length, vax, vay, vex, vey, s, sdot, p, row):
+    """Contact of one link (a capsule from ``(px, py)`` along ``(ex, ey)``) with the disk.
+
+    ``(vax, vay)`` is the velocity of the link's base point and ``(vex, vey)`` the
+    rate of change of ``e`` times 1, so a point at distance ``a`` moves at
+    ``va + a ve``. Returns ``(fn, fx, fy, penetration, a)``: the normal force
+    magnitude, the world force on the finger, the penetration and the contact
+    point's distance along the link.
+    """
+    cx = p[row, P_CENTER_X] + s * p[row, P_SLIDE_X]
+    cy = p[row, P_CENTER_Y] + s * p[row, P_SLIDE_Y]
+    # closest point of the link's centre line to the disk centre
+    a = (cx - px) * ex + (cy - py) * ey
+    if a < 0.0:
+        a = 0.0
+    elif a > length:
+        a = length
+    wx = px + a * ex
+    wy = py + a * ey
+    dx = wx - cx
+    dy = wy - cy
+    dist = math.sqrt(dx * dx + dy * dy)
+    penetration = p[row, P_RADIUS] + p[row, P_PAD_RADIUS] - dist
+    if penetration <= 0.0:
+        return 0.0, 0.0, 0.0, penetration, a
+    if dist > 1e-12:
+        nx = dx / dist
+        ny = dy / dist
+    else:  # centre on the link: push along the link normal
+        nx = -ey
+        ny = ex
+    # relative velocity of the finger's material point against the disk
+    vx = vax + a * vex - sdot * p[row, P_SLIDE_X]
+    vy = vay + a * vey - sdot * p[row, P_SLIDE_Y]
+    v_normal = vx * nx + vy * ny
+    penetration_rate = -v_normal
+    stiffness_term = (
+        p[row, P_CONTACT_STIFFNESS] * penetration ** p[row, P_CONTACT_EXPONENT]
+    )
+    fn = stiffness_term * (1.0 + p[row, P_CONTACT_DAMPING] * penetration_rate)
+    if fn < 0.0:
+        fn = 0.0
+    # regularised Coulomb friction against the tangential sliding velocity
+    tx = -ny
+    ty = nx
+    v_tangent = vx * tx + vy * ty
+    ft = -p[row, P_FRICTION] * fn * math.tanh(v_tangent / p[row, P_FRICTION_VELOCITY])
+    return fn, fn * nx + ft * tx, fn * ny + ft * ty, penetration, a
+
+
+@_jit
+def _contact(cos_p, sin_p, cos_a, sin_a, x2, x3, s, sdot, p, row):
+    """Contact on both links: ``(fn_p, fx_p, fy_p, pen_p, a_p, fn_d, fx_d, fy_d, pen_d, a_d)``.
+
+    ``cos_p, sin_p`` are of ``q_p`` and ``cos_a, sin_a`` of ``q_p + q_d``.
+    """
+    l_p = p[row, P_L_P]
+    rate = x2 + x3
+    # proximal link: base at the palm joint, direction (cos_p, sin_p)
+    fn_p, fx_p, fy_p, pen_p, a_p = _link_contact(
+        0.0, 0.0, cos_p, sin_p, l_p, 0.0, 0.0, -sin_p * x2, cos_p * x2, s, sdot, p, row
+    )
+    # distal link: base at the distal joint, which moves with the proximal link
+    kx = l_p * cos_p
+    ky = l_p * sin_p
+    fn_d, fx_d, fy_d, pen_d, a_d = _link_contact(
+        kx,
+        ky,
+        cos_a,
+        sin_a,
+        p[row, P_L_D],
+        -ky * x2,
+        kx * x2,
+        -sin_a * rate,
+        cos_a * rate,
+        s,
+        sdot,
+        p,
+        row,
+    )
+    return fn_p, fx_p, fy_p, pen_p, a_p, fn_d, fx_d, fy_d, pen_d, a_d
+
+
+@_jit
+def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
+    """``ẋ`` of the plant as a 6-tuple, with input ``u[urow]`` and parameters ``p[row]``.
+
+    ``disturbance_on`` says whether the disturbance has started; the integrator
+    decides it once per step (at the step's midpoint) so that a step ending at
+    the onset sees none of it and RK4 keeps its order when steps align with it.
+    """
+    l_p = p[row, P_L_P]
+    l_d = p[row, P_L_D]
+    m_p = p[row, P_M_P]
+    m_d = p[row, P_M_D]
+    # uniform rods (Assumption 3): DESIGN §2 inertia constants
+    inertia_a = (
+        m_p * l_p * l_p / 3.0
+        + m_d * l_d * l_d / 12.0
+        + m_d * (l_p * l_p + l_d * l_d / 4.0)
+    )
+    inertia_b = 0.5 * m_d * l_p * l_d
+    inertia_c = m_d * l_d * l_d / 3.0
+    cos_d = math.cos(x1)
+    sin_d = math.sin(x1)
+    m11 = inertia_a + 2.0 * inertia_b * cos_d
+    m12 = inertia_c + inertia_b * cos_d
+    m22 = inertia_c
+    h = inertia_b * sin_d
+    # C q̇ with C = h [[-q̇_d, -(q̇_p+q̇_d)], [q̇_p, 0]]
+    coriolis_p = -h * x3 * (2.0 * x2 + x3)
+    coriolis_d = h * x2 * x2
+    tau_p = (
+        u[urow, 1]
+        + p[row, P_R_P] * u[urow, 0]
+        - coriolis_p
+        - p[row, P_D_P] * x2
+        - p[row, P_K_P] * (x0 - p[row, P_Q_P0])
+    )
+    tau_d = (
+        u[urow, 2]
+        + p[row, P_R_D] * u[urow, 0]
+        - coriolis_d
+        - p[row, P_D_D] * x3
+        - p[row, P_K_D] * (x1 - p[row, P_Q_D0])
+    )
+    # fingertip force through J(q)ᵀ, and the disturbance through J_eᵀ
+    cos_p = math.cos(x0)
+    sin_p = math.sin(x0)
+    # angle-sum identities: two trig calls fewer per evaluation
+    cos_a = cos_p * cos_d - sin_p * sin_d
+    sin_a = sin_p * cos_d + cos_p * sin_d
+    fx = u[urow, 3]
+    fy = u[urow, 4]
+    tip_d = l_d * (-sin_a * fx + cos_a * fy)
+    tau_p += l_p * (-sin_p * fx + cos_p * fy) + tip_d
+    tau_d += tip_d
+    if disturbance_on:
+        wave = math.sin(p[row, P_DIST_FREQUENCY] * t + p[row, P_DIST_PHASE])
+        force_p = p[row, P_DIST_OFFSET_P] + p[row, P_DIST_AMPLITUDE_P] * wave
+        force_d = p[row, P_DIST_OFFSET_D] + p[row, P_DIST_AMPLITUDE_D] * wave
+        b_d = p[row, P_DIST_B_D]
+        tau_p += p[row, P_DIST_B_P] * force_p + (b_d + l_p * cos_d) * force_d
+        tau_d += b_d * force_d
+    object_accel = 0.0
+    inverse_mass = p[row, P_INVERSE_MASS]
+    # a fixed object (inverse mass 0) stays where its slide coordinate puts it
+    object_rate = x5 if inverse_mass != 0.0 else 0.0
+    if p[row, P_HAS_OBJECT] != 0.0:
+        _fn_p, fx_p, fy_p, _pen_p, a_p, _fn_d, fx_d, fy_d, _pen_d, a_d = _contact(
+            cos_p, sin_p, cos_a, sin_a, x2, x3, x4, object_rate, p, row
+        )
+        # τ = Jᵀ F at each contact point
+        tau_p += a_p * (-sin_p * fx_p + cos_p * fy_p)
+        tau_p += l_p * (-sin_p * fx_d + cos_p * fy_d) + a_d * (
+            -sin_a * fx_d + cos_a * fy_d
+        )
+        tau_d += a_d * (-sin_a * fx_d + cos_a * fy_d)
+        if inverse_mass != 0.0:
+            # the reaction pushes the disk along its slide
+            push = -(
+                (fx_p + fx_d) * p[row, P_SLIDE_X] + (fy_p + fy_d) * p[row, P_SLIDE_Y]
+            )
+            object_accel = inverse_mass * (
+                push - p[row, P_SLIDE_STIFFNESS] * x4 - p[row, P_SLIDE_DAMPING] * x5
+            )
+    det = m11 * m22 - m12 * m12
+    qdd_p = (m22 * tau_p - m12 * tau_d) / det
+    qdd_d = (m11 * tau_d - m12 * tau_p) / det
+    return x2, x3, qdd_p, qdd_d, object_rate, object_accel
+
+
+@_jit
+def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
+    row = i if p.shape[0] > 1 else 0
+    ur = i if u.shape[0] > 1 else 0
+    y0, y1, y2, y3, y4, y5 = x[i, 0], x[i, 1], x[i, 2], x[i, 3], x[i, 4], x[i, 5]
+    h = 0.5 * dt
+    sixth = dt / 6.0
+    ok = True
+    for step in range(n_steps):
+        t = t0 + step * dt
+        on = t + h >= p[row, P_DIST_START]
+        a0, a1, a2, a3, a4, a5 = derivative(
+            t, y0, y1, y2, y3, y4, y5, u, ur, p, row, on
+        )
+        b0, b1, b2, b3, b4, b5 = derivative(
+            t + h, y0 + h * a0, y1 + h * a1, y2 + h * a2, y3 + h * a3, y4 + h * a4,
+            y5 + h * a5, u, ur, p, row, on)  # fmt: skip
+        c0, c1, c2, c3, c4, c5 = derivative(
+            t + h, y0 + h * b0, y1 + h * b1, y2 + h * b2, y3 + h * b3, y4 + h * b4,
+            y5 + h * b5, u, ur, p, row, on)  # fmt: skip
+        d0, d1, d2, d3, d4, d5 = derivative(
+            t + dt, y0 + dt * c0, y1 + dt * c1, y2 + dt * c2, y3 + dt * c3,
+            y4 + dt * c4, y5 + dt * c5, u, ur, p, row, on)  # fmt: skip
+        n0 = y0 + sixth * (a0 + 2.0 * (b0 + c0) + d0)
+        n1 = y1 + sixth * (a1 + 2.0 * (b1 + c1) + d1)
+        n2 = y2 + sixth * (a2 + 2.0 * (b2 + c2) + d2)
+        n3 = y3 + sixth * (a3 + 2.0 * (b3 + c3) + d3)
+        n4 = y4 + sixth * (a4 + 2.0 * (b4 + c4) + d4)
+        n5 = y5 + sixth * (a5 + 2.0 * (b5 + c5) + d5)
+        # NaN fails every comparison, so "not within bounds" also catches it
+        if not (
+            abs(n0) < MAX_ANGLE and abs(n1) < MAX_ANGLE and abs(n2) < MAX_RATE
+            and abs(n3) < MAX_RATE and abs(n4) < MAX_ANGLE and abs(n5) < MAX_RATE
+        ):  # fmt: skip
+            ok = False
+            break
+        y0, y1, y2, y3, y4, y5 = n0, n1, n2, n3, n4, n5
+    out[i, 0], out[i, 1], out[i, 2] = y0, y1, y2
+    out[i, 3], out[i, 4], out[i, 5] = y3, y4, y5
+    status[i] = STATUS_OK if ok else STATUS_DIVERGED
+
+
+@_jit
+def rk4_serial(x, u, p, t0, dt, n_steps, out, status):
+    """Advance every sample ``n_steps`` RK4 steps of ``dt`` with ``u`` held (serial).
+
+    A sample whose state would leave the bounds (or become NaN) keeps its last
+    good state and gets ``status = STATUS_DIVERGED``. Samples already flagged on
+    entry are left untouched.
+    """
+    for i in range(x.shape[0]):
+        if status[i] == STATUS_OK:
+            _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i)
+        else:
+            for k in range(N_STATES):
+                out[i, k] = x[i, k]
+
+
+@numba.njit(cache=True, parallel=True, nogil=True)
+def rk4_parallel(x, u, p, t0, dt, n_steps, out, status):
+    """As :func:`rk4_serial`, with samples spread over threads."""
+    for j in numba.prange(x.shape[0]):
+        i = np.int64(j)  # prange's index is unsigned; keep row arithmetic integral
+        if status[i] == STATUS_OK:
+            _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i)
+        else:
+            for k in range(N_STATES):
+                out[i, k] = x[i, k]
+
+
+@_jit
+def derivative_batch(t, x, u, p, out):
+    """``ẋ`` for every sample, shape ``(N, N_STATES)`` written into ``out``."""
+    for i in range(x.shape[0]):
+        row = i if p.shape[0] > 1 else 0
+        urow = i if u.shape[0] > 1 else 0
+        on = t >= p[row, P_DIST_START]
+        d = derivative(
+            t, x[i, 0], x[i, 1], x[i, 2], x[i, 3], x[i, 4], x[i, 5], u, urow, p, row, on
+        )
+        for k in range(N_STATES):
+            out[i, k] = d[k]
+
+
+@_jit
+def contact_batch(x, p, out):
+    """Contact outputs of both links for every sample, ``(N, N_CONTACT_OUTPUTS)``.
+
+    Columns: proximal ``fn, fx, fy, penetration, a``, then the same for the
+    distal link. Forces are zero and penetrations ``-inf`` without an object.
+    """
+    for i in range(x.shape[0]):
+        row = i if p.shape[0] > 1 else 0
+        if p[row, P_HAS_OBJECT] == 0.0:
+            for k in range(N_CONTACT_OUTPUTS):
+                out[i, k] = 0.0
+            out[i, 3] = -np.inf
+            out[i, 8] = -np.inf
+            continue
+        angle = x[i, 0] + x[i, 1]
+        c = _contact(
+            math.cos(x[i, 0]),
+            math.sin(x[i, 0]),
+            math.cos(angle),
+            math.sin(angle),
+            x[i, 2],
+            x[i, 3],
+            x[i, 4],
+            x[i, 5] if p[row, P_INVERSE_MASS] != 0.0 else 0.0,
+            p,
+            row,
+        )
+        for k in range(N_CONTACT_OUTPUTS):
+            out[i, k] = c[k]
+
+
+def empty_status(n: int) -> np.ndarray:
+    """A fresh all-OK status vector for ``n`` samples."""
+    return np.zeros(n, dtype=np.int8)
