@@ -1,0 +1,304 @@
+"""Closed-loop simulation: a sampled controller with zero-order hold on the plant.
+
+The controller sees only measurements (noisy joint angles and the force
+sensor's reading), at its own rate ``control_dt``; its output is held while the
+plant integrates in RK4 substeps of at most ``dt``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+import numpy.typing as npt
+
+from funnelgrasp.plant import kernel
+from funnelgrasp.plant.params import check_positive
+from funnelgrasp.plant.sensors import ForceSensor, MeasurementNoise
+from funnelgrasp.plant.system import FingerPlant, pack_plants
+from funnelgrasp.sim.integrators import DEFAULT_DT, as_state_batch, rk4_step
+from funnelgrasp.sim.result import SimulationResult
+
+__all__ = [
+    "ACTION_MODES",
+    "Controller",
+    "Measurement",
+    "OpenLoopController",
+    "action_rows",
+    "actions_to_inputs",
+    "simulate",
+]
+
+Array = npt.NDArray[np.float64]
+
+#: The two ways a controller can drive the finger (DESIGN §3.4).
+ACTION_MODES = ("tendon", "joint_torque")
+
+
+class Measurement(NamedTuple):
+    """What a controller may read at a sampling instant.
+
+    Attributes:
+        q: Measured joint angles ``(N, 2)`` [rad].
+        contact_force: The fingertip force sensor's reading ``(N,)`` [N].
+    """
+
+    q: Array
+    contact_force: Array
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A sampled controller, batched over a leading axis of ``N`` fingers.
+
+    ``action_mode`` is ``"tendon"`` (``update`` returns tensions ``(N,)`` [N]) or
+    ``"joint_torque"`` (torques ``(N, 2)`` [N·m]). A controller may also define
+    ``internals() -> dict[str, ndarray]``, recorded at every sample.
+    """
+
+    action_mode: str
+
+    def reset(self, t: float, measurement: Measurement) -> None:
+        """Initialise the internal state from the first measurement."""
+        ...
+
+    def update(self, t: float, measurement: Measurement) -> npt.ArrayLike:
+        """Return the action to hold until the next sample."""
+        ...
+
+
+class OpenLoopController:
+    """Plays a fixed action signal: ``action(t)`` or a constant.
+
+    Args:
+        action: A callable of time [s] or a constant, in ``action_mode`` units.
+        action_mode: ``"tendon"`` or ``"joint_torque"``.
+
+    Example:
+        >>> step = OpenLoopController(lambda t: 2.0 if t >= 0.1 else 0.0)
+    """
+
+    def __init__(
+        self,
+        action: Callable[[float], npt.ArrayLike] | npt.ArrayLike,
+        action_mode: str = "tendon",
+    ) -> None:
+        """Store the signal."""
+        if action_mode not in ACTION_MODES:
+            raise ValueError(
+                f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}"
+            )
+        self.action_mode = action_mode
+        self._action = action
+
+    def reset(self, t: float, measurement: Measurement) -> None:
+        """Nothing to reset."""
+
+    def update(self, t: float, measurement: Measurement) -> npt.ArrayLike:
+        """The signal's value at ``t``."""
+        return self._action(t) if callable(self._action) else self._action
+
+
+def action_rows(action: npt.ArrayLike, action_mode: str, n: int) -> Array:
+    """A controller action as one row per run: ``(n, 1)`` tensions or ``(n, 2)`` torques.
+
+    Raises:
+        ValueError: On a wrong shape or an unknown ``action_mode``.
+    """
+    action = np.asarray(action, dtype=np.float64)
+    if action_mode == "tendon":
+        if action.size not in (1, n):
+            raise ValueError(
+                f"a tendon action must have shape () or ({n},) [N], got {action.shape!r}"
+            )
+        return np.broadcast_to(action.reshape(-1, 1), (n, 1)).copy()
+    if action_mode == "joint_torque":
+        if action.shape not in ((2,), (n, 2)):
+            raise ValueError(
+                f"a joint_torque action must have shape (2,) or ({n}, 2) [N·m], got "
+                f"{action.shape!r}"
+            )
+        return np.broadcast_to(action, (n, 2)).copy()
+    raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+
+
+def actions_to_inputs(rows: Array, action_mode: str) -> Array:
+    """Map action rows (from :func:`action_rows`) to kernel inputs ``(n, 5)``.
+
+    A tendon only pulls: negative tensions are clipped to zero, and the applied
+    input is what gets recorded.
+
+    Raises:
+        ValueError: On a NaN or infinite action.
+    """
+    if not np.all(np.isfinite(rows)):
+        raise ValueError(f"action must be finite [N or N·m], got {rows!r}")
+    u = np.zeros((rows.shape[0], kernel.N_INPUTS))
+    if action_mode == "tendon":
+        u[:, 0] = np.maximum(rows[:, 0], 0.0)
+    else:
+        u[:, 1:3] = rows
+    return u
+
+
+def _describe(obj: Any) -> Any:
+    if obj is None:
+        return None
+    if dataclasses.is_dataclass(obj):
+        fields = {k: _describe(v) for k, v in dataclasses.asdict(obj).items()}
+        return {"type": type(obj).__name__, **fields}
+    if isinstance(obj, tuple | list):
+        return [_describe(v) for v in obj]
+    if isinstance(obj, float | int | str | bool):
+        return obj
+    return repr(obj)
+
+
+def simulate(
+    plants: FingerPlant | Sequence[FingerPlant],
+    controller: Controller,
+    x0: npt.ArrayLike,
+    duration: float,
+    control_dt: float = 1e-3,
+    dt: float = DEFAULT_DT,
+    noise: MeasurementNoise | None = None,
+    sensor: ForceSensor | None = None,
+    seed: int | None = None,
+) -> SimulationResult:
+    """Simulate a sampled controller on one plant or a batch.
+
+    Args:
+        plants: One plant shared by every run, or one per run.
+        controller: The controller (see :class:`Controller`).
+        x0: Initial states ``(4,)``/``(6,)`` or ``(N, 4)``/``(N, 6)``.
+        duration: Simulated time [s].
+        control_dt: Controller sampling period [s]; the action is held between.
+        dt: Largest physics step [s]; each period is split into
+            ``ceil(control_dt / dt)`` equal RK4 substeps.
+        noise: Joint-angle measurement noise; exact angles if ``None``.
+        sensor: The fingertip force sensor; exact force if ``None``.
+        seed: Seed of the generator that draws the measurement noise.
+
+    Returns:
+        The record. A run that diverges is stopped and flagged, and the
+        simulation stops early when every run has diverged.
+    """
+    duration = check_positive("duration", duration, "s")
+    control_dt = check_positive("control_dt", control_dt, "s")
+    dt = check_positive("dt", dt, "s")
+    if controller.action_mode not in ACTION_MODES:
+        raise ValueError(
+            f"controller.action_mode must be one of {ACTION_MODES}, got "
+            f"{controller.action_mode!r}"
+        )
+    x, batched = as_state_batch(x0)
+    n = x.shape[0]
+    p = pack_plants(plants)
+    if p.shape[0] not in (1, n):
+        raise ValueError(f"plants must be one plant or {n} plants, got {p.shape[0]}")
+    n_samples = round(duration / control_dt)
+    n_substeps = math.ceil(control_dt / dt - 1e-9)
+    substep = control_dt / n_substeps
+    rng = np.random.default_rng(seed)
+    has_internals = callable(getattr(controller, "internals", None))
+
+    time = np.arange(n_samples + 1) * control_dt
+    states = np.full((n_samples + 1, n, kernel.N_STATES), np.nan)
+    inputs = np.full((n_samples + 1, n, kernel.N_INPUTS), np.nan)
+    measured_q = np.full((n_samples + 1, n, 2), np.nan)
+    forces = np.full((n_samples + 1, 3, n), np.nan)
+    actions: list[Array] = []
+    internals: dict[str, list[Array]] = {}
+    status = kernel.empty_status(n)
+    diverged = np.zeros(n, dtype=bool)
+    divergence_time = np.full(n, np.nan)
+    contact = np.empty((n, kernel.N_CONTACT_OUTPUTS))
+    last = n_samples
+    for k in range(n_samples + 1):
+        t = k * control_dt
+        kernel.contact_batch(x, p, contact)
+        true_force = contact[:, 5].copy()
+        q_measured = x[:, :2].copy() if noise is None else noise.apply(t, x[:, :2], rng)
+        force_measured = (
+            true_force if sensor is None else sensor.measure(true_force, rng)
+        )
+        measurement = Measurement(q_measured, force_measured)
+        if k == 0:
+            controller.reset(t, measurement)
+        rows = action_rows(controller.update(t, measurement), controller.action_mode, n)
+        rows[diverged] = 0.0  # a diverged run's controller is no longer listened to
+        u = actions_to_inputs(rows, controller.action_mode)
+        live = ~diverged
+        states[k, live] = x[live]
+        inputs[k, live] = u[live]
+        measured_q[k, live] = q_measured[live]
+        forces[k, :, live] = np.stack(
+            [true_force, contact[:, 0], force_measured], axis=-1
+        )[live]
+        actions.append(np.where(live[:, None], rows, np.nan))
+        if has_internals:
+            for name, value in controller.internals().items():
+                internals.setdefault(name, []).append(
+                    np.asarray(value, dtype=np.float64)
+                )
+        if k == n_samples:
+            break
+        rk4_step(x, u, p, t, substep, n_substeps, status, x)
+        newly = (status != kernel.STATUS_OK) & ~diverged
+        divergence_time[newly] = t + control_dt
+        diverged |= newly
+        if diverged.all():
+            last = k + 1
+            break
+
+    keep = slice(0, last + 1)
+    if diverged.any():
+        first = np.nanmin(divergence_time)
+        message = (
+            f"{int(diverged.sum())} of {n} runs diverged (first at t = {first:.6g} s); "
+            "their records are NaN from then on"
+        )
+        if last < n_samples:
+            message += f"; stopped at t = {time[last]:.6g} s as every run had diverged"
+    else:
+        message = f"completed {n} run(s) of {duration:.6g} s"
+    squeeze = (lambda a: a) if batched else (lambda a: a[:, 0] if a.ndim > 1 else a)
+    action_array = np.stack(actions)
+    record = SimulationResult(
+        time=time[keep],
+        states=squeeze(states[keep]),
+        inputs=squeeze(inputs[keep]),
+        actions=squeeze(action_array[: last + 1]),
+        measured_q=squeeze(measured_q[keep]),
+        contact_force=squeeze(forces[keep, 0]),
+        proximal_contact_force=squeeze(forces[keep, 1]),
+        measured_contact_force=squeeze(forces[keep, 2]),
+        diverged=diverged if batched else diverged[0],
+        divergence_time=divergence_time if batched else divergence_time[0],
+        success=not diverged.any(),
+        message=message,
+        internals={
+            name: squeeze(np.stack(values)[: last + 1])
+            for name, values in internals.items()
+        },
+        config={
+            "plants": [
+                plant.to_dict()
+                for plant in ([plants] if isinstance(plants, FingerPlant) else plants)
+            ],
+            "x0": np.asarray(x0, dtype=np.float64).tolist(),
+            "duration": duration,
+            "control_dt": control_dt,
+            "dt": substep,
+            "n_substeps": n_substeps,
+            "action_mode": controller.action_mode,
+            "controller": type(controller).__name__,
+            "noise": _describe(noise),
+            "sensor": _describe(sensor),
+            "seed": seed,
+        },
+    )
+    return record
