@@ -1,0 +1,61 @@
+"""The ``funnelgrasp`` command: ``demo`` and ``bench`` (more studies to come)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from funnelgrasp.experiments.demo import run_demo
+
+    summary = run_demo(args.out, seed=args.seed)
+    contact = summary["time_to_contact"]
+    print(f"seed {summary['seed']}: {summary['message']}")
+    print(f"  time to contact   {contact if contact is None else f'{contact:.3f} s'}")
+    print(f"  peak contact force {summary['peak_contact_force']:.3f} N")
+    print(f"  final contact force {summary['final_contact_force']:.3f} N")
+    print(f"results in {Path(args.out).resolve()}")
+    return 0 if summary["success"] else 1
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from funnelgrasp.experiments.bench import format_report, run_plant_benchmark
+
+    report = run_plant_benchmark(quick=args.quick)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench.json").write_text(json.dumps(report, indent=2))
+    print(format_report(report))
+    print(f"written to {(out / 'bench.json').resolve()}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``funnelgrasp`` command."""
+    parser = argparse.ArgumentParser(prog="funnelgrasp", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+    demo = commands.add_parser(
+        "demo", help="close the finger on a random unknown object"
+    )
+    demo.add_argument("--out", default="results/demo", help="output folder")
+    demo.add_argument("--seed", type=int, default=0, help="seed of object and noise")
+    demo.set_defaults(func=_demo)
+    bench = commands.add_parser("bench", help="speed of the plant kernel")
+    bench.add_argument("--out", default="results/bench", help="output folder")
+    bench.add_argument("--quick", action="store_true", help="short smoke run")
+    bench.set_defaults(func=_bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``funnelgrasp`` console script."""
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Reproducible studies that the ``funnelgrasp`` command runs."""

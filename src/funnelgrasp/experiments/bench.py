@@ -1,0 +1,154 @@
+"""Speed of the plant kernel, as ratios against ``solve_ivp`` in the same process.
+
+Absolute times on a shared machine are noise, so every figure comes with a
+reference measured in the same run: a per-sample ``scipy.integrate.solve_ivp``
+loop on the numpy model at comparable accuracy (DESIGN §7). Nothing here is a
+test: speed is reported, never asserted.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from funnelgrasp.plant import DiskObject, FingerPlant, kernel
+from funnelgrasp.sim.integrators import DEFAULT_DT, reference_rhs, rk4_step
+
+__all__ = ["run_plant_benchmark"]
+
+X0 = (0.4, 1.1, 0.5, -0.5, 0.0, 0.0)
+
+
+def _best_time(func: Callable[[], object], repeats: int) -> float:
+    """Smallest wall time of ``repeats`` calls [s] (the least disturbed one)."""
+    best = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        func()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def _rk4_rate(
+    plant: FingerPlant, batch: int, target_steps: float, repeats: int
+) -> float:
+    """Finger-steps per second of batched RK4 at the default step."""
+    x = np.tile(np.array(X0), (batch, 1))
+    u = np.zeros((1, kernel.N_INPUTS))
+    u[0, 0] = 1.0
+    p = plant.pack()[None, :]
+    status = kernel.empty_status(batch)
+    out = np.empty_like(x)
+    n_steps = max(1, int(target_steps // batch))
+    rk4_step(x, u, p, 0.0, DEFAULT_DT, 1, status, out)  # compile / warm up
+    seconds = _best_time(
+        lambda: rk4_step(x, u, p, 0.0, DEFAULT_DT, n_steps, status, out), repeats
+    )
+    return batch * n_steps / seconds
+
+
+def _single_call_time(plant: FingerPlant, calls: int, repeats: int) -> float:
+    """Seconds per one-step, one-finger call from Python (arrays preallocated)."""
+    x = np.array([X0])
+    u = np.zeros((1, kernel.N_INPUTS))
+    p = plant.pack()[None, :]
+    status = kernel.empty_status(1)
+
+    def loop() -> None:
+        for _ in range(calls):
+            rk4_step(x, u, p, 0.0, DEFAULT_DT, 1, status, x)
+
+    loop()
+    return _best_time(loop, repeats) / calls
+
+
+def _solve_ivp_rate(plant: FingerPlant, samples: int, horizon: float) -> float:
+    """Simulated finger-seconds per wall second of a per-sample solve_ivp loop."""
+    u = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
+    start = time.perf_counter()
+    for _ in range(samples):
+        solve_ivp(
+            reference_rhs,
+            (0.0, horizon),
+            np.array(X0),
+            method="DOP853",
+            rtol=1e-9,
+            atol=1e-11,
+            args=(u, plant),
+        )
+    return samples * horizon / (time.perf_counter() - start)
+
+
+def run_plant_benchmark(
+    batches: tuple[int, ...] = (1, 100, 10_000, 100_000),
+    quick: bool = False,
+) -> dict[str, Any]:
+    """Measure the kernel and return a JSON-ready report.
+
+    Args:
+        batches: Batch sizes to time.
+        quick: Fewer steps and repeats (a smoke run, noisier figures).
+
+    Returns:
+        ``{"config", "rk4", "single_step_us", "solve_ivp", ...}``; rates are
+        finger-steps per second at ``dt = DEFAULT_DT`` and ratios divide
+        simulated seconds per wall second by the ``solve_ivp`` loop's.
+    """
+    target, repeats = (2e5, 2) if quick else (2e6, 5)
+    plants = {"free": FingerPlant(), "object": FingerPlant(obj=DiskObject(mass=0.05))}
+    reference_rate = _solve_ivp_rate(
+        plants["free"], samples=3 if quick else 10, horizon=0.05
+    )
+    report: dict[str, Any] = {
+        "config": {
+            "dt": DEFAULT_DT,
+            "batches": list(batches),
+            "quick": quick,
+            "repeats": repeats,
+            "target_steps": target,
+            "parallel_threshold": kernel.PARALLEL_THRESHOLD,
+            "machine": platform.machine(),
+            "python": platform.python_version(),
+        },
+        "solve_ivp": {
+            "method": "DOP853",
+            "rtol": 1e-9,
+            "atol": 1e-11,
+            "simulated_seconds_per_second": reference_rate,
+        },
+        "rk4": [],
+    }
+    for name, plant in plants.items():
+        for batch in batches:
+            rate = _rk4_rate(plant, batch, target, repeats)
+            report["rk4"].append(
+                {
+                    "plant": name,
+                    "batch": batch,
+                    "steps_per_second": rate,
+                    "ratio_to_solve_ivp": rate * DEFAULT_DT / reference_rate,
+                }
+            )
+    report["single_step_us"] = {
+        name: 1e6 * _single_call_time(plant, 2_000 if quick else 20_000, repeats)
+        for name, plant in plants.items()
+    }
+    return report
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """A plain-text table of :func:`run_plant_benchmark`'s report."""
+    lines = [f"{'plant':8} {'batch':>8} {'finger-steps/s':>15} {'x solve_ivp':>12}"]
+    for row in report["rk4"]:
+        lines.append(
+            f"{row['plant']:8} {row['batch']:>8} {row['steps_per_second']:>15.3g}"
+            f" {row['ratio_to_solve_ivp']:>12.3g}"
+        )
+    for name, micro in report["single_step_us"].items():
+        lines.append(f"one step of one finger from Python ({name}): {micro:.2f} us")
+    return "\n".join(lines)

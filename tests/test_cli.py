@@ -1,0 +1,33 @@
+import json
+
+from funnelgrasp.cli import main
+from funnelgrasp.sim import SimulationResult
+
+
+def test_demo_writes_results_with_config_and_seed(tmp_path, capsys, mplcleanup):
+    assert main(["demo", "--out", str(tmp_path), "--seed", "3"]) == 0
+    summary = json.loads((tmp_path / "demo.json").read_text())
+    assert summary["seed"] == 3
+    assert summary["config"]["seed"] == 3
+    assert summary["success"]
+    assert summary["time_to_contact"] is not None
+    assert summary["config"]["plants"][0]["obj"] is not None
+    result = SimulationResult.load(tmp_path / "demo.npz")
+    assert all(summary["config"][key] == value for key, value in result.config.items())
+    assert (tmp_path / "demo.png").stat().st_size > 10_000
+    assert "time to contact" in capsys.readouterr().out
+
+
+def test_demo_is_reproducible(tmp_path, mplcleanup):
+    main(["demo", "--out", str(tmp_path / "a"), "--seed", "5"])
+    main(["demo", "--out", str(tmp_path / "b"), "--seed", "5"])
+    a = json.loads((tmp_path / "a" / "demo.json").read_text())
+    b = json.loads((tmp_path / "b" / "demo.json").read_text())
+    assert a == b
+
+
+def test_bench_quick_writes_json(tmp_path):
+    assert main(["bench", "--quick", "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "bench.json").read_text())
+    assert {row["batch"] for row in report["rk4"]} == {1, 100, 10_000, 100_000}
+    assert all(row["steps_per_second"] > 0 for row in report["rk4"])
