@@ -19,6 +19,7 @@ from funnelgrasp.plant import (
     kernel,
 )
 from funnelgrasp.sim import PiecewiseConstantInput, integrate
+from tests.plant import contact_reference
 
 SETTINGS = settings(max_examples=100, deadline=None)
 
@@ -105,27 +106,92 @@ def test_force_is_continuous_at_first_touch(obj, q, qdot):
         )
 
 
+def _touching_plant(obj, x, link, along, depth):
+    """Move ``obj`` so that it presses ``depth`` [m] into ``link`` at fraction ``along``."""
+    frames = contact_reference.link_frames(FingerPlant(), x)
+    base, e, *_, length = frames[link]
+    point = base + along * length * e
+    side = np.array([-e[1], e[0]])
+    center = point + (obj.radius + obj.pad_radius - depth) * side
+    center = center - x[4] * np.asarray(obj.slide_direction)
+    return FingerPlant(obj=replace(obj, center=tuple(center)))
+
+
+touching = st.tuples(
+    st.sampled_from([0, 1]), st.floats(0.05, 1.0), st.floats(1e-5, 3e-3)
+)
+
+
 @SETTINGS
-@given(obj=objects, x=states)
-def test_friction_opposes_sliding(obj, x):
-    plant = FingerPlant(obj=obj)
+@given(obj=objects, x=states, where=touching, movable=st.booleans())
+def test_kernel_contact_matches_independent_statement(obj, x, where, movable):
+    """The compiled derivative equals the numpy statement of the law, in contact."""
+    obj = replace(obj, mass=0.05 if movable else math.inf, slide_direction=(-0.8, 0.6))
+    plant = _touching_plant(obj, x, *where)
+    expected = contact_reference.derivative(plant, x)
+    got = _derivative(plant, x)
+    scale = np.abs(expected).max() + 1.0
+    np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9 * scale)
+    kernel_contact = contact_state(plant, x)
+    for link, (fn, force, _, moment) in enumerate(
+        contact_reference.contact_forces(plant, x)
+    ):
+        assert kernel_contact.normal_force[0, link] == pytest.approx(
+            fn, rel=1e-9, abs=1e-12
+        )
+        np.testing.assert_allclose(
+            kernel_contact.force[0, link], force, rtol=1e-9, atol=1e-12
+        )
+        assert kernel_contact.moment[0, link] == pytest.approx(
+            moment, rel=1e-9, abs=1e-15
+        )
+
+
+@SETTINGS
+@given(obj=objects, x=states, where=touching, movable=st.booleans())
+def test_friction_opposes_sliding(obj, x, where, movable):
+    """The friction force does negative work on the pad surface's slip."""
+    obj = replace(
+        obj, mass=0.05 if movable else math.inf, friction=max(obj.friction, 0.1)
+    )
+    plant = _touching_plant(obj, x, *where)
+    obj = plant.obj
     contact = contact_state(plant, x)
-    model = plant.model
+    frames = contact_reference.link_frames(plant, x)
+    slide = np.asarray(obj.slide_direction)
     for link in (0, 1):
-        if contact.normal_force[0, link] == 0.0:
+        fn = contact.normal_force[0, link]
+        if fn == 0.0:
             continue
-        jac = model.link_point_jacobian(x[:2], link, contact.distance[0, link])
-        velocity = jac @ x[2:4]
-        center = np.asarray(obj.center) + x[4] * np.asarray(obj.slide_direction)
-        point = model.joint_positions(x[:2])[link] + contact.distance[
-            0, link
-        ] * np.array([np.cos(x[: link + 1].sum()), np.sin(x[: link + 1].sum())])
-        if np.linalg.norm(point - center) < 1e-9:
-            continue  # centre on the link: the normal is the link's (kernel's choice)
-        normal = (point - center) / np.linalg.norm(point - center)
+        base, e, v_base, e_rate, omega, _ = frames[link]
+        a = contact.distance[0, link]
+        center = np.asarray(obj.center) + x[4] * slide
+        offset = base + a * e - center
+        normal = offset / np.linalg.norm(offset)
         tangent = np.array([-normal[1], normal[0]])
+        v_rel = v_base + a * e_rate - (x[5] * slide if obj.movable else 0.0)
+        slip = v_rel @ tangent - obj.pad_radius * omega
         friction = contact.force[0, link] @ tangent
-        assert friction * (velocity @ tangent) <= 1e-15
+        assert friction * slip <= 1e-12 * fn * (abs(slip) + 1e-9)
+        assert abs(friction) <= obj.friction * fn * (1 + 1e-12)
+
+
+def test_knuckle_touch_counts_once():
+    """A disk against the back of the distal joint pushes once, not on both links."""
+    params_x = np.array([0.6, 1.2, 0.0, 0.0, 0.0, 0.0])
+    model = FingerModel()
+    knuckle = model.joint_positions(params_x[:2])[1]
+    e_p = np.array([np.cos(0.6), np.sin(0.6)])
+    e_d = np.array([np.cos(1.8), np.sin(1.8)])
+    outward = (e_p - e_d) / np.linalg.norm(e_p - e_d)  # behind both links
+    obj = DiskObject(radius=0.02)
+    center = knuckle + (obj.radius + obj.pad_radius - 1e-3) * outward
+    contact = contact_state(
+        FingerPlant(obj=replace(obj, center=tuple(center))), params_x
+    )
+    single = obj.contact_stiffness * 1e-3**1.5
+    assert contact.normal_force[0, 0] == pytest.approx(single, rel=1e-6)
+    assert contact.normal_force[0, 1] == 0.0
 
 
 def test_contact_stops_the_finger_and_sensor_reads_it():
@@ -253,3 +319,9 @@ def test_object_and_plant_round_trip():
     fixed = FingerPlant(obj=DiskObject())
     assert FingerPlant.from_dict(fixed.to_dict()) == fixed
     assert not fixed.obj.movable
+
+
+def test_disturbance_must_act_on_the_link():
+    plant = FingerPlant(disturbance=Disturbance(b_d=0.5))
+    with pytest.raises(ValueError, match=r"disturbance b_d must be in \[0, 0.1\] m"):
+        plant.pack()

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from tests.strategies import finger_params, joint_pairs, rate_pairs
 
 from funnelgrasp.plant import FingerModel, FingerParams, FingerPlant, kernel
 from funnelgrasp.plant.objects import Disturbance
+from tests.strategies import finger_params, joint_pairs, rate_pairs
 
 SETTINGS = settings(max_examples=60, deadline=None)
 

@@ -71,8 +71,18 @@ def test_positive_fields_reject_bad_values(name, bad):
 @pytest.mark.parametrize("name", sorted(NONNEGATIVE))
 @pytest.mark.parametrize("bad", [-1e-9, math.nan, -math.inf, math.inf])
 def test_damping_rejects_bad_values(name, bad):
-    with pytest.raises(ValueError, match=rf"^{name} must be non-negative and finite"):
+    with pytest.raises(
+        ValueError,
+        match=rf"^{name} must be non-negative and finite, in \[0, inf\) \[N·m·s/rad\]",
+    ) as err:
         FingerParams(**{name: bad})
+    assert str(err.value).endswith(f"got {bad!r}")
+
+
+@pytest.mark.parametrize("bad", ["0.1", True, None, [0.1]])
+def test_non_numbers_are_rejected(bad):
+    with pytest.raises(ValueError, match=r"^l_p must be positive and finite"):
+        FingerParams(l_p=bad)
 
 
 @pytest.mark.parametrize("name", ["d_p", "d_d"])

@@ -77,28 +77,41 @@ N_PARAMS = 36
 #: Per-sample status codes written by the integrators.
 STATUS_OK = 0
 STATUS_DIVERGED = 1
-#: [rad] and [rad/s]: a state beyond these bounds counts as diverged.
+#: [rad], [rad/s], [m] and [m/s]: a state beyond these bounds counts as diverged.
 MAX_ANGLE = 1.0e3
 MAX_RATE = 1.0e6
+MAX_DISPLACEMENT = 1.0e3
+MAX_SPEED = 1.0e6
 #: Below this many samples the serial kernel is used (no thread start-up cost).
 PARALLEL_THRESHOLD = 512
 
-#: Contact outputs per link: normal force, world force (x, y), penetration,
-#: contact point distance along the link.
-N_CONTACT_OUTPUTS = 10
+#: Contact outputs, per link (proximal block first, then distal): normal force
+#: [N], world force on the finger x and y [N], penetration [m] (negative: the
+#: gap), the contact point's distance along the link [m], and the friction's
+#: moment about the link's centre line [N·m] (friction acts on the pad surface).
+CONTACT_PER_LINK = 6
+(C_NORMAL, C_FORCE_X, C_FORCE_Y, C_PENETRATION, C_DISTANCE, C_MOMENT) = range(6)
+N_CONTACT_OUTPUTS = 2 * CONTACT_PER_LINK
+#: Column of the fingertip (distal-link) normal force, what the sensor reads.
+C_FINGERTIP_FORCE = CONTACT_PER_LINK + C_NORMAL
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 
 
 @_jit
-def _link_contact(px, py, ex, ey, length, vax, vay, vex, vey, s, sdot, p, row):
-    """Contact of one link (a capsule from ``(px, py)`` along ``(ex, ey)``) with the disk.
+def _link_contact(px, py, ex, ey, length, vax, vay, vex, vey, omega, s, sdot, p, row):
+    """Contact of one link, a capsule around the segment from ``(px, py)`` along ``(ex, ey)``.
 
-    ``(vax, vay)`` is the velocity of the link's base point and ``(vex, vey)`` the
-    rate of change of ``e`` times 1, so a point at distance ``a`` moves at
-    ``va + a ve``. Returns ``(fn, fx, fy, penetration, a)``: the normal force
-    magnitude, the world force on the finger, the penetration and the contact
-    point's distance along the link.
+    A point at distance ``a`` along the centre line moves at ``va + a · ve``
+    (``va`` the base point's velocity, ``ve`` the rate of the unit vector), and
+    the link turns at ``omega``. The normal force acts through the closest point
+    of the centre line; friction acts on the pad surface, a pad radius nearer
+    the disk, whose sliding speed includes ``−pad · omega``.
+
+    Returns:
+        ``(fn, fx, fy, penetration, a, moment)``: normal force, world force on the
+        finger, penetration, contact distance along the link, and the moment of
+        the friction force about the centre line.
     """
     cx = p[row, P_CENTER_X] + s * p[row, P_SLIDE_X]
     cy = p[row, P_CENTER_Y] + s * p[row, P_SLIDE_Y]
@@ -108,14 +121,14 @@ def _link_contact(px, py, ex, ey, length, vax, vay, vex, vey, s, sdot, p, row):
         a = 0.0
     elif a > length:
         a = length
-    wx = px + a * ex
-    wy = py + a * ey
-    dx = wx - cx
-    dy = wy - cy
-    dist = math.sqrt(dx * dx + dy * dy)
-    penetration = p[row, P_RADIUS] + p[row, P_PAD_RADIUS] - dist
-    if penetration <= 0.0:
-        return 0.0, 0.0, 0.0, penetration, a
+    dx = px + a * ex - cx
+    dy = py + a * ey - cy
+    reach = p[row, P_RADIUS] + p[row, P_PAD_RADIUS]
+    dist_squared = dx * dx + dy * dy
+    if dist_squared >= reach * reach:  # apart: no square root needed
+        return 0.0, 0.0, 0.0, reach - math.sqrt(dist_squared), a, 0.0
+    dist = math.sqrt(dist_squared)
+    penetration = reach - dist
     if dist > 1e-12:
         nx = dx / dist
         ny = dy / dist
@@ -125,53 +138,60 @@ def _link_contact(px, py, ex, ey, length, vax, vay, vex, vey, s, sdot, p, row):
     # relative velocity of the finger's material point against the disk
     vx = vax + a * vex - sdot * p[row, P_SLIDE_X]
     vy = vay + a * vey - sdot * p[row, P_SLIDE_Y]
-    v_normal = vx * nx + vy * ny
-    penetration_rate = -v_normal
-    stiffness_term = (
-        p[row, P_CONTACT_STIFFNESS] * penetration ** p[row, P_CONTACT_EXPONENT]
-    )
-    fn = stiffness_term * (1.0 + p[row, P_CONTACT_DAMPING] * penetration_rate)
+    penetration_rate = -(vx * nx + vy * ny)
+    exponent = p[row, P_CONTACT_EXPONENT]
+    if exponent == 1.5:  # Hertz, the common case: avoid pow
+        elastic = p[row, P_CONTACT_STIFFNESS] * penetration * math.sqrt(penetration)
+    else:
+        elastic = p[row, P_CONTACT_STIFFNESS] * penetration**exponent
+    fn = elastic * (1.0 + p[row, P_CONTACT_DAMPING] * penetration_rate)
     if fn < 0.0:
         fn = 0.0
-    # regularised Coulomb friction against the tangential sliding velocity
+    # regularised Coulomb friction against the pad surface's sliding velocity
     tx = -ny
     ty = nx
-    v_tangent = vx * tx + vy * ty
-    ft = -p[row, P_FRICTION] * fn * math.tanh(v_tangent / p[row, P_FRICTION_VELOCITY])
-    return fn, fn * nx + ft * tx, fn * ny + ft * ty, penetration, a
+    pad = p[row, P_PAD_RADIUS]
+    slip = vx * tx + vy * ty - pad * omega
+    ft = -p[row, P_FRICTION] * fn * math.tanh(slip / p[row, P_FRICTION_VELOCITY])
+    return fn, fn * nx + ft * tx, fn * ny + ft * ty, penetration, a, -pad * ft
 
 
 @_jit
 def _contact(cos_p, sin_p, cos_a, sin_a, x2, x3, s, sdot, p, row):
-    """Contact on both links: ``(fn_p, fx_p, fy_p, pen_p, a_p, fn_d, fx_d, fy_d, pen_d, a_d)``.
+    """Contact on both links: the proximal 6-tuple of :func:`_link_contact`, then the distal.
 
     ``cos_p, sin_p`` are of ``q_p`` and ``cos_a, sin_a`` of ``q_p + q_d``.
     """
     l_p = p[row, P_L_P]
     rate = x2 + x3
     # proximal link: base at the palm joint, direction (cos_p, sin_p)
-    fn_p, fx_p, fy_p, pen_p, a_p = _link_contact(
-        0.0, 0.0, cos_p, sin_p, l_p, 0.0, 0.0, -sin_p * x2, cos_p * x2, s, sdot, p, row
-    )
-    # distal link: base at the distal joint, which moves with the proximal link
-    kx = l_p * cos_p
-    ky = l_p * sin_p
-    fn_d, fx_d, fy_d, pen_d, a_d = _link_contact(
-        kx,
-        ky,
-        cos_a,
-        sin_a,
-        p[row, P_L_D],
-        -ky * x2,
-        kx * x2,
-        -sin_a * rate,
-        cos_a * rate,
+    fn_p, fx_p, fy_p, pen_p, a_p, m_p = _link_contact(
+        0.0,
+        0.0,
+        cos_p,
+        sin_p,
+        l_p,
+        0.0,
+        0.0,
+        -sin_p * x2,
+        cos_p * x2,
+        x2,
         s,
         sdot,
         p,
         row,
     )
-    return fn_p, fx_p, fy_p, pen_p, a_p, fn_d, fx_d, fy_d, pen_d, a_d
+    # distal link: base at the distal joint, which moves with the proximal link
+    kx = l_p * cos_p
+    ky = l_p * sin_p
+    fn_d, fx_d, fy_d, pen_d, a_d, m_d = _link_contact(
+        kx, ky, cos_a, sin_a, p[row, P_L_D], -ky * x2, kx * x2, -sin_a * rate,
+        cos_a * rate, rate, s, sdot, p, row,
+    )  # fmt: skip
+    if a_d == 0.0 and a_p == l_p and fn_p > 0.0:
+        # both links touch at the knuckle: one contact, counted on the proximal link
+        fn_d, fx_d, fy_d, m_d = 0.0, 0.0, 0.0, 0.0
+    return fn_p, fx_p, fy_p, pen_p, a_p, m_p, fn_d, fx_d, fy_d, pen_d, a_d, m_d
 
 
 @_jit
@@ -240,15 +260,14 @@ def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
     # a fixed object (inverse mass 0) stays where its slide coordinate puts it
     object_rate = x5 if inverse_mass != 0.0 else 0.0
     if p[row, P_HAS_OBJECT] != 0.0:
-        _fn_p, fx_p, fy_p, _pen_p, a_p, _fn_d, fx_d, fy_d, _pen_d, a_d = _contact(
+        _, fx_p, fy_p, _, a_p, m_p, _, fx_d, fy_d, _, a_d, m_d = _contact(
             cos_p, sin_p, cos_a, sin_a, x2, x3, x4, object_rate, p, row
         )
-        # τ = Jᵀ F at each contact point
-        tau_p += a_p * (-sin_p * fx_p + cos_p * fy_p)
-        tau_p += l_p * (-sin_p * fx_d + cos_p * fy_d) + a_d * (
-            -sin_a * fx_d + cos_a * fy_d
-        )
-        tau_d += a_d * (-sin_a * fx_d + cos_a * fy_d)
+        # τ = Jᵀ F at each contact point, plus the friction moments on each link
+        tip_force_d = a_d * (-sin_a * fx_d + cos_a * fy_d) + m_d
+        tau_p += a_p * (-sin_p * fx_p + cos_p * fy_p) + m_p
+        tau_p += l_p * (-sin_p * fx_d + cos_p * fy_d) + tip_force_d
+        tau_d += tip_force_d
         if inverse_mass != 0.0:
             # the reaction pushes the disk along its slide
             push = -(
@@ -257,9 +276,9 @@ def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
             object_accel = inverse_mass * (
                 push - p[row, P_SLIDE_STIFFNESS] * x4 - p[row, P_SLIDE_DAMPING] * x5
             )
-    det = m11 * m22 - m12 * m12
-    qdd_p = (m22 * tau_p - m12 * tau_d) / det
-    qdd_d = (m11 * tau_d - m12 * tau_p) / det
+    inverse_det = 1.0 / (m11 * m22 - m12 * m12)
+    qdd_p = (m22 * tau_p - m12 * tau_d) * inverse_det
+    qdd_d = (m11 * tau_d - m12 * tau_p) * inverse_det
     return x2, x3, qdd_p, qdd_d, object_rate, object_accel
 
 
@@ -295,7 +314,7 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
         # NaN fails every comparison, so "not within bounds" also catches it
         if not (
             abs(n0) < MAX_ANGLE and abs(n1) < MAX_ANGLE and abs(n2) < MAX_RATE
-            and abs(n3) < MAX_RATE and abs(n4) < MAX_ANGLE and abs(n5) < MAX_RATE
+            and abs(n3) < MAX_RATE and abs(n4) < MAX_DISPLACEMENT and abs(n5) < MAX_SPEED
         ):  # fmt: skip
             ok = False
             break
@@ -306,31 +325,56 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
 
 
 @_jit
+def _advance(x, u, p, t0, dt, n_steps, out, status, i):
+    """Advance sample ``i`` unless it has already diverged (then copy it)."""
+    if status[i] == STATUS_OK:
+        _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i)
+    else:
+        for k in range(N_STATES):
+            out[i, k] = x[i, k]
+
+
+@_jit
+def _check_shapes(x, u, p, out, status):
+    """Refuse arrays that would make the loops read or write out of bounds."""
+    n = x.shape[0]
+    if x.shape[1] != N_STATES or out.shape[0] != n or out.shape[1] != N_STATES:
+        raise ValueError("x and out must have shape (N, 6)")
+    if u.shape[1] != N_INPUTS or (u.shape[0] != 1 and u.shape[0] != n):
+        raise ValueError(
+            "u must have shape (1, 5) or (N, 5): 1 or N rows, one per sample"
+        )
+    if p.shape[1] != N_PARAMS or (p.shape[0] != 1 and p.shape[0] != n):
+        raise ValueError(
+            "p must have shape (1, P) or (N, P): 1 or N rows, one per sample"
+        )
+    if status.shape[0] != n:
+        raise ValueError("status must have one entry per sample")
+
+
+@_jit
 def rk4_serial(x, u, p, t0, dt, n_steps, out, status):
     """Advance every sample ``n_steps`` RK4 steps of ``dt`` with ``u`` held (serial).
 
     A sample whose state would leave the bounds (or become NaN) keeps its last
     good state and gets ``status = STATUS_DIVERGED``. Samples already flagged on
     entry are left untouched.
+
+    Raises:
+        ValueError: If the array shapes do not match (see :func:`_check_shapes`).
     """
+    _check_shapes(x, u, p, out, status)
     for i in range(x.shape[0]):
-        if status[i] == STATUS_OK:
-            _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i)
-        else:
-            for k in range(N_STATES):
-                out[i, k] = x[i, k]
+        _advance(x, u, p, t0, dt, n_steps, out, status, i)
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
 def rk4_parallel(x, u, p, t0, dt, n_steps, out, status):
     """As :func:`rk4_serial`, with samples spread over threads."""
+    _check_shapes(x, u, p, out, status)
     for j in numba.prange(x.shape[0]):
-        i = np.int64(j)  # prange's index is unsigned; keep row arithmetic integral
-        if status[i] == STATUS_OK:
-            _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i)
-        else:
-            for k in range(N_STATES):
-                out[i, k] = x[i, k]
+        # prange's index is unsigned; keep row arithmetic integral
+        _advance(x, u, p, t0, dt, n_steps, out, status, np.int64(j))
 
 
 @_jit
@@ -351,18 +395,19 @@ def derivative_batch(t, x, u, p, out):
 def contact_batch(x, p, out):
     """Contact outputs of both links for every sample, ``(N, N_CONTACT_OUTPUTS)``.
 
-    Columns: proximal ``fn, fx, fy, penetration, a``, then the same for the
-    distal link. Forces are zero and penetrations ``-inf`` without an object.
+    Columns: see :data:`N_CONTACT_OUTPUTS`. Forces are zero and penetrations
+    ``-inf`` without an object.
     """
     for i in range(x.shape[0]):
         row = i if p.shape[0] > 1 else 0
         if p[row, P_HAS_OBJECT] == 0.0:
             for k in range(N_CONTACT_OUTPUTS):
                 out[i, k] = 0.0
-            out[i, 3] = -np.inf
-            out[i, 8] = -np.inf
+            out[i, C_PENETRATION] = -np.inf
+            out[i, CONTACT_PER_LINK + C_PENETRATION] = -np.inf
             continue
         angle = x[i, 0] + x[i, 1]
+        object_rate = x[i, 5] if p[row, P_INVERSE_MASS] != 0.0 else 0.0
         c = _contact(
             math.cos(x[i, 0]),
             math.sin(x[i, 0]),
@@ -371,7 +416,7 @@ def contact_batch(x, p, out):
             x[i, 2],
             x[i, 3],
             x[i, 4],
-            x[i, 5] if p[row, P_INVERSE_MASS] != 0.0 else 0.0,
+            object_rate,
             p,
             row,
         )

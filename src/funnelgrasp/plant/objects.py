@@ -247,6 +247,14 @@ def pack_plant_params(
         row[kernel.P_SLIDE_STIFFNESS] = obj.slide_stiffness
         row[kernel.P_SLIDE_DAMPING] = obj.slide_damping
     disturbance = disturbance if disturbance is not None else Disturbance()
+    for name, value, length in (
+        ("b_p", disturbance.b_p, params.l_p),
+        ("b_d", disturbance.b_d, params.l_d),
+    ):
+        if value is not None and value > length:
+            raise ValueError(
+                f"disturbance {name} must be in [0, {length}] m (on the link), got {value!r}"
+            )
     row[kernel.P_DIST_OFFSET_P], row[kernel.P_DIST_OFFSET_D] = disturbance.offset
     row[kernel.P_DIST_AMPLITUDE_P], row[kernel.P_DIST_AMPLITUDE_D] = (
         disturbance.amplitude

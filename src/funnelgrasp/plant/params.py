@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
@@ -15,10 +16,11 @@ __all__ = ["FingerParams", "check_finite", "check_nonnegative", "check_positive"
 
 
 def _check(name: str, value: object, unit: str, expected: str, accept) -> float:
-    try:
-        number = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
+    # a real number only: no strings, and no booleans passing for 0 and 1
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
         number = math.nan
+    else:
+        number = float(value)
     if not (math.isfinite(number) and accept(number)):
         raise ValueError(f"{name} must be {expected} [{unit}], got {value!r}")
     return number

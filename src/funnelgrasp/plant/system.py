@@ -86,10 +86,14 @@ class FingerPlant:
         )
 
 
-def pack_plants(plants: FingerPlant | Sequence[FingerPlant]) -> npt.NDArray[np.float64]:
-    """Parameter rows ``(n, N_PARAMS)`` for one plant (``n = 1``) or a sequence."""
+def pack_plants(
+    plants: FingerPlant | Sequence[FingerPlant] | npt.NDArray[np.float64],
+) -> npt.NDArray[np.float64]:
+    """Parameter rows ``(n, N_PARAMS)`` for one plant (``n = 1``), a sequence, or rows."""
     if isinstance(plants, FingerPlant):
         return plants.pack()[None, :]
+    if isinstance(plants, np.ndarray):
+        return np.ascontiguousarray(np.atleast_2d(plants), dtype=np.float64)
     rows = [plant.pack() for plant in plants]
     if not rows:
         raise ValueError(
@@ -106,12 +110,15 @@ class ContactState(NamedTuple):
         force: World-frame force on the finger ``(N, 2, 2)`` [N] (link, xy).
         penetration: Penetration ``(N, 2)`` [m]; negative is the gap.
         distance: Contact point's distance along the link ``(N, 2)`` [m].
+        moment: Moment of the friction force about each link's centre line
+            ``(N, 2)`` [N·m] (friction acts on the pad surface).
     """
 
     normal_force: npt.NDArray[np.float64]
     force: npt.NDArray[np.float64]
     penetration: npt.NDArray[np.float64]
     distance: npt.NDArray[np.float64]
+    moment: npt.NDArray[np.float64]
 
 
 def contact_state(
@@ -121,10 +128,11 @@ def contact_state(
     x = np.ascontiguousarray(np.atleast_2d(np.asarray(x, dtype=np.float64)))
     out = np.empty((x.shape[0], kernel.N_CONTACT_OUTPUTS))
     kernel.contact_batch(x, pack_plants(plants), out)
-    per_link = out.reshape(-1, 2, 5)
+    per_link = out.reshape(-1, 2, kernel.CONTACT_PER_LINK)
     return ContactState(
-        normal_force=per_link[..., 0],
-        force=per_link[..., 1:3],
-        penetration=per_link[..., 3],
-        distance=per_link[..., 4],
+        normal_force=per_link[..., kernel.C_NORMAL],
+        force=per_link[..., kernel.C_FORCE_X : kernel.C_FORCE_Y + 1],
+        penetration=per_link[..., kernel.C_PENETRATION],
+        distance=per_link[..., kernel.C_DISTANCE],
+        moment=per_link[..., kernel.C_MOMENT],
     )
