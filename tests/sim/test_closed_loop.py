@@ -53,22 +53,23 @@ def test_zero_order_hold_equals_piecewise_constant_integration():
     assert result.success
     assert result.time.shape == (201,)
     np.testing.assert_array_equal(result.inputs[:50, 0], 0.5)
-    np.testing.assert_array_equal(result.inputs[50:, 0], 2.0)
+    np.testing.assert_array_equal(result.inputs[50:-1, 0], 2.0)
+    assert np.isnan(result.inputs[-1]).all(), "nothing is applied after the end"
+    assert np.isnan(result.actions[-1]).all()
 
 
 def test_substeps_do_not_change_the_answer_much():
     plant, x0 = FingerPlant(), [0.4, 1.1, 0.0, 0.0]
     coarse = simulate(plant, OpenLoopController(1.0), x0, 0.3, control_dt=1e-3, dt=1e-4)
     fine = simulate(plant, OpenLoopController(1.0), x0, 0.3, control_dt=1e-3, dt=2.5e-5)
-    assert coarse.config["n_substeps"] == 10
-    assert fine.config["n_substeps"] == 40
+    assert (coarse.config["dt"], fine.config["dt"]) == (1e-4, 2.5e-5)
     np.testing.assert_allclose(coarse.q, fine.q, atol=1e-9)
 
 
 def test_tendon_never_pushes():
     result = simulate(FingerPlant(), OpenLoopController(-3.0), [0.4, 1.1, 0, 0], 0.01)
-    np.testing.assert_array_equal(result.inputs[:, 0], 0.0)
-    np.testing.assert_array_equal(result.actions[:, 0], -3.0)
+    np.testing.assert_array_equal(result.inputs[:-1, 0], 0.0)
+    np.testing.assert_array_equal(result.actions[:-1, 0], -3.0)
 
 
 def test_controller_sees_noisy_measurements_only(rng):
@@ -78,10 +79,11 @@ def test_controller_sees_noisy_measurements_only(rng):
         FingerPlant(), controller, [0.4, 1.1, 0, 0], 0.05, noise=noise, seed=3
     )
     seen = np.stack([m.q[0] for m in controller.seen])
-    np.testing.assert_array_equal(seen, result.measured_q)
+    np.testing.assert_array_equal(seen, result.measured_q[:-1])
     error = result.measured_q - result.q
     assert 0.5e-3 < error.std() < 2e-3
     assert controller.reset_calls == 1
+    assert len(controller.seen) == 50, "one update per period, none at the end"
     assert result.internals["target"].shape == (51, 2)
 
 
@@ -236,3 +238,46 @@ def test_save_and_load_round_trip(tmp_path):
     assert FingerPlant.from_dict(loaded.config["plants"][0]) == FingerPlant(
         obj=DiskObject()
     )
+
+
+def test_duration_must_be_whole_periods():
+    with pytest.raises(
+        ValueError, match=r"duration must be a positive whole multiple of control_dt"
+    ):
+        simulate(FingerPlant(), OpenLoopController(0.0), [0.4, 1.1, 0, 0], 0.0015)
+    with pytest.raises(ValueError, match=r"duration must be a positive whole multiple"):
+        simulate(FingerPlant(), OpenLoopController(0.0), [0.4, 1.1, 0, 0], 0.0004)
+
+
+def test_disturbance_onset_inside_a_period_is_stepped_onto():
+    """An onset between substeps is integrated exactly (the period is split there)."""
+    from funnelgrasp.plant import Disturbance
+    from funnelgrasp.sim import reference_solution
+
+    plant = FingerPlant(disturbance=Disturbance(offset=(0.3, 0.3), start=0.10003))
+    result = simulate(plant, OpenLoopController(1.0), [0.4, 1.1, 0, 0], 0.2)
+    inputs = PiecewiseConstantInput.constant([1.0, 0, 0, 0, 0])
+    reference = reference_solution(plant, [0.4, 1.1, 0, 0], result.time, inputs)
+    np.testing.assert_allclose(result.q, reference[:, :2], atol=1e-8)
+
+
+def test_internals_must_be_batched():
+    class Bad(RecordingController):
+        def internals(self):
+            return {"gain": np.array([1.0, 2.0, 3.0])}
+
+    with pytest.raises(
+        ValueError, match=r"controller internal 'gain' must have a leading axis of 1"
+    ):
+        simulate(FingerPlant(), Bad(), [0.4, 1.1, 0, 0], 0.01)
+
+
+def test_internals_are_nan_after_divergence():
+    class Blow(RecordingController):
+        def update(self, t, measurement):
+            return np.array([[0.0, 0.0], [1e9, 0.0]])
+
+    result = simulate([FingerPlant()] * 2, Blow(), [[0.4, 1.1, 0, 0]] * 2, 0.05)
+    target = result.internals["target"]
+    assert np.isnan(target[-2, 1]).all()
+    assert np.isfinite(target[:-1, 0]).all()

@@ -1,12 +1,20 @@
 """RK4 on the compiled kernel: order, batching, energy, equilibria, divergence."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from tests.strategies import finger_params
 
-from funnelgrasp.plant import DiskObject, FingerModel, FingerParams, FingerPlant, kernel
+from funnelgrasp.plant import (
+    DiskObject,
+    FingerModel,
+    FingerParams,
+    FingerPlant,
+    contact_state,
+    kernel,
+)
 from funnelgrasp.sim import (
     DEFAULT_DT,
     PiecewiseConstantInput,
@@ -14,6 +22,7 @@ from funnelgrasp.sim import (
     reference_solution,
     rk4_step,
 )
+from tests.strategies import finger_params
 
 UNDAMPED = FingerParams(d_p=0.0, d_d=0.0)
 
@@ -107,22 +116,24 @@ def test_settles_at_the_static_equilibrium(tension):
     np.testing.assert_allclose(q_final, model.static_equilibrium(tension), atol=1e-8)
 
 
-def _random_plants(rng, n):
+def _random_plants(rng, x0):
+    """Random fingers; every other one presses on a (movable) disk at its fingertip."""
     plants = []
-    for k in range(n):
+    for k, x in enumerate(x0):
         params = FingerParams(
             l_p=rng.uniform(0.05, 0.12),
             k_d=rng.uniform(0.1, 0.3),
             d_p=rng.uniform(0, 0.01),
         )
-        obj = (
-            DiskObject(
-                center=(rng.uniform(-0.05, 0.05), rng.uniform(0.12, 0.2)),
-                mass=rng.uniform(0.01, 0.1),
-            )
-            if k % 2
-            else None
-        )
+        obj = None
+        if k % 2:
+            model = FingerModel(params)
+            tip = model.fingertip_position(x[:2])
+            direction = model.fingertip_jacobian(x[:2])[:, 0]
+            direction /= np.linalg.norm(direction)
+            disk = DiskObject(mass=rng.uniform(0.01, 0.1))
+            center = tip + (disk.radius + disk.pad_radius - 1e-3) * direction
+            obj = replace(disk, center=tuple(center))
         plants.append(FingerPlant(params, obj=obj))
     return plants
 
@@ -130,12 +141,14 @@ def _random_plants(rng, n):
 @pytest.mark.parametrize("n", [5, kernel.PARALLEL_THRESHOLD + 3])
 def test_batch_equals_runs_one_by_one(rng, n):
     """Serial and threaded batches give bit-for-bit the single-run answers."""
-    plants = _random_plants(rng, n)
     x0 = np.c_[rng.uniform(0, 1.2, (n, 2)), rng.normal(size=(n, 2)), np.zeros((n, 2))]
+    plants = _random_plants(rng, x0)
+    touching = contact_state(plants, x0).normal_force.max(axis=1) > 0
+    assert touching.sum() >= 0.4 * n  # the rest separate fast enough to lift off
     u = np.c_[rng.uniform(0, 3, n), np.zeros((n, 4))]
     p = np.stack([plant.pack() for plant in plants])
     batch, status = rk4_step(x0.copy(), u, p, 0.0, DEFAULT_DT, 200)
-    picks = range(n) if n < 10 else rng.choice(n, 8, replace=False)
+    picks = range(n) if n < 10 else rng.choice(n, 40, replace=False)
     for i in picks:
         single, _ = rk4_step(
             x0[i : i + 1].copy(), u[i : i + 1], p[i : i + 1], 0.0, DEFAULT_DT, 200
@@ -171,3 +184,49 @@ def test_bad_initial_state_names_argument():
         integrate(FingerPlant(), [0.1, 0.2, 0.3], [0.0, 0.1])
     with pytest.raises(ValueError, match=r"x0 must be finite"):
         integrate(FingerPlant(), [0.1, np.nan, 0.0, 0.0], [0.0, 0.1])
+
+
+@pytest.mark.parametrize(
+    ("timepts", "match"),
+    [
+        ([0.0, 0.1, 0.1, 0.2], "strictly increasing"),
+        ([0.0, 0.2, 0.1], "strictly increasing"),
+        ([0.0], "at least 2 times"),
+        ([0.0, np.nan], "finite"),
+    ],
+)
+def test_integrate_rejects_bad_time_grids(timepts, match):
+    with pytest.raises(ValueError, match=rf"timepts must .*{match}"):
+        integrate(FingerPlant(), [0.4, 1.1, 0, 0], timepts)
+    with pytest.raises(ValueError, match=rf"timepts must .*{match}"):
+        reference_solution(FingerPlant(), [0.4, 1.1, 0, 0], timepts)
+
+
+@pytest.mark.parametrize("dt", [0.0, -1e-4, np.nan, np.inf])
+def test_integrate_rejects_bad_steps(dt):
+    with pytest.raises(ValueError, match=r"dt must be positive and finite \[s\]"):
+        integrate(FingerPlant(), [0.4, 1.1, 0, 0], [0.0, 0.1], dt=dt)
+
+
+def test_rk4_step_checks_rows():
+    x = np.zeros((3, 6))
+    p = FingerPlant().pack()[None]
+    with pytest.raises(ValueError, match=r"u must have shape \(1, 5\) or \(N, 5\)"):
+        rk4_step(x, np.zeros((2, 5)), p)
+    with pytest.raises(ValueError, match=r"p must have shape \(1, P\) or \(N, P\)"):
+        rk4_step(x, np.zeros((1, 5)), np.tile(p, (2, 1)))
+    with pytest.raises(ValueError, match=r"x and out must have shape \(N, 6\)"):
+        rk4_step(np.zeros((3, 4)), np.zeros((1, 5)), p)
+    with pytest.raises(ValueError, match=r"plants must be one plant or 3 plants"):
+        integrate([FingerPlant()] * 2, np.zeros((3, 4)), [0.0, 0.1])
+
+
+def test_disturbance_onset_on_a_step_boundary_is_exact():
+    """A strong push starting on the grid: no stage of the step before sees it."""
+    from funnelgrasp.plant import Disturbance
+
+    plant = FingerPlant(disturbance=Disturbance(offset=(1.0, 1.0), start=0.1))
+    t = np.linspace(0.0, 0.2, 21)
+    states, _ = integrate(plant, [0.4, 1.1, 0, 0], t)
+    reference = reference_solution(plant, [0.4, 1.1, 0, 0], t)
+    np.testing.assert_allclose(states[:, :2], reference[:, :2], atol=1e-8)

@@ -14,14 +14,23 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from scipy.integrate import solve_ivp
 
-from funnelgrasp.plant import DiskObject, FingerPlant, kernel
-from funnelgrasp.sim.integrators import DEFAULT_DT, reference_rhs, rk4_step
+from funnelgrasp.plant import DiskObject, FingerPlant, contact_state, kernel
+from funnelgrasp.sim.integrators import (
+    DEFAULT_DT,
+    PiecewiseConstantInput,
+    integrate,
+    reference_rhs,
+    rk4_step,
+)
 
 __all__ = ["run_plant_benchmark"]
 
 X0 = (0.4, 1.1, 0.5, -0.5, 0.0, 0.0)
+#: [N] tendon tension held in the timed runs
+TENSION = 2.5
 
 
 def _best_time(func: Callable[[], object], repeats: int) -> float:
@@ -34,14 +43,29 @@ def _best_time(func: Callable[[], object], repeats: int) -> float:
     return best
 
 
+def _pressing_state(plant: FingerPlant) -> npt.NDArray[np.float64]:
+    """The state after 1 s of pulling at :data:`TENSION` (pressing on any disk)."""
+    inputs = PiecewiseConstantInput.constant([TENSION, 0.0, 0.0, 0.0, 0.0])
+    states, _ = integrate(plant, X0, [0.0, 1.0], inputs)
+    return states[-1]
+
+
+def _inputs() -> npt.NDArray[np.float64]:
+    u = np.zeros((1, kernel.N_INPUTS))
+    u[0, 0] = TENSION
+    return u
+
+
 def _rk4_rate(
-    plant: FingerPlant, batch: int, target_steps: float, repeats: int
+    plant: FingerPlant,
+    x0: npt.NDArray[np.float64],
+    batch: int,
+    target_steps: float,
+    repeats: int,
 ) -> float:
     """Finger-steps per second of batched RK4 at the default step."""
-    x = np.tile(np.array(X0), (batch, 1))
-    u = np.zeros((1, kernel.N_INPUTS))
-    u[0, 0] = 1.0
-    p = plant.pack()[None, :]
+    x = np.tile(x0, (batch, 1))
+    u, p = _inputs(), plant.pack()[None, :]
     status = kernel.empty_status(batch)
     out = np.empty_like(x)
     n_steps = max(1, int(target_steps // batch))
@@ -52,19 +76,25 @@ def _rk4_rate(
     return batch * n_steps / seconds
 
 
-def _single_call_time(plant: FingerPlant, calls: int, repeats: int) -> float:
-    """Seconds per one-step, one-finger call from Python (arrays preallocated)."""
-    x = np.array([X0])
-    u = np.zeros((1, kernel.N_INPUTS))
-    p = plant.pack()[None, :]
+def _single_call_times(
+    plant: FingerPlant, x0: npt.NDArray[np.float64], calls: int, repeats: int
+) -> tuple[float, float]:
+    """Seconds per one-step, one-finger call: through ``rk4_step`` and the raw kernel."""
+    x = x0[None, :].copy()
+    u, p = _inputs(), plant.pack()[None, :]
     status = kernel.empty_status(1)
 
-    def loop() -> None:
+    def checked() -> None:
         for _ in range(calls):
             rk4_step(x, u, p, 0.0, DEFAULT_DT, 1, status, x)
 
-    loop()
-    return _best_time(loop, repeats) / calls
+    def raw() -> None:
+        for _ in range(calls):
+            kernel.rk4_serial(x, u, p, 0.0, DEFAULT_DT, 1, x, status)
+
+    checked()
+    raw()
+    return _best_time(checked, repeats) / calls, _best_time(raw, repeats) / calls
 
 
 def _solve_ivp_rate(plant: FingerPlant, samples: int, horizon: float) -> float:
@@ -101,6 +131,9 @@ def run_plant_benchmark(
     """
     target, repeats = (2e5, 2) if quick else (2e6, 5)
     plants = {"free": FingerPlant(), "object": FingerPlant(obj=DiskObject(mass=0.05))}
+    # start where the tendon has pulled the fingertip onto the disk, so that the
+    # object rows time the contact law and not only the distance check
+    starts = {name: _pressing_state(plant) for name, plant in plants.items()}
     reference_rate = _solve_ivp_rate(
         plants["free"], samples=3 if quick else 10, horizon=0.05
     )
@@ -125,7 +158,7 @@ def run_plant_benchmark(
     }
     for name, plant in plants.items():
         for batch in batches:
-            rate = _rk4_rate(plant, batch, target, repeats)
+            rate = _rk4_rate(plant, starts[name], batch, target, repeats)
             report["rk4"].append(
                 {
                     "plant": name,
@@ -134,8 +167,16 @@ def run_plant_benchmark(
                     "ratio_to_solve_ivp": rate * DEFAULT_DT / reference_rate,
                 }
             )
-    report["single_step_us"] = {
-        name: 1e6 * _single_call_time(plant, 2_000 if quick else 20_000, repeats)
+    report["single_step_us"] = {}
+    report["single_step_raw_kernel_us"] = {}
+    for name, plant in plants.items():
+        checked, raw = _single_call_times(
+            plant, starts[name], 2_000 if quick else 20_000, repeats
+        )
+        report["single_step_us"][name] = 1e6 * checked
+        report["single_step_raw_kernel_us"][name] = 1e6 * raw
+    report["in_contact"] = {
+        name: bool(contact_state(plant, starts[name]).normal_force.max() > 0)
         for name, plant in plants.items()
     }
     return report
@@ -150,5 +191,9 @@ def format_report(report: dict[str, Any]) -> str:
             f" {row['ratio_to_solve_ivp']:>12.3g}"
         )
     for name, micro in report["single_step_us"].items():
-        lines.append(f"one step of one finger from Python ({name}): {micro:.2f} us")
+        raw = report["single_step_raw_kernel_us"][name]
+        lines.append(
+            f"one step of one finger from Python ({name}): {micro:.2f} us "
+            f"through rk4_step, {raw:.2f} us calling the kernel"
+        )
     return "\n".join(lines)

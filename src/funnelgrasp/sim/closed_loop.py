@@ -8,6 +8,7 @@ plant integrates in RK4 substeps of at most ``dt``.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple, Protocol, runtime_checkable
@@ -145,16 +146,56 @@ def actions_to_inputs(rows: Array, action_mode: str) -> Array:
 
 
 def _describe(obj: Any) -> Any:
-    if obj is None:
-        return None
-    if dataclasses.is_dataclass(obj):
-        fields = {k: _describe(v) for k, v in dataclasses.asdict(obj).items()}
+    """A JSON-ready description of a (possibly nested) dataclass configuration."""
+    if obj is None or isinstance(obj, float | int | str | bool):
+        return obj
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        fields = {
+            f.name: _describe(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+        }
         return {"type": type(obj).__name__, **fields}
     if isinstance(obj, tuple | list):
         return [_describe(v) for v in obj]
-    if isinstance(obj, float | int | str | bool):
-        return obj
     return repr(obj)
+
+
+def _onsets(plants: FingerPlant | Sequence[FingerPlant]) -> Array:
+    plant_list = [plants] if isinstance(plants, FingerPlant) else list(plants)
+    starts = [pl.disturbance.start for pl in plant_list if pl.disturbance is not None]
+    return np.unique(np.asarray(starts, dtype=np.float64))
+
+
+def _record_internals(
+    controller: Controller,
+    diverged: npt.NDArray[np.bool_],
+    internals: dict[str, list[Array]],
+) -> None:
+    """Append the controller's internals, NaN for runs that have diverged."""
+    n = diverged.shape[0]
+    for name, value in controller.internals().items():  # type: ignore[attr-defined]
+        value = np.array(value, dtype=np.float64)
+        if value.ndim == 0 or value.shape[0] != n:
+            raise ValueError(
+                f"controller internal {name!r} must have a leading axis of {n} "
+                f"(one entry per run), got shape {value.shape!r}"
+            )
+        value[diverged] = np.nan
+        internals.setdefault(name, []).append(value)
+
+
+def _message(divergence_time: Array, duration: float, stopped_at: float | None) -> str:
+    """What happened, in words."""
+    n = divergence_time.shape[0]
+    count = int(np.isfinite(divergence_time).sum())
+    if count == 0:
+        return f"completed {n} run(s) of {duration:.6g} s"
+    message = (
+        f"{count} of {n} runs diverged (first in the control period ending at "
+        f"t = {np.nanmin(divergence_time):.6g} s); their records are NaN from then on"
+    )
+    if stopped_at is not None:
+        message += f"; stopped at t = {stopped_at:.6g} s as every run had diverged"
+    return message
 
 
 def simulate(
@@ -170,14 +211,20 @@ def simulate(
 ) -> SimulationResult:
     """Simulate a sampled controller on one plant or a batch.
 
+    The controller is sampled at ``t_k = k · control_dt`` for ``k = 0 … K − 1``
+    (``K = duration / control_dt``); its action is held until ``t_{k+1}``. The
+    state is recorded at ``t_0 … t_K``, so the last row of the inputs, actions
+    and internals is NaN: nothing is applied after the end.
+
     Args:
         plants: One plant shared by every run, or one per run.
-        controller: The controller (see :class:`Controller`).
+        controller: The controller (see :class:`Controller`). Its
+            ``internals()`` values must have a leading axis of one entry per run.
         x0: Initial states ``(4,)``/``(6,)`` or ``(N, 4)``/``(N, 6)``.
-        duration: Simulated time [s].
+        duration: Simulated time [s], a whole multiple of ``control_dt``.
         control_dt: Controller sampling period [s]; the action is held between.
-        dt: Largest physics step [s]; each period is split into
-            ``ceil(control_dt / dt)`` equal RK4 substeps.
+        dt: Largest physics step [s]; each period is split into equal RK4
+            substeps no longer than ``dt``, and also at disturbance onsets.
         noise: Joint-angle measurement noise; exact angles if ``None``.
         sensor: The fingertip force sensor; exact force if ``None``.
         seed: Seed of the generator that draws the measurement noise.
@@ -185,10 +232,22 @@ def simulate(
     Returns:
         The record. A run that diverges is stopped and flagged, and the
         simulation stops early when every run has diverged.
+
+    Raises:
+        ValueError: On a bad argument (named in the message) or a non-finite
+            action.
     """
     duration = check_positive("duration", duration, "s")
     control_dt = check_positive("control_dt", control_dt, "s")
     dt = check_positive("dt", dt, "s")
+    n_samples = round(duration / control_dt)
+    if n_samples < 1 or abs(n_samples * control_dt - duration) > 1e-9 * max(
+        duration, 1.0
+    ):
+        raise ValueError(
+            f"duration must be a positive whole multiple of control_dt = {control_dt!r} s, "
+            f"got {duration!r} s"
+        )
     if controller.action_mode not in ACTION_MODES:
         raise ValueError(
             f"controller.action_mode must be one of {ACTION_MODES}, got "
@@ -199,9 +258,7 @@ def simulate(
     p = pack_plants(plants)
     if p.shape[0] not in (1, n):
         raise ValueError(f"plants must be one plant or {n} plants, got {p.shape[0]}")
-    n_samples = round(duration / control_dt)
-    n_substeps = math.ceil(control_dt / dt - 1e-9)
-    substep = control_dt / n_substeps
+    onsets = _onsets(plants)
     rng = np.random.default_rng(seed)
     has_internals = callable(getattr(controller, "internals", None))
 
@@ -209,7 +266,7 @@ def simulate(
     states = np.full((n_samples + 1, n, kernel.N_STATES), np.nan)
     inputs = np.full((n_samples + 1, n, kernel.N_INPUTS), np.nan)
     measured_q = np.full((n_samples + 1, n, 2), np.nan)
-    forces = np.full((n_samples + 1, 3, n), np.nan)
+    forces = np.full((n_samples + 1, n, 3), np.nan)  # true tip, true proximal, sensor
     actions: list[Array] = []
     internals: dict[str, list[Array]] = {}
     status = kernel.empty_status(n)
@@ -219,81 +276,80 @@ def simulate(
     last = n_samples
     for k in range(n_samples + 1):
         t = k * control_dt
+        live = ~diverged
         kernel.contact_batch(x, p, contact)
-        true_force = contact[:, 5].copy()
+        true_force = contact[:, kernel.C_FINGERTIP_FORCE].copy()
         q_measured = x[:, :2].copy() if noise is None else noise.apply(t, x[:, :2], rng)
         force_measured = (
             true_force if sensor is None else sensor.measure(true_force, rng)
         )
+        states[k, live] = x[live]
+        measured_q[k, live] = q_measured[live]
+        forces[k, live] = np.stack(
+            [true_force, contact[:, kernel.C_NORMAL], force_measured], axis=-1
+        )[live]
+        if k == n_samples:
+            break
         measurement = Measurement(q_measured, force_measured)
         if k == 0:
             controller.reset(t, measurement)
         rows = action_rows(controller.update(t, measurement), controller.action_mode, n)
         rows[diverged] = 0.0  # a diverged run's controller is no longer listened to
         u = actions_to_inputs(rows, controller.action_mode)
-        live = ~diverged
-        states[k, live] = x[live]
         inputs[k, live] = u[live]
-        measured_q[k, live] = q_measured[live]
-        forces[k, :, live] = np.stack(
-            [true_force, contact[:, 0], force_measured], axis=-1
-        )[live]
         actions.append(np.where(live[:, None], rows, np.nan))
         if has_internals:
-            for name, value in controller.internals().items():
-                internals.setdefault(name, []).append(
-                    np.asarray(value, dtype=np.float64)
-                )
-        if k == n_samples:
-            break
-        rk4_step(x, u, p, t, substep, n_substeps, status, x)
+            _record_internals(controller, diverged, internals)
+        # integrate the period, split at any disturbance onset inside it
+        edges = np.concatenate(
+            [[t], onsets[(onsets > t) & (onsets < t + control_dt)], [t + control_dt]]
+        )
+        for start, stop in itertools.pairwise(edges):
+            pieces = math.ceil((stop - start) / dt - 1e-9)
+            rk4_step(x, u, p, start, (stop - start) / pieces, pieces, status, x)
         newly = (status != kernel.STATUS_OK) & ~diverged
         divergence_time[newly] = t + control_dt
         diverged |= newly
         if diverged.all():
             last = k + 1
+            states[last] = np.nan  # the runs ended inside the period
             break
 
     keep = slice(0, last + 1)
-    if diverged.any():
-        first = np.nanmin(divergence_time)
-        message = (
-            f"{int(diverged.sum())} of {n} runs diverged (first at t = {first:.6g} s); "
-            "their records are NaN from then on"
-        )
-        if last < n_samples:
-            message += f"; stopped at t = {time[last]:.6g} s as every run had diverged"
-    else:
-        message = f"completed {n} run(s) of {duration:.6g} s"
-    squeeze = (lambda a: a) if batched else (lambda a: a[:, 0] if a.ndim > 1 else a)
-    action_array = np.stack(actions)
-    record = SimulationResult(
+    message = _message(
+        divergence_time, duration, time[last] if last < n_samples else None
+    )
+
+    def finish(values: list[Array]) -> Array:
+        """Stack per-sample records and add the NaN row of the final instant."""
+        stacked = np.stack(values)
+        tail = np.full((last + 1 - stacked.shape[0], *stacked.shape[1:]), np.nan)
+        return np.concatenate([stacked, tail])
+
+    def squeeze(array: Array) -> Array:
+        return array if batched else array[:, 0]
+
+    plant_list = [plants] if isinstance(plants, FingerPlant) else list(plants)
+    return SimulationResult(
         time=time[keep],
         states=squeeze(states[keep]),
         inputs=squeeze(inputs[keep]),
-        actions=squeeze(action_array[: last + 1]),
+        actions=squeeze(finish(actions)),
         measured_q=squeeze(measured_q[keep]),
-        contact_force=squeeze(forces[keep, 0]),
-        proximal_contact_force=squeeze(forces[keep, 1]),
-        measured_contact_force=squeeze(forces[keep, 2]),
+        contact_force=squeeze(forces[keep, :, 0]),
+        proximal_contact_force=squeeze(forces[keep, :, 1]),
+        measured_contact_force=squeeze(forces[keep, :, 2]),
         diverged=diverged if batched else diverged[0],
         divergence_time=divergence_time if batched else divergence_time[0],
         success=not diverged.any(),
         message=message,
-        internals={
-            name: squeeze(np.stack(values)[: last + 1])
-            for name, values in internals.items()
-        },
+        internals={name: squeeze(finish(values)) for name, values in internals.items()},
         config={
-            "plants": [
-                plant.to_dict()
-                for plant in ([plants] if isinstance(plants, FingerPlant) else plants)
-            ],
+            "plants": [plant.to_dict() for plant in plant_list],
             "x0": np.asarray(x0, dtype=np.float64).tolist(),
             "duration": duration,
             "control_dt": control_dt,
-            "dt": substep,
-            "n_substeps": n_substeps,
+            "dt": dt,
             "action_mode": controller.action_mode,
             "controller": type(controller).__name__,
             "noise": _describe(noise),
@@ -301,4 +357,3 @@ def simulate(
             "seed": seed,
         },
     )
-    return record

@@ -18,7 +18,8 @@ import numpy.typing as npt
 from scipy.integrate import solve_ivp
 
 from funnelgrasp.plant import kernel
-from funnelgrasp.plant.system import FingerPlant, pack_plants
+from funnelgrasp.plant.model import FingerModel
+from funnelgrasp.plant.system import FingerPlant, contact_state, pack_plants
 
 __all__ = [
     "DEFAULT_DT",
@@ -88,7 +89,12 @@ def rk4_step(
 
     Returns:
         ``(out, status)``.
+
+    Raises:
+        ValueError: On a bad ``dt`` or arrays whose rows do not match.
     """
+    if not (dt > 0.0 and math.isfinite(dt)):
+        raise ValueError(f"dt must be positive and finite [s], got {dt!r}")
     if status is None:
         status = np.zeros(x.shape[0], dtype=np.int8)
     if out is None:
@@ -129,7 +135,7 @@ class PiecewiseConstantInput:
         if np.any(np.diff(times) <= 0) or not np.all(np.isfinite(times)):
             raise ValueError(f"times must be finite and increasing [s], got {times!r}")
         if not np.all(np.isfinite(values)):
-            raise ValueError("values must be finite [N, N·m]")
+            raise ValueError(f"values must be finite [N, N·m], got {values!r}")
         object.__setattr__(self, "times", times)
         object.__setattr__(self, "values", values)
 
@@ -142,6 +148,24 @@ class PiecewiseConstantInput:
         """The input held at time ``t`` [s], ``(5,)`` or ``(N, 5)``."""
         index = max(int(np.searchsorted(self.times, t, side="right")) - 1, 0)
         return self.values[index]
+
+
+def check_timepts(timepts: npt.ArrayLike) -> Array:
+    """``timepts`` as a 1-D float array, finite and strictly increasing.
+
+    Raises:
+        ValueError: Otherwise, naming the argument.
+    """
+    times = np.asarray(timepts, dtype=np.float64)
+    if times.ndim != 1 or times.size < 2:
+        raise ValueError(
+            f"timepts must be 1-D with at least 2 times [s], got shape {times.shape!r}"
+        )
+    if not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0.0):
+        raise ValueError(
+            f"timepts must be finite and strictly increasing [s], got {times!r}"
+        )
+    return times
 
 
 def _grid_with_breakpoints(
@@ -176,7 +200,13 @@ def integrate(
     """
     x, batched = as_state_batch(x0)
     p = pack_plants(plants)
-    timepts = np.asarray(timepts, dtype=np.float64)
+    if p.shape[0] not in (1, x.shape[0]):
+        raise ValueError(
+            f"plants must be one plant or {x.shape[0]} plants, got {p.shape[0]}"
+        )
+    timepts = check_timepts(timepts)
+    if not (dt > 0.0 and math.isfinite(dt)):
+        raise ValueError(f"dt must be positive and finite [s], got {dt!r}")
     inputs = (
         inputs if inputs is not None else PiecewiseConstantInput.constant(np.zeros(5))
     )
@@ -198,14 +228,23 @@ def integrate(
     return (states if batched else states[:, 0]), status
 
 
-def reference_rhs(t: float, x: Array, u: Array, plant: FingerPlant) -> Array:
+def reference_rhs(
+    t: float,
+    x: Array,
+    u: Array,
+    plant: FingerPlant,
+    model: FingerModel | None = None,
+    row: Array | None = None,
+) -> Array:
     """``ẋ`` of one plant from the numpy model (independent of the RK4 kernel).
 
     The rigid body, tendon, fingertip force and disturbance use
     :class:`~funnelgrasp.plant.model.FingerModel`; the contact forces come from
     the kernel's contact law (the contact law has one implementation).
+    ``model`` and ``row`` (``plant.model`` and ``plant.pack()``) may be passed
+    to save rebuilding them on every call.
     """
-    model = plant.model
+    model = plant.model if model is None else model
     q, qdot = x[:2], x[2:4]
     tau = model.tendon_torque(u[0]) + u[1:3] + model.fingertip_jacobian(q).T @ u[3:5]
     if plant.disturbance is not None:
@@ -214,11 +253,14 @@ def reference_rhs(t: float, x: Array, u: Array, plant: FingerPlant) -> Array:
         tau = tau + jacobian.T @ dist.force(t)
     object_accel = 0.0
     if plant.obj is not None:
-        contact = np.empty((1, kernel.N_CONTACT_OUTPUTS))
-        kernel.contact_batch(x[None, :].copy(), plant.pack()[None, :], contact)
-        _, fx_p, fy_p, _, a_p, _, fx_d, fy_d, _, a_d = contact[0]
-        tau = tau + model.link_point_jacobian(q, 0, a_p).T @ [fx_p, fy_p]
-        tau = tau + model.link_point_jacobian(q, 1, a_d).T @ [fx_d, fy_d]
+        contact = contact_state(plant if row is None else row, x)
+        for link in (0, 1):
+            jacobian = model.link_point_jacobian(q, link, contact.distance[0, link])
+            tau = tau + jacobian.T @ contact.force[0, link]
+            # the friction moment turns the link: it acts on every joint up to it
+            tau = tau + contact.moment[0, link] * np.array([1.0, float(link)])
+        fx_p, fy_p = contact.force[0, 0]
+        fx_d, fy_d = contact.force[0, 1]
         obj = plant.obj
         if obj.movable:
             push = -np.dot([fx_p + fx_d, fy_p + fy_d], obj.slide_direction)
@@ -251,10 +293,11 @@ def reference_solution(
         raise ValueError(
             f"x0 must be a single state for the reference, got {x.shape!r}"
         )
-    timepts = np.asarray(timepts, dtype=np.float64)
+    timepts = check_timepts(timepts)
     inputs = (
         inputs if inputs is not None else PiecewiseConstantInput.constant(np.zeros(5))
     )
+    model, row = plant.model, plant.pack()
     edges = _grid_with_breakpoints(timepts[[0, -1]], inputs, plant)
     states = np.empty((len(timepts), kernel.N_STATES))
     state = x[0]
@@ -270,7 +313,7 @@ def reference_solution(
             rtol=rtol,
             atol=atol,
             t_eval=t_eval,
-            args=(u, plant),
+            args=(u, plant, model, row),
         )
         if not sol.success:
             raise RuntimeError(f"solve_ivp failed on [{start}, {stop}]: {sol.message}")

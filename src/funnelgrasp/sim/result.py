@@ -34,8 +34,9 @@ class SimulationResult:
 
     Arrays are time-major. For a batch of ``N`` runs the second axis is the
     sample; for a single run (an unbatched initial state) it is dropped.
-    Samples are recorded at the controller's sampling instants, the input
-    columns holding what was applied from each instant to the next.
+    Samples are recorded at the controller's sampling instants; the inputs,
+    actions and internals of row ``k`` are what the controller chose at
+    ``t_k`` and held until ``t_{k+1}``, so their last row is NaN.
 
     Attributes:
         time: Sample times ``(T,)`` [s].
@@ -51,8 +52,9 @@ class SimulationResult:
         internals: Controller internals by name, each ``(T, [N,] ...)``.
         diverged: Whether each run diverged ``([N])``; after divergence a run's
             records are NaN (flagged here, never silent).
-        divergence_time: When each run diverged [s], NaN if it did not.
-        success: No run diverged and the controller raised nothing.
+        divergence_time: End of the control period in which each run diverged
+            [s], NaN if it did not.
+        success: No run diverged.
         message: What happened, in words.
         config: Everything needed to rerun it (plant, rates, noise, seed).
     """
