@@ -202,6 +202,30 @@ def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
     decides it once per step (at the step's midpoint) so that a step ending at
     the onset sees none of it and RK4 keeps its order when steps align with it.
     """
+    return _derivative(
+        t,
+        x0,
+        x1,
+        x2,
+        x3,
+        x4,
+        x5,
+        math.cos(x0),
+        math.sin(x0),
+        math.cos(x1),
+        math.sin(x1),
+        u,
+        urow,
+        p,
+        row,
+        disturbance_on,
+    )
+
+
+@_jit
+def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, p, row,
+                disturbance_on):  # fmt: skip
+    """:func:`derivative` with the sines and cosines of ``q_p`` and ``q_d`` given."""
     l_p = p[row, P_L_P]
     l_d = p[row, P_L_D]
     m_p = p[row, P_M_P]
@@ -214,8 +238,6 @@ def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
     )
     inertia_b = 0.5 * m_d * l_p * l_d
     inertia_c = m_d * l_d * l_d / 3.0
-    cos_d = math.cos(x1)
-    sin_d = math.sin(x1)
     m11 = inertia_a + 2.0 * inertia_b * cos_d
     m12 = inertia_c + inertia_b * cos_d
     m22 = inertia_c
@@ -238,8 +260,6 @@ def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
         - p[row, P_K_D] * (x1 - p[row, P_Q_D0])
     )
     # fingertip force through J(q)ᵀ, and the disturbance through J_eᵀ
-    cos_p = math.cos(x0)
-    sin_p = math.sin(x0)
     # angle-sum identities: two trig calls fewer per evaluation
     cos_a = cos_p * cos_d - sin_p * sin_d
     sin_a = sin_p * cos_d + cos_p * sin_d
@@ -283,6 +303,26 @@ def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
 
 
 @_jit
+def _rotate(cos_a, sin_a, delta):
+    """``(cos(a + delta), sin(a + delta))`` from those of ``a``.
+
+    RK4's stages move the angles by a small ``delta``; a Taylor series to the
+    ``delta⁸`` term is exact to double precision for ``|delta| < 0.05`` rad and
+    costs a dozen flops where ``sin`` and ``cos`` would cost far more.
+    """
+    if abs(delta) < 0.05:
+        d2 = delta * delta
+        sin_delta = delta * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)))
+        cos_delta = 1.0 - d2 / 2.0 * (
+            1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0))
+        )
+    else:
+        sin_delta = math.sin(delta)
+        cos_delta = math.cos(delta)
+    return cos_a * cos_delta - sin_a * sin_delta, sin_a * cos_delta + cos_a * sin_delta
+
+
+@_jit
 def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
     row = i if p.shape[0] > 1 else 0
     ur = i if u.shape[0] > 1 else 0
@@ -293,18 +333,25 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
     for step in range(n_steps):
         t = t0 + step * dt
         on = t + h >= p[row, P_DIST_START]
-        a0, a1, a2, a3, a4, a5 = derivative(
-            t, y0, y1, y2, y3, y4, y5, u, ur, p, row, on
-        )
-        b0, b1, b2, b3, b4, b5 = derivative(
+        # exact sines and cosines once per step; the stages rotate them
+        cp, sp, cd, sd = math.cos(y0), math.sin(y0), math.cos(y1), math.sin(y1)
+        a0, a1, a2, a3, a4, a5 = _derivative(
+            t, y0, y1, y2, y3, y4, y5, cp, sp, cd, sd, u, ur, p, row, on)  # fmt: skip
+        cpb, spb = _rotate(cp, sp, h * a0)
+        cdb, sdb = _rotate(cd, sd, h * a1)
+        b0, b1, b2, b3, b4, b5 = _derivative(
             t + h, y0 + h * a0, y1 + h * a1, y2 + h * a2, y3 + h * a3, y4 + h * a4,
-            y5 + h * a5, u, ur, p, row, on)  # fmt: skip
-        c0, c1, c2, c3, c4, c5 = derivative(
+            y5 + h * a5, cpb, spb, cdb, sdb, u, ur, p, row, on)  # fmt: skip
+        cpc, spc = _rotate(cp, sp, h * b0)
+        cdc, sdc = _rotate(cd, sd, h * b1)
+        c0, c1, c2, c3, c4, c5 = _derivative(
             t + h, y0 + h * b0, y1 + h * b1, y2 + h * b2, y3 + h * b3, y4 + h * b4,
-            y5 + h * b5, u, ur, p, row, on)  # fmt: skip
-        d0, d1, d2, d3, d4, d5 = derivative(
+            y5 + h * b5, cpc, spc, cdc, sdc, u, ur, p, row, on)  # fmt: skip
+        cpd, spd = _rotate(cp, sp, dt * c0)
+        cdd, sdd = _rotate(cd, sd, dt * c1)
+        d0, d1, d2, d3, d4, d5 = _derivative(
             t + dt, y0 + dt * c0, y1 + dt * c1, y2 + dt * c2, y3 + dt * c3,
-            y4 + dt * c4, y5 + dt * c5, u, ur, p, row, on)  # fmt: skip
+            y4 + dt * c4, y5 + dt * c5, cpd, spd, cdd, sdd, u, ur, p, row, on)  # fmt: skip
         n0 = y0 + sixth * (a0 + 2.0 * (b0 + c0) + d0)
         n1 = y1 + sixth * (a1 + 2.0 * (b1 + c1) + d1)
         n2 = y2 + sixth * (a2 + 2.0 * (b2 + c2) + d2)
