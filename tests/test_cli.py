@@ -29,5 +29,9 @@ def test_demo_is_reproducible(tmp_path, mplcleanup):
 def test_bench_quick_writes_json(tmp_path):
     assert main(["bench", "--quick", "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "bench.json").read_text())
-    assert {row["batch"] for row in report["rk4"]} == {1, 100, 10_000, 100_000}
-    assert all(row["steps_per_second"] > 0 for row in report["rk4"])
+    plant, env = report["plant"], report["env"]
+    assert {row["batch"] for row in plant["rk4"]} == {1, 100, 10_000, 100_000}
+    assert all(row["steps_per_second"] > 0 for row in plant["rk4"])
+    assert plant["in_contact"] == {"free": False, "object": True}
+    assert {row["task"] for row in env["single"]} == {"free", "approach", "full"}
+    assert all(row["env_steps_per_second"] > 0 for row in env["vector"])

@@ -1,7 +1,30 @@
-"""funnelgrasp: funnel-based control of an under-actuated compliant finger."""
+"""funnelgrasp: funnel-based control of an under-actuated compliant finger.
+
+Importing the package registers ``UnderactuatedFinger-v0`` with Gymnasium;
+``gym.make("funnelgrasp:UnderactuatedFinger-v0")`` imports it for you.
+"""
+
+from gymnasium.envs.registration import register, registry
 
 from funnelgrasp.plant import FingerModel, FingerParams, FingerPlant
 
 __version__ = "0.1.0"
 
-__all__ = ["FingerModel", "FingerParams", "FingerPlant", "__version__"]
+#: [steps] default episode length: 5 s at the default 1 kHz control rate
+MAX_EPISODE_STEPS = 5000
+
+if "UnderactuatedFinger-v0" not in registry:
+    register(
+        id="UnderactuatedFinger-v0",
+        entry_point="funnelgrasp.envs.finger:UnderactuatedFingerEnv",
+        vector_entry_point="funnelgrasp.envs.vector:UnderactuatedFingerVectorEnv",
+        max_episode_steps=MAX_EPISODE_STEPS,
+    )
+
+__all__ = [
+    "MAX_EPISODE_STEPS",
+    "FingerModel",
+    "FingerParams",
+    "FingerPlant",
+    "__version__",
+]

@@ -23,13 +23,23 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from funnelgrasp.experiments.bench import format_report, run_plant_benchmark
+    from funnelgrasp.experiments.bench import (
+        format_env_report,
+        format_report,
+        run_env_benchmark,
+        run_plant_benchmark,
+    )
 
-    report = run_plant_benchmark(quick=args.quick)
+    report = {}
+    if args.what in ("plant", "all"):
+        report["plant"] = run_plant_benchmark(quick=args.quick)
+        print(format_report(report["plant"]))
+    if args.what in ("env", "all"):
+        report["env"] = run_env_benchmark(quick=args.quick)
+        print(format_env_report(report["env"]))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench.json").write_text(json.dumps(report, indent=2))
-    print(format_report(report))
     print(f"written to {(out / 'bench.json').resolve()}")
     return 0
 
@@ -47,6 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench = commands.add_parser("bench", help="speed of the plant kernel")
     bench.add_argument("--out", default="results/bench", help="output folder")
     bench.add_argument("--quick", action="store_true", help="short smoke run")
+    bench.add_argument(
+        "--what",
+        choices=("plant", "env", "all"),
+        default="all",
+        help="which benchmark to run",
+    )
     bench.set_defaults(func=_bench)
     return parser
 

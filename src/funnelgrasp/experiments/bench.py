@@ -197,3 +197,112 @@ def format_report(report: dict[str, Any]) -> str:
             f"through rk4_step, {raw:.2f} us calling the kernel"
         )
     return "\n".join(lines)
+
+
+def _env_rate(env: Any, action: Any, steps: int, repeats: int) -> float:
+    """Steps per second of a Gymnasium env under a fixed action (resetting as needed)."""
+    env.reset(seed=0)
+
+    def run() -> None:
+        for _ in range(steps):
+            *_, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                env.reset()
+
+    run()
+    return steps / _best_time(run, repeats)
+
+
+def _vector_rate(num_envs: int, steps: int, repeats: int, **kwargs: Any) -> float:
+    """Env-steps per second of the native vector env (NEXT_STEP autoreset)."""
+    import gymnasium as gym
+
+    import funnelgrasp  # noqa: F401  (registers the ids)
+
+    venv = gym.make_vec(
+        "UnderactuatedFinger-v0",
+        num_envs=num_envs,
+        vectorization_mode="vector_entry_point",
+        **kwargs,
+    )
+    venv.reset(seed=0)
+    action = np.full((num_envs, 1), TENSION / 2, dtype=np.float32)
+
+    def run() -> None:
+        for _ in range(steps):
+            venv.step(action)
+
+    run()
+    return num_envs * steps / _best_time(run, repeats)
+
+
+def run_env_benchmark(quick: bool = False) -> dict[str, Any]:
+    """Single-env steps/s against ``Acrobot-v1`` and the vector env at 1024 envs.
+
+    Returns:
+        ``{"config", "acrobot_steps_per_second", "single", "vector"}``.
+    """
+    import gymnasium as gym
+
+    import funnelgrasp  # noqa: F401  (registers the ids)
+
+    steps, repeats = (2_000, 2) if quick else (20_000, 5)
+    vector_steps = 20 if quick else 200
+    acrobot = _env_rate(gym.make("Acrobot-v1"), 1, steps, repeats)
+    action = np.array([TENSION / 2], dtype=np.float32)
+    single = []
+    for task in ("free", "approach", "full"):
+        rate = _env_rate(
+            gym.make("UnderactuatedFinger-v0", task=task), action, steps, repeats
+        )
+        single.append(
+            {"task": task, "steps_per_second": rate, "ratio_to_acrobot": rate / acrobot}
+        )
+    vector = []
+    for task, physics_dt in (
+        ("free", DEFAULT_DT),
+        ("full", DEFAULT_DT),
+        ("full", 2.5e-4),
+    ):
+        rate = _vector_rate(
+            1024, vector_steps, repeats, task=task, physics_dt=physics_dt
+        )
+        vector.append(
+            {
+                "task": task,
+                "num_envs": 1024,
+                "physics_dt": physics_dt,
+                "env_steps_per_second": rate,
+            }
+        )
+    return {
+        "config": {
+            "quick": quick,
+            "steps": steps,
+            "repeats": repeats,
+            "vector_steps": vector_steps,
+            "action_tension": TENSION / 2,
+            "control_dt": 1e-3,
+        },
+        "acrobot_steps_per_second": acrobot,
+        "single": single,
+        "vector": vector,
+    }
+
+
+def format_env_report(report: dict[str, Any]) -> str:
+    """A plain-text table of :func:`run_env_benchmark`'s report."""
+    lines = [
+        f"Acrobot-v1 through gym.make: {report['acrobot_steps_per_second']:.3g} steps/s"
+    ]
+    for row in report["single"]:
+        lines.append(
+            f"UnderactuatedFinger-v0 task={row['task']:9} {row['steps_per_second']:>9.3g}"
+            f" steps/s  x{row['ratio_to_acrobot']:.2f} Acrobot"
+        )
+    for row in report["vector"]:
+        lines.append(
+            f"vector env x{row['num_envs']} task={row['task']:5} physics_dt="
+            f"{row['physics_dt']:.1e} s: {row['env_steps_per_second']:.3g} env-steps/s"
+        )
+    return "\n".join(lines)

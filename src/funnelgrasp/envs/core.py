@@ -1,0 +1,480 @@
+"""The batched episode engine shared by the single env, the vector env and SB3's VecEnv.
+
+One :class:`FingerBatch` holds N fingers, each with its own unknown object,
+references, noise stream and episode clock, and advances all of them with one
+call into the compiled plant kernel. The single env is a batch of one, so the
+vector env matches N single envs step for step by construction.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from funnelgrasp.envs import step_kernel
+from funnelgrasp.envs.observation import NoiseConfig
+from funnelgrasp.envs.tasks import (
+    PHASES,
+    TASK_PHASE,
+    TASKS,
+    Episode,
+    ObjectRanges,
+    TaskLimits,
+    sample_episode,
+)
+from funnelgrasp.plant import DiskObject, FingerParams, FingerPlant, kernel
+from funnelgrasp.sim.closed_loop import ACTION_MODES
+
+__all__ = [
+    "OBSERVATION_NAMES",
+    "REWARD_TERMS",
+    "TERMINATION_REASONS",
+    "FingerBatch",
+    "RewardWeights",
+]
+
+Array = npt.NDArray[np.float64]
+
+#: Observation layout (velocities appended only with ``observe_velocity``).
+OBSERVATION_NAMES = (
+    "q_p", "q_d", "contact_force", "force_reference", "target",
+    "phase_approach", "phase_stabilize", "phase_manipulate",
+)  # fmt: skip
+VELOCITY_NAMES = ("qdot_p", "qdot_d")
+#: [rad/s] bound of observed velocities
+VELOCITY_BOUND = 50.0
+
+#: The named reward terms, each in ``info`` every step (zero where inactive).
+REWARD_TERMS = (
+    "reward_distance", "reward_impact", "reward_force", "reward_position",
+    "reward_band", "reward_ctrl", "reward_success", "reward_failure",
+)  # fmt: skip
+#: Why an episode ended ("" while it runs).
+TERMINATION_REASONS = (
+    "", "success", "joint_limit", "force_limit", "impact", "lost_contact", "diverged",
+)  # fmt: skip
+_REASON = {name: code for code, name in enumerate(TERMINATION_REASONS)}
+_REASON_NAMES = np.array(TERMINATION_REASONS, dtype=object)
+_PHASE_NAMES = np.array(PHASES, dtype=object)
+_RESET_OPTIONS = ("q", "qdot", "object", "force_reference", "target", "reset_mask")
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the shaped reward's terms (all per control step).
+
+    Attributes:
+        distance: ``approach``: per 5 cm of gap between finger and object.
+        impact: ``approach``: per newton of force above the impact bound.
+        force: ``stabilize``: per newton of ``|F − F_ref|``.
+        position: ``manipulate``: per centimetre of ``|s − s*|``.
+        band: ``manipulate``: per newton outside the force band.
+        ctrl: Per squared action, normalised to the action bound.
+        success: Bonus when a phase is completed.
+        failure: Penalty when the episode fails.
+    """
+
+    distance: float = 1.0
+    impact: float = 1.0
+    force: float = 1.0
+    position: float = 1.0
+    band: float = 1.0
+    ctrl: float = 0.01
+    success: float = 10.0
+    failure: float = 10.0
+
+
+def _joint_option(name: str, value: Any) -> Array:
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != (2,) or not np.all(np.isfinite(array)):
+        unit = "rad" if name == "q" else "rad/s"
+        raise ValueError(
+            f"reset option {name!r} must be 2 finite values [{unit}], got {value!r}"
+        )
+    return array
+
+
+class FingerBatch:
+    """N independent fingers and their episodes, stepped together.
+
+    Args:
+        num_envs: Batch size N.
+        task: One of :data:`~funnelgrasp.envs.tasks.TASKS`.
+        action_mode: ``"tendon"`` or ``"joint_torque"``.
+        params: Finger parameters (shared by the batch).
+        control_dt: Period of one env step [s].
+        physics_dt: Largest RK4 substep [s].
+        noise: Compiled observation noise.
+        observe_velocity: Append the true joint velocities to the observation.
+        object_ranges: Where the unknown object is drawn from.
+        limits: Bounds and thresholds of the tasks.
+        reward_weights: Weights of the reward terms.
+        max_episode_steps: Truncate after this many steps (``None``: never; the
+            single env leaves it to Gymnasium's ``TimeLimit``).
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        task: str,
+        action_mode: str,
+        params: FingerParams,
+        control_dt: float,
+        physics_dt: float,
+        noise: NoiseConfig,
+        observe_velocity: bool,
+        object_ranges: ObjectRanges,
+        limits: TaskLimits,
+        reward_weights: RewardWeights,
+        max_episode_steps: int | None = None,
+    ) -> None:
+        """Allocate the batch; call :meth:`reset` before :meth:`step`."""
+        if task not in TASKS:
+            raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+        if action_mode not in ACTION_MODES:
+            raise ValueError(
+                f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}"
+            )
+        self.num_envs = n = int(num_envs)
+        self.task, self.action_mode, self.params = task, action_mode, params
+        self.control_dt, self.noise, self.observe_velocity = (
+            control_dt,
+            noise,
+            observe_velocity,
+        )
+        self.object_ranges, self.limits, self.weights = (
+            object_ranges,
+            limits,
+            reward_weights,
+        )
+        self.max_episode_steps = max_episode_steps
+        self.n_substeps = max(1, math.ceil(control_dt / physics_dt - 1e-9))
+        self.substep = control_dt / self.n_substeps
+        self._start_phase = (
+            -1.0 if TASK_PHASE[task] is None else float(TASK_PHASE[task])
+        )
+        self._plain = FingerPlant(params)
+        self.plants: list[FingerPlant] = [self._plain] * n
+        self.p = np.tile(self._plain.pack(), (n, 1))
+        self.x = np.zeros((n, kernel.N_STATES))
+        self.status = kernel.empty_status(n)
+        self.task_state = np.zeros((n, step_kernel.N_TASK_STATE))
+        self.keys = np.zeros(n, dtype=np.uint64)
+        self.out = np.zeros((n, step_kernel.N_OUTPUTS))
+        self.terms = np.zeros((n, len(REWARD_TERMS)))
+        self._u = np.zeros((n, kernel.N_INPUTS))
+        self._threaded = n >= kernel.PARALLEL_THRESHOLD
+
+        (qp_lo, qp_hi), (qd_lo, qd_hi) = limits.joint_limits
+        w = reward_weights
+        last_phase = {"free": -1, "full": 2}.get(task, TASK_PHASE[task])
+        self.config = np.concatenate([
+            noise.as_array(),
+            [limits.touch_force, limits.impact_bound, limits.force_tolerance,
+             limits.position_tolerance, *limits.force_band, limits.dwell,
+             limits.lost_contact_time, limits.safety_force, qp_lo, qp_hi, qd_lo, qd_hi],
+            [w.distance, w.impact, w.force, w.position, w.band, w.ctrl, w.success, w.failure],
+            [control_dt, last_phase, float(observe_velocity)],
+        ])  # fmt: skip
+        assert self.config.shape == (step_kernel.N_CONFIG,)
+
+        self.observation_names = OBSERVATION_NAMES + (
+            VELOCITY_NAMES if observe_velocity else ()
+        )
+        low = [qp_lo - 0.5, qd_lo - 0.5, -noise.force_max, 0.0, -0.05, 0.0, 0.0, 0.0]
+        high = [
+            qp_hi + 0.5,
+            qd_hi + 0.5,
+            noise.force_max,
+            limits.safety_force,
+            0.05,
+            1,
+            1,
+            1,
+        ]
+        if observe_velocity:
+            low += [-VELOCITY_BOUND] * 2
+            high += [VELOCITY_BOUND] * 2
+        self.observation_low = np.array(low, dtype=np.float32)
+        self.observation_high = np.array(high, dtype=np.float32)
+        self._obs = np.zeros((n, len(low)), dtype=np.float32)
+        if action_mode == "tendon":
+            self.action_low = np.array([0.0], dtype=np.float32)
+            self.action_high = np.array([limits.tension_max], dtype=np.float32)
+        else:
+            bound = limits.joint_torque_max
+            self.action_low = np.full(2, -bound, dtype=np.float32)
+            self.action_high = np.full(2, bound, dtype=np.float32)
+        # clip with the exact physical bounds, not their float32 images
+        if action_mode == "tendon":
+            self._action_low, self._action_high = (
+                np.array([0.0]),
+                np.array([limits.tension_max]),
+            )
+        else:
+            self._action_low = np.full(2, -limits.joint_torque_max)
+            self._action_high = np.full(2, limits.joint_torque_max)
+        self.applied_action = np.zeros((n, self.action_low.shape[0]))
+        self._no_truncation = np.zeros(n, dtype=bool)
+
+    # ------------------------------------------------------------------ reset
+    def _parse_options(self, options: Mapping[str, Any] | None) -> dict[str, Any]:
+        options = dict(options or {})
+        for key in options:
+            if key not in _RESET_OPTIONS:
+                raise ValueError(
+                    f"unrecognized reset option {key!r}; expected some of {_RESET_OPTIONS}"
+                )
+        parsed: dict[str, Any] = {}
+        if "q" in options:
+            q = _joint_option("q", options["q"])
+            for j, (lo, hi) in enumerate(self.limits.joint_limits):
+                if not lo <= q[j] <= hi:
+                    raise ValueError(
+                        f"reset option 'q'[{j}] must be in [{lo}, {hi}] rad, got {q[j]!r}"
+                    )
+            parsed["q"] = q
+        if "qdot" in options:
+            parsed["qdot"] = _joint_option("qdot", options["qdot"])
+        if "object" in options:
+            obj = options["object"]
+            if self.task == "free":
+                raise ValueError(
+                    "reset option 'object' is not allowed with task='free'"
+                )
+            if isinstance(obj, Mapping):
+                obj = DiskObject.from_dict(obj)
+            if not isinstance(obj, DiskObject):
+                raise TypeError(
+                    "reset option 'object' must be a DiskObject or its dict, got "
+                    f"{type(obj).__name__}"
+                )
+            parsed["object"] = obj
+        bounds = {
+            "force_reference": ("N", 0.0, self.limits.safety_force),
+            "target": ("m", -0.05, 0.05),
+        }
+        for key, (unit, lo, hi) in bounds.items():
+            if key in options:
+                value = float(options[key])
+                if not (math.isfinite(value) and lo <= value <= hi):
+                    raise ValueError(
+                        f"reset option {key!r} must be in [{lo}, {hi}] {unit}, got "
+                        f"{options[key]!r}"
+                    )
+                parsed[key] = value
+        return parsed
+
+    def reset(
+        self,
+        indices: Sequence[int],
+        rngs: Sequence[np.random.Generator],
+        options: Mapping[str, Any] | None = None,
+    ) -> None:
+        """Start new episodes for ``indices``, drawing from ``rngs`` (one each)."""
+        parsed = self._parse_options(options)
+        for i, rng in zip(indices, rngs, strict=True):
+            episode: Episode = sample_episode(
+                self.task, self.params, self.object_ranges, rng, self.limits
+            )
+            obj = parsed.get("object", episode.obj)
+            plant = self._plain if obj is None else FingerPlant(self.params, obj)
+            self.plants[i] = plant
+            self.p[i] = plant.pack()
+            self.x[i] = 0.0
+            self.x[i, 0:2] = parsed.get("q", episode.q)
+            self.x[i, 2:4] = parsed.get("qdot", episode.qdot)
+            self.status[i] = kernel.STATUS_OK
+            state = self.task_state[i]
+            state[:] = 0.0
+            state[step_kernel.S_PHASE] = self._start_phase
+            state[step_kernel.S_FORCE_REFERENCE] = parsed.get(
+                "force_reference", episode.force_reference
+            )
+            state[step_kernel.S_TARGET] = parsed.get("target", episode.target)
+            state[step_kernel.S_SINE_PHASE] = episode.sine_phase
+            self.keys[i] = np.uint64(episode.noise_key)
+            self.terms[i] = 0.0
+            self.out[i] = 0.0
+            self.applied_action[i] = 0.0
+        step_kernel.measure(
+            self.x, self.p, self.task_state, self.keys, self.config, self.out
+        )
+        step_kernel.assemble_observation(
+            self.x,
+            self.task_state,
+            self.out,
+            self.config,
+            self.observation_low,
+            self.observation_high,
+            self._obs,
+        )
+
+    # ------------------------------------------------------------------- step
+    def advance(self, action: npt.ArrayLike) -> None:
+        """Advance every env one control period (results in :attr:`out` and friends).
+
+        Raises:
+            ValueError: On an action of the wrong shape or a NaN or infinite value.
+        """
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != self.applied_action.shape:
+            if action.size != self.applied_action.size:
+                raise ValueError(
+                    f"action must have shape {self.applied_action.shape}, got {action.shape!r}"
+                )
+            action = action.reshape(self.applied_action.shape)
+        tendon = self.action_mode == "tendon"
+        if self._threaded:
+            ok = step_kernel.prepare_inputs(
+                action,
+                self._action_low,
+                self._action_high,
+                self.applied_action,
+                tendon,
+                self._u,
+            )
+            if ok:
+                kernel.rk4_parallel(
+                    self.x,
+                    self._u,
+                    self.p,
+                    0.0,
+                    self.substep,
+                    self.n_substeps,
+                    self.x,
+                    self.status,
+                )
+                step_kernel.finish_step(
+                    self.x, self.p, self.status, self.applied_action, self._action_high,
+                    self.task_state, self.keys, self.config, self.out, self.terms,
+                    self.observation_low, self.observation_high, self._obs,
+                )  # fmt: skip
+        else:
+            ok = step_kernel.step_serial(
+                action, self._action_low, self._action_high, self.applied_action, tendon,
+                self._u, self.x, self.p, self.status, self.substep, self.n_substeps,
+                self.task_state, self.keys, self.config, self.out, self.terms,
+                self.observation_low, self.observation_high, self._obs,
+            )  # fmt: skip
+        if not ok:
+            unit = "N" if self.action_mode == "tendon" else "N·m"
+            raise ValueError(f"action must be finite [{unit}], got {action!r}")
+
+    def step(
+        self, action: npt.ArrayLike
+    ) -> tuple[npt.NDArray[np.float32], Array, np.ndarray, np.ndarray]:
+        """Advance every env one control period.
+
+        Returns:
+            ``(obs, reward, terminated, truncated)``, batched; :meth:`info`
+            gives the matching ``info`` arrays.
+
+        Raises:
+            ValueError: On an action of the wrong shape or a NaN or infinite value.
+        """
+        self.advance(action)
+        reward = self.out[:, step_kernel.O_REWARD].copy()
+        terminated = self.out[:, step_kernel.O_REASON] != 0.0
+        if self.max_episode_steps is None:
+            truncated = self._no_truncation.copy()
+        else:
+            steps = self.task_state[:, step_kernel.S_STEPS]
+            truncated = (
+                steps >= self.max_episode_steps
+            )  # as TimeLimit: even if terminated
+        return self._obs.copy(), reward, terminated, truncated
+
+    # ---------------------------------------------------------------- outputs
+    @property
+    def time(self) -> Array:
+        """Time since each episode's reset [s]."""
+        return self.task_state[:, step_kernel.S_STEPS] * self.control_dt
+
+    @property
+    def contact_force(self) -> Array:
+        """True fingertip (distal-link) normal contact force [N]."""
+        return self.out[:, kernel.C_FINGERTIP_FORCE]
+
+    @property
+    def phase(self) -> npt.NDArray[np.int64]:
+        """Phase index of every env (-1 for ``free``)."""
+        return self.task_state[:, step_kernel.S_PHASE].astype(np.int64)
+
+    @property
+    def reason(self) -> npt.NDArray[np.int64]:
+        """Termination code of the last step (index into ``TERMINATION_REASONS``)."""
+        return self.out[:, step_kernel.O_REASON].astype(np.int64)
+
+    def observation(self) -> npt.NDArray[np.float32]:
+        """The observation of every env, clipped into its Box (a fresh array)."""
+        step_kernel.assemble_observation(
+            self.x,
+            self.task_state,
+            self.out,
+            self.config,
+            self.observation_low,
+            self.observation_high,
+            self._obs,
+        )
+        return self._obs.copy()
+
+    def observation_row(self, i: int) -> npt.NDArray[np.float32]:
+        """The observation of env ``i`` as of the last step or :meth:`observation` call."""
+        return self._obs[i].copy()
+
+    def info(self) -> dict[str, np.ndarray]:
+        """True state and task quantities after the last reset or step, batched.
+
+        Keys: ``q``, ``qdot``, ``contact_force`` (true), ``measured_contact_force``,
+        ``object_position``, ``time``, ``termination_reason``, ``diverged``, the
+        reward terms, ``action`` (as applied, after clipping), and ``phase`` and
+        ``is_success`` where the task has them.
+        """
+        reason = self.reason
+        info: dict[str, np.ndarray] = {
+            "q": self.x[:, 0:2].copy(),
+            "qdot": self.x[:, 2:4].copy(),
+            "contact_force": self.contact_force.copy(),
+            "measured_contact_force": self.out[:, step_kernel.O_FORCE].copy(),
+            "object_position": self.x[:, 4].copy(),
+            "time": self.time,
+            "termination_reason": _REASON_NAMES[reason],
+            "diverged": self.status != kernel.STATUS_OK,
+            "action": self.applied_action.copy(),
+        }
+        for k, name in enumerate(REWARD_TERMS):
+            info[name] = self.terms[:, k].copy()
+        if self.task != "free":
+            info["phase"] = _PHASE_NAMES[self.phase]
+            info["is_success"] = reason == _REASON["success"]
+        return info
+
+    def info_of(self, i: int) -> dict[str, Any]:
+        """:meth:`info` of env ``i`` as plain Python values (the single env's ``info``)."""
+        # built for speed: this runs on every single-env step
+        x = self.x[i].copy()
+        out = self.out[i].tolist()
+        state = self.task_state[i].tolist()
+        reason = int(out[step_kernel.O_REASON])
+        info: dict[str, Any] = dict(
+            zip(REWARD_TERMS, self.terms[i].tolist(), strict=True)
+        )
+        info["q"] = x[0:2]
+        info["qdot"] = x[2:4]
+        info["contact_force"] = out[kernel.C_FINGERTIP_FORCE]
+        info["measured_contact_force"] = out[step_kernel.O_FORCE]
+        info["object_position"] = float(x[4])
+        info["time"] = state[step_kernel.S_STEPS] * self.control_dt
+        info["termination_reason"] = TERMINATION_REASONS[reason]
+        info["diverged"] = reason == _REASON["diverged"]
+        info["action"] = self.applied_action[i].copy()
+        if self.task != "free":
+            info["phase"] = PHASES[int(state[step_kernel.S_PHASE])]
+            info["is_success"] = reason == _REASON["success"]
+        return info

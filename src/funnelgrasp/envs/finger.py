@@ -1,0 +1,357 @@
+"""The ``UnderactuatedFinger-v0`` Gymnasium environment."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+from gymnasium import spaces
+
+from funnelgrasp.envs.core import FingerBatch, RewardWeights
+from funnelgrasp.envs.observation import compile_noise, default_noise
+from funnelgrasp.envs.rendering import render_frame
+from funnelgrasp.envs.step_kernel import O_REASON, O_REWARD
+from funnelgrasp.envs.tasks import ObjectRanges, TaskLimits
+from funnelgrasp.plant import (
+    CompositeNoise,
+    FingerParams,
+    ForceSensor,
+    GaussianNoise,
+    MeasurementNoise,
+    QuantisationNoise,
+    SinusoidalNoise,
+    kernel,
+)
+from funnelgrasp.sim.integrators import DEFAULT_DT
+
+__all__ = ["UnderactuatedFingerEnv", "make_batch"]
+
+#: Named noise presets accepted by ``observation_noise``.
+NOISE_PRESETS = ("default", "gaussian", "sinusoid", "quantised", "all")
+_ENCODER = 2 * math.pi / 4096
+
+
+def _noise_preset(name: str) -> MeasurementNoise:
+    gaussian, sine, quantised = (
+        GaussianNoise(5e-4),
+        SinusoidalNoise(0.01, 5000.0),
+        QuantisationNoise(_ENCODER),
+    )
+    return {
+        "default": default_noise()[0],
+        "gaussian": gaussian,
+        "sinusoid": sine,
+        "quantised": quantised,
+        "all": CompositeNoise((gaussian, sine, quantised)),
+    }[name]
+
+
+_KWARGS = {
+    "task": "full", "action_mode": "tendon", "params": None, "control_dt": 1e-3,
+    "physics_dt": DEFAULT_DT, "observation_noise": "default", "force_sensor": None,
+    "observe_velocity": False, "object_ranges": None, "limits": None,
+    "reward_weights": None, "render_mode": None, "render_size": 400,
+}  # fmt: skip
+
+
+def make_batch(
+    num_envs: int, max_episode_steps: int | None = None, **kwargs: Any
+) -> tuple[FingerBatch, dict[str, Any]]:
+    """Validate the env keyword arguments and build the batched engine.
+
+    Returns:
+        The engine and the resolved keyword arguments.
+
+    Raises:
+        TypeError: On an unknown keyword or an argument of the wrong type.
+        ValueError: On an argument out of range.
+    """
+    for key in kwargs:
+        if key not in _KWARGS:
+            raise TypeError(f"unrecognized keyword: {key}")
+    cfg = {**_KWARGS, **kwargs}
+    params = cfg["params"] if cfg["params"] is not None else FingerParams()
+    if not isinstance(params, FingerParams):
+        raise TypeError(f"params must be a FingerParams, got {type(params).__name__}")
+    for name in ("control_dt", "physics_dt"):
+        value = cfg[name]
+        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be positive and finite [s], got {value!r}")
+    noise = cfg["observation_noise"]
+    if isinstance(noise, str):
+        if noise not in NOISE_PRESETS:
+            raise ValueError(
+                f"observation_noise must be None, one of {NOISE_PRESETS} or a noise model, got {noise!r}"
+            )
+        noise = _noise_preset(noise)
+    sensor = cfg["force_sensor"]
+    if sensor is None and noise is not None:
+        sensor = default_noise()[1]
+    if sensor is not None and not isinstance(sensor, ForceSensor):
+        raise TypeError(
+            f"force_sensor must be a ForceSensor, got {type(sensor).__name__}"
+        )
+    render_mode = cfg["render_mode"]
+    if render_mode not in (None, *UnderactuatedFingerEnv.metadata["render_modes"]):
+        raise ValueError(
+            f"render_mode must be None, 'human' or 'rgb_array', got {render_mode!r}"
+        )
+    batch = FingerBatch(
+        num_envs=num_envs,
+        task=cfg["task"],
+        action_mode=cfg["action_mode"],
+        params=params,
+        control_dt=float(cfg["control_dt"]),
+        physics_dt=float(cfg["physics_dt"]),
+        noise=compile_noise(noise, sensor),
+        observe_velocity=bool(cfg["observe_velocity"]),
+        object_ranges=cfg["object_ranges"] or ObjectRanges(),
+        limits=cfg["limits"] or TaskLimits(),
+        reward_weights=cfg["reward_weights"] or RewardWeights(),
+        max_episode_steps=max_episode_steps,
+    )
+    return batch, cfg
+
+
+class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
+    """A tendon-driven, compliant two-link finger grasping an object it does not know.
+
+    ## Description
+
+    The finger of the SDM / iHY hands as modelled by Garcia-Rosas et al.: two
+    rigid links with torsion springs at both joints, viscous damping and one
+    tendon that can only pull. Each episode draws an unknown disk (position,
+    radius, stiffness, damping, friction, mobility) that the finger must
+    approach, grasp with a reference force, and push along its slide to a
+    target. The physics is RK4 at ``physics_dt`` (default 1e-4 s) under a
+    zero-order hold of the action, so accuracy does not depend on ``control_dt``.
+
+    ## Action Space
+
+    ``action_mode="tendon"`` (default), ``Box(0, F_max, (1,), float32)``:
+
+    | Num | Action          | Min | Max         | Unit |
+    |-----|-----------------|-----|-------------|------|
+    | 0   | tendon tension  | 0   | F_max = 10  | N    |
+
+    ``action_mode="joint_torque"`` (the paper's idealised two motors),
+    ``Box(-0.2, 0.2, (2,), float32)``:
+
+    | Num | Action          | Min  | Max | Unit |
+    |-----|-----------------|------|-----|------|
+    | 0   | proximal torque | -0.2 | 0.2 | N·m  |
+    | 1   | distal torque   | -0.2 | 0.2 | N·m  |
+
+    Out-of-range actions are clipped to the bounds (a negative tension becomes
+    0: a tendon cannot push); the clipped action is ``info["action"]``. NaN or
+    infinite actions raise ``ValueError``. SB3 users wrap the env with
+    ``gymnasium.wrappers.RescaleAction`` to [-1, 1].
+
+    ## Observation Space
+
+    ``Box(low, high, (8,), float32)``, or ``(10,)`` with ``observe_velocity``;
+    values are clipped into the box:
+
+    | Num | Observation                   | Min   | Max  | Unit |
+    |-----|-------------------------------|-------|------|------|
+    | 0   | measured q_p                  | -1.1  | 3.1  | rad  |
+    | 1   | measured q_d                  | -1.1  | 3.1  | rad  |
+    | 2   | measured fingertip force      | -20   | 20   | N    |
+    | 3   | reference contact force F_ref | 0     | 5    | N    |
+    | 4   | manipulation target s*        | -0.05 | 0.05 | m    |
+    | 5   | phase is approach             | 0     | 1    | -    |
+    | 6   | phase is stabilize            | 0     | 1    | -    |
+    | 7   | phase is manipulate           | 0     | 1    | -    |
+    | 8-9 | true q̇ (``observe_velocity``) | -50   | 50   | rad/s|
+
+    Noise (``observation_noise="default"``): joints get 0.5 mrad Gaussian
+    jitter and a 12-bit encoder's quantisation (2π/4096 rad); the force sensor
+    10 mN Gaussian noise and 1 mN resolution. ``"gaussian"``, ``"sinusoid"``
+    (the paper's 0.01 sin(5000 t + φ) rad, φ drawn per episode),
+    ``"quantised"``, ``"all"`` (their sum), any ``GaussianNoise`` /
+    ``SinusoidalNoise`` / ``QuantisationNoise`` / ``CompositeNoise``, or
+    ``None`` (exact). All noise is drawn from the env's ``np_random``. Nothing
+    in the observation tells where the object is or what it is made of.
+    ``F_ref`` is 0 and ``s*`` 0 in tasks that have none; the phase entries are
+    all 0 in ``free``. ``s`` is the object's displacement along its slide,
+    which runs along −x (the fingertip pushes it away from the palm's centre).
+
+    ## Rewards
+
+    The reward is the sum of the terms below, each in ``info`` under its name
+    every step (zero where inactive); weights in ``RewardWeights``:
+
+    - ``reward_distance``: approach: ``−gap / 5 cm`` between finger and object.
+    - ``reward_impact``: approach: ``−(F − 1 N)⁺`` above the impact bound.
+    - ``reward_force``: stabilize: ``−|F − F_ref|`` [N].
+    - ``reward_position``: manipulate: ``−|s − s*| / 1 cm``.
+    - ``reward_band``: manipulate: newtons outside the force band [0.05, 3] N.
+    - ``reward_ctrl``: ``−0.01 ‖a / a_max‖²``.
+    - ``reward_success``: +10 when a phase is completed.
+    - ``reward_failure``: −10 when the episode fails.
+
+    ## Starting State
+
+    ``free``: at rest at ``q_rest ± 0.2`` rad, no object. ``approach``,
+    ``full``: at rest at ``q_rest ± 0.1`` rad, the object on the fingertip's
+    closing path where a tension in [1, 2] N would first touch it, its contact
+    normal turned by up to ±0.3 rad. ``stabilize``, ``manipulate``: at rest in
+    the pose a tension in [1, 2] N holds, touching the object with a force in
+    [0.05, 0.3] N. The object: radius 15–30 mm, Hunt–Crossley stiffness
+    1e4–5e4 N/m^1.5 and damping 0.2–2 s/m, friction 0.3–1.0; fixed in
+    ``approach`` and ``stabilize``, on a slide along −x in ``manipulate`` and
+    ``full`` (mass 20–100 g, spring 20–50 N/m, damper 1–5 N·s/m). References:
+    ``F_ref`` in [0.1, 0.6] N, ``s*`` in [3, 12] mm (reachable with
+    ``F_max``: the springs take most of the tendon's torque, so the fingertip
+    presses at most about 0.6 N at 10 N of tension). Ranges in ``ObjectRanges``; ``reset(options=...)`` takes
+    ``"q"`` [rad], ``"qdot"`` [rad/s], a fixed ``"object"`` (``DiskObject`` or
+    its dict), ``"force_reference"`` [N] and ``"target"`` [m].
+
+    ## Episode End
+
+    Termination: success (approach: touching for 50 ms with the peak force
+    under 1 N; stabilize: ``|F − F_ref| ≤ max(0.05 N, 10 %)`` for 0.2 s;
+    manipulate: ``|s − s*| ≤ 2 mm`` with the force in the band for 0.2 s;
+    full: all three in turn), or failure: a joint leaves [-0.6, 2.6] rad, a
+    contact force exceeds 5 N, the approach impact exceeds 1 N, contact is lost
+    for 0.1 s while manipulating, or the simulation diverged.
+    ``info["termination_reason"]`` says which. Truncation: Gymnasium's
+    ``max_episode_steps`` (registered: 5000 steps, 5 s at the default rate).
+
+    ## Arguments
+
+    | Parameter | Type | Default | Description |
+    |---|---|---|---|
+    | `task` | str | `"full"` | `"free"`, `"approach"`, `"stabilize"`, `"manipulate"`, `"full"` |
+    | `action_mode` | str | `"tendon"` | `"tendon"` or `"joint_torque"` |
+    | `params` | FingerParams | Table II | the finger |
+    | `control_dt` | float | `1e-3` | seconds per env step |
+    | `physics_dt` | float | `1e-4` | largest RK4 substep [s] |
+    | `observation_noise` | str, noise or None | `"default"` | see above |
+    | `force_sensor` | ForceSensor or None | default sensor | fingertip force sensor |
+    | `observe_velocity` | bool | `False` | append true q̇ (ablations) |
+    | `object_ranges` | ObjectRanges | defaults | the unknown object's ranges |
+    | `limits` | TaskLimits | defaults | bounds and thresholds |
+    | `reward_weights` | RewardWeights | defaults | weights of the reward terms |
+    | `render_mode` | str or None | `None` | `"rgb_array"` or `"human"` |
+    | `render_size` | int | `400` | frame width and height [px] |
+
+    >>> import gymnasium as gym
+    >>> import funnelgrasp
+    >>> env = gym.make("UnderactuatedFinger-v0", task="approach")
+    >>> obs, info = env.reset(seed=0)
+    >>> obs.shape
+    (8,)
+
+    ## Version History
+
+    - v0: initial release.
+
+    ## References
+
+    R. Garcia-Rosas, J. M. Portella-Delgado, Y. Tan, D. Nešić, "Nonlinear
+    Observer Based Control Design for an Under-actuated Compliant Robotic Hand".
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Build the env; see the class docstring for the keyword arguments."""
+        super().__init__()
+        self._batch, cfg = make_batch(1, None, **kwargs)
+        self.task, self.action_mode = cfg["task"], cfg["action_mode"]
+        self.render_mode, self.render_size = cfg["render_mode"], int(cfg["render_size"])
+        batch = self._batch
+        self.observation_space = spaces.Box(
+            batch.observation_low, batch.observation_high, dtype=np.float32
+        )
+        self.action_space = spaces.Box(
+            batch.action_low, batch.action_high, dtype=np.float32
+        )
+        self._window = None
+        self._has_reset = False
+
+    @property
+    def batch(self) -> FingerBatch:
+        """The batched engine underneath (a batch of one)."""
+        return self._batch
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[npt.NDArray[np.float32], dict[str, Any]]:
+        """Start an episode: draw the object and start state from ``np_random``."""
+        super().reset(seed=seed)
+        self._batch.reset([0], [self.np_random], options)
+        self._has_reset = True
+        if self.render_mode == "human":
+            self.render()
+        return self._batch.observation_row(0), self._batch.info_of(0)
+
+    def step(
+        self, action: npt.ArrayLike
+    ) -> tuple[npt.NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        """Hold ``action`` for ``control_dt`` seconds."""
+        assert self._has_reset, "Call reset before using step method."
+        batch = self._batch
+        batch.advance(np.asarray(action, dtype=np.float64).reshape(1, -1))
+        if self.render_mode == "human":
+            self.render()
+        out = batch.out[0]
+        # truncation is Gymnasium's TimeLimit's job for the single env
+        return (
+            batch.observation_row(0),
+            float(out[O_REWARD]),
+            bool(out[O_REASON] != 0.0),
+            False,
+            batch.info_of(0),
+        )
+
+    def render(self) -> npt.NDArray[np.uint8] | None:
+        """An RGB frame (``rgb_array``) or a window (``human``, needs matplotlib)."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                "render() called without a render_mode; pass render_mode to gym.make"
+            )
+            return None
+        b = self._batch
+        contact = b.out[0, : kernel.N_CONTACT_OUTPUTS].reshape(
+            2, kernel.CONTACT_PER_LINK
+        )
+        phase = b.info_of(0).get("phase", "free")
+        text = f"{b.task} | phase: {phase} | t = {b.time[0]:.3f} s | F = {b.contact_force[0]:.2f} N"
+        frame = render_frame(
+            b.plants[0],
+            b.x[0],
+            contact[:, kernel.C_FORCE_X : kernel.C_FORCE_Y + 1],
+            contact[:, kernel.C_DISTANCE],
+            text,
+            self.render_size,
+        )
+        if self.render_mode == "rgb_array":
+            return frame
+        try:
+            import matplotlib.pyplot as plt
+        except ImportError as err:  # pragma: no cover - depends on the extra
+            raise gym.error.DependencyNotInstalled(
+                "render_mode='human' needs matplotlib: pip install 'funnelgrasp[plot]'"
+            ) from err
+        if self._window is None:
+            plt.ion()
+            _, axis = plt.subplots()
+            axis.set_axis_off()
+            self._window = axis.imshow(frame)
+        else:
+            self._window.set_data(frame)
+        plt.pause(1.0 / self.metadata["render_fps"])
+        return None
+
+    def close(self) -> None:
+        """Close the ``human`` window if one is open."""
+        if self._window is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(self._window.figure)
+            self._window = None

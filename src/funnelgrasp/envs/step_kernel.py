@@ -1,0 +1,244 @@
+"""The compiled per-step task logic: measurement, reward terms, termination, observation.
+
+One call (:func:`post_step`) handles every env of the batch after the physics
+has advanced, so a single env pays a few microseconds per step and a vector
+env of 1024 pays no Python loop. Per-env task state lives in one array with
+the named columns ``S_*``; outputs in one array with the columns ``O_*``
+(one dispatch with few arguments is what keeps a single step cheap).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from funnelgrasp.envs.observation import observe_one
+from funnelgrasp.plant import kernel
+
+# task-state columns
+(S_PHASE, S_FORCE_REFERENCE, S_TARGET, S_PEAK_FORCE, S_DWELL, S_LOST, S_SINE_PHASE,
+ S_STEPS) = range(8)  # fmt: skip
+N_TASK_STATE = 8
+# output columns: kernel contact outputs first, then these
+O_CONTACT = 0
+(O_Q_P, O_Q_D, O_FORCE, O_REWARD, O_REASON) = range(kernel.N_CONTACT_OUTPUTS,
+                                                    kernel.N_CONTACT_OUTPUTS + 5)  # fmt: skip
+N_OUTPUTS = kernel.N_CONTACT_OUTPUTS + 5
+# configuration vector: noise (8), limits (13), weights (8), then these
+C_NOISE = 0
+C_LIMITS = 8
+(L_TOUCH, L_IMPACT, L_FORCE_TOL, L_POSITION_TOL, L_BAND_LOW, L_BAND_HIGH, L_DWELL,
+ L_LOST, L_SAFETY, L_QP_LOW, L_QP_HIGH, L_QD_LOW, L_QD_HIGH) = range(8, 21)  # fmt: skip
+(W_DISTANCE, W_IMPACT, W_FORCE, W_POSITION, W_BAND, W_CTRL, W_SUCCESS,
+ W_FAILURE) = range(8)  # fmt: skip
+C_WEIGHTS = 21
+(C_DT, C_LAST_PHASE, C_OBSERVE_VELOCITY) = range(29, 32)
+N_CONFIG = 32
+# termination codes, in the order of TERMINATION_REASONS
+(R_NONE, R_SUCCESS, R_JOINT_LIMIT, R_FORCE_LIMIT, R_IMPACT, R_LOST_CONTACT,
+ R_DIVERGED) = range(7)  # fmt: skip
+#: [s] approach: how long the touch must last
+APPROACH_DWELL = 0.05
+#: [m] approach: the gap that costs one unit of reward, and its cap
+GAP_SCALE = 0.05
+GAP_CAP = 0.2
+#: [m] manipulate: the position error that costs one unit of reward
+POSITION_SCALE = 0.01
+_EPS = 1e-12
+
+
+@numba.njit(cache=True)
+def clip_action(action, low, high, out):
+    """Clip ``action`` ``(N, k)`` into ``[low, high]``; False if any value is not finite."""
+    for i in range(action.shape[0]):
+        for k in range(action.shape[1]):
+            value = action[i, k]
+            if not np.isfinite(value):
+                return False
+            out[i, k] = min(max(value, low[k]), high[k])
+    return True
+
+
+@numba.njit(cache=True)
+def measure(x, p, task, keys, config, out):
+    """Contact forces and noisy sensor readings of every env (after a reset or step)."""
+    dt = config[C_DT]
+    noise = config[C_NOISE:C_LIMITS]
+    kernel.contact_batch(x, p, out)
+    for i in range(x.shape[0]):
+        counter = np.int64(task[i, S_STEPS])
+        q_p, q_d, force = observe_one(
+            x[i, 0],
+            x[i, 1],
+            out[i, kernel.C_FINGERTIP_FORCE],
+            counter * dt,
+            keys[i],
+            counter,
+            task[i, S_SINE_PHASE],
+            noise,
+        )
+        out[i, O_Q_P] = q_p
+        out[i, O_Q_D] = q_d
+        out[i, O_FORCE] = force
+
+
+@numba.njit(cache=True)
+def _score(i, x, status, effort, task, config, out, terms):
+    """Update env ``i``'s task state and return its termination code."""
+    lim = config
+    w = config[C_WEIGHTS : C_WEIGHTS + 8]
+    dt = config[C_DT]
+    for k in range(terms.shape[1]):
+        terms[i, k] = 0.0
+    terms[i, W_CTRL] = -w[W_CTRL] * effort
+    code = R_NONE
+    force = out[i, kernel.C_FINGERTIP_FORCE]
+    touching = force > lim[L_TOUCH]
+    task[i, S_PEAK_FORCE] = max(task[i, S_PEAK_FORCE], force)
+    completed = False
+    phase = task[i, S_PHASE]
+    if phase == 0.0:
+        deepest = max(
+            out[i, kernel.C_PENETRATION],
+            out[i, kernel.CONTACT_PER_LINK + kernel.C_PENETRATION],
+        )
+        gap = min(max(-deepest, 0.0), GAP_CAP)
+        terms[i, W_DISTANCE] = -w[W_DISTANCE] * gap / GAP_SCALE
+        terms[i, W_IMPACT] = -w[W_IMPACT] * max(force - lim[L_IMPACT], 0.0)
+        task[i, S_DWELL] = task[i, S_DWELL] + dt if touching else 0.0
+        if task[i, S_PEAK_FORCE] > lim[L_IMPACT]:
+            code = R_IMPACT
+        elif task[i, S_DWELL] >= APPROACH_DWELL - _EPS:
+            completed = True
+    elif phase == 1.0:
+        error = abs(force - task[i, S_FORCE_REFERENCE])
+        terms[i, W_FORCE] = -w[W_FORCE] * error
+        inside = error <= max(lim[L_FORCE_TOL], 0.1 * task[i, S_FORCE_REFERENCE])
+        task[i, S_DWELL] = task[i, S_DWELL] + dt if inside else 0.0
+        completed = task[i, S_DWELL] >= lim[L_DWELL] - _EPS
+    elif phase == 2.0:
+        error = abs(x[i, 4] - task[i, S_TARGET])
+        terms[i, W_POSITION] = -w[W_POSITION] * error / POSITION_SCALE
+        outside = max(lim[L_BAND_LOW] - force, 0.0) + max(force - lim[L_BAND_HIGH], 0.0)
+        terms[i, W_BAND] = -w[W_BAND] * outside
+        task[i, S_LOST] = task[i, S_LOST] + dt if not touching else 0.0
+        if task[i, S_LOST] >= lim[L_LOST] - _EPS:
+            code = R_LOST_CONTACT
+        inside = error <= lim[L_POSITION_TOL] and outside == 0.0
+        task[i, S_DWELL] = task[i, S_DWELL] + dt if inside else 0.0
+        completed = task[i, S_DWELL] >= lim[L_DWELL] - _EPS
+    if completed and code == R_NONE:
+        terms[i, W_SUCCESS] = w[W_SUCCESS]
+        if phase == config[C_LAST_PHASE]:
+            code = R_SUCCESS
+        else:  # the next phase of the full task starts now
+            task[i, S_PHASE] = phase + 1.0
+            task[i, S_DWELL] = 0.0
+            task[i, S_PEAK_FORCE] = 0.0
+    # failures override everything else
+    if not (lim[L_QP_LOW] <= x[i, 0] <= lim[L_QP_HIGH]
+            and lim[L_QD_LOW] <= x[i, 1] <= lim[L_QD_HIGH]):  # fmt: skip
+        code = R_JOINT_LIMIT
+    if max(out[i, kernel.C_NORMAL], force) > lim[L_SAFETY]:
+        code = R_FORCE_LIMIT
+    if status[i] != kernel.STATUS_OK:
+        code = R_DIVERGED
+    if code != R_NONE and code != R_SUCCESS:
+        terms[i, W_SUCCESS] = 0.0
+        terms[i, W_FAILURE] = -w[W_FAILURE]
+    return code
+
+
+@numba.njit(cache=True)
+def post_step(x, p, status, applied, action_high, task, keys, config, out, terms):
+    """After the physics: count the step, measure, score (writes ``out`` and ``terms``)."""
+    for i in range(x.shape[0]):
+        task[i, S_STEPS] += 1.0
+    measure(x, p, task, keys, config, out)
+    for i in range(x.shape[0]):
+        effort = 0.0
+        for k in range(applied.shape[1]):
+            effort += (applied[i, k] / action_high[k]) ** 2
+        code = _score(i, x, status, effort, task, config, out, terms)
+        reward = 0.0
+        for k in range(terms.shape[1]):
+            reward += terms[i, k]
+        out[i, O_REWARD] = reward
+        out[i, O_REASON] = code
+
+
+@numba.njit(cache=True)
+def assemble_observation(x, task, out, config, low, high, obs):
+    """Write the clipped float32 observation of every env into ``obs``."""
+    for i in range(obs.shape[0]):
+        obs[i, 0] = out[i, O_Q_P]
+        obs[i, 1] = out[i, O_Q_D]
+        obs[i, 2] = out[i, O_FORCE]
+        obs[i, 3] = task[i, S_FORCE_REFERENCE]
+        obs[i, 4] = task[i, S_TARGET]
+        for k in range(3):
+            obs[i, 5 + k] = 1.0 if task[i, S_PHASE] == k else 0.0
+        if config[C_OBSERVE_VELOCITY] != 0.0:
+            obs[i, 8] = x[i, 2]
+            obs[i, 9] = x[i, 3]
+        for k in range(obs.shape[1]):
+            obs[i, k] = min(max(obs[i, k], low[k]), high[k])
+
+
+@numba.njit(cache=True)
+def prepare_inputs(action, action_low, action_high, applied, tendon, u):
+    """Clip the actions into ``applied`` and write the plant inputs ``u``.
+
+    Returns:
+        False if ``action`` holds a NaN or infinite value (nothing is changed then).
+    """
+    if not clip_action(action, action_low, action_high, applied):
+        return False
+    for i in range(u.shape[0]):
+        if tendon:
+            u[i, 0] = applied[i, 0]
+        else:
+            u[i, 1] = applied[i, 0]
+            u[i, 2] = applied[i, 1]
+    return True
+
+
+@numba.njit(cache=True)
+def finish_step(x, p, status, applied, action_high, task, keys, config, out, terms,
+                obs_low, obs_high, obs):  # fmt: skip
+    """After the physics: measure, score and observe the whole batch."""
+    post_step(x, p, status, applied, action_high, task, keys, config, out, terms)
+    assemble_observation(x, task, out, config, obs_low, obs_high, obs)
+
+
+@numba.njit(cache=True)
+def step_serial(action, action_low, action_high, applied, tendon, u, x, p, status,
+                substep, n_substeps, task, keys, config, out, terms, obs_low, obs_high,
+                obs):  # fmt: skip
+    """One env step of a small batch in one call: clip, integrate, measure, score, observe.
+
+    (The threaded kernel is called from Python instead: a cached function that
+    calls a parallel one crashes numba.)
+
+    Returns:
+        False if ``action`` holds a NaN or infinite value (nothing is changed then).
+    """
+    if not prepare_inputs(action, action_low, action_high, applied, tendon, u):
+        return False
+    kernel.rk4_serial(x, u, p, 0.0, substep, n_substeps, x, status)
+    finish_step(
+        x,
+        p,
+        status,
+        applied,
+        action_high,
+        task,
+        keys,
+        config,
+        out,
+        terms,
+        obs_low,
+        obs_high,
+        obs,
+    )
+    return True

@@ -1,0 +1,110 @@
+"""The native vector env against N single envs, and the SB3 VecEnv over the same engine."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+import funnelgrasp  # noqa: F401  (registers the ids)
+from funnelgrasp.envs.sb3 import FingerSB3VecEnv
+from funnelgrasp.envs.vector import UnderactuatedFingerVectorEnv
+
+
+def _actions(rng, n, steps, high=10.0):
+    # slow ramps with jitter: episodes touch, press, and some fail or time out
+    base = np.linspace(0.5, high, steps)[:, None] * rng.uniform(0.3, 1.0, (1, n))
+    return (base + rng.normal(0, 0.5, (steps, n)))[..., None].astype(np.float32)
+
+
+@pytest.mark.parametrize("task", ["free", "approach", "full"])
+def test_vector_env_matches_single_envs_step_for_step(task, rng):
+    n, steps, limit = 4, 400, 120
+    venv = gym.make_vec(
+        "UnderactuatedFinger-v0",
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        task=task,
+        max_episode_steps=limit,
+    )
+    assert venv.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    singles = [
+        gym.make("UnderactuatedFinger-v0", task=task, max_episode_steps=limit)
+        for _ in range(n)
+    ]
+    obs, _ = venv.reset(seed=10)
+    single_obs = [env.reset(seed=10 + i)[0] for i, env in enumerate(singles)]
+    np.testing.assert_array_equal(obs, np.stack(single_obs))
+    done = np.zeros(n, dtype=bool)
+    ends = 0
+    for action in _actions(rng, n, steps):
+        obs, reward, terminated, truncated, info = venv.step(action)
+        for i, env in enumerate(singles):
+            if done[i]:  # NEXT_STEP: this step resets the env
+                expected = (env.reset()[0], 0.0, False, False)
+            else:
+                o, r, te, tr, _ = env.step(action[i])
+                expected = (o, r, te, tr)
+            np.testing.assert_array_equal(obs[i], expected[0])
+            assert reward[i] == expected[1]
+            assert (terminated[i], truncated[i]) == expected[2:]
+        done = terminated | truncated
+        ends += int(done.sum())
+        assert "q" in info
+        assert info["_q"].all()
+    assert ends >= n, "the rollout must cross episode boundaries"
+
+
+def test_vector_env_reset_mask_and_seeds():
+    venv = UnderactuatedFingerVectorEnv(num_envs=3, task="approach")
+    first, _ = venv.reset(seed=[1, 2, 3])
+    again, _ = venv.reset(seed=1)  # seeds 1, 2, 3
+    np.testing.assert_array_equal(first, again)
+    obs, _ = venv.reset(options={"reset_mask": np.array([False, True, False])})
+    np.testing.assert_array_equal(obs[0], first[0])
+    with pytest.raises(ValueError, match="num_envs must be a positive integer"):
+        UnderactuatedFingerVectorEnv(num_envs=0)
+    with pytest.raises(
+        ValueError, match=r"reset_mask must be a bool array of shape \(3,\)"
+    ):
+        venv.reset(options={"reset_mask": [1, 0, 1]})
+
+
+def test_vector_env_renders_every_env():
+    venv = UnderactuatedFingerVectorEnv(
+        num_envs=2, task="approach", render_mode="rgb_array"
+    )
+    venv.reset(seed=0)
+    frames = venv.render()
+    assert len(frames) == 2
+    assert frames[0].shape == (400, 400, 3)
+
+
+def test_sb3_vec_env_autoresets_with_terminal_observation(rng):
+    venv = FingerSB3VecEnv(num_envs=3, task="approach", max_episode_steps=50, seed=5)
+    obs = venv.reset()
+    assert obs.shape == (3, 8)
+    finished = 0
+    for action in _actions(rng, 3, 120):
+        obs, reward, done, infos = venv.step(action)
+        assert reward.dtype == np.float32
+        assert done.dtype == bool
+        for i in np.flatnonzero(done):
+            assert infos[i]["terminal_observation"].shape == (8,)
+            assert "TimeLimit.truncated" in infos[i]
+            assert "is_success" in infos[i]
+            finished += 1
+    assert finished >= 3
+    # the same seeds give the same first observation as the Gymnasium vector env
+    gym_venv = UnderactuatedFingerVectorEnv(num_envs=3, task="approach")
+    venv.seed(5)
+    np.testing.assert_array_equal(venv.reset(), gym_venv.reset(seed=5)[0])
+
+
+def test_ppo_trains_on_the_batched_env():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = VecNormalize(FingerSB3VecEnv(num_envs=4, task="approach", seed=0))
+    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1, seed=0)
+    model.learn(64)
+    assert model.num_timesteps >= 64
