@@ -44,6 +44,47 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pair(text: str) -> tuple[float, float]:
+    values = tuple(float(v) for v in text.split(","))
+    if len(values) != 2:
+        raise argparse.ArgumentTypeError(
+            f"expected two comma-separated angles [rad], got {text!r}"
+        )
+    return values  # type: ignore[return-value]
+
+
+def _fig2(args: argparse.Namespace) -> int:
+    from funnelgrasp.experiments.fig2 import (
+        Fig2Config,
+        format_fig2,
+        format_sweep,
+        run_fig2_sweep,
+        write_fig2,
+    )
+
+    if args.sweep:
+        rows = run_fig2_sweep(
+            (0.0, 1e-3, 1e-2), (1e3, 1e4, 1e5), args.out, args.action_mode
+        )
+        print(format_sweep(rows))
+        print(f"written to {(Path(args.out) / 'fig2_sweep.json').resolve()}")
+        return 0
+    config = Fig2Config(
+        amplitude=args.amplitude,
+        rate=args.rate,
+        action_mode=args.action_mode,
+        target=args.target,
+    )
+    report = write_fig2(config, args.out)
+    print(
+        f"target {report['config']['target']} rad (reachable by the tendon: "
+        f"{report['config']['target_reachable_by_tendon']})"
+    )
+    print(format_fig2(report))
+    print(f"written to {Path(args.out).resolve()}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``funnelgrasp`` command."""
     parser = argparse.ArgumentParser(prog="funnelgrasp", description=__doc__)
@@ -54,7 +95,34 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="results/demo", help="output folder")
     demo.add_argument("--seed", type=int, default=0, help="seed of object and noise")
     demo.set_defaults(func=_demo)
-    bench = commands.add_parser("bench", help="speed of the plant kernel")
+    fig2 = commands.add_parser(
+        "fig2", help="the paper's Fig. 2: observer against numdiff"
+    )
+    fig2.add_argument("--out", default="results/fig2", help="output folder")
+    fig2.add_argument(
+        "--amplitude", type=float, default=0.01, help="noise amplitude [rad]"
+    )
+    fig2.add_argument("--rate", type=float, default=100_000.0, help="control rate [Hz]")
+    fig2.add_argument(
+        "--action-mode",
+        choices=("joint_torque", "tendon"),
+        default="joint_torque",
+        help="actuation",
+    )
+    fig2.add_argument(
+        "--target",
+        type=_pair,
+        default=None,
+        help="target pose 'q_p,q_d' [rad] (default: the paper's, or its "
+        "nearest reachable pose in tendon mode)",
+    )
+    fig2.add_argument(
+        "--sweep",
+        action="store_true",
+        help="the README table: a in {0, 1e-3, 1e-2} x rates {1, 10, 100} kHz",
+    )
+    fig2.set_defaults(func=_fig2)
+    bench = commands.add_parser("bench", help="speed of the plant kernel and the env")
     bench.add_argument("--out", default="results/bench", help="output folder")
     bench.add_argument("--quick", action="store_true", help="short smoke run")
     bench.add_argument(

@@ -195,6 +195,31 @@ def _contact(cos_p, sin_p, cos_a, sin_a, x2, x3, s, sdot, p, row):
 
 
 @_jit
+def mass_terms(p, row, cos_d, sin_d):
+    """``(M11, M12, M22, h)`` with ``C = h [[-q̇_d, -(q̇_p+q̇_d)], [q̇_p, 0]]`` (DESIGN §2).
+
+    Uniform rods (Assumption 3); ``cos_d, sin_d`` are of ``q_d``.
+    """
+    l_p = p[row, P_L_P]
+    l_d = p[row, P_L_D]
+    m_p = p[row, P_M_P]
+    m_d = p[row, P_M_D]
+    inertia_a = (
+        m_p * l_p * l_p / 3.0
+        + m_d * l_d * l_d / 12.0
+        + m_d * (l_p * l_p + l_d * l_d / 4.0)
+    )
+    inertia_b = 0.5 * m_d * l_p * l_d
+    inertia_c = m_d * l_d * l_d / 3.0
+    return (
+        inertia_a + 2.0 * inertia_b * cos_d,
+        inertia_c + inertia_b * cos_d,
+        inertia_c,
+        inertia_b * sin_d,
+    )
+
+
+@_jit
 def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
     """``ẋ`` of the plant as a 6-tuple, with input ``u[urow]`` and parameters ``p[row]``.
 
@@ -228,20 +253,7 @@ def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, 
     """:func:`derivative` with the sines and cosines of ``q_p`` and ``q_d`` given."""
     l_p = p[row, P_L_P]
     l_d = p[row, P_L_D]
-    m_p = p[row, P_M_P]
-    m_d = p[row, P_M_D]
-    # uniform rods (Assumption 3): DESIGN §2 inertia constants
-    inertia_a = (
-        m_p * l_p * l_p / 3.0
-        + m_d * l_d * l_d / 12.0
-        + m_d * (l_p * l_p + l_d * l_d / 4.0)
-    )
-    inertia_b = 0.5 * m_d * l_p * l_d
-    inertia_c = m_d * l_d * l_d / 3.0
-    m11 = inertia_a + 2.0 * inertia_b * cos_d
-    m12 = inertia_c + inertia_b * cos_d
-    m22 = inertia_c
-    h = inertia_b * sin_d
+    m11, m12, m22, h = mass_terms(p, row, cos_d, sin_d)
     # C q̇ with C = h [[-q̇_d, -(q̇_p+q̇_d)], [q̇_p, 0]]
     coriolis_p = -h * x3 * (2.0 * x2 + x3)
     coriolis_d = h * x2 * x2

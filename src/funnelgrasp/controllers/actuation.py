@@ -1,0 +1,111 @@
+"""From a joint-space design to what the finger can do: one tendon that only pulls.
+
+The paper designs joint torques ``τ ∈ R²`` as if both joints had motors. The
+finger has one tendon, so only ``τ = J_aᵀ F_a`` with ``0 ≤ F_a ≤ F_max`` is
+physical. :class:`TendonActuation` is the one mapping every controller uses in
+``action_mode="tendon"``:
+
+- a joint-torque design ``τ`` becomes ``F_a = clip(J_a τ / |J_a|², 0, F_max)``,
+  the tension whose torque is closest to ``τ`` (least squares);
+- without contact the only rest poses are ``q* = q_rest + K⁻¹ J_aᵀ F_a``, a
+  segment in joint space (:meth:`TendonActuation.nearest_reachable` offers the
+  one closest to a requested pose; contact adds more);
+- integrators may only grow along ``J_aᵀ`` and not further into a clipped
+  bound (:meth:`TendonActuation.guard_increment`): a plain projected joint-space
+  PID integrates the error the tendon cannot act on and winds up without end.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from funnelgrasp.controllers.gains import scalar_gain
+from funnelgrasp.plant import FingerModel, FingerParams
+
+__all__ = ["ACTION_BOUNDS", "TendonActuation", "clip_torque"]
+
+Array = npt.NDArray[np.float64]
+
+#: Default actuator bounds, as in the environment: tension [N], joint torque [N·m].
+ACTION_BOUNDS = {"tendon": 10.0, "joint_torque": 0.2}
+
+
+def clip_torque(torque: Array, bound: float | None) -> Array:
+    """Joint torques clipped to ``±bound`` [N·m] (``None``: no bound)."""
+    return torque if bound is None else np.clip(torque, -bound, bound)
+
+
+class TendonActuation:
+    """The tendon of the finger as an actuator for joint-space designs.
+
+    Args:
+        params: The finger.
+        tension_max: Largest tension ``F_max`` [N].
+    """
+
+    def __init__(
+        self,
+        params: FingerParams | None = None,
+        tension_max: float = ACTION_BOUNDS["tendon"],
+    ) -> None:
+        """Store the tendon Jacobian and the bound."""
+        self.model = FingerModel(params)
+        self.jacobian = self.model.tendon_jacobian()  # J_a [m/rad]
+        self.tension_max = scalar_gain("tension_max", tension_max, "N")
+        self._direction = self.jacobian / float(self.jacobian @ self.jacobian)
+
+    def unclipped_tension(self, torque: Array) -> Array:
+        """``J_a τ / |J_a|²`` [N]: the least-squares tension of a torque design ``(N, 2)``."""
+        return np.asarray(torque) @ self._direction
+
+    def tension(self, torque: Array) -> Array:
+        """The tension ``(N,)`` [N] a torque design ``(N, 2)`` [N·m] maps to, in bounds."""
+        return np.clip(self.unclipped_tension(torque), 0.0, self.tension_max)
+
+    def torque(self, tension: Array) -> Array:
+        """``J_aᵀ F_a`` ``(N, 2)`` [N·m]."""
+        return self.model.tendon_torque(tension)
+
+    def guard_increment(self, increment: Array, unclipped: Array) -> Array:
+        """An integrator increment ``(N, 2)`` that cannot wind up.
+
+        Only its component along ``J_aᵀ`` is kept (the tendon cannot act on the
+        rest), and it is dropped where the tension is clipped and the increment
+        would push further into the bound.
+
+        Args:
+            increment: The joint-space integrator increment [N·m].
+            unclipped: :meth:`unclipped_tension` of the current design [N].
+        """
+        along = np.asarray(increment) @ self._direction  # tension it would add [N]
+        blocked = ((unclipped <= 0.0) & (along < 0.0)) | (
+            (unclipped >= self.tension_max) & (along > 0.0)
+        )
+        along = np.where(blocked, 0.0, along)
+        return along[..., None] * self.jacobian
+
+    def equilibrium(self, tension: npt.ArrayLike) -> Array:
+        """The rest pose ``q_rest + K⁻¹ J_aᵀ F_a`` [rad] without contact."""
+        return self.model.static_equilibrium(tension)
+
+    def nearest_reachable(self, q: npt.ArrayLike) -> tuple[Array, Array]:
+        """The reachable rest pose closest to ``q`` [rad] (Euclidean in joint space).
+
+        Returns:
+            ``(q*, F*)``: the pose and the tension [N] that holds it, ``F*`` in
+            ``[0, F_max]``.
+        """
+        q = np.asarray(q, dtype=np.float64)
+        path = self.jacobian / self.model.params.stiffness  # dq*/dF_a
+        tension = (q - self.model.params.q_rest) @ path / float(path @ path)
+        tension = np.clip(tension, 0.0, self.tension_max)
+        return self.equilibrium(tension), tension
+
+    def is_reachable(
+        self, q: npt.ArrayLike, tolerance: float = 1e-6
+    ) -> npt.NDArray[np.bool_]:
+        """Whether ``q`` is a rest pose the tendon can hold without contact."""
+        q = np.asarray(q, dtype=np.float64)
+        nearest, _ = self.nearest_reachable(q)
+        return np.linalg.norm(q - nearest, axis=-1) <= tolerance

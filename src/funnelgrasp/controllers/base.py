@@ -1,0 +1,153 @@
+"""What the paper's two controllers share: estimator, actuation, integrator, records."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from funnelgrasp.controllers.actuation import (
+    ACTION_BOUNDS,
+    TendonActuation,
+    clip_torque,
+)
+from funnelgrasp.controllers.estimators import (
+    NonlinearObserver,
+    NumericalDifferentiator,
+    VelocityEstimator,
+    measured_contact_torque,
+)
+from funnelgrasp.controllers.gains import scalar_gain
+from funnelgrasp.plant import FingerModel, FingerParams
+from funnelgrasp.sim.closed_loop import ACTION_MODES, Measurement
+
+__all__ = ["PIDController", "make_estimator"]
+
+Array = npt.NDArray[np.float64]
+
+
+def make_estimator(
+    estimator: str | VelocityEstimator, params: FingerParams
+) -> VelocityEstimator:
+    """``"observer"`` (Table II gains), ``"numdiff"``, or an estimator object."""
+    if estimator == "observer":
+        return NonlinearObserver(params)
+    if estimator == "numdiff":
+        return NumericalDifferentiator()
+    if isinstance(estimator, str):
+        raise ValueError(
+            f"estimator must be 'observer', 'numdiff' or an estimator, got {estimator!r}"
+        )
+    return estimator
+
+
+class PIDController:
+    """A sampled nonlinear PID with elasticity compensation and a velocity estimator.
+
+    Subclasses define the error the integrator sees (:meth:`_error_torque`)
+    and the reference; this class holds the integrator ``ε``, the estimator,
+    the actuation mapping and the anti-windup:
+
+    - the integrator is clamped to ``±integrator_limit`` [N·m] per joint;
+    - ``joint_torque`` mode: a joint's integrator stops when its torque is at
+      the bound and the increment pushes further;
+    - ``tendon`` mode: :meth:`TendonActuation.guard_increment` (only the
+      component the tendon acts on, and not into a clipped bound).
+
+    Args:
+        params: The finger (known to the controller).
+        estimator: Velocity estimator: ``"observer"``, ``"numdiff"`` or an object.
+        action_mode: ``"tendon"`` or ``"joint_torque"``.
+        action_bound: Tension bound [N] or joint-torque bound [N·m]; the
+            environment's bounds by default.
+        integrator_limit: Clamp of the integrator [N·m].
+    """
+
+    def __init__(
+        self,
+        params: FingerParams | None,
+        estimator: str | VelocityEstimator,
+        action_mode: str,
+        action_bound: float | None,
+        integrator_limit: float,
+    ) -> None:
+        """Set up the parts shared by the controllers."""
+        if action_mode not in ACTION_MODES:
+            raise ValueError(
+                f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}"
+            )
+        self.params = params if params is not None else FingerParams()
+        self.model = FingerModel(self.params)
+        self.action_mode = action_mode
+        bound = ACTION_BOUNDS[action_mode] if action_bound is None else action_bound
+        self.action_bound = scalar_gain("action_bound", bound, "N or N·m")
+        self.integrator_limit = scalar_gain("integrator_limit", integrator_limit, "N·m")
+        self.estimator = make_estimator(estimator, self.params)
+        self.tendon = (
+            TendonActuation(self.params, self.action_bound)
+            if action_mode == "tendon"
+            else None
+        )
+        self.integrator = np.zeros((1, 2))
+        self.torque = np.zeros((1, 2))  # what the last action applies [N·m]
+        self._t = 0.0
+
+    # -- hooks ------------------------------------------------------------------
+    def _start(self, t: float, measurement: Measurement) -> None:
+        """Subclass set-up at reset (the reference)."""
+
+    def _error_torque(
+        self, t: float, measurement: Measurement, velocity: Array
+    ) -> tuple[Array, Array]:
+        """``(proportional and damping torque, integrator rate)``, both ``(N, 2)`` [N·m, N·m/s]."""
+        raise NotImplementedError
+
+    # -- controller protocol --------------------------------------------------------
+    def reset(self, t: float, measurement: Measurement) -> None:
+        """Zero the integrator and start the estimator at the first measurement."""
+        q = np.atleast_2d(measurement.q)
+        self.integrator = np.zeros_like(q)
+        self.torque = np.zeros_like(q)
+        self.estimator.reset(t, q)
+        self._t = t
+        self._start(t, measurement)
+
+    def update(self, t: float, measurement: Measurement) -> Array:
+        """The action to hold until the next sample: tensions ``(N,)`` or torques ``(N, 2)``."""
+        q = np.atleast_2d(measurement.q)
+        contact_torque = measured_contact_torque(
+            self.model, q, np.ravel(measurement.contact_force)
+        )
+        velocity = self.estimator.update(t, q, self.torque + contact_torque)
+        feedback, rate = self._error_torque(t, measurement, velocity)
+        design = (
+            self.model.spring_torque(q) + feedback + self.integrator
+        )  # elasticity comp.
+        span = t - self._t
+        self._t = t
+        if self.tendon is not None:
+            unclipped = self.tendon.unclipped_tension(design)
+            tension = np.clip(unclipped, 0.0, self.action_bound)
+            increment = self.tendon.guard_increment(span * rate, unclipped)
+            self.torque = self.tendon.torque(tension)
+            action: Array = tension
+        else:
+            torque = clip_torque(design, self.action_bound)
+            increment = span * rate
+            saturated = ((design >= self.action_bound) & (increment > 0)) | (
+                (design <= -self.action_bound) & (increment < 0)
+            )
+            increment = np.where(saturated, 0.0, increment)
+            self.torque = torque
+            action = torque
+        self.integrator = np.clip(
+            self.integrator + increment, -self.integrator_limit, self.integrator_limit
+        )
+        return action
+
+    def internals(self) -> dict[str, Array]:
+        """Integrator, estimates and the applied torque, for the records."""
+        return {
+            "integrator": self.integrator.copy(),
+            "torque": self.torque.copy(),
+            **self.estimator.internals(),
+        }

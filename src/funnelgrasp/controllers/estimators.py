@@ -1,0 +1,297 @@
+"""Velocity estimators: the Nicosia–Tomei nonlinear observer and a numerical differentiator.
+
+Velocities are not measured on the finger. The controllers ask an estimator at
+every sample; both kinds share one small interface (``reset``, ``update``,
+``position``, ``velocity``, ``internals``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+from funnelgrasp.controllers.gains import diagonal_gain, scalar_gain
+from funnelgrasp.plant import FingerModel, FingerParams, kernel
+
+__all__ = [
+    "NonlinearObserver",
+    "NumericalDifferentiator",
+    "VelocityEstimator",
+    "measured_contact_torque",
+]
+
+Array = npt.NDArray[np.float64]
+
+#: [s] largest RK4 step of the observer between two samples
+OBSERVER_DT = 1e-4
+
+
+def measured_contact_torque(model: FingerModel, q: Array, force: Array) -> Array:
+    """Joint torque of the measured fingertip force, as the paper models it.
+
+    A precision grasp (``F_cp = 0``) with the measured normal force acting
+    perpendicular to the distal link at the fingertip, against flexion:
+    ``τ_c = J_c(q)ᵀ [0, −F]`` (eq. 2–3 with ``a_d = l_d``). The real contact
+    point and normal may differ; the estimator treats the difference as model
+    error.
+
+    Args:
+        model: The finger model.
+        q: Measured joint angles ``(N, 2)`` [rad].
+        force: Measured normal force ``(N,)`` [N].
+    """
+    jacobian = model.contact_jacobian(q)
+    return -np.asarray(force)[..., None] * jacobian[..., 1, :]
+
+
+class VelocityEstimator(Protocol):
+    """What a controller needs from a velocity estimator (batched over ``N``)."""
+
+    def reset(self, t: float, q: Array) -> None:
+        """Start from the first measurement."""
+        ...
+
+    def update(self, t: float, q: Array, torque: Array) -> Array:
+        """Advance to time ``t`` with the torque held since the last sample; velocity ``(N, 2)``."""
+        ...
+
+    @property
+    def position(self) -> Array:
+        """Position estimate ``(N, 2)`` [rad]."""
+        ...
+
+    @property
+    def velocity(self) -> Array:
+        """Velocity estimate ``(N, 2)`` [rad/s]."""
+        ...
+
+
+@numba.njit(cache=True)
+def _observer_derivative(p, row, y0, y1, torque, kod, kop, a0, a1, a2, a3, i):
+    """``d/dt [x̂₁, x̂₂]`` at measurement ``(y0, y1)`` for sample ``i``."""
+    m11, m12, m22, hh = kernel.mass_terms(p, row, math.cos(y1), math.sin(y1))
+    e0 = y0 - a0
+    e1 = y1 - a1
+    # C(y, x̂₂) x̂₂ in the plant's Christoffel form
+    coriolis_p = -hh * a3 * (2.0 * a2 + a3)
+    coriolis_d = hh * a2 * a2
+    f_p = (torque[i, 0] - p[row, kernel.P_K_P] * (y0 - p[row, kernel.P_Q_P0]) - coriolis_p
+           - p[row, kernel.P_D_P] * a2 + kop[0] * e0)  # fmt: skip
+    f_d = (torque[i, 1] - p[row, kernel.P_K_D] * (y1 - p[row, kernel.P_Q_D0]) - coriolis_d
+           - p[row, kernel.P_D_D] * a3 + kop[1] * e1)  # fmt: skip
+    inverse_det = 1.0 / (m11 * m22 - m12 * m12)
+    return (
+        a2 + kod[0] * e0,
+        a3 + kod[1] * e1,
+        (m22 * f_p - m12 * f_d) * inverse_det,
+        (m11 * f_d - m12 * f_p) * inverse_det,
+    )
+
+
+@numba.njit(cache=True)
+def _observer_rk4(state, y_start, y_end, torque, p, kod, kop, h, n_steps):
+    """Integrate the observer over ``n_steps`` RK4 steps of ``h``, in place.
+
+    ``state`` is ``(N, 4)``: ``[x̂₁, x̂₂]``. The measurement moves linearly from
+    ``y_start`` to ``y_end`` over the span (first-order hold, so the observer
+    sees no staircase) and ``torque`` is held.
+    """
+    span = h * n_steps
+    for i in range(state.shape[0]):
+        row = i if p.shape[0] > 1 else 0
+        rate0 = (y_end[i, 0] - y_start[i, 0]) / span
+        rate1 = (y_end[i, 1] - y_start[i, 1]) / span
+        s0, s1, s2, s3 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
+        for step in range(n_steps):
+            t = step * h
+            ya0, ya1 = y_start[i, 0] + rate0 * t, y_start[i, 1] + rate1 * t
+            yb0, yb1 = ya0 + rate0 * 0.5 * h, ya1 + rate1 * 0.5 * h
+            yd0, yd1 = ya0 + rate0 * h, ya1 + rate1 * h
+            k10, k11, k12, k13 = _observer_derivative(
+                p, row, ya0, ya1, torque, kod, kop, s0, s1, s2, s3, i)  # fmt: skip
+            g = 0.5 * h
+            k20, k21, k22, k23 = _observer_derivative(
+                p, row, yb0, yb1, torque, kod, kop, s0 + g * k10, s1 + g * k11,
+                s2 + g * k12, s3 + g * k13, i)  # fmt: skip
+            k30, k31, k32, k33 = _observer_derivative(
+                p, row, yb0, yb1, torque, kod, kop, s0 + g * k20, s1 + g * k21,
+                s2 + g * k22, s3 + g * k23, i)  # fmt: skip
+            k40, k41, k42, k43 = _observer_derivative(
+                p, row, yd0, yd1, torque, kod, kop, s0 + h * k30, s1 + h * k31,
+                s2 + h * k32, s3 + h * k33, i)  # fmt: skip
+            w = h / 6.0
+            s0 += w * (k10 + 2.0 * (k20 + k30) + k40)
+            s1 += w * (k11 + 2.0 * (k21 + k31) + k41)
+            s2 += w * (k12 + 2.0 * (k22 + k32) + k42)
+            s3 += w * (k13 + 2.0 * (k23 + k33) + k43)
+        state[i, 0], state[i, 1], state[i, 2], state[i, 3] = s0, s1, s2, s3
+
+
+class NonlinearObserver:
+    """The Nicosia–Tomei velocity observer, in one consistent form (DESIGN §3.2).
+
+    With the estimation error ``e = y − x̂₁`` (measurement minus estimate):
+
+    - ``d x̂₁/dt = x̂₂ + K_od e``
+    - ``d x̂₂/dt = M(y)⁻¹ (τ + τ_c − C(y, x̂₂) x̂₂ − D x̂₂ − K (y − q_rest) + K_op e)``
+
+    ``x̂₂`` is the velocity estimate the controllers use (eq. 20: ``x̂₂`` in
+    place of ``x₂``). Linearised, the error obeys
+    ``s² + (K_od + d/m) s + (K_od d + K_op)/m``: convergent for any positive
+    gains, faster and noisier as they grow. Between samples the observer is
+    integrated with RK4 (steps of at most :data:`OBSERVER_DT`), the measurement
+    interpolated linearly from the last sample to the newest and the torque
+    applied since the last sample held.
+
+    Args:
+        params: The finger's parameters (the finger is known; the object is not).
+        K_od: Position-injection gain [1/s] (Table II: 500).
+        K_op: Velocity-injection gain [N·m/rad] (Table II: 5.8).
+    """
+
+    def __init__(
+        self,
+        params: FingerParams | None = None,
+        K_od: npt.ArrayLike = 500.0,
+        K_op: npt.ArrayLike = 5.8,
+    ) -> None:
+        """Validate the gains."""
+        self.params = params if params is not None else FingerParams()
+        self.model = FingerModel(self.params)
+        self.K_od = diagonal_gain("K_od", K_od, "1/s", positive=True)
+        self.K_op = diagonal_gain("K_op", K_op, "N·m/rad", positive=True)
+        self._p = kernel_row(self.params)
+        self._state = np.zeros((1, 4))
+        self._last_q = np.zeros((1, 2))
+        self._t = 0.0
+
+    def reset(self, t: float, q: Array, qdot: Array | None = None) -> None:
+        """Start at the first measurement ``q`` ``(N, 2)`` with velocity ``qdot`` (0)."""
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        self._state = np.zeros((q.shape[0], 4))
+        self._state[:, 0:2] = q
+        if qdot is not None:
+            self._state[:, 2:4] = qdot
+        self._last_q = q.copy()
+        self._t = t
+
+    def update(self, t: float, q: Array, torque: Array) -> Array:
+        """Integrate from the last sample to ``t`` holding ``q`` and ``torque``.
+
+        Args:
+            t: Time of this sample [s].
+            q: The newest measured angles ``(N, 2)`` [rad]; the observer sees the
+                measurement move linearly to it from the last sample's.
+            torque: Torque on the finger since the last sample, actuation plus
+                measured contact ``(N, 2)`` [N·m].
+
+        Returns:
+            The velocity estimate ``x̂₂`` ``(N, 2)`` [rad/s].
+        """
+        q = np.ascontiguousarray(
+            np.broadcast_to(q, self._last_q.shape), dtype=np.float64
+        )
+        span = t - self._t
+        if span > 0.0:
+            n_steps = max(1, math.ceil(span / OBSERVER_DT - 1e-9))
+            torque = np.ascontiguousarray(
+                np.broadcast_to(torque, q.shape), dtype=np.float64
+            )
+            _observer_rk4(
+                self._state,
+                self._last_q,
+                q,
+                torque,
+                self._p,
+                self.K_od,
+                self.K_op,
+                span / n_steps,
+                n_steps,
+            )
+        self._last_q = q.copy()
+        self._t = t
+        return self.velocity
+
+    @property
+    def position(self) -> Array:
+        """``x̂₁`` ``(N, 2)`` [rad]."""
+        return self._state[:, 0:2].copy()
+
+    @property
+    def velocity(self) -> Array:
+        """``x̂₂`` ``(N, 2)`` [rad/s]."""
+        return self._state[:, 2:4].copy()
+
+    def internals(self) -> dict[str, Array]:
+        """The estimates, for the records."""
+        return {"q_hat": self.position, "qdot_hat": self.velocity}
+
+
+def kernel_row(params: FingerParams) -> Array:
+    """The finger's parameters as the kernel's one-row parameter array."""
+    from funnelgrasp.plant.objects import pack_plant_params
+
+    return pack_plant_params(params)[None, :]
+
+
+class NumericalDifferentiator:
+    """Backward difference of the measured angles, optionally low-pass filtered.
+
+    ``v_k = (y_k − y_{k−1}) / T`` at the sample period ``T``; with ``cutoff``
+    [rad/s] a first-order filter ``v̄_k = v̄_{k−1} + α (v_k − v̄_{k−1})``,
+    ``α = T ω_c / (1 + T ω_c)`` (backward Euler of ``1 / (1 + s/ω_c)``). The
+    paper's baseline ("GAC + NumDiff"); the first sample's velocity is zero.
+
+    Args:
+        cutoff: Filter cut-off [rad/s]; ``None`` for the raw difference.
+    """
+
+    def __init__(self, cutoff: float | None = None) -> None:
+        """Validate the cut-off."""
+        self.cutoff = None if cutoff is None else scalar_gain("cutoff", cutoff, "rad/s")
+        self._previous = np.zeros((1, 2))
+        self._velocity = np.zeros((1, 2))
+        self._t = 0.0
+
+    def reset(self, t: float, q: Array, qdot: Array | None = None) -> None:
+        """Start at the first measurement (velocity ``qdot`` or 0)."""
+        self._previous = np.atleast_2d(np.asarray(q, dtype=np.float64)).copy()
+        self._velocity = (
+            np.zeros_like(self._previous)
+            if qdot is None
+            else np.array(qdot, dtype=np.float64)
+        )
+        self._t = t
+
+    def update(self, t: float, q: Array, torque: Array | None = None) -> Array:
+        """The difference quotient since the last sample (``torque`` is unused)."""
+        q = np.asarray(q, dtype=np.float64)
+        span = t - self._t
+        if span > 0.0:
+            raw = (q - self._previous) / span
+            if self.cutoff is None:
+                self._velocity = raw
+            else:
+                alpha = span * self.cutoff / (1.0 + span * self.cutoff)
+                self._velocity = self._velocity + alpha * (raw - self._velocity)
+        self._previous = q.copy()
+        self._t = t
+        return self.velocity
+
+    @property
+    def position(self) -> Array:
+        """The last measurement ``(N, 2)`` [rad]."""
+        return self._previous.copy()
+
+    @property
+    def velocity(self) -> Array:
+        """The velocity estimate ``(N, 2)`` [rad/s]."""
+        return self._velocity.copy()
+
+    def internals(self) -> dict[str, Array]:
+        """The estimates, for the records."""
+        return {"q_hat": self.position, "qdot_hat": self.velocity}

@@ -1,0 +1,83 @@
+"""The contact force controller (CFC), eq. (26) of the paper."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from funnelgrasp.controllers.base import PIDController
+from funnelgrasp.controllers.estimators import VelocityEstimator
+from funnelgrasp.controllers.gains import diagonal_gain
+from funnelgrasp.plant import FingerParams
+from funnelgrasp.sim.closed_loop import Measurement
+
+__all__ = ["ContactForceController"]
+
+Array = npt.NDArray[np.float64]
+
+
+class ContactForceController(PIDController):
+    """PID on the measured fingertip force, with elasticity compensation.
+
+    Eq. (26) with its misprints mended (``K_{d,p}`` and ``H_{f,d}`` are ``K_fp``
+    and ``K_fd``) and the force error taken to torque space through the paper's
+    contact Jacobian: with ``F̃ = F − F_ref`` and ``g = J_c(y)ᵀ [0, F̃]`` (the
+    precision grasp, a fingertip force perpendicular to the distal link),
+
+    ``τ₂ = K (y − q_rest) − K_fp g − K_fd x̂₂ + ε₂``, ``dε₂/dt = −K_fi g``.
+
+    A force that is too small (``F̃ < 0``) asks for more flexion. At the
+    equilibrium ``F = F_ref`` and ``ε₂* = J_cᵀ [0, F_ref] − τ_e``.
+
+    Eq. (27): for a compliant contact the force fixes a virtual position, the
+    penetration ``δ = (F / k)^{1/n}`` along the contact normal (Hunt–Crossley
+    at rest), so ``δ → δ_ref`` implies ``F → F_ref`` and the force loop has the
+    structure of the position loop. The controller never needs ``k``: it acts on
+    the measured force, and the object's stiffness stays unknown to it.
+
+    Args:
+        params: The finger.
+        force_reference: ``F_ref`` [N], scalar or ``(N,)``.
+        K_fp: Proportional gain [-] (torque-space force error to torque).
+        K_fd: Damping gain [N·m·s/rad].
+        K_fi: Integral gain [1/s].
+        estimator: ``"observer"``, ``"numdiff"`` or an estimator object.
+        action_mode: ``"tendon"`` (default) or ``"joint_torque"``.
+        action_bound: Actuator bound [N or N·m]; the environment's by default.
+        integrator_limit: Anti-windup clamp of ``ε₂`` [N·m].
+    """
+
+    def __init__(
+        self,
+        params: FingerParams | None = None,
+        force_reference: npt.ArrayLike = 0.3,
+        K_fp: npt.ArrayLike = 0.3,
+        K_fd: npt.ArrayLike = 0.01,
+        K_fi: npt.ArrayLike = 3.0,
+        estimator: str | VelocityEstimator = "observer",
+        action_mode: str = "tendon",
+        action_bound: float | None = None,
+        integrator_limit: float = 1.0,
+    ) -> None:
+        """Validate the gains and the reference."""
+        super().__init__(params, estimator, action_mode, action_bound, integrator_limit)
+        self.K_fp = diagonal_gain("K_fp", K_fp, "-")
+        self.K_fd = diagonal_gain("K_fd", K_fd, "N·m·s/rad")
+        self.K_fi = diagonal_gain("K_fi", K_fi, "1/s")
+        reference = np.asarray(force_reference, dtype=np.float64)
+        if not (np.all(np.isfinite(reference)) and np.all(reference >= 0)):
+            raise ValueError(
+                f"force_reference must be non-negative and finite [N], got {force_reference!r}"
+            )
+        self.force_reference = reference
+
+    def _error_torque(
+        self, t: float, measurement: Measurement, velocity: Array
+    ) -> tuple[Array, Array]:
+        q = np.atleast_2d(measurement.q)
+        force_error = np.ravel(measurement.contact_force) - self.force_reference  # F̃
+        self.force_error = force_error
+        error = (
+            force_error[..., None] * self.model.contact_jacobian(q)[..., 1, :]
+        )  # J_cᵀ[0, F̃]
+        return -self.K_fp * error - self.K_fd * velocity, -self.K_fi * error

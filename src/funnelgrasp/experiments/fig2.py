@@ -1,0 +1,284 @@
+"""The paper's Fig. 2: GAC with the nonlinear observer against GAC with numerical differentiation.
+
+Scenario (issue 4): start at rest at ``q_rest`` with the observer initialised at
+the first measurement; a minimum-jerk reference from ``q_rest`` to
+``(π/4, π/2)`` over 1 s, then hold, 2 s in all; Table II gains,
+``D = 5e-3 N·m·s/rad``; measurement noise ``a sin(5000 t)`` on both joints;
+controller and observer at ``rate`` Hz. In ``joint_torque`` mode the torque is
+unbounded (the paper's idealisation; numerically 100 N·m); in ``tendon`` mode
+the tension is bounded by ``[0, 10] N`` and the default target is the
+reachable pose nearest to ``(π/4, π/2)``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from funnelgrasp.controllers import (
+    FIG2_TARGET,
+    GraspApproachController,
+    TendonActuation,
+)
+from funnelgrasp.plant import FingerParams, FingerPlant, SinusoidalNoise
+from funnelgrasp.sim import DEFAULT_DT, SimulationResult, simulate
+
+__all__ = ["Fig2Config", "fig2_metrics", "run_fig2", "run_fig2_sweep"]
+
+METHODS = ("observer", "numdiff")
+#: [N·m] the "unbounded" joint torque of the paper's idealisation
+UNBOUNDED_TORQUE = 100.0
+
+
+@dataclass(frozen=True)
+class Fig2Config:
+    """One Fig. 2 run.
+
+    Attributes:
+        amplitude: Noise amplitude ``a`` [rad].
+        frequency: Noise frequency [rad/s].
+        rate: Controller and observer rate [Hz].
+        action_mode: ``"joint_torque"`` (the paper's) or ``"tendon"``.
+        target: Target pose [rad]; ``None``: ``(π/4, π/2)`` in joint-torque
+            mode, its nearest reachable pose in tendon mode.
+        duration: Simulated time [s].
+        move: Length of the minimum-jerk move [s].
+        damping: Joint damping ``d_p = d_d`` [N·m·s/rad].
+    """
+
+    amplitude: float = 0.01
+    frequency: float = 5000.0
+    rate: float = 100_000.0
+    action_mode: str = "joint_torque"
+    target: tuple[float, float] | None = None
+    duration: float = 2.0
+    move: float = 1.0
+    damping: float = 5e-3
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    def resolved_target(self, params: FingerParams) -> tuple[float, float]:
+        """The target actually used."""
+        if self.target is not None:
+            return (float(self.target[0]), float(self.target[1]))
+        if self.action_mode == "tendon":
+            q, _ = TendonActuation(params).nearest_reachable(FIG2_TARGET)
+            return (float(q[0]), float(q[1]))
+        return FIG2_TARGET
+
+
+def fig2_metrics(
+    result: SimulationResult, action_mode: str, tendon: TendonActuation
+) -> dict[str, Any]:
+    """Tracking, velocity-estimate and effort figures of one run (per joint)."""
+    q_ref = result.internals["q_ref"][:-1]
+    error = result.q[:-1] - q_ref
+    velocity_error = result.internals["qdot_hat"][:-1] - result.qdot[:-1]
+    if action_mode == "tendon":
+        torque = tendon.torque(result.inputs[:-1, 0])
+    else:
+        torque = result.inputs[:-1, 1:3]
+    metrics: dict[str, Any] = {
+        "rms_tracking_error": np.sqrt(np.mean(error**2, axis=0)).tolist(),
+        "max_tracking_error": np.abs(error).max(axis=0).tolist(),
+        "final_tracking_error": np.abs(result.q[-1] - q_ref[-1]).tolist(),
+        "rms_velocity_error": np.sqrt(np.mean(velocity_error**2, axis=0)).tolist(),
+        "rms_torque": np.sqrt(np.mean(torque**2, axis=0)).tolist(),
+        "max_torque": np.abs(torque).max(axis=0).tolist(),
+        "max_abs_integrator": np.abs(result.internals["integrator"][:-1])
+        .max(axis=0)
+        .tolist(),
+        "success": result.success,
+    }
+    if action_mode == "tendon":
+        tension = result.inputs[:-1, 0]
+        metrics["min_tension"] = float(tension.min())
+        metrics["max_tension"] = float(tension.max())
+    return metrics
+
+
+def run_fig2(config: Fig2Config) -> tuple[dict[str, Any], dict[str, SimulationResult]]:
+    """Simulate both methods; return the JSON report and the two records."""
+    params = FingerParams(d_p=config.damping, d_d=config.damping)
+    plant = FingerPlant(params)
+    target = config.resolved_target(params)
+    tendon = TendonActuation(params)
+    control_dt = 1.0 / config.rate
+    bound = UNBOUNDED_TORQUE if config.action_mode == "joint_torque" else None
+    results: dict[str, SimulationResult] = {}
+    methods: dict[str, Any] = {}
+    for method in METHODS:
+        controller = GraspApproachController(
+            params,
+            target=target,
+            duration=config.move,
+            estimator=method,
+            action_mode=config.action_mode,
+            action_bound=bound,
+        )
+        results[method] = simulate(
+            plant,
+            controller,
+            [*params.q_rest, 0.0, 0.0],
+            config.duration,
+            control_dt=control_dt,
+            dt=min(DEFAULT_DT, control_dt),
+            noise=SinusoidalNoise(config.amplitude, config.frequency),
+        )
+        methods[method] = fig2_metrics(results[method], config.action_mode, tendon)
+    reachable = bool(tendon.is_reachable(target, tolerance=1e-6))
+    report = {
+        "config": {
+            **asdict(config),
+            "target": list(target),
+            "control_dt": control_dt,
+            "physics_dt": min(DEFAULT_DT, control_dt),
+            "params": params.to_dict(),
+            "gains": {
+                "K_cp": 5.8,
+                "K_cd": 0.03,
+                "K_ci": 1.0,
+                "K_od": 500.0,
+                "K_op": 5.8,
+            },
+            "target_reachable_by_tendon": reachable,
+        },
+        "methods": methods,
+    }
+    return report, results
+
+
+def plot_fig2(results: dict[str, SimulationResult], path: Path, title: str) -> Path:
+    """Reference and both responses per joint, and the tracking-error panel."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(
+        4, 1, sharex=True, figsize=(7, 10), constrained_layout=True
+    )
+    any_result = results["observer"]
+    t = any_result.time[:-1]
+    q_ref = any_result.internals["q_ref"][:-1]
+    drawn = (("numdiff", "C3"), ("observer", "C0"))  # the observer on top
+    for joint, name in enumerate(("q_p", "q_d")):
+        axis = axes[joint]
+        for method, colour in drawn:
+            axis.plot(
+                t,
+                results[method].q[:-1, joint],
+                colour,
+                lw=0.9,
+                label=f"GAC + {method}",
+            )
+        axis.plot(t, q_ref[:, joint], "k--", lw=1.2, label="reference")
+        axis.set_ylabel(f"{name} [rad]")
+        axis.legend(fontsize="small")
+    for method, colour in drawn:
+        error = results[method].q[:-1] - q_ref
+        axes[2].plot(t, error[:, 0], colour, lw=0.8, label=f"{method}: q_p")
+        axes[2].plot(t, error[:, 1], colour, lw=0.8, ls=":", label=f"{method}: q_d")
+        torque = results[method].internals["torque"][:-1]
+        axes[3].plot(t, torque[:, 0], colour, lw=0.8, label=f"{method}: τ_p")
+        axes[3].plot(t, torque[:, 1], colour, lw=0.8, ls=":", label=f"{method}: τ_d")
+    axes[2].set_ylabel("tracking error [rad]")
+    axes[2].legend(fontsize="small", ncol=2)
+    axes[3].set_ylabel("joint torque [N·m]")
+    axes[3].set_xlabel("time [s]")
+    axes[3].legend(fontsize="small", ncol=2)
+    axes[0].set_title(title)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_fig2(config: Fig2Config, out: str | Path) -> dict[str, Any]:
+    """Run, write ``fig2.json`` and ``fig2.png`` (with the ``plot`` extra) into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    report, results = run_fig2(config)
+    (out / "fig2.json").write_text(json.dumps(report, indent=2))
+    try:
+        title = (
+            f"{config.action_mode}, a = {config.amplitude:g} rad, "
+            f"{config.rate / 1000:g} kHz"
+        )
+        plot_fig2(results, out / "fig2.png", title)
+    except ImportError:
+        pass
+    return report
+
+
+def run_fig2_sweep(
+    amplitudes: tuple[float, ...],
+    rates: tuple[float, ...],
+    out: str | Path,
+    action_mode: str = "joint_torque",
+) -> list[dict[str, Any]]:
+    """The README table: every amplitude × rate, written to ``fig2_sweep.json``."""
+    rows = []
+    for rate in rates:
+        for amplitude in amplitudes:
+            report, _ = run_fig2(
+                Fig2Config(amplitude=amplitude, rate=rate, action_mode=action_mode)
+            )
+            rows.append({"amplitude": amplitude, "rate": rate, **report["methods"]})
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "fig2_sweep.json").write_text(
+        json.dumps(
+            {
+                "action_mode": action_mode,
+                "amplitudes": list(amplitudes),
+                "rates": list(rates),
+                "rows": rows,
+            },
+            indent=2,
+        )
+    )
+    return rows
+
+
+def format_fig2(report: dict[str, Any]) -> str:
+    """A short table of one run's figures."""
+    lines = [
+        f"{'method':9} {'rms err p/d [rad]':>22} {'rms vel err p/d [rad/s]':>25} "
+        f"{'rms torque p/d [N·m]':>22}"
+    ]
+    for method, m in report["methods"].items():
+        lines.append(
+            f"{method:9} {m['rms_tracking_error'][0]:>10.2e} {m['rms_tracking_error'][1]:>10.2e} "
+            f"{m['rms_velocity_error'][0]:>12.2e} {m['rms_velocity_error'][1]:>11.2e} "
+            f"{m['rms_torque'][0]:>10.2e} {m['rms_torque'][1]:>10.2e}"
+        )
+    return "\n".join(lines)
+
+
+def format_sweep(rows: list[dict[str, Any]]) -> str:
+    """The sweep as a Markdown table."""
+    lines = [
+        "| rate | a [rad] | RMS tracking error p/d [rad] (obs; numdiff) | "
+        "RMS velocity error p/d [rad/s] (obs; numdiff) | RMS torque p/d [N·m] (obs; numdiff) |",
+        "|---:|---:|---|---|---|",
+    ]
+
+    def pair(values: list[float]) -> str:
+        return "/".join(f"{v:.2g}" for v in values)
+
+    for row in rows:
+        obs, num = row["observer"], row["numdiff"]
+        lines.append(
+            f"| {row['rate'] / 1000:g} kHz | {row['amplitude']:g} | "
+            f"{pair(obs['rms_tracking_error'])}; {pair(num['rms_tracking_error'])} | "
+            f"{pair(obs['rms_velocity_error'])}; {pair(num['rms_velocity_error'])} | "
+            f"{pair(obs['rms_torque'])}; {pair(num['rms_torque'])} |"
+        )
+    return "\n".join(lines)
+
+
+__all__ += ["format_fig2", "format_sweep", "plot_fig2", "write_fig2"]
