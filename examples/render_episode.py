@@ -4,8 +4,8 @@
 
 The finger closes on an unknown object with a slow tendon ramp, then holds the
 reference force with a PI loop on the measured fingertip force (a scripted
-policy, not a funnel: those come with the controllers). Frames are taken at the
-env's ``render_fps`` and written as a GIF, plus the last frame as a PNG.
+policy, not a funnel: those come with the controllers). Frames are taken 50 times
+per simulated second and written as a GIF, plus the last frame as a PNG.
 """
 
 import argparse
@@ -24,7 +24,8 @@ args = parser.parse_args()
 
 env = gym.make("UnderactuatedFinger-v0", task="full", render_mode="rgb_array")
 obs, info = env.reset(seed=args.seed)
-every = round(1.0 / (env.metadata["render_fps"] * env.unwrapped.batch.control_dt))
+FPS = 50  # frames per simulated second in the GIF (the env renders every step)
+every = round(env.metadata["render_fps"] / FPS)
 frames = [env.render()]
 tension = 0.5
 for step in range(3000):

@@ -268,7 +268,7 @@ def test_episode_ends_on_the_joint_limit():
             break
     assert terminated
     assert info["termination_reason"] == "joint_limit"
-    assert info["reward_failure"] == -10.0
+    assert info["reward_failure"] == -100.0
 
 
 def test_approach_succeeds_with_a_slow_ramp_and_fails_with_a_slam():

@@ -16,9 +16,23 @@ def _actions(rng, n, steps, high=10.0):
     return (base + rng.normal(0, 0.5, (steps, n)))[..., None].astype(np.float32)
 
 
-@pytest.mark.parametrize("task", ["free", "approach", "full"])
-def test_vector_env_matches_single_envs_step_for_step(task, rng):
-    n, steps, limit = 4, 400, 120
+INFO_KEYS = (
+    "q",
+    "qdot",
+    "contact_force",
+    "termination_reason",
+    "reward_distance",
+    "reward_failure",
+    "action",
+)
+
+
+@pytest.mark.parametrize(
+    ("task", "n", "steps"),
+    [("free", 4, 400), ("approach", 4, 400), ("full", 4, 400), ("approach", 520, 150)],
+)  # 520 ≥ the threaded kernel's threshold
+def test_vector_env_matches_single_envs_step_for_step(task, n, steps, rng):
+    limit = 120 if n < 100 else 60
     venv = gym.make_vec(
         "UnderactuatedFinger-v0",
         num_envs=n,
@@ -40,18 +54,31 @@ def test_vector_env_matches_single_envs_step_for_step(task, rng):
         obs, reward, terminated, truncated, info = venv.step(action)
         for i, env in enumerate(singles):
             if done[i]:  # NEXT_STEP: this step resets the env
-                expected = (env.reset()[0], 0.0, False, False)
+                o, single_info = env.reset()
+                expected = (o, 0.0, False, False)
             else:
-                o, r, te, tr, _ = env.step(action[i])
+                o, r, te, tr, single_info = env.step(action[i])
                 expected = (o, r, te, tr)
             np.testing.assert_array_equal(obs[i], expected[0])
             assert reward[i] == expected[1]
             assert (terminated[i], truncated[i]) == expected[2:]
+            if not done[i]:
+                for key in INFO_KEYS:
+                    np.testing.assert_array_equal(info[key][i], single_info[key])
         done = terminated | truncated
         ends += int(done.sum())
-        assert "q" in info
         assert info["_q"].all()
     assert ends >= n, "the rollout must cross episode boundaries"
+
+
+def test_vector_env_ignores_the_actions_of_resetting_envs():
+    venv = UnderactuatedFingerVectorEnv(num_envs=2, task="free", max_episode_steps=3)
+    venv.reset(seed=0)
+    for _ in range(3):
+        *_, truncated, _ = venv.step(np.ones((2, 1), dtype=np.float32))
+    assert truncated.all()
+    _obs, reward, *_ = venv.step(np.full((2, 1), np.nan))  # the reset step: ignored
+    np.testing.assert_array_equal(reward, 0.0)
 
 
 def test_vector_env_reset_mask_and_seeds():
@@ -77,6 +104,48 @@ def test_vector_env_renders_every_env():
     frames = venv.render()
     assert len(frames) == 2
     assert frames[0].shape == (400, 400, 3)
+
+
+def test_sb3_vec_env_matches_sb3s_own_vec_env(rng):
+    """The batched VecEnv against DummyVecEnv over gym.make envs, value for value."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    n, limit = 3, 60
+    ours = FingerSB3VecEnv(num_envs=n, task="approach", max_episode_steps=limit, seed=7)
+    theirs = DummyVecEnv(
+        [
+            lambda: gym.make(
+                "UnderactuatedFinger-v0", task="approach", max_episode_steps=limit
+            )
+            for _ in range(n)
+        ]
+    )
+    theirs.seed(7)
+    np.testing.assert_array_equal(ours.reset(), theirs.reset())
+    ends = 0
+    for action in _actions(rng, n, 200):
+        obs, reward, done, infos = ours.step(action)
+        obs2, reward2, done2, infos2 = theirs.step(action)
+        np.testing.assert_array_equal(obs, obs2)
+        np.testing.assert_allclose(reward, reward2, rtol=1e-6)
+        np.testing.assert_array_equal(done, done2)
+        for i in np.flatnonzero(done):
+            np.testing.assert_array_equal(
+                infos[i]["terminal_observation"], infos2[i]["terminal_observation"]
+            )
+            assert infos[i]["TimeLimit.truncated"] == infos2[i]["TimeLimit.truncated"]
+            assert infos[i]["is_success"] == infos2[i]["is_success"]
+            ends += 1
+    assert ends >= n
+
+
+def test_sb3_vec_env_normalised_actions():
+    venv = FingerSB3VecEnv(num_envs=2, task="free", normalize_actions=True, seed=0)
+    assert (venv.action_space.low == -1).all()
+    assert (venv.action_space.high == 1).all()
+    venv.reset()
+    venv.step(np.array([[-1.0], [1.0]]))
+    np.testing.assert_array_equal(venv.batch.applied_action[:, 0], [0.0, 10.0])
 
 
 def test_sb3_vec_env_autoresets_with_terminal_observation(rng):

@@ -15,9 +15,11 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from gymnasium.utils import seeding
 
 from funnelgrasp.envs import step_kernel
 from funnelgrasp.envs.observation import NoiseConfig
+from funnelgrasp.envs.rendering import render_frame
 from funnelgrasp.envs.tasks import (
     PHASES,
     TASK_PHASE,
@@ -25,9 +27,17 @@ from funnelgrasp.envs.tasks import (
     Episode,
     ObjectRanges,
     TaskLimits,
+    pose_pressing,
     sample_episode,
 )
-from funnelgrasp.plant import DiskObject, FingerParams, FingerPlant, kernel
+from funnelgrasp.plant import (
+    DiskObject,
+    FingerParams,
+    FingerPlant,
+    contact_state,
+    kernel,
+)
+from funnelgrasp.plant.params import check_nonnegative
 from funnelgrasp.sim.closed_loop import ACTION_MODES
 
 __all__ = [
@@ -61,20 +71,34 @@ TERMINATION_REASONS = (
 _REASON = {name: code for code, name in enumerate(TERMINATION_REASONS)}
 _REASON_NAMES = np.array(TERMINATION_REASONS, dtype=object)
 _PHASE_NAMES = np.array(PHASES, dtype=object)
-_RESET_OPTIONS = ("q", "qdot", "object", "force_reference", "target", "reset_mask")
+_RESET_OPTIONS = ("q", "qdot", "object", "force_reference", "target")
+#: The reset options each task accepts.
+_TASK_OPTIONS = {
+    "free": ("q", "qdot"),
+    "approach": ("q", "qdot", "object"),
+    "stabilize": ("q", "qdot", "object", "force_reference"),
+    "manipulate": ("q", "qdot", "object", "force_reference", "target"),
+    "full": _RESET_OPTIONS,
+}
 
 
 @dataclass(frozen=True)
 class RewardWeights:
-    """Weights of the shaped reward's terms (all per control step).
+    """Weights of the shaped reward's terms.
+
+    The shaping terms are rates per second (each step adds rate × control
+    period), each capped, so that a whole episode's shaping costs at most about
+    5 per second; the failure penalty is larger than that over the default
+    episode, so failing never pays.
 
     Attributes:
-        distance: ``approach``: per 5 cm of gap between finger and object.
-        impact: ``approach``: per newton of force above the impact bound.
-        force: ``stabilize``: per newton of ``|F − F_ref|``.
-        position: ``manipulate``: per centimetre of ``|s − s*|``.
-        band: ``manipulate``: per newton outside the force band.
-        ctrl: Per squared action, normalised to the action bound.
+        distance: ``approach``: per 5 cm of gap between finger and object, per
+            second (gap capped at 0.2 m).
+        impact: ``approach``: per newton above the impact bound, per second.
+        force: ``stabilize``: per newton of ``|F − F_ref|``, per second.
+        position: ``manipulate``: per centimetre of ``|s − s*|``, per second.
+        band: ``manipulate``: per newton outside the force band, per second.
+        ctrl: Per squared action (normalised to its bound), per second.
         success: Bonus when a phase is completed.
         failure: Penalty when the episode fails.
     """
@@ -84,9 +108,14 @@ class RewardWeights:
     force: float = 1.0
     position: float = 1.0
     band: float = 1.0
-    ctrl: float = 0.01
+    ctrl: float = 0.1
     success: float = 10.0
-    failure: float = 10.0
+    failure: float = 100.0
+
+    def __post_init__(self) -> None:
+        """Every weight is finite and non-negative."""
+        for name in self.__dataclass_fields__:
+            check_nonnegative(name, getattr(self, name), "-")
 
 
 def _joint_option(name: str, value: Any) -> Array:
@@ -177,15 +206,13 @@ class FingerBatch:
             noise.as_array(),
             [limits.touch_force, limits.impact_bound, limits.force_tolerance,
              limits.position_tolerance, *limits.force_band, limits.dwell,
-             limits.lost_contact_time, limits.safety_force, qp_lo, qp_hi, qd_lo, qd_hi],
+             limits.lost_contact_time, limits.safety_force, qp_lo, qp_hi, qd_lo, qd_hi,
+             limits.approach_dwell],
             [w.distance, w.impact, w.force, w.position, w.band, w.ctrl, w.success, w.failure],
             [control_dt, last_phase, float(observe_velocity)],
         ])  # fmt: skip
         assert self.config.shape == (step_kernel.N_CONFIG,)
 
-        self.observation_names = OBSERVATION_NAMES + (
-            VELOCITY_NAMES if observe_velocity else ()
-        )
         low = [qp_lo - 0.5, qd_lo - 0.5, -noise.force_max, 0.0, -0.05, 0.0, 0.0, 0.0]
         high = [
             qp_hi + 0.5,
@@ -203,32 +230,32 @@ class FingerBatch:
         self.observation_low = np.array(low, dtype=np.float32)
         self.observation_high = np.array(high, dtype=np.float32)
         self._obs = np.zeros((n, len(low)), dtype=np.float32)
+        # clip with the exact physical bounds; the Box gets their float32 images
         if action_mode == "tendon":
-            self.action_low = np.array([0.0], dtype=np.float32)
-            self.action_high = np.array([limits.tension_max], dtype=np.float32)
-        else:
-            bound = limits.joint_torque_max
-            self.action_low = np.full(2, -bound, dtype=np.float32)
-            self.action_high = np.full(2, bound, dtype=np.float32)
-        # clip with the exact physical bounds, not their float32 images
-        if action_mode == "tendon":
-            self._action_low, self._action_high = (
-                np.array([0.0]),
-                np.array([limits.tension_max]),
-            )
+            self._action_low = np.array([0.0])
+            self._action_high = np.array([limits.tension_max])
         else:
             self._action_low = np.full(2, -limits.joint_torque_max)
             self._action_high = np.full(2, limits.joint_torque_max)
+        self.action_low = self._action_low.astype(np.float32)
+        self.action_high = self._action_high.astype(np.float32)
         self.applied_action = np.zeros((n, self.action_low.shape[0]))
         self._no_truncation = np.zeros(n, dtype=bool)
+        self.rngs: list[np.random.Generator | None] = [None] * n
 
     # ------------------------------------------------------------------ reset
     def _parse_options(self, options: Mapping[str, Any] | None) -> dict[str, Any]:
         options = dict(options or {})
+        allowed = _TASK_OPTIONS[self.task]
         for key in options:
             if key not in _RESET_OPTIONS:
                 raise ValueError(
-                    f"unrecognized reset option {key!r}; expected some of {_RESET_OPTIONS}"
+                    f"unrecognized reset option {key!r}; expected some of {allowed}"
+                )
+            if key not in allowed:
+                raise ValueError(
+                    f"reset option {key!r} is not allowed with task={self.task!r}; "
+                    f"expected some of {allowed}"
                 )
         parsed: dict[str, Any] = {}
         if "q" in options:
@@ -242,33 +269,60 @@ class FingerBatch:
         if "qdot" in options:
             parsed["qdot"] = _joint_option("qdot", options["qdot"])
         if "object" in options:
-            obj = options["object"]
-            if self.task == "free":
-                raise ValueError(
-                    "reset option 'object' is not allowed with task='free'"
-                )
-            if isinstance(obj, Mapping):
-                obj = DiskObject.from_dict(obj)
-            if not isinstance(obj, DiskObject):
-                raise TypeError(
-                    "reset option 'object' must be a DiskObject or its dict, got "
-                    f"{type(obj).__name__}"
-                )
-            parsed["object"] = obj
+            parsed["object"] = self._object_option(options["object"])
         bounds = {
             "force_reference": ("N", 0.0, self.limits.safety_force),
             "target": ("m", -0.05, 0.05),
         }
         for key, (unit, lo, hi) in bounds.items():
             if key in options:
-                value = float(options[key])
-                if not (math.isfinite(value) and lo <= value <= hi):
+                value = options[key]
+                number = (
+                    float(value)
+                    if isinstance(value, int | float | np.number)
+                    else math.nan
+                )
+                if isinstance(value, bool) or not (
+                    math.isfinite(number) and lo <= number <= hi
+                ):
                     raise ValueError(
-                        f"reset option {key!r} must be in [{lo}, {hi}] {unit}, got "
-                        f"{options[key]!r}"
+                        f"reset option {key!r} must be in [{lo}, {hi}] {unit}, got {value!r}"
                     )
-                parsed[key] = value
+                parsed[key] = number
         return parsed
+
+    def _object_option(self, obj: Any) -> DiskObject:
+        if isinstance(obj, Mapping):
+            try:
+                obj = DiskObject.from_dict(obj)
+            except TypeError as err:
+                raise ValueError(
+                    f"reset option 'object' is not a DiskObject's dict: {err}"
+                ) from None
+        if not isinstance(obj, DiskObject):
+            raise TypeError(
+                f"reset option 'object' must be a DiskObject or its dict, got {type(obj).__name__}"
+            )
+        if self.task in ("manipulate", "full") and not obj.movable:
+            raise ValueError(
+                f"reset option 'object' must be movable (finite mass) for task={self.task!r}, "
+                f"got mass={obj.mass!r}"
+            )
+        return obj
+
+    def _start_pose(
+        self,
+        parsed: dict[str, Any],
+        episode: Episode,
+        obj: DiskObject | None,
+        rng_force: float,
+    ) -> npt.NDArray[np.float64]:
+        """The episode's start pose, placed against a given object where the task needs it."""
+        if "q" in parsed:
+            return parsed["q"]
+        if "object" in parsed and self.task in ("stabilize", "manipulate"):
+            return pose_pressing(self.params, obj, rng_force, self.limits.tension_max)
+        return episode.q
 
     def reset(
         self,
@@ -287,8 +341,12 @@ class FingerBatch:
             self.plants[i] = plant
             self.p[i] = plant.pack()
             self.x[i] = 0.0
-            self.x[i, 0:2] = parsed.get("q", episode.q)
+            self.x[i, 0:2] = self._start_pose(
+                parsed, episode, obj, episode.initial_force
+            )
             self.x[i, 2:4] = parsed.get("qdot", episode.qdot)
+            if obj is not None:
+                self._check_start(i, plant)
             self.status[i] = kernel.STATUS_OK
             state = self.task_state[i]
             state[:] = 0.0
@@ -314,6 +372,20 @@ class FingerBatch:
             self.observation_high,
             self._obs,
         )
+
+    def _check_start(self, i: int, plant: FingerPlant) -> None:
+        """Refuse a start the episode could not survive or that breaks the task's premise."""
+        contact = contact_state(plant, self.x[i])
+        if self.task in ("approach", "full") and contact.penetration.max() >= 0.0:
+            raise ValueError(
+                f"task={self.task!r} starts apart from the object, but 'q' and 'object' "
+                "overlap; move one of them"
+            )
+        if contact.normal_force.max() > self.limits.safety_force:
+            raise ValueError(
+                f"the start presses the object with {contact.normal_force.max():.3g} N, above "
+                f"the safety limit {self.limits.safety_force} N; move 'q' or the 'object'"
+            )
 
     # ------------------------------------------------------------------- step
     def advance(self, action: npt.ArrayLike) -> None:
@@ -424,6 +496,47 @@ class FingerBatch:
         )
         return self._obs.copy()
 
+    def steps_of(self, i: int) -> int:
+        """Steps taken in env ``i``'s episode."""
+        return int(self.task_state[i, step_kernel.S_STEPS])
+
+    def frame(self, i: int, size: int = 400) -> npt.NDArray[np.uint8]:
+        """An RGB picture of env ``i``: links, tendon, object, contact forces, phase."""
+        contact = self.out[i, : kernel.N_CONTACT_OUTPUTS].reshape(
+            2, kernel.CONTACT_PER_LINK
+        )
+        phase = self.info_of(i).get("phase", "free")
+        text = (
+            f"{self.task} | phase: {phase} | t = {self.time[i]:.3f} s | "
+            f"F = {self.contact_force[i]:.2f} N"
+        )
+        return render_frame(
+            self.plants[i],
+            self.x[i],
+            contact[:, kernel.C_FORCE_X : kernel.C_FORCE_Y + 1],
+            contact[:, kernel.C_DISTANCE],
+            text,
+            size,
+        )
+
+    def reset_seeded(
+        self,
+        indices: Sequence[int],
+        seeds: Sequence[int | None],
+        options: Mapping[str, Any] | None = None,
+    ) -> None:
+        """:meth:`reset` with Gymnasium's seeding of each env's generator.
+
+        A seed makes a new generator; ``None`` continues env ``i``'s own, as
+        ``Env.reset(seed=None)`` does.
+        """
+        rngs = []
+        for i, seed in zip(indices, seeds, strict=True):
+            if seed is not None or self.rngs[i] is None:
+                self.rngs[i], _ = seeding.np_random(seed)
+            rngs.append(self.rngs[i])
+        self.reset(indices, rngs, options)
+
     def observation_row(self, i: int) -> npt.NDArray[np.float32]:
         """The observation of env ``i`` as of the last step or :meth:`observation` call."""
         return self._obs[i].copy()
@@ -445,7 +558,7 @@ class FingerBatch:
             "object_position": self.x[:, 4].copy(),
             "time": self.time,
             "termination_reason": _REASON_NAMES[reason],
-            "diverged": self.status != kernel.STATUS_OK,
+            "diverged": reason == _REASON["diverged"],
             "action": self.applied_action.copy(),
         }
         for k, name in enumerate(REWARD_TERMS):

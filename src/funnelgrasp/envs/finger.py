@@ -12,7 +12,6 @@ from gymnasium import spaces
 
 from funnelgrasp.envs.core import FingerBatch, RewardWeights
 from funnelgrasp.envs.observation import compile_noise, default_noise
-from funnelgrasp.envs.rendering import render_frame
 from funnelgrasp.envs.step_kernel import O_REASON, O_REWARD
 from funnelgrasp.envs.tasks import ObjectRanges, TaskLimits
 from funnelgrasp.plant import (
@@ -23,12 +22,15 @@ from funnelgrasp.plant import (
     MeasurementNoise,
     QuantisationNoise,
     SinusoidalNoise,
-    kernel,
 )
 from funnelgrasp.sim.integrators import DEFAULT_DT
 
 __all__ = ["UnderactuatedFingerEnv", "make_batch"]
 
+#: Most RK4 substeps one env step may take (``control_dt / physics_dt``).
+MAX_SUBSTEPS = 10_000
+#: [Hz] how often ``human`` mode redraws its window
+HUMAN_FPS = 50
 #: Named noise presets accepted by ``observation_noise``.
 NOISE_PRESETS = ("default", "gaussian", "sinusoid", "quantised", "all")
 _ENCODER = 2 * math.pi / 4096
@@ -78,8 +80,28 @@ def make_batch(
         raise TypeError(f"params must be a FingerParams, got {type(params).__name__}")
     for name in ("control_dt", "physics_dt"):
         value = cfg[name]
-        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+        valid = isinstance(value, int | float) and not isinstance(value, bool)
+        if not (valid and math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be positive and finite [s], got {value!r}")
+    if cfg["control_dt"] / cfg["physics_dt"] > MAX_SUBSTEPS:
+        raise ValueError(
+            f"physics_dt must be at least control_dt / {MAX_SUBSTEPS} = "
+            f"{cfg['control_dt'] / MAX_SUBSTEPS:.3g} s, got {cfg['physics_dt']!r}"
+        )
+    for name, kind in (
+        ("object_ranges", ObjectRanges),
+        ("limits", TaskLimits),
+        ("reward_weights", RewardWeights),
+    ):
+        if cfg[name] is not None and not isinstance(cfg[name], kind):
+            raise TypeError(
+                f"{name} must be a {kind.__name__}, got {type(cfg[name]).__name__}"
+            )
+    size = cfg["render_size"]
+    if not isinstance(size, int) or isinstance(size, bool) or not 16 <= size <= 4096:
+        raise ValueError(
+            f"render_size must be an integer in [16, 4096] px, got {size!r}"
+        )
     noise = cfg["observation_noise"]
     if isinstance(noise, str):
         if noise not in NOISE_PRESETS:
@@ -88,8 +110,10 @@ def make_batch(
             )
         noise = _noise_preset(noise)
     sensor = cfg["force_sensor"]
-    if sensor is None and noise is not None:
-        sensor = default_noise()[1]
+    if sensor is None:  # the default sensor, or an exact one with the same range
+        sensor = (
+            default_noise()[1] if noise is not None else ForceSensor(max_force=20.0)
+        )
     if sensor is not None and not isinstance(sensor, ForceSensor):
         raise TypeError(
             f"force_sensor must be a ForceSensor, got {type(sensor).__name__}"
@@ -169,7 +193,8 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
 
     Noise (``observation_noise="default"``): joints get 0.5 mrad Gaussian
     jitter and a 12-bit encoder's quantisation (2π/4096 rad); the force sensor
-    10 mN Gaussian noise and 1 mN resolution. ``"gaussian"``, ``"sinusoid"``
+    10 mN Gaussian noise and 1 mN resolution; the sensor saturates at ±20 N
+    (also without noise, unless ``force_sensor`` says otherwise). ``"gaussian"``, ``"sinusoid"``
     (the paper's 0.01 sin(5000 t + φ) rad, φ drawn per episode),
     ``"quantised"``, ``"all"`` (their sum), any ``GaussianNoise`` /
     ``SinusoidalNoise`` / ``QuantisationNoise`` / ``CompositeNoise``, or
@@ -182,16 +207,22 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Rewards
 
     The reward is the sum of the terms below, each in ``info`` under its name
-    every step (zero where inactive); weights in ``RewardWeights``:
+    every step (zero where inactive); weights in ``RewardWeights``. The shaping
+    terms are rates per second (a step adds rate × ``control_dt``), each capped,
+    so a whole episode's shaping costs at most about 5 per second; failing
+    (−100) therefore always costs more than waiting out the episode, and
+    completing a phase (+10) more than either.
 
-    - ``reward_distance``: approach: ``−gap / 5 cm`` between finger and object.
-    - ``reward_impact``: approach: ``−(F − 1 N)⁺`` above the impact bound.
-    - ``reward_force``: stabilize: ``−|F − F_ref|`` [N].
-    - ``reward_position``: manipulate: ``−|s − s*| / 1 cm``.
-    - ``reward_band``: manipulate: newtons outside the force band [0.05, 3] N.
-    - ``reward_ctrl``: ``−0.01 ‖a / a_max‖²``.
+    - ``reward_distance``: approach: ``−gap / 5 cm`` per second, the gap
+      between finger and object capped at 0.2 m.
+    - ``reward_impact``: approach: ``−(F − 1 N)⁺`` per second (capped at 5 N).
+    - ``reward_force``: stabilize: ``−|F − F_ref|`` per second [N] (capped at 5 N).
+    - ``reward_position``: manipulate: ``−|s − s*| / 1 cm`` per second (capped at 5 cm).
+    - ``reward_band``: manipulate: newtons outside the force band [0.05, 3] N,
+      per second.
+    - ``reward_ctrl``: ``−0.1 ‖a / a_max‖²`` per second.
     - ``reward_success``: +10 when a phase is completed.
-    - ``reward_failure``: −10 when the episode fails.
+    - ``reward_failure``: −100 when the episode fails.
 
     ## Starting State
 
@@ -206,19 +237,25 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
     ``full`` (mass 20–100 g, spring 20–50 N/m, damper 1–5 N·s/m). References:
     ``F_ref`` in [0.1, 0.6] N, ``s*`` in [3, 12] mm (reachable with
     ``F_max``: the springs take most of the tendon's torque, so the fingertip
-    presses at most about 0.6 N at 10 N of tension). Ranges in ``ObjectRanges``; ``reset(options=...)`` takes
+    presses about 1 N at most at 10 N of tension). Ranges in ``ObjectRanges``; ``reset(options=...)`` takes
     ``"q"`` [rad], ``"qdot"`` [rad/s], a fixed ``"object"`` (``DiskObject`` or
-    its dict), ``"force_reference"`` [N] and ``"target"`` [m].
+    its dict), ``"force_reference"`` [N] and ``"target"`` [m], each only where
+    the task uses it. With a fixed object and no ``"q"``, ``stabilize`` and
+    ``manipulate`` start at the rest pose on the tendon's path that presses on
+    it with the drawn initial force (``ValueError`` if the finger cannot reach
+    it); ``manipulate`` and ``full`` need a movable object.
 
     ## Episode End
 
-    Termination: success (approach: touching for 50 ms with the peak force
-    under 1 N; stabilize: ``|F − F_ref| ≤ max(0.05 N, 10 %)`` for 0.2 s;
+    Termination: success (approach: touching for ``approach_dwell`` = 50 ms
+    with the peak force under 1 N; stabilize: ``|F − F_ref| ≤ max(0.05 N, 10 %)`` for 0.2 s;
     manipulate: ``|s − s*| ≤ 2 mm`` with the force in the band for 0.2 s;
     full: all three in turn), or failure: a joint leaves [-0.6, 2.6] rad, a
     contact force exceeds 5 N, the approach impact exceeds 1 N, contact is lost
     for 0.1 s while manipulating, or the simulation diverged.
-    ``info["termination_reason"]`` says which. Truncation: Gymnasium's
+    ``info["termination_reason"]`` says which; when a failure and a completed
+    phase coincide, the failure wins. Bounds, thresholds and timings are the
+    fields of ``TaskLimits``. Truncation: Gymnasium's
     ``max_episode_steps`` (registered: 5000 steps, 5 s at the default rate).
 
     ## Arguments
@@ -246,6 +283,11 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
     >>> obs.shape
     (8,)
 
+    Rendering: ``rgb_array`` gives one frame per step (``render_fps`` is
+    ``1 / control_dt``, so recorded videos play in real time); ``human`` draws a
+    matplotlib window every few steps, at about 50 frames per second of
+    simulated time.
+
     ## Version History
 
     - v0: initial release.
@@ -256,7 +298,7 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
     Observer Based Control Design for an Under-actuated Compliant Robotic Hand".
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 1000}
 
     def __init__(self, **kwargs: Any) -> None:
         """Build the env; see the class docstring for the keyword arguments."""
@@ -271,6 +313,9 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
         self.action_space = spaces.Box(
             batch.action_low, batch.action_high, dtype=np.float32
         )
+        # a frame per env step: videos recorded at render_fps play in real time
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / batch.control_dt)}
+        self._human_every = max(1, round(self.metadata["render_fps"] / HUMAN_FPS))
         self._window = None
         self._has_reset = False
 
@@ -297,7 +342,7 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
         assert self._has_reset, "Call reset before using step method."
         batch = self._batch
         batch.advance(np.asarray(action, dtype=np.float64).reshape(1, -1))
-        if self.render_mode == "human":
+        if self.render_mode == "human" and batch.steps_of(0) % self._human_every == 0:
             self.render()
         out = batch.out[0]
         # truncation is Gymnasium's TimeLimit's job for the single env
@@ -316,20 +361,7 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
                 "render() called without a render_mode; pass render_mode to gym.make"
             )
             return None
-        b = self._batch
-        contact = b.out[0, : kernel.N_CONTACT_OUTPUTS].reshape(
-            2, kernel.CONTACT_PER_LINK
-        )
-        phase = b.info_of(0).get("phase", "free")
-        text = f"{b.task} | phase: {phase} | t = {b.time[0]:.3f} s | F = {b.contact_force[0]:.2f} N"
-        frame = render_frame(
-            b.plants[0],
-            b.x[0],
-            contact[:, kernel.C_FORCE_X : kernel.C_FORCE_Y + 1],
-            contact[:, kernel.C_DISTANCE],
-            text,
-            self.render_size,
-        )
+        frame = self._batch.frame(0, self.render_size)
         if self.render_mode == "rgb_array":
             return frame
         try:
@@ -345,7 +377,9 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
             self._window = axis.imshow(frame)
         else:
             self._window.set_data(frame)
-        plt.pause(1.0 / self.metadata["render_fps"])
+        plt.pause(
+            1.0 / HUMAN_FPS
+        )  # the window is redrawn every few steps, in real time
         return None
 
     def close(self) -> None:

@@ -13,7 +13,7 @@ __all__ = ["render_frame"]
 #: [m] the drawn part of the palm frame: x from -0.14 to 0.2, y from -0.06 to 0.28
 VIEW = (-0.14, 0.20, -0.06, 0.28)
 #: [m/N] length of the contact-force arrow per newton
-FORCE_SCALE = 0.03
+FORCE_SCALE = 0.1
 
 
 def render_frame(

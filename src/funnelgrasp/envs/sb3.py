@@ -3,7 +3,9 @@
 SB3 does not take a Gymnasium ``VectorEnv``; this class gives it the batched
 fingers directly, with SB3's conventions: same-step autoreset, the last
 observation of a finished episode in ``info["terminal_observation"]``, and
-``info["TimeLimit.truncated"]``.
+``info["TimeLimit.truncated"]``. To keep a step of 1024 fingers cheap, the
+``info`` of an env whose episode goes on is empty; a finished episode's carries
+``is_success`` and ``termination_reason`` too.
 """
 
 from __future__ import annotations
@@ -14,7 +16,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from funnelgrasp import MAX_EPISODE_STEPS
@@ -31,6 +32,9 @@ class FingerSB3VecEnv(VecEnv):
         num_envs: Number of fingers.
         max_episode_steps: Truncate each episode after this many steps.
         seed: Seed of env ``i`` is ``seed + i`` (as in the vector env).
+        normalize_actions: Take actions in ``[-1, 1]`` and map them linearly to
+            the physical bounds (what SB3 recommends; for a single env use
+            ``gymnasium.wrappers.RescaleAction`` instead).
         **kwargs: The single env's keyword arguments.
     """
 
@@ -39,10 +43,19 @@ class FingerSB3VecEnv(VecEnv):
         num_envs: int,
         max_episode_steps: int | None = MAX_EPISODE_STEPS,
         seed: int | None = None,
+        normalize_actions: bool = False,
         **kwargs: Any,
     ) -> None:
         """Build the batch."""
-        self.batch, _ = make_batch(int(num_envs), max_episode_steps, **kwargs)
+        self.batch, cfg = make_batch(int(num_envs), max_episode_steps, **kwargs)
+        self.render_mode = cfg["render_mode"]
+        self.render_size = int(cfg["render_size"])
+        self.normalize_actions = bool(normalize_actions)
+        low, high = self.batch.action_low, self.batch.action_high
+        if self.normalize_actions:
+            action_space = spaces.Box(-1.0, 1.0, low.shape, dtype=np.float32)
+        else:
+            action_space = spaces.Box(low, high, dtype=np.float32)
         super().__init__(
             num_envs=int(num_envs),
             observation_space=spaces.Box(
@@ -50,22 +63,11 @@ class FingerSB3VecEnv(VecEnv):
                 self.batch.observation_high,
                 dtype=np.float32,
             ),
-            action_space=spaces.Box(
-                self.batch.action_low, self.batch.action_high, dtype=np.float32
-            ),
+            action_space=action_space,
         )
-        self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
         self._actions: np.ndarray | None = None
         if seed is not None:
             self.seed(seed)
-
-    def _reset_envs(self, indices: Sequence[int], seeds: Sequence[int | None]) -> None:
-        rngs = []
-        for i, seed in zip(indices, seeds, strict=True):
-            if seed is not None or self._rngs[i] is None:
-                self._rngs[i], _ = seeding.np_random(seed)
-            rngs.append(self._rngs[i])
-        self.batch.reset(list(indices), rngs, None)
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Seeds for the next :meth:`reset` (``seed + i``)."""
@@ -74,13 +76,17 @@ class FingerSB3VecEnv(VecEnv):
 
     def reset(self) -> np.ndarray:
         """Reset every env with the pending seeds."""
-        self._reset_envs(range(self.num_envs), self._seeds)
+        self.batch.reset_seeded(range(self.num_envs), self._seeds)
         self._reset_seeds()
         return self.batch.observation()
 
     def step_async(self, actions: np.ndarray) -> None:
         """Store the actions for :meth:`step_wait`."""
-        self._actions = np.asarray(actions)
+        actions = np.asarray(actions, dtype=np.float64)
+        if self.normalize_actions:
+            low, high = self.batch.action_low, self.batch.action_high
+            actions = low + 0.5 * (np.clip(actions, -1.0, 1.0) + 1.0) * (high - low)
+        self._actions = actions
 
     def step_wait(
         self,
@@ -100,12 +106,16 @@ class FingerSB3VecEnv(VecEnv):
                 if "is_success" in info:
                     infos[i]["is_success"] = bool(info["is_success"][i])
                 infos[i]["termination_reason"] = info["termination_reason"][i]
-            self._reset_envs(finished, [None] * len(finished))
+            self.batch.reset_seeded(finished, [None] * len(finished))
             obs = self.batch.observation()
         return obs, reward.astype(np.float32), done, infos
 
     def close(self) -> None:
         """Nothing to release."""
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        """One frame per finger."""
+        return [self.batch.frame(i, self.render_size) for i in range(self.num_envs)]
 
     def _indices(self, indices: VecEnvIndices) -> list[int]:
         if indices is None:
@@ -115,8 +125,11 @@ class FingerSB3VecEnv(VecEnv):
         return list(indices)
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        """An attribute of the engine, once per index (the fingers share it)."""
-        return [getattr(self.batch, attr_name) for _ in self._indices(indices)]
+        """An attribute of this VecEnv or of the engine, once per index (shared)."""
+        owner = (
+            self if attr_name in ("render_mode", "normalize_actions") else self.batch
+        )
+        return [getattr(owner, attr_name) for _ in self._indices(indices)]
 
     def set_attr(
         self, attr_name: str, value: Any, indices: VecEnvIndices = None

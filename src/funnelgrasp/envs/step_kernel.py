@@ -19,8 +19,7 @@ from funnelgrasp.plant import kernel
 (S_PHASE, S_FORCE_REFERENCE, S_TARGET, S_PEAK_FORCE, S_DWELL, S_LOST, S_SINE_PHASE,
  S_STEPS) = range(8)  # fmt: skip
 N_TASK_STATE = 8
-# output columns: kernel contact outputs first, then these
-O_CONTACT = 0
+# output columns: the kernel's contact outputs first, then these
 (O_Q_P, O_Q_D, O_FORCE, O_REWARD, O_REASON) = range(kernel.N_CONTACT_OUTPUTS,
                                                     kernel.N_CONTACT_OUTPUTS + 5)  # fmt: skip
 N_OUTPUTS = kernel.N_CONTACT_OUTPUTS + 5
@@ -28,34 +27,37 @@ N_OUTPUTS = kernel.N_CONTACT_OUTPUTS + 5
 C_NOISE = 0
 C_LIMITS = 8
 (L_TOUCH, L_IMPACT, L_FORCE_TOL, L_POSITION_TOL, L_BAND_LOW, L_BAND_HIGH, L_DWELL,
- L_LOST, L_SAFETY, L_QP_LOW, L_QP_HIGH, L_QD_LOW, L_QD_HIGH) = range(8, 21)  # fmt: skip
+ L_LOST, L_SAFETY, L_QP_LOW, L_QP_HIGH, L_QD_LOW, L_QD_HIGH,
+ L_APPROACH_DWELL) = range(8, 22)  # fmt: skip
 (W_DISTANCE, W_IMPACT, W_FORCE, W_POSITION, W_BAND, W_CTRL, W_SUCCESS,
  W_FAILURE) = range(8)  # fmt: skip
-C_WEIGHTS = 21
-(C_DT, C_LAST_PHASE, C_OBSERVE_VELOCITY) = range(29, 32)
-N_CONFIG = 32
+C_WEIGHTS = 22
+(C_DT, C_LAST_PHASE, C_OBSERVE_VELOCITY) = range(30, 33)
+N_CONFIG = 33
 # termination codes, in the order of TERMINATION_REASONS
 (R_NONE, R_SUCCESS, R_JOINT_LIMIT, R_FORCE_LIMIT, R_IMPACT, R_LOST_CONTACT,
  R_DIVERGED) = range(7)  # fmt: skip
-#: [s] approach: how long the touch must last
-APPROACH_DWELL = 0.05
-#: [m] approach: the gap that costs one unit of reward, and its cap
+#: [m] approach: the gap that costs one unit of reward per second, and its cap
 GAP_SCALE = 0.05
 GAP_CAP = 0.2
-#: [m] manipulate: the position error that costs one unit of reward
+#: [m] manipulate: the position error that costs one unit per second, and its cap
 POSITION_SCALE = 0.01
+POSITION_CAP = 0.05
+#: [N] cap of every force error in the reward
+FORCE_CAP = 5.0
 _EPS = 1e-12
 
 
 @numba.njit(cache=True)
 def clip_action(action, low, high, out):
-    """Clip ``action`` ``(N, k)`` into ``[low, high]``; False if any value is not finite."""
+    """Clip ``action`` ``(N, k)`` into ``[low, high]``; False (nothing written) if any value is not finite."""
     for i in range(action.shape[0]):
         for k in range(action.shape[1]):
-            value = action[i, k]
-            if not np.isfinite(value):
+            if not np.isfinite(action[i, k]):
                 return False
-            out[i, k] = min(max(value, low[k]), high[k])
+    for i in range(action.shape[0]):
+        for k in range(action.shape[1]):
+            out[i, k] = min(max(action[i, k], low[k]), high[k])
     return True
 
 
@@ -83,16 +85,34 @@ def measure(x, p, task, keys, config, out):
 
 
 @numba.njit(cache=True)
+def _failure(x, status, out, force, lim):
+    """The failure code of env ``i``'s state, or ``R_NONE``."""
+    if status != kernel.STATUS_OK:
+        return R_DIVERGED
+    if max(out[kernel.C_NORMAL], force) > lim[L_SAFETY]:
+        return R_FORCE_LIMIT
+    if not (lim[L_QP_LOW] <= x[0] <= lim[L_QP_HIGH]
+            and lim[L_QD_LOW] <= x[1] <= lim[L_QD_HIGH]):  # fmt: skip
+        return R_JOINT_LIMIT
+    return R_NONE
+
+
+@numba.njit(cache=True)
 def _score(i, x, status, effort, task, config, out, terms):
-    """Update env ``i``'s task state and return its termination code."""
+    """Update env ``i``'s task state, write its reward terms, return its termination code.
+
+    Shaping terms are rates per second times the control period, each capped,
+    so a whole episode's shaping is bounded (about 5 per second at most) and a
+    failure (−100 by default) always costs more than any run that does not fail.
+    """
     lim = config
     w = config[C_WEIGHTS : C_WEIGHTS + 8]
     dt = config[C_DT]
     for k in range(terms.shape[1]):
         terms[i, k] = 0.0
-    terms[i, W_CTRL] = -w[W_CTRL] * effort
-    code = R_NONE
+    terms[i, W_CTRL] = -w[W_CTRL] * effort * dt
     force = out[i, kernel.C_FINGERTIP_FORCE]
+    code = _failure(x[i], status[i], out[i], force, lim)
     touching = force > lim[L_TOUCH]
     task[i, S_PEAK_FORCE] = max(task[i, S_PEAK_FORCE], force)
     completed = False
@@ -103,31 +123,35 @@ def _score(i, x, status, effort, task, config, out, terms):
             out[i, kernel.CONTACT_PER_LINK + kernel.C_PENETRATION],
         )
         gap = min(max(-deepest, 0.0), GAP_CAP)
-        terms[i, W_DISTANCE] = -w[W_DISTANCE] * gap / GAP_SCALE
-        terms[i, W_IMPACT] = -w[W_IMPACT] * max(force - lim[L_IMPACT], 0.0)
+        terms[i, W_DISTANCE] = -w[W_DISTANCE] * gap / GAP_SCALE * dt
+        excess = min(max(force - lim[L_IMPACT], 0.0), FORCE_CAP)
+        terms[i, W_IMPACT] = -w[W_IMPACT] * excess * dt
         task[i, S_DWELL] = task[i, S_DWELL] + dt if touching else 0.0
-        if task[i, S_PEAK_FORCE] > lim[L_IMPACT]:
+        if task[i, S_PEAK_FORCE] > lim[L_IMPACT] and code == R_NONE:
             code = R_IMPACT
-        elif task[i, S_DWELL] >= APPROACH_DWELL - _EPS:
-            completed = True
+        completed = task[i, S_DWELL] >= lim[L_APPROACH_DWELL] - _EPS
     elif phase == 1.0:
         error = abs(force - task[i, S_FORCE_REFERENCE])
-        terms[i, W_FORCE] = -w[W_FORCE] * error
+        terms[i, W_FORCE] = -w[W_FORCE] * min(error, FORCE_CAP) * dt
         inside = error <= max(lim[L_FORCE_TOL], 0.1 * task[i, S_FORCE_REFERENCE])
         task[i, S_DWELL] = task[i, S_DWELL] + dt if inside else 0.0
         completed = task[i, S_DWELL] >= lim[L_DWELL] - _EPS
     elif phase == 2.0:
         error = abs(x[i, 4] - task[i, S_TARGET])
-        terms[i, W_POSITION] = -w[W_POSITION] * error / POSITION_SCALE
+        terms[i, W_POSITION] = (
+            -w[W_POSITION] * min(error, POSITION_CAP) / POSITION_SCALE * dt
+        )
         outside = max(lim[L_BAND_LOW] - force, 0.0) + max(force - lim[L_BAND_HIGH], 0.0)
-        terms[i, W_BAND] = -w[W_BAND] * outside
+        terms[i, W_BAND] = -w[W_BAND] * min(outside, FORCE_CAP) * dt
         task[i, S_LOST] = task[i, S_LOST] + dt if not touching else 0.0
-        if task[i, S_LOST] >= lim[L_LOST] - _EPS:
+        if task[i, S_LOST] >= lim[L_LOST] - _EPS and code == R_NONE:
             code = R_LOST_CONTACT
         inside = error <= lim[L_POSITION_TOL] and outside == 0.0
         task[i, S_DWELL] = task[i, S_DWELL] + dt if inside else 0.0
         completed = task[i, S_DWELL] >= lim[L_DWELL] - _EPS
-    if completed and code == R_NONE:
+    if code != R_NONE:  # a failure: no bonus, no next phase
+        terms[i, W_FAILURE] = -w[W_FAILURE]
+    elif completed:
         terms[i, W_SUCCESS] = w[W_SUCCESS]
         if phase == config[C_LAST_PHASE]:
             code = R_SUCCESS
@@ -135,17 +159,6 @@ def _score(i, x, status, effort, task, config, out, terms):
             task[i, S_PHASE] = phase + 1.0
             task[i, S_DWELL] = 0.0
             task[i, S_PEAK_FORCE] = 0.0
-    # failures override everything else
-    if not (lim[L_QP_LOW] <= x[i, 0] <= lim[L_QP_HIGH]
-            and lim[L_QD_LOW] <= x[i, 1] <= lim[L_QD_HIGH]):  # fmt: skip
-        code = R_JOINT_LIMIT
-    if max(out[i, kernel.C_NORMAL], force) > lim[L_SAFETY]:
-        code = R_FORCE_LIMIT
-    if status[i] != kernel.STATUS_OK:
-        code = R_DIVERGED
-    if code != R_NONE and code != R_SUCCESS:
-        terms[i, W_SUCCESS] = 0.0
-        terms[i, W_FAILURE] = -w[W_FAILURE]
     return code
 
 

@@ -8,13 +8,14 @@ Everything an episode draws comes from the env's ``np_random`` through
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from funnelgrasp.plant import DiskObject, FingerModel, FingerParams, FingerPlant
+from funnelgrasp.plant.params import check_positive
 from funnelgrasp.plant.system import contact_state
 
 __all__ = [
@@ -23,6 +24,7 @@ __all__ = [
     "Episode",
     "ObjectRanges",
     "TaskLimits",
+    "pose_pressing",
     "sample_episode",
 ]
 
@@ -35,6 +37,13 @@ TASK_PHASE = {"free": None, "approach": 0, "stabilize": 1, "manipulate": 2, "ful
 #: The slide of a movable object: the fingertip pushes it along -x (the palm's
 #: length), and its spring pulls it back.
 SLIDE_DIRECTION = (-1.0, 0.0)
+
+
+_LIMIT_UNITS = {
+    "tension_max": "N", "joint_torque_max": "N·m", "safety_force": "N", "impact_bound": "N",
+    "touch_force": "N", "force_tolerance": "N", "position_tolerance": "m", "dwell": "s",
+    "lost_contact_time": "s", "approach_dwell": "s",
+}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -54,6 +63,7 @@ class TaskLimits:
         force_band: ``manipulate``: the contact force must stay in it [N].
         dwell: How long a success condition must hold [s].
         lost_contact_time: ``manipulate``: losing contact this long fails [s].
+        approach_dwell: ``approach``: how long the touch must last [s].
     """
 
     tension_max: float = 10.0
@@ -70,6 +80,33 @@ class TaskLimits:
     force_band: tuple[float, float] = (0.05, 3.0)
     dwell: float = 0.2
     lost_contact_time: float = 0.1
+    approach_dwell: float = 0.05
+
+    def __post_init__(self) -> None:
+        """Check every bound is finite and ordered and every threshold positive."""
+        for name in (
+            "tension_max",
+            "joint_torque_max",
+            "safety_force",
+            "impact_bound",
+            "touch_force",
+            "force_tolerance",
+            "position_tolerance",
+            "dwell",
+            "lost_contact_time",
+            "approach_dwell",
+        ):
+            check_positive(name, getattr(self, name), _LIMIT_UNITS[name])
+        for name, pair in (
+            ("joint_limits[0]", self.joint_limits[0]),
+            ("joint_limits[1]", self.joint_limits[1]),
+            ("force_band", self.force_band),
+        ):
+            low, high = (float(v) for v in pair)
+            if not (math.isfinite(low) and math.isfinite(high) and low < high):
+                raise ValueError(
+                    f"{name} must be a finite (low, high) with low < high, got {pair!r}"
+                )
 
 
 @dataclass(frozen=True)
@@ -144,9 +181,9 @@ class Episode:
     obj: DiskObject | None
     force_reference: float = 0.0
     target: float = 0.0
+    initial_force: float = 0.0
     noise_key: int = 0
     sine_phase: float = 0.0
-    extras: dict[str, Any] = field(default_factory=dict)
 
 
 def _uniform(rng: np.random.Generator, bounds: tuple[float, float]) -> float:
@@ -201,6 +238,48 @@ def _place_touching(
     return replace(obj, center=(float(center[0]), float(center[1])))
 
 
+def pose_pressing(
+    params: FingerParams, obj: DiskObject, force: float, tension_max: float
+) -> npt.NDArray[np.float64]:
+    """A rest pose on the tendon's path ``q_rest + K⁻¹ J_aᵀ F_a`` touching ``obj`` with ``force``.
+
+    Finds the smallest tension at which the rest pose presses on the disk with
+    the Hunt–Crossley force ``force`` [N] (penetration ``(force / k)^(1/n)``).
+
+    Raises:
+        ValueError: If no tension in ``[0, tension_max]`` makes the finger touch
+            the object (it lies off the finger's closing path).
+    """
+    model = FingerModel(params)
+    plant = FingerPlant(params, obj)
+    wanted = (force / obj.contact_stiffness) ** (1.0 / obj.contact_exponent)
+
+    def depth(tension: float) -> float:
+        q = model.static_equilibrium(tension)
+        return (
+            float(contact_state(plant, np.r_[q, 0.0, 0.0, 0.0, 0.0]).penetration.max())
+            - wanted
+        )
+
+    grid = np.linspace(0.0, tension_max, 201)
+    depths = np.array([depth(t) for t in grid])
+    if depths[0] >= 0.0:
+        raise ValueError(
+            "reset option 'object' overlaps the finger at its rest pose; give 'q' too"
+        )
+    above = np.flatnonzero(depths >= 0.0)
+    if above.size == 0:
+        raise ValueError(
+            "reset option 'object' is off the finger's closing path: no tension in "
+            f"[0, {tension_max}] N makes the finger touch it; give 'q' too"
+        )
+    low, high = grid[above[0] - 1], grid[above[0]]
+    for _ in range(60):  # bisection on the penetration
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if depth(middle) < 0.0 else (low, middle)
+    return model.static_equilibrium(high)
+
+
 def sample_episode(
     task: str,
     params: FingerParams,
@@ -215,6 +294,7 @@ def sample_episode(
     )
     episode_force_ref = _uniform(rng, ranges.force_reference)
     target = _uniform(rng, ranges.target)
+    force = _uniform(rng, ranges.initial_force)
     if task == "free":
         q = params.q_rest + rng.uniform(-0.2, 0.2, 2)
         obj = None
@@ -239,7 +319,6 @@ def sample_episode(
         tension = _uniform(rng, ranges.touch_tension)
         q = model.static_equilibrium(tension)
         material = _draw_material(rng, ranges, movable)
-        force = _uniform(rng, ranges.initial_force)
         penetration = (force / material["contact_stiffness"]) ** (1 / 1.5)
         obj = _place_touching(
             model, tension, _uniform(rng, ranges.approach_angle), material, penetration
@@ -252,6 +331,7 @@ def sample_episode(
         if task in ("stabilize", "manipulate", "full")
         else 0.0,
         target=target if task in ("manipulate", "full") else 0.0,
+        initial_force=force,
         noise_key=int(rng.integers(0, 2**63 - 1)),
         sine_phase=float(rng.uniform(0.0, 2 * math.pi)),
     )

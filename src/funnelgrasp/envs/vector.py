@@ -1,4 +1,4 @@
-"""The native batched vector env and an SB3 ``VecEnv`` over the same engine."""
+"""The native batched vector env (Gymnasium ``VectorEnv``) over the batched engine."""
 
 from __future__ import annotations
 
@@ -9,13 +9,11 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 from gymnasium import spaces
-from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from funnelgrasp import MAX_EPISODE_STEPS
 from funnelgrasp.envs.finger import UnderactuatedFingerEnv, make_batch
-from funnelgrasp.envs.rendering import render_frame
-from funnelgrasp.plant import kernel
 
 __all__ = ["UnderactuatedFingerVectorEnv", "seeds_for"]
 
@@ -37,9 +35,12 @@ class UnderactuatedFingerVectorEnv(VectorEnv):
 
     Built by ``gym.make_vec("UnderactuatedFinger-v0", num_envs=N,
     vectorization_mode="vector_entry_point", **env_kwargs)``; takes the single
-    env's keyword arguments (see :class:`UnderactuatedFingerEnv`). Env ``i``
-    seeded with ``seed + i`` behaves exactly like a single env seeded so.
-    ``info`` holds the single env's keys as arrays, each with its ``_key`` mask.
+    env's keyword arguments (see :class:`UnderactuatedFingerEnv`) and
+    ``max_episode_steps`` (the registered 5000 by default). Env ``i`` seeded
+    with ``seed + i`` behaves exactly like a single env seeded so: on the step
+    after an episode ends it is reset (its action ignored, reward 0, flags
+    False). ``info`` holds the single env's keys as arrays, each with its
+    ``_key`` mask (after a masked reset, only the envs reset are marked).
     """
 
     metadata = {
@@ -48,14 +49,25 @@ class UnderactuatedFingerVectorEnv(VectorEnv):
     }
 
     def __init__(
-        self, num_envs: int = 1, max_episode_steps: int | None = None, **kwargs: Any
+        self,
+        num_envs: int = 1,
+        max_episode_steps: int | None = MAX_EPISODE_STEPS,
+        **kwargs: Any,
     ) -> None:
         """Build ``num_envs`` fingers; ``max_episode_steps`` truncates each episode."""
-        if not isinstance(num_envs, int | np.integer) or num_envs < 1:
+        if (
+            not isinstance(num_envs, int | np.integer)
+            or isinstance(num_envs, bool)
+            or num_envs < 1
+        ):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         self.batch, cfg = make_batch(int(num_envs), max_episode_steps, **kwargs)
         self.num_envs = int(num_envs)
         self.render_mode, self.render_size = cfg["render_mode"], int(cfg["render_size"])
+        self.metadata = {
+            **self.metadata,
+            "render_fps": round(1.0 / self.batch.control_dt),
+        }
         self.single_observation_space = spaces.Box(
             self.batch.observation_low, self.batch.observation_high, dtype=np.float32
         )
@@ -66,21 +78,7 @@ class UnderactuatedFingerVectorEnv(VectorEnv):
             self.single_observation_space, self.num_envs
         )
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
-
-    def _reset_envs(
-        self,
-        indices: npt.NDArray[np.int64],
-        seeds: Sequence[int | None],
-        options: dict[str, Any] | None,
-    ) -> None:
-        rngs = []
-        for i, seed in zip(indices, seeds, strict=True):
-            if seed is not None or self._rngs[i] is None:
-                self._rngs[i], _ = seeding.np_random(seed)
-            rngs.append(self._rngs[i])
-        self.batch.reset(indices, rngs, options)
 
     def reset(
         self,
@@ -99,18 +97,24 @@ class UnderactuatedFingerVectorEnv(VectorEnv):
         seeds = [
             s for s, m in zip(seeds_for(seed, self.num_envs), mask, strict=True) if m
         ]
-        self._reset_envs(indices, seeds, options)
+        self.batch.reset_seeded(indices, seeds, options)
         self._autoreset[indices] = False
-        return self.batch.observation(), self._vector_info(self.batch.info())
+        return self.batch.observation(), self._vector_info(self.batch.info(), mask)
 
     def step(
         self, actions: npt.ArrayLike
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Step every env; those that ended on the previous step are reset instead."""
+        resetting = self._autoreset.copy()
+        if resetting.any():  # their actions are ignored, whatever they hold
+            actions = np.array(actions, dtype=np.float64).reshape(self.num_envs, -1)
+            actions[resetting] = 0.0
         obs, reward, terminated, truncated = self.batch.step(actions)
-        if self._autoreset.any():
-            indices = np.flatnonzero(self._autoreset)
-            self._reset_envs(indices, [None] * len(indices), None)  # zeroes their terms
+        if resetting.any():
+            indices = np.flatnonzero(resetting)
+            self.batch.reset_seeded(
+                indices, [None] * len(indices)
+            )  # zeroes their terms
             obs = self.batch.observation()
             reward[indices] = 0.0
             terminated[indices] = False
@@ -118,8 +122,11 @@ class UnderactuatedFingerVectorEnv(VectorEnv):
         self._autoreset = terminated | truncated
         return obs, reward, terminated, truncated, self._vector_info(self.batch.info())
 
-    def _vector_info(self, info: dict[str, np.ndarray]) -> dict[str, Any]:
-        mask = np.ones(self.num_envs, dtype=bool)
+    def _vector_info(
+        self, info: dict[str, np.ndarray], mask: np.ndarray | None = None
+    ) -> dict[str, Any]:
+        """Gymnasium's vector ``info``: each key's array and its ``_key`` mask."""
+        mask = np.ones(self.num_envs, dtype=bool) if mask is None else mask
         out: dict[str, Any] = {}
         for key, value in info.items():
             out[key] = value
@@ -131,20 +138,6 @@ class UnderactuatedFingerVectorEnv(VectorEnv):
         if self.render_mode != "rgb_array":
             gym.logger.warn("the vector env renders only with render_mode='rgb_array'")
             return None
-        b = self.batch
-        frames = []
-        for i in range(self.num_envs):
-            contact = b.out[i, : kernel.N_CONTACT_OUTPUTS].reshape(
-                2, kernel.CONTACT_PER_LINK
-            )
-            frames.append(
-                render_frame(
-                    b.plants[i],
-                    b.x[i],
-                    contact[:, kernel.C_FORCE_X : kernel.C_FORCE_Y + 1],
-                    contact[:, kernel.C_DISTANCE],
-                    f"env {i} | t = {b.time[i]:.3f} s",
-                    self.render_size,
-                )
-            )
-        return tuple(frames)
+        return tuple(
+            self.batch.frame(i, self.render_size) for i in range(self.num_envs)
+        )
