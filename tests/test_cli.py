@@ -35,3 +35,25 @@ def test_bench_quick_writes_json(tmp_path):
     assert plant["in_contact"] == {"free": False, "object": True}
     assert {row["task"] for row in env["single"]} == {"free", "approach", "full"}
     assert all(row["env_steps_per_second"] > 0 for row in env["vector"])
+
+
+def test_fig2_writes_the_documented_json(tmp_path, mplcleanup):
+    assert (
+        main(["fig2", "--rate", "1000", "--amplitude", "0.001", "--out", str(tmp_path)])
+        == 0
+    )
+    report = json.loads((tmp_path / "fig2.json").read_text())
+    assert report["config"]["rate"] == 1000.0
+    assert report["config"]["amplitude"] == 0.001
+    for method in ("observer", "numdiff"):
+        figures = report["methods"][method]
+        for key in (
+            "rms_tracking_error",
+            "max_tracking_error",
+            "rms_velocity_error",
+            "rms_torque",
+            "max_torque",
+        ):
+            assert len(figures[key]) == 2
+            assert all(value >= 0 for value in figures[key])
+    assert (tmp_path / "fig2.png").stat().st_size > 10_000
