@@ -53,7 +53,8 @@ def contact_forces(plant: FingerPlant, x):
             * (1 + obj.contact_damping * rate),
         )
         slip = v_rel @ t - obj.pad_radius * omega
-        ft = -obj.friction * fn * np.tanh(slip / obj.friction_velocity)
+        z = slip / obj.friction_velocity
+        ft = -obj.friction * fn * z / np.sqrt(1.0 + z * z)
         results.append((fn, fn * n + ft * t, a, -obj.pad_radius * ft))
     (fn_p, _, a_p, _), (_, _, a_d, _) = results
     if a_d == 0.0 and a_p == plant.params.l_p and fn_p > 0.0:

@@ -191,10 +191,8 @@ def test_tendon_virtual_work(params, q, qdot, tension):
     model = FingerModel(params)
     tau = model.tendon_torque(tension)
     np.testing.assert_allclose(tau, tension * np.array([params.r_p, params.r_d]))
-    excursion_rate = (
-        model.tendon_excursion(q + 1e-7 * qdot)
-        - model.tendon_excursion(q - 1e-7 * qdot)
-    ) / 2e-7
+    # the excursion is linear in q (eq. 1), so a unit difference is its exact rate
+    excursion_rate = model.tendon_excursion(q + qdot) - model.tendon_excursion(q)
     assert qdot @ tau == pytest.approx(tension * excursion_rate, rel=1e-6, abs=1e-9)
 
 

@@ -99,7 +99,8 @@ _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 
 
 @_jit
-def _link_contact(px, py, ex, ey, length, vax, vay, vex, vey, omega, s, sdot, p, row):
+def _link_contact(px, py, ex, ey, length, vax, vay, vex, vey, omega, s, sdot, p, row,
+                  exact_gap):  # fmt: skip
     """Contact of one link, a capsule around the segment from ``(px, py)`` along ``(ex, ey)``.
 
     A point at distance ``a`` along the centre line moves at ``va + a · ve``
@@ -125,8 +126,10 @@ def _link_contact(px, py, ex, ey, length, vax, vay, vex, vey, omega, s, sdot, p,
     dy = py + a * ey - cy
     reach = p[row, P_RADIUS] + p[row, P_PAD_RADIUS]
     dist_squared = dx * dx + dy * dy
-    if dist_squared >= reach * reach:  # apart: no square root needed
-        return 0.0, 0.0, 0.0, reach - math.sqrt(dist_squared), a, 0.0
+    if dist_squared >= reach * reach:  # apart
+        # the dynamics only need to know there is no force; the gap costs a sqrt
+        gap = math.sqrt(dist_squared) - reach if exact_gap else 1.0
+        return 0.0, 0.0, 0.0, -gap, a, 0.0
     dist = math.sqrt(dist_squared)
     penetration = reach - dist
     if dist > 1e-12:
@@ -152,15 +155,19 @@ def _link_contact(px, py, ex, ey, length, vax, vay, vex, vey, omega, s, sdot, p,
     ty = nx
     pad = p[row, P_PAD_RADIUS]
     slip = vx * tx + vy * ty - pad * omega
-    ft = -p[row, P_FRICTION] * fn * math.tanh(slip / p[row, P_FRICTION_VELOCITY])
+    # algebraic sigmoid z / sqrt(1 + z²): as smooth as tanh, a third cheaper here
+    z = slip / p[row, P_FRICTION_VELOCITY]
+    ft = -p[row, P_FRICTION] * fn * z / math.sqrt(1.0 + z * z)
     return fn, fn * nx + ft * tx, fn * ny + ft * ty, penetration, a, -pad * ft
 
 
 @_jit
-def _contact(cos_p, sin_p, cos_a, sin_a, x2, x3, s, sdot, p, row):
+def _contact(cos_p, sin_p, cos_a, sin_a, x2, x3, s, sdot, p, row, exact_gap):
     """Contact on both links: the proximal 6-tuple of :func:`_link_contact`, then the distal.
 
-    ``cos_p, sin_p`` are of ``q_p`` and ``cos_a, sin_a`` of ``q_p + q_d``.
+    ``cos_p, sin_p`` are of ``q_p`` and ``cos_a, sin_a`` of ``q_p + q_d``. With
+    ``exact_gap`` False, a link apart from the disk reports a penetration of
+    −1 instead of its true gap (the dynamics need no more).
     """
     l_p = p[row, P_L_P]
     rate = x2 + x3
@@ -180,13 +187,14 @@ def _contact(cos_p, sin_p, cos_a, sin_a, x2, x3, s, sdot, p, row):
         sdot,
         p,
         row,
+        exact_gap,
     )
     # distal link: base at the distal joint, which moves with the proximal link
     kx = l_p * cos_p
     ky = l_p * sin_p
     fn_d, fx_d, fy_d, pen_d, a_d, m_d = _link_contact(
         kx, ky, cos_a, sin_a, p[row, P_L_D], -ky * x2, kx * x2, -sin_a * rate,
-        cos_a * rate, rate, s, sdot, p, row,
+        cos_a * rate, rate, s, sdot, p, row, exact_gap,
     )  # fmt: skip
     if a_d == 0.0 and a_p == l_p and fn_p > 0.0:
         # both links touch at the knuckle: one contact, counted on the proximal link
@@ -293,7 +301,7 @@ def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, 
     object_rate = x5 if inverse_mass != 0.0 else 0.0
     if p[row, P_HAS_OBJECT] != 0.0:
         _, fx_p, fy_p, _, a_p, m_p, _, fx_d, fy_d, _, a_d, m_d = _contact(
-            cos_p, sin_p, cos_a, sin_a, x2, x3, x4, object_rate, p, row
+            cos_p, sin_p, cos_a, sin_a, x2, x3, x4, object_rate, p, row, False
         )
         # τ = Jᵀ F at each contact point, plus the friction moments on each link
         tip_force_d = a_d * (-sin_a * fx_d + cos_a * fy_d) + m_d
@@ -478,6 +486,7 @@ def contact_batch(x, p, out):
             object_rate,
             p,
             row,
+            True,
         )
         for k in range(N_CONTACT_OUTPUTS):
             out[i, k] = c[k]

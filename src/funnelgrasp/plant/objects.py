@@ -44,7 +44,8 @@ class DiskObject:
     disk's centre. The normal force is Hunt–Crossley,
     ``F_n = max(0, k δⁿ (1 + λ δ̇))`` on the penetration ``δ``: it is zero at
     first touch (continuous) and never pulls. Friction is regularised Coulomb,
-    ``F_t = −μ F_n tanh(v_t / v_ε)`` on the tangential sliding speed ``v_t``.
+    ``F_t = −μ F_n z / sqrt(1 + z²)``, ``z = v_t / v_ε``, on the sliding speed ``v_t``
+    of the pad surface (an algebraic sigmoid: as smooth as ``tanh``, cheaper).
 
     A disk with finite ``mass`` sits on a slide through ``center`` along
     ``slide_direction`` with a spring and a damper (a movable object for
