@@ -130,3 +130,20 @@ def test_without_noise_both_methods_track_alike():
     error_numdiff = _rms(numdiff.q[:-1] - reference)
     assert np.all(error_observer < 5e-3)
     np.testing.assert_allclose(error_observer, error_numdiff, rtol=0.02)
+
+
+def test_fig2_report_meets_the_targets():
+    """The study's own JSON figures (not recomputed here), on a shortened run."""
+    from funnelgrasp.experiments.fig2 import Fig2Config, run_fig2
+
+    report, _ = run_fig2(
+        Fig2Config(amplitude=0.01, rate=10_000.0, duration=0.6, move=0.5)
+    )
+    observer, numdiff = report["methods"]["observer"], report["methods"]["numdiff"]
+    for joint in (0, 1):
+        assert (
+            numdiff["rms_velocity_error"][joint]
+            >= 100 * observer["rms_velocity_error"][joint]
+        )
+        assert numdiff["rms_torque"][joint] >= 3 * observer["rms_torque"][joint]
+    assert report["config"]["gains"]["K_od"] == [500.0, 500.0]

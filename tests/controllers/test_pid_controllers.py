@@ -54,8 +54,11 @@ def test_integral_action_removes_the_steady_error_of_a_constant_disturbance():
     )
 
 
+@pytest.mark.parametrize("action_mode", ["tendon", "joint_torque"])
 @pytest.mark.parametrize("stiffness", [5e3, 2e4, 8e4])
-def test_force_controller_settles_on_an_object_of_unknown_stiffness(stiffness):
+def test_force_controller_settles_on_an_object_of_unknown_stiffness(
+    stiffness, action_mode
+):
     model = FingerModel()
     q0 = model.static_equilibrium(1.5)
     tip = model.fingertip_position(q0)
@@ -167,3 +170,28 @@ def test_controllers_are_batched():
     result = simulate(plant, controller, x0, 1.0)
     assert result.internals["integrator"].shape == (1001, 2, 2)
     np.testing.assert_allclose(result.q[-1], [[0.6, 1.2], [0.7, 1.3]], atol=5e-3)
+
+
+def test_joint_torque_anti_windup_keeps_the_integrator_small():
+    """A torque bound too small for the target: the integrator stops at the bound."""
+    controller = GraspApproachController(
+        target=(1.5, 2.0), duration=0.2, action_bound=0.05
+    )
+    result = _hold(controller, FingerPlant(), 5.0)
+    assert np.all(np.abs(result.inputs[:-1, 1:3]) <= 0.05 + 1e-12)
+    integrator = result.internals["integrator"][:-1]
+    assert np.abs(integrator).max() < 0.01 * controller.integrator_limit
+
+
+def test_integrator_equilibrium_is_only_claimed_in_joint_torque_mode():
+    with pytest.raises(ValueError, match="joint_torque mode only"):
+        GraspApproachController(action_mode="tendon").integrator_equilibrium([0.0, 0.0])
+
+
+def test_internals_hold_the_closed_loop_errors():
+    controller = GraspApproachController(target=(0.6, 1.2), duration=0.5)
+    result = _hold(controller, FingerPlant(), 0.2)
+    np.testing.assert_allclose(
+        result.internals["tracking_error"][:-1],
+        result.measured_q[:-1] - result.internals["q_ref"][:-1],
+    )

@@ -345,3 +345,15 @@ def test_render_returns_frames():
     assert "render_fps" in env.metadata
     with pytest.warns(UserWarning, match="render_mode"):
         gym.make("UnderactuatedFinger-v0").unwrapped.render()
+
+
+def test_single_and_batched_info_agree():
+    env = gym.make("UnderactuatedFinger-v0", task="full")
+    env.reset(seed=0)
+    env.step(np.array([2.0], dtype=np.float32))
+    batch = env.unwrapped.batch
+    single, batched = batch.info_of(0), batch.info()
+    assert set(single) == set(batched)
+    assert tuple(k for k in single if k.startswith("reward_")) == REWARD_TERMS
+    for key, value in single.items():
+        np.testing.assert_array_equal(np.asarray(value), np.asarray(batched[key][0]))

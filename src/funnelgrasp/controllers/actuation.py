@@ -92,6 +92,11 @@ class TendonActuation:
     def nearest_reachable(self, q: npt.ArrayLike) -> tuple[Array, Array]:
         """The reachable rest pose closest to ``q`` [rad] (Euclidean in joint space).
 
+        This is the target to ask for. A tendon controller asked for an
+        unreachable ``q`` settles elsewhere on the path: where the tendon
+        component of its error torque vanishes (for the GAC, ``J_a K_cp x̃ = 0``),
+        which weighs the joints by their pulley radii, not equally.
+
         Returns:
             ``(q*, F*)``: the pose and the tension [N] that holds it, ``F*`` in
             ``[0, F_max]``.

@@ -84,6 +84,7 @@ class GraspApproachController(PIDController):
 
     def _start(self, t: float, measurement: Measurement) -> None:
         start = np.atleast_2d(measurement.q) if self.start is None else self.start
+        self.tracking_error = np.atleast_2d(measurement.q) - start
         self.reference = MinimumJerkReference(start, self.target, self.duration, t0=t)
 
     def _error_torque(
@@ -102,6 +103,11 @@ class GraspApproachController(PIDController):
         linearised steady state for the observer (the Coriolis term vanishes to
         first order).
         """
+        if self.tendon is not None:
+            raise ValueError(
+                "integrator_equilibrium holds in joint_torque mode only: in tendon mode the "
+                "integrator moves along J_aᵀ alone and the target need not be a rest pose"
+            )
         tau = np.asarray(unknown_torque, dtype=np.float64)
         estimator = self.estimator
         if isinstance(estimator, NonlinearObserver):
@@ -118,4 +124,7 @@ class GraspApproachController(PIDController):
         return {
             **super().internals(),
             "q_ref": np.broadcast_to(q_ref, self.integrator.shape).copy(),
+            "tracking_error": np.broadcast_to(
+                self.tracking_error, self.integrator.shape
+            ).copy(),
         }

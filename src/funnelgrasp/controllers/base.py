@@ -47,7 +47,8 @@ class PIDController:
     and the reference; this class holds the integrator ``ε``, the estimator,
     the actuation mapping and the anti-windup:
 
-    - the integrator is clamped to ``±integrator_limit`` [N·m] per joint;
+    - the integrator is clamped to ``±integrator_limit`` [N·m] (by scaling, so
+      it keeps its direction);
     - ``joint_torque`` mode: a joint's integrator stops when its torque is at
       the bound and the increment pushes further;
     - ``tendon`` mode: :meth:`TendonActuation.guard_increment` (only the
@@ -89,6 +90,9 @@ class PIDController:
         )
         self.integrator = np.zeros((1, 2))
         self.torque = np.zeros((1, 2))  # what the last action applies [N·m]
+        self.contact_torque = np.zeros(
+            (1, 2)
+        )  # the measured force's, at the last sample
         self._t = 0.0
 
     # -- hooks ------------------------------------------------------------------
@@ -107,6 +111,9 @@ class PIDController:
         q = np.atleast_2d(measurement.q)
         self.integrator = np.zeros_like(q)
         self.torque = np.zeros_like(q)
+        self.contact_torque = measured_contact_torque(
+            self.model, q, np.ravel(measurement.contact_force)
+        )
         self.estimator.reset(t, q)
         self._t = t
         self._start(t, measurement)
@@ -114,10 +121,13 @@ class PIDController:
     def update(self, t: float, measurement: Measurement) -> Array:
         """The action to hold until the next sample: tensions ``(N,)`` or torques ``(N, 2)``."""
         q = np.atleast_2d(measurement.q)
-        contact_torque = measured_contact_torque(
+        # the estimator integrates over the last period with what acted on the finger
+        # then: the torque applied since the last sample and the contact torque
+        # measured at it (both held, zero-order)
+        velocity = self.estimator.update(t, q, self.torque + self.contact_torque)
+        self.contact_torque = measured_contact_torque(
             self.model, q, np.ravel(measurement.contact_force)
         )
-        velocity = self.estimator.update(t, q, self.torque + contact_torque)
         feedback, rate = self._error_torque(t, measurement, velocity)
         design = (
             self.model.spring_torque(q) + feedback + self.integrator
@@ -126,7 +136,7 @@ class PIDController:
         self._t = t
         if self.tendon is not None:
             unclipped = self.tendon.unclipped_tension(design)
-            tension = np.clip(unclipped, 0.0, self.action_bound)
+            tension = self.tendon.tension(design)
             increment = self.tendon.guard_increment(span * rate, unclipped)
             self.torque = self.tendon.torque(tension)
             action: Array = tension
@@ -139,8 +149,12 @@ class PIDController:
             increment = np.where(saturated, 0.0, increment)
             self.torque = torque
             action = torque
-        self.integrator = np.clip(
-            self.integrator + increment, -self.integrator_limit, self.integrator_limit
+        # clamp by scaling, so that the integrator keeps its direction (in tendon
+        # mode it must stay along J_aᵀ)
+        integrator = self.integrator + increment
+        peak = np.abs(integrator).max(axis=-1, keepdims=True)
+        self.integrator = integrator * np.minimum(
+            1.0, self.integrator_limit / np.maximum(peak, 1e-300)
         )
         return action
 

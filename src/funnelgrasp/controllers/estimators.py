@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from funnelgrasp.controllers.gains import diagonal_gain, scalar_gain
-from funnelgrasp.plant import FingerModel, FingerParams, kernel
+from funnelgrasp.plant import FingerModel, FingerParams, kernel, pack_plant_params
 
 __all__ = [
     "NonlinearObserver",
@@ -164,7 +164,7 @@ class NonlinearObserver:
         self.model = FingerModel(self.params)
         self.K_od = diagonal_gain("K_od", K_od, "1/s", positive=True)
         self.K_op = diagonal_gain("K_op", K_op, "N·m/rad", positive=True)
-        self._p = kernel_row(self.params)
+        self._p = pack_plant_params(self.params)[None, :]  # the finger only
         self._state = np.zeros((1, 4))
         self._last_q = np.zeros((1, 2))
         self._t = 0.0
@@ -229,13 +229,6 @@ class NonlinearObserver:
     def internals(self) -> dict[str, Array]:
         """The estimates, for the records."""
         return {"q_hat": self.position, "qdot_hat": self.velocity}
-
-
-def kernel_row(params: FingerParams) -> Array:
-    """The finger's parameters as the kernel's one-row parameter array."""
-    from funnelgrasp.plant.objects import pack_plant_params
-
-    return pack_plant_params(params)[None, :]
 
 
 class NumericalDifferentiator:

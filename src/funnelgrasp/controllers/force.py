@@ -24,10 +24,20 @@ class ContactForceController(PIDController):
     contact Jacobian: with ``F̃ = F − F_ref`` and ``g = J_c(y)ᵀ [0, F̃]`` (the
     precision grasp, a fingertip force perpendicular to the distal link),
 
-    ``τ₂ = K (y − q_rest) − K_fp g − K_fd x̂₂ + ε₂``, ``dε₂/dt = −K_fi g``.
+    ``τ₂ = K (y − q_rest) − K_fp g − K_fd x̂₂ + ε₂ + τ_hold``, ``dε₂/dt = −K_fi g``.
 
-    A force that is too small (``F̃ < 0``) asks for more flexion. At the
-    equilibrium ``F = F_ref`` and ``ε₂* = J_cᵀ [0, F_ref] − τ_e``.
+    One force is one degree of freedom: ``g`` and the integrator act along
+    ``n = J_cᵀ [0, 1] / |J_cᵀ [0, 1]|`` only. In ``joint_torque`` mode the
+    direction across it (along the object's surface) would be left to drift —
+    the fingertip slides off the object — so ``τ_hold = −K_hold P⊥ (y − q_hold)``
+    holds the pose of the first sample there (``P⊥ = I − n nᵀ``). In ``tendon``
+    mode the tendon itself has one degree of freedom and no hold is needed.
+
+    A force that is too small (``F̃ < 0``) asks for more flexion. At rest on the
+    reference, ``ε₂* = J_cᵀ [0, F_ref] − τ_u + K_fd x̂₂*`` with ``τ_u`` the torque
+    the model does not know and ``x̂₂*`` the observer's bias (see
+    :class:`~funnelgrasp.controllers.approach.GraspApproachController`), in
+    the integrator's direction.
 
     Eq. (27): for a compliant contact the force fixes a virtual position, the
     penetration ``δ = (F / k)^{1/n}`` along the contact normal (Hunt–Crossley
@@ -41,6 +51,8 @@ class ContactForceController(PIDController):
         K_fp: Proportional gain [-] (torque-space force error to torque).
         K_fd: Damping gain [N·m·s/rad].
         K_fi: Integral gain [1/s].
+        K_hold: ``joint_torque`` mode: stiffness holding the pose across the
+            force direction [N·m/rad].
         estimator: ``"observer"``, ``"numdiff"`` or an estimator object.
         action_mode: ``"tendon"`` (default) or ``"joint_torque"``.
         action_bound: Actuator bound [N or N·m]; the environment's by default.
@@ -54,6 +66,7 @@ class ContactForceController(PIDController):
         K_fp: npt.ArrayLike = 0.3,
         K_fd: npt.ArrayLike = 0.01,
         K_fi: npt.ArrayLike = 3.0,
+        K_hold: npt.ArrayLike = 2.0,
         estimator: str | VelocityEstimator = "observer",
         action_mode: str = "tendon",
         action_bound: float | None = None,
@@ -64,20 +77,44 @@ class ContactForceController(PIDController):
         self.K_fp = diagonal_gain("K_fp", K_fp, "-")
         self.K_fd = diagonal_gain("K_fd", K_fd, "N·m·s/rad")
         self.K_fi = diagonal_gain("K_fi", K_fi, "1/s")
+        self.K_hold = diagonal_gain("K_hold", K_hold, "N·m/rad")
         reference = np.asarray(force_reference, dtype=np.float64)
         if not (np.all(np.isfinite(reference)) and np.all(reference >= 0)):
             raise ValueError(
                 f"force_reference must be non-negative and finite [N], got {force_reference!r}"
             )
         self.force_reference = reference
+        self.force_error = np.zeros(1)
+        self.hold_pose = np.zeros((1, 2))
+
+    def _start(self, t: float, measurement: Measurement) -> None:
+        self.hold_pose = np.atleast_2d(measurement.q).copy()
+        self.force_error = np.ravel(measurement.contact_force) - self.force_reference
 
     def _error_torque(
         self, t: float, measurement: Measurement, velocity: Array
     ) -> tuple[Array, Array]:
         q = np.atleast_2d(measurement.q)
-        force_error = np.ravel(measurement.contact_force) - self.force_reference  # F̃
-        self.force_error = force_error
-        error = (
-            force_error[..., None] * self.model.contact_jacobian(q)[..., 1, :]
-        )  # J_cᵀ[0, F̃]
-        return -self.K_fp * error - self.K_fd * velocity, -self.K_fi * error
+        self.force_error = (
+            np.ravel(measurement.contact_force) - self.force_reference
+        )  # F̃
+        direction = self.model.contact_jacobian(q)[..., 1, :]  # J_cᵀ [0, 1]
+        direction = direction / np.linalg.norm(direction, axis=-1, keepdims=True)
+        error = self.force_error[..., None] * direction  # along n only
+        feedback = -self.K_fp * error - self.K_fd * velocity
+        rate = -self.K_fi * error
+        rate = np.sum(rate * direction, axis=-1, keepdims=True) * direction
+        if self.tendon is None:
+            drift = q - self.hold_pose
+            across = (
+                drift - np.sum(drift * direction, axis=-1, keepdims=True) * direction
+            )
+            feedback = feedback - self.K_hold * across
+        return feedback, rate
+
+    def internals(self) -> dict[str, Array]:
+        """The PID's internals plus the force error [N]."""
+        return {
+            **super().internals(),
+            "force_error": np.array(self.force_error, copy=True),
+        }

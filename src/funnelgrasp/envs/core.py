@@ -570,23 +570,33 @@ class FingerBatch:
 
     def info_of(self, i: int) -> dict[str, Any]:
         """:meth:`info` of env ``i`` as plain Python values (the single env's ``info``)."""
-        # built for speed: this runs on every single-env step
+        # a dict literal: this runs on every single-env step, and is the cheapest form
         x = self.x[i].copy()
         out = self.out[i].tolist()
         state = self.task_state[i].tolist()
         reason = int(out[step_kernel.O_REASON])
-        info: dict[str, Any] = dict(
-            zip(REWARD_TERMS, self.terms[i].tolist(), strict=True)
-        )
-        info["q"] = x[0:2]
-        info["qdot"] = x[2:4]
-        info["contact_force"] = out[kernel.C_FINGERTIP_FORCE]
-        info["measured_contact_force"] = out[step_kernel.O_FORCE]
-        info["object_position"] = float(x[4])
-        info["time"] = state[step_kernel.S_STEPS] * self.control_dt
-        info["termination_reason"] = TERMINATION_REASONS[reason]
-        info["diverged"] = reason == _REASON["diverged"]
-        info["action"] = self.applied_action[i].copy()
+        distance, impact, force, position, band, ctrl, success, failure = self.terms[
+            i
+        ].tolist()
+        info: dict[str, Any] = {
+            "q": x[0:2],
+            "qdot": x[2:4],
+            "contact_force": out[kernel.C_FINGERTIP_FORCE],
+            "measured_contact_force": out[step_kernel.O_FORCE],
+            "object_position": float(x[4]),
+            "time": state[step_kernel.S_STEPS] * self.control_dt,
+            "termination_reason": TERMINATION_REASONS[reason],
+            "diverged": reason == _REASON["diverged"],
+            "action": self.applied_action[i].copy(),
+            "reward_distance": distance,
+            "reward_impact": impact,
+            "reward_force": force,
+            "reward_position": position,
+            "reward_band": band,
+            "reward_ctrl": ctrl,
+            "reward_success": success,
+            "reward_failure": failure,
+        }
         if self.task != "free":
             info["phase"] = PHASES[int(state[step_kernel.S_PHASE])]
             info["is_success"] = reason == _REASON["success"]

@@ -13,7 +13,7 @@ reachable pose nearest to ``(π/4, π/2)``.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +27,16 @@ from funnelgrasp.controllers import (
 from funnelgrasp.plant import FingerParams, FingerPlant, SinusoidalNoise
 from funnelgrasp.sim import DEFAULT_DT, SimulationResult, simulate
 
-__all__ = ["Fig2Config", "fig2_metrics", "run_fig2", "run_fig2_sweep"]
+__all__ = [
+    "Fig2Config",
+    "fig2_metrics",
+    "format_fig2",
+    "format_sweep",
+    "plot_fig2",
+    "run_fig2",
+    "run_fig2_sweep",
+    "write_fig2",
+]
 
 METHODS = ("observer", "numdiff")
 #: [N·m] the "unbounded" joint torque of the paper's idealisation
@@ -58,7 +67,6 @@ class Fig2Config:
     duration: float = 2.0
     move: float = 1.0
     damping: float = 5e-3
-    extras: dict[str, Any] = field(default_factory=dict)
 
     def resolved_target(self, params: FingerParams) -> tuple[float, float]:
         """The target actually used."""
@@ -129,6 +137,15 @@ def run_fig2(config: Fig2Config) -> tuple[dict[str, Any], dict[str, SimulationRe
             noise=SinusoidalNoise(config.amplitude, config.frequency),
         )
         methods[method] = fig2_metrics(results[method], config.action_mode, tendon)
+        if method == "observer":  # the gains the runs used, read back
+            observer = controller.estimator
+            gains = {
+                "K_cp": controller.K_cp.tolist(),
+                "K_cd": controller.K_cd.tolist(),
+                "K_ci": controller.K_ci.tolist(),
+                "K_od": observer.K_od.tolist(),
+                "K_op": observer.K_op.tolist(),
+            }
     reachable = bool(tendon.is_reachable(target, tolerance=1e-6))
     report = {
         "config": {
@@ -137,13 +154,7 @@ def run_fig2(config: Fig2Config) -> tuple[dict[str, Any], dict[str, SimulationRe
             "control_dt": control_dt,
             "physics_dt": min(DEFAULT_DT, control_dt),
             "params": params.to_dict(),
-            "gains": {
-                "K_cp": 5.8,
-                "K_cd": 0.03,
-                "K_ci": 1.0,
-                "K_od": 500.0,
-                "K_op": 5.8,
-            },
+            "gains": gains,
             "target_reachable_by_tendon": reachable,
         },
         "methods": methods,
@@ -279,6 +290,3 @@ def format_sweep(rows: list[dict[str, Any]]) -> str:
             f"{pair(obs['rms_torque'])}; {pair(num['rms_torque'])} |"
         )
     return "\n".join(lines)
-
-
-__all__ += ["format_fig2", "format_sweep", "plot_fig2", "write_fig2"]
