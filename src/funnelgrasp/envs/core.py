@@ -422,7 +422,7 @@ class FingerBatch:
                     self.x,
                     self.status,
                 )
-                step_kernel.finish_step(
+                step_kernel.finish_step_parallel(
                     self.x, self.p, self.status, self.applied_action, self._action_high,
                     self.task_state, self.keys, self.config, self.out, self.terms,
                     self.observation_low, self.observation_high, self._obs,

@@ -1,6 +1,6 @@
 """The compiled per-step task logic: measurement, reward terms, termination, observation.
 
-One call (:func:`post_step`) handles every env of the batch after the physics
+One call (:func:`finish_step`, threaded for large batches) handles every env after the physics
 has advanced, so a single env pays a few microseconds per step and a vector
 env of 1024 pays no Python loop. Per-env task state lives in one array with
 the named columns ``S_*``; outputs in one array with the columns ``O_*``
@@ -62,26 +62,23 @@ def clip_action(action, low, high, out):
 
 
 @numba.njit(cache=True)
+def measure_one(x, p, task, keys, config, out, i):
+    """Contact forces and noisy sensor readings of env ``i`` (after a reset or step)."""
+    kernel.contact_one(x, p, out, i)
+    counter = np.int64(task[i, S_STEPS])
+    q_p, q_d, force = observe_one(
+        x[i, 0], x[i, 1], out[i, kernel.C_FINGERTIP_FORCE], counter * config[C_DT],
+        keys[i], counter, task[i, S_SINE_PHASE], config[C_NOISE:C_LIMITS])  # fmt: skip
+    out[i, O_Q_P] = q_p
+    out[i, O_Q_D] = q_d
+    out[i, O_FORCE] = force
+
+
+@numba.njit(cache=True)
 def measure(x, p, task, keys, config, out):
-    """Contact forces and noisy sensor readings of every env (after a reset or step)."""
-    dt = config[C_DT]
-    noise = config[C_NOISE:C_LIMITS]
-    kernel.contact_batch(x, p, out)
+    """:func:`measure_one` for every env."""
     for i in range(x.shape[0]):
-        counter = np.int64(task[i, S_STEPS])
-        q_p, q_d, force = observe_one(
-            x[i, 0],
-            x[i, 1],
-            out[i, kernel.C_FINGERTIP_FORCE],
-            counter * dt,
-            keys[i],
-            counter,
-            task[i, S_SINE_PHASE],
-            noise,
-        )
-        out[i, O_Q_P] = q_p
-        out[i, O_Q_D] = q_d
-        out[i, O_FORCE] = force
+        measure_one(x, p, task, keys, config, out, i)
 
 
 @numba.njit(cache=True)
@@ -163,39 +160,45 @@ def _score(i, x, status, effort, task, config, out, terms):
 
 
 @numba.njit(cache=True)
-def post_step(x, p, status, applied, action_high, task, keys, config, out, terms):
-    """After the physics: count the step, measure, score (writes ``out`` and ``terms``)."""
-    for i in range(x.shape[0]):
-        task[i, S_STEPS] += 1.0
-    measure(x, p, task, keys, config, out)
-    for i in range(x.shape[0]):
-        effort = 0.0
-        for k in range(applied.shape[1]):
-            effort += (applied[i, k] / action_high[k]) ** 2
-        code = _score(i, x, status, effort, task, config, out, terms)
-        reward = 0.0
-        for k in range(terms.shape[1]):
-            reward += terms[i, k]
-        out[i, O_REWARD] = reward
-        out[i, O_REASON] = code
+def observe_row(x, task, out, config, low, high, obs, i):
+    """Write env ``i``'s clipped float32 observation into ``obs[i]``."""
+    obs[i, 0] = out[i, O_Q_P]
+    obs[i, 1] = out[i, O_Q_D]
+    obs[i, 2] = out[i, O_FORCE]
+    obs[i, 3] = task[i, S_FORCE_REFERENCE]
+    obs[i, 4] = task[i, S_TARGET]
+    for k in range(3):
+        obs[i, 5 + k] = 1.0 if task[i, S_PHASE] == k else 0.0
+    if config[C_OBSERVE_VELOCITY] != 0.0:
+        obs[i, 8] = x[i, 2]
+        obs[i, 9] = x[i, 3]
+    for k in range(obs.shape[1]):
+        obs[i, k] = min(max(obs[i, k], low[k]), high[k])
 
 
 @numba.njit(cache=True)
 def assemble_observation(x, task, out, config, low, high, obs):
-    """Write the clipped float32 observation of every env into ``obs``."""
+    """:func:`observe_row` for every env."""
     for i in range(obs.shape[0]):
-        obs[i, 0] = out[i, O_Q_P]
-        obs[i, 1] = out[i, O_Q_D]
-        obs[i, 2] = out[i, O_FORCE]
-        obs[i, 3] = task[i, S_FORCE_REFERENCE]
-        obs[i, 4] = task[i, S_TARGET]
-        for k in range(3):
-            obs[i, 5 + k] = 1.0 if task[i, S_PHASE] == k else 0.0
-        if config[C_OBSERVE_VELOCITY] != 0.0:
-            obs[i, 8] = x[i, 2]
-            obs[i, 9] = x[i, 3]
-        for k in range(obs.shape[1]):
-            obs[i, k] = min(max(obs[i, k], low[k]), high[k])
+        observe_row(x, task, out, config, low, high, obs, i)
+
+
+@numba.njit(cache=True)
+def finish_one(x, p, status, applied, action_high, task, keys, config, out, terms,
+               obs_low, obs_high, obs, i):  # fmt: skip
+    """After the physics, env ``i``: count the step, measure, score, observe."""
+    task[i, S_STEPS] += 1.0
+    measure_one(x, p, task, keys, config, out, i)
+    effort = 0.0
+    for k in range(applied.shape[1]):
+        effort += (applied[i, k] / action_high[k]) ** 2
+    code = _score(i, x, status, effort, task, config, out, terms)
+    reward = 0.0
+    for k in range(terms.shape[1]):
+        reward += terms[i, k]
+    out[i, O_REWARD] = reward
+    out[i, O_REASON] = code
+    observe_row(x, task, out, config, obs_low, obs_high, obs, i)
 
 
 @numba.njit(cache=True)
@@ -219,9 +222,19 @@ def prepare_inputs(action, action_low, action_high, applied, tendon, u):
 @numba.njit(cache=True)
 def finish_step(x, p, status, applied, action_high, task, keys, config, out, terms,
                 obs_low, obs_high, obs):  # fmt: skip
-    """After the physics: measure, score and observe the whole batch."""
-    post_step(x, p, status, applied, action_high, task, keys, config, out, terms)
-    assemble_observation(x, task, out, config, obs_low, obs_high, obs)
+    """:func:`finish_one` for every env."""
+    for i in range(x.shape[0]):
+        finish_one(x, p, status, applied, action_high, task, keys, config, out, terms,
+                   obs_low, obs_high, obs, i)  # fmt: skip
+
+
+@numba.njit(cache=True, parallel=True)
+def finish_step_parallel(x, p, status, applied, action_high, task, keys, config, out,
+                         terms, obs_low, obs_high, obs):  # fmt: skip
+    """:func:`finish_step` with the envs spread over threads (large batches)."""
+    for j in numba.prange(x.shape[0]):
+        finish_one(x, p, status, applied, action_high, task, keys, config, out, terms,
+                   obs_low, obs_high, obs, np.int64(j))  # fmt: skip
 
 
 @numba.njit(cache=True)

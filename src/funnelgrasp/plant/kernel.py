@@ -459,6 +459,24 @@ def derivative_batch(t, x, u, p, out):
 
 
 @_jit
+def contact_one(x, p, out, i):
+    """Contact outputs of sample ``i`` into ``out[i]`` (see :func:`contact_batch`)."""
+    row = i if p.shape[0] > 1 else 0
+    if p[row, P_HAS_OBJECT] == 0.0:
+        for k in range(N_CONTACT_OUTPUTS):
+            out[i, k] = 0.0
+        out[i, C_PENETRATION] = -np.inf
+        out[i, CONTACT_PER_LINK + C_PENETRATION] = -np.inf
+        return
+    angle = x[i, 0] + x[i, 1]
+    object_rate = x[i, 5] if p[row, P_INVERSE_MASS] != 0.0 else 0.0
+    c = _contact(math.cos(x[i, 0]), math.sin(x[i, 0]), math.cos(angle), math.sin(angle),
+                 x[i, 2], x[i, 3], x[i, 4], object_rate, p, row, True)  # fmt: skip
+    for k in range(N_CONTACT_OUTPUTS):
+        out[i, k] = c[k]
+
+
+@_jit
 def contact_batch(x, p, out):
     """Contact outputs of both links for every sample, ``(N, N_CONTACT_OUTPUTS)``.
 
@@ -466,30 +484,7 @@ def contact_batch(x, p, out):
     ``-inf`` without an object.
     """
     for i in range(x.shape[0]):
-        row = i if p.shape[0] > 1 else 0
-        if p[row, P_HAS_OBJECT] == 0.0:
-            for k in range(N_CONTACT_OUTPUTS):
-                out[i, k] = 0.0
-            out[i, C_PENETRATION] = -np.inf
-            out[i, CONTACT_PER_LINK + C_PENETRATION] = -np.inf
-            continue
-        angle = x[i, 0] + x[i, 1]
-        object_rate = x[i, 5] if p[row, P_INVERSE_MASS] != 0.0 else 0.0
-        c = _contact(
-            math.cos(x[i, 0]),
-            math.sin(x[i, 0]),
-            math.cos(angle),
-            math.sin(angle),
-            x[i, 2],
-            x[i, 3],
-            x[i, 4],
-            object_rate,
-            p,
-            row,
-            True,
-        )
-        for k in range(N_CONTACT_OUTPUTS):
-            out[i, k] = c[k]
+        contact_one(x, p, out, i)
 
 
 def empty_status(n: int) -> np.ndarray:
