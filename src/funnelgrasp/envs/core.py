@@ -363,15 +363,7 @@ class FingerBatch:
         step_kernel.measure(
             self.x, self.p, self.task_state, self.keys, self.config, self.out
         )
-        step_kernel.assemble_observation(
-            self.x,
-            self.task_state,
-            self.out,
-            self.config,
-            self.observation_low,
-            self.observation_high,
-            self._obs,
-        )
+        self._assemble_observation()
 
     def _check_start(self, i: int, plant: FingerPlant) -> None:
         """Refuse a start the episode could not survive or that breaks the task's premise."""
@@ -483,8 +475,7 @@ class FingerBatch:
         """Termination code of the last step (index into ``TERMINATION_REASONS``)."""
         return self.out[:, step_kernel.O_REASON].astype(np.int64)
 
-    def observation(self) -> npt.NDArray[np.float32]:
-        """The observation of every env, clipped into its Box (a fresh array)."""
+    def _assemble_observation(self) -> None:
         step_kernel.assemble_observation(
             self.x,
             self.task_state,
@@ -494,6 +485,10 @@ class FingerBatch:
             self.observation_high,
             self._obs,
         )
+
+    def observation(self) -> npt.NDArray[np.float32]:
+        """The observation of every env, clipped into its Box (a fresh array)."""
+        self._assemble_observation()
         return self._obs.copy()
 
     def steps_of(self, i: int) -> int:
