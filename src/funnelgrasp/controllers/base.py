@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import abc
+
 import numpy as np
 import numpy.typing as npt
 
@@ -40,7 +42,7 @@ def make_estimator(
     return estimator
 
 
-class PIDController:
+class PIDController(abc.ABC):
     """A sampled nonlinear PID with elasticity compensation and a velocity estimator.
 
     Subclasses define the error the integrator sees (:meth:`_error_torque`)
@@ -96,14 +98,16 @@ class PIDController:
         self._t = 0.0
 
     # -- hooks ------------------------------------------------------------------
+    @abc.abstractmethod
     def _start(self, t: float, measurement: Measurement) -> None:
-        """Subclass set-up at reset (the reference)."""
+        """Subclass set-up at reset (the reference, the pose to hold)."""
 
+    @abc.abstractmethod
     def _error_torque(
         self, t: float, measurement: Measurement, velocity: Array
     ) -> tuple[Array, Array]:
         """``(proportional and damping torque, integrator rate)``, both ``(N, 2)`` [N·m, N·m/s]."""
-        raise NotImplementedError
+        ...
 
     # -- controller protocol --------------------------------------------------------
     def reset(self, t: float, measurement: Measurement) -> None:
