@@ -79,3 +79,24 @@ def test_default_step_matches_reference(params_name, scenario):
     assert error < TOLERANCE, f"max angle error {error:.3g} rad"
     # and the scenario is not trivial: the finger really moves
     assert np.abs(reference[:, :2] - reference[0, :2]).max() > 1e-2
+
+
+def test_impact_and_press_matches_reference():
+    """Through an impact on a movable disk and the press after it.
+
+    The contact law is not smooth at first touch, so RK4 loses its order there:
+    at the default step the angles stay within 5e-5 rad of an rtol-1e-10
+    solution (1.8e-5 measured), and a skipped contact (the integrator's broad
+    phase wrongly ruling the object out) would be off by far more.
+    """
+    from funnelgrasp.plant import DiskObject, contact_state
+
+    plant = FingerPlant(obj=DiskObject(mass=0.05))
+    timepts = np.linspace(0.0, 1.0, 201)
+    inputs = PiecewiseConstantInput.constant([2.5, 0, 0, 0, 0])
+    states, _ = integrate(plant, [0.4, 1.1, 0.0, 0.0], timepts, inputs)
+    reference = reference_solution(
+        plant, [0.4, 1.1, 0.0, 0.0], timepts, inputs, rtol=1e-10, atol=1e-12
+    )
+    assert contact_state(plant, reference).normal_force.max() > 1.0  # a real impact
+    assert np.abs(states[:, :2] - reference[:, :2]).max() < 5e-5

@@ -257,8 +257,12 @@ def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
 
 @_jit
 def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, p, row,
-                disturbance_on):  # fmt: skip
-    """:func:`derivative` with the sines and cosines of ``q_p`` and ``q_d`` given."""
+                disturbance_on, contact_possible=True):  # fmt: skip
+    """:func:`derivative` with the sines and cosines of ``q_p`` and ``q_d`` given.
+
+    ``contact_possible=False`` skips the contact law (the integrator's broad
+    phase has shown the finger is clear of the object for the whole step).
+    """
     l_p = p[row, P_L_P]
     l_d = p[row, P_L_D]
     m11, m12, m22, h = mass_terms(p, row, cos_d, sin_d)
@@ -295,11 +299,11 @@ def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, 
         b_d = p[row, P_DIST_B_D]
         tau_p += p[row, P_DIST_B_P] * force_p + (b_d + l_p * cos_d) * force_d
         tau_d += b_d * force_d
-    object_accel = 0.0
     inverse_mass = p[row, P_INVERSE_MASS]
     # a fixed object (inverse mass 0) stays where its slide coordinate puts it
     object_rate = x5 if inverse_mass != 0.0 else 0.0
-    if p[row, P_HAS_OBJECT] != 0.0:
+    push = 0.0  # contact force on the disk along its slide [N]
+    if contact_possible and p[row, P_HAS_OBJECT] != 0.0:
         _, fx_p, fy_p, _, a_p, m_p, _, fx_d, fy_d, _, a_d, m_d = _contact(
             cos_p, sin_p, cos_a, sin_a, x2, x3, x4, object_rate, p, row, False
         )
@@ -308,14 +312,12 @@ def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, 
         tau_p += a_p * (-sin_p * fx_p + cos_p * fy_p) + m_p
         tau_p += l_p * (-sin_p * fx_d + cos_p * fy_d) + tip_force_d
         tau_d += tip_force_d
-        if inverse_mass != 0.0:
-            # the reaction pushes the disk along its slide
-            push = -(
-                (fx_p + fx_d) * p[row, P_SLIDE_X] + (fy_p + fy_d) * p[row, P_SLIDE_Y]
-            )
-            object_accel = inverse_mass * (
-                push - p[row, P_SLIDE_STIFFNESS] * x4 - p[row, P_SLIDE_DAMPING] * x5
-            )
+        # the reaction pushes the disk along its slide
+        push = -((fx_p + fx_d) * p[row, P_SLIDE_X] + (fy_p + fy_d) * p[row, P_SLIDE_Y])
+    # the slide's spring and damper act whether or not the finger touches
+    object_accel = inverse_mass * (
+        push - p[row, P_SLIDE_STIFFNESS] * x4 - p[row, P_SLIDE_DAMPING] * x5
+    )
     inverse_det = 1.0 / (m11 * m22 - m12 * m12)
     qdd_p = (m22 * tau_p - m12 * tau_d) * inverse_det
     qdd_d = (m11 * tau_d - m12 * tau_p) * inverse_det
@@ -342,6 +344,43 @@ def _rotate(cos_a, sin_a, delta):
     return cos_a * cos_delta - sin_a * sin_delta, sin_a * cos_delta + cos_a * sin_delta
 
 
+#: [m] extra clearance the broad phase demands before it skips the contact law
+BROAD_PHASE_MARGIN = 1e-3
+
+
+@_jit
+def _clear_of_object(y0, y2, y3, y4, y5, cos_p, sin_p, cos_a, sin_a, p, row, dt):
+    """Whether no link can reach the disk within a step of ``dt`` (a conservative test).
+
+    The clearance between both links' centre lines and the disk, less the pad
+    and the radius, must exceed what any point of the finger or the disk can
+    travel in the step at the current speeds (twice over) plus
+    :data:`BROAD_PHASE_MARGIN`.
+    """
+    if p[row, P_HAS_OBJECT] == 0.0:
+        return True
+    l_p = p[row, P_L_P]
+    l_d = p[row, P_L_D]
+    cx = p[row, P_CENTER_X] + y4 * p[row, P_SLIDE_X]
+    cy = p[row, P_CENTER_Y] + y4 * p[row, P_SLIDE_Y]
+    reach = p[row, P_RADIUS] + p[row, P_PAD_RADIUS]
+    travel = (
+        2.0 * dt * ((abs(y2) + abs(y3)) * (l_p + l_d) + abs(y5)) + BROAD_PHASE_MARGIN
+    )
+    limit = (reach + travel) * (reach + travel)
+    for link in range(2):
+        if link == 0:
+            px, py, ex, ey, length = 0.0, 0.0, cos_p, sin_p, l_p
+        else:
+            px, py, ex, ey, length = l_p * cos_p, l_p * sin_p, cos_a, sin_a, l_d
+        a = min(max((cx - px) * ex + (cy - py) * ey, 0.0), length)
+        dx = px + a * ex - cx
+        dy = py + a * ey - cy
+        if dx * dx + dy * dy < limit:
+            return False
+    return True
+
+
 @_jit
 def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
     row = i if p.shape[0] > 1 else 0
@@ -355,23 +394,25 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
         on = t + h >= p[row, P_DIST_START]
         # exact sines and cosines once per step; the stages rotate them
         cp, sp, cd, sd = math.cos(y0), math.sin(y0), math.cos(y1), math.sin(y1)
+        near = not _clear_of_object(y0, y2, y3, y4, y5, cp, sp, cp * cd - sp * sd,
+                                    sp * cd + cp * sd, p, row, dt)  # fmt: skip
         a0, a1, a2, a3, a4, a5 = _derivative(
-            t, y0, y1, y2, y3, y4, y5, cp, sp, cd, sd, u, ur, p, row, on)  # fmt: skip
+            t, y0, y1, y2, y3, y4, y5, cp, sp, cd, sd, u, ur, p, row, on, near)  # fmt: skip
         cpb, spb = _rotate(cp, sp, h * a0)
         cdb, sdb = _rotate(cd, sd, h * a1)
         b0, b1, b2, b3, b4, b5 = _derivative(
             t + h, y0 + h * a0, y1 + h * a1, y2 + h * a2, y3 + h * a3, y4 + h * a4,
-            y5 + h * a5, cpb, spb, cdb, sdb, u, ur, p, row, on)  # fmt: skip
+            y5 + h * a5, cpb, spb, cdb, sdb, u, ur, p, row, on, near)  # fmt: skip
         cpc, spc = _rotate(cp, sp, h * b0)
         cdc, sdc = _rotate(cd, sd, h * b1)
         c0, c1, c2, c3, c4, c5 = _derivative(
             t + h, y0 + h * b0, y1 + h * b1, y2 + h * b2, y3 + h * b3, y4 + h * b4,
-            y5 + h * b5, cpc, spc, cdc, sdc, u, ur, p, row, on)  # fmt: skip
+            y5 + h * b5, cpc, spc, cdc, sdc, u, ur, p, row, on, near)  # fmt: skip
         cpd, spd = _rotate(cp, sp, dt * c0)
         cdd, sdd = _rotate(cd, sd, dt * c1)
         d0, d1, d2, d3, d4, d5 = _derivative(
             t + dt, y0 + dt * c0, y1 + dt * c1, y2 + dt * c2, y3 + dt * c3,
-            y4 + dt * c4, y5 + dt * c5, cpd, spd, cdd, sdd, u, ur, p, row, on)  # fmt: skip
+            y4 + dt * c4, y5 + dt * c5, cpd, spd, cdd, sdd, u, ur, p, row, on, near)  # fmt: skip
         n0 = y0 + sixth * (a0 + 2.0 * (b0 + c0) + d0)
         n1 = y1 + sixth * (a1 + 2.0 * (b1 + c1) + d1)
         n2 = y2 + sixth * (a2 + 2.0 * (b2 + c2) + d2)
