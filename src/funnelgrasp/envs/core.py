@@ -69,8 +69,8 @@ TERMINATION_REASONS = (
     "", "success", "joint_limit", "force_limit", "impact", "lost_contact", "diverged",
 )  # fmt: skip
 _REASON = {name: code for code, name in enumerate(TERMINATION_REASONS)}
-_REASON_NAMES = np.array(TERMINATION_REASONS, dtype=object)
-_PHASE_NAMES = np.array(PHASES, dtype=object)
+_REASON_NAMES = np.array(TERMINATION_REASONS)  # fixed-width strings index fast
+_PHASE_NAMES = np.array(PHASES)
 _RESET_OPTIONS = ("q", "qdot", "object", "force_reference", "target")
 #: The reset options each task accepts.
 _TASK_OPTIONS = {
@@ -209,7 +209,8 @@ class FingerBatch:
              limits.lost_contact_time, limits.safety_force, qp_lo, qp_hi, qd_lo, qd_hi,
              limits.approach_dwell],
             [w.distance, w.impact, w.force, w.position, w.band, w.ctrl, w.success, w.failure],
-            [control_dt, last_phase, float(observe_velocity)],
+            [control_dt, last_phase, float(observe_velocity), float(action_mode == "tendon"),
+             self.substep, float(self.n_substeps)],
         ])  # fmt: skip
         assert self.config.shape == (step_kernel.N_CONFIG,)
 
@@ -240,6 +241,15 @@ class FingerBatch:
         self.action_low = self._action_low.astype(np.float32)
         self.action_high = self._action_high.astype(np.float32)
         self.applied_action = np.zeros((n, self.action_low.shape[0]))
+        self._bounds = np.zeros((4, max(len(low), 2)))
+        self._bounds[step_kernel.B_ACTION_LOW, : self._action_low.size] = (
+            self._action_low
+        )
+        self._bounds[step_kernel.B_ACTION_HIGH, : self._action_high.size] = (
+            self._action_high
+        )
+        self._bounds[step_kernel.B_OBS_LOW, : len(low)] = self.observation_low
+        self._bounds[step_kernel.B_OBS_HIGH, : len(low)] = self.observation_high
         self._no_truncation = np.zeros(n, dtype=bool)
         self.rngs: list[np.random.Generator | None] = [None] * n
 
@@ -386,46 +396,20 @@ class FingerBatch:
         Raises:
             ValueError: On an action of the wrong shape or a NaN or infinite value.
         """
-        action = np.asarray(action, dtype=np.float64)
+        if not (isinstance(action, np.ndarray) and action.dtype == np.float64):
+            action = np.asarray(action, dtype=np.float64)
         if action.shape != self.applied_action.shape:
             if action.size != self.applied_action.size:
                 raise ValueError(
                     f"action must have shape {self.applied_action.shape}, got {action.shape!r}"
                 )
             action = action.reshape(self.applied_action.shape)
-        tendon = self.action_mode == "tendon"
-        if self._threaded:
-            ok = step_kernel.prepare_inputs(
-                action,
-                self._action_low,
-                self._action_high,
-                self.applied_action,
-                tendon,
-                self._u,
-            )
-            if ok:
-                kernel.rk4_parallel(
-                    self.x,
-                    self._u,
-                    self.p,
-                    0.0,
-                    self.substep,
-                    self.n_substeps,
-                    self.x,
-                    self.status,
-                )
-                step_kernel.finish_step_parallel(
-                    self.x, self.p, self.status, self.applied_action, self._action_high,
-                    self.task_state, self.keys, self.config, self.out, self.terms,
-                    self.observation_low, self.observation_high, self._obs,
-                )  # fmt: skip
-        else:
-            ok = step_kernel.step_serial(
-                action, self._action_low, self._action_high, self.applied_action, tendon,
-                self._u, self.x, self.p, self.status, self.substep, self.n_substeps,
-                self.task_state, self.keys, self.config, self.out, self.terms,
-                self.observation_low, self.observation_high, self._obs,
-            )  # fmt: skip
+        step = step_kernel.step_parallel if self._threaded else step_kernel.step_serial
+        ok = step(
+            action, self.applied_action, self._u, self.x, self.p, self.status,
+            self.task_state, self.keys, self.config, self._bounds, self.out, self.terms,
+            self._obs,
+        )  # fmt: skip
         if not ok:
             unit = "N" if self.action_mode == "tendon" else "N·m"
             raise ValueError(f"action must be finite [{unit}], got {action!r}")

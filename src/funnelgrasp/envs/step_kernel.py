@@ -1,6 +1,6 @@
 """The compiled per-step task logic: measurement, reward terms, termination, observation.
 
-One call (:func:`finish_step`, threaded for large batches) handles every env after the physics
+One call (:func:`step_serial`, or :func:`step_parallel` for large batches) steps every env
 has advanced, so a single env pays a few microseconds per step and a vector
 env of 1024 pays no Python loop. Per-env task state lives in one array with
 the named columns ``S_*``; outputs in one array with the columns ``O_*``
@@ -32,8 +32,12 @@ C_LIMITS = 8
 (W_DISTANCE, W_IMPACT, W_FORCE, W_POSITION, W_BAND, W_CTRL, W_SUCCESS,
  W_FAILURE) = range(8)  # fmt: skip
 C_WEIGHTS = 22
-(C_DT, C_LAST_PHASE, C_OBSERVE_VELOCITY) = range(30, 33)
-N_CONFIG = 33
+(C_DT, C_LAST_PHASE, C_OBSERVE_VELOCITY, C_TENDON, C_SUBSTEP, C_N_SUBSTEPS) = range(
+    30, 36
+)
+N_CONFIG = 36
+# rows of the bounds array: action low/high, observation low/high (zero-padded)
+(B_ACTION_LOW, B_ACTION_HIGH, B_OBS_LOW, B_OBS_HIGH) = range(4)
 # termination codes, in the order of TERMINATION_REASONS
 (R_NONE, R_SUCCESS, R_JOINT_LIMIT, R_FORCE_LIMIT, R_IMPACT, R_LOST_CONTACT,
  R_DIVERGED) = range(7)  # fmt: skip
@@ -228,43 +232,53 @@ def finish_step(x, p, status, applied, action_high, task, keys, config, out, ter
                    obs_low, obs_high, obs, i)  # fmt: skip
 
 
-@numba.njit(cache=True, parallel=True)
-def finish_step_parallel(x, p, status, applied, action_high, task, keys, config, out,
-                         terms, obs_low, obs_high, obs):  # fmt: skip
-    """:func:`finish_step` with the envs spread over threads (large batches)."""
-    for j in numba.prange(x.shape[0]):
-        finish_one(x, p, status, applied, action_high, task, keys, config, out, terms,
-                   obs_low, obs_high, obs, np.int64(j))  # fmt: skip
-
-
 @numba.njit(cache=True)
-def step_serial(action, action_low, action_high, applied, tendon, u, x, p, status,
-                substep, n_substeps, task, keys, config, out, terms, obs_low, obs_high,
+def step_serial(action, applied, u, x, p, status, task, keys, config, bounds, out, terms,
                 obs):  # fmt: skip
     """One env step of a small batch in one call: clip, integrate, measure, score, observe.
 
-    (The threaded kernel is called from Python instead: a cached function that
+    Few arguments on purpose (unboxing each costs more than the step of a
+    single finger): scalars travel in ``config``, bounds in ``bounds``. (The
+    threaded kernel is called from Python instead: a cached function that
     calls a parallel one crashes numba.)
 
     Returns:
         False if ``action`` holds a NaN or infinite value (nothing is changed then).
     """
-    if not prepare_inputs(action, action_low, action_high, applied, tendon, u):
+    k = applied.shape[1]
+    d = obs.shape[1]
+    if not prepare_inputs(action, bounds[B_ACTION_LOW, :k], bounds[B_ACTION_HIGH, :k],
+                          applied, config[C_TENDON] != 0.0, u):  # fmt: skip
         return False
-    kernel.rk4_serial(x, u, p, 0.0, substep, n_substeps, x, status)
-    finish_step(
-        x,
-        p,
-        status,
-        applied,
-        action_high,
-        task,
-        keys,
-        config,
-        out,
-        terms,
-        obs_low,
-        obs_high,
-        obs,
-    )
+    kernel.rk4_serial(x, u, p, 0.0, config[C_SUBSTEP], np.int64(config[C_N_SUBSTEPS]), x,
+                      status)  # fmt: skip
+    finish_step(x, p, status, applied, bounds[B_ACTION_HIGH, :k], task, keys, config, out,
+                terms, bounds[B_OBS_LOW, :d], bounds[B_OBS_HIGH, :d], obs)  # fmt: skip
+    return True
+
+
+@numba.njit(cache=True, parallel=True)
+def step_parallel(action, applied, u, x, p, status, task, keys, config, bounds, out, terms,
+                  obs):  # fmt: skip
+    """:func:`step_serial` for large batches: one threaded loop integrates and scores each env.
+
+    Returns:
+        False if ``action`` holds a NaN or infinite value (nothing is changed then).
+    """
+    k = applied.shape[1]
+    d = obs.shape[1]
+    if not prepare_inputs(action, bounds[B_ACTION_LOW, :k], bounds[B_ACTION_HIGH, :k],
+                          applied, config[C_TENDON] != 0.0, u):  # fmt: skip
+        return False
+    kernel.check_shapes(x, u, p, x, status)
+    substep = config[C_SUBSTEP]
+    n_substeps = np.int64(config[C_N_SUBSTEPS])
+    action_high = bounds[B_ACTION_HIGH, :k]
+    obs_low = bounds[B_OBS_LOW, :d]
+    obs_high = bounds[B_OBS_HIGH, :d]
+    for j in numba.prange(x.shape[0]):
+        i = np.int64(j)
+        kernel.advance(x, u, p, 0.0, substep, n_substeps, x, status, i)
+        finish_one(x, p, status, applied, action_high, task, keys, config, out, terms,
+                   obs_low, obs_high, obs, i)  # fmt: skip
     return True

@@ -345,7 +345,10 @@ def _rotate(cos_a, sin_a, delta):
 
 
 #: [m] extra clearance the broad phase demands before it skips the contact law
-BROAD_PHASE_MARGIN = 1e-3
+BROAD_PHASE_MARGIN = 2e-4
+#: [rad/s²] acceleration bound the broad phase allows for within one step (apart
+#: from the object the springs and a 10 N tendon give about 2e4)
+BROAD_PHASE_ACCELERATION = 1e5
 
 
 @_jit
@@ -354,7 +357,8 @@ def _clear_of_object(y0, y2, y3, y4, y5, cos_p, sin_p, cos_a, sin_a, p, row, dt)
 
     The clearance between both links' centre lines and the disk, less the pad
     and the radius, must exceed what any point of the finger or the disk can
-    travel in the step at the current speeds (twice over) plus
+    travel in the step: twice the distance at the current speeds, plus what an
+    acceleration of :data:`BROAD_PHASE_ACCELERATION` adds, plus
     :data:`BROAD_PHASE_MARGIN`.
     """
     if p[row, P_HAS_OBJECT] == 0.0:
@@ -364,8 +368,11 @@ def _clear_of_object(y0, y2, y3, y4, y5, cos_p, sin_p, cos_a, sin_a, p, row, dt)
     cx = p[row, P_CENTER_X] + y4 * p[row, P_SLIDE_X]
     cy = p[row, P_CENTER_Y] + y4 * p[row, P_SLIDE_Y]
     reach = p[row, P_RADIUS] + p[row, P_PAD_RADIUS]
+    # twice the first-order motion, the second-order motion, and a margin
     travel = (
-        2.0 * dt * ((abs(y2) + abs(y3)) * (l_p + l_d) + abs(y5)) + BROAD_PHASE_MARGIN
+        2.0 * dt * ((abs(y2) + abs(y3)) * (l_p + l_d) + abs(y5))
+        + BROAD_PHASE_ACCELERATION * dt * dt * (l_p + l_d)
+        + BROAD_PHASE_MARGIN
     )
     limit = (reach + travel) * (reach + travel)
     for link in range(2):
@@ -433,7 +440,7 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
 
 
 @_jit
-def _advance(x, u, p, t0, dt, n_steps, out, status, i):
+def advance(x, u, p, t0, dt, n_steps, out, status, i):
     """Advance sample ``i`` unless it has already diverged (then copy it)."""
     if status[i] == STATUS_OK:
         _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i)
@@ -443,7 +450,7 @@ def _advance(x, u, p, t0, dt, n_steps, out, status, i):
 
 
 @_jit
-def _check_shapes(x, u, p, out, status):
+def check_shapes(x, u, p, out, status):
     """Refuse arrays that would make the loops read or write out of bounds."""
     n = x.shape[0]
     if x.shape[1] != N_STATES or out.shape[0] != n or out.shape[1] != N_STATES:
@@ -469,20 +476,20 @@ def rk4_serial(x, u, p, t0, dt, n_steps, out, status):
     entry are left untouched.
 
     Raises:
-        ValueError: If the array shapes do not match (see :func:`_check_shapes`).
+        ValueError: If the array shapes do not match (see :func:`check_shapes`).
     """
-    _check_shapes(x, u, p, out, status)
+    check_shapes(x, u, p, out, status)
     for i in range(x.shape[0]):
-        _advance(x, u, p, t0, dt, n_steps, out, status, i)
+        advance(x, u, p, t0, dt, n_steps, out, status, i)
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
 def rk4_parallel(x, u, p, t0, dt, n_steps, out, status):
     """As :func:`rk4_serial`, with samples spread over threads."""
-    _check_shapes(x, u, p, out, status)
+    check_shapes(x, u, p, out, status)
     for j in numba.prange(x.shape[0]):
         # prange's index is unsigned; keep row arithmetic integral
-        _advance(x, u, p, t0, dt, n_steps, out, status, np.int64(j))
+        advance(x, u, p, t0, dt, n_steps, out, status, np.int64(j))
 
 
 @_jit
