@@ -122,6 +122,9 @@ def test_observation_layout_and_info():
     env = gym.make("UnderactuatedFinger-v0", task="full", observe_velocity=True)
     obs, info = env.reset(seed=1)
     assert obs.shape == (len(OBSERVATION_NAMES) + 2,)
+    names = env.unwrapped.batch.observation_names
+    assert names[:3] == ("q_p", "q_d", "contact_force")
+    assert names[-2:] == ("qdot_p", "qdot_d")
     assert obs.dtype == np.float32
     np.testing.assert_array_equal(obs[5:8], [1, 0, 0])  # the approach phase
     assert 0.1 <= obs[3] <= 0.6  # F_ref
@@ -224,6 +227,7 @@ def test_bad_keywords_raise(kwargs, error, match):
             ValueError,
             r"reset option 'qdot' must be 2 finite values",
         ),
+        ({"qdot": "fast"}, ValueError, r"reset option 'qdot' must be 2 finite values"),
         ({"object": "disk"}, TypeError, "reset option 'object' must be a DiskObject"),
         (
             {"force_reference": -1},

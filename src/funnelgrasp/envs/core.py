@@ -119,7 +119,10 @@ class RewardWeights:
 
 
 def _joint_option(name: str, value: Any) -> Array:
-    array = np.asarray(value, dtype=np.float64)
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        array = np.full(1, np.nan)
     if array.shape != (2,) or not np.all(np.isfinite(array)):
         unit = "rad" if name == "q" else "rad/s"
         raise ValueError(
@@ -439,6 +442,11 @@ class FingerBatch:
         return self._obs.copy(), reward, terminated, truncated
 
     # ---------------------------------------------------------------- outputs
+    @property
+    def observation_names(self) -> tuple[str, ...]:
+        """Names of the observation's entries, in order."""
+        return OBSERVATION_NAMES + (VELOCITY_NAMES if self.observe_velocity else ())
+
     @property
     def time(self) -> Array:
         """Time since each episode's reset [s]."""
