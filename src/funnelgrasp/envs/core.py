@@ -469,13 +469,7 @@ class FingerBatch:
 
     def _assemble_observation(self) -> None:
         step_kernel.assemble_observation(
-            self.x,
-            self.task_state,
-            self.out,
-            self.config,
-            self.observation_low,
-            self.observation_high,
-            self._obs,
+            self.x, self.task_state, self.out, self.config, self._bounds, self._obs
         )
 
     def observation(self) -> npt.NDArray[np.float32]:

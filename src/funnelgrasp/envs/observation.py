@@ -157,7 +157,7 @@ def _normal_pair(key, counter):
 
 
 @numba.njit(cache=True, inline="always")
-def observe_one(q_p, q_d, force, t, key, counter, sine_phase, noise):
+def observe_one(q_p, q_d, force, t, key, counter, sine_phase, noise, offset=0):
     """Noisy ``(q_p, q_d, force)`` of one env at step ``counter`` of its stream.
 
     Args:
@@ -168,19 +168,24 @@ def observe_one(q_p, q_d, force, t, key, counter, sine_phase, noise):
         key: The episode's stream key (uint64).
         counter: The step counter (the stream position).
         sine_phase: The episode's sinusoid phase [rad].
-        noise: :meth:`NoiseConfig.as_array`.
+        noise: An array holding :meth:`NoiseConfig.as_array` from ``offset`` on
+            (read in place: slicing a shared array in a threaded loop costs
+            reference counting on every call).
+        offset: Where the noise parameters start in ``noise``.
     """
-    joint_std, sine_amp, sine_freq, joint_res = noise[0], noise[1], noise[2], noise[3]
-    force_std, force_bias, force_res, force_max = noise[4], noise[5], noise[6], noise[7]
+    joint_std, sine_amp = noise[offset], noise[offset + 1]
+    sine_freq, joint_res = noise[offset + 2], noise[offset + 3]
+    force_std, force_bias = noise[offset + 4], noise[offset + 5]
+    force_res, force_max = noise[offset + 6], noise[offset + 7]
     n0, n1 = _normal_pair(key, 2 * counter)
     n2, _ = _normal_pair(key, 2 * counter + 1)
     wave = sine_amp * math.sin(sine_freq * t + sine_phase)
     measured_p = q_p + wave + joint_std * n0
     measured_d = q_d + wave + joint_std * n1
-    if joint_res > 0.0:
-        measured_p = np.round(measured_p / joint_res) * joint_res
-        measured_d = np.round(measured_d / joint_res) * joint_res
+    if joint_res > 0.0:  # to the nearest step (floor(v + ½) is cheaper than np.round)
+        measured_p = math.floor(measured_p / joint_res + 0.5) * joint_res
+        measured_d = math.floor(measured_d / joint_res + 0.5) * joint_res
     reading = force + force_bias + force_std * n2
     if force_res > 0.0:
-        reading = np.round(reading / force_res) * force_res
+        reading = math.floor(reading / force_res + 0.5) * force_res
     return measured_p, measured_d, min(max(reading, -force_max), force_max)

@@ -53,26 +53,13 @@ _EPS = 1e-12
 
 
 @numba.njit(cache=True)
-def clip_action(action, low, high, out):
-    """Clip ``action`` ``(N, k)`` into ``[low, high]``; False (nothing written) if any value is not finite."""
-    for i in range(action.shape[0]):
-        for k in range(action.shape[1]):
-            if not np.isfinite(action[i, k]):
-                return False
-    for i in range(action.shape[0]):
-        for k in range(action.shape[1]):
-            out[i, k] = min(max(action[i, k], low[k]), high[k])
-    return True
-
-
-@numba.njit(cache=True)
 def measure_one(x, p, task, keys, config, out, i):
     """Contact forces and noisy sensor readings of env ``i`` (after a reset or step)."""
     kernel.contact_one(x, p, out, i)
     counter = np.int64(task[i, S_STEPS])
     q_p, q_d, force = observe_one(
         x[i, 0], x[i, 1], out[i, kernel.C_FINGERTIP_FORCE], counter * config[C_DT],
-        keys[i], counter, task[i, S_SINE_PHASE], config[C_NOISE:C_LIMITS])  # fmt: skip
+        keys[i], counter, task[i, S_SINE_PHASE], config, C_NOISE)  # fmt: skip
     out[i, O_Q_P] = q_p
     out[i, O_Q_D] = q_d
     out[i, O_FORCE] = force
@@ -86,14 +73,16 @@ def measure(x, p, task, keys, config, out):
 
 
 @numba.njit(cache=True)
-def _failure(x, status, out, force, lim):
-    """The failure code of env ``i``'s state, or ``R_NONE``."""
+def _failure(q_p, q_d, status, proximal_force, force, lim):
+    """The failure code of a state, or ``R_NONE``."""
     if status != kernel.STATUS_OK:
         return R_DIVERGED
-    if max(out[kernel.C_NORMAL], force) > lim[L_SAFETY]:
+    if max(proximal_force, force) > lim[L_SAFETY]:
         return R_FORCE_LIMIT
-    if not (lim[L_QP_LOW] <= x[0] <= lim[L_QP_HIGH]
-            and lim[L_QD_LOW] <= x[1] <= lim[L_QD_HIGH]):  # fmt: skip
+    if not (
+        lim[L_QP_LOW] <= q_p <= lim[L_QP_HIGH]
+        and lim[L_QD_LOW] <= q_d <= lim[L_QD_HIGH]
+    ):
         return R_JOINT_LIMIT
     return R_NONE
 
@@ -106,14 +95,14 @@ def _score(i, x, status, effort, task, config, out, terms):
     so a whole episode's shaping is bounded (about 5 per second at most) and a
     failure (−100 by default) always costs more than any run that does not fail.
     """
+    # config is read in place (no slices: see observe_one)
     lim = config
-    w = config[C_WEIGHTS : C_WEIGHTS + 8]
     dt = config[C_DT]
     for k in range(terms.shape[1]):
         terms[i, k] = 0.0
-    terms[i, W_CTRL] = -w[W_CTRL] * effort * dt
+    terms[i, W_CTRL] = -config[C_WEIGHTS + W_CTRL] * effort * dt
     force = out[i, kernel.C_FINGERTIP_FORCE]
-    code = _failure(x[i], status[i], out[i], force, lim)
+    code = _failure(x[i, 0], x[i, 1], status[i], out[i, kernel.C_NORMAL], force, lim)
     touching = force > lim[L_TOUCH]
     task[i, S_PEAK_FORCE] = max(task[i, S_PEAK_FORCE], force)
     completed = False
@@ -124,26 +113,29 @@ def _score(i, x, status, effort, task, config, out, terms):
             out[i, kernel.CONTACT_PER_LINK + kernel.C_PENETRATION],
         )
         gap = min(max(-deepest, 0.0), GAP_CAP)
-        terms[i, W_DISTANCE] = -w[W_DISTANCE] * gap / GAP_SCALE * dt
+        terms[i, W_DISTANCE] = -config[C_WEIGHTS + W_DISTANCE] * gap / GAP_SCALE * dt
         excess = min(max(force - lim[L_IMPACT], 0.0), FORCE_CAP)
-        terms[i, W_IMPACT] = -w[W_IMPACT] * excess * dt
+        terms[i, W_IMPACT] = -config[C_WEIGHTS + W_IMPACT] * excess * dt
         task[i, S_DWELL] = task[i, S_DWELL] + dt if touching else 0.0
         if task[i, S_PEAK_FORCE] > lim[L_IMPACT] and code == R_NONE:
             code = R_IMPACT
         completed = task[i, S_DWELL] >= lim[L_APPROACH_DWELL] - _EPS
     elif phase == 1.0:
         error = abs(force - task[i, S_FORCE_REFERENCE])
-        terms[i, W_FORCE] = -w[W_FORCE] * min(error, FORCE_CAP) * dt
+        terms[i, W_FORCE] = -config[C_WEIGHTS + W_FORCE] * min(error, FORCE_CAP) * dt
         inside = error <= max(lim[L_FORCE_TOL], 0.1 * task[i, S_FORCE_REFERENCE])
         task[i, S_DWELL] = task[i, S_DWELL] + dt if inside else 0.0
         completed = task[i, S_DWELL] >= lim[L_DWELL] - _EPS
     elif phase == 2.0:
         error = abs(x[i, 4] - task[i, S_TARGET])
         terms[i, W_POSITION] = (
-            -w[W_POSITION] * min(error, POSITION_CAP) / POSITION_SCALE * dt
+            -config[C_WEIGHTS + W_POSITION]
+            * min(error, POSITION_CAP)
+            / POSITION_SCALE
+            * dt
         )
         outside = max(lim[L_BAND_LOW] - force, 0.0) + max(force - lim[L_BAND_HIGH], 0.0)
-        terms[i, W_BAND] = -w[W_BAND] * min(outside, FORCE_CAP) * dt
+        terms[i, W_BAND] = -config[C_WEIGHTS + W_BAND] * min(outside, FORCE_CAP) * dt
         task[i, S_LOST] = task[i, S_LOST] + dt if not touching else 0.0
         if task[i, S_LOST] >= lim[L_LOST] - _EPS and code == R_NONE:
             code = R_LOST_CONTACT
@@ -151,9 +143,9 @@ def _score(i, x, status, effort, task, config, out, terms):
         task[i, S_DWELL] = task[i, S_DWELL] + dt if inside else 0.0
         completed = task[i, S_DWELL] >= lim[L_DWELL] - _EPS
     if code != R_NONE:  # a failure: no bonus, no next phase
-        terms[i, W_FAILURE] = -w[W_FAILURE]
+        terms[i, W_FAILURE] = -config[C_WEIGHTS + W_FAILURE]
     elif completed:
-        terms[i, W_SUCCESS] = w[W_SUCCESS]
+        terms[i, W_SUCCESS] = config[C_WEIGHTS + W_SUCCESS]
         if phase == config[C_LAST_PHASE]:
             code = R_SUCCESS
         else:  # the next phase of the full task starts now
@@ -164,7 +156,7 @@ def _score(i, x, status, effort, task, config, out, terms):
 
 
 @numba.njit(cache=True)
-def observe_row(x, task, out, config, low, high, obs, i):
+def observe_row(x, task, out, config, bounds, obs, i):
     """Write env ``i``'s clipped float32 observation into ``obs[i]``."""
     obs[i, 0] = out[i, O_Q_P]
     obs[i, 1] = out[i, O_Q_D]
@@ -177,44 +169,48 @@ def observe_row(x, task, out, config, low, high, obs, i):
         obs[i, 8] = x[i, 2]
         obs[i, 9] = x[i, 3]
     for k in range(obs.shape[1]):
-        obs[i, k] = min(max(obs[i, k], low[k]), high[k])
+        obs[i, k] = min(max(obs[i, k], bounds[B_OBS_LOW, k]), bounds[B_OBS_HIGH, k])
 
 
 @numba.njit(cache=True)
-def assemble_observation(x, task, out, config, low, high, obs):
+def assemble_observation(x, task, out, config, bounds, obs):
     """:func:`observe_row` for every env."""
     for i in range(obs.shape[0]):
-        observe_row(x, task, out, config, low, high, obs, i)
+        observe_row(x, task, out, config, bounds, obs, i)
 
 
 @numba.njit(cache=True)
-def finish_one(x, p, status, applied, action_high, task, keys, config, out, terms,
-               obs_low, obs_high, obs, i):  # fmt: skip
+def finish_one(x, p, status, applied, task, keys, config, bounds, out, terms, obs, i):
     """After the physics, env ``i``: count the step, measure, score, observe."""
     task[i, S_STEPS] += 1.0
     measure_one(x, p, task, keys, config, out, i)
     effort = 0.0
     for k in range(applied.shape[1]):
-        effort += (applied[i, k] / action_high[k]) ** 2
+        effort += (applied[i, k] / bounds[B_ACTION_HIGH, k]) ** 2
     code = _score(i, x, status, effort, task, config, out, terms)
     reward = 0.0
     for k in range(terms.shape[1]):
         reward += terms[i, k]
     out[i, O_REWARD] = reward
     out[i, O_REASON] = code
-    observe_row(x, task, out, config, obs_low, obs_high, obs, i)
+    observe_row(x, task, out, config, bounds, obs, i)
 
 
 @numba.njit(cache=True)
-def prepare_inputs(action, action_low, action_high, applied, tendon, u):
+def prepare_inputs(action, bounds, applied, tendon, u):
     """Clip the actions into ``applied`` and write the plant inputs ``u``.
 
     Returns:
         False if ``action`` holds a NaN or infinite value (nothing is changed then).
     """
-    if not clip_action(action, action_low, action_high, applied):
-        return False
-    for i in range(u.shape[0]):
+    for i in range(action.shape[0]):
+        for k in range(action.shape[1]):
+            if not np.isfinite(action[i, k]):
+                return False
+    for i in range(action.shape[0]):
+        for k in range(action.shape[1]):
+            applied[i, k] = min(max(action[i, k], bounds[B_ACTION_LOW, k]),
+                                bounds[B_ACTION_HIGH, k])  # fmt: skip
         if tendon:
             u[i, 0] = applied[i, 0]
         else:
@@ -224,12 +220,12 @@ def prepare_inputs(action, action_low, action_high, applied, tendon, u):
 
 
 @numba.njit(cache=True)
-def finish_step(x, p, status, applied, action_high, task, keys, config, out, terms,
-                obs_low, obs_high, obs):  # fmt: skip
+def finish_step(x, p, status, applied, task, keys, config, bounds, out, terms, obs):
     """:func:`finish_one` for every env."""
     for i in range(x.shape[0]):
-        finish_one(x, p, status, applied, action_high, task, keys, config, out, terms,
-                   obs_low, obs_high, obs, i)  # fmt: skip
+        finish_one(
+            x, p, status, applied, task, keys, config, bounds, out, terms, obs, i
+        )
 
 
 @numba.njit(cache=True)
@@ -245,15 +241,11 @@ def step_serial(action, applied, u, x, p, status, task, keys, config, bounds, ou
     Returns:
         False if ``action`` holds a NaN or infinite value (nothing is changed then).
     """
-    k = applied.shape[1]
-    d = obs.shape[1]
-    if not prepare_inputs(action, bounds[B_ACTION_LOW, :k], bounds[B_ACTION_HIGH, :k],
-                          applied, config[C_TENDON] != 0.0, u):  # fmt: skip
+    if not prepare_inputs(action, bounds, applied, config[C_TENDON] != 0.0, u):
         return False
     kernel.rk4_serial(x, u, p, 0.0, config[C_SUBSTEP], np.int64(config[C_N_SUBSTEPS]), x,
                       status)  # fmt: skip
-    finish_step(x, p, status, applied, bounds[B_ACTION_HIGH, :k], task, keys, config, out,
-                terms, bounds[B_OBS_LOW, :d], bounds[B_OBS_HIGH, :d], obs)  # fmt: skip
+    finish_step(x, p, status, applied, task, keys, config, bounds, out, terms, obs)
     return True
 
 
@@ -262,23 +254,21 @@ def step_parallel(action, applied, u, x, p, status, task, keys, config, bounds, 
                   obs):  # fmt: skip
     """:func:`step_serial` for large batches: one threaded loop integrates and scores each env.
 
+    Arrays are passed whole and indexed in place: slicing a shared array inside
+    the threaded loop would count references on every call, from both threads.
+
     Returns:
         False if ``action`` holds a NaN or infinite value (nothing is changed then).
     """
-    k = applied.shape[1]
-    d = obs.shape[1]
-    if not prepare_inputs(action, bounds[B_ACTION_LOW, :k], bounds[B_ACTION_HIGH, :k],
-                          applied, config[C_TENDON] != 0.0, u):  # fmt: skip
+    if not prepare_inputs(action, bounds, applied, config[C_TENDON] != 0.0, u):
         return False
     kernel.check_shapes(x, u, p, x, status)
     substep = config[C_SUBSTEP]
     n_substeps = np.int64(config[C_N_SUBSTEPS])
-    action_high = bounds[B_ACTION_HIGH, :k]
-    obs_low = bounds[B_OBS_LOW, :d]
-    obs_high = bounds[B_OBS_HIGH, :d]
     for j in numba.prange(x.shape[0]):
         i = np.int64(j)
         kernel.advance(x, u, p, 0.0, substep, n_substeps, x, status, i)
-        finish_one(x, p, status, applied, action_high, task, keys, config, out, terms,
-                   obs_low, obs_high, obs, i)  # fmt: skip
+        finish_one(
+            x, p, status, applied, task, keys, config, bounds, out, terms, obs, i
+        )
     return True

@@ -162,41 +162,32 @@ def _link_contact(px, py, ex, ey, length, vax, vay, vex, vey, omega, s, sdot, p,
 
 
 @_jit
-def _contact(cos_p, sin_p, cos_a, sin_a, x2, x3, s, sdot, p, row, exact_gap):
+def _contact(cos_p, sin_p, cos_a, sin_a, x2, x3, s, sdot, p, row, exact_gap,
+             proximal=True, distal=True):  # fmt: skip
     """Contact on both links: the proximal 6-tuple of :func:`_link_contact`, then the distal.
 
     ``cos_p, sin_p`` are of ``q_p`` and ``cos_a, sin_a`` of ``q_p + q_d``. With
     ``exact_gap`` False, a link apart from the disk reports a penetration of
-    −1 instead of its true gap (the dynamics need no more).
+    −1 instead of its true gap (the dynamics need no more); ``proximal`` or
+    ``distal`` False skips that link (the broad phase found it clear).
     """
     l_p = p[row, P_L_P]
     rate = x2 + x3
     # proximal link: base at the palm joint, direction (cos_p, sin_p)
-    fn_p, fx_p, fy_p, pen_p, a_p, m_p = _link_contact(
-        0.0,
-        0.0,
-        cos_p,
-        sin_p,
-        l_p,
-        0.0,
-        0.0,
-        -sin_p * x2,
-        cos_p * x2,
-        x2,
-        s,
-        sdot,
-        p,
-        row,
-        exact_gap,
-    )
+    fn_p, fx_p, fy_p, pen_p, a_p, m_p = 0.0, 0.0, 0.0, -1.0, 0.0, 0.0
+    if proximal:
+        fn_p, fx_p, fy_p, pen_p, a_p, m_p = _link_contact(
+            0.0, 0.0, cos_p, sin_p, l_p, 0.0, 0.0, -sin_p * x2, cos_p * x2, x2, s, sdot, p,
+            row, exact_gap)  # fmt: skip
     # distal link: base at the distal joint, which moves with the proximal link
-    kx = l_p * cos_p
-    ky = l_p * sin_p
-    fn_d, fx_d, fy_d, pen_d, a_d, m_d = _link_contact(
-        kx, ky, cos_a, sin_a, p[row, P_L_D], -ky * x2, kx * x2, -sin_a * rate,
-        cos_a * rate, rate, s, sdot, p, row, exact_gap,
-    )  # fmt: skip
-    if a_d == 0.0 and a_p == l_p and fn_p > 0.0:
+    fn_d, fx_d, fy_d, pen_d, a_d, m_d = 0.0, 0.0, 0.0, -1.0, 0.0, 0.0
+    if distal:
+        kx = l_p * cos_p
+        ky = l_p * sin_p
+        fn_d, fx_d, fy_d, pen_d, a_d, m_d = _link_contact(
+            kx, ky, cos_a, sin_a, p[row, P_L_D], -ky * x2, kx * x2, -sin_a * rate,
+            cos_a * rate, rate, s, sdot, p, row, exact_gap)  # fmt: skip
+    if distal and proximal and a_d == 0.0 and a_p == l_p and fn_p > 0.0:
         # both links touch at the knuckle: one contact, counted on the proximal link
         fn_d, fx_d, fy_d, m_d = 0.0, 0.0, 0.0, 0.0
     return fn_p, fx_p, fy_p, pen_p, a_p, m_p, fn_d, fx_d, fy_d, pen_d, a_d, m_d
@@ -257,11 +248,11 @@ def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
 
 @_jit
 def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, p, row,
-                disturbance_on, contact_possible=True):  # fmt: skip
+                disturbance_on, proximal_near=True, distal_near=True):  # fmt: skip
     """:func:`derivative` with the sines and cosines of ``q_p`` and ``q_d`` given.
 
-    ``contact_possible=False`` skips the contact law (the integrator's broad
-    phase has shown the finger is clear of the object for the whole step).
+    ``proximal_near`` / ``distal_near`` False skip that link's contact law (the
+    integrator's broad phase has shown it clear of the object for the step).
     """
     l_p = p[row, P_L_P]
     l_d = p[row, P_L_D]
@@ -303,9 +294,21 @@ def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, 
     # a fixed object (inverse mass 0) stays where its slide coordinate puts it
     object_rate = x5 if inverse_mass != 0.0 else 0.0
     push = 0.0  # contact force on the disk along its slide [N]
-    if contact_possible and p[row, P_HAS_OBJECT] != 0.0:
+    if (proximal_near or distal_near) and p[row, P_HAS_OBJECT] != 0.0:
         _, fx_p, fy_p, _, a_p, m_p, _, fx_d, fy_d, _, a_d, m_d = _contact(
-            cos_p, sin_p, cos_a, sin_a, x2, x3, x4, object_rate, p, row, False
+            cos_p,
+            sin_p,
+            cos_a,
+            sin_a,
+            x2,
+            x3,
+            x4,
+            object_rate,
+            p,
+            row,
+            False,
+            proximal_near,
+            distal_near,
         )
         # τ = Jᵀ F at each contact point, plus the friction moments on each link
         tip_force_d = a_d * (-sin_a * fx_d + cos_a * fy_d) + m_d
@@ -352,17 +355,17 @@ BROAD_PHASE_ACCELERATION = 1e5
 
 
 @_jit
-def _clear_of_object(y0, y2, y3, y4, y5, cos_p, sin_p, cos_a, sin_a, p, row, dt):
-    """Whether no link can reach the disk within a step of ``dt`` (a conservative test).
+def _near_object(y2, y3, y4, y5, cos_p, sin_p, cos_a, sin_a, p, row, dt):
+    """``(proximal, distal)``: whether each link may reach the disk within a step of ``dt``.
 
-    The clearance between both links' centre lines and the disk, less the pad
-    and the radius, must exceed what any point of the finger or the disk can
-    travel in the step: twice the distance at the current speeds, plus what an
-    acceleration of :data:`BROAD_PHASE_ACCELERATION` adds, plus
-    :data:`BROAD_PHASE_MARGIN`.
+    A conservative test: a link is clear when the distance between its centre
+    line and the disk, less the pad and the radius, exceeds what any point of
+    the finger or the disk can travel in the step: twice the distance at the
+    current speeds, plus what an acceleration of :data:`BROAD_PHASE_ACCELERATION`
+    adds, plus :data:`BROAD_PHASE_MARGIN`.
     """
     if p[row, P_HAS_OBJECT] == 0.0:
-        return True
+        return False, False
     l_p = p[row, P_L_P]
     l_d = p[row, P_L_D]
     cx = p[row, P_CENTER_X] + y4 * p[row, P_SLIDE_X]
@@ -375,17 +378,17 @@ def _clear_of_object(y0, y2, y3, y4, y5, cos_p, sin_p, cos_a, sin_a, p, row, dt)
         + BROAD_PHASE_MARGIN
     )
     limit = (reach + travel) * (reach + travel)
-    for link in range(2):
-        if link == 0:
-            px, py, ex, ey, length = 0.0, 0.0, cos_p, sin_p, l_p
-        else:
-            px, py, ex, ey, length = l_p * cos_p, l_p * sin_p, cos_a, sin_a, l_d
-        a = min(max((cx - px) * ex + (cy - py) * ey, 0.0), length)
-        dx = px + a * ex - cx
-        dy = py + a * ey - cy
-        if dx * dx + dy * dy < limit:
-            return False
-    return True
+    a = min(max(cx * cos_p + cy * sin_p, 0.0), l_p)
+    dx = a * cos_p - cx
+    dy = a * sin_p - cy
+    proximal = dx * dx + dy * dy < limit
+    kx = l_p * cos_p
+    ky = l_p * sin_p
+    a = min(max((cx - kx) * cos_a + (cy - ky) * sin_a, 0.0), l_d)
+    dx = kx + a * cos_a - cx
+    dy = ky + a * sin_a - cy
+    distal = dx * dx + dy * dy < limit
+    return proximal, distal
 
 
 @_jit
@@ -401,25 +404,25 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
         on = t + h >= p[row, P_DIST_START]
         # exact sines and cosines once per step; the stages rotate them
         cp, sp, cd, sd = math.cos(y0), math.sin(y0), math.cos(y1), math.sin(y1)
-        near = not _clear_of_object(y0, y2, y3, y4, y5, cp, sp, cp * cd - sp * sd,
-                                    sp * cd + cp * sd, p, row, dt)  # fmt: skip
+        near_p, near_d = _near_object(y2, y3, y4, y5, cp, sp, cp * cd - sp * sd,
+                                      sp * cd + cp * sd, p, row, dt)  # fmt: skip
         a0, a1, a2, a3, a4, a5 = _derivative(
-            t, y0, y1, y2, y3, y4, y5, cp, sp, cd, sd, u, ur, p, row, on, near)  # fmt: skip
+            t, y0, y1, y2, y3, y4, y5, cp, sp, cd, sd, u, ur, p, row, on, near_p, near_d)  # fmt: skip
         cpb, spb = _rotate(cp, sp, h * a0)
         cdb, sdb = _rotate(cd, sd, h * a1)
         b0, b1, b2, b3, b4, b5 = _derivative(
             t + h, y0 + h * a0, y1 + h * a1, y2 + h * a2, y3 + h * a3, y4 + h * a4,
-            y5 + h * a5, cpb, spb, cdb, sdb, u, ur, p, row, on, near)  # fmt: skip
+            y5 + h * a5, cpb, spb, cdb, sdb, u, ur, p, row, on, near_p, near_d)  # fmt: skip
         cpc, spc = _rotate(cp, sp, h * b0)
         cdc, sdc = _rotate(cd, sd, h * b1)
         c0, c1, c2, c3, c4, c5 = _derivative(
             t + h, y0 + h * b0, y1 + h * b1, y2 + h * b2, y3 + h * b3, y4 + h * b4,
-            y5 + h * b5, cpc, spc, cdc, sdc, u, ur, p, row, on, near)  # fmt: skip
+            y5 + h * b5, cpc, spc, cdc, sdc, u, ur, p, row, on, near_p, near_d)  # fmt: skip
         cpd, spd = _rotate(cp, sp, dt * c0)
         cdd, sdd = _rotate(cd, sd, dt * c1)
         d0, d1, d2, d3, d4, d5 = _derivative(
             t + dt, y0 + dt * c0, y1 + dt * c1, y2 + dt * c2, y3 + dt * c3,
-            y4 + dt * c4, y5 + dt * c5, cpd, spd, cdd, sdd, u, ur, p, row, on, near)  # fmt: skip
+            y4 + dt * c4, y5 + dt * c5, cpd, spd, cdd, sdd, u, ur, p, row, on, near_p, near_d)  # fmt: skip
         n0 = y0 + sixth * (a0 + 2.0 * (b0 + c0) + d0)
         n1 = y1 + sixth * (a1 + 2.0 * (b1 + c1) + d1)
         n2 = y2 + sixth * (a2 + 2.0 * (b2 + c2) + d2)
