@@ -274,10 +274,10 @@ def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, 
         - p[row, P_D_D] * x3
         - p[row, P_K_D] * (x1 - p[row, P_Q_D0])
     )
-    # fingertip force through J(q)ᵀ, and the disturbance through J_eᵀ
     # angle-sum identities: two trig calls fewer per evaluation
     cos_a = cos_p * cos_d - sin_p * sin_d
     sin_a = sin_p * cos_d + cos_p * sin_d
+    # fingertip force through J(q)ᵀ, and the disturbance through J_eᵀ
     fx = u[urow, 3]
     fy = u[urow, 4]
     tip_d = l_d * (-sin_a * fx + cos_a * fy)
