@@ -147,13 +147,26 @@ def _splitmix(value):
 
 
 @numba.njit(cache=True, inline="always")
-def _normal_pair(key, counter):
-    """Two independent standard normals from the stream ``key`` at ``counter``."""
+def _polar(key, counter):
+    """Box–Muller's radius and angle from the stream ``key`` at ``counter``."""
     base = _splitmix(key ^ (np.uint64(counter) * _GOLDEN))
     u1 = (np.float64(_splitmix(base) >> np.uint64(11)) + 0.5) * _TO_UNIT
     u2 = (np.float64(_splitmix(base + np.uint64(1)) >> np.uint64(11)) + 0.5) * _TO_UNIT
-    radius = math.sqrt(-2.0 * math.log(u1))
-    return radius * math.cos(2.0 * math.pi * u2), radius * math.sin(2.0 * math.pi * u2)
+    return math.sqrt(-2.0 * math.log(u1)), 2.0 * math.pi * u2
+
+
+@numba.njit(cache=True, inline="always")
+def _normal_pair(key, counter):
+    """Two independent standard normals from the stream ``key`` at ``counter``."""
+    radius, angle = _polar(key, counter)
+    return radius * math.cos(angle), radius * math.sin(angle)
+
+
+@numba.njit(cache=True, inline="always")
+def _normal(key, counter):
+    """The first of :func:`_normal_pair`'s two normals (one sine fewer)."""
+    radius, angle = _polar(key, counter)
+    return radius * math.cos(angle)
 
 
 @numba.njit(cache=True, inline="always")
@@ -178,7 +191,7 @@ def observe_one(q_p, q_d, force, t, key, counter, sine_phase, noise, offset=0):
     force_std, force_bias = noise[offset + 4], noise[offset + 5]
     force_res, force_max = noise[offset + 6], noise[offset + 7]
     n0, n1 = _normal_pair(key, 2 * counter)
-    n2, _ = _normal_pair(key, 2 * counter + 1)
+    n2 = _normal(key, 2 * counter + 1)
     wave = sine_amp * math.sin(sine_freq * t + sine_phase)
     measured_p = q_p + wave + joint_std * n0
     measured_d = q_d + wave + joint_std * n1

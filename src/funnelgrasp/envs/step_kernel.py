@@ -52,7 +52,7 @@ FORCE_CAP = 5.0
 _EPS = 1e-12
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def measure_one(x, p, task, keys, config, out, i):
     """Contact forces and noisy sensor readings of env ``i`` (after a reset or step)."""
     kernel.contact_one(x, p, out, i)
@@ -72,7 +72,7 @@ def measure(x, p, task, keys, config, out):
         measure_one(x, p, task, keys, config, out, i)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _failure(q_p, q_d, status, proximal_force, force, lim):
     """The failure code of a state, or ``R_NONE``."""
     if status != kernel.STATUS_OK:
@@ -87,7 +87,7 @@ def _failure(q_p, q_d, status, proximal_force, force, lim):
     return R_NONE
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _score(i, x, status, effort, task, config, out, terms):
     """Update env ``i``'s task state, write its reward terms, return its termination code.
 
@@ -155,7 +155,7 @@ def _score(i, x, status, effort, task, config, out, terms):
     return code
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def observe_row(x, task, out, config, bounds, obs, i):
     """Write env ``i``'s clipped float32 observation into ``obs[i]``."""
     obs[i, 0] = out[i, O_Q_P]
@@ -179,7 +179,7 @@ def assemble_observation(x, task, out, config, bounds, obs):
         observe_row(x, task, out, config, bounds, obs, i)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def finish_one(x, p, status, applied, task, keys, config, bounds, out, terms, obs, i):
     """After the physics, env ``i``: count the step, measure, score, observe."""
     task[i, S_STEPS] += 1.0

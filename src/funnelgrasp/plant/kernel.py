@@ -96,6 +96,9 @@ N_CONTACT_OUTPUTS = 2 * CONTACT_PER_LINK
 C_FINGERTIP_FORCE = CONTACT_PER_LINK + C_NORMAL
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True)
+# the pieces of one RK4 step are inlined into its loop so that the compiler keeps
+# the per-finger parameters in registers across the step's four evaluations
+_inline = numba.njit(cache=True, fastmath=False, nogil=True, inline="always")
 
 
 @_jit
@@ -193,7 +196,7 @@ def _contact(cos_p, sin_p, cos_a, sin_a, x2, x3, s, sdot, p, row, exact_gap,
     return fn_p, fx_p, fy_p, pen_p, a_p, m_p, fn_d, fx_d, fy_d, pen_d, a_d, m_d
 
 
-@_jit
+@_inline
 def mass_terms(p, row, cos_d, sin_d):
     """``(M11, M12, M22, h)`` with ``C = h [[-q̇_d, -(q̇_p+q̇_d)], [q̇_p, 0]]`` (DESIGN §2).
 
@@ -246,7 +249,7 @@ def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
     )
 
 
-@_jit
+@_inline
 def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, p, row,
                 disturbance_on, proximal_near=True, distal_near=True):  # fmt: skip
     """:func:`derivative` with the sines and cosines of ``q_p`` and ``q_d`` given.
@@ -327,7 +330,7 @@ def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, 
     return x2, x3, qdd_p, qdd_d, object_rate, object_accel
 
 
-@_jit
+@_inline
 def _rotate(cos_a, sin_a, delta):
     """``(cos(a + delta), sin(a + delta))`` from those of ``a``.
 
@@ -354,7 +357,7 @@ BROAD_PHASE_MARGIN = 2e-4
 BROAD_PHASE_ACCELERATION = 1e5
 
 
-@_jit
+@_inline
 def _near_object(y2, y3, y4, y5, cos_p, sin_p, cos_a, sin_a, p, row, dt):
     """``(proximal, distal)``: whether each link may reach the disk within a step of ``dt``.
 
@@ -399,6 +402,9 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
     h = 0.5 * dt
     sixth = dt / 6.0
     ok = True
+    # the stage angles of q_p matter only to the contact law and the fingertip
+    # force; a zero force times a stale sine or cosine is still exactly zero
+    tip_force = u[ur, 3] != 0.0 or u[ur, 4] != 0.0
     for step in range(n_steps):
         t = t0 + step * dt
         on = t + h >= p[row, P_DIST_START]
@@ -408,17 +414,18 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
                                       sp * cd + cp * sd, p, row, dt)  # fmt: skip
         a0, a1, a2, a3, a4, a5 = _derivative(
             t, y0, y1, y2, y3, y4, y5, cp, sp, cd, sd, u, ur, p, row, on, near_p, near_d)  # fmt: skip
-        cpb, spb = _rotate(cp, sp, h * a0)
+        rotate_p = tip_force or near_p or near_d
+        cpb, spb = _rotate(cp, sp, h * a0) if rotate_p else (cp, sp)
         cdb, sdb = _rotate(cd, sd, h * a1)
         b0, b1, b2, b3, b4, b5 = _derivative(
             t + h, y0 + h * a0, y1 + h * a1, y2 + h * a2, y3 + h * a3, y4 + h * a4,
             y5 + h * a5, cpb, spb, cdb, sdb, u, ur, p, row, on, near_p, near_d)  # fmt: skip
-        cpc, spc = _rotate(cp, sp, h * b0)
+        cpc, spc = _rotate(cp, sp, h * b0) if rotate_p else (cp, sp)
         cdc, sdc = _rotate(cd, sd, h * b1)
         c0, c1, c2, c3, c4, c5 = _derivative(
             t + h, y0 + h * b0, y1 + h * b1, y2 + h * b2, y3 + h * b3, y4 + h * b4,
             y5 + h * b5, cpc, spc, cdc, sdc, u, ur, p, row, on, near_p, near_d)  # fmt: skip
-        cpd, spd = _rotate(cp, sp, dt * c0)
+        cpd, spd = _rotate(cp, sp, dt * c0) if rotate_p else (cp, sp)
         cdd, sdd = _rotate(cd, sd, dt * c1)
         d0, d1, d2, d3, d4, d5 = _derivative(
             t + dt, y0 + dt * c0, y1 + dt * c1, y2 + dt * c2, y3 + dt * c3,
