@@ -35,6 +35,36 @@ def test_bench_quick_writes_json(tmp_path):
     assert plant["in_contact"] == {"free": False, "object": True}
     assert {row["task"] for row in env["single"]} == {"free", "approach", "full"}
     assert all(row["env_steps_per_second"] > 0 for row in env["vector"])
+    closed_loop = report["closed_loop"]
+    assert closed_loop["sample_steps_per_second"] > 0
+    assert closed_loop["ratio_to_solve_ivp"] > 0
+
+
+def test_doa_writes_the_documented_json(tmp_path, capsys, mplcleanup):
+    argv = ["doa", "--funnel", "approach", "--kod", "100,1000", "--samples", "6",
+            "--seed", "2", "--slice-points", "5", "--lyapunov-samples", "300",
+            "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    report = json.loads((tmp_path / "doa.json").read_text())
+    assert report["funnel"] == "approach"
+    assert report["seed"] == 2
+    assert report["scaling"]["angle_rad"] > 0
+    assert [row["kod"] for row in report["sweep"]] == [100.0, 1000.0]
+    for row in report["sweep"]:
+        assert {
+            "kod",
+            "radius_full",
+            "radius_observer",
+            "samples",
+            "lyapunov_rho",
+        } <= set(row)
+        assert row["samples"] == 6
+        assert row["radius_full"] > 0
+    assert (tmp_path / "doa_radius.png").stat().st_size > 5_000
+    assert (tmp_path / "doa_slice.png").stat().st_size > 5_000
+    out = capsys.readouterr()
+    assert "r_observer" in out.out
+    assert "2/2" in out.err
 
 
 def test_fig2_writes_the_documented_json(tmp_path, mplcleanup):

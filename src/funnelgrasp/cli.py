@@ -1,4 +1,4 @@
-"""The ``funnelgrasp`` command: ``demo`` and ``bench`` (more studies to come)."""
+"""The ``funnelgrasp`` command: ``demo``, ``fig2``, ``doa`` and ``bench``."""
 
 from __future__ import annotations
 
@@ -24,8 +24,10 @@ def _demo(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     from funnelgrasp.experiments.bench import (
+        format_closed_loop_report,
         format_env_report,
         format_report,
+        run_closed_loop_benchmark,
         run_env_benchmark,
         run_plant_benchmark,
     )
@@ -37,11 +39,42 @@ def _bench(args: argparse.Namespace) -> int:
     if args.what in ("env", "all"):
         report["env"] = run_env_benchmark(quick=args.quick)
         print(format_env_report(report["env"]))
+    if args.what in ("closed-loop", "all"):
+        report["closed_loop"] = run_closed_loop_benchmark(quick=args.quick)
+        print(format_closed_loop_report(report["closed_loop"]))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench.json").write_text(json.dumps(report, indent=2))
     print(f"written to {(out / 'bench.json').resolve()}")
     return 0
+
+
+def _doa(args: argparse.Namespace) -> int:
+    from funnelgrasp.experiments.doa import DoaConfig, format_doa, run_doa
+
+    config = DoaConfig(
+        funnel=args.funnel,
+        kod=args.kod,
+        samples=args.samples,
+        seed=args.seed,
+        dt=args.dt,
+        horizon=args.horizon,
+        lyapunov_samples=args.lyapunov_samples,
+        slice_points=args.slice_points,
+    )
+    report = run_doa(config, args.out)
+    print(format_doa(report))
+    print(f"written to {(Path(args.out) / 'doa.json').resolve()}")
+    return 0
+
+
+def _values(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got {text!r}"
+        ) from error
 
 
 def _pair(text: str) -> tuple[float, float]:
@@ -122,12 +155,37 @@ def build_parser() -> argparse.ArgumentParser:
         help="the README table: a in {0, 1e-3, 1e-2} x rates {1, 10, 100} kHz",
     )
     fig2.set_defaults(func=_fig2)
-    bench = commands.add_parser("bench", help="speed of the plant kernel and the env")
+    doa = commands.add_parser(
+        "doa", help="domain of attraction against the observer gain K_od"
+    )
+    doa.add_argument("--funnel", default="approach", choices=("approach",))
+    doa.add_argument(
+        "--kod", type=_values, default=(20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0),
+        help="comma-separated K_od values [1/s]",
+    )  # fmt: skip
+    doa.add_argument("--samples", type=int, default=100, help="samples per shell")
+    doa.add_argument("--seed", type=int, default=0)
+    doa.add_argument("--dt", type=float, default=1e-4, help="RK4 step [s]")
+    doa.add_argument("--horizon", type=float, default=60.0, help="longest run [s]")
+    doa.add_argument(
+        "--lyapunov-samples",
+        type=int,
+        default=2000,
+        help="points per certificate round",
+    )
+    doa.add_argument(
+        "--slice-points", type=int, default=21, help="grid points per axis of the slice"
+    )
+    doa.add_argument("--out", default="results/doa", help="output folder")
+    doa.set_defaults(func=_doa)
+    bench = commands.add_parser(
+        "bench", help="speed of the plant kernel, the env and the closed loop"
+    )
     bench.add_argument("--out", default="results/bench", help="output folder")
     bench.add_argument("--quick", action="store_true", help="short smoke run")
     bench.add_argument(
         "--what",
-        choices=("plant", "env", "all"),
+        choices=("plant", "env", "closed-loop", "all"),
         default="all",
         help="which benchmark to run",
     )

@@ -70,26 +70,41 @@ class VelocityEstimator(Protocol):
         ...
 
 
-@numba.njit(cache=True)
-def _observer_derivative(p, row, y0, y1, torque, kod, kop, a0, a1, a2, a3, i):
-    """``d/dt [x̂₁, x̂₂]`` at measurement ``(y0, y1)`` for sample ``i``."""
-    m11, m12, m22, hh = kernel.mass_terms(p, row, math.cos(y1), math.sin(y1))
+@numba.njit(cache=True, inline="always")
+def observer_rates(p, row, m11, m12, m22, hh, y0, y1, tau_p, tau_d, kod_p, kod_d,
+                   kop_p, kop_d, a0, a1, a2, a3):  # fmt: skip
+    """``d/dt [x̂₁, x̂₂]`` of the observer (see :class:`NonlinearObserver`).
+
+    ``m11, m12, m22, hh`` are :func:`~funnelgrasp.plant.kernel.mass_terms` at the
+    measurement ``(y0, y1)``; ``tau_p, tau_d`` the torque known to act (actuation
+    plus measured contact) [N·m]; ``a0..a3`` the estimate ``[x̂₁, x̂₂]``. The one
+    statement of the observer law: the sampled observer and the funnels'
+    closed-loop kernel both call it.
+    """
     e0 = y0 - a0
     e1 = y1 - a1
     # C(y, x̂₂) x̂₂ in the plant's Christoffel form
     coriolis_p = -hh * a3 * (2.0 * a2 + a3)
     coriolis_d = hh * a2 * a2
-    f_p = (torque[i, 0] - p[row, kernel.P_K_P] * (y0 - p[row, kernel.P_Q_P0]) - coriolis_p
-           - p[row, kernel.P_D_P] * a2 + kop[0] * e0)  # fmt: skip
-    f_d = (torque[i, 1] - p[row, kernel.P_K_D] * (y1 - p[row, kernel.P_Q_D0]) - coriolis_d
-           - p[row, kernel.P_D_D] * a3 + kop[1] * e1)  # fmt: skip
+    f_p = (tau_p - p[row, kernel.P_K_P] * (y0 - p[row, kernel.P_Q_P0]) - coriolis_p
+           - p[row, kernel.P_D_P] * a2 + kop_p * e0)  # fmt: skip
+    f_d = (tau_d - p[row, kernel.P_K_D] * (y1 - p[row, kernel.P_Q_D0]) - coriolis_d
+           - p[row, kernel.P_D_D] * a3 + kop_d * e1)  # fmt: skip
     inverse_det = 1.0 / (m11 * m22 - m12 * m12)
     return (
-        a2 + kod[0] * e0,
-        a3 + kod[1] * e1,
+        a2 + kod_p * e0,
+        a3 + kod_d * e1,
         (m22 * f_p - m12 * f_d) * inverse_det,
         (m11 * f_d - m12 * f_p) * inverse_det,
     )
+
+
+@numba.njit(cache=True)
+def _observer_derivative(p, row, y0, y1, torque, kod, kop, a0, a1, a2, a3, i):
+    """``d/dt [x̂₁, x̂₂]`` at measurement ``(y0, y1)`` for sample ``i``."""
+    m11, m12, m22, hh = kernel.mass_terms(p, row, math.cos(y1), math.sin(y1))
+    return observer_rates(p, row, m11, m12, m22, hh, y0, y1, torque[i, 0], torque[i, 1],
+                          kod[0], kod[1], kop[0], kop[1], a0, a1, a2, a3)  # fmt: skip
 
 
 @numba.njit(cache=True)

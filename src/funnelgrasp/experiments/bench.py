@@ -26,7 +26,7 @@ from funnelgrasp.sim.integrators import (
     rk4_step,
 )
 
-__all__ = ["run_plant_benchmark"]
+__all__ = ["run_closed_loop_benchmark", "run_env_benchmark", "run_plant_benchmark"]
 
 X0 = (0.4, 1.1, 0.5, -0.5, 0.0, 0.0)
 #: [N] tendon tension held in the timed runs
@@ -306,3 +306,61 @@ def format_env_report(report: dict[str, Any]) -> str:
             f"{row['physics_dt']:.1e} s: {row['env_steps_per_second']:.3g} env-steps/s"
         )
     return "\n".join(lines)
+
+
+def run_closed_loop_benchmark(quick: bool = False) -> dict[str, Any]:
+    """Theorem 1's closed loop (plant + GAC + observer) batched, against solve_ivp.
+
+    The batch starts on a shell of scaled radius 5 around the equilibrium and
+    runs a fixed horizon at ``dt = 1e-5`` s (100 kHz; the terminal set is empty
+    so no sample stops early). The reference integrates the same closed loop
+    (:func:`~funnelgrasp.funnels.closed_loop.reference_rates`, numpy) with a
+    per-sample ``solve_ivp`` (DOP853, rtol 1e-9) over the same horizon.
+
+    Returns:
+        ``{"config", "sample_steps_per_second", "seconds_for_1e4_trajectories_of_1s",
+        "solve_ivp_simulated_seconds_per_second", "ratio_to_solve_ivp"}``.
+    """
+    from funnelgrasp.funnels import Funnel, approach_funnel
+    from funnelgrasp.funnels.closed_loop import reference_rates
+    from funnelgrasp.funnels.montecarlo import shell_points
+
+    batch, horizon, repeats = (1_000, 0.01, 2) if quick else (10_000, 0.05, 3)
+    dt = 1e-5
+    funnel: Funnel = approach_funnel()
+    loop = funnel.loop
+    x0 = funnel.lyapunov.x_of_w(shell_points(np.random.default_rng(0), batch, 5.0))
+    never = np.zeros((10, 10))  # V ≡ 0 ≤ -1 never holds: no early stop
+    loop.simulate(x0[:10], never, -1.0, 10 * dt, dt)  # compile / warm up
+    seconds = _best_time(lambda: loop.simulate(x0, never, -1.0, horizon, dt), repeats)
+    _, _, steps = loop.simulate(x0, never, -1.0, horizon, dt)
+    rate = (
+        float(steps.sum()) / seconds
+    )  # a diverged sample stops early: count its steps
+    ivp_samples, ivp_horizon = (2, 0.01) if quick else (5, 0.05)
+    start = time.perf_counter()
+    for k in range(ivp_samples):
+        solve_ivp(
+            lambda t, x: reference_rates(loop, x), (0.0, ivp_horizon), x0[k],
+            method="DOP853", rtol=1e-9, atol=1e-11,
+        )  # fmt: skip
+    ivp = ivp_samples * ivp_horizon / (time.perf_counter() - start)
+    simulated = rate * dt  # simulated trajectory-seconds per wall second
+    return {
+        "config": {"batch": batch, "horizon_s": horizon, "dt_s": dt, "repeats": repeats,
+                   "solve_ivp_samples": ivp_samples, "machine": platform.platform()},
+        "sample_steps_per_second": rate,
+        "seconds_for_1e4_trajectories_of_1s": 1e4 / simulated,
+        "solve_ivp_simulated_seconds_per_second": ivp,
+        "ratio_to_solve_ivp": simulated / ivp,
+    }  # fmt: skip
+
+
+def format_closed_loop_report(report: dict[str, Any]) -> str:
+    """A plain-text summary of :func:`run_closed_loop_benchmark`."""
+    return (
+        f"closed loop (plant + GAC + observer), batch {report['config']['batch']} at "
+        f"100 kHz: {report['sample_steps_per_second']:.3g} sample-steps/s, "
+        f"1e4 trajectories of 1 s in {report['seconds_for_1e4_trajectories_of_1s']:.0f} s, "
+        f"x{report['ratio_to_solve_ivp']:.3g} a per-sample solve_ivp loop"
+    )

@@ -1,0 +1,273 @@
+"""The domain-of-attraction sweep: does the domain grow with ``K_od`` (Theorem 1, Remark 1)?
+
+For each ``K_od``: the Grasp Approach funnel's closed loop (Table II gains
+otherwise), the certified level of the linearisation's Lyapunov function, the
+paper's ``V = zᵀ B(y) z`` (where ``B`` is positive definite, the level it
+certifies), and Monte-Carlo radii on full shells and on observer-error shells.
+Writes ``doa.json``, ``doa_radius.png`` (radius against ``K_od``) and
+``doa_slice.png`` (a 2-D slice of the domain), and prints the table.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from funnelgrasp.funnels.closed_loop import OUTCOME_CONVERGED, ClosedLoop
+from funnelgrasp.funnels.funnel import approach_funnel
+from funnelgrasp.funnels.lyapunov import certify_level, paper_lyapunov
+from funnelgrasp.funnels.theorem1 import gain_conditions
+
+__all__ = ["DoaConfig", "format_doa", "run_doa"]
+
+FUNNELS = ("approach",)
+
+
+@dataclass
+class DoaConfig:
+    """What a sweep runs (all of it goes into ``doa.json``)."""
+
+    funnel: str = "approach"
+    kod: Sequence[float] = (20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0)
+    samples: int = 100
+    seed: int = 0
+    lyapunov_samples: int = 2000
+    dt: float = 1e-4
+    horizon: float = 60.0
+    bisections: int = 6
+    r_max: float = 1e3
+    slice_kod: float | None = None
+    slice_points: int = 21
+    target: tuple[float, float] = (math.pi / 4, math.pi / 2)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        """Validate."""
+        if self.funnel not in FUNNELS:
+            raise ValueError(f"funnel must be one of {FUNNELS}, got {self.funnel!r}")
+        if not self.kod or any(not (k > 0 and math.isfinite(k)) for k in self.kod):
+            raise ValueError(f"kod must be positive values [1/s], got {self.kod!r}")
+        if self.samples < 1:
+            raise ValueError(f"samples must be at least 1, got {self.samples!r}")
+        if not (self.dt > 0 and self.horizon > 0):
+            raise ValueError(
+                f"dt and horizon must be positive [s], got {self.dt}, {self.horizon}"
+            )
+
+
+class _Progress:
+    """A one-line progress bar on stderr."""
+
+    def __init__(self, total: int, width: int = 30) -> None:
+        self.total, self.width, self.done, self.start = (
+            total,
+            width,
+            0,
+            time.perf_counter(),
+        )
+
+    def step(self, label: str) -> None:
+        self.done += 1
+        filled = round(self.width * self.done / self.total)
+        elapsed = time.perf_counter() - self.start
+        sys.stderr.write(
+            f"\r[{'#' * filled}{'.' * (self.width - filled)}] {self.done}/{self.total} "
+            f"{label:<40} {elapsed:6.1f} s"
+        )
+        if self.done == self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _slice(loop: ClosedLoop, funnel: Any, config: DoaConfig) -> dict[str, Any]:
+    """Convergence over a grid of the two velocity-estimation errors (z₂_p, z₂_d).
+
+    The observer-error plane is where the shells fail first; the plane spans
+    twice the observer-direction radius.
+    """
+    n = config.slice_points
+    radius = max(d.radius for d in funnel.domains if d.directions == "observer")
+    span = 2.0 * max(radius, 1.0)
+    axis = np.linspace(-span, span, n)
+    grid_a, grid_b = np.meshgrid(axis, axis, indexing="ij")
+    w = np.zeros((n * n, 10))
+    w[:, 6] = grid_a.ravel()
+    w[:, 7] = grid_b.ravel()
+    x0 = funnel.lyapunov.x_of_w(w)
+    _, outcome, _ = loop.simulate(
+        x0,
+        funnel.lyapunov.terminal_matrix(),
+        funnel.goal.rho,
+        config.horizon,
+        config.dt,
+    )
+    return {
+        "axes": ["w[6]: z₂_p / rate unit", "w[7]: z₂_d / rate unit"],
+        "values": axis.tolist(),
+        "converged": (outcome == OUTCOME_CONVERGED).reshape(n, n).astype(int).tolist(),
+        "radius_observer": radius,
+        "kod": loop.K_od.tolist(),
+    }
+
+
+def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
+    """Run the sweep, write ``doa.json`` and the plots into ``out``; return the report."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = _Progress(len(config.kod))
+    sweep: list[dict[str, Any]] = []
+    slice_kod = config.slice_kod or config.kod[len(config.kod) // 2]
+    slice_report: dict[str, Any] | None = None
+    started = time.perf_counter()
+    for kod in config.kod:
+        funnel = approach_funnel(target=config.target, K_od=kod)
+        loop = funnel.loop
+        lyapunov = funnel.estimate_lyapunov(config.lyapunov_samples, config.seed)
+        paper = paper_lyapunov(loop, funnel.scaling)
+        b_min = float(
+            paper.smallest_eigenvalue(np.linspace(-math.pi, math.pi, 361)).min()
+        )
+        paper_level = certify_level(
+            paper.value,
+            paper.rate,
+            paper.sample,
+            1e3,
+            config.lyapunov_samples,
+            config.seed,
+        )
+        options = {
+            "horizon": config.horizon,
+            "dt": config.dt,
+            "bisections": config.bisections,
+            "r_max": config.r_max,
+        }
+        full = funnel.estimate_montecarlo(
+            config.samples, config.seed, "full", **options
+        )
+        observer = funnel.estimate_montecarlo(
+            config.samples, config.seed, "observer", **options
+        )
+        sweep.append(
+            {
+                "kod": kod,
+                "radius_full": full.radius,
+                "radius_observer": observer.radius,
+                "samples": config.samples,
+                "lyapunov_rho": lyapunov.level,
+                "lyapunov_radius": lyapunov.radius,
+                "lyapunov_samples": lyapunov.samples,
+                "paper_B_min_eigenvalue": b_min,
+                "paper_rho": paper_level.rho,
+                "paper_note": paper_level.note,
+                "goal_rho": funnel.goal.rho,
+                "full_evidence": full.evidence,
+                "observer_evidence": observer.evidence,
+                "conditions": gain_conditions(
+                    loop, float(np.max(np.abs(config.target))) + 1.0
+                ),
+            }
+        )
+        if kod == slice_kod:
+            slice_report = _slice(loop, funnel, config)
+        progress.step(
+            f"K_od={kod:g}: r_full={full.radius:.3g} r_obs={observer.radius:.3g}"
+        )
+    report = {
+        "funnel": config.funnel,
+        "scaling": funnel.scaling.as_dict(),
+        "seed": config.seed,
+        "sweep": sweep,
+        "slice": slice_report,
+        "config": asdict(config) | {"kod": list(config.kod)},
+        "gains": {
+            "K_cp": loop.K_cp.tolist(),
+            "K_cd": loop.K_cd.tolist(),
+            "K_ci": loop.K_ci.tolist(),
+            "K_op": loop.K_op.tolist(),
+        },
+        "seconds": time.perf_counter() - started,
+        "machine": platform.platform(),
+    }
+    (out / "doa.json").write_text(json.dumps(report, indent=2))
+    try:
+        _plot(report, out)
+    except ImportError:
+        print(
+            "matplotlib missing (install the plot extra): no figures", file=sys.stderr
+        )
+    return report
+
+
+def format_doa(report: dict[str, Any]) -> str:
+    """The sweep as a plain-text table."""
+    lines = [
+        f"funnel {report['funnel']}, seed {report['seed']}, "
+        f"{report['sweep'][0]['samples']} samples per shell, scaling {report['scaling']}",
+        f"{'K_od':>7} {'r_full':>8} {'r_observer':>10} {'lyap_rho':>9} {'lyap_r':>7} "
+        f"{'paper_rho':>9}",
+    ]
+    for row in report["sweep"]:
+        lines.append(
+            f"{row['kod']:>7g} {row['radius_full']:>8.3g} {row['radius_observer']:>10.3g} "
+            f"{row['lyapunov_rho']:>9.3g} {row['lyapunov_radius']:>7.3g} "
+            f"{row['paper_rho']:>9.3g}"
+        )
+    return "\n".join(lines)
+
+
+def _plot(report: dict[str, Any], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sweep = report["sweep"]
+    kod = [row["kod"] for row in sweep]
+    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    ax.loglog(
+        kod,
+        [row["radius_full"] for row in sweep],
+        "o-",
+        label="Monte Carlo, full state",
+    )
+    ax.loglog(
+        kod,
+        [row["radius_observer"] for row in sweep],
+        "s-",
+        label="Monte Carlo, observer error",
+    )
+    ax.loglog(
+        kod, [row["lyapunov_radius"] for row in sweep], "^--", label="linearisation's V"
+    )
+    ax.set_xlabel("observer gain K_od [1/s]")
+    ax.set_ylabel("radius (scaled units)")
+    ax.set_title(f"{report['funnel']} funnel: domain against K_od")
+    ax.legend(fontsize="small")
+    fig.savefig(out / "doa_radius.png", dpi=120)
+    plt.close(fig)
+    if report["slice"] is not None:
+        data = report["slice"]
+        values = np.asarray(data["values"])
+        fig, ax = plt.subplots(figsize=(5, 4.5), constrained_layout=True)
+        ax.pcolormesh(values, values, np.asarray(data["converged"]).T, cmap="RdYlGn",
+                      vmin=0, vmax=1, shading="nearest")  # fmt: skip
+        circle = plt.Circle(
+            (0, 0), data["radius_observer"], fill=False, color="k", ls="--"
+        )
+        ax.add_patch(circle)
+        ax.set_xlabel(data["axes"][0])
+        ax.set_ylabel(data["axes"][1])
+        ax.set_title(
+            f"converged (green), K_od = {data['kod'][0]:g}; dashed: r_observer"
+        )
+        fig.savefig(out / "doa_slice.png", dpi=120)
+        plt.close(fig)

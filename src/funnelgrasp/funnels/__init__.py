@@ -1,0 +1,57 @@
+"""Funnels: controllers that carry the evidence of their domains of attraction (DESIGN §5).
+
+- :mod:`.closed_loop`: Theorem 1's closed loop (plant + GAC + observer) as one
+  compiled batched kernel, with its equilibrium, linearisation and state map.
+- :mod:`.lyapunov`: the linearisation's quadratic Lyapunov function and the
+  paper's ``V = zᵀ B(y) z``, with certified levels.
+- :mod:`.montecarlo`: shells, bisection and confidence.
+- :mod:`.theorem1`: ``M_max``, ``M_min``, ``α_c``, conditions (21)–(23) and
+  :func:`tune_for_domain`.
+- :mod:`.funnel`: :class:`Funnel` and :func:`approach_funnel`.
+"""
+
+from funnelgrasp.funnels.closed_loop import N_CLOSED_LOOP, STATE_NAMES, ClosedLoop
+from funnelgrasp.funnels.funnel import DomainEstimate, Funnel, approach_funnel
+from funnelgrasp.funnels.lyapunov import (
+    LevelEstimate,
+    Scaling,
+    certify_level,
+    paper_lyapunov,
+    quadratic_lyapunov,
+)
+from funnelgrasp.funnels.montecarlo import (
+    MonteCarloEstimate,
+    confidence_bound,
+    montecarlo_radius,
+    shell_points,
+    terminal_set,
+)
+from funnelgrasp.funnels.theorem1 import (
+    TuningResult,
+    gain_conditions,
+    region_bounds,
+    tune_for_domain,
+)
+
+__all__ = [
+    "N_CLOSED_LOOP",
+    "STATE_NAMES",
+    "ClosedLoop",
+    "DomainEstimate",
+    "Funnel",
+    "LevelEstimate",
+    "MonteCarloEstimate",
+    "Scaling",
+    "TuningResult",
+    "approach_funnel",
+    "certify_level",
+    "confidence_bound",
+    "gain_conditions",
+    "montecarlo_radius",
+    "paper_lyapunov",
+    "quadratic_lyapunov",
+    "region_bounds",
+    "shell_points",
+    "terminal_set",
+    "tune_for_domain",
+]

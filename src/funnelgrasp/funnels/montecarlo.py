@@ -1,0 +1,235 @@
+"""Monte-Carlo estimates of a domain of attraction: shells, bisection, confidence.
+
+Initial states lie on shells ``|w| = r`` of the scaled coordinates
+``w = z / scale`` (:class:`~funnelgrasp.funnels.lyapunov.Scaling`): in all ten
+directions (``"full"``) or in the observer-error directions ``z₁, z₂`` alone
+(``"observer"``: the true state at rest on the target, the estimate wrong).
+A sample *converges* when it enters a certified terminal set, a small level
+set of the linearisation's Lyapunov function on which ``V̇ < 0`` was checked
+(:func:`~funnelgrasp.funnels.lyapunov.certify_level`); inside it the
+trajectory cannot leave, so no fixed horizon decides. A sample that leaves the
+divergence bounds stops at once (*diverged*); one that does neither within the
+horizon is *undecided* and counts as not converged.
+
+The radius is found by doubling from ``r_start`` until a shell fails, then
+bisecting. It assumes the domain is star-shaped along the sampled shells, as
+every shell method does. When all ``N`` samples of a shell converge, the
+fraction of that shell which fails is below ``1 − 0.05^{1/N}`` with 95 %
+confidence (about ``3/N``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from funnelgrasp.funnels.closed_loop import (
+    N_CLOSED_LOOP,
+    OUTCOME_CONVERGED,
+    OUTCOME_DIVERGED,
+    ClosedLoop,
+)
+from funnelgrasp.funnels.lyapunov import (
+    LevelEstimate,
+    QuadraticLyapunov,
+    certify_level,
+    quadratic_lyapunov,
+)
+
+__all__ = [
+    "DIRECTIONS",
+    "MonteCarloEstimate",
+    "TerminalSet",
+    "confidence_bound",
+    "montecarlo_radius",
+    "shell_points",
+    "terminal_set",
+]
+
+Array = npt.NDArray[np.float64]
+
+#: which components of ``w`` a shell spans
+DIRECTIONS = {"full": slice(0, N_CLOSED_LOOP), "observer": slice(4, 8)}
+
+
+def confidence_bound(samples: int, confidence: float = 0.95) -> float:
+    """Largest failing fraction of a shell consistent (at ``confidence``) with 0 failures in ``samples``."""
+    return 1.0 - (1.0 - confidence) ** (1.0 / samples)
+
+
+def shell_points(
+    rng: np.random.Generator, n: int, radius: float, directions: str = "full"
+) -> Array:
+    """``n`` points uniform on the shell ``|w| = radius`` spanned by ``directions``."""
+    if directions not in DIRECTIONS:
+        raise ValueError(
+            f"directions must be one of {tuple(DIRECTIONS)}, got {directions!r}"
+        )
+    span = DIRECTIONS[directions]
+    dim = span.stop - span.start
+    unit = rng.normal(size=(n, dim))
+    unit /= np.linalg.norm(unit, axis=1, keepdims=True)
+    w = np.zeros((n, N_CLOSED_LOOP))
+    w[:, span] = radius * unit
+    return w
+
+
+@dataclass
+class TerminalSet:
+    """``{w : wᵀ P w ≤ rho}``, a fraction of a certified level of the linearisation's ``V``."""
+
+    lyapunov: QuadraticLyapunov
+    rho: float
+    certificate: LevelEstimate
+
+    def contains(self, w: Array) -> npt.NDArray[np.bool_]:
+        """Whether scaled points ``(N, 10)`` lie inside."""
+        return self.lyapunov.value(np.atleast_2d(w)) <= self.rho
+
+    def as_dict(self) -> dict[str, object]:
+        """For the JSON records."""
+        return {"rho": self.rho, "certified": self.certificate.as_dict()}
+
+
+def terminal_set(
+    loop: ClosedLoop,
+    lyapunov: QuadraticLyapunov | None = None,
+    fraction: float = 0.1,
+    samples: int = 2000,
+    seed: int = 0,
+) -> TerminalSet:
+    """A terminal set: ``fraction`` of the certified level of the linearisation's ``V``.
+
+    Raises:
+        ValueError: If no level could be certified.
+    """
+    lyapunov = lyapunov or quadratic_lyapunov(loop)
+    certificate = certify_level(
+        lyapunov.value, lyapunov.rate, lyapunov.sample, 1e6, samples, seed
+    )
+    if certificate.rho <= 0.0:
+        raise ValueError(
+            "no level of the linearisation's Lyapunov function is certified"
+        )
+    return TerminalSet(lyapunov, fraction * certificate.rho, certificate)
+
+
+@dataclass
+class MonteCarloEstimate:
+    """The largest shell radius on which all samples converged, with its evidence."""
+
+    radius: float
+    directions: str
+    samples: int
+    seed: int
+    capped: bool
+    confidence_95: float
+    shells: list[dict[str, float | int]] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, object]:
+        """For the JSON records."""
+        return {
+            "radius": self.radius,
+            "directions": self.directions,
+            "samples": self.samples,
+            "seed": self.seed,
+            "capped": self.capped,
+            "failing_fraction_below_95": self.confidence_95,
+            "shells": self.shells,
+        }
+
+
+def montecarlo_radius(
+    loop: ClosedLoop,
+    terminal: TerminalSet,
+    samples: int,
+    seed: int,
+    directions: str = "full",
+    r_start: float = 1.0,
+    r_max: float = 1e3,
+    bisections: int = 6,
+    horizon: float = 10.0,
+    dt: float = 1e-5,
+    check_every: int = 100,
+    progress: Callable[[str], None] | None = None,
+) -> MonteCarloEstimate:
+    """Bisect on the shell radius for the largest one on which all ``samples`` converge.
+
+    Args:
+        loop: The closed loop.
+        terminal: The terminal set deciding convergence.
+        samples: Samples per shell (``N``).
+        seed: Seed; shell ``k`` uses ``SeedSequence([seed, k])``.
+        directions: ``"full"`` or ``"observer"``.
+        r_start: First radius tried; doubled while shells converge.
+        r_max: Largest radius tried (a domain larger than it is reported as
+            ``r_max`` with ``capped``).
+        bisections: Bisection steps after the first failing shell.
+        horizon: Longest simulated time per sample [s].
+        dt: RK4 step [s].
+        check_every: Steps between terminal-set checks.
+        progress: Called with a line after each shell.
+    """
+    transform = terminal.lyapunov
+    terminal_matrix = transform.terminal_matrix()
+    shells: list[dict[str, float | int]] = []
+
+    def shell_converges(radius: float) -> bool:
+        rng = np.random.default_rng(np.random.SeedSequence([seed, len(shells)]))
+        w = shell_points(rng, samples, radius, directions)
+        x0 = transform.x_of_w(w)
+        _, outcome, steps = loop.simulate(
+            x0, terminal_matrix, terminal.rho, horizon, dt, check_every
+        )
+        converged = int(np.sum(outcome == OUTCOME_CONVERGED))
+        diverged = int(np.sum(outcome == OUTCOME_DIVERGED))
+        shells.append(
+            {
+                "radius": radius,
+                "converged": converged,
+                "diverged": diverged,
+                "undecided": samples - converged - diverged,
+                "longest_time_s": float(steps.max() * dt),
+            }
+        )
+        if progress is not None:
+            progress(
+                f"r={radius:.4g}: {converged}/{samples} converged, {diverged} diverged"
+            )
+        return converged == samples
+
+    lo, hi = 0.0, math.inf
+    radius = r_start
+    while radius <= r_max:
+        if shell_converges(radius):
+            lo = radius
+            radius *= 2.0
+        else:
+            hi = radius
+            break
+    if math.isinf(hi) and lo < r_max:
+        if shell_converges(r_max):
+            lo = r_max
+        else:
+            hi = r_max
+    capped = math.isinf(hi)
+    if not capped:
+        for _ in range(bisections):
+            middle = math.sqrt(lo * hi) if lo > 0 else hi / 2.0
+            if shell_converges(middle):
+                lo = middle
+            else:
+                hi = middle
+    return MonteCarloEstimate(
+        radius=lo,
+        directions=directions,
+        samples=samples,
+        seed=seed,
+        capped=capped,
+        confidence_95=confidence_bound(samples),
+        shells=shells,
+    )

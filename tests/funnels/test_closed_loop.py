@@ -1,0 +1,94 @@
+"""Theorem 1's closed loop: kernel against numpy, equilibrium, linearisation, state map."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from funnelgrasp.controllers import GraspApproachController, NonlinearObserver
+from funnelgrasp.funnels import ClosedLoop
+from funnelgrasp.funnels.closed_loop import OUTCOME_DIVERGED, reference_rates
+
+SPREAD = np.array([0.3, 0.3, 3.0, 3.0, 0.3, 0.3, 3.0, 3.0, 0.05, 0.05])
+
+
+@pytest.mark.parametrize(
+    "loop",
+    [
+        ClosedLoop(),
+        ClosedLoop(K_od=(50.0, 2000.0), K_cp=(3.0, 7.0), disturbance=(0.01, -0.02)),
+        ClosedLoop(torque_bound=0.05, target=(0.3, 0.9)),
+    ],
+)
+def test_kernel_matches_the_numpy_statement(loop: ClosedLoop) -> None:
+    rng = np.random.default_rng(1)
+    x = loop.equilibrium() + rng.normal(size=(20, 10)) * SPREAD
+    compiled = loop.rates(x)
+    reference = np.array([reference_rates(loop, row) for row in x])
+    scale = np.abs(reference).max(axis=0) + 1.0
+    assert np.max(np.abs(compiled - reference) / scale) < 1e-10
+
+
+def test_equilibrium_is_the_target_at_rest_without_disturbance() -> None:
+    loop = ClosedLoop(target=(0.5, 1.2))
+    x_star = loop.equilibrium()
+    np.testing.assert_allclose(x_star[[0, 1, 4, 5]], [0.5, 1.2, 0.5, 1.2], atol=1e-12)
+    np.testing.assert_allclose(x_star[[2, 3, 6, 7, 8, 9]], 0.0, atol=1e-12)
+
+
+def test_disturbed_equilibrium_matches_the_controllers_prediction() -> None:
+    """Issue 4 found ε* = −τ_e + K_cd x̂₂* with x̂₂* = −(D + K_op/K_od)⁻¹ τ_e (linearised)."""
+    tau = np.array([2e-3, -1e-3])
+    loop = ClosedLoop(K_od=500.0, disturbance=tuple(tau))
+    x_star = loop.equilibrium()
+    assert np.max(np.abs(loop.rates(x_star))) < 1e-8
+    np.testing.assert_allclose(x_star[0:2], loop.target, atol=1e-9)
+    controller = GraspApproachController(
+        estimator=NonlinearObserver(K_od=500.0), action_mode="joint_torque"
+    )
+    predicted = controller.integrator_equilibrium(tau)
+    np.testing.assert_allclose(x_star[8:10], predicted, rtol=2e-2)
+
+
+def test_linearisation_is_hurwitz_with_the_integrator_as_its_slow_pole() -> None:
+    """The slow pole is about −K_ci/K_cp (time constant ≈ 6 s at Table II gains)."""
+    loop = ClosedLoop()
+    eigenvalues = np.linalg.eigvals(loop.jacobian())
+    assert np.max(eigenvalues.real) < 0
+    slowest = np.max(eigenvalues.real)
+    assert slowest == pytest.approx(-1.0 / 5.8, rel=0.02)
+
+
+def test_state_map_round_trips_and_zeroes_the_equilibrium() -> None:
+    loop = ClosedLoop(disturbance=(1e-3, 0.0))
+    rng = np.random.default_rng(2)
+    x = loop.equilibrium() + rng.normal(size=(5, 10)) * SPREAD
+    np.testing.assert_allclose(loop.from_z(loop.to_z(x)), x, atol=1e-12)
+    np.testing.assert_allclose(loop.to_z(loop.equilibrium()), 0.0, atol=1e-12)
+    z = loop.to_z(x)
+    # z₁ = x̂₁ − x₁ less its value at the equilibrium
+    x_star = loop.equilibrium()
+    np.testing.assert_allclose(
+        z[:, 4:6], (x[:, 4:6] - x[:, 0:2]) - (x_star[4:6] - x_star[0:2])
+    )
+
+
+def test_divergence_stops_a_sample_with_a_flag() -> None:
+    loop = ClosedLoop(K_od=20.0)
+    x0 = loop.equilibrium()[None, :].repeat(2, axis=0)
+    x0[1, 6] = 5e4  # a wildly wrong velocity estimate
+    x_end, outcome, steps = loop.simulate(x0, np.eye(10), -1.0, horizon=0.5, dt=1e-4)
+    assert outcome[1] == OUTCOME_DIVERGED
+    assert steps[1] < steps[0]
+    assert np.all(np.isfinite(x_end[0]))
+
+
+def test_bad_arguments_name_themselves() -> None:
+    with pytest.raises(ValueError, match="K_od"):
+        ClosedLoop(K_od=0.0)
+    with pytest.raises(ValueError, match="target"):
+        ClosedLoop(target=(np.nan, 1.0))
+    with pytest.raises(ValueError, match="torque_bound"):
+        ClosedLoop(torque_bound=-1.0)
+    with pytest.raises(ValueError, match="columns"):
+        ClosedLoop().rates(np.zeros((3, 4)))
