@@ -59,6 +59,10 @@ G_KCP, G_KCD, G_KCI, G_KOD, G_KOP, G_TARGET, G_TAU_E = 0, 2, 4, 6, 8, 10, 12
 G_TORQUE_BOUND = 14
 N_GAINS = 15
 
+#: the linear part of X ↦ z: z₁ = x̂₁ − q and z₂ = x̂₂ − q̇ (the rest as they are)
+Z_OF_X = np.eye(N_CLOSED_LOOP)
+Z_OF_X[4:8, 0:4] = -np.eye(4)
+
 OUTCOME_UNDECIDED, OUTCOME_CONVERGED, OUTCOME_DIVERGED = 0, 1, 2
 #: [rad/s] a rate or velocity estimate beyond this is divergence
 MAX_RATE = kernel.MAX_RATE
@@ -68,7 +72,7 @@ MAX_INTEGRATOR = 1e3
 
 @numba.njit(cache=True, inline="always")
 def _rates(x, g, p, row, u, i):
-    """``Ẋ`` of sample ``i`` as a 10-tuple; ``u[i]`` is scratch for the plant's input."""
+    """``Ẋ`` of sample ``i`` as a 10-tuple; ``u[i]`` (zeroed) is scratch for the plant's input."""
     q_p, q_d, v_p, v_d = x[0], x[1], x[2], x[3]
     cos_p, sin_p = math.cos(q_p), math.sin(q_p)
     cos_d, sin_d = math.cos(q_d), math.sin(q_d)
@@ -82,12 +86,10 @@ def _rates(x, g, p, row, u, i):
     bound = g[G_TORQUE_BOUND]
     tau_p = min(max(tau_p, -bound), bound)
     tau_d = min(max(tau_d, -bound), bound)
-    # the plant, through the plant kernel's own derivative (free motion)
-    u[i, 0] = 0.0
+    # the plant, through the plant kernel's own derivative (free motion; the
+    # callers zero u, so only the joint torques are written)
     u[i, 1] = tau_p + g[G_TAU_E]
     u[i, 2] = tau_d + g[G_TAU_E + 1]
-    u[i, 3] = 0.0
-    u[i, 4] = 0.0
     _, _, a_p, a_d, _, _ = kernel._derivative(
         0.0, q_p, q_d, v_p, v_d, 0.0, 0.0, cos_p, sin_p, cos_d, sin_d, u, i, p, row,
         False, False, False)  # fmt: skip
@@ -258,6 +260,10 @@ class ClosedLoop:
         rates_batch(states, self.gains, self.packed_params, out)
         return out if np.ndim(x) > 1 else out[0]
 
+    def z_rates(self, x: npt.ArrayLike) -> Array:
+        """``ż`` at closed-loop states ``x`` ``(N, 10)`` (``z`` is affine in ``X``)."""
+        return self.rates(np.atleast_2d(x)) @ Z_OF_X.T
+
     def equilibrium(self) -> Array:
         """The closed-loop equilibrium ``X*``, solved numerically from the nominal one.
 
@@ -293,22 +299,14 @@ class ClosedLoop:
 
     def to_z(self, x: npt.ArrayLike) -> Array:
         """Theorem 1's ``z`` of closed-loop states (see the module docstring)."""
-        states = np.asarray(x, dtype=np.float64)
-        x_star = self.equilibrium()
-        z = states - x_star
-        # the observer errors are estimates less true values (z₁ = x̂₁ − x₁, z₂ = x̂₂ − x₂)
-        z[..., 4:8] = (states[..., 4:8] - states[..., 0:4]) - (
-            x_star[4:8] - x_star[0:4]
-        )
-        return z
+        return (np.asarray(x, dtype=np.float64) - self.equilibrium()) @ Z_OF_X.T
 
     def from_z(self, z: npt.ArrayLike) -> Array:
         """Closed-loop states of Theorem 1's ``z`` (the inverse of :meth:`to_z`)."""
-        z = np.asarray(z, dtype=np.float64)
-        x_star = self.equilibrium()
-        x = z + x_star
-        x[..., 4:8] = x[..., 0:4] + z[..., 4:8] + (x_star[4:8] - x_star[0:4])
-        return x
+        return (
+            np.asarray(z, dtype=np.float64) @ np.linalg.inv(Z_OF_X).T
+            + self.equilibrium()
+        )
 
     def simulate(
         self,

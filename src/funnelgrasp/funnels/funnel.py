@@ -23,7 +23,6 @@ from funnelgrasp.funnels.closed_loop import ClosedLoop
 from funnelgrasp.funnels.lyapunov import (
     QuadraticLyapunov,
     Scaling,
-    certify_level,
     quadratic_lyapunov,
 )
 from funnelgrasp.funnels.montecarlo import TerminalSet, montecarlo_radius, terminal_set
@@ -157,14 +156,7 @@ class Funnel:
     # ------------------------------------------------------------ estimates
     def estimate_lyapunov(self, samples: int = 2000, seed: int = 0) -> DomainEstimate:
         """Certify a level of the linearisation's ``V`` and add it as an estimate."""
-        level = certify_level(
-            self.lyapunov.value,
-            self.lyapunov.rate,
-            self.lyapunov.sample,
-            1e6,
-            samples,
-            seed,
-        )
+        level = self.lyapunov.certify(samples, seed)
         radius = math.sqrt(level.rho / float(np.linalg.eigvalsh(self.lyapunov.P)[-1]))
         estimate = DomainEstimate(
             "lyapunov", radius, level.samples, seed, level=level.rho,

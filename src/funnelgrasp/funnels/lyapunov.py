@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import solve_continuous_lyapunov
 
-from funnelgrasp.funnels.closed_loop import N_CLOSED_LOOP, ClosedLoop
+from funnelgrasp.funnels.closed_loop import N_CLOSED_LOOP, Z_OF_X, ClosedLoop
 
 __all__ = [
     "LevelEstimate",
@@ -165,11 +165,7 @@ class QuadraticLyapunov:
 
     def rate(self, w: Array) -> Array:
         """``V̇ = 2 wᵀ P ẇ`` along the nonlinear closed loop."""
-        x = self.x_of_w(w)
-        xdot = self.loop.rates(np.atleast_2d(x))
-        zdot = xdot.copy()
-        zdot[:, 4:8] = xdot[:, 4:8] - xdot[:, 0:4]
-        wdot = zdot / self.scaling.vector
+        wdot = self.loop.z_rates(self.x_of_w(w)) / self.scaling.vector
         return 2.0 * np.einsum("ni,ij,nj->n", w, self.P, wdot)
 
     def sample(self, rho: float, n: int, rng: np.random.Generator) -> Array:
@@ -178,11 +174,13 @@ class QuadraticLyapunov:
         ball = _sample_ball(rng, n, N_CLOSED_LOOP)
         return math.sqrt(rho) * np.linalg.solve(chol.T, ball.T).T
 
+    def certify(self, samples: int, seed: int, rho_max: float = 1e6) -> LevelEstimate:
+        """:func:`certify_level` of this ``V`` from ``rho_max``."""
+        return certify_level(self.value, self.rate, self.sample, rho_max, samples, seed)
+
     def terminal_matrix(self) -> Array:
         """``T`` with ``V = (X − X*)ᵀ T (X − X*)`` in closed-loop states."""
-        to_z = np.eye(N_CLOSED_LOOP)
-        to_z[4:8, 0:4] = -np.eye(4)
-        scaled = to_z / self.scaling.vector[:, None]
+        scaled = Z_OF_X / self.scaling.vector[:, None]
         return scaled.T @ self.P @ scaled
 
 
@@ -195,9 +193,7 @@ def quadratic_lyapunov(
         ValueError: If the linearisation is not Hurwitz (no such ``P``).
     """
     scaling = scaling or Scaling()
-    to_z = np.eye(N_CLOSED_LOOP)
-    to_z[4:8, 0:4] = -np.eye(4)
-    change = to_z / scaling.vector[:, None]  # w = change · (X − X*)
+    change = Z_OF_X / scaling.vector[:, None]  # w = change · (X − X*)
     a_w = change @ loop.jacobian() @ np.linalg.inv(change)
     eigenvalues = np.linalg.eigvals(a_w)
     if np.max(eigenvalues.real) >= 0.0:
@@ -256,17 +252,11 @@ class PaperLyapunov:
         """``V̇ = 2 zᵀ B ż + zᵀ (∂B/∂q_d · q̇_d) z`` along the closed loop."""
         z = self._z_of_w(w)
         x = self.loop.from_z(z)
-        xdot = self.loop.rates(np.atleast_2d(x))
-        zdot = xdot.copy()
-        zdot[:, 4:8] = xdot[:, 4:8] - xdot[:, 0:4]
+        zdot = self.loop.z_rates(x)
         b = self.matrix(x[:, 1])
-        b_sin = 0.5 * self.loop.params.m_d * self.loop.params.l_p * self.loop.params.l_d
-        dm = np.zeros((x.shape[0], 2, 2))  # ∂M/∂q_d
-        s = -b_sin * np.sin(x[:, 1])
-        dm[:, 0, 0], dm[:, 0, 1], dm[:, 1, 0] = 2.0 * s, s, s
+        dm = self.loop.model.mass_matrix_derivative(x[:, 0:2], x[:, 2:4])  # Ṁ
         db = np.zeros_like(b)
         db[:, 0:2, 2:4] = db[:, 2:4, 0:2] = db[:, 2:4, 2:4] = db[:, 6:8, 6:8] = dm
-        db *= xdot[:, 1, None, None]
         return 2.0 * np.einsum("ni,nij,nj->n", z, b, zdot) + np.einsum(
             "ni,nij,nj->n", z, db, z
         )

@@ -36,7 +36,6 @@ from funnelgrasp.funnels.closed_loop import (
 from funnelgrasp.funnels.lyapunov import (
     LevelEstimate,
     QuadraticLyapunov,
-    certify_level,
     quadratic_lyapunov,
 )
 
@@ -108,9 +107,7 @@ def terminal_set(
         ValueError: If no level could be certified.
     """
     lyapunov = lyapunov or quadratic_lyapunov(loop)
-    certificate = certify_level(
-        lyapunov.value, lyapunov.rate, lyapunov.sample, 1e6, samples, seed
-    )
+    certificate = lyapunov.certify(samples, seed)
     if certificate.rho <= 0.0:
         raise ValueError(
             "no level of the linearisation's Lyapunov function is certified"
