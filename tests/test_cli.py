@@ -67,6 +67,22 @@ def test_doa_writes_the_documented_json(tmp_path, capsys, mplcleanup):
     assert "2/2" in out.err
 
 
+def test_doa_runs_the_stabilization_funnel(tmp_path, capsys, mplcleanup):
+    argv = ["doa", "--funnel", "stabilize", "--kod", "500", "--samples", "3",
+            "--seed", "1", "--slice-points", "3", "--lyapunov-samples", "300",
+            "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    report = json.loads((tmp_path / "doa.json").read_text())
+    assert report["funnel"] == "stabilize"
+    assert report["config"]["dt"] == 5e-5  # the stabilization loop's default step
+    assert report["loop"]["object"]["radius"] > 0
+    (row,) = report["sweep"]
+    assert row["paper_rho"] is None  # the paper gives no V for the force loop
+    assert row["radius_full"] > 0
+    assert row["radius_observer"] > 0
+    assert "stabilize" in capsys.readouterr().out
+
+
 def test_fig2_writes_the_documented_json(tmp_path, mplcleanup):
     assert (
         main(["fig2", "--rate", "1000", "--amplitude", "0.001", "--out", str(tmp_path)])

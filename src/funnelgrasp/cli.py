@@ -158,14 +158,21 @@ def build_parser() -> argparse.ArgumentParser:
     doa = commands.add_parser(
         "doa", help="domain of attraction against the observer gain K_od"
     )
-    doa.add_argument("--funnel", default="approach", choices=("approach",))
+    doa.add_argument(
+        "--funnel", default="approach", choices=("approach", "stabilize"),
+        help="approach: GAC + observer; stabilize: force controller + observer on "
+        "the middle object of the environment's ranges",
+    )  # fmt: skip
     doa.add_argument(
         "--kod", type=_values, default=(20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0),
         help="comma-separated K_od values [1/s]",
     )  # fmt: skip
     doa.add_argument("--samples", type=int, default=100, help="samples per shell")
     doa.add_argument("--seed", type=int, default=0)
-    doa.add_argument("--dt", type=float, default=1e-4, help="RK4 step [s]")
+    doa.add_argument(
+        "--dt", type=float, default=None,
+        help="RK4 step [s]; 1e-4 for approach, 5e-5 for stabilize by default",
+    )  # fmt: skip
     doa.add_argument("--horizon", type=float, default=60.0, help="longest run [s]")
     doa.add_argument(
         "--lyapunov-samples",

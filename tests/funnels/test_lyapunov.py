@@ -74,11 +74,11 @@ def test_paper_v_rate_matches_a_finite_difference(loop: ClosedLoop) -> None:
     paper = paper_lyapunov(loop)
     rng = np.random.default_rng(0)
     w = rng.normal(size=(5, 10)) * 0.5
-    x = paper.loop.from_z(w * paper.scaling.vector)
+    x = paper.loop.from_z(w * paper.scale)
     h = 1e-7
     never = np.zeros((10, 10))
     ahead, _, _ = loop.simulate(x, never, -1.0, horizon=h, dt=h)
-    w_ahead = loop.to_z(ahead) / paper.scaling.vector
+    w_ahead = loop.to_z(ahead) / paper.scale
     difference = (paper.value(w_ahead) - paper.value(w)) / h
     np.testing.assert_allclose(paper.rate(w), difference, rtol=1e-4, atol=1e-9)
 

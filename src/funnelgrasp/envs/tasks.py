@@ -8,6 +8,7 @@ Everything an episode draws comes from the env's ``np_random`` through
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -24,6 +25,7 @@ __all__ = [
     "Episode",
     "ObjectRanges",
     "TaskLimits",
+    "nominal_object",
     "pose_pressing",
     "sample_episode",
 ]
@@ -198,23 +200,34 @@ def closing_direction(model: FingerModel, tension: float) -> npt.NDArray[np.floa
     return velocity / np.linalg.norm(velocity)
 
 
-def _draw_material(
-    rng: np.random.Generator, ranges: ObjectRanges, movable: bool
+def _material(
+    pick: Callable[[tuple[float, float]], float], ranges: ObjectRanges, movable: bool
 ) -> dict:
+    """The object's material, each quantity ``pick(range)`` (a draw or the midpoint)."""
     material = {
-        "radius": _uniform(rng, ranges.radius),
-        "contact_stiffness": _uniform(rng, ranges.contact_stiffness),
-        "contact_damping": _uniform(rng, ranges.contact_damping),
-        "friction": _uniform(rng, ranges.friction),
+        "radius": pick(ranges.radius),
+        "contact_stiffness": pick(ranges.contact_stiffness),
+        "contact_damping": pick(ranges.contact_damping),
+        "friction": pick(ranges.friction),
         "slide_direction": SLIDE_DIRECTION,
     }
     if movable:
         material.update(
-            mass=_uniform(rng, ranges.mass),
-            slide_stiffness=_uniform(rng, ranges.slide_stiffness),
-            slide_damping=_uniform(rng, ranges.slide_damping),
+            mass=pick(ranges.mass),
+            slide_stiffness=pick(ranges.slide_stiffness),
+            slide_damping=pick(ranges.slide_damping),
         )
     return material
+
+
+def _draw_material(
+    rng: np.random.Generator, ranges: ObjectRanges, movable: bool
+) -> dict:
+    return _material(lambda bounds: _uniform(rng, bounds), ranges, movable)
+
+
+def _middle(bounds: tuple[float, float]) -> float:
+    return 0.5 * (bounds[0] + bounds[1])
 
 
 def _place_touching(
@@ -236,6 +249,27 @@ def _place_touching(
         model.fingertip_position(model.static_equilibrium(tension)) + distance * normal
     )
     return replace(obj, center=(float(center[0]), float(center[1])))
+
+
+def nominal_object(
+    params: FingerParams | None = None,
+    ranges: ObjectRanges | None = None,
+    movable: bool = False,
+) -> DiskObject:
+    """The object in the middle of ``ranges``: every drawn quantity at its range's midpoint.
+
+    It touches the fingertip on its closing path (no penetration) at the middle
+    touch tension and the middle approach angle. A fixed disk unless ``movable``.
+    """
+    params = params if params is not None else FingerParams()
+    ranges = ranges if ranges is not None else ObjectRanges()
+    return _place_touching(
+        FingerModel(params),
+        _middle(ranges.touch_tension),
+        _middle(ranges.approach_angle),
+        _material(_middle, ranges, movable),
+        penetration=0.0,
+    )
 
 
 def pose_pressing(

@@ -308,29 +308,21 @@ def format_env_report(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run_closed_loop_benchmark(quick: bool = False) -> dict[str, Any]:
-    """Theorem 1's closed loop (plant + GAC + observer) batched, against solve_ivp.
-
-    The batch starts on a shell of scaled radius 5 around the equilibrium and
-    runs a fixed horizon at ``dt = 1e-5`` s (100 kHz; the terminal set is empty
-    so no sample stops early). The reference integrates the same closed loop
-    (:func:`~funnelgrasp.funnels.closed_loop.reference_rates`, numpy) with a
-    per-sample ``solve_ivp`` (DOP853, rtol 1e-9) over the same horizon.
-
-    Returns:
-        ``{"config", "sample_steps_per_second", "seconds_for_1e4_trajectories_of_1s",
-        "solve_ivp_simulated_seconds_per_second", "ratio_to_solve_ivp"}``.
-    """
-    from funnelgrasp.funnels import Funnel, approach_funnel
-    from funnelgrasp.funnels.closed_loop import reference_rates
+def _loop_speed(
+    funnel: Any,
+    reference: Callable[[Any, np.ndarray], np.ndarray],
+    radius: float,
+    quick: bool,
+) -> dict[str, Any]:
+    """Sample-steps per second of one funnel's batched loop, and the same loop under solve_ivp."""
     from funnelgrasp.funnels.montecarlo import shell_points
 
     batch, horizon, repeats = (1_000, 0.01, 2) if quick else (10_000, 0.05, 3)
     dt = 1e-5
-    funnel: Funnel = approach_funnel()
     loop = funnel.loop
-    x0 = funnel.lyapunov.x_of_w(shell_points(np.random.default_rng(0), batch, 5.0))
-    never = np.zeros((10, 10))  # V ≡ 0 ≤ -1 never holds: no early stop
+    w = shell_points(np.random.default_rng(0), batch, radius, "full", loop.n_states)
+    x0 = funnel.lyapunov.x_of_w(w)
+    never = np.zeros((loop.n_states,) * 2)  # V ≡ 0 ≤ -1 never holds: no early stop
     loop.simulate(x0[:10], never, -1.0, 10 * dt, dt)  # compile / warm up
     seconds = _best_time(lambda: loop.simulate(x0, never, -1.0, horizon, dt), repeats)
     _, _, steps = loop.simulate(x0, never, -1.0, horizon, dt)
@@ -341,14 +333,15 @@ def run_closed_loop_benchmark(quick: bool = False) -> dict[str, Any]:
     start = time.perf_counter()
     for k in range(ivp_samples):
         solve_ivp(
-            lambda t, x: reference_rates(loop, x), (0.0, ivp_horizon), x0[k],
+            lambda t, x: reference(loop, x), (0.0, ivp_horizon), x0[k],
             method="DOP853", rtol=1e-9, atol=1e-11,
         )  # fmt: skip
     ivp = ivp_samples * ivp_horizon / (time.perf_counter() - start)
     simulated = rate * dt  # simulated trajectory-seconds per wall second
     return {
         "config": {"batch": batch, "horizon_s": horizon, "dt_s": dt, "repeats": repeats,
-                   "solve_ivp_samples": ivp_samples, "machine": platform.platform()},
+                   "shell_radius": radius, "solve_ivp_samples": ivp_samples,
+                   "machine": platform.platform()},
         "sample_steps_per_second": rate,
         "seconds_for_1e4_trajectories_of_1s": 1e4 / simulated,
         "solve_ivp_simulated_seconds_per_second": ivp,
@@ -356,11 +349,42 @@ def run_closed_loop_benchmark(quick: bool = False) -> dict[str, Any]:
     }  # fmt: skip
 
 
+def run_closed_loop_benchmark(quick: bool = False) -> dict[str, Any]:
+    """The funnels' closed loops (plant + controller + observer) batched, against solve_ivp.
+
+    Theorem 1's loop (GAC, the top-level keys) starts on a shell of scaled
+    radius 5 around its equilibrium, the stabilization loop (``"stabilize"``,
+    the same keys; the finger pressing on the nominal object) on one of radius
+    1, inside its domain. Each runs a fixed horizon at ``dt = 1e-5`` s (100 kHz;
+    the terminal set is empty so no sample stops early). The reference
+    integrates the same closed loop (its numpy statement) with a per-sample
+    ``solve_ivp`` (DOP853, rtol 1e-9) over the same horizon.
+
+    Returns:
+        ``{"config", "sample_steps_per_second", "seconds_for_1e4_trajectories_of_1s",
+        "solve_ivp_simulated_seconds_per_second", "ratio_to_solve_ivp", "stabilize"}``.
+    """
+    from funnelgrasp.funnels import approach_funnel, stabilization_funnel
+    from funnelgrasp.funnels.closed_loop import reference_rates
+    from funnelgrasp.funnels.stabilization import stabilization_reference_rates
+
+    report = _loop_speed(approach_funnel(), reference_rates, 5.0, quick)
+    report["stabilize"] = _loop_speed(
+        stabilization_funnel(), stabilization_reference_rates, 1.0, quick
+    )
+    return report
+
+
 def format_closed_loop_report(report: dict[str, Any]) -> str:
     """A plain-text summary of :func:`run_closed_loop_benchmark`."""
-    return (
-        f"closed loop (plant + GAC + observer), batch {report['config']['batch']} at "
-        f"100 kHz: {report['sample_steps_per_second']:.3g} sample-steps/s, "
-        f"1e4 trajectories of 1 s in {report['seconds_for_1e4_trajectories_of_1s']:.0f} s, "
-        f"x{report['ratio_to_solve_ivp']:.3g} a per-sample solve_ivp loop"
-    )
+    lines = []
+    for name, part in (("plant + GAC + observer", report),
+                       ("stabilization, plant on an object + force controller + observer",
+                        report["stabilize"])):  # fmt: skip
+        lines.append(
+            f"closed loop ({name}), batch {part['config']['batch']} at 100 kHz: "
+            f"{part['sample_steps_per_second']:.3g} sample-steps/s, 1e4 trajectories of "
+            f"1 s in {part['seconds_for_1e4_trajectories_of_1s']:.0f} s, "
+            f"x{part['ratio_to_solve_ivp']:.3g} a per-sample solve_ivp loop"
+        )
+    return "\n".join(lines)

@@ -1,9 +1,11 @@
 """The domain-of-attraction sweep: does the domain grow with ``K_od`` (Theorem 1, Remark 1)?
 
-For each ``K_od``: the Grasp Approach funnel's closed loop (Table II gains
-otherwise), the certified level of the linearisation's Lyapunov function, the
-paper's ``V = zᵀ B(y) z`` (where ``B`` is positive definite, the level it
-certifies), and Monte-Carlo radii on full shells and on observer-error shells.
+For each ``K_od``: the funnel's closed loop (Grasp Approach at Table II gains,
+or Grasp Stabilization on the middle object of the environment's ranges), the
+certified level of the linearisation's Lyapunov function, for the approach
+the paper's ``V = zᵀ B(y) z`` (where ``B`` is positive definite, the level it
+certifies; the paper gives no ``V`` for the force loop), and Monte-Carlo radii
+on full shells and on observer-error shells.
 Writes ``doa.json``, ``doa_radius.png`` (radius against ``K_od``) and
 ``doa_slice.png`` (a 2-D slice of the domain), and prints the table.
 """
@@ -22,14 +24,24 @@ from typing import Any
 
 import numpy as np
 
-from funnelgrasp.funnels.closed_loop import OUTCOME_CONVERGED, ClosedLoop
-from funnelgrasp.funnels.funnel import approach_funnel
+from funnelgrasp.funnels.closed_loop import OUTCOME_CONVERGED, BatchedLoop
+from funnelgrasp.funnels.funnel import (
+    DomainEstimate,
+    Funnel,
+    approach_funnel,
+    stabilization_funnel,
+)
 from funnelgrasp.funnels.lyapunov import certify_level, paper_lyapunov
+from funnelgrasp.funnels.montecarlo import failing_points
 from funnelgrasp.funnels.theorem1 import gain_conditions
 
 __all__ = ["DoaConfig", "format_doa", "run_doa"]
 
-FUNNELS = ("approach",)
+FUNNELS = ("approach", "stabilize")
+#: [s] default RK4 step per funnel: the stabilization loop's friction is stiff
+#: (a pole near −2e4 1/s at F_ref, growing with the force), so it gets half of
+#: the approach's step (docs/funnels.md)
+DEFAULT_DT = {"approach": 1e-4, "stabilize": 5e-5}
 
 
 @dataclass
@@ -41,19 +53,22 @@ class DoaConfig:
     samples: int = 100
     seed: int = 0
     lyapunov_samples: int = 2000
-    dt: float = 1e-4
+    dt: float | None = None
     horizon: float = 60.0
     bisections: int = 6
     r_max: float = 1e3
     slice_kod: float | None = None
     slice_points: int = 21
     target: tuple[float, float] = (math.pi / 4, math.pi / 2)
+    force_reference: float = 0.35
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        """Validate."""
+        """Validate; ``dt`` ``None`` takes the funnel's :data:`DEFAULT_DT`."""
         if self.funnel not in FUNNELS:
             raise ValueError(f"funnel must be one of {FUNNELS}, got {self.funnel!r}")
+        if self.dt is None:
+            self.dt = DEFAULT_DT[self.funnel]
         if not self.kod or any(not (k > 0 and math.isfinite(k)) for k in self.kod):
             raise ValueError(f"kod must be positive values [1/s], got {self.kod!r}")
         if self.samples < 1:
@@ -88,30 +103,77 @@ class _Progress:
         sys.stderr.flush()
 
 
-def _slice(loop: ClosedLoop, funnel: Any, config: DoaConfig) -> dict[str, Any]:
-    """Convergence over a grid of the two velocity-estimation errors (z₂_p, z₂_d).
+def _make_funnel(config: DoaConfig, kod: float) -> Funnel:
+    if config.funnel == "approach":
+        return approach_funnel(target=config.target, K_od=kod)
+    return stabilization_funnel(force_reference=config.force_reference, K_od=kod)
 
-    The observer-error plane is where the shells fail first; the plane spans
-    twice the observer-direction radius.
+
+def _paper_estimate(funnel: Funnel, config: DoaConfig) -> dict[str, Any]:
+    """The paper's ``V = zᵀ B(y) z`` for the approach loop; nothing for the others."""
+    if config.funnel != "approach":
+        return {
+            "paper_B_min_eigenvalue": None,
+            "paper_rho": None,
+            "paper_note": "the paper gives no Lyapunov function for this loop",
+            "conditions": None,
+        }
+    paper = paper_lyapunov(funnel.loop, funnel.scaling)
+    b_min = float(paper.smallest_eigenvalue(np.linspace(-math.pi, math.pi, 361)).min())
+    level = certify_level(
+        paper.value, paper.rate, paper.sample, 1e3, config.lyapunov_samples, config.seed
+    )
+    return {
+        "paper_B_min_eigenvalue": b_min,
+        "paper_rho": level.rho,
+        "paper_note": level.note,
+        "conditions": gain_conditions(
+            funnel.loop, float(np.max(np.abs(config.target))) + 1.0
+        ),
+    }
+
+
+def _slice(
+    loop: BatchedLoop, funnel: Funnel, observer: DomainEstimate, config: DoaConfig
+) -> dict[str, Any]:
+    """Convergence over a plane through failing observer-error directions.
+
+    The plane is spanned by the direction of the first sample that failed on
+    the smallest failing observer shell and the next failing direction not
+    nearly parallel to it (orthonormalised; the velocity-estimation error
+    ``z₂_d`` if there is none), so it cuts the domain's boundary where the
+    bisection found it. It spans twice the observer radius. Without a failing
+    sample it is the plane of the two velocity-estimation errors.
     """
     n = config.slice_points
-    radius = max(d.radius for d in funnel.domains if d.directions == "observer")
+    radius = observer.radius
+    failing = failing_points(loop, funnel.goal, observer.evidence)
+    failing = failing / np.linalg.norm(failing, axis=1, keepdims=True)
+    basis = np.zeros((2, loop.n_states))
+    if failing.shape[0] == 0:
+        basis[0, 6] = basis[1, 7] = 1.0
+        axes = ["w[6]: z₂_p / rate unit", "w[7]: z₂_d / rate unit"]
+    else:
+        basis[0] = failing[0]
+        others = [u for u in failing[1:] if abs(u @ basis[0]) < 0.95]
+        second = others[0] if others else np.eye(loop.n_states)[7]
+        second = second - (second @ basis[0]) * basis[0]
+        basis[1] = second / np.linalg.norm(second)
+        axes = [
+            "u₁: first failing direction",
+            "u₂: next failing direction" if others else "u₂: z₂_d",
+        ]
     span = 2.0 * max(radius, 1.0)
     axis = np.linspace(-span, span, n)
     grid_a, grid_b = np.meshgrid(axis, axis, indexing="ij")
-    w = np.zeros((n * n, 10))
-    w[:, 6] = grid_a.ravel()
-    w[:, 7] = grid_b.ravel()
-    x0 = funnel.lyapunov.x_of_w(w)
+    w = grid_a.reshape(-1, 1) * basis[0] + grid_b.reshape(-1, 1) * basis[1]
     _, outcome, _ = loop.simulate(
-        x0,
-        funnel.lyapunov.terminal_matrix(),
-        funnel.goal.rho,
-        config.horizon,
-        config.dt,
-    )
+        funnel.lyapunov.x_of_w(w), funnel.lyapunov.terminal_matrix(),
+        funnel.goal.rho, config.horizon, config.dt,
+    )  # fmt: skip
     return {
-        "axes": ["w[6]: z₂_p / rate unit", "w[7]: z₂_d / rate unit"],
+        "axes": axes,
+        "basis": basis.tolist(),
         "values": axis.tolist(),
         "converged": (outcome == OUTCOME_CONVERGED).reshape(n, n).astype(int).tolist(),
         "radius_observer": radius,
@@ -129,21 +191,9 @@ def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
     slice_report: dict[str, Any] | None = None
     started = time.perf_counter()
     for kod in config.kod:
-        funnel = approach_funnel(target=config.target, K_od=kod)
+        funnel = _make_funnel(config, kod)
         loop = funnel.loop
         lyapunov = funnel.estimate_lyapunov(config.lyapunov_samples, config.seed)
-        paper = paper_lyapunov(loop, funnel.scaling)
-        b_min = float(
-            paper.smallest_eigenvalue(np.linspace(-math.pi, math.pi, 361)).min()
-        )
-        paper_level = certify_level(
-            paper.value,
-            paper.rate,
-            paper.sample,
-            1e3,
-            config.lyapunov_samples,
-            config.seed,
-        )
         options = {
             "horizon": config.horizon,
             "dt": config.dt,
@@ -165,19 +215,14 @@ def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
                 "lyapunov_rho": lyapunov.level,
                 "lyapunov_radius": lyapunov.radius,
                 "lyapunov_samples": lyapunov.samples,
-                "paper_B_min_eigenvalue": b_min,
-                "paper_rho": paper_level.rho,
-                "paper_note": paper_level.note,
                 "goal_rho": funnel.goal.rho,
                 "full_evidence": full.evidence,
                 "observer_evidence": observer.evidence,
-                "conditions": gain_conditions(
-                    loop, float(np.max(np.abs(config.target))) + 1.0
-                ),
+                **_paper_estimate(funnel, config),
             }
         )
         if kod == slice_kod:
-            slice_report = _slice(loop, funnel, config)
+            slice_report = _slice(loop, funnel, observer, config)
         progress.step(
             f"K_od={kod:g}: r_full={full.radius:.3g} r_obs={observer.radius:.3g}"
         )
@@ -188,12 +233,7 @@ def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
         "sweep": sweep,
         "slice": slice_report,
         "config": asdict(config) | {"kod": list(config.kod)},
-        "gains": {
-            "K_cp": loop.K_cp.tolist(),
-            "K_cd": loop.K_cd.tolist(),
-            "K_ci": loop.K_ci.tolist(),
-            "K_op": loop.K_op.tolist(),
-        },
+        "loop": loop.config(),
         "seconds": time.perf_counter() - started,
         "machine": platform.platform(),
     }
@@ -216,10 +256,10 @@ def format_doa(report: dict[str, Any]) -> str:
         f"{'paper_rho':>9}",
     ]
     for row in report["sweep"]:
+        paper = "-" if row["paper_rho"] is None else f"{row['paper_rho']:.3g}"
         lines.append(
             f"{row['kod']:>7g} {row['radius_full']:>8.3g} {row['radius_observer']:>10.3g} "
-            f"{row['lyapunov_rho']:>9.3g} {row['lyapunov_radius']:>7.3g} "
-            f"{row['paper_rho']:>9.3g}"
+            f"{row['lyapunov_rho']:>9.3g} {row['lyapunov_radius']:>7.3g} {paper:>9}"
         )
     return "\n".join(lines)
 

@@ -7,11 +7,24 @@
 - :mod:`.montecarlo`: shells, bisection and confidence.
 - :mod:`.theorem1`: ``M_max``, ``M_min``, ``α_c``, conditions (21)–(23) and
   :func:`tune_for_domain`.
-- :mod:`.funnel`: :class:`Funnel` and :func:`approach_funnel`.
+- :mod:`.stabilization`: the Grasp Stabilization loop (plant on an object +
+  contact-force controller in tendon mode + observer) in the same kernel.
+- :mod:`.funnel`: :class:`Funnel`, :func:`approach_funnel` and
+  :func:`stabilization_funnel`.
 """
 
-from funnelgrasp.funnels.closed_loop import N_CLOSED_LOOP, STATE_NAMES, ClosedLoop
-from funnelgrasp.funnels.funnel import DomainEstimate, Funnel, approach_funnel
+from funnelgrasp.funnels.closed_loop import (
+    N_CLOSED_LOOP,
+    STATE_NAMES,
+    BatchedLoop,
+    ClosedLoop,
+)
+from funnelgrasp.funnels.funnel import (
+    DomainEstimate,
+    Funnel,
+    approach_funnel,
+    stabilization_funnel,
+)
 from funnelgrasp.funnels.lyapunov import (
     LevelEstimate,
     Scaling,
@@ -22,10 +35,12 @@ from funnelgrasp.funnels.lyapunov import (
 from funnelgrasp.funnels.montecarlo import (
     MonteCarloEstimate,
     confidence_bound,
+    failing_points,
     montecarlo_radius,
     shell_points,
     terminal_set,
 )
+from funnelgrasp.funnels.stabilization import StabilizationLoop
 from funnelgrasp.funnels.theorem1 import (
     TuningResult,
     gain_conditions,
@@ -36,22 +51,26 @@ from funnelgrasp.funnels.theorem1 import (
 __all__ = [
     "N_CLOSED_LOOP",
     "STATE_NAMES",
+    "BatchedLoop",
     "ClosedLoop",
     "DomainEstimate",
     "Funnel",
     "LevelEstimate",
     "MonteCarloEstimate",
     "Scaling",
+    "StabilizationLoop",
     "TuningResult",
     "approach_funnel",
     "certify_level",
     "confidence_bound",
+    "failing_points",
     "gain_conditions",
     "montecarlo_radius",
     "paper_lyapunov",
     "quadratic_lyapunov",
     "region_bounds",
     "shell_points",
+    "stabilization_funnel",
     "terminal_set",
     "tune_for_domain",
 ]

@@ -1,4 +1,10 @@
-"""The closed loop of Theorem 1 as one compiled, batched kernel: plant + GAC + observer.
+"""The funnels' closed loops as one compiled, batched kernel; Theorem 1's loop (plant + GAC + observer).
+
+The kernel steps any loop whose rates :func:`_rates` knows (``MODE_*``): the
+approach loop below and the stabilization loop of :mod:`.stabilization`, one
+RK4 body compiled once per loop (:func:`simulate_approach_batch`,
+:func:`simulate_stabilize_batch`). :class:`BatchedLoop` is what both offer
+(rates, equilibrium, linearisation, state map, batched simulation).
 
 The paper's eq. (20) in the continuous time its Theorem 1 is about: the finger
 (the plant kernel's own derivative), the Grasp Approach Controller (16)–(17)
@@ -43,6 +49,7 @@ __all__ = [
     "OUTCOME_DIVERGED",
     "OUTCOME_UNDECIDED",
     "STATE_NAMES",
+    "BatchedLoop",
     "ClosedLoop",
     "reference_rates",
 ]
@@ -54,10 +61,17 @@ STATE_NAMES = (
     "q_p", "q_d", "qdot_p", "qdot_d", "q_hat_p", "q_hat_d", "qdot_hat_p",
     "qdot_hat_d", "integrator_p", "integrator_d",
 )  # fmt: skip
-# gain columns (each pair: proximal, distal)
-G_KCP, G_KCD, G_KCI, G_KOD, G_KOP, G_TARGET, G_TAU_E = 0, 2, 4, 6, 8, 10, 12
-G_TORQUE_BOUND = 14
-N_GAINS = 15
+#: the widest closed-loop state the kernel carries (the stabilization loop with a
+#: movable object: 8 finger/observer states, the integrator, the object's s and ṡ)
+N_KERNEL = 11
+# gain columns (each pair: proximal, distal). The observer and the unknown torque
+# share their columns across loops; the controller's columns depend on G_MODE.
+G_KOD, G_KOP, G_TAU_E = 6, 8, 12
+G_KCP, G_KCD, G_KCI, G_TARGET, G_TORQUE_BOUND = 0, 2, 4, 10, 14  # approach (GAC)
+G_KFP, G_KFD, G_KFI, G_FORCE_REF, G_TENSION_MAX = 0, 2, 4, 10, 14  # stabilization
+G_MODE = 15
+N_GAINS = 16
+MODE_APPROACH, MODE_STABILIZE = 0.0, 1.0
 
 #: the linear part of X ↦ z: z₁ = x̂₁ − q and z₂ = x̂₂ − q̇ (the rest as they are)
 Z_OF_X = np.eye(N_CLOSED_LOOP)
@@ -71,8 +85,8 @@ MAX_INTEGRATOR = 1e3
 
 
 @numba.njit(cache=True, inline="always")
-def _rates(x, g, p, row, u, i):
-    """``Ẋ`` of sample ``i`` as a 10-tuple; ``u[i]`` (zeroed) is scratch for the plant's input."""
+def _approach_rates(x, g, p, row, u, i):
+    """``Ẋ`` of the GAC loop for sample ``i`` as an :data:`N_KERNEL`-tuple (last entry 0)."""
     q_p, q_d, v_p, v_d = x[0], x[1], x[2], x[3]
     cos_p, sin_p = math.cos(q_p), math.sin(q_p)
     cos_d, sin_d = math.cos(q_d), math.sin(q_d)
@@ -99,98 +113,371 @@ def _rates(x, g, p, row, u, i):
         p, row, m11, m12, m22, hh, q_p, q_d, tau_p, tau_d, g[G_KOD], g[G_KOD + 1],
         g[G_KOP], g[G_KOP + 1], x[4], x[5], x[6], x[7])  # fmt: skip
     return (v_p, v_d, a_p, a_d, o0, o1, o2, o3, -g[G_KCI] * error_p,
-            -g[G_KCI + 1] * error_d)  # fmt: skip
+            -g[G_KCI + 1] * error_d, 0.0)  # fmt: skip
+
+
+@numba.njit(cache=True, inline="always")
+def _stabilize_rates(x, g, p, row, u, i, movable):
+    """``Ẋ`` of the contact-force loop (tendon mode) for sample ``i``, an :data:`N_KERNEL`-tuple.
+
+    ``X = [q, q̇, x̂₁, x̂₂, w, s, ṡ]`` with ``w`` the integrator as a tension
+    [N] and the object's slide coordinate last (``movable`` only; a fixed
+    object has ``s = ṡ = 0``). See :class:`StabilizationLoop`.
+    """
+    q_p, q_d, v_p, v_d = x[0], x[1], x[2], x[3]
+    slide = x[9] if movable else 0.0
+    slide_rate = x[10] if movable else 0.0
+    cos_p, sin_p = math.cos(q_p), math.sin(q_p)
+    cos_d, sin_d = math.cos(q_d), math.sin(q_d)
+    cos_a = cos_p * cos_d - sin_p * sin_d
+    sin_a = sin_p * cos_d + cos_p * sin_d
+    # the sensor: the distal link's normal force
+    contact = kernel._contact(cos_p, sin_p, cos_a, sin_a, v_p, v_d, slide, slide_rate,
+                              p, row, False)  # fmt: skip
+    force = contact[kernel.C_FINGERTIP_FORCE]
+    error = force - g[G_FORCE_REF]  # F̃
+    # n ∝ J_cᵀ [0, 1] (fingertip force perpendicular to the distal link)
+    lever_p = p[row, kernel.P_L_D] + p[row, kernel.P_L_P] * cos_d
+    lever_d = p[row, kernel.P_L_D]
+    norm = math.sqrt(lever_p * lever_p + lever_d * lever_d)
+    n_p, n_d = lever_p / norm, lever_d / norm
+    design_p = (p[row, kernel.P_K_P] * (q_p - p[row, kernel.P_Q_P0])
+                - g[G_KFP] * error * n_p - g[G_KFD] * x[6])  # fmt: skip
+    design_d = (p[row, kernel.P_K_D] * (q_d - p[row, kernel.P_Q_D0])
+                - g[G_KFP + 1] * error * n_d - g[G_KFD + 1] * x[7])  # fmt: skip
+    # one tendon: the least-squares tension of the design plus the integrator
+    r_p, r_d = p[row, kernel.P_R_P], p[row, kernel.P_R_D]
+    jj = r_p * r_p + r_d * r_d
+    unclipped = (r_p * design_p + r_d * design_d) / jj + x[8]
+    tension = min(max(unclipped, 0.0), g[G_TENSION_MAX])
+    u[i, 0] = tension
+    u[i, 1] = g[G_TAU_E]
+    u[i, 2] = g[G_TAU_E + 1]
+    # the plant: the kernel's derivative without contact, plus the contact
+    # evaluated once above (the sensor and the dynamics see the same contact)
+    _, _, a_p, a_d, s_rate, s_accel = kernel._derivative(
+        0.0, q_p, q_d, v_p, v_d, slide, slide_rate, cos_p, sin_p, cos_d, sin_d, u, i,
+        p, row, False, False, False)  # fmt: skip
+    load_p, load_d, push = kernel.contact_load(contact, cos_p, sin_p, cos_a, sin_a, p,
+                                               row)  # fmt: skip
+    m11, m12, m22, hh = kernel.mass_terms(p, row, cos_d, sin_d)
+    inverse_det = 1.0 / (m11 * m22 - m12 * m12)
+    a_p += (m22 * load_p - m12 * load_d) * inverse_det
+    a_d += (m11 * load_d - m12 * load_p) * inverse_det
+    s_accel += p[row, kernel.P_INVERSE_MASS] * push
+    # the observer knows the tendon's torque and the measured force's, modelled
+    # at the fingertip perpendicular to the distal link (a_d = l_d)
+    o0, o1, o2, o3 = observer_rates(
+        p, row, m11, m12, m22, hh, q_p, q_d, r_p * tension - force * lever_p,
+        r_d * tension - force * lever_d, g[G_KOD], g[G_KOD + 1], g[G_KOP],
+        g[G_KOP + 1], x[4], x[5], x[6], x[7])  # fmt: skip
+    # the integrator grows along J_aᵀ only, as a tension: ẇ = J_a·(−K_fi F̃ n)/|J_a|²,
+    # and not further into a clipped bound (the controller's anti-windup)
+    w_rate = -error * (g[G_KFI] * n_p * r_p + g[G_KFI + 1] * n_d * r_d) / jj
+    if (unclipped <= 0.0 and w_rate < 0.0) or (
+        unclipped >= g[G_TENSION_MAX] and w_rate > 0.0
+    ):
+        w_rate = 0.0
+    return (v_p, v_d, a_p, a_d, o0, o1, o2, o3, w_rate, s_rate, s_accel)
+
+
+@numba.njit(cache=True, inline="always")
+def _rates(x, g, p, row, u, i, width, mode):
+    """``Ẋ`` of sample ``i`` of the loop ``mode`` names; ``u[i]`` (zeroed) is scratch.
+
+    In the simulation kernels ``mode`` is a constant, so each loop's step
+    compiles alone (a run-time branch to both halves the approach's speed).
+    """
+    if mode == MODE_APPROACH:
+        return _approach_rates(x, g, p, row, u, i)
+    return _stabilize_rates(x, g, p, row, u, i, width > 9)
 
 
 @numba.njit(cache=True)
 def rates_batch(x, g, p, out):
-    """``Ẋ`` of every row of ``x`` ``(N, 10)`` into ``out`` (gains ``g`` ``(N_GAINS,)``)."""
+    """``Ẋ`` of every row of ``x`` ``(N, width)`` into ``out`` (gains ``g`` ``(N_GAINS,)``)."""
     u = np.zeros((x.shape[0], kernel.N_INPUTS))
+    width = x.shape[1]
     for i in range(x.shape[0]):
         row = i if p.shape[0] > 1 else 0
-        r = _rates(x[i], g, p, row, u, i)
-        for k in range(N_CLOSED_LOOP):
+        r = _rates(x[i], g, p, row, u, i, width, int(g[G_MODE]))
+        for k in range(width):
             out[i, k] = r[k]
 
 
 @numba.njit(cache=True, inline="always")
-def _finite(s):
-    """Whether a state is within the divergence bounds (NaN is not)."""
-    return (
-        abs(s[0]) < kernel.MAX_ANGLE and abs(s[1]) < kernel.MAX_ANGLE
-        and abs(s[2]) < MAX_RATE and abs(s[3]) < MAX_RATE
-        and abs(s[4]) < kernel.MAX_ANGLE and abs(s[5]) < kernel.MAX_ANGLE
-        and abs(s[6]) < MAX_RATE and abs(s[7]) < MAX_RATE
-        and abs(s[8]) < MAX_INTEGRATOR and abs(s[9]) < MAX_INTEGRATOR
-    )  # fmt: skip
+def _finite(s, limits):
+    """Whether a state is strictly inside its bounds ``limits`` ``(2, N_KERNEL)`` (NaN is not)."""
+    for k in range(N_KERNEL):  # noqa: SIM110 (numba compiles no generators)
+        if not (limits[0, k] < s[k] < limits[1, k]):
+            return False
+    return True
 
 
 @numba.njit(cache=True, inline="always")
-def _in_terminal_set(s, x_star, terminal, rho):
+def _in_terminal_set(s, x_star, terminal, rho, width):
     value = 0.0
-    for a in range(N_CLOSED_LOOP):
+    for a in range(width):
         da = s[a] - x_star[a]
         row = 0.0
-        for b in range(N_CLOSED_LOOP):
+        for b in range(width):
             row += terminal[a, b] * (s[b] - x_star[b])
         value += da * row
     return value <= rho
 
 
-@numba.njit(cache=True, parallel=True, nogil=True)
-def simulate_batch(x0, g, p, dt, max_steps, check_every, x_star, terminal, rho,
-                   x_end, outcome, steps):  # fmt: skip
+@numba.njit(cache=True, inline="always")
+def _simulate(x0, g, p, dt, max_steps, check_every, x_star, terminal, rho, limits,
+              x_end, outcome, steps, mode):  # fmt: skip
     """RK4 from every row of ``x0`` until it enters the terminal set, diverges, or times out.
 
     The terminal set is ``{X : (X − X*)ᵀ T (X − X*) ≤ rho}``, checked every
-    ``check_every`` steps. Writes the final state, the outcome
-    (``OUTCOME_*``) and the number of steps taken.
+    ``check_every`` steps; a state outside ``limits[0] < X < limits[1]``
+    (``(2, width)``) has diverged (or left the workspace). Writes the final
+    state, the outcome (``OUTCOME_*``) and the number of steps taken.
+
+    The step runs on all :data:`N_KERNEL` entries whatever the loop's width
+    (fixed-length loops the compiler unrolls, 2.5× faster than loops over the
+    width): the entries past the width start at 0 and every loop's rates keep
+    them there (a fixed object's ``s`` and ``ṡ``, the approach's spare entry).
     """
-    n = x0.shape[0]
+    n, width = x0.shape
     u = np.zeros((n, kernel.N_INPUTS))
+    bounds = np.full((2, N_KERNEL), np.inf)
+    bounds[0, :] = -np.inf
+    bounds[:, :width] = limits
     for j in numba.prange(n):
         i = np.int64(j)
         row = i if p.shape[0] > 1 else 0
-        s = np.empty(N_CLOSED_LOOP)
-        stage = np.empty(N_CLOSED_LOOP)
-        total = np.zeros(N_CLOSED_LOOP)
-        for k in range(N_CLOSED_LOOP):
+        s = np.zeros(N_KERNEL)
+        stage = np.zeros(N_KERNEL)
+        total = np.zeros(N_KERNEL)
+        for k in range(width):
             s[k] = x0[i, k]
         result = OUTCOME_UNDECIDED
         taken = 0
-        if _in_terminal_set(s, x_star, terminal, rho):
+        if _in_terminal_set(s, x_star, terminal, rho, width):
             result = OUTCOME_CONVERGED
         while result == OUTCOME_UNDECIDED and taken < max_steps:
-            k1 = _rates(s, g, p, row, u, i)
-            for k in range(N_CLOSED_LOOP):
+            k1 = _rates(s, g, p, row, u, i, width, mode)
+            for k in range(N_KERNEL):
                 total[k] = k1[k]
                 stage[k] = s[k] + 0.5 * dt * k1[k]
-            k2 = _rates(stage, g, p, row, u, i)
-            for k in range(N_CLOSED_LOOP):
+            k2 = _rates(stage, g, p, row, u, i, width, mode)
+            for k in range(N_KERNEL):
                 total[k] += 2.0 * k2[k]
                 stage[k] = s[k] + 0.5 * dt * k2[k]
-            k3 = _rates(stage, g, p, row, u, i)
-            for k in range(N_CLOSED_LOOP):
+            k3 = _rates(stage, g, p, row, u, i, width, mode)
+            for k in range(N_KERNEL):
                 total[k] += 2.0 * k3[k]
                 stage[k] = s[k] + dt * k3[k]
-            k4 = _rates(stage, g, p, row, u, i)
-            for k in range(N_CLOSED_LOOP):
+            k4 = _rates(stage, g, p, row, u, i, width, mode)
+            for k in range(N_KERNEL):
                 s[k] += dt / 6.0 * (total[k] + k4[k])
             taken += 1
-            if not _finite(s):  # NaN fails every comparison too
+            if not _finite(s, bounds):  # NaN fails every comparison too
                 result = OUTCOME_DIVERGED
             elif taken % check_every == 0 and _in_terminal_set(
-                s, x_star, terminal, rho
+                s, x_star, terminal, rho, width
             ):
                 result = OUTCOME_CONVERGED
-        for k in range(N_CLOSED_LOOP):
+        for k in range(width):
             x_end[i, k] = s[k]
         outcome[i] = result
         steps[i] = taken
 
 
+@numba.njit(cache=True, parallel=True, nogil=True)
+def simulate_approach_batch(x0, g, p, dt, max_steps, check_every, x_star, terminal,
+                            rho, limits, x_end, outcome, steps):  # fmt: skip
+    """:func:`_simulate` for the approach loop (arguments as there)."""
+    _simulate(x0, g, p, dt, max_steps, check_every, x_star, terminal, rho, limits,
+              x_end, outcome, steps, MODE_APPROACH)  # fmt: skip
+
+
+@numba.njit(cache=True, parallel=True, nogil=True)
+def simulate_stabilize_batch(x0, g, p, dt, max_steps, check_every, x_star, terminal,
+                             rho, limits, x_end, outcome, steps):  # fmt: skip
+    """:func:`_simulate` for the stabilization loop (arguments as there)."""
+    _simulate(x0, g, p, dt, max_steps, check_every, x_star, terminal, rho, limits,
+              x_end, outcome, steps, MODE_STABILIZE)  # fmt: skip
+
+
+class BatchedLoop:
+    """What every funnel's closed loop offers on top of the compiled kernel.
+
+    Subclasses set :attr:`state_names`, :attr:`units` (the :class:`Scaling`
+    unit of each column of ``z``), :attr:`z_of_x` (the linear part of
+    ``X ↦ z``), :attr:`limits` (``(2, n_states)``: lower and upper bounds per
+    column; leaving them stops a sample as diverged), the packed
+    ``gains`` and ``packed_params``, and :meth:`equilibrium`.
+    """
+
+    state_names: tuple[str, ...]
+    units: tuple[str, ...]
+    z_of_x: Array
+    limits: Array
+    gains: Array
+    packed_params: Array
+    params: FingerParams
+    model: FingerModel
+    disturbance: tuple[float, float]
+
+    @property
+    def n_states(self) -> int:
+        """Length of the closed-loop state ``X``."""
+        return len(self.state_names)
+
+    def equilibrium(self) -> Array:
+        """The closed-loop equilibrium ``X*``."""
+        raise NotImplementedError
+
+    def config(self) -> dict[str, object]:
+        """The loop's gains and settings, for the JSON records."""
+        raise NotImplementedError
+
+    def _pack_gains(
+        self, controller: tuple[tuple[int, str, str], ...], mode: int
+    ) -> None:
+        """Validate into :attr:`gains` the controller's gains, the observer's and ``τ_e``.
+
+        Args:
+            controller: ``(column, attribute, unit)`` of each controller gain
+                (diagonal, non-negative); the observer's ``K_od`` and ``K_op``
+                (positive) and the ``disturbance`` are every loop's.
+            mode: ``MODE_*`` of the loop.
+        """
+        self.gains = np.zeros(N_GAINS)
+        gains = [(column, name, unit, False) for column, name, unit in controller]
+        gains += [(G_KOD, "K_od", "1/s", True), (G_KOP, "K_op", "N·m/rad", True)]
+        for column, name, unit, positive in gains:
+            value = diagonal_gain(name, getattr(self, name), unit, positive=positive)
+            setattr(self, name, value)
+            self.gains[column : column + 2] = value
+        disturbance = np.asarray(self.disturbance, dtype=np.float64)
+        if disturbance.shape != (2,) or not np.all(np.isfinite(disturbance)):
+            raise ValueError(
+                f"disturbance must be 2 finite torques [N·m], got {self.disturbance!r}"
+            )
+        self.gains[G_TAU_E : G_TAU_E + 2] = disturbance
+        self.gains[G_MODE] = mode
+
+    def _states(self, x: npt.ArrayLike, name: str) -> Array:
+        states = np.ascontiguousarray(np.atleast_2d(x), dtype=np.float64)
+        if states.ndim != 2 or states.shape[-1] != self.n_states:
+            raise ValueError(
+                f"{name} must have {self.n_states} columns {self.state_names}, "
+                f"got shape {states.shape}"
+            )
+        return states
+
+    def rates(self, x: npt.ArrayLike) -> Array:
+        """``Ẋ`` at states ``x`` ``(N, n_states)`` (or one state), from the compiled kernel."""
+        states = self._states(x, "x")
+        out = np.empty_like(states)
+        rates_batch(states, self.gains, self.packed_params, out)
+        return out if np.ndim(x) > 1 else out[0]
+
+    def z_rates(self, x: npt.ArrayLike) -> Array:
+        """``ż`` at closed-loop states ``x`` (``z`` is affine in ``X``)."""
+        return self.rates(np.atleast_2d(x)) @ self.z_of_x.T
+
+    def _solve_equilibrium(self, guess: Array) -> Array:
+        """:func:`scipy.optimize.fsolve` on ``Ẋ = 0`` from ``guess``.
+
+        Raises:
+            RuntimeError: If the solver does not converge.
+        """
+        solution, _, flag, message = fsolve(
+            self.rates, guess, full_output=True, xtol=1e-13
+        )
+        if flag != 1 or np.max(np.abs(self.rates(solution))) > 1e-8:
+            raise RuntimeError(f"no closed-loop equilibrium found: {message}")
+        return solution
+
+    def jacobian(self, step: float = 1e-6) -> Array:
+        """``∂Ẋ/∂X`` at the equilibrium, by central differences."""
+        x_star = self.equilibrium()
+        n = self.n_states
+        probes = np.repeat(x_star[None, :], 2 * n, axis=0)
+        for k in range(n):
+            probes[2 * k, k] += step
+            probes[2 * k + 1, k] -= step
+        values = self.rates(probes)
+        return ((values[0::2] - values[1::2]) / (2.0 * step)).T
+
+    def to_z(self, x: npt.ArrayLike) -> Array:
+        """Theorem 1's ``z`` of closed-loop states (``X − X*`` with the estimates as errors)."""
+        return (np.asarray(x, dtype=np.float64) - self.equilibrium()) @ self.z_of_x.T
+
+    def from_z(self, z: npt.ArrayLike) -> Array:
+        """Closed-loop states of ``z`` (the inverse of :meth:`to_z`)."""
+        return (
+            np.asarray(z, dtype=np.float64) @ np.linalg.inv(self.z_of_x).T
+            + self.equilibrium()
+        )
+
+    def simulate(
+        self,
+        x0: npt.ArrayLike,
+        terminal: npt.ArrayLike,
+        rho: float,
+        horizon: float,
+        dt: float = 1e-5,
+        check_every: int = 100,
+    ) -> tuple[Array, npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        """Batched RK4 from ``x0`` ``(N, n_states)`` until the terminal set, divergence or ``horizon``.
+
+        Args:
+            x0: Initial closed-loop states.
+            terminal: ``T`` of the terminal set ``(X − X*)ᵀ T (X − X*) ≤ rho``.
+            rho: Its level (negative: run to the horizon).
+            horizon: Longest simulated time [s].
+            dt: RK4 step [s] (1e-5: 100 kHz).
+            check_every: Steps between terminal-set checks.
+
+        Returns:
+            ``(x_end, outcome, steps)``: final states, ``OUTCOME_*`` codes, steps taken.
+        """
+        states = self._states(x0, "x0")
+        if not (dt > 0 and horizon > 0):
+            raise ValueError(
+                f"dt and horizon must be positive [s], got {dt!r}, {horizon!r}"
+            )
+        return self._integrate(
+            states, self.equilibrium(), terminal, rho,
+            math.ceil(horizon / dt - 1e-9), dt, check_every,
+        )  # fmt: skip
+
+    def _integrate(
+        self,
+        states: Array,
+        x_star: Array,
+        terminal: npt.ArrayLike,
+        rho: float,
+        max_steps: int,
+        dt: float,
+        check_every: int,
+    ) -> tuple[Array, npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        """The loop's simulation kernel (:func:`_simulate`) on checked ``states`` around ``x_star``."""
+        terminal = np.ascontiguousarray(terminal, dtype=np.float64)
+        x_end = np.empty_like(states)
+        outcome = np.empty(states.shape[0], dtype=np.int64)
+        steps = np.empty(states.shape[0], dtype=np.int64)
+        simulate = (
+            simulate_approach_batch if self.gains[G_MODE] == MODE_APPROACH
+            else simulate_stabilize_batch
+        )  # fmt: skip
+        simulate(
+            states, self.gains, self.packed_params, float(dt), int(max_steps),
+            int(check_every), np.ascontiguousarray(x_star, dtype=np.float64),
+            terminal, float(rho), self.limits, x_end, outcome, steps,
+        )  # fmt: skip
+        return x_end, outcome, steps
+
+
 @dataclass
-class ClosedLoop:
+class ClosedLoop(BatchedLoop):
     """The GAC + observer closed loop of Theorem 1 holding a fixed target.
 
     Args:
@@ -215,54 +502,43 @@ class ClosedLoop:
     disturbance: tuple[float, float] = (0.0, 0.0)
     torque_bound: float = math.inf
 
+    state_names = STATE_NAMES
+    units = (
+        ("angle",) * 2
+        + ("rate",) * 2
+        + ("angle",) * 2
+        + ("rate",) * 2
+        + ("torque",) * 2
+    )
+    z_of_x = Z_OF_X
+    limits = np.array([-1.0, 1.0])[:, None] * np.array(
+        [kernel.MAX_ANGLE] * 2 + [MAX_RATE] * 2 + [kernel.MAX_ANGLE] * 2
+        + [MAX_RATE] * 2 + [MAX_INTEGRATOR] * 2)  # fmt: skip
+
     def __post_init__(self) -> None:
         """Validate and pack the gains."""
-        self.gains = np.zeros(N_GAINS)
-        for column, name, unit, positive in (
-            (G_KCP, "K_cp", "N·m/rad", False),
-            (G_KCD, "K_cd", "N·m·s/rad", False),
-            (G_KCI, "K_ci", "N·m/(rad·s)", False),
-            (G_KOD, "K_od", "1/s", True),
-            (G_KOP, "K_op", "N·m/rad", True),
-        ):
-            value = diagonal_gain(name, getattr(self, name), unit, positive=positive)
-            setattr(self, name, value)
-            self.gains[column : column + 2] = value
+        self._pack_gains(
+            (
+                (G_KCP, "K_cp", "N·m/rad"),
+                (G_KCD, "K_cd", "N·m·s/rad"),
+                (G_KCI, "K_ci", "N·m/(rad·s)"),
+            ),
+            MODE_APPROACH,
+        )
         target = np.asarray(self.target, dtype=np.float64)
         if target.shape != (2,) or not np.all(np.isfinite(target)):
             raise ValueError(
                 f"target must be 2 finite angles [rad], got {self.target!r}"
-            )
-        disturbance = np.asarray(self.disturbance, dtype=np.float64)
-        if disturbance.shape != (2,) or not np.all(np.isfinite(disturbance)):
-            raise ValueError(
-                f"disturbance must be 2 finite torques [N·m], got {self.disturbance!r}"
             )
         if not (self.torque_bound > 0):
             raise ValueError(
                 f"torque_bound must be positive [N·m] (inf: none), got {self.torque_bound!r}"
             )
         self.gains[G_TARGET : G_TARGET + 2] = target
-        self.gains[G_TAU_E : G_TAU_E + 2] = disturbance
         self.gains[G_TORQUE_BOUND] = self.torque_bound
         self.model = FingerModel(self.params)
         self.packed_params = pack_plant_params(self.params)[None, :]
         self._equilibrium: Array | None = None
-
-    def rates(self, x: npt.ArrayLike) -> Array:
-        """``Ẋ`` at states ``x`` ``(N, 10)`` (or ``(10,)``), from the compiled kernel."""
-        states = np.ascontiguousarray(np.atleast_2d(x), dtype=np.float64)
-        if states.shape[-1] != N_CLOSED_LOOP:
-            raise ValueError(
-                f"x must have {N_CLOSED_LOOP} columns {STATE_NAMES}, got shape {states.shape}"
-            )
-        out = np.empty_like(states)
-        rates_batch(states, self.gains, self.packed_params, out)
-        return out if np.ndim(x) > 1 else out[0]
-
-    def z_rates(self, x: npt.ArrayLike) -> Array:
-        """``ż`` at closed-loop states ``x`` ``(N, 10)`` (``z`` is affine in ``X``)."""
-        return self.rates(np.atleast_2d(x)) @ Z_OF_X.T
 
     def equilibrium(self) -> Array:
         """The closed-loop equilibrium ``X*``, solved numerically from the nominal one.
@@ -279,76 +555,22 @@ class ClosedLoop:
             guess = np.zeros(N_CLOSED_LOOP)
             guess[0:2] = guess[4:6] = self.gains[G_TARGET : G_TARGET + 2]
             guess[8:10] = -self.gains[G_TAU_E : G_TAU_E + 2]
-            solution, _, flag, message = fsolve(
-                self.rates, guess, full_output=True, xtol=1e-13
-            )
-            if flag != 1 or np.max(np.abs(self.rates(solution))) > 1e-8:
-                raise RuntimeError(f"no closed-loop equilibrium found: {message}")
-            self._equilibrium = solution
+            self._equilibrium = self._solve_equilibrium(guess)
         return self._equilibrium.copy()
 
-    def jacobian(self, step: float = 1e-6) -> Array:
-        """``∂Ẋ/∂X`` at the equilibrium, by central differences (10 × 10)."""
-        x_star = self.equilibrium()
-        probes = np.repeat(x_star[None, :], 2 * N_CLOSED_LOOP, axis=0)
-        for k in range(N_CLOSED_LOOP):
-            probes[2 * k, k] += step
-            probes[2 * k + 1, k] -= step
-        values = self.rates(probes)
-        return ((values[0::2] - values[1::2]) / (2.0 * step)).T
-
-    def to_z(self, x: npt.ArrayLike) -> Array:
-        """Theorem 1's ``z`` of closed-loop states (see the module docstring)."""
-        return (np.asarray(x, dtype=np.float64) - self.equilibrium()) @ Z_OF_X.T
-
-    def from_z(self, z: npt.ArrayLike) -> Array:
-        """Closed-loop states of Theorem 1's ``z`` (the inverse of :meth:`to_z`)."""
-        return (
-            np.asarray(z, dtype=np.float64) @ np.linalg.inv(Z_OF_X).T
-            + self.equilibrium()
-        )
-
-    def simulate(
-        self,
-        x0: npt.ArrayLike,
-        terminal: npt.ArrayLike,
-        rho: float,
-        horizon: float,
-        dt: float = 1e-5,
-        check_every: int = 100,
-    ) -> tuple[Array, npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-        """Batched RK4 from ``x0`` ``(N, 10)`` until the terminal set, divergence or ``horizon``.
-
-        Args:
-            x0: Initial closed-loop states.
-            terminal: ``T`` of the terminal set ``(X − X*)ᵀ T (X − X*) ≤ rho``.
-            rho: Its level.
-            horizon: Longest simulated time [s].
-            dt: RK4 step [s] (1e-5: 100 kHz).
-            check_every: Steps between terminal-set checks.
-
-        Returns:
-            ``(x_end, outcome, steps)``: final states, ``OUTCOME_*`` codes, steps taken.
-        """
-        states = np.ascontiguousarray(np.atleast_2d(x0), dtype=np.float64)
-        if states.shape[-1] != N_CLOSED_LOOP:
-            raise ValueError(
-                f"x0 must have {N_CLOSED_LOOP} columns, got {states.shape}"
-            )
-        if not (dt > 0 and horizon > 0):
-            raise ValueError(
-                f"dt and horizon must be positive [s], got {dt!r}, {horizon!r}"
-            )
-        terminal = np.ascontiguousarray(terminal, dtype=np.float64)
-        x_end = np.empty_like(states)
-        outcome = np.empty(states.shape[0], dtype=np.int64)
-        steps = np.empty(states.shape[0], dtype=np.int64)
-        simulate_batch(
-            states, self.gains, self.packed_params, float(dt),
-            math.ceil(horizon / dt - 1e-9), int(check_every), self.equilibrium(),
-            terminal, float(rho), x_end, outcome, steps,
-        )  # fmt: skip
-        return x_end, outcome, steps
+    def config(self) -> dict[str, object]:
+        """The gains and settings, for the JSON records."""
+        return {
+            "loop": "approach",
+            "target": list(self.target),
+            "K_cp": self.K_cp.tolist(),
+            "K_cd": self.K_cd.tolist(),
+            "K_ci": self.K_ci.tolist(),
+            "K_od": self.K_od.tolist(),
+            "K_op": self.K_op.tolist(),
+            "disturbance": list(self.disturbance),
+            "torque_bound": self.torque_bound,
+        }
 
 
 def reference_rates(loop: ClosedLoop, x: npt.ArrayLike) -> Array:
@@ -358,7 +580,7 @@ def reference_rates(loop: ClosedLoop, x: npt.ArrayLike) -> Array:
     ``solve_ivp`` reference of the benchmark.
     """
     x = np.asarray(x, dtype=np.float64)
-    params, model = loop.params, loop.model
+    model = loop.model
     q, qdot, q_hat, qdot_hat, integrator = x[0:2], x[2:4], x[4:6], x[6:8], x[8:10]
     target = np.asarray(loop.target, dtype=np.float64)
     spring = model.spring_torque(q)
@@ -369,21 +591,30 @@ def reference_rates(loop: ClosedLoop, x: npt.ArrayLike) -> Array:
         loop.torque_bound,
     )
     qddot = model.forward_dynamics(q, qdot, tau + np.asarray(loop.disturbance))
-    mass = model.mass_matrix(q)
+    return np.concatenate(
+        [qdot, qddot, *observer_reference_rates(loop, q, q_hat, qdot_hat, tau),
+         -loop.K_ci * error]
+    )  # fmt: skip
+
+
+def observer_reference_rates(
+    loop: BatchedLoop, q: Array, q_hat: Array, qdot_hat: Array, torque: Array
+) -> tuple[Array, Array]:
+    """``(dx̂₁/dt, dx̂₂/dt)`` of the observer in numpy, knowing the joint ``torque`` [N·m].
+
+    The reference statements' observer (the kernels call
+    :func:`~funnelgrasp.controllers.estimators.observer_rates`).
+    """
+    model = loop.model
     innovation = q - q_hat
     observer_force = (
-        tau
+        torque
         - model.coriolis_matrix(q, qdot_hat) @ qdot_hat
-        - params.damping * qdot_hat
-        - spring
+        - loop.params.damping * qdot_hat
+        - model.spring_torque(q)
         + loop.K_op * innovation
     )
-    return np.concatenate(
-        [
-            qdot,
-            qddot,
-            qdot_hat + loop.K_od * innovation,
-            np.linalg.solve(mass, observer_force),
-            -loop.K_ci * error,
-        ]
+    return (
+        qdot_hat + loop.K_od * innovation,
+        np.linalg.solve(model.mass_matrix(q), observer_force),
     )

@@ -19,15 +19,16 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from funnelgrasp.funnels.closed_loop import ClosedLoop
+from funnelgrasp.funnels.closed_loop import BatchedLoop, ClosedLoop
 from funnelgrasp.funnels.lyapunov import (
     QuadraticLyapunov,
     Scaling,
     quadratic_lyapunov,
 )
 from funnelgrasp.funnels.montecarlo import TerminalSet, montecarlo_radius, terminal_set
+from funnelgrasp.funnels.stabilization import StabilizationLoop
 
-__all__ = ["DomainEstimate", "Funnel", "approach_funnel"]
+__all__ = ["DomainEstimate", "Funnel", "approach_funnel", "stabilization_funnel"]
 
 Array = npt.NDArray[np.float64]
 KINDS = ("lyapunov", "montecarlo")
@@ -82,7 +83,7 @@ class Funnel:
     def __init__(
         self,
         name: str,
-        loop: ClosedLoop,
+        loop: BatchedLoop,
         scaling: Scaling | None = None,
         goal_fraction: float = 1.0,
         seed: int = 0,
@@ -111,12 +112,12 @@ class Funnel:
         return self.loop.equilibrium()
 
     def state_map(self, x: npt.ArrayLike) -> Array:
-        """Theorem 1's ``z`` of closed-loop states ``X`` (``(..., 10)``)."""
+        """Theorem 1's ``z`` of closed-loop states ``X`` (``(..., n_states)``)."""
         return self.loop.to_z(x)
 
     def scaled(self, x: npt.ArrayLike) -> Array:
         """Scaled coordinates ``w = z / scale`` of closed-loop states."""
-        return self.state_map(x) / self.scaling.vector
+        return self.state_map(x) / self.scaling.of(self.loop)
 
     # ------------------------------------------------------------ membership
     def goal_contains(self, x: npt.ArrayLike) -> npt.NDArray[np.bool_] | bool:
@@ -188,3 +189,19 @@ def approach_funnel(loop: ClosedLoop | None = None, **kwargs: Any) -> Funnel:
         **kwargs: :class:`ClosedLoop` arguments (``target``, ``K_od``, ...).
     """
     return Funnel("approach", loop if loop is not None else ClosedLoop(**kwargs))
+
+
+def stabilization_funnel(
+    loop: StabilizationLoop | None = None, **kwargs: Any
+) -> Funnel:
+    """The Grasp Stabilization funnel: force controller (tendon) + observer pressing on an object.
+
+    Args:
+        loop: The closed loop; ``StabilizationLoop(**kwargs)`` if ``None``
+            (the middle object of the environment's ranges, ``F_ref`` 0.35 N).
+        **kwargs: :class:`StabilizationLoop` arguments (``obj``,
+            ``force_reference``, ``K_od``, ...).
+    """
+    return Funnel(
+        "stabilize", loop if loop is not None else StabilizationLoop(**kwargs)
+    )

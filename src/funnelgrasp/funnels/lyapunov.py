@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import solve_continuous_lyapunov
 
-from funnelgrasp.funnels.closed_loop import N_CLOSED_LOOP, Z_OF_X, ClosedLoop
+from funnelgrasp.funnels.closed_loop import N_CLOSED_LOOP, BatchedLoop, ClosedLoop
 
 __all__ = [
     "LevelEstimate",
@@ -48,18 +48,22 @@ class Scaling:
     [N·m] of integrator error: magnitudes of the same weight in a grasp (a
     tenth of a radian, the speed that covers it in a tenth of a second, and the
     torque the proportional gain gives for it at Table II gains, ≈ 0.6 N·m, cut
-    to a sixth so the integrator is not the cheap direction).
+    to a sixth so the integrator is not the cheap direction). The
+    stabilization loop adds ``tension`` [N] of integrator error (a third of
+    the middle touch tension), and a movable object's ``displacement`` [m]
+    and ``speed`` [m/s] (a centimetre, covered in a tenth of a second).
     """
 
     angle: float = 0.1
     rate: float = 1.0
     torque: float = 0.1
+    tension: float = 0.5
+    displacement: float = 0.01
+    speed: float = 0.1
 
-    @property
-    def vector(self) -> Array:
-        """``scale`` in the order of ``z`` (10 entries)."""
-        a, r, t = self.angle, self.rate, self.torque
-        return np.array([a, a, r, r, a, a, r, r, t, t])
+    def of(self, loop: BatchedLoop) -> Array:
+        """``scale`` for each column of ``loop``'s ``z``, by the column's unit."""
+        return np.array([getattr(self, unit) for unit in loop.units])
 
     def as_dict(self) -> dict[str, float | str]:
         """For the JSON records."""
@@ -67,7 +71,9 @@ class Scaling:
             "angle_rad": self.angle,
             "rate_rad_per_s": self.rate,
             "torque_Nm": self.torque,
-            "z_order": "[x̃₁(2), x₂(2), z₁(2), z₂(2), ε̃(2)]",
+            "tension_N": self.tension,
+            "displacement_m": self.displacement,
+            "speed_m_per_s": self.speed,
         }
 
 
@@ -146,18 +152,23 @@ class QuadraticLyapunov:
         A: The linearisation in ``w``.
     """
 
-    loop: ClosedLoop
+    loop: BatchedLoop
     scaling: Scaling
     P: Array
     A: Array
 
+    @property
+    def scale(self) -> Array:
+        """The scale of each column of ``z``."""
+        return self.scaling.of(self.loop)
+
     def w_of_x(self, x: Array) -> Array:
         """Scaled coordinates of closed-loop states."""
-        return self.loop.to_z(x) / self.scaling.vector
+        return self.loop.to_z(x) / self.scale
 
     def x_of_w(self, w: Array) -> Array:
         """Closed-loop states of scaled coordinates."""
-        return self.loop.from_z(np.asarray(w) * self.scaling.vector)
+        return self.loop.from_z(np.asarray(w) * self.scale)
 
     def value(self, w: Array) -> Array:
         """``V`` of points ``(N, 10)``."""
@@ -165,13 +176,13 @@ class QuadraticLyapunov:
 
     def rate(self, w: Array) -> Array:
         """``V̇ = 2 wᵀ P ẇ`` along the nonlinear closed loop."""
-        wdot = self.loop.z_rates(self.x_of_w(w)) / self.scaling.vector
+        wdot = self.loop.z_rates(self.x_of_w(w)) / self.scale
         return 2.0 * np.einsum("ni,ij,nj->n", w, self.P, wdot)
 
     def sample(self, rho: float, n: int, rng: np.random.Generator) -> Array:
         """``n`` points uniform in the ellipsoid ``{wᵀ P w ≤ rho}``."""
         chol = np.linalg.cholesky(self.P)  # P = L Lᵀ, so w = √ρ L⁻ᵀ b
-        ball = _sample_ball(rng, n, N_CLOSED_LOOP)
+        ball = _sample_ball(rng, n, self.loop.n_states)
         return math.sqrt(rho) * np.linalg.solve(chol.T, ball.T).T
 
     def certify(self, samples: int, seed: int, rho_max: float = 1e6) -> LevelEstimate:
@@ -180,12 +191,12 @@ class QuadraticLyapunov:
 
     def terminal_matrix(self) -> Array:
         """``T`` with ``V = (X − X*)ᵀ T (X − X*)`` in closed-loop states."""
-        scaled = Z_OF_X / self.scaling.vector[:, None]
+        scaled = self.loop.z_of_x / self.scale[:, None]
         return scaled.T @ self.P @ scaled
 
 
 def quadratic_lyapunov(
-    loop: ClosedLoop, scaling: Scaling | None = None
+    loop: BatchedLoop, scaling: Scaling | None = None
 ) -> QuadraticLyapunov:
     """The linearisation's quadratic Lyapunov function (``A_wᵀ P + P A_w = −I``).
 
@@ -193,7 +204,7 @@ def quadratic_lyapunov(
         ValueError: If the linearisation is not Hurwitz (no such ``P``).
     """
     scaling = scaling or Scaling()
-    change = Z_OF_X / scaling.vector[:, None]  # w = change · (X − X*)
+    change = loop.z_of_x / scaling.of(loop)[:, None]  # w = change · (X − X*)
     a_w = change @ loop.jacobian() @ np.linalg.inv(change)
     eigenvalues = np.linalg.eigvals(a_w)
     if np.max(eigenvalues.real) >= 0.0:
@@ -201,7 +212,7 @@ def quadratic_lyapunov(
             "the closed loop's linearisation is not Hurwitz (largest real part "
             f"{np.max(eigenvalues.real):.3g} 1/s): no quadratic Lyapunov function"
         )
-    p = solve_continuous_lyapunov(a_w.T, -np.eye(N_CLOSED_LOOP))
+    p = solve_continuous_lyapunov(a_w.T, -np.eye(loop.n_states))
     return QuadraticLyapunov(loop, scaling, 0.5 * (p + p.T), a_w)
 
 
@@ -239,8 +250,13 @@ class PaperLyapunov:
         """``λ_min(B(y))`` at distal angles ``q_d``."""
         return np.linalg.eigvalsh(self.matrix(np.asarray(q_d, dtype=np.float64)))[:, 0]
 
+    @property
+    def scale(self) -> Array:
+        """The scale of each column of ``z``."""
+        return self.scaling.of(self.loop)
+
     def _z_of_w(self, w: Array) -> Array:
-        return np.asarray(w) * self.scaling.vector
+        return np.asarray(w) * self.scale
 
     def value(self, w: Array) -> Array:
         """``V`` of scaled points ``(N, 10)``."""
@@ -264,7 +280,7 @@ class PaperLyapunov:
     def sample(self, rho: float, n: int, rng: np.random.Generator) -> Array:
         """Points of ``{V ≤ rho}``: the ellipsoid of ``B`` at the target, kept where ``V ≤ rho``."""
         b = self.matrix(np.array([self.loop.equilibrium()[1]]))[0]
-        scaled_b = b * np.outer(self.scaling.vector, self.scaling.vector)
+        scaled_b = b * np.outer(self.scale, self.scale)
         chol = np.linalg.cholesky(scaled_b)
         ball = _sample_ball(rng, n, N_CLOSED_LOOP)
         return math.sqrt(rho) * np.linalg.solve(chol.T, ball.T).T

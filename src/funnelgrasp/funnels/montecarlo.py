@@ -1,8 +1,8 @@
 """Monte-Carlo estimates of a domain of attraction: shells, bisection, confidence.
 
 Initial states lie on shells ``|w| = r`` of the scaled coordinates
-``w = z / scale`` (:class:`~funnelgrasp.funnels.lyapunov.Scaling`): in all ten
-directions (``"full"``) or in the observer-error directions ``z₁, z₂`` alone
+``w = z / scale`` (:class:`~funnelgrasp.funnels.lyapunov.Scaling`): in all
+directions of the loop's state (``"full"``) or in the observer-error directions ``z₁, z₂`` alone
 (``"observer"``: the true state at rest on the target, the estimate wrong).
 A sample *converges* when it enters a certified terminal set, a small level
 set of the linearisation's Lyapunov function on which ``V̇ < 0`` was checked
@@ -21,8 +21,9 @@ confidence (about ``3/N``).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -31,7 +32,7 @@ from funnelgrasp.funnels.closed_loop import (
     N_CLOSED_LOOP,
     OUTCOME_CONVERGED,
     OUTCOME_DIVERGED,
-    ClosedLoop,
+    BatchedLoop,
 )
 from funnelgrasp.funnels.lyapunov import (
     LevelEstimate,
@@ -44,6 +45,7 @@ __all__ = [
     "MonteCarloEstimate",
     "TerminalSet",
     "confidence_bound",
+    "failing_points",
     "montecarlo_radius",
     "shell_points",
     "terminal_set",
@@ -51,8 +53,9 @@ __all__ = [
 
 Array = npt.NDArray[np.float64]
 
-#: which components of ``w`` a shell spans
-DIRECTIONS = {"full": slice(0, N_CLOSED_LOOP), "observer": slice(4, 8)}
+#: which components of ``w`` a shell spans (``None``: all of them); the observer
+#: errors are columns 4-7 in every loop
+DIRECTIONS = {"full": slice(0, None), "observer": slice(4, 8)}
 
 
 def confidence_bound(samples: int, confidence: float = 0.95) -> float:
@@ -61,18 +64,21 @@ def confidence_bound(samples: int, confidence: float = 0.95) -> float:
 
 
 def shell_points(
-    rng: np.random.Generator, n: int, radius: float, directions: str = "full"
+    rng: np.random.Generator,
+    n: int,
+    radius: float,
+    directions: str = "full",
+    n_states: int = N_CLOSED_LOOP,
 ) -> Array:
-    """``n`` points uniform on the shell ``|w| = radius`` spanned by ``directions``."""
+    """``n`` points ``(n, n_states)`` uniform on the shell ``|w| = radius`` spanned by ``directions``."""
     if directions not in DIRECTIONS:
         raise ValueError(
             f"directions must be one of {tuple(DIRECTIONS)}, got {directions!r}"
         )
+    w = np.zeros((n, n_states))
     span = DIRECTIONS[directions]
-    dim = span.stop - span.start
-    unit = rng.normal(size=(n, dim))
+    unit = rng.normal(size=w[:, span].shape)
     unit /= np.linalg.norm(unit, axis=1, keepdims=True)
-    w = np.zeros((n, N_CLOSED_LOOP))
     w[:, span] = radius * unit
     return w
 
@@ -86,7 +92,7 @@ class TerminalSet:
     certificate: LevelEstimate
 
     def contains(self, w: Array) -> npt.NDArray[np.bool_]:
-        """Whether scaled points ``(N, 10)`` lie inside."""
+        """Whether scaled points ``(N, n_states)`` lie inside."""
         return self.lyapunov.value(np.atleast_2d(w)) <= self.rho
 
     def as_dict(self) -> dict[str, object]:
@@ -95,7 +101,7 @@ class TerminalSet:
 
 
 def terminal_set(
-    loop: ClosedLoop,
+    loop: BatchedLoop,
     lyapunov: QuadraticLyapunov | None = None,
     fraction: float = 0.1,
     samples: int = 2000,
@@ -125,6 +131,9 @@ class MonteCarloEstimate:
     seed: int
     capped: bool
     confidence_95: float
+    horizon: float
+    dt: float
+    check_every: int
     shells: list[dict[str, float | int]] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, object]:
@@ -136,12 +145,28 @@ class MonteCarloEstimate:
             "seed": self.seed,
             "capped": self.capped,
             "failing_fraction_below_95": self.confidence_95,
+            "horizon_s": self.horizon,
+            "dt_s": self.dt,
+            "check_every": self.check_every,
             "shells": self.shells,
         }
 
 
+def _shell(
+    loop: BatchedLoop,
+    seed: int,
+    index: int,
+    samples: int,
+    radius: float,
+    directions: str,
+) -> Array:
+    """The points of shell number ``index`` of a bisection (seeded by ``[seed, index]``)."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, index]))
+    return shell_points(rng, samples, radius, directions, loop.n_states)
+
+
 def montecarlo_radius(
-    loop: ClosedLoop,
+    loop: BatchedLoop,
     terminal: TerminalSet,
     samples: int,
     seed: int,
@@ -176,8 +201,7 @@ def montecarlo_radius(
     shells: list[dict[str, float | int]] = []
 
     def shell_converges(radius: float) -> bool:
-        rng = np.random.default_rng(np.random.SeedSequence([seed, len(shells)]))
-        w = shell_points(rng, samples, radius, directions)
+        w = _shell(loop, seed, len(shells), samples, radius, directions)
         x0 = transform.x_of_w(w)
         _, outcome, steps = loop.simulate(
             x0, terminal_matrix, terminal.rho, horizon, dt, check_every
@@ -228,5 +252,38 @@ def montecarlo_radius(
         seed=seed,
         capped=capped,
         confidence_95=confidence_bound(samples),
+        horizon=horizon,
+        dt=dt,
+        check_every=check_every,
         shells=shells,
     )
+
+
+def failing_points(
+    loop: BatchedLoop, terminal: TerminalSet, evidence: Mapping[str, Any]
+) -> Array:
+    """The scaled points ``w`` that did not converge on the failing shells of an estimate.
+
+    ``evidence`` is a :meth:`MonteCarloEstimate.as_dict` (a Monte-Carlo
+    :class:`~funnelgrasp.funnels.funnel.DomainEstimate`'s ``evidence``): each
+    failing shell is drawn again from its seed and simulated again with the
+    estimate's horizon and step. Smallest shell first; empty when none failed.
+    """
+    samples = int(evidence["samples"])
+    failed = sorted(
+        (shell["radius"], index)
+        for index, shell in enumerate(evidence["shells"])
+        if shell["converged"] < samples
+    )
+    points = [np.zeros((0, loop.n_states))]
+    for radius, index in failed:
+        w = _shell(
+            loop, int(evidence["seed"]), index, samples, radius, evidence["directions"]
+        )
+        _, outcome, _ = loop.simulate(
+            terminal.lyapunov.x_of_w(w), terminal.lyapunov.terminal_matrix(),
+            terminal.rho, evidence["horizon_s"], evidence["dt_s"],
+            evidence["check_every"],
+        )  # fmt: skip
+        points.append(w[outcome != OUTCOME_CONVERGED])
+    return np.concatenate(points)

@@ -298,28 +298,12 @@ def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, 
     object_rate = x5 if inverse_mass != 0.0 else 0.0
     push = 0.0  # contact force on the disk along its slide [N]
     if (proximal_near or distal_near) and p[row, P_HAS_OBJECT] != 0.0:
-        _, fx_p, fy_p, _, a_p, m_p, _, fx_d, fy_d, _, a_d, m_d = _contact(
-            cos_p,
-            sin_p,
-            cos_a,
-            sin_a,
-            x2,
-            x3,
-            x4,
-            object_rate,
-            p,
-            row,
-            False,
-            proximal_near,
-            distal_near,
-        )
-        # τ = Jᵀ F at each contact point, plus the friction moments on each link
-        tip_force_d = a_d * (-sin_a * fx_d + cos_a * fy_d) + m_d
-        tau_p += a_p * (-sin_p * fx_p + cos_p * fy_p) + m_p
-        tau_p += l_p * (-sin_p * fx_d + cos_p * fy_d) + tip_force_d
-        tau_d += tip_force_d
-        # the reaction pushes the disk along its slide
-        push = -((fx_p + fx_d) * p[row, P_SLIDE_X] + (fy_p + fy_d) * p[row, P_SLIDE_Y])
+        contact_p, contact_d, push = contact_load(
+            _contact(cos_p, sin_p, cos_a, sin_a, x2, x3, x4, object_rate, p, row, False,
+                     proximal_near, distal_near),
+            cos_p, sin_p, cos_a, sin_a, p, row)  # fmt: skip
+        tau_p += contact_p
+        tau_d += contact_d
     # the slide's spring and damper act whether or not the finger touches
     object_accel = inverse_mass * (
         push - p[row, P_SLIDE_STIFFNESS] * x4 - p[row, P_SLIDE_DAMPING] * x5
@@ -328,6 +312,21 @@ def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, 
     qdd_p = (m22 * tau_p - m12 * tau_d) * inverse_det
     qdd_d = (m11 * tau_d - m12 * tau_p) * inverse_det
     return x2, x3, qdd_p, qdd_d, object_rate, object_accel
+
+
+@_inline
+def contact_load(contact, cos_p, sin_p, cos_a, sin_a, p, row):
+    """``(τ_p, τ_d, push)`` of a :func:`_contact` result: joint torques [N·m], slide force [N].
+
+    ``τ = Jᵀ F`` at each contact point plus the friction moments on each link;
+    the reaction pushes the disk along its slide.
+    """
+    _, fx_p, fy_p, _, a_p, m_p, _, fx_d, fy_d, _, a_d, m_d = contact
+    tip_force_d = a_d * (-sin_a * fx_d + cos_a * fy_d) + m_d
+    tau_p = (a_p * (-sin_p * fx_p + cos_p * fy_p) + m_p
+             + p[row, P_L_P] * (-sin_p * fx_d + cos_p * fy_d) + tip_force_d)  # fmt: skip
+    push = -((fx_p + fx_d) * p[row, P_SLIDE_X] + (fy_p + fy_d) * p[row, P_SLIDE_Y])
+    return tau_p, tip_force_d, push
 
 
 @_inline

@@ -1,0 +1,116 @@
+"""The Grasp Stabilization loop and funnel: kernel, pressing equilibrium, convergence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from funnelgrasp.envs.tasks import nominal_object
+from funnelgrasp.funnels import StabilizationLoop, stabilization_funnel
+from funnelgrasp.funnels.closed_loop import OUTCOME_CONVERGED
+from funnelgrasp.funnels.montecarlo import shell_points
+from funnelgrasp.funnels.stabilization import stabilization_reference_rates
+
+# [rad, rad/s, rad, rad/s, N]: spreads that leave and re-enter contact
+SPREAD = np.array([0.02, 0.02, 0.5, 0.5, 0.02, 0.02, 0.5, 0.5, 0.5])
+
+
+@pytest.fixture(scope="module")
+def loop() -> StabilizationLoop:
+    return StabilizationLoop()
+
+
+@pytest.fixture(scope="module")
+def movable_loop() -> StabilizationLoop:
+    return StabilizationLoop(obj=nominal_object(movable=True), force_reference=0.5)
+
+
+@pytest.fixture(scope="module")
+def funnel(loop):
+    return stabilization_funnel(loop)
+
+
+def _spread(loop: StabilizationLoop) -> np.ndarray:
+    return np.r_[SPREAD, [2e-3, 0.05]] if loop.movable else SPREAD
+
+
+@pytest.mark.parametrize("which", ["loop", "movable_loop"])
+def test_kernel_matches_the_numpy_statement(which, request) -> None:
+    loop = request.getfixturevalue(which)
+    rng = np.random.default_rng(3)
+    x = loop.equilibrium() + rng.normal(size=(30, loop.n_states)) * _spread(loop)
+    force = loop.contact_force(x)
+    assert (force == 0).any()
+    assert (force > 0).any()
+    compiled = loop.rates(x)
+    reference = np.array([stabilization_reference_rates(loop, row) for row in x])
+    scale = np.abs(reference).max(axis=0) + 1.0
+    assert np.max(np.abs(compiled - reference) / scale) < 1e-10
+
+
+@pytest.mark.parametrize("which", ["loop", "movable_loop"])
+def test_equilibrium_presses_with_the_reference_at_rest(which, request) -> None:
+    loop = request.getfixturevalue(which)
+    x_star = loop.equilibrium()
+    assert np.max(np.abs(loop.rates(x_star))) < 1e-8
+    assert loop.contact_force(x_star) == pytest.approx(loop.force_reference, abs=1e-9)
+    np.testing.assert_allclose(x_star[2:4], 0.0, atol=1e-12)
+    if loop.movable:  # the finger pushes the disk against its slide spring
+        assert x_star[10] == pytest.approx(0.0, abs=1e-12)
+        assert abs(x_star[9]) > 1e-3
+
+
+@pytest.mark.parametrize("which", ["loop", "movable_loop"])
+def test_equilibrium_is_isolated_and_stable(which, request) -> None:
+    """Tendon mode: three equations (two joints, F = F_ref) for q and w, no zero pole."""
+    loop = request.getfixturevalue(which)
+    eigenvalues = np.linalg.eigvals(loop.jacobian())
+    assert np.max(eigenvalues.real) < -0.05
+
+
+def test_a_stronger_push_needs_more_tension(loop) -> None:
+    harder = StabilizationLoop(force_reference=2 * loop.force_reference)
+    assert harder.tension(harder.equilibrium()) > loop.tension(loop.equilibrium())
+
+
+def test_goal_is_certified_and_its_states_converge_at_once(funnel) -> None:
+    assert funnel.goal.rho > 0
+    assert funnel.goal_contains(funnel.equilibrium)
+    rng = np.random.default_rng(0)
+    w = funnel.lyapunov.sample(funnel.goal.rho, 200, rng)
+    assert np.all(funnel.lyapunov.rate(w) < 0)
+
+
+def test_fresh_samples_on_a_small_shell_converge(funnel) -> None:
+    """The sweep measured every shell up to radius 8 (observer) converging; 1 is well inside."""
+    rng = np.random.default_rng(11)
+    for directions in ("full", "observer"):
+        w = shell_points(rng, 6, 1.0, directions, funnel.loop.n_states)
+        _, outcome, _ = funnel.loop.simulate(
+            funnel.lyapunov.x_of_w(w), funnel.lyapunov.terminal_matrix(),
+            funnel.goal.rho, horizon=60.0, dt=5e-5,
+        )  # fmt: skip
+        assert np.all(outcome == OUTCOME_CONVERGED), directions
+
+
+def test_a_finger_lifted_off_the_object_closes_on_it_again(loop, funnel) -> None:
+    """Off the object the force error is −F_ref: the integrator pulls until contact returns."""
+    x0 = loop.equilibrium()
+    x0[0:2] -= 0.05  # open both joints: the fingertip leaves the disk
+    x0[4:6] = x0[0:2]
+    assert loop.contact_force(x0) == 0.0
+    _, outcome, _ = loop.simulate(
+        x0, funnel.lyapunov.terminal_matrix(), funnel.goal.rho, 60.0, 5e-5
+    )
+    assert outcome[0] == OUTCOME_CONVERGED
+
+
+def test_bad_arguments_name_themselves() -> None:
+    with pytest.raises(ValueError, match="force_reference"):
+        StabilizationLoop(force_reference=-0.1)
+    with pytest.raises(ValueError, match="tension_max"):
+        StabilizationLoop(tension_max=0.0)
+    with pytest.raises(ValueError, match="K_od"):
+        StabilizationLoop(K_od=0.0)
+    with pytest.raises(ValueError, match="x0 must have 9 columns"):
+        StabilizationLoop().simulate(np.zeros((1, 10)), np.eye(9), 1.0, 1.0)
