@@ -8,6 +8,7 @@ from funnelgrasp.controllers.estimators import (
     measured_contact_torque,
 )
 from funnelgrasp.controllers.force import ContactForceController
+from funnelgrasp.controllers.manipulation import ManipulationController
 from funnelgrasp.controllers.reference import MinimumJerkReference
 
 __all__ = [
@@ -15,6 +16,7 @@ __all__ = [
     "FIG2_TARGET",
     "ContactForceController",
     "GraspApproachController",
+    "ManipulationController",
     "MinimumJerkReference",
     "NonlinearObserver",
     "NumericalDifferentiator",

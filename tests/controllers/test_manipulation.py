@@ -1,0 +1,75 @@
+"""The Manipulation controller: pushes an unknown movable object to a target, force in its band."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from funnelgrasp.controllers import ManipulationController
+from funnelgrasp.envs.tasks import TaskLimits, nominal_object
+from funnelgrasp.plant import FingerModel, FingerPlant, ForceSensor
+from funnelgrasp.plant.sensors import GaussianNoise
+from funnelgrasp.sim import simulate
+
+LIMITS = TaskLimits()
+
+
+def _push(target, **material):
+    """From the touching pose (object at rest, s = 0) for 3 s, with sensor and joint noise."""
+    q0 = FingerModel().static_equilibrium(1.5)  # the nominal object touches here
+    plant = FingerPlant(obj=replace(nominal_object(movable=True), **material))
+    controller = ManipulationController(target=target)
+    result = simulate(
+        plant, controller, [*q0, 0.0, 0.0, 0.0, 0.0], 3.0,
+        sensor=ForceSensor(noise_std=0.01), noise=GaussianNoise(5e-4), seed=0,
+    )  # fmt: skip
+    return result, controller
+
+
+@pytest.mark.parametrize("target", [0.003, 0.008, 0.012])
+@pytest.mark.parametrize(
+    "material",
+    [{"contact_stiffness": 1e4}, {"contact_stiffness": 5e4, "slide_stiffness": 50.0},
+     {"slide_stiffness": 20.0, "mass": 0.1, "friction": 0.3}],
+)  # fmt: skip
+def test_reaches_the_target_with_the_force_in_the_band(target, material) -> None:
+    """The env's manipulation success: |s − s*| ≤ 2 mm, force in [0.05, 3] N, held."""
+    result, _ = _push(target, **material)
+    s = result.states[:, 4]
+    settled = slice(-1000, None)  # the last second
+    assert np.all(np.abs(s[settled] - target) <= LIMITS.position_tolerance)
+    force = result.contact_force[100:]  # after the first 0.1 s
+    low, high = LIMITS.force_band
+    assert np.all((force >= low) & (force <= high))
+    assert np.all(result.inputs[:-1, 0] >= 0.0)  # the tendon only pulls
+
+
+def test_its_displacement_estimate_misses_by_the_penetration() -> None:
+    """ŝ is the fingertip's travel: once settled it misses s by the penetration (F/k)^(2/3).
+
+    Plus 0.3 mm for the joint noise (0.5 mrad on a 0.2 m finger) and slip.
+    """
+    stiffness = 1e4  # the softest object: the largest penetration
+    result, controller = _push(0.01, contact_stiffness=stiffness)
+    settled = slice(200, -1)  # after 0.2 s
+    estimate = result.internals["displacement"][settled].ravel()
+    error = np.abs(estimate - result.states[settled, 4])
+    penetration = (result.contact_force[settled] / stiffness) ** (2.0 / 3.0)
+    assert np.all(error <= penetration + 3e-4)
+    assert (
+        error.max() > 0.5 * penetration.max()
+    )  # the bias is there: not a vacuous bound
+    assert controller.displacement.shape == (1,)
+
+
+def test_bad_arguments_name_themselves() -> None:
+    with pytest.raises(ValueError, match="target"):
+        ManipulationController(target=float("nan"))
+    with pytest.raises(ValueError, match="slide_direction"):
+        ManipulationController(slide_direction=(0.0, 0.0))
+    with pytest.raises(ValueError, match="force_band"):
+        ManipulationController(force_band=(1.0, 1.01), band_margin=0.02)
+    with pytest.raises(ValueError, match="touch_point"):
+        ManipulationController(touch_point=(0.0,))
