@@ -5,11 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from funnelgrasp.controllers import ContactForceController
 from funnelgrasp.envs.tasks import nominal_object
 from funnelgrasp.funnels import StabilizationLoop, stabilization_funnel
 from funnelgrasp.funnels.closed_loop import OUTCOME_CONVERGED
 from funnelgrasp.funnels.montecarlo import shell_points
 from funnelgrasp.funnels.stabilization import stabilization_reference_rates
+from funnelgrasp.sim.closed_loop import Measurement
 
 # [rad, rad/s, rad, rad/s, N]: spreads that leave and re-enter contact
 SPREAD = np.array([0.02, 0.02, 0.5, 0.5, 0.02, 0.02, 0.5, 0.5, 0.5])
@@ -68,6 +70,43 @@ def test_equilibrium_is_isolated_and_stable(which, request) -> None:
     assert np.max(eigenvalues.real) < -0.05
 
 
+def test_the_kernel_is_the_sampled_controllers_law() -> None:
+    """Tension and integrator rate are ContactForceController's (tendon) at the same state.
+
+    Diagonal gains, and integrators large enough to clip the tension at both
+    bounds, so that the projection and the anti-windup are both exercised.
+    """
+    gains = {"K_fp": (0.3, 0.2), "K_fd": (0.01, 0.02), "K_fi": (3.0, 1.0)}
+    loop = StabilizationLoop(**gains)
+    controller = ContactForceController(
+        force_reference=loop.force_reference, action_mode="tendon", **gains
+    )
+    tendon = loop.model.tendon_jacobian()
+    rng = np.random.default_rng(5)
+    x = loop.equilibrium() + rng.normal(size=(40, loop.n_states)) * SPREAD
+    x[:10, 8] += 10.0  # above the 10 N bound
+    x[10:20, 8] -= 10.0  # below 0
+    rates = loop.rates(x)
+    tensions = loop.tension(x)
+    for row, rate, tension in zip(x, rates, tensions, strict=True):
+        controller.integrator = row[8] * tendon[None, :]
+        measurement = Measurement(row[None, 0:2], np.array([loop.contact_force(row)]))
+        feedback, integrator_rate = controller._error_torque(
+            0.0, measurement, row[None, 6:8]
+        )
+        design = loop.model.spring_torque(row[0:2]) + feedback + controller.integrator
+        unclipped = controller.tendon.unclipped_tension(design)
+        assert float(controller.tendon.tension(design)[0]) == pytest.approx(
+            tension, abs=1e-12
+        )
+        along = controller.tendon.guard_increment(integrator_rate, unclipped)
+        assert float(along[0] @ tendon / (tendon @ tendon)) == pytest.approx(
+            rate[8], rel=1e-12, abs=1e-12
+        )
+    assert np.any(tensions == 0.0)
+    assert np.any(tensions == loop.tension_max)
+
+
 def test_a_stronger_push_needs_more_tension(loop) -> None:
     harder = StabilizationLoop(force_reference=2 * loop.force_reference)
     assert harder.tension(harder.equilibrium()) > loop.tension(loop.equilibrium())
@@ -112,5 +151,7 @@ def test_bad_arguments_name_themselves() -> None:
         StabilizationLoop(tension_max=0.0)
     with pytest.raises(ValueError, match="K_od"):
         StabilizationLoop(K_od=0.0)
+    with pytest.raises(ValueError, match=r"tension_max = 3\.0 N"):
+        StabilizationLoop(tension_max=3.0).equilibrium()  # it needs about 4.4 N
     with pytest.raises(ValueError, match="x0 must have 9 columns"):
         StabilizationLoop().simulate(np.zeros((1, 10)), np.eye(9), 1.0, 1.0)

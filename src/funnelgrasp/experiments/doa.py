@@ -147,7 +147,7 @@ def _slice(
     """
     n = config.slice_points
     radius = observer.radius
-    failing = failing_points(loop, funnel.goal, observer.evidence)
+    failing = failing_points(loop, funnel.goal, observer.evidence, max_points=2)
     failing = failing / np.linalg.norm(failing, axis=1, keepdims=True)
     basis = np.zeros((2, loop.n_states))
     if failing.shape[0] == 0:
@@ -156,12 +156,18 @@ def _slice(
     else:
         basis[0] = failing[0]
         others = [u for u in failing[1:] if abs(u @ basis[0]) < 0.95]
-        second = others[0] if others else np.eye(loop.n_states)[7]
+        # else the velocity-estimation error least aligned with the first
+        fallback = np.eye(loop.n_states)[
+            6 if abs(basis[0, 7]) > abs(basis[0, 6]) else 7
+        ]
+        second = others[0] if others else fallback
         second = second - (second @ basis[0]) * basis[0]
         basis[1] = second / np.linalg.norm(second)
         axes = [
             "u₁: first failing direction",
-            "u₂: next failing direction" if others else "u₂: z₂_d",
+            "u₂: next failing direction"
+            if others
+            else "u₂: a velocity-estimation error",
         ]
     span = 2.0 * max(radius, 1.0)
     axis = np.linspace(-span, span, n)
@@ -193,6 +199,16 @@ def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
     for kod in config.kod:
         funnel = _make_funnel(config, kod)
         loop = funnel.loop
+        # RK4 is stable for |λ dt| < 2.8 on a real pole: say so when close
+        lambda_dt = (
+            float(np.max(np.abs(np.linalg.eigvals(loop.jacobian())))) * config.dt
+        )
+        if lambda_dt > 2.0:
+            print(
+                f"warning: K_od={kod:g}: the fastest pole times dt is {lambda_dt:.2f}, "
+                "close to RK4's stability limit 2.8: choose a smaller --dt",
+                file=sys.stderr,
+            )
         lyapunov = funnel.estimate_lyapunov(config.lyapunov_samples, config.seed)
         options = {
             "horizon": config.horizon,
@@ -216,6 +232,7 @@ def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
                 "lyapunov_radius": lyapunov.radius,
                 "lyapunov_samples": lyapunov.samples,
                 "goal_rho": funnel.goal.rho,
+                "fastest_pole_times_dt": lambda_dt,
                 "full_evidence": full.evidence,
                 "observer_evidence": observer.evidence,
                 **_paper_estimate(funnel, config),

@@ -171,9 +171,11 @@ def _stabilize_rates(x, g, p, row, u, i, movable):
         p, row, m11, m12, m22, hh, q_p, q_d, r_p * tension - force * lever_p,
         r_d * tension - force * lever_d, g[G_KOD], g[G_KOD + 1], g[G_KOP],
         g[G_KOP + 1], x[4], x[5], x[6], x[7])  # fmt: skip
-    # the integrator grows along J_aᵀ only, as a tension: ẇ = J_a·(−K_fi F̃ n)/|J_a|²,
+    # the controller's integrator rate −K_fi F̃ n, kept along n (one force, one
+    # direction), then along J_aᵀ as a tension: ẇ = −F̃ (nᵀK_fi n)(n·J_a)/|J_a|²,
     # and not further into a clipped bound (the controller's anti-windup)
-    w_rate = -error * (g[G_KFI] * n_p * r_p + g[G_KFI + 1] * n_d * r_d) / jj
+    w_rate = (-error * (g[G_KFI] * n_p * n_p + g[G_KFI + 1] * n_d * n_d)
+              * (n_p * r_p + n_d * r_d) / jj)  # fmt: skip
     if (unclipped <= 0.0 and w_rate < 0.0) or (
         unclipped >= g[G_TENSION_MAX] and w_rate > 0.0
     ):
@@ -574,7 +576,7 @@ class ClosedLoop(BatchedLoop):
 
 
 def reference_rates(loop: ClosedLoop, x: npt.ArrayLike) -> Array:
-    """``Ẋ`` of one state ``(10,)`` written out in numpy on :class:`FingerModel`.
+    """``Ẋ`` of one state ``(N_CLOSED_LOOP,)`` written out in numpy on :class:`FingerModel`.
 
     An independent statement of the same closed loop, for tests and for the
     ``solve_ivp`` reference of the benchmark.

@@ -171,7 +171,7 @@ class QuadraticLyapunov:
         return self.loop.from_z(np.asarray(w) * self.scale)
 
     def value(self, w: Array) -> Array:
-        """``V`` of points ``(N, 10)``."""
+        """``V`` of points ``(N, n_states)``."""
         return np.einsum("ni,ij,nj->n", w, self.P, w)
 
     def rate(self, w: Array) -> Array:
@@ -259,7 +259,7 @@ class PaperLyapunov:
         return np.asarray(w) * self.scale
 
     def value(self, w: Array) -> Array:
-        """``V`` of scaled points ``(N, 10)``."""
+        """``V`` of scaled points ``(N, N_CLOSED_LOOP)``."""
         z = self._z_of_w(w)
         q_d = z[:, 1] + self.loop.equilibrium()[1]
         return np.einsum("ni,nij,nj->n", z, self.matrix(q_d), z)

@@ -260,7 +260,10 @@ def montecarlo_radius(
 
 
 def failing_points(
-    loop: BatchedLoop, terminal: TerminalSet, evidence: Mapping[str, Any]
+    loop: BatchedLoop,
+    terminal: TerminalSet,
+    evidence: Mapping[str, Any],
+    max_points: int | None = None,
 ) -> Array:
     """The scaled points ``w`` that did not converge on the failing shells of an estimate.
 
@@ -268,6 +271,7 @@ def failing_points(
     :class:`~funnelgrasp.funnels.funnel.DomainEstimate`'s ``evidence``): each
     failing shell is drawn again from its seed and simulated again with the
     estimate's horizon and step. Smallest shell first; empty when none failed.
+    With ``max_points``, no further shell is simulated once that many are found.
     """
     samples = int(evidence["samples"])
     failed = sorted(
@@ -286,4 +290,6 @@ def failing_points(
             evidence["check_every"],
         )  # fmt: skip
         points.append(w[outcome != OUTCOME_CONVERGED])
+        if max_points is not None and sum(len(p) for p in points) >= max_points:
+            break
     return np.concatenate(points)

@@ -200,21 +200,48 @@ class StabilizationLoop(BatchedLoop):
         :func:`scipy.optimize.fsolve` polishes the end.
 
         Raises:
-            RuntimeError: If the loop does not settle to an equilibrium.
-            ValueError: If the object lies off the finger's closing path.
+            ValueError: If the object lies off the finger's closing path, or
+                the loop does not settle to a pressing equilibrium with the
+                tension inside ``(0, tension_max)`` (the message names
+                ``force_reference``, ``tension_max`` and ``obj``).
         """
         if self._equilibrium is None:
-            guess = np.zeros(self.n_states)
-            guess[0:2] = guess[4:6] = pose_pressing(
-                self.params, self.obj, self.force_reference, 100.0
+            settings = (
+                f"force_reference = {self.force_reference!r} N, tension_max = "
+                f"{self.tension_max!r} N, obj = {self.obj!r}"
             )
+            guess = np.zeros(self.n_states)
+            try:
+                guess[0:2] = guess[4:6] = pose_pressing(
+                    self.params, self.obj, self.force_reference,
+                    min(self.tension_max, 100.0),
+                )  # fmt: skip
+            except ValueError as error:
+                raise ValueError(
+                    f"the finger cannot press on obj with this force: {settings} ({error})"
+                ) from error
             settled, outcome, _ = self._integrate(
                 guess[None, :], guess, np.zeros((self.n_states,) * 2), -1.0,
                 round(SETTLE_TIME / 1e-5), 1e-5, 1000,
             )  # fmt: skip
-            if outcome[0] == OUTCOME_DIVERGED:
-                raise RuntimeError("the stabilization loop diverged from its guess")
-            self._equilibrium = self._solve_equilibrium(settled[0])
+            try:
+                if outcome[0] == OUTCOME_DIVERGED:
+                    raise RuntimeError("the loop left its bounds from the guess")
+                solution = self._solve_equilibrium(settled[0])
+            except RuntimeError as error:
+                raise ValueError(
+                    f"no pressing equilibrium: {settings} ({error})"
+                ) from error
+            force, tension = self.contact_force(solution), self.tension(solution)
+            if not (
+                abs(force - self.force_reference) < 1e-6
+                and 0.0 < tension < self.tension_max
+            ):
+                raise ValueError(
+                    f"no pressing equilibrium inside the tension bounds: {settings} (the "
+                    f"loop rests at F = {force:.4g} N with a tension of {tension:.4g} N)"
+                )
+            self._equilibrium = solution
         return self._equilibrium.copy()
 
     def config(self) -> dict[str, object]:
@@ -283,8 +310,9 @@ def stabilization_reference_rates(loop: StabilizationLoop, x: npt.ArrayLike) -> 
         0.0, plant_state[None, :], u, loop.packed_params, plant_rates
     )
     known = model.tendon_torque(tension) - force * lever
+    rate = -loop.K_fi * error * direction  # the controller's, then kept along n
     integrator_rate = (
-        -error * float(tendon @ (loop.K_fi * direction)) / float(tendon @ tendon)
+        float(rate @ direction) * float(direction @ tendon) / float(tendon @ tendon)
     )
     if (unclipped <= 0.0 and integrator_rate < 0.0) or (
         unclipped >= loop.tension_max and integrator_rate > 0.0
