@@ -83,6 +83,31 @@ def test_doa_runs_the_stabilization_funnel(tmp_path, capsys, mplcleanup):
     assert "stabilize" in capsys.readouterr().out
 
 
+def test_evaluate_writes_the_documented_json(tmp_path, capsys):
+    argv = ["evaluate", "--controller", "timed", "--task", "full", "--episodes", "3",
+            "--seed", "4", "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    report = json.loads((tmp_path / "evaluate.json").read_text())
+    assert {"controller", "task", "episodes", "seed", "success_rate", "metrics",
+            "per_episode"} <= set(report)  # fmt: skip
+    assert (report["controller"], report["task"], report["seed"]) == (
+        "timed",
+        "full",
+        4,
+    )
+    assert [e["seed"] for e in report["per_episode"]] == [4, 5, 6]
+    assert 0.0 <= report["success_rate"] <= 1.0
+    for name in ("time_to_contact", "force_overshoot", "steady_force_error",
+                 "manipulation_error", "control_effort"):  # fmt: skip
+        assert {"mean", "std"} <= set(report["metrics"][name])
+    assert all(e["switches"] for e in report["per_episode"])
+    assert "success" in capsys.readouterr().out
+    again = tmp_path / "again"
+    assert main([*argv[:-1], str(again)]) == 0
+    repeat = json.loads((again / "evaluate.json").read_text())
+    assert repeat["per_episode"] == report["per_episode"]  # seeded: the same episodes
+
+
 def test_fig2_writes_the_documented_json(tmp_path, mplcleanup):
     assert (
         main(["fig2", "--rate", "1000", "--amplitude", "0.001", "--out", str(tmp_path)])

@@ -1,4 +1,4 @@
-"""The ``funnelgrasp`` command: ``demo``, ``fig2``, ``doa`` and ``bench``."""
+"""The ``funnelgrasp`` command: ``demo``, ``fig2``, ``doa``, ``evaluate`` and ``bench``."""
 
 from __future__ import annotations
 
@@ -20,6 +20,26 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"  final contact force {summary['final_contact_force']:.3f} N")
     print(f"results in {Path(args.out).resolve()}")
     return 0 if summary["success"] else 1
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from funnelgrasp.experiments.evaluate import (
+        EvaluateConfig,
+        format_evaluate,
+        print_progress,
+        run_evaluate,
+    )
+
+    config = EvaluateConfig(
+        controller=args.controller,
+        task=args.task,
+        episodes=args.episodes,
+        seed=args.seed,
+    )
+    report = run_evaluate(config, args.out, progress=print_progress)
+    print(format_evaluate(report))
+    print(f"written to {(Path(args.out) / 'evaluate.json').resolve()}")
+    return 0
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -185,6 +205,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     doa.add_argument("--out", default="results/doa", help="output folder")
     doa.set_defaults(func=_doa)
+    evaluate = commands.add_parser(
+        "evaluate", help="success and metrics of a controller over seeded episodes"
+    )
+    evaluate.add_argument(
+        "--controller", default="timed", choices=("timed", "approach-only"),
+        help="timed: the grasp's controllers on a fixed timetable; approach-only: "
+        "the approach controller alone",
+    )  # fmt: skip
+    evaluate.add_argument(
+        "--task",
+        default="full",
+        choices=("approach", "stabilize", "manipulate", "full"),
+    )
+    evaluate.add_argument("--episodes", type=int, default=200)
+    evaluate.add_argument("--seed", type=int, default=0, help="episode k uses seed + k")
+    evaluate.add_argument("--out", default="results/evaluate", help="output folder")
+    evaluate.set_defaults(func=_evaluate)
     bench = commands.add_parser(
         "bench", help="speed of the plant kernel, the env and the closed loop"
     )

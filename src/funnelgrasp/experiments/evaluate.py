@@ -1,0 +1,214 @@
+"""One evaluation protocol for every controller (DESIGN §6): same seeds, objects, noise, metrics.
+
+Episode ``k`` of an evaluation with seed ``S`` resets the environment with
+seed ``S + k``, so every controller meets the same unknown objects, references
+and noise. Anything with SB3's ``predict(obs, state, episode_start,
+deterministic)`` can be evaluated; ``evaluate.json`` holds the configuration,
+the seed, the success rate, each metric's mean and spread, and every episode.
+
+Metrics per episode (``null`` where the episode never got there):
+
+- ``time_to_contact`` [s]: first time the true fingertip force exceeds
+  ``TaskLimits.touch_force``;
+- ``force_overshoot`` [N]: the largest true force less ``F_ref`` (``F_ref`` is
+  0 in ``approach``: the peak force);
+- ``steady_force_error`` [N]: mean ``|F − F_ref|`` over the last 0.2 s spent in
+  the stabilize phase;
+- ``manipulation_error`` [m]: ``|s − s*|`` at the end, for tasks that manipulate;
+- ``control_effort`` [s]: ``∑ (a / a_max)² · control_dt``.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from funnelgrasp.envs.tasks import TASKS, TaskLimits
+
+__all__ = ["CONTROLLERS", "EvaluateConfig", "format_evaluate", "run_evaluate"]
+
+#: the controllers ``funnelgrasp evaluate`` can build by name
+CONTROLLERS = ("timed", "approach-only")
+METRICS = (
+    "time_to_contact",
+    "force_overshoot",
+    "steady_force_error",
+    "manipulation_error",
+    "control_effort",
+)
+#: [s] the window of the steady force error
+STEADY_WINDOW = 0.2
+
+
+@dataclass
+class EvaluateConfig:
+    """What an evaluation runs (all of it goes into ``evaluate.json``)."""
+
+    controller: str = "timed"
+    task: str = "full"
+    episodes: int = 200
+    seed: int = 0
+    observation_noise: str | None = "default"
+
+    def __post_init__(self) -> None:
+        """Validate."""
+        if self.controller not in CONTROLLERS:
+            raise ValueError(
+                f"controller must be one of {CONTROLLERS}, got {self.controller!r}"
+            )
+        if self.task not in TASKS or self.task == "free":
+            raise ValueError(
+                f"task must be one of {tuple(t for t in TASKS if t != 'free')}, "
+                f"got {self.task!r}"
+            )
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be at least 1, got {self.episodes!r}")
+
+
+def make_controller(name: str) -> Any:
+    """The controller ``name`` (one of :data:`CONTROLLERS`)."""
+    from funnelgrasp.supervisors import ApproachOnly, TimedSwitching
+
+    return {"timed": TimedSwitching, "approach-only": ApproachOnly}[name]()
+
+
+def run_episode(env: gym.Env, policy: Any, seed: int) -> dict[str, Any]:
+    """One episode of ``policy`` on ``env`` reset with ``seed``: its metrics and outcome."""
+    obs, info = env.reset(seed=seed)
+    limits: TaskLimits = env.unwrapped.batch.limits
+    bound = float(env.action_space.high.max())
+    control_dt = float(env.unwrapped.batch.control_dt)
+    force_reference, target = float(obs[3]), float(obs[4])
+    contact_at: float | None = None
+    peak = 0.0
+    effort = 0.0
+    stabilize_errors: list[float] = []
+    start = True
+    while True:
+        action, _ = policy.predict(obs, episode_start=start, deterministic=True)
+        start = False
+        obs, _, terminated, truncated, info = env.step(action)
+        force = float(info["contact_force"])
+        if contact_at is None and force > limits.touch_force:
+            contact_at = float(info["time"])
+        peak = max(peak, force)
+        effort += float(np.sum((np.asarray(info["action"]) / bound) ** 2)) * control_dt
+        if info["phase"] == "stabilize":
+            stabilize_errors.append(abs(force - force_reference))
+        if terminated or truncated:
+            break
+    window = max(1, round(STEADY_WINDOW / control_dt))
+    manipulates = env.unwrapped.task in ("manipulate", "full")
+    return {
+        "seed": seed,
+        "success": bool(info["termination_reason"] == "success"),
+        "termination_reason": info["termination_reason"] or "truncated",
+        "duration": float(info["time"]),
+        "time_to_contact": contact_at,
+        "force_overshoot": peak - force_reference if peak > 0 else None,
+        "steady_force_error": float(np.mean(stabilize_errors[-window:]))
+        if stabilize_errors
+        else None,
+        "manipulation_error": abs(float(info["object_position"]) - target)
+        if manipulates
+        else None,
+        "control_effort": effort,
+        "switches": policy.switch_log() if hasattr(policy, "switch_log") else [],
+    }
+
+
+def _summary(values: list[float | None]) -> dict[str, float | int | None]:
+    """Mean and spread over the episodes that have the metric (``None`` if none has)."""
+    finite = np.asarray([v for v in values if v is not None], dtype=np.float64)
+    if finite.size == 0:
+        return {"mean": None, "std": None, "episodes": 0}
+    return {
+        "mean": float(finite.mean()),
+        "std": float(finite.std()),
+        "episodes": int(finite.size),
+    }
+
+
+def run_evaluate(
+    config: EvaluateConfig,
+    out: str | Path,
+    policy: Any | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Evaluate, write ``out/evaluate.json``, return the report.
+
+    Args:
+        config: What to run.
+        out: Output folder.
+        policy: Anything with SB3's ``predict``; ``make_controller(config.controller)``
+            if ``None``.
+        progress: Called with ``(done, total)`` after each episode.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    policy = policy if policy is not None else make_controller(config.controller)
+    env = gym.make(
+        "UnderactuatedFinger-v0",
+        task=config.task,
+        observation_noise=config.observation_noise,
+    )
+    started = time.perf_counter()
+    episodes = []
+    for k in range(config.episodes):
+        episodes.append(run_episode(env, policy, config.seed + k))
+        if progress is not None:
+            progress(k + 1, config.episodes)
+    env.close()
+    report = {
+        "controller": config.controller,
+        "task": config.task,
+        "episodes": config.episodes,
+        "seed": config.seed,
+        "success_rate": float(np.mean([e["success"] for e in episodes])),
+        "metrics": {name: _summary([e[name] for e in episodes]) for name in METRICS},
+        "termination_reasons": {
+            reason: sum(e["termination_reason"] == reason for e in episodes)
+            for reason in sorted({e["termination_reason"] for e in episodes})
+        },
+        "per_episode": episodes,
+        "config": asdict(config),
+        "seconds": time.perf_counter() - started,
+        "machine": platform.platform(),
+    }
+    (out / "evaluate.json").write_text(json.dumps(report, indent=2, allow_nan=False))
+    return report
+
+
+def format_evaluate(report: dict[str, Any]) -> str:
+    """The report as a plain-text table."""
+    lines = [
+        f"{report['controller']} on {report['task']}: {report['episodes']} episodes from "
+        f"seed {report['seed']}, success {100 * report['success_rate']:.1f} %",
+        f"  ends: {report['termination_reasons']}",
+        f"  {'metric':<20} {'mean':>10} {'std':>10} {'episodes':>9}",
+    ]
+    for name, summary in report["metrics"].items():
+        mean, std = (
+            ("-", "-")
+            if summary["mean"] is None
+            else (f"{summary['mean']:.4g}", f"{summary['std']:.4g}")
+        )
+        lines.append(f"  {name:<20} {mean:>10} {std:>10} {summary['episodes']:>9}")
+    return "\n".join(lines)
+
+
+def print_progress(done: int, total: int) -> None:
+    """A one-line progress counter on stderr."""
+    sys.stderr.write(f"\r{done}/{total} episodes")
+    if done == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
