@@ -1,5 +1,7 @@
 import json
 
+import pytest
+
 from funnelgrasp.cli import main
 from funnelgrasp.sim import SimulationResult
 
@@ -106,6 +108,26 @@ def test_evaluate_writes_the_documented_json(tmp_path, capsys):
     assert main([*argv[:-1], str(again)]) == 0
     repeat = json.loads((again / "evaluate.json").read_text())
     assert repeat["per_episode"] == report["per_episode"]  # seeded: the same episodes
+
+
+def test_evaluate_scales_the_noise(tmp_path):
+    """Ten times the noise: the config says so, the sensors get it, the episodes differ."""
+    from funnelgrasp.envs.observation import default_noise
+    from funnelgrasp.experiments.evaluate import EvaluateConfig
+
+    joints, sensor = default_noise(10.0)
+    assert sensor.noise_std == pytest.approx(0.1)
+    assert joints.parts[0].std == pytest.approx(5e-3)
+    base = ["evaluate", "--episodes", "2", "--seed", "1", "--out"]
+    assert main([*base, str(tmp_path / "a")]) == 0
+    assert main([*base, str(tmp_path / "b"), "--noise-scale", "10"]) == 0
+    quiet, noisy = (
+        json.loads((tmp_path / k / "evaluate.json").read_text()) for k in "ab"
+    )
+    assert noisy["config"]["noise_scale"] == 10.0
+    assert quiet["per_episode"] != noisy["per_episode"]
+    with pytest.raises(ValueError, match="noise_scale"):
+        EvaluateConfig(noise_scale=-1.0)
 
 
 def test_fig2_writes_the_documented_json(tmp_path, mplcleanup):

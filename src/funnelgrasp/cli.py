@@ -31,11 +31,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     )
 
     config = EvaluateConfig(
-        controller=args.controller,
-        task=args.task,
-        episodes=args.episodes,
-        seed=args.seed,
-    )
+        controller=args.controller, task=args.task, episodes=args.episodes,
+        seed=args.seed, noise_scale=args.noise_scale,
+    )  # fmt: skip
     report = run_evaluate(config, args.out, progress=print_progress)
     print(format_evaluate(report))
     print(f"written to {(Path(args.out) / 'evaluate.json').resolve()}")
@@ -220,6 +218,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--episodes", type=int, default=200)
     evaluate.add_argument("--seed", type=int, default=0, help="episode k uses seed + k")
+    evaluate.add_argument(
+        "--noise-scale", type=float, default=1.0,
+        help="multiplies the default sensors' noise (10: ten times the noise)",
+    )  # fmt: skip
     evaluate.add_argument("--out", default="results/evaluate", help="output folder")
     evaluate.set_defaults(func=_evaluate)
     bench = commands.add_parser(

@@ -21,6 +21,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from funnelgrasp.plant.params import check_nonnegative
 from funnelgrasp.plant.sensors import (
     CompositeNoise,
     ForceSensor,
@@ -79,12 +80,19 @@ class NoiseConfig:
         )
 
 
-def default_noise() -> tuple[MeasurementNoise, ForceSensor]:
-    """The default sensors: a 12-bit encoder with 0.5 mrad of jitter, a 10 mN force sensor."""
+def default_noise(scale: float = 1.0) -> tuple[MeasurementNoise, ForceSensor]:
+    """The default sensors: a 12-bit encoder with 0.5 mrad of jitter, a 10 mN force sensor.
+
+    Args:
+        scale: Multiplies the jitter and the force noise (the encoder's and the
+            force sensor's resolutions stay): 10 is the "ten times the noise"
+            of the evaluations.
+    """
+    scale = check_nonnegative("scale", scale, "-")
     joints = CompositeNoise(
-        (GaussianNoise(std=5e-4), QuantisationNoise(2 * math.pi / 4096))
+        (GaussianNoise(std=5e-4 * scale), QuantisationNoise(2 * math.pi / 4096))
     )
-    return joints, ForceSensor(noise_std=0.01, resolution=1e-3, max_force=20.0)
+    return joints, ForceSensor(noise_std=0.01 * scale, resolution=1e-3, max_force=20.0)
 
 
 def compile_noise(

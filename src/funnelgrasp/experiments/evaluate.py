@@ -3,7 +3,8 @@
 Episode ``k`` of an evaluation with seed ``S`` resets the environment with
 seed ``S + k``, so every controller meets the same unknown objects, references
 and noise. Anything with SB3's ``predict(obs, state, episode_start,
-deterministic)`` can be evaluated; ``evaluate.json`` holds the configuration,
+deterministic)`` can be evaluated, in tendon mode with the default sensors or
+their noise scaled (``noise_scale``); ``evaluate.json`` holds the configuration,
 the seed, the success rate, each metric's mean and spread, and every episode.
 
 Metrics per episode (``null`` where the episode never got there):
@@ -21,6 +22,7 @@ Metrics per episode (``null`` where the episode never got there):
 from __future__ import annotations
 
 import json
+import math
 import platform
 import sys
 import time
@@ -32,6 +34,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from funnelgrasp.envs.observation import default_noise
 from funnelgrasp.envs.tasks import TASKS, TaskLimits
 
 __all__ = ["CONTROLLERS", "EvaluateConfig", "format_evaluate", "run_evaluate"]
@@ -57,7 +60,7 @@ class EvaluateConfig:
     task: str = "full"
     episodes: int = 200
     seed: int = 0
-    observation_noise: str | None = "default"
+    noise_scale: float = 1.0
 
     def __post_init__(self) -> None:
         """Validate."""
@@ -72,6 +75,11 @@ class EvaluateConfig:
             )
         if self.episodes < 1:
             raise ValueError(f"episodes must be at least 1, got {self.episodes!r}")
+        if not (self.noise_scale >= 0 and math.isfinite(self.noise_scale)):
+            raise ValueError(
+                "noise_scale must be non-negative and finite (1: the default sensors), "
+                f"got {self.noise_scale!r}"
+            )
 
 
 def make_controller(name: str) -> Any:
@@ -156,11 +164,11 @@ def run_evaluate(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     policy = policy if policy is not None else make_controller(config.controller)
+    joints, sensor = default_noise(config.noise_scale)
     env = gym.make(
-        "UnderactuatedFinger-v0",
-        task=config.task,
-        observation_noise=config.observation_noise,
-    )
+        "UnderactuatedFinger-v0", task=config.task, observation_noise=joints,
+        force_sensor=sensor,
+    )  # fmt: skip
     started = time.perf_counter()
     episodes = []
     for k in range(config.episodes):
