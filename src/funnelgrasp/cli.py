@@ -203,11 +203,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     doa.add_argument("--out", default="results/doa", help="output folder")
     doa.set_defaults(func=_doa)
+    from funnelgrasp.experiments.evaluate import CONTROLLERS
+
     evaluate = commands.add_parser(
         "evaluate", help="success and metrics of a controller over seeded episodes"
     )
     evaluate.add_argument(
-        "--controller", default="timed", choices=("timed", "approach-only"),
+        "--controller", default="timed", choices=CONTROLLERS,
         help="timed: the grasp's controllers on a fixed timetable; approach-only: "
         "the approach controller alone",
     )  # fmt: skip

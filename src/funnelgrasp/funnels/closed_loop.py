@@ -31,6 +31,7 @@ theorem's loop has none.
 
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass, field
 
@@ -305,7 +306,7 @@ def simulate_stabilize_batch(x0, g, p, dt, max_steps, check_every, x_star, termi
               x_end, outcome, steps, MODE_STABILIZE)  # fmt: skip
 
 
-class BatchedLoop:
+class BatchedLoop(abc.ABC):
     """What every funnel's closed loop offers on top of the compiled kernel.
 
     Subclasses set :attr:`state_names`, :attr:`units` (the :class:`Scaling`
@@ -330,13 +331,13 @@ class BatchedLoop:
         """Length of the closed-loop state ``X``."""
         return len(self.state_names)
 
+    @abc.abstractmethod
     def equilibrium(self) -> Array:
         """The closed-loop equilibrium ``X*``."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def config(self) -> dict[str, object]:
         """The loop's gains and settings, for the JSON records."""
-        raise NotImplementedError
 
     def _pack_gains(
         self, controller: tuple[tuple[int, str, str], ...], mode: int
