@@ -73,3 +73,40 @@ def test_bad_arguments_name_themselves() -> None:
         ManipulationController(force_band=(1.0, 1.01), band_margin=0.02)
     with pytest.raises(ValueError, match="touch_point"):
         ManipulationController(touch_point=(0.0,))
+
+
+def test_a_timed_move_follows_a_far_pushed_object_back_in_contact() -> None:
+    """Started 12 mm past s* (a grasp that pushed the object far): with a step the
+    tension drops to zero and the finger leaves the object; with a 0.5 s move it
+    follows the object back with the force in the band."""
+    obj = replace(nominal_object(movable=True), slide_stiffness=25.0)
+    model = FingerModel()
+    # press the object 15 mm down its slide, at rest, with a tendon that holds it
+    plant = FingerPlant(obj=obj)
+    q0 = model.static_equilibrium(1.5)
+    results = {}
+    for move_time in (0.0, 0.5):
+        start = ManipulationController(target=0.015, move_time=0.0)
+        pressed = simulate(plant, start, [*q0, 0.0, 0.0, 0.0, 0.0], 2.0, seed=0)
+        x_pressed = pressed.states[-1]
+        assert x_pressed[4] > 0.012  # the object sits far down its slide
+        controller = ManipulationController(
+            target=0.003, move_time=move_time,
+            touch_point=model.fingertip_position(q0),
+        )  # fmt: skip
+        results[move_time] = simulate(plant, controller, x_pressed, 1.5, seed=0)
+    below = {
+        k: int(np.sum(r.contact_force < LIMITS.force_band[0]))
+        for k, r in results.items()
+    }
+    # the step: tens of milliseconds below the band (measured 81); the move: only
+    # the start-up transient of a fresh integrator (measured 6; the supervisor's
+    # bumpless take_over removes it)
+    assert below[0.0] > 50
+    assert below[0.5] <= 10
+    assert abs(results[0.5].states[-1, 4] - 0.003) < LIMITS.position_tolerance
+
+
+def test_move_time_must_be_non_negative() -> None:
+    with pytest.raises(ValueError, match=r"move_time.*\[s\]"):
+        ManipulationController(move_time=-1.0)

@@ -195,3 +195,34 @@ def test_internals_hold_the_closed_loop_errors():
         result.internals["tracking_error"][:-1],
         result.measured_q[:-1] - result.internals["q_ref"][:-1],
     )
+
+
+def test_take_over_is_bumpless_in_tendon_mode() -> None:
+    """A controller that takes over starts from the previous tension and velocity estimate."""
+    from funnelgrasp.controllers import ManipulationController
+    from funnelgrasp.envs.tasks import nominal_object
+    from funnelgrasp.sim.closed_loop import Measurement
+
+    model = FingerModel()
+    # the GAC asks for a pose just past the object (it touches at 1.5 N): its
+    # integrator winds the tension up against the object, far above the
+    # spring compensation a fresh controller starts from
+    gac = GraspApproachController(
+        target=model.static_equilibrium(1.6), duration=0.5, action_mode="tendon"
+    )
+    plant = FingerPlant(obj=nominal_object())
+    result = simulate(
+        plant, gac, [*model.static_equilibrium(1.2), 0, 0, 0, 0], 1.0, seed=0
+    )
+    held = Measurement(
+        result.measured_q[-2][None, :], result.measured_contact_force[-2:-1]
+    )
+    t, previous = float(result.time[-2]), float(result.actions[-2, 0])
+    fresh, handed = (ManipulationController(target=0.0) for _ in range(2))
+    for controller in (fresh, handed):
+        controller.reset(t, held)
+    handed.take_over(gac, held)
+    np.testing.assert_allclose(handed.estimator.velocity, gac.estimator.velocity)
+    assert previous - float(fresh.update(t + 1e-3, held)[0]) > 5.0  # measured 8.0 N
+    # what is left is the manipulation's own damping of the carried estimate (0.2 N)
+    assert abs(float(handed.update(t + 1e-3, held)[0]) - previous) < 0.3

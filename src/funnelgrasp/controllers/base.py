@@ -153,14 +153,37 @@ class PIDController(abc.ABC):
             increment = np.where(saturated, 0.0, increment)
             self.torque = torque
             action = torque
-        # clamp by scaling, so that the integrator keeps its direction (in tendon
-        # mode it must stay along J_aᵀ)
-        integrator = self.integrator + increment
+        self.integrator = self._clamp(self.integrator + increment)
+        return action
+
+    def _clamp(self, integrator: Array) -> Array:
+        """Clamp by scaling, so that the integrator keeps its direction.
+
+        In tendon mode it must stay along ``J_aᵀ``.
+        """
         peak = np.abs(integrator).max(axis=-1, keepdims=True)
-        self.integrator = integrator * np.minimum(
+        return integrator * np.minimum(
             1.0, self.integrator_limit / np.maximum(peak, 1e-300)
         )
-        return action
+
+    def take_over(self, previous: PIDController, measurement: Measurement) -> None:
+        """Continue from ``previous`` (call right after :meth:`reset`): bumpless transfer.
+
+        The estimator starts from ``previous``'s velocity estimate, and in
+        tendon mode the integrator starts at what makes the first tension
+        ``previous``'s last one plus this controller's own feedback: the
+        tension ``previous`` held less the spring compensation's, along
+        ``J_aᵀ`` (where the tendon-mode integrator lives), clamped like the
+        integrator. Without it, a handover drops the tension a previous
+        integrator held (the force controller's, several newtons) in one sample.
+        """
+        q = np.atleast_2d(measurement.q)
+        self.estimator.reset(self._t, q, previous.estimator.velocity)
+        if self.tendon is None or previous.tendon is None:
+            return
+        held = previous.tendon.unclipped_tension(previous.torque)
+        spring = self.tendon.unclipped_tension(self.model.spring_torque(q))
+        self.integrator = self._clamp(self.tendon.torque(held - spring))
 
     def internals(self) -> dict[str, Array]:
         """Integrator, estimates and the applied torque, for the records."""

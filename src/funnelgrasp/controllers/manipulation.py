@@ -12,6 +12,7 @@ import numpy.typing as npt
 from funnelgrasp.controllers.base import PIDController
 from funnelgrasp.controllers.estimators import VelocityEstimator
 from funnelgrasp.controllers.gains import diagonal_gain, scalar_gain
+from funnelgrasp.controllers.reference import MinimumJerkReference
 from funnelgrasp.plant import FingerParams
 from funnelgrasp.sim.closed_loop import Measurement
 
@@ -68,6 +69,11 @@ class ManipulationController(PIDController):
         action_mode: ``"tendon"`` (default) or ``"joint_torque"``.
         action_bound: Actuator bound [N or N·m]; the environment's by default.
         integrator_limit: Anti-windup clamp of ``ε₃`` [N·m].
+        move_time: When positive, the reference moves from ``ŝ`` at reset to
+            ``s*`` along a minimum-jerk path of this length [s] (a step if 0):
+            a grasp that pushed the object far past ``s*`` then follows it
+            back at the object's pace instead of dropping the tension and
+            losing contact.
     """
 
     def __init__(
@@ -87,6 +93,7 @@ class ManipulationController(PIDController):
         action_mode: str = "tendon",
         action_bound: float | None = None,
         integrator_limit: float = 1.0,
+        move_time: float = 0.0,
     ) -> None:
         """Validate the gains, the target and the band."""
         super().__init__(params, estimator, action_mode, action_bound, integrator_limit)
@@ -125,6 +132,12 @@ class ManipulationController(PIDController):
                 f"non-negative forces [N], got {force_band!r} with margin {band_margin!r}"
             )
         self.guard_band = (low + margin, high - margin)
+        if not (move_time >= 0 and np.isfinite(move_time)):
+            raise ValueError(
+                f"move_time must be non-negative and finite [s], got {move_time!r}"
+            )
+        self.move_time = float(move_time)
+        self.reference: MinimumJerkReference | None = None
         self.displacement = np.zeros(1)
         self.anchor = np.zeros((1, 2))
 
@@ -136,6 +149,16 @@ class ManipulationController(PIDController):
             else np.broadcast_to(self.touch_point, q.shape).copy()
         )
         self.displacement = self._displacement(q)
+        self.reference = (
+            MinimumJerkReference(
+                self.displacement.copy(),
+                np.broadcast_to(self.target, self.displacement.shape).copy(),
+                self.move_time,
+                t0=t,
+            )
+            if self.move_time > 0
+            else None
+        )
 
     def _displacement(self, q: Array) -> Array:
         return (self.model.fingertip_position(q) - self.anchor) @ self.slide_direction
@@ -145,7 +168,8 @@ class ManipulationController(PIDController):
     ) -> tuple[Array, Array]:
         q = np.atleast_2d(measurement.q)
         self.displacement = self._displacement(q)  # ŝ
-        error = (self.displacement - self.target)[..., None]  # e [m]
+        reference = self.target if self.reference is None else self.reference(t)[0]
+        error = (self.displacement - reference)[..., None]  # e [m]
         # g = Jᵀ d: joint torque of a unit fingertip force along the slide
         push = np.einsum(
             "...ij,i->...j", self.model.fingertip_jacobian(q), self.slide_direction
