@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -32,6 +32,7 @@ from funnelgrasp.envs.tasks import (
 )
 from funnelgrasp.plant import (
     DiskObject,
+    Disturbance,
     FingerParams,
     FingerPlant,
     contact_state,
@@ -440,6 +441,24 @@ class FingerBatch:
                 steps >= self.max_episode_steps
             )  # as TimeLimit: even if terminated
         return self._obs.copy(), reward, terminated, truncated
+
+    def push(self, i: int, force: npt.ArrayLike) -> None:
+        """Push env ``i`` with constant link forces ``[F_p, F_d]`` [N] from its next step on.
+
+        The forces act as :class:`~funnelgrasp.plant.Disturbance`'s do
+        (perpendicular to the links at their tips, positive in flexion), on top
+        of the episode's finger and object; ``(0, 0)`` stops the push and the
+        next reset forgets it. The controllers are not told.
+
+        Raises:
+            ValueError: For a force that is not two finite numbers.
+        """
+        force = np.asarray(force, dtype=np.float64)
+        if force.shape != (2,) or not np.all(np.isfinite(force)):
+            raise ValueError(f"force must be two finite link forces [N], got {force!r}")
+        plant = self.plants[i]
+        pushed = replace(plant, disturbance=Disturbance(offset=tuple(force)))
+        self.p[i] = pushed.pack()
 
     # ---------------------------------------------------------------- outputs
     @property
