@@ -32,7 +32,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     config = EvaluateConfig(
         controller=args.controller, task=args.task, episodes=args.episodes,
-        seed=args.seed, noise_scale=args.noise_scale,
+        seed=args.seed, noise_scale=args.noise_scale, pushes=args.pushes,
     )  # fmt: skip
     report = run_evaluate(config, args.out, progress=print_progress)
     print(format_evaluate(report))
@@ -209,9 +209,9 @@ def build_parser() -> argparse.ArgumentParser:
         "evaluate", help="success and metrics of a controller over seeded episodes"
     )
     evaluate.add_argument(
-        "--controller", default="timed", choices=CONTROLLERS,
-        help="timed: the grasp's controllers on a fixed timetable; approach-only: "
-        "the approach controller alone",
+        "--controller", default="supervisor", choices=CONTROLLERS,
+        help="supervisor: the funnel supervisor; timed: the grasp's controllers on a "
+        "fixed timetable; approach-only: the approach controller alone",
     )  # fmt: skip
     evaluate.add_argument(
         "--task",
@@ -223,6 +223,11 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "--noise-scale", type=float, default=1.0,
         help="multiplies the default sensors' noise (10: ten times the noise)",
+    )  # fmt: skip
+    evaluate.add_argument(
+        "--pushes", action="store_true",
+        help="push the finger once in the stabilize and once in the manipulate phase "
+        "(envs.pushes.PushConfig)",
     )  # fmt: skip
     evaluate.add_argument("--out", default="results/evaluate", help="output folder")
     evaluate.set_defaults(func=_evaluate)

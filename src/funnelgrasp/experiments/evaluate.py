@@ -35,12 +35,13 @@ import gymnasium as gym
 import numpy as np
 
 from funnelgrasp.envs.observation import default_noise
+from funnelgrasp.envs.pushes import PushConfig, Pushes
 from funnelgrasp.envs.tasks import TASKS, TaskLimits
 
 __all__ = ["CONTROLLERS", "EvaluateConfig", "format_evaluate", "run_evaluate"]
 
 #: the controllers ``funnelgrasp evaluate`` can build by name
-CONTROLLERS = ("timed", "approach-only")
+CONTROLLERS = ("supervisor", "timed", "approach-only")
 METRICS = (
     "time_to_contact",
     "force_overshoot",
@@ -61,6 +62,7 @@ class EvaluateConfig:
     episodes: int = 200
     seed: int = 0
     noise_scale: float = 1.0
+    pushes: bool = False
 
     def __post_init__(self) -> None:
         """Validate."""
@@ -84,9 +86,13 @@ class EvaluateConfig:
 
 def make_controller(name: str) -> Any:
     """The controller ``name`` (one of :data:`CONTROLLERS`)."""
-    from funnelgrasp.supervisors import ApproachOnly, TimedSwitching
+    from funnelgrasp.supervisors import ApproachOnly, FunnelSupervisor, TimedSwitching
 
-    return {"timed": TimedSwitching, "approach-only": ApproachOnly}[name]()
+    return {
+        "supervisor": FunnelSupervisor,
+        "timed": TimedSwitching,
+        "approach-only": ApproachOnly,
+    }[name]()
 
 
 def run_episode(env: gym.Env, policy: Any, seed: int) -> dict[str, Any]:
@@ -131,6 +137,7 @@ def run_episode(env: gym.Env, policy: Any, seed: int) -> dict[str, Any]:
         else None,
         "control_effort": effort,
         "switches": policy.switch_log() if hasattr(policy, "switch_log") else [],
+        "pushes": list(getattr(env, "pushes", [])),
     }
 
 
@@ -169,6 +176,8 @@ def run_evaluate(
         "UnderactuatedFinger-v0", task=config.task, observation_noise=joints,
         force_sensor=sensor,
     )  # fmt: skip
+    if config.pushes:
+        env = Pushes(env, PushConfig())
     started = time.perf_counter()
     episodes = []
     for k in range(config.episodes):
@@ -188,7 +197,10 @@ def run_evaluate(
             for reason in sorted({e["termination_reason"] for e in episodes})
         },
         "per_episode": episodes,
-        "config": asdict(config),
+        "config": {
+            **asdict(config),
+            "push_config": PushConfig().as_dict() if config.pushes else None,
+        },
         "seconds": time.perf_counter() - started,
         "machine": platform.platform(),
     }

@@ -67,6 +67,7 @@ class GraspControllers:
         preshape_time: Length of the preshape move [s].
         close_tension: Rest pose the close aims at [N of tension].
         close_time: Length of the close move [s].
+        manipulation_time: Length of the manipulation's move to ``s*`` [s].
     """
 
     params: FingerParams = field(default_factory=FingerParams)
@@ -74,6 +75,7 @@ class GraspControllers:
     preshape_time: float = 0.4
     close_tension: float = 2.6
     close_time: float = 1.6
+    manipulation_time: float = 0.5
 
     def __post_init__(self) -> None:
         """Check the plan against the environment's touch tensions."""
@@ -88,7 +90,7 @@ class GraspControllers:
                 f"close_tension must exceed preshape_tension = {self.preshape_tension} N, "
                 f"got {self.close_tension!r}"
             )
-        for name in ("preshape_time", "close_time"):
+        for name in ("preshape_time", "close_time", "manipulation_time"):
             if not (getattr(self, name) > 0):
                 raise ValueError(
                     f"{name} must be positive [s], got {getattr(self, name)!r}"
@@ -120,8 +122,9 @@ class GraspControllers:
     def manipulate(self, obs: Array, touch_point: Array | None) -> PIDController:
         """The manipulation controller on the observed ``s*`` from ``touch_point`` [m]."""
         return ManipulationController(
-            self.params, target=float(obs[OBS_TARGET]), touch_point=touch_point
-        )
+            self.params, target=float(obs[OBS_TARGET]), touch_point=touch_point,
+            move_time=self.manipulation_time,
+        )  # fmt: skip
 
 
 class SwitchingPolicy(abc.ABC):

@@ -1,0 +1,184 @@
+"""The grasp's funnels as the supervisor runs them: a controller, its domain and its goal.
+
+A :class:`GraspFunnel` pairs a sampled controller with two :class:`~.estimate.Box`
+es over the supervisor's estimate (:data:`~.estimate.FEATURES`): the *domain*
+(the estimates from which the controller is known to reach its goal) and the
+*goal*. Anything with the same attributes (``name``, ``domain``, ``goal``,
+``evidence`` and ``controller(obs, estimator)``) can be composed by the
+:class:`~.supervisor.FunnelSupervisor`; :class:`GraspFunnel` with a factory
+function is the short way to write one.
+
+:func:`grasp_funnels` builds the four funnels of the full grasp, in order:
+
+1. ``preshape``: the GAC to the rest pose of 0.8 N, fast; the root of the
+   chain (its domain is every free state the finger can be in, so it is where
+   control falls back to when nothing else applies).
+2. ``approach``: the slow GAC from the preshape pose through the poses where
+   objects can be touched. Its goal is a light contact: the measured force
+   is the Approach → Stabilization event.
+3. ``stabilize``: the contact-force controller on ``F_ref``; its goal is the
+   force held and the task moved on to manipulation.
+4. ``manipulate``: the manipulation controller to ``s*`` with the force band.
+
+The boxes are written so that each goal lies inside the next domain with the
+supervisor's default margins (``FunnelSupervisor.verify`` checks it); how
+the domains were obtained is in each funnel's ``evidence``
+(docs/supervisor.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import numpy.typing as npt
+
+from funnelgrasp.controllers.base import PIDController
+from funnelgrasp.envs.tasks import TaskLimits
+from funnelgrasp.supervisors.estimate import Box, GraspEstimator
+from funnelgrasp.supervisors.policy import GraspControllers
+
+__all__ = ["FunnelLike", "GraspFunnel", "grasp_funnels"]
+
+Array = npt.NDArray[np.float64]
+ControllerFactory = Callable[[Array, GraspEstimator], PIDController]
+
+
+@runtime_checkable
+class FunnelLike(Protocol):
+    """What the supervisor needs of a funnel."""
+
+    name: str
+    domain: Box
+    goal: Box
+    evidence: dict[str, Any]
+
+    def controller(self, obs: Array, estimator: GraspEstimator) -> PIDController:
+        """A fresh controller for this funnel, built from the observation and the estimate."""
+        ...
+
+
+@dataclass
+class GraspFunnel:
+    """A funnel made of a controller factory, a domain and a goal.
+
+    Attributes:
+        name: Its name in the switch log.
+        domain: Estimates from which it reaches its goal.
+        goal: Where it takes them.
+        make: ``make(obs, estimator) -> controller`` (tendon mode, sampled).
+        evidence: How the domain was obtained (for the records).
+    """
+
+    name: str
+    domain: Box
+    goal: Box
+    make: ControllerFactory
+    evidence: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        """Check the name."""
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"name must be a non-empty string, got {self.name!r}")
+
+    def controller(self, obs: Array, estimator: GraspEstimator) -> PIDController:
+        """``make(obs, estimator)``."""
+        return self.make(obs, estimator)
+
+
+def grasp_funnels(
+    controllers: GraspControllers | None = None, limits: TaskLimits | None = None
+) -> list[GraspFunnel]:
+    """The four funnels of the full grasp: preshape, approach, stabilize, manipulate.
+
+    Args:
+        controllers: The grasp's controllers (their preshape pose, closing speed).
+        limits: The task's thresholds (touch force, force band).
+    """
+    plan = controllers or GraspControllers()
+    limits = limits or TaskLimits()
+    touch = limits.touch_force
+    low, high = limits.force_band
+    closed = plan.close_tension + 0.4  # the close's target pose, and a little more
+    inf = math.inf
+    free = (-inf, touch)
+    design = {"kind": "design", "measured_by": "funnelgrasp validate-funnels"}
+    preshape = GraspFunnel(
+        "preshape",
+        # any free state: the fast move opens or closes to a pose no drawn object
+        # can touch, so the root catches whatever lost contact
+        domain=Box({"force": free, "speed": (0.0, 10.0)}),
+        goal=Box(
+            {
+                "force": (-inf, touch - 0.02),
+                "closure": (plan.preshape_tension - 0.1, plan.preshape_tension + 0.1),
+                "off_path": (0.0, 0.05),
+                "speed": (0.0, 0.3),
+            }
+        ),
+        make=lambda obs, est: plan.preshape(),
+        evidence=dict(design),
+    )
+    approach = GraspFunnel(
+        "approach",
+        # slow and past the preshape pose: the close reaches the object slowly;
+        # it may run into light contact (it is slow) so that the handover has room
+        domain=Box(
+            {
+                "force": (-inf, 0.5),
+                "closure": (plan.preshape_tension - 0.2, closed),
+                "off_path": (0.0, 0.1),
+                "speed": (0.0, 1.5),
+            }
+        ),
+        goal=Box(
+            {
+                "force": (touch + 0.05, 0.4),
+                "closure": (plan.preshape_tension - 0.2, closed),
+                "speed": (0.0, 0.8),
+            }
+        ),
+        make=lambda obs, est: plan.close(),
+        evidence=dict(design),
+    )
+    stabilize = GraspFunnel(
+        "stabilize",
+        domain=Box({"force": (touch + 0.01, high), "speed": (0.0, 4.0)}),
+        # the force held, and the task says so by asking for the manipulation
+        goal=Box(
+            {
+                "force_error": (-0.03, 0.03),
+                "speed": (0.0, 0.3),
+                "manipulating": (1.0, 1.0),
+            }
+        ),
+        make=lambda obs, est: plan.stabilize(obs),
+        evidence=dict(design),
+    )
+    manipulate = GraspFunnel(
+        "manipulate",
+        domain=Box(
+            {
+                "force": (low - 0.03, high - 0.1),
+                "speed": (0.0, 4.0),
+                "manipulating": (1.0, 1.0),
+            }
+        ),
+        goal=Box(
+            {
+                "travel_error": (
+                    -0.5 * limits.position_tolerance,
+                    0.5 * limits.position_tolerance,
+                ),
+                "force": (low + 0.05, high - 0.2),
+                "speed": (0.0, 0.3),
+                "manipulating": (1.0, 1.0),
+            }
+        ),
+        make=lambda obs, est: plan.manipulate(obs, est.touch_point),
+        evidence=dict(design),
+    )
+    return [preshape, approach, stabilize, manipulate]

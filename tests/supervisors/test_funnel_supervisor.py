@@ -1,0 +1,237 @@
+"""The funnel supervisor: verify(), the run-time rules, chatter, and the grasp on fixed seeds."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import funnelgrasp  # noqa: F401  (registers the env)
+from funnelgrasp.envs.observation import default_noise
+from funnelgrasp.supervisors import Box, FunnelSupervisor, GraspFunnel, grasp_funnels
+from funnelgrasp.supervisors.estimate import FEATURES
+
+
+def _env(noise_scale: float = 1.0) -> gym.Env:
+    joints, sensor = default_noise(noise_scale)
+    return gym.make(
+        "UnderactuatedFinger-v0",
+        task="full",
+        observation_noise=joints,
+        force_sensor=sensor,
+    )
+
+
+def _run(supervisor: FunnelSupervisor, env: gym.Env, seed: int, check=None) -> dict:
+    obs, info = env.reset(seed=seed)
+    start = True
+    while True:
+        action, _ = supervisor.predict(obs, episode_start=start)
+        start = False
+        if check is not None:
+            check(supervisor)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            return info
+
+
+# -- verify ------------------------------------------------------------------------
+def test_the_grasp_chain_verifies_with_the_runtime_margin() -> None:
+    report = FunnelSupervisor().verify(samples=500, seed=1)
+    assert report.ok, str(report)
+    assert [(r.source, r.destination) for r in report.relations] == [
+        ("preshape", "approach"), ("approach", "stabilize"), ("stabilize", "manipulate"),
+    ]  # fmt: skip
+    assert all(r.inside == r.samples == 500 and r.slack >= 0 for r in report.relations)
+
+
+def test_verify_names_the_relation_that_fails_and_why() -> None:
+    """A goal that reaches forces the next domain does not take: the report says so."""
+    preshape, approach, stabilize, manipulate = grasp_funnels()
+    hard_press = GraspFunnel(
+        "hard-press",
+        domain=Box({"force": (0.05, 3.0)}),
+        # forces beyond manipulate's domain (≤ 2.9 N less the margin)
+        goal=Box(
+            {"force": (2.0, 2.95), "speed": (0.0, 0.3), "manipulating": (1.0, 1.0)}
+        ),
+        make=stabilize.make,
+    )
+    report = FunnelSupervisor([preshape, approach, hard_press, manipulate]).verify(200)
+    assert not report.ok
+    failing = report.failing
+    assert [(r.source, r.destination) for r in failing] == [
+        ("hard-press", "manipulate")
+    ]
+    relation = failing[0]
+    assert relation.tightest == "force"
+    assert relation.slack < 0
+    assert list(relation.violated) == ["force"]
+    assert 0 < relation.violated["force"] == relation.samples - relation.inside
+    assert relation.counterexample is not None
+    assert relation.counterexample["force"] > 2.9 - 0.03
+    assert "hard-press → manipulate" in str(report)
+
+
+def test_a_margin_wider_than_the_slack_breaks_the_relation() -> None:
+    """The margin is part of the check: approach → stabilize has 0.01 N of slack on force."""
+    ok = FunnelSupervisor(margin={"force": 0.035}).verify(300)
+    assert ok.ok
+    tight = FunnelSupervisor(margin={"force": 0.05}).verify(300)
+    assert [(r.source, r.destination) for r in tight.failing] == [
+        ("approach", "stabilize")
+    ]
+
+
+# -- the run-time rules ---------------------------------------------------------------
+def test_the_running_funnel_contains_the_estimate_unless_none_does() -> None:
+    supervisor = FunnelSupervisor()
+    seen = {"contained": 0, "none": 0}
+
+    def check(sup: FunnelSupervisor) -> None:
+        k = sup._index
+        if sup.contains(k, sup.estimate):
+            seen["contained"] += 1
+            return
+        assert not any(
+            sup.contains(j, sup.estimate) for j in range(len(sup.funnels))
+        ), f"{sup.active} runs outside its domain while another contains {sup.estimate}"
+        # documented: the nearest domain, the active one kept within the band
+        nearest = sup._violation(sup.nearest(sup.estimate), sup.estimate)
+        assert sup._violation(k, sup.estimate) <= nearest + 1.0 + sup.entry_band + 1e-12
+        seen["none"] += 1
+
+    env = _env()
+    for seed in (0, 23):  # 23: an episode where the fingertip slips and no domain holds
+        _run(supervisor, env, seed, check)
+    assert seen["contained"] > 1000
+
+
+def test_a_higher_funnel_must_hold_its_domain_for_the_dwell() -> None:
+    """Feed estimates by hand: the approach → stabilize handover waits ``dwell`` seconds."""
+    supervisor = FunnelSupervisor(dwell=0.01)
+    obs = np.zeros(8, dtype=np.float32)
+    model = supervisor.controllers.model
+    obs[0:2] = model.static_equilibrium(1.2)  # past the preshape pose, free
+    obs[3], obs[4], obs[5] = 0.3, 0.006, 1.0
+    supervisor.predict(obs, episode_start=True)
+    assert supervisor.active == "approach"
+    obs[2] = 0.3  # touching, well inside stabilize's domain
+    steps = 0
+    while supervisor.active == "approach":
+        supervisor.predict(obs)
+        steps += 1
+        assert steps < 100
+    # the filtered force takes a few samples to cross the entry band, then the dwell
+    assert supervisor.switches[-1].destination == "stabilize"
+    assert steps * supervisor.control_dt >= 0.01 - 1e-9
+
+
+def test_hysteresis_keeps_noise_at_a_boundary_from_chattering() -> None:
+    """A noisy force rising through a handover: one switch, and dozens without hysteresis.
+
+    Two funnels that differ only in force (so the hand-fed, motionless
+    observations cannot trip a speed bound): ``a`` holds below 0.5 N, ``b``
+    from 0.06 N. The measured force ramps through the boundary with 30 mN of
+    noise (three times the default sensor's).
+    """
+    _, approach, stabilize, _ = grasp_funnels()
+
+    def switches(seed: int, **settings) -> int:
+        a = GraspFunnel("a", Box({"force": (-math.inf, 0.5)}), Box({"force": (0.1, 0.4)}),
+                        approach.make)  # fmt: skip
+        b = GraspFunnel("b", Box({"force": (0.06, 3.0)}), Box({"force": (0.2, 0.4)}),
+                        stabilize.make)  # fmt: skip
+        supervisor = FunnelSupervisor([a, b], **settings)
+        obs = np.zeros(8, dtype=np.float32)
+        obs[0:2] = supervisor.controllers.model.static_equilibrium(1.2)
+        obs[3], obs[4] = 0.3, 0.006
+        noise = np.random.default_rng(seed)
+        for k in range(2000):
+            obs[2] = 0.02 + 0.1 * k / 1000 + noise.normal(0.0, 0.03)
+            supervisor.predict(obs, episode_start=k == 0)
+        return [s.destination for s in supervisor.switches]
+
+    for seed in range(3):
+        assert switches(seed) == ["a", "b"]
+        assert len(switches(seed, entry_band=0.0, dwell=0.0)) > 10
+
+
+def test_switches_stay_few_under_ten_times_the_noise() -> None:
+    """Ten times the noise (5 mrad, 0.1 N): tens of switches in 5 s, not hundreds.
+
+    The bound, 60 per episode, is about 1.5 times the most measured over 20
+    episodes (44); one switch per control step would be 5000.
+    """
+    env = _env(noise_scale=10.0)
+    counts = []
+    for seed in range(3):
+        supervisor = FunnelSupervisor()
+        _run(supervisor, env, seed)
+        counts.append(len(supervisor.switches))
+    assert max(counts) <= 60, counts
+
+
+def test_fixed_seeds_complete_the_full_task() -> None:
+    supervisor = FunnelSupervisor()
+    env = _env()
+    for seed in range(5):
+        info = _run(supervisor, env, seed)
+        assert info["termination_reason"] == "success", (seed, supervisor.switch_log())
+        names = [s.destination for s in supervisor.switches]
+        assert names == ["preshape", "approach", "stabilize", "manipulate"], names
+        assert all(math.isfinite(s.time) and s.reason for s in supervisor.switches)
+
+
+def test_a_user_funnel_joins_the_chain() -> None:
+    """Any object with the interface composes; the supervisor runs it."""
+    preshape, approach, stabilize, manipulate = grasp_funnels()
+
+    class Hold:  # the manipulation's controller, held once the object is near s*
+        name = "hold"
+        domain = Box({"travel_error": (-3e-3, 3e-3), "force": (0.05, 2.9),
+                      "manipulating": (1.0, 1.0)})  # fmt: skip
+        goal = manipulate.goal
+        evidence = {"kind": "test"}
+
+        def controller(self, obs, estimator):
+            return manipulate.controller(obs, estimator)
+
+    supervisor = FunnelSupervisor([preshape, approach, stabilize, manipulate, Hold()])
+    assert supervisor.verify(100).relations[-1].destination == "hold"
+    _run(supervisor, _env(), seed=0)
+    assert "hold" in [s.destination for s in supervisor.switches]
+
+
+def test_bad_arguments_name_themselves() -> None:
+    with pytest.raises(ValueError, match="funnels"):
+        FunnelSupervisor([])
+    with pytest.raises(TypeError, match=r"funnels\[0\]"):
+        FunnelSupervisor([object()])
+    with pytest.raises(ValueError, match="unique"):
+        FunnelSupervisor(grasp_funnels()[:1] * 2)
+    with pytest.raises(ValueError, match="dwell"):
+        FunnelSupervisor(dwell=-1.0)
+    with pytest.raises(ValueError, match="margin"):
+        FunnelSupervisor(margin={"force": -0.1})
+    with pytest.raises(ValueError, match="unknown feature 'forse'"):
+        Box({"forse": (0.0, 1.0)})
+    with pytest.raises(ValueError, match=r"bounds\['force'\].*\[N\]"):
+        Box({"force": (1.0, 0.0)})
+
+
+# -- the boxes ---------------------------------------------------------------------
+def test_a_margin_shrinks_a_box_but_not_at_a_floor(rng) -> None:
+    box = Box({"force": (0.1, 0.5), "speed": (0.0, 1.0)})
+    point = np.zeros(len(FEATURES))
+    point[FEATURES.index("force")] = 0.12
+    point[FEATURES.index("speed")] = 0.0  # at rest: the speed's floor is no boundary
+    assert box.contains(point)
+    assert box.contains(point, {"speed": 0.3})
+    assert not box.contains(point, {"force": 0.03})
+    samples = box.sample(300, rng)
+    assert samples.shape == (300, len(FEATURES))
+    assert box.contains(samples).all()
+    assert samples[:, FEATURES.index("force")].min() >= 0.1
