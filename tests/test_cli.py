@@ -1,23 +1,29 @@
 import json
 
+import numpy as np
 import pytest
 
 from funnelgrasp.cli import main
-from funnelgrasp.sim import SimulationResult
 
 
 def test_demo_writes_results_with_config_and_seed(tmp_path, capsys, mplcleanup):
     assert main(["demo", "--out", str(tmp_path), "--seed", "3"]) == 0
     summary = json.loads((tmp_path / "demo.json").read_text())
     assert summary["seed"] == 3
-    assert summary["config"]["seed"] == 3
     assert summary["success"]
-    assert summary["time_to_contact"] is not None
-    assert summary["config"]["plants"][0]["obj"] is not None
-    result = SimulationResult.load(tmp_path / "demo.npz")
-    assert all(summary["config"][key] == value for key, value in result.config.items())
+    assert summary["verify"]["ok"]
+    assert summary["config"]["object"] is not None
+    assert [s["destination"] for s in summary["switches"]] == [
+        "preshape", "approach", "stabilize", "manipulate",
+    ]  # fmt: skip
+    trace = np.load(tmp_path / "demo.npz")
+    assert trace["time"].shape == trace["tension"].shape
+    assert set(trace["active"]) == {"preshape", "approach", "stabilize", "manipulate"}
     assert (tmp_path / "demo.png").stat().st_size > 10_000
-    assert "time to contact" in capsys.readouterr().out
+    assert (tmp_path / "demo.gif").stat().st_size > 10_000
+    out = capsys.readouterr().out
+    assert "approach -> stabilize" in out
+    assert "time_to_contact" in out
 
 
 def test_demo_is_reproducible(tmp_path, mplcleanup):

@@ -12,12 +12,7 @@ from pathlib import Path
 def _demo(args: argparse.Namespace) -> int:
     from funnelgrasp.experiments.demo import run_demo
 
-    summary = run_demo(args.out, seed=args.seed)
-    contact = summary["time_to_contact"]
-    print(f"seed {summary['seed']}: {summary['message']}")
-    print(f"  time to contact   {contact if contact is None else f'{contact:.3f} s'}")
-    print(f"  peak contact force {summary['peak_contact_force']:.3f} N")
-    print(f"  final contact force {summary['final_contact_force']:.3f} N")
+    summary = run_demo(args.out, seed=args.seed, animate=not args.no_animation)
     print(f"results in {Path(args.out).resolve()}")
     return 0 if summary["success"] else 1
 
@@ -141,10 +136,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="funnelgrasp", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     demo = commands.add_parser(
-        "demo", help="close the finger on a random unknown object"
+        "demo",
+        help="the funnel supervisor grasps and moves a random unknown object "
+        "(full task, tendon mode, default sensors)",
     )
     demo.add_argument("--out", default="results/demo", help="output folder")
     demo.add_argument("--seed", type=int, default=0, help="seed of object and noise")
+    demo.add_argument("--no-animation", action="store_true", help="skip demo.gif")
     demo.set_defaults(func=_demo)
     fig2 = commands.add_parser(
         "fig2", help="the paper's Fig. 2: observer against numdiff"

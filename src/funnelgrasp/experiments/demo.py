@@ -1,88 +1,154 @@
-"""The main job: the finger closes on a randomly drawn object it does not know.
+"""The main job: the funnel supervisor grasps and moves an unknown object.
 
-Until the funnel supervisor exists (issue 6) the demo drives the tendon with a
-smooth open-loop ramp; it already shows the whole pipeline: an unknown object
-drawn from a seed, noisy encoders and force sensor, batched RK4 with
-zero-order hold, and a result saved with the configuration that produced it.
+``funnelgrasp demo`` resets the full task with a seed (which draws the unknown
+object, ``F_ref``, ``s*`` and the sensors' noise), runs the
+:class:`~funnelgrasp.supervisors.FunnelSupervisor` through it in tendon mode
+with the default sensors, prints the switch log and the metrics of DESIGN §6,
+and writes to ``--out``:
+
+- ``demo.json``: the configuration, the seed, the outcome, the metrics, the
+  switch log, the supervisor's ``verify()`` report and its funnels;
+- ``demo.npz``: the trace (time, true and measured joint angles, tension, true
+  and measured force, phase, active funnel, object position);
+- ``demo.png``: joint angles, tendon tension and contact force over time, with
+  bands for the running funnel and lines where the task's phase changes;
+- ``demo.gif``: an animation of the finger (the env's frames), when Pillow is there.
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
-from funnelgrasp.plant import DiskObject, FingerPlant, ForceSensor, GaussianNoise
-from funnelgrasp.sim import OpenLoopController, simulate
+from funnelgrasp.envs.tasks import PHASES
+from funnelgrasp.experiments.evaluate import METRICS, make_env, run_episode
 
-__all__ = ["draw_object", "run_demo", "tension_ramp"]
+__all__ = ["GraspTrace", "run_demo"]
 
-#: [N] the measured force that counts as touching
-CONTACT_THRESHOLD = 0.05
-
-
-def draw_object(rng: np.random.Generator) -> DiskObject:
-    """A disk somewhere across the fingertip's closing path, with random material."""
-    return DiskObject(
-        center=(rng.uniform(-0.04, 0.0), rng.uniform(0.165, 0.185)),
-        radius=rng.uniform(0.015, 0.03),
-        contact_stiffness=rng.uniform(5e3, 5e4),
-        contact_damping=rng.uniform(1.0, 10.0),
-        friction=rng.uniform(0.3, 0.9),
-    )
+#: one animation frame every this many control steps (25 frames per second)
+FRAME_EVERY = 40
 
 
-def tension_ramp(peak: float, duration: float):
-    """A minimum-jerk rise of the tendon tension from 0 to ``peak`` [N] over ``duration`` [s]."""
+@dataclass
+class GraspTrace:
+    """Per-step record of an episode (the demo's ``on_step`` fills it)."""
 
-    def tension(t: float) -> float:
-        s = min(max(t / duration, 0.0), 1.0)
-        return peak * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    time: list[float] = field(default_factory=list)
+    q: list[list[float]] = field(default_factory=list)
+    measured_q: list[list[float]] = field(default_factory=list)
+    tension: list[float] = field(default_factory=list)
+    contact_force: list[float] = field(default_factory=list)
+    measured_force: list[float] = field(default_factory=list)
+    force_reference: list[float] = field(default_factory=list)
+    phase: list[int] = field(default_factory=list)
+    active: list[str] = field(default_factory=list)
+    object_position: list[float] = field(default_factory=list)
+    frames: list[npt.NDArray[np.uint8]] = field(default_factory=list)
 
-    return tension
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The trace as arrays (frames left out)."""
+        return {
+            name: np.asarray(getattr(self, name))
+            for name in self.__dataclass_fields__
+            if name != "frames"
+        }
 
 
-def run_demo(out: str | Path, seed: int = 0, duration: float = 2.0) -> dict[str, Any]:
-    """Simulate, save ``demo.json``, ``demo.npz`` (and ``demo.png``), return the summary."""
-    rng = np.random.default_rng(seed)
-    plant = FingerPlant(obj=draw_object(rng))
-    peak = 2.5
-    result = simulate(
-        plant,
-        OpenLoopController(tension_ramp(peak, 1.0)),
-        x0=[*plant.params.q_rest, 0.0, 0.0],
-        duration=duration,
-        control_dt=1e-3,
-        noise=GaussianNoise(std=1e-3),
-        sensor=ForceSensor(noise_std=0.01),
-        seed=seed,
-    )
-    touching = np.flatnonzero(result.measured_contact_force > CONTACT_THRESHOLD)
-    summary = {
-        "seed": seed,
-        "success": result.success,
-        "message": result.message,
-        "time_to_contact": float(result.time[touching[0]]) if touching.size else None,
-        "peak_contact_force": float(np.nanmax(result.contact_force)),
-        "final_contact_force": float(result.contact_force[-1]),
-        "final_q": result.q[-1].tolist(),
-        "config": {
-            **result.config,
-            "tension_peak": peak,
-            "ramp_duration": 1.0,
-            "contact_threshold": CONTACT_THRESHOLD,
-        },
-    }
+def record(env: Any, policy: Any, trace: GraspTrace, frames: bool) -> Any:
+    """An ``on_step`` for :func:`run_episode` that appends to ``trace``."""
+    batch = env.unwrapped.batch
+
+    def on_step(obs: np.ndarray, info: dict[str, Any]) -> None:
+        trace.time.append(float(info["time"]))
+        trace.q.append([float(v) for v in info["q"]])
+        trace.measured_q.append([float(obs[0]), float(obs[1])])
+        trace.tension.append(float(np.ravel(info["action"])[0]))
+        trace.contact_force.append(float(info["contact_force"]))
+        trace.measured_force.append(float(obs[2]))
+        trace.force_reference.append(float(obs[3]))
+        trace.phase.append(PHASES.index(info["phase"]) if info["phase"] in PHASES else -1)
+        trace.active.append(str(getattr(policy, "active", "")))
+        trace.object_position.append(float(info["object_position"]))
+        if frames and batch.steps_of(0) % FRAME_EVERY == 0:
+            trace.frames.append(batch.frame(0, size=320))
+
+    return on_step
+
+
+def run_demo(
+    out: str | Path, seed: int = 0, animate: bool = True, quiet: bool = False
+) -> dict[str, Any]:
+    """Run the supervisor on one unknown object; write demo.{json,npz,png,gif}.
+
+    Args:
+        out: Output folder.
+        seed: The reset's seed (object, references, noise).
+        animate: Also write ``demo.gif``.
+        quiet: Do not print the switch log and metrics.
+
+    Returns:
+        What ``demo.json`` holds.
+    """
+    from funnelgrasp.supervisors import FunnelSupervisor
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    result.save(out / "demo.npz")
-    (out / "demo.json").write_text(json.dumps(summary, indent=2))
+    env = make_env("full")
+    supervisor = FunnelSupervisor(control_dt=float(env.unwrapped.batch.control_dt))
+    trace = GraspTrace()
+    episode = run_episode(env, supervisor, seed, record(env, supervisor, trace, animate))
+    obj = env.unwrapped.batch.plants[0].obj
+    env.close()
+    summary = {
+        "seed": seed,
+        "task": "full",
+        "controller": "supervisor",
+        "success": episode["success"],
+        "termination_reason": episode["termination_reason"],
+        "metrics": {name: episode[name] for name in METRICS},
+        "switches": episode["switches"],
+        "verify": supervisor.verify().as_dict(),
+        "config": {
+            "action_mode": "tendon",
+            "sensors": "envs.observation.default_noise(1.0)",
+            "object": obj.to_dict() if obj is not None else None,
+            "funnels": supervisor.evidence(),
+            "margin": supervisor.margin,
+            "entry_band": supervisor.entry_band,
+            "dwell": supervisor.dwell,
+        },
+    }
+    (out / "demo.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
+    np.savez_compressed(out / "demo.npz", **trace.arrays())
     try:
-        from funnelgrasp.experiments.plots import plot_response
+        from funnelgrasp.experiments.plots import plot_grasp, save_animation
 
-        plot_response(result, out / "demo.png", title=f"demo, seed {seed}")
+        plot_grasp(trace.arrays(), episode["switches"], out / "demo.png",
+                   title=f"funnel supervisor, seed {seed}: {episode['termination_reason']}")  # fmt: skip
+        if animate and trace.frames:
+            save_animation(trace.frames, out / "demo.gif", fps=1000 // FRAME_EVERY)
     except ImportError:  # the plot extra is optional
         pass
+    if not quiet:
+        print(format_demo(summary))
     return summary
+
+
+def format_demo(summary: dict[str, Any]) -> str:
+    """The switch log and the metrics, as text."""
+    lines = [f"seed {summary['seed']}: {summary['termination_reason']}", "switches:"]
+    for s in summary["switches"]:
+        source = s["source"] or "-"
+        lines.append(
+            f"  {s['time']:6.3f} s  {source:>10} -> {s['destination']:<10} {s['reason']}"
+        )
+    lines.append("metrics:")
+    for name, value in summary["metrics"].items():
+        shown = "-" if value is None else f"{value:.4g}"
+        lines.append(f"  {name:<20} {shown}")
+    return "\n".join(lines)

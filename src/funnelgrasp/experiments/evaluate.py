@@ -38,7 +38,14 @@ from funnelgrasp.envs.observation import default_noise
 from funnelgrasp.envs.pushes import PushConfig, Pushes
 from funnelgrasp.envs.tasks import TASKS, TaskLimits
 
-__all__ = ["CONTROLLERS", "EvaluateConfig", "format_evaluate", "run_evaluate"]
+__all__ = [
+    "CONTROLLERS",
+    "EvaluateConfig",
+    "format_evaluate",
+    "make_env",
+    "run_episode",
+    "run_evaluate",
+]
 
 #: the controllers ``funnelgrasp evaluate`` can build by name
 CONTROLLERS = ("supervisor", "timed", "approach-only")
@@ -95,8 +102,30 @@ def make_controller(name: str) -> Any:
     }[name]()
 
 
-def run_episode(env: gym.Env, policy: Any, seed: int) -> dict[str, Any]:
-    """One episode of ``policy`` on ``env`` reset with ``seed``: its metrics and outcome."""
+def make_env(task: str, noise_scale: float = 1.0, pushes: bool = False) -> gym.Env:
+    """The evaluations' env: tendon mode, the default sensors (noise scaled), pushes or not."""
+    joints, sensor = default_noise(noise_scale)
+    env = gym.make(
+        "UnderactuatedFinger-v0", task=task, observation_noise=joints, force_sensor=sensor,
+    )  # fmt: skip
+    return Pushes(env, PushConfig()) if pushes else env
+
+
+def run_episode(
+    env: gym.Env,
+    policy: Any,
+    seed: int,
+    on_step: Callable[[np.ndarray, dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """One episode of ``policy`` on ``env`` reset with ``seed``: its metrics and outcome.
+
+    Args:
+        env: A single env.
+        policy: Anything with SB3's ``predict``.
+        seed: The reset's seed.
+        on_step: Called after every step with the observation and ``info``
+            (the demo records its trace and frames through it).
+    """
     obs, info = env.reset(seed=seed)
     limits: TaskLimits = env.unwrapped.batch.limits
     bound = float(env.action_space.high.max())
@@ -111,6 +140,8 @@ def run_episode(env: gym.Env, policy: Any, seed: int) -> dict[str, Any]:
         action, _ = policy.predict(obs, episode_start=start, deterministic=True)
         start = False
         obs, _, terminated, truncated, info = env.step(action)
+        if on_step is not None:
+            on_step(obs, info)
         force = float(info["contact_force"])
         if contact_at is None and force > limits.touch_force:
             contact_at = float(info["time"])
@@ -171,13 +202,7 @@ def run_evaluate(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     policy = policy if policy is not None else make_controller(config.controller)
-    joints, sensor = default_noise(config.noise_scale)
-    env = gym.make(
-        "UnderactuatedFinger-v0", task=config.task, observation_noise=joints,
-        force_sensor=sensor,
-    )  # fmt: skip
-    if config.pushes:
-        env = Pushes(env, PushConfig())
+    env = make_env(config.task, config.noise_scale, config.pushes)
     started = time.perf_counter()
     episodes = []
     for k in range(config.episodes):

@@ -2,11 +2,24 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from funnelgrasp.sim.result import SimulationResult
 
-__all__ = ["plot_response"]
+__all__ = ["plot_grasp", "plot_response", "save_animation"]
+
+#: a colour per funnel of the grasp (others cycle through the rest)
+FUNNEL_COLOURS = {
+    "preshape": "#dddddd",
+    "approach": "#cfe2f3",
+    "close": "#cfe2f3",
+    "stabilize": "#d9ead3",
+    "manipulate": "#fce5cd",
+}
 
 
 def plot_response(result: SimulationResult, path: str | Path, title: str = "") -> Path:
@@ -41,4 +54,86 @@ def plot_response(result: SimulationResult, path: str | Path, title: str = "") -
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)
+    return path
+
+
+def plot_grasp(
+    trace: Mapping[str, np.ndarray],
+    switches: Sequence[Mapping[str, Any]],
+    path: str | Path,
+    title: str = "",
+) -> Path:
+    """Joint angles, tendon tension and contact force of a grasp, with its funnels as bands.
+
+    Args:
+        trace: :meth:`~funnelgrasp.experiments.demo.GraspTrace.arrays`.
+        switches: The switch log (``time``, ``destination``): a band per funnel run.
+        path: The PNG.
+        title: Figure title.
+
+    Raises:
+        ImportError: Without matplotlib (install the ``plot`` extra).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    t = np.asarray(trace["time"])
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7.5), constrained_layout=True)
+    end = float(t[-1]) if t.size else 0.0
+    spare = iter(plt.get_cmap("Pastel2").colors)
+    colours: dict[str, Any] = {}
+    for k, switch in enumerate(switches):
+        name = str(switch["destination"])
+        colour = colours.setdefault(name, FUNNEL_COLOURS.get(name) or next(spare))
+        stop = float(switches[k + 1]["time"]) if k + 1 < len(switches) else end
+        for ax in axes:
+            ax.axvspan(float(switch["time"]), stop, color=colour, lw=0, zorder=0)
+    phase = np.asarray(trace["phase"])
+    changes = np.flatnonzero(np.diff(phase) != 0) + 1
+    for k in changes:
+        for ax in axes:
+            ax.axvline(t[k], color="k", ls=":", lw=0.8)
+    q, measured = np.asarray(trace["q"]), np.asarray(trace["measured_q"])
+    axes[0].plot(t, q[:, 0], label="q_p")
+    axes[0].plot(t, q[:, 1], label="q_d")
+    axes[0].plot(t, measured[:, 0], lw=0.4, alpha=0.6, color="C0")
+    axes[0].plot(t, measured[:, 1], lw=0.4, alpha=0.6, color="C1")
+    axes[0].set_ylabel("joint angle [rad]")
+    axes[1].plot(t, trace["tension"], color="C3")
+    axes[1].set_ylabel("tendon tension [N]")
+    axes[2].plot(t, trace["measured_force"], lw=0.4, alpha=0.6, color="C7", label="sensor")
+    axes[2].plot(t, trace["contact_force"], color="C2", label="true")
+    axes[2].plot(t, trace["force_reference"], color="k", ls="--", lw=0.8, label="F_ref")
+    axes[2].set_ylabel("contact force [N]")
+    axes[2].set_xlabel("time [s]  (dotted: the task's phase changes)")
+    handles = [Patch(color=c, label=n) for n, c in colours.items()]
+    axes[0].legend(handles=axes[0].get_legend_handles_labels()[0] + handles,
+                   ncol=3, fontsize="small", loc="upper left")  # fmt: skip
+    axes[2].legend(fontsize="small", loc="upper left")
+    if title:
+        axes[0].set_title(title)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def save_animation(frames: Sequence[np.ndarray], path: str | Path, fps: int = 25) -> Path:
+    """Write RGB frames as an animated GIF (Pillow, which matplotlib brings).
+
+    Raises:
+        ImportError: Without Pillow.
+    """
+    from PIL import Image
+
+    images = [Image.fromarray(np.asarray(frame, dtype=np.uint8)) for frame in frames]
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images[0].save(
+        path, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0
+    )
     return path

@@ -1,0 +1,49 @@
+"""Compose a custom funnel sequence with a funnel of your own, verify it, and run it.
+
+    python examples/custom_funnels.py [--out results/examples]
+
+The user-made funnel, ``creep``, replaces the grasp's approach: the same GAC,
+closing three times slower, on a narrower domain (slower entry). ``verify()``
+checks that each goal lies in the next domain; the supervisor then runs the
+full task on one unknown object and the figure shows which funnel ran when.
+"""
+
+import argparse
+from pathlib import Path
+
+from funnelgrasp.controllers import GraspApproachController
+from funnelgrasp.experiments.demo import GraspTrace, record
+from funnelgrasp.experiments.evaluate import make_env, run_episode
+from funnelgrasp.experiments.plots import plot_grasp
+from funnelgrasp.plant import FingerModel
+from funnelgrasp.supervisors import Box, FunnelSupervisor, GraspFunnel, grasp_funnels
+
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--out", default="results/examples", help="output folder")
+parser.add_argument("--seed", type=int, default=2, help="the unknown object's seed")
+args = parser.parse_args()
+
+# -- the composition: a dozen lines ---------------------------------------------------
+preshape, approach, stabilize, manipulate = grasp_funnels()
+closed_pose = FingerModel().static_equilibrium(2.6)  # the rest pose of 2.6 N of tension
+creep = GraspFunnel(
+    "creep",
+    domain=Box({**approach.domain.bounds, "speed": (0.0, 1.0)}),
+    goal=approach.goal,
+    make=lambda obs, estimate: GraspApproachController(
+        target=closed_pose, duration=4.8, action_mode="tendon"
+    ),
+)
+supervisor = FunnelSupervisor([preshape, creep, stabilize, manipulate])
+print(supervisor.verify())
+# ---------------------------------------------------------------------------------------
+
+env = make_env("full")
+trace = GraspTrace()
+episode = run_episode(env, supervisor, args.seed, record(env, supervisor, trace, False))
+for switch in supervisor.switches:
+    print(f"{switch.time:6.3f} s  {switch.source or '-':>10} -> {switch.destination}")
+print(f"{episode['termination_reason']} after {episode['duration']:.2f} s")
+path = plot_grasp(trace.arrays(), episode["switches"], Path(args.out) / "custom_funnels.png",
+                  title=f"preshape, creep (user-made), stabilize, manipulate; seed {args.seed}")  # fmt: skip
+print(f"figure: {path}")
