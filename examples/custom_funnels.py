@@ -44,6 +44,10 @@ episode = run_episode(env, supervisor, args.seed, record(env, supervisor, trace,
 for switch in supervisor.switches:
     print(f"{switch.time:6.3f} s  {switch.source or '-':>10} -> {switch.destination}")
 print(f"{episode['termination_reason']} after {episode['duration']:.2f} s")
-path = plot_grasp(trace.arrays(), episode["switches"], Path(args.out) / "custom_funnels.png",
-                  title=f"preshape, creep (user-made), stabilize, manipulate; seed {args.seed}")  # fmt: skip
+path = plot_grasp(
+    trace.arrays(),
+    episode["switches"],
+    Path(args.out) / "custom_funnels.png",
+    title=f"preshape, creep (user-made), stabilize, manipulate; seed {args.seed}",
+)
 print(f"figure: {path}")

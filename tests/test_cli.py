@@ -136,6 +136,21 @@ def test_evaluate_scales_the_noise(tmp_path):
         EvaluateConfig(noise_scale=-1.0)
 
 
+def test_evaluate_the_supervisor_with_pushes(tmp_path):
+    argv = ["evaluate", "--controller", "supervisor", "--episodes", "2", "--seed", "0",
+            "--pushes", "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    report = json.loads((tmp_path / "evaluate.json").read_text())
+    assert report["controller"] == "supervisor"
+    assert report["config"]["pushes"]
+    assert report["config"]["push_config"]["phases"] == ["stabilize", "manipulate"]
+    for episode in report["per_episode"]:
+        assert episode["pushes"], (
+            "every episode that reaches the stabilize phase is pushed"
+        )
+        assert episode["switches"][0]["destination"] == "preshape"
+
+
 def test_fig2_writes_the_documented_json(tmp_path, mplcleanup):
     assert (
         main(["fig2", "--rate", "1000", "--amplitude", "0.001", "--out", str(tmp_path)])
@@ -156,3 +171,17 @@ def test_fig2_writes_the_documented_json(tmp_path, mplcleanup):
             assert len(figures[key]) == 2
             assert all(value >= 0 for value in figures[key])
     assert (tmp_path / "fig2.png").stat().st_size > 10_000
+
+
+def test_funnels_writes_the_verify_report_and_the_domains(tmp_path, capsys):
+    assert (
+        main(["funnels", "--samples", "2", "--seed", "1", "--out", str(tmp_path)]) == 0
+    )
+    report = json.loads((tmp_path / "funnels.json").read_text())
+    assert report["verify"]["ok"]
+    assert set(report["domains"]) == {"preshape", "approach", "stabilize", "manipulate"}
+    assert all(
+        d["samples"] == 2 and len(d["starts"]) == 2 for d in report["domains"].values()
+    )
+    assert report["config"]["seed"] == 1
+    assert "95% lower" in capsys.readouterr().out

@@ -1,4 +1,4 @@
-"""The ``funnelgrasp`` command: ``demo``, ``fig2``, ``doa``, ``evaluate`` and ``bench``."""
+"""The ``funnelgrasp`` command: ``demo``, ``fig2``, ``doa``, ``funnels``, ``evaluate``, ``bench``."""
 
 from __future__ import annotations
 
@@ -32,6 +32,15 @@ def _evaluate(args: argparse.Namespace) -> int:
     report = run_evaluate(config, args.out, progress=print_progress)
     print(format_evaluate(report))
     print(f"written to {(Path(args.out) / 'evaluate.json').resolve()}")
+    return 0
+
+
+def _funnels(args: argparse.Namespace) -> int:
+    from funnelgrasp.experiments.funnels import format_funnels, run_funnels
+
+    report = run_funnels(args.out, samples=args.samples, seed=args.seed)
+    print(format_funnels(report))
+    print(f"written to {(Path(args.out) / 'funnels.json').resolve()}")
     return 0
 
 
@@ -229,6 +238,14 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     evaluate.add_argument("--out", default="results/evaluate", help="output folder")
     evaluate.set_defaults(func=_evaluate)
+    funnels = commands.add_parser(
+        "funnels",
+        help="verify the supervisor's composition and measure each grasp funnel's domain",
+    )
+    funnels.add_argument("--samples", type=int, default=100, help="starts per funnel")
+    funnels.add_argument("--seed", type=int, default=0)
+    funnels.add_argument("--out", default="results/funnels", help="output folder")
+    funnels.set_defaults(func=_funnels)
     bench = commands.add_parser(
         "bench", help="speed of the plant kernel, the env and the closed loop"
     )

@@ -71,7 +71,9 @@ def record(env: Any, policy: Any, trace: GraspTrace, frames: bool) -> Any:
         trace.contact_force.append(float(info["contact_force"]))
         trace.measured_force.append(float(obs[2]))
         trace.force_reference.append(float(obs[3]))
-        trace.phase.append(PHASES.index(info["phase"]) if info["phase"] in PHASES else -1)
+        trace.phase.append(
+            PHASES.index(info["phase"]) if info["phase"] in PHASES else -1
+        )
         trace.active.append(str(getattr(policy, "active", "")))
         trace.object_position.append(float(info["object_position"]))
         if frames and batch.steps_of(0) % FRAME_EVERY == 0:
@@ -101,7 +103,9 @@ def run_demo(
     env = make_env("full")
     supervisor = FunnelSupervisor(control_dt=float(env.unwrapped.batch.control_dt))
     trace = GraspTrace()
-    episode = run_episode(env, supervisor, seed, record(env, supervisor, trace, animate))
+    episode = run_episode(
+        env, supervisor, seed, record(env, supervisor, trace, animate)
+    )
     obj = env.unwrapped.batch.plants[0].obj
     env.close()
     summary = {
@@ -128,8 +132,12 @@ def run_demo(
     try:
         from funnelgrasp.experiments.plots import plot_grasp, save_animation
 
-        plot_grasp(trace.arrays(), episode["switches"], out / "demo.png",
-                   title=f"funnel supervisor, seed {seed}: {episode['termination_reason']}")  # fmt: skip
+        plot_grasp(
+            trace.arrays(),
+            episode["switches"],
+            out / "demo.png",
+            title=f"funnel supervisor, seed {seed}: {episode['termination_reason']}",
+        )
         if animate and trace.frames:
             save_animation(trace.frames, out / "demo.gif", fps=1000 // FRAME_EVERY)
     except ImportError:  # the plot extra is optional

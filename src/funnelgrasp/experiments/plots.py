@@ -81,7 +81,9 @@ def plot_grasp(
     from matplotlib.patches import Patch
 
     t = np.asarray(trace["time"])
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7.5), constrained_layout=True)
+    fig, axes = plt.subplots(
+        3, 1, sharex=True, figsize=(8, 7.5), constrained_layout=True
+    )
     end = float(t[-1]) if t.size else 0.0
     spare = iter(plt.get_cmap("Pastel2").colors)
     colours: dict[str, Any] = {}
@@ -104,14 +106,20 @@ def plot_grasp(
     axes[0].set_ylabel("joint angle [rad]")
     axes[1].plot(t, trace["tension"], color="C3")
     axes[1].set_ylabel("tendon tension [N]")
-    axes[2].plot(t, trace["measured_force"], lw=0.4, alpha=0.6, color="C7", label="sensor")
+    axes[2].plot(
+        t, trace["measured_force"], lw=0.4, alpha=0.6, color="C7", label="sensor"
+    )
     axes[2].plot(t, trace["contact_force"], color="C2", label="true")
     axes[2].plot(t, trace["force_reference"], color="k", ls="--", lw=0.8, label="F_ref")
     axes[2].set_ylabel("contact force [N]")
     axes[2].set_xlabel("time [s]  (dotted: the task's phase changes)")
     handles = [Patch(color=c, label=n) for n, c in colours.items()]
-    axes[0].legend(handles=axes[0].get_legend_handles_labels()[0] + handles,
-                   ncol=3, fontsize="small", loc="upper left")  # fmt: skip
+    axes[0].legend(
+        handles=axes[0].get_legend_handles_labels()[0] + handles,
+        ncol=3,
+        fontsize="small",
+        loc="upper left",
+    )
     axes[2].legend(fontsize="small", loc="upper left")
     if title:
         axes[0].set_title(title)
@@ -122,7 +130,9 @@ def plot_grasp(
     return path
 
 
-def save_animation(frames: Sequence[np.ndarray], path: str | Path, fps: int = 25) -> Path:
+def save_animation(
+    frames: Sequence[np.ndarray], path: str | Path, fps: int = 25
+) -> Path:
     """Write RGB frames as an animated GIF (Pillow, which matplotlib brings).
 
     Raises:
@@ -134,6 +144,10 @@ def save_animation(frames: Sequence[np.ndarray], path: str | Path, fps: int = 25
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     images[0].save(
-        path, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0
+        path,
+        save_all=True,
+        append_images=images[1:],
+        duration=round(1000 / fps),
+        loop=0,
     )
     return path

@@ -339,6 +339,14 @@ class GraspEstimator:
         )
         manipulating = float(obs[7]) if obs.shape[0] > 7 else 0.0
         return complete(
-            [float(closure), float(off_path), self.speed, self.force, travel,
-             float(obs[3]), float(obs[4]), manipulating]
-        )  # fmt: skip
+            [
+                float(closure),
+                float(off_path),
+                self.speed,
+                self.force,
+                travel,
+                float(obs[3]),
+                float(obs[4]),
+                manipulating,
+            ]
+        )

@@ -37,7 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 from funnelgrasp.controllers.base import PIDController
-from funnelgrasp.envs.tasks import TaskLimits
+from funnelgrasp.envs.tasks import ObjectRanges, TaskLimits
 from funnelgrasp.supervisors.estimate import Box, GraspEstimator
 from funnelgrasp.supervisors.policy import GraspControllers
 
@@ -103,14 +103,18 @@ def grasp_funnels(
     touch = limits.touch_force
     low, high = limits.force_band
     closed = plan.close_tension + 0.4  # the close's target pose, and a little more
+    # past the last touch pose of the drawn objects a free finger has missed its
+    # object: the close would press on nothing (measured: it times out there)
+    last_touch = ObjectRanges().touch_tension[1] + 0.1
     inf = math.inf
     free = (-inf, touch)
-    design = {"kind": "design", "measured_by": "funnelgrasp validate-funnels"}
+    design = {"kind": "montecarlo", "measured_by": "funnelgrasp funnels"}
     preshape = GraspFunnel(
         "preshape",
-        # any free state: the fast move opens or closes to a pose no drawn object
-        # can touch, so the root catches whatever lost contact
-        domain=Box({"force": free, "speed": (0.0, 10.0)}),
+        # any free state not rushing at the object: the fast move opens or closes
+        # to a pose no drawn object can touch, so the root catches what lost contact
+        # (measured: starts at 7–9 rad/s toward the object hit it within 20 ms)
+        domain=Box({"force": free, "speed": (0.0, 5.0)}),
         goal=Box(
             {
                 "force": (-inf, touch - 0.02),
@@ -129,7 +133,7 @@ def grasp_funnels(
         domain=Box(
             {
                 "force": (-inf, 0.5),
-                "closure": (plan.preshape_tension - 0.2, closed),
+                "closure": (plan.preshape_tension - 0.2, last_touch),
                 "off_path": (0.0, 0.1),
                 "speed": (0.0, 1.5),
             }

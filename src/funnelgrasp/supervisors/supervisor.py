@@ -140,10 +140,9 @@ class VerifyReport:
         lines.append(
             "sequential composition verified"
             if self.ok
-            else "NOT verified: " + ", ".join(
-                f"{r.source} → {r.destination}" for r in self.failing
-            )
-        )  # fmt: skip
+            else "NOT verified: "
+            + ", ".join(f"{r.source} → {r.destination}" for r in self.failing)
+        )
         return "\n".join(lines)
 
     def as_dict(self) -> dict[str, Any]:
@@ -246,11 +245,18 @@ class FunnelSupervisor(SwitchingPolicy):
                 example = {name: float(point[j]) for j, name in enumerate(FEATURES)}
             relations.append(
                 PreparesRelation(
-                    source.name, destination.name, bool(inside.all()), samples,
-                    int(inside.sum()), seed, FEATURES[tightest], float(worst[tightest]),
-                    example, violated,
+                    source.name,
+                    destination.name,
+                    bool(inside.all()),
+                    samples,
+                    int(inside.sum()),
+                    seed,
+                    FEATURES[tightest],
+                    float(worst[tightest]),
+                    example,
+                    violated,
                 )
-            )  # fmt: skip
+            )
         return VerifyReport(tuple(relations), dict(self.margin))
 
     # -- run time --------------------------------------------------------------
@@ -317,9 +323,10 @@ class FunnelSupervisor(SwitchingPolicy):
             return self.funnels[best].name, f"left {self.active}'s domain ({why})"
         # the active funnel still applies: a higher one must earn the switch
         higher = [
-            k for k in containing
+            k
+            for k in containing
             if k > self._index and self.contains(k, estimate, self.entry_band)
-        ]  # fmt: skip
+        ]
         if not higher:
             self._candidate = -1
             return None

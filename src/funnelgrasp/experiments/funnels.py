@@ -1,0 +1,278 @@
+"""Measure the grasp funnels' domains: run each controller alone from sampled starts inside its domain.
+
+``funnelgrasp funnels --samples N --seed S --out DIR`` checks the supervisor's
+composition (``verify()``) and, for each of the grasp's four funnels, draws
+``N`` start states whose **true** features lie inside the funnel's domain
+(:mod:`funnelgrasp.supervisors.estimate`), each with a fresh unknown object
+from the environment's ranges, runs the funnel's controller alone with the
+default sensors, and counts the starts from which the true state reaches the
+funnel's goal before the horizon without failing. The controller's observer
+starts at the true velocity plus an error inside the supervisor's speed
+margin, as it would after a handover. ``DIR/funnels.json`` holds every start,
+its outcome, and a one-sided 95 % Clopper–Pearson lower bound on the
+probability that a start drawn so reaches the goal.
+
+How each funnel's starts are drawn (the domain's box intersected with what a
+start of that kind can be):
+
+- ``preshape``, ``approach``: free poses (no contact) at a drawn closure and
+  off-path offset, moving in a random direction at a drawn speed (task
+  ``full``), before the object (closure below the one at which the closing
+  finger first touches it: a free pose past the object is one a grasp reaches
+  only by missing it);
+- ``stabilize``: the environment's ``stabilize`` starts (pressing the object at a
+  drawn force) with a drawn velocity; the goal's "task asks for manipulation"
+  is the task's own success (the force held for its dwell);
+- ``manipulate``: the ``manipulate`` starts with a drawn velocity; the goal is
+  the task's success.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from funnelgrasp.envs.tasks import TaskLimits, pose_pressing
+from funnelgrasp.experiments.evaluate import make_env
+from funnelgrasp.sim.closed_loop import Measurement
+from funnelgrasp.supervisors import (
+    FunnelLike,
+    FunnelSupervisor,
+    GraspEstimator,
+    grasp_funnels,
+)
+from funnelgrasp.supervisors.estimate import FEATURES, complete
+
+__all__ = ["DomainMeasurement", "measure_domain", "run_funnels"]
+
+#: [s] how long each funnel gets to reach its goal
+HORIZON = {"preshape": 1.5, "approach": 4.0, "stabilize": 3.0, "manipulate": 3.0}
+#: the task whose starts each funnel's samples use
+START_TASK = {
+    "preshape": "full",
+    "approach": "full",
+    "stabilize": "stabilize",
+    "manipulate": "manipulate",
+}
+#: the drawn ranges of the free starts' closure [N] and off-path offset [rad]
+FREE_CLOSURE = {"preshape": (-0.5, 2.1), "approach": (0.6, 2.1)}
+OFF_PATH = 0.1
+
+
+@dataclass
+class DomainMeasurement:
+    """What the sampled starts of one funnel did."""
+
+    funnel: str
+    samples: int
+    reached: int
+    seed: int
+    horizon: float
+    lower_bound: float
+    outcomes: dict[str, int]
+    starts: list[dict[str, Any]]
+
+    def as_dict(self) -> dict[str, Any]:
+        """For the JSON records."""
+        return asdict(self)
+
+
+def _true_features(
+    info: dict[str, Any], obs: np.ndarray, estimator: GraspEstimator, manipulating: bool
+) -> np.ndarray:
+    closure, off_path = estimator.closure(np.asarray(info["q"]))
+    return complete(
+        [
+            float(closure),
+            float(off_path),
+            float(np.linalg.norm(info["qdot"])),
+            float(info["contact_force"]),
+            float(info["object_position"]),
+            float(obs[3]),
+            float(obs[4]),
+            1.0 if manipulating else 0.0,
+        ]
+    )
+
+
+def _touch_closure(env: Any, seed: int, estimator: GraspEstimator) -> float:
+    """The closure at which the finger, closing along its rest path, first touches seed's object."""
+    env.reset(seed=seed)
+    obj = env.unwrapped.batch.plants[0].obj
+    pose = pose_pressing(estimator.params, obj, 1e-6, TaskLimits().tension_max)
+    return float(estimator.closure(pose)[0])
+
+
+def _draw_start(
+    name: str,
+    rng: np.random.Generator,
+    estimator: GraspEstimator,
+    speed_max: float,
+    touch: float,
+) -> dict[str, Any]:
+    """Reset options for one start of funnel ``name`` (a random velocity direction).
+
+    Free starts are drawn before the object (closure below ``touch``, where the
+    closing finger first meets it): a free pose past it is one a grasp reaches
+    only by missing the object, and no closing controller recovers from it.
+    """
+    direction = rng.normal(size=2)
+    qdot = direction / np.linalg.norm(direction) * rng.uniform(0.0, speed_max)
+    options: dict[str, Any] = {"qdot": qdot}
+    if name in FREE_CLOSURE:
+        low, high = FREE_CLOSURE[name]
+        closure = rng.uniform(low, min(high, touch))
+        path = estimator._path / np.linalg.norm(estimator._path)
+        normal = np.array([-path[1], path[0]])
+        offset = rng.uniform(0.0, OFF_PATH) * (1 if rng.random() < 0.5 else -1)
+        q = estimator.model.static_equilibrium(closure) + offset * normal
+        options["q"] = q
+    return options
+
+
+def measure_domain(
+    name: str, samples: int, seed: int, funnel: FunnelLike | None = None
+) -> DomainMeasurement:
+    """Run funnel ``name``'s controller from ``samples`` starts in its domain.
+
+    Args:
+        name: Which of the grasp's funnels (it says how starts are drawn).
+        samples: Starts.
+        seed: Seed of the starts and their objects.
+        funnel: The funnel to measure in that role; the grasp's own if ``None``.
+    """
+    if name not in HORIZON:
+        raise ValueError(f"name must be one of {tuple(HORIZON)}, got {name!r}")
+    if samples < 1:
+        raise ValueError(f"samples must be at least 1, got {samples!r}")
+    supervisor = FunnelSupervisor()
+    if funnel is None:
+        funnel = next(f for f in supervisor.funnels if f.name == name)
+    speed_max = min(float(funnel.domain.bounds["speed"][1]), 10.0)
+    margin = supervisor.margin["speed"]
+    env = make_env(START_TASK[name])
+    asks = START_TASK[name] == "manipulate"  # the task asks for manipulation
+    control_dt = float(env.unwrapped.batch.control_dt)
+    rng = np.random.default_rng([seed, sorted(HORIZON).index(name)])
+    starts, reached = [], 0
+    outcomes: dict[str, int] = {}
+    for k in range(samples):
+        estimator = GraspEstimator()
+        for attempt in range(100):  # redraw starts outside the domain (touching, ...)
+            episode_seed = (seed * 1_000 + k) * 100 + attempt
+            touch = (
+                _touch_closure(env, episode_seed, estimator)
+                if name in FREE_CLOSURE
+                else math.inf
+            )
+            options = _draw_start(name, rng, estimator, speed_max, touch)
+            try:
+                obs, info = env.reset(seed=episode_seed, options=options)
+            except ValueError:
+                continue
+            features = _true_features(info, obs, estimator, asks)
+            if funnel.domain.contains(features):
+                break
+        else:
+            raise RuntimeError(f"no start inside {name}'s domain in 100 draws")
+        measurement = Measurement(obs[None, 0:2].astype(np.float64), np.array([obs[2]]))
+        estimator.update(0.0, obs, None)
+        controller = funnel.controller(obs, estimator)
+        controller.reset(0.0, measurement)
+        # the observer starts where a handover would leave it: near the truth
+        error = rng.normal(size=2)
+        error *= rng.uniform(0.0, margin) / np.linalg.norm(error)
+        controller.estimator.reset(
+            0.0, measurement.q, np.asarray(info["qdot"])[None] + error
+        )
+        outcome = "timeout"
+        for step in range(round(HORIZON[name] / control_dt)):
+            t = step * control_dt
+            measurement = Measurement(
+                obs[None, 0:2].astype(np.float64), np.array([obs[2]])
+            )
+            estimator.update(t, obs, controller.estimator)
+            action = np.asarray(controller.update(t, measurement), np.float32)
+            obs, _, terminated, truncated, info = env.step(action.reshape(1))
+            # the stabilize task's success is its asking for the manipulation
+            success = info["termination_reason"] == "success"
+            done = asks or success
+            # the task's own success is the same goal, judged by the task
+            if success or funnel.goal.contains(
+                _true_features(info, obs, estimator, done)
+            ):
+                outcome = "reached"
+                break
+            if terminated or truncated:
+                outcome = info["termination_reason"] or "truncated"
+                break
+        reached += outcome == "reached"
+        outcomes[outcome] = outcomes.get(outcome, 0) + 1
+        starts.append(
+            {
+                "seed": episode_seed,
+                "features": dict(zip(FEATURES, map(float, features), strict=True)),
+                "estimate_error": float(np.linalg.norm(error)),
+                "outcome": outcome,
+                "time": float(info["time"]),
+            }
+        )
+    env.close()
+    # one-sided 95 % lower bound of a binomial proportion (Clopper–Pearson)
+    lower = (
+        0.0
+        if reached == 0
+        else float(stats.beta.ppf(0.05, reached, samples - reached + 1))
+    )
+    return DomainMeasurement(
+        name, samples, reached, seed, HORIZON[name], lower, outcomes, starts
+    )
+
+
+def run_funnels(out: str | Path, samples: int = 50, seed: int = 0) -> dict[str, Any]:
+    """``verify()`` and every funnel's domain measurement; writes ``out/funnels.json``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    supervisor = FunnelSupervisor()
+    report = {
+        "verify": supervisor.verify(seed=seed).as_dict(),
+        "domains": {
+            f.name: measure_domain(f.name, samples, seed).as_dict()
+            for f in grasp_funnels()
+        },
+        "funnels": supervisor.evidence(),
+        "config": {
+            "samples": samples,
+            "seed": seed,
+            "horizon": HORIZON,
+            "sensors": "envs.observation.default_noise(1.0)",
+        },
+        "seconds": time.perf_counter() - started,
+    }
+    (out / "funnels.json").write_text(json.dumps(report, indent=2, allow_nan=False))
+    return report
+
+
+def format_funnels(report: dict[str, Any]) -> str:
+    """The verify report's verdict and a line per measured domain."""
+    lines = [
+        "prepares relations: " + ("all hold" if report["verify"]["ok"] else "SOME FAIL")
+    ]
+    for relation in report["verify"]["relations"]:
+        verdict = "holds" if relation["holds"] else "FAILS"
+        lines.append(f"  {relation['source']} -> {relation['destination']}: {verdict}")
+    lines.append(f"{'funnel':<12} {'reached':>9} {'95% lower':>10}  outcomes")
+    for name, d in report["domains"].items():
+        lines.append(
+            f"{name:<12} {d['reached']:>4}/{d['samples']:<4} {d['lower_bound']:>10.3f}  "
+            f"{d['outcomes']}"
+        )
+    return "\n".join(lines)
