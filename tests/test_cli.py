@@ -13,9 +13,9 @@ def test_demo_writes_results_with_config_and_seed(tmp_path, capsys, mplcleanup):
     assert summary["success"]
     assert summary["verify"]["ok"]
     assert summary["config"]["object"] is not None
-    assert [s["destination"] for s in summary["switches"]] == [
-        "preshape", "approach", "stabilize", "manipulate",
-    ]  # fmt: skip
+    names = [s["destination"] for s in summary["switches"]]
+    assert names[:3] == ["preshape", "approach", "stabilize"]
+    assert names[-1] == "manipulate"
     trace = np.load(tmp_path / "demo.npz")
     assert trace["time"].shape == trace["tension"].shape
     assert set(trace["active"]) == {"preshape", "approach", "stabilize", "manipulate"}

@@ -181,7 +181,10 @@ def test_fixed_seeds_complete_the_full_task() -> None:
         info = _run(supervisor, env, seed)
         assert info["termination_reason"] == "success", (seed, supervisor.switch_log())
         names = [s.destination for s in supervisor.switches]
-        assert names == ["preshape", "approach", "stabilize", "manipulate"], names
+        # the chain in order, a fall back or two allowed (a slipping contact)
+        assert names[:3] == ["preshape", "approach", "stabilize"], names
+        assert names[-1] == "manipulate"
+        assert len(names) <= 8, names
         assert all(math.isfinite(s.time) and s.reason for s in supervisor.switches)
 
 

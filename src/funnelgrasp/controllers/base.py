@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+import math
 
 import numpy as np
 import numpy.typing as npt
@@ -63,6 +64,9 @@ class PIDController(abc.ABC):
         action_bound: Tension bound [N] or joint-torque bound [N·m]; the
             environment's bounds by default.
         integrator_limit: Clamp of the integrator [N·m].
+        force_time_constant: Time constant of the first-order low-pass filter
+            on the measured force that :attr:`force` holds for the subclasses
+            [s]; 0 for the raw measurement.
     """
 
     def __init__(
@@ -72,6 +76,7 @@ class PIDController(abc.ABC):
         action_mode: str,
         action_bound: float | None,
         integrator_limit: float,
+        force_time_constant: float = 0.0,
     ) -> None:
         """Set up the parts shared by the controllers."""
         if action_mode not in ACTION_MODES:
@@ -84,6 +89,13 @@ class PIDController(abc.ABC):
         bound = ACTION_BOUNDS[action_mode] if action_bound is None else action_bound
         self.action_bound = scalar_gain("action_bound", bound, "N or N·m")
         self.integrator_limit = scalar_gain("integrator_limit", integrator_limit, "N·m")
+        if not (force_time_constant >= 0 and np.isfinite(force_time_constant)):
+            raise ValueError(
+                "force_time_constant must be non-negative and finite [s], "
+                f"got {force_time_constant!r}"
+            )
+        self.force_time_constant = float(force_time_constant)
+        self.force = np.zeros(1)  # the (filtered) measured force the design uses [N]
         self.estimator = make_estimator(estimator, self.params)
         self.tendon = (
             TendonActuation(self.params, self.action_bound)
@@ -120,6 +132,7 @@ class PIDController(abc.ABC):
         )
         self.estimator.reset(t, q)
         self._t = t
+        self.force = np.ravel(measurement.contact_force).astype(np.float64)
         self._start(t, measurement)
 
     def update(self, t: float, measurement: Measurement) -> Array:
@@ -155,6 +168,20 @@ class PIDController(abc.ABC):
             action = torque
         self.integrator = self._clamp(self.integrator + increment)
         return action
+
+    def _filtered_force(self, t: float, measurement: Measurement) -> Array:
+        """The measured force through the low-pass filter (raw if its time constant is 0).
+
+        For :meth:`_error_torque` to call once per sample at time ``t``; it
+        also leaves the result in :attr:`force`.
+        """
+        measured = np.ravel(measurement.contact_force)
+        if self.force_time_constant > 0:  # exact first-order filter of a held input
+            gain = 1.0 - math.exp(-(t - self._t) / self.force_time_constant)
+            self.force = self.force + gain * (measured - self.force)
+        else:
+            self.force = measured
+        return self.force
 
     def _clamp(self, integrator: Array) -> Array:
         """Clamp by scaling, so that the integrator keeps its direction.

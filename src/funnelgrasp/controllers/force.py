@@ -57,6 +57,10 @@ class ContactForceController(PIDController):
         action_mode: ``"tendon"`` (default) or ``"joint_torque"``.
         action_bound: Actuator bound [N or N·m]; the environment's by default.
         integrator_limit: Anti-windup clamp of ``ε₂`` [N·m].
+        force_time_constant: Low-pass filter on the measured force the error
+            is taken on [s] (:class:`~.base.PIDController`; 0, the paper's
+            raw measurement, by default): with a noisy sensor the proportional
+            term otherwise turns the sensor's noise into tension noise.
     """
 
     def __init__(
@@ -71,9 +75,13 @@ class ContactForceController(PIDController):
         action_mode: str = "tendon",
         action_bound: float | None = None,
         integrator_limit: float = 1.0,
+        force_time_constant: float = 0.0,
     ) -> None:
         """Validate the gains and the reference."""
-        super().__init__(params, estimator, action_mode, action_bound, integrator_limit)
+        super().__init__(
+            params, estimator, action_mode, action_bound, integrator_limit,
+            force_time_constant,
+        )  # fmt: skip
         self.K_fp = diagonal_gain("K_fp", K_fp, "-")
         self.K_fd = diagonal_gain("K_fd", K_fd, "N·m·s/rad")
         self.K_fi = diagonal_gain("K_fi", K_fi, "1/s")
@@ -89,14 +97,14 @@ class ContactForceController(PIDController):
 
     def _start(self, t: float, measurement: Measurement) -> None:
         self.hold_pose = np.atleast_2d(measurement.q).copy()
-        self.force_error = np.ravel(measurement.contact_force) - self.force_reference
+        self.force_error = self.force - self.force_reference
 
     def _error_torque(
         self, t: float, measurement: Measurement, velocity: Array
     ) -> tuple[Array, Array]:
         q = np.atleast_2d(measurement.q)
         self.force_error = (
-            np.ravel(measurement.contact_force) - self.force_reference
+            self._filtered_force(t, measurement) - self.force_reference
         )  # F̃
         direction = self.model.contact_jacobian(q)[..., 1, :]  # J_cᵀ [0, 1]
         direction = direction / np.linalg.norm(direction, axis=-1, keepdims=True)

@@ -74,6 +74,8 @@ class ManipulationController(PIDController):
             a grasp that pushed the object far past ``s*`` then follows it
             back at the object's pace instead of dropping the tension and
             losing contact.
+        force_time_constant: Low-pass filter on the measured force the band
+            guard reads [s] (:class:`~.base.PIDController`; 0: raw).
     """
 
     def __init__(
@@ -94,9 +96,13 @@ class ManipulationController(PIDController):
         action_bound: float | None = None,
         integrator_limit: float = 1.0,
         move_time: float = 0.0,
+        force_time_constant: float = 0.0,
     ) -> None:
         """Validate the gains, the target and the band."""
-        super().__init__(params, estimator, action_mode, action_bound, integrator_limit)
+        super().__init__(
+            params, estimator, action_mode, action_bound, integrator_limit,
+            force_time_constant,
+        )  # fmt: skip
         self.target = np.asarray(target, dtype=np.float64)
         if not np.all(np.isfinite(self.target)) or self.target.ndim > 1:
             raise ValueError(
@@ -174,7 +180,7 @@ class ManipulationController(PIDController):
         push = np.einsum(
             "...ij,i->...j", self.model.fingertip_jacobian(q), self.slide_direction
         )
-        force = np.ravel(measurement.contact_force)
+        force = self._filtered_force(t, measurement)
         outside = (force - np.clip(force, *self.guard_band))[..., None]
         normal = self.model.contact_jacobian(q)[..., 1, :]
         normal = normal / np.linalg.norm(normal, axis=-1, keepdims=True)

@@ -14,7 +14,8 @@ feature            unit   estimate
 ``speed``          rad/s  ``|x̂₂|``, the observer's velocity estimate, low-pass filtered
 ``force``          N      measured fingertip force, low-pass filtered
 ``travel``         m      fingertip travel along the slide since the touch point
-                          (0 before the first touch)
+                          (0 before a touch is confirmed; see
+                          :meth:`GraspEstimator.confirm_touch`)
 ``force_reference`` N     the task's ``F_ref`` (observed)
 ``target``         m      the task's ``s*`` (observed)
 ``manipulating``   −      1 when the task asks for manipulation (observed phase)
@@ -32,6 +33,7 @@ imply membership of the truth.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -245,8 +247,9 @@ class GraspEstimator:
         params: The finger (known to the supervisor).
         force_time_constant: Time constant of the force filter [s].
         speed_time_constant: Time constant of the speed filter [s].
-        touch_force: The filtered force above which the fingertip first
-            touches: the fingertip there is the touch point [N].
+        touch_force: A filtered force at or below it counts as free when
+            :meth:`confirm_touch` looks back for where the contact began [N].
+        history: How far back :meth:`confirm_touch` looks [s].
         slide_direction: The slide the travel is measured along.
     """
 
@@ -256,6 +259,7 @@ class GraspEstimator:
         force_time_constant: float = 0.01,
         speed_time_constant: float = 0.01,
         touch_force: float = 0.05,
+        history: float = 0.5,
         slide_direction: tuple[float, float] = SLIDE_DIRECTION,
     ) -> None:
         """Validate; :meth:`reset` starts an episode."""
@@ -270,6 +274,9 @@ class GraspEstimator:
         self.force_time_constant = float(force_time_constant)
         self.speed_time_constant = float(speed_time_constant)
         self.touch_force = float(touch_force)
+        self._history: deque[tuple[float, Array]] = deque(
+            maxlen=max(1, round(history / 1e-3))
+        )
         self.slide_direction = np.asarray(slide_direction, dtype=np.float64)
         self.slide_direction /= np.linalg.norm(self.slide_direction)
         # dq*/dF_a: the rest poses q_rest + K⁻¹ J_aᵀ F_a form a line in joint space
@@ -286,6 +293,7 @@ class GraspEstimator:
         self.speed = 0.0
         self.touch_point = None
         self._t = None
+        self._history.clear()
 
     def closure(self, q: npt.ArrayLike) -> tuple[Array, Array]:
         """``(closure [N], off_path [rad])`` of poses ``q`` ``(..., 2)``."""
@@ -293,6 +301,23 @@ class GraspEstimator:
         closure = (q - self._q_rest) @ self._path / float(self._path @ self._path)
         nearest = self._q_rest + closure[..., None] * self._path
         return closure, np.linalg.norm(q - nearest, axis=-1)
+
+    def confirm_touch(self) -> None:
+        """A contact is confirmed now: take where it began as the touch point.
+
+        The touch point is the fingertip at the last sample of the recent
+        history whose filtered force was free (at most ``touch_force``): the
+        object was at rest there. A contact that has lasted longer than the
+        history keeps the touch point it has. Looking back, instead of taking
+        the first force over a threshold, keeps sensor noise (which crosses
+        any low threshold before the real touch) from anchoring the travel
+        early, and keeps the approach's light pushing after the touch from
+        anchoring it late.
+        """
+        for force, q in reversed(self._history):
+            if force <= self.touch_force:
+                self.touch(q)
+                return
 
     def touch(self, q: npt.ArrayLike) -> None:
         """Take the fingertip at pose ``q`` as the touch point (the travel's origin)."""
@@ -326,8 +351,7 @@ class GraspEstimator:
                 speed - self.speed
             )
         self._t = t
-        if self.touch_point is None and self.force > self.touch_force:
-            self.touch(q)
+        self._history.append((self.force, q))
         closure, off_path = self.closure(q)
         travel = (
             0.0

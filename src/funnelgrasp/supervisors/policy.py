@@ -68,6 +68,9 @@ class GraspControllers:
         close_tension: Rest pose the close aims at [N of tension].
         close_time: Length of the close move [s].
         manipulation_time: Length of the manipulation's move to ``s*`` [s].
+        force_time_constant: The force controller's filter on the measured
+            force [s] (measured on the stabilize task, 20 seeds: 20/20 at
+            default and at ten times the noise with 0.1 s; 19/20 and 0/20 raw).
     """
 
     params: FingerParams = field(default_factory=FingerParams)
@@ -76,6 +79,7 @@ class GraspControllers:
     close_tension: float = 2.6
     close_time: float = 1.6
     manipulation_time: float = 0.5
+    force_time_constant: float = 0.1
 
     def __post_init__(self) -> None:
         """Check the plan against the environment's touch tensions."""
@@ -117,13 +121,14 @@ class GraspControllers:
             self.params,
             force_reference=float(obs[OBS_FORCE_REFERENCE]),
             action_mode="tendon",
+            force_time_constant=self.force_time_constant,
         )
 
     def manipulate(self, obs: Array, touch_point: Array | None) -> PIDController:
         """The manipulation controller on the observed ``s*`` from ``touch_point`` [m]."""
         return ManipulationController(
             self.params, target=float(obs[OBS_TARGET]), touch_point=touch_point,
-            move_time=self.manipulation_time,
+            move_time=self.manipulation_time, force_time_constant=self.force_time_constant,
         )  # fmt: skip
 
 

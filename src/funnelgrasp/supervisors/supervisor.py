@@ -24,9 +24,8 @@ At run time, at every sample:
    margins), and the switch log says so.
 
 A running funnel's domain therefore always contains the estimate with the
-margin, except in case 5. The new controller starts from the previous one's
-velocity estimate (its observer is reset to it), so the estimate does not jump
-at a switch. Every switch is logged with its time, from, to and reason.
+margin, except in case 5. Switches are bumpless: the new controller starts
+from the previous one's velocity estimate and tension. Every switch is logged with its time, from, to and reason.
 """
 
 from __future__ import annotations
@@ -275,22 +274,28 @@ class FunnelSupervisor(SwitchingPolicy):
     ) -> None:
         """Start funnel ``name`` from where the previous controller stops.
 
-        A handover up the chain is bumpless (:meth:`PIDController.take_over`:
-        the velocity estimate and the tension carry over); a fall back keeps
-        only the velocity estimate: the integrator of a funnel that lost its
-        domain holds nothing worth keeping.
+        Every switch is bumpless (:meth:`PIDController.take_over`: the
+        velocity estimate and the tension carry over). A fall back is no
+        exception: dropping to a fresh integrator's tension at a switch out of
+        a contact funnel is what loses the contact (measured at ten times the
+        noise), and the approach controllers are stiff enough (``K_cp``) that
+        a carried tension offsets their pose by only hundredths of a radian.
         """
-        previous, before = self.controller, self._index
+        previous = self.controller
+        index = next(k for k, f in enumerate(self.funnels) if f.name == name)
+        if self._needs_contact(index) and not (
+            self._index >= 0 and self._needs_contact(self._index)
+        ):  # a contact begins: anchor the travel where it began (before building)
+            self.estimator.confirm_touch()
         super().switch(name, reason, obs, measurement)
-        self._index = next(k for k, f in enumerate(self.funnels) if f.name == name)
-        if previous is None or self.controller is None:
-            return
-        if self._index > before:
+        self._index = index
+        if previous is not None and self.controller is not None:
             self.controller.take_over(previous, measurement)
-        else:
-            self.controller.estimator.reset(
-                self.time, np.atleast_2d(measurement.q), previous.estimator.velocity
-            )
+
+    def _needs_contact(self, index: int) -> bool:
+        """Whether funnel ``index``'s domain holds only states in contact."""
+        low = self.funnels[index].domain.bounds.get("force", (-math.inf, math.inf))[0]
+        return low > 0
 
     def _choose(self, obs: Array, measurement: Measurement) -> tuple[str, str] | None:
         if self.active == "":
