@@ -226,3 +226,39 @@ def test_take_over_is_bumpless_in_tendon_mode() -> None:
     assert previous - float(fresh.update(t + 1e-3, held)[0]) > 5.0  # measured 8.0 N
     # what is left is the manipulation's own damping of the carried estimate (0.2 N)
     assert abs(float(handed.update(t + 1e-3, held)[0]) - previous) < 0.3
+
+
+def test_a_force_filter_holds_the_force_at_ten_times_the_noise() -> None:
+    """The stabilize task with 0.1 N of force noise: raw force feedback turns the noise
+    into tension noise and misses the 0.05 N tolerance; a 0.1 s filter meets it."""
+    from funnelgrasp.experiments.evaluate import make_env
+    from funnelgrasp.sim.closed_loop import Measurement
+
+    env = make_env("stabilize", noise_scale=10.0)
+
+    def successes(time_constant: float) -> int:
+        count = 0
+        for seed in range(5):
+            obs, _ = env.reset(seed=seed)
+            controller = ContactForceController(
+                force_reference=float(obs[3]), action_mode="tendon",
+                force_time_constant=time_constant,
+            )  # fmt: skip
+            controller.reset(0.0, Measurement(obs[None, 0:2].astype(float), obs[2:3]))
+            for k in range(3000):
+                measurement = Measurement(
+                    obs[None, 0:2].astype(float), obs[2:3].astype(float)
+                )
+                action = np.asarray(
+                    controller.update(k * 1e-3, measurement), np.float32
+                )
+                obs, _, terminated, truncated, info = env.step(action.reshape(1))
+                if terminated or truncated:
+                    break
+            count += info["termination_reason"] == "success"
+        return count
+
+    assert successes(0.1) >= 4
+    assert successes(0.0) <= 1
+    with pytest.raises(ValueError, match=r"force_time_constant.*\[s\]"):
+        ContactForceController(force_time_constant=-0.1)

@@ -10,7 +10,9 @@ funnel's goal before the horizon without failing. The controller's observer
 starts at the true velocity plus an error inside the supervisor's speed
 margin, as it would after a handover. ``DIR/funnels.json`` holds every start,
 its outcome, and a one-sided 95 % Clopper–Pearson lower bound on the
-probability that a start drawn so reaches the goal.
+probability that a start drawn so reaches the goal. Each controller is
+entered as the supervisor enters it, by a bumpless handover
+(``PIDController.take_over``) from one that held the start pose.
 
 How each funnel's starts are drawn (the domain's box intersected with what a
 start of that kind can be):
@@ -39,6 +41,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from funnelgrasp.controllers import GraspApproachController
 from funnelgrasp.envs.tasks import TaskLimits, pose_pressing
 from funnelgrasp.experiments.evaluate import make_env
 from funnelgrasp.sim.closed_loop import Measurement
@@ -186,6 +189,15 @@ def measure_domain(
         estimator.update(0.0, obs, None)
         controller = funnel.controller(obs, estimator)
         controller.reset(0.0, measurement)
+        # entered as the supervisor enters a funnel, by a bumpless handover: from a
+        # controller that held the start pose (the environment's starts are rest
+        # poses on the tendon's path, held by the tension of their closure)
+        holder = GraspApproachController(target=measurement.q[0], action_mode="tendon")
+        holder.reset(0.0, measurement)
+        holder.torque = holder.tendon.torque(
+            np.clip(estimator.closure(measurement.q[0])[0], 0.0, holder.action_bound)
+        )[None, :]
+        controller.take_over(holder, measurement)
         # the observer starts where a handover would leave it: near the truth
         error = rng.normal(size=2)
         error *= rng.uniform(0.0, margin) / np.linalg.norm(error)
@@ -236,6 +248,54 @@ def measure_domain(
     )
 
 
+def estimate_errors(episodes: int, seed: int) -> dict[str, dict[str, dict[str, float]]]:
+    """How far the supervisor's estimate is from the truth, per running funnel and feature.
+
+    The estimate formed at a sample is compared with the true state at that
+    sample, over full default-noise episodes of the supervisor. The margins
+    (:data:`~funnelgrasp.supervisors.supervisor.DEFAULT_MARGIN`) should cover
+    these errors for membership of the estimate to say something of the
+    truth. ``travel`` is compared with the object's true position.
+
+    Returns:
+        ``{funnel: {feature: {"std", "p99", "max", "samples"}}}`` of
+        ``|estimate − truth|``.
+    """
+    from funnelgrasp.experiments.evaluate import run_episode
+
+    env = make_env("full")
+    supervisor = FunnelSupervisor()
+    errors: dict[str, list[np.ndarray]] = {}
+    truth: list[np.ndarray] = []  # the true features at the sample the policy saw
+
+    def on_step(obs: np.ndarray, info: dict[str, Any]) -> None:
+        if truth:
+            errors.setdefault(supervisor.active, []).append(
+                np.abs(supervisor.estimate - truth[0])
+            )
+        truth[:] = [_true_features(info, obs, supervisor.estimator, bool(obs[7]))]
+
+    for k in range(episodes):
+        obs, info = env.reset(seed=seed + k)
+        truth[:] = [_true_features(info, obs, supervisor.estimator, bool(obs[7]))]
+        run_episode(env, supervisor, seed + k, on_step)
+        truth.clear()
+    env.close()
+    report = {}
+    for funnel, rows in errors.items():
+        table = np.array(rows)
+        report[funnel] = {
+            name: {
+                "std": float(table[:, j].std()),
+                "p99": float(np.percentile(table[:, j], 99)),
+                "max": float(table[:, j].max()),
+                "samples": int(table.shape[0]),
+            }
+            for j, name in enumerate(FEATURES)
+        }
+    return report
+
+
 def run_funnels(out: str | Path, samples: int = 50, seed: int = 0) -> dict[str, Any]:
     """``verify()`` and every funnel's domain measurement; writes ``out/funnels.json``."""
     out = Path(out)
@@ -248,6 +308,8 @@ def run_funnels(out: str | Path, samples: int = 50, seed: int = 0) -> dict[str, 
             f.name: measure_domain(f.name, samples, seed).as_dict()
             for f in grasp_funnels()
         },
+        "estimate_errors": estimate_errors(episodes=10, seed=seed),
+        "margin": supervisor.margin,
         "funnels": supervisor.evidence(),
         "config": {
             "samples": samples,
@@ -269,6 +331,16 @@ def format_funnels(report: dict[str, Any]) -> str:
     for relation in report["verify"]["relations"]:
         verdict = "holds" if relation["holds"] else "FAILS"
         lines.append(f"  {relation['source']} -> {relation['destination']}: {verdict}")
+    funnels = list(report["estimate_errors"])
+    lines.append("estimate |error| p99 while each funnel runs, beside the margin:")
+    lines.append(
+        f"  {'feature':<14} {'margin':>8} " + " ".join(f"{f:>10}" for f in funnels)
+    )
+    for name, margin in report["margin"].items():
+        p99 = " ".join(
+            f"{report['estimate_errors'][f][name]['p99']:>10.3g}" for f in funnels
+        )
+        lines.append(f"  {name:<14} {margin:>8.3g} {p99}")
     lines.append(f"{'funnel':<12} {'reached':>9} {'95% lower':>10}  outcomes")
     for name, d in report["domains"].items():
         lines.append(

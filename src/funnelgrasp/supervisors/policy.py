@@ -69,8 +69,10 @@ class GraspControllers:
         close_time: Length of the close move [s].
         manipulation_time: Length of the manipulation's move to ``s*`` [s].
         force_time_constant: The force controller's filter on the measured
-            force [s] (measured on the stabilize task, 20 seeds: 20/20 at
-            default and at ten times the noise with 0.1 s; 19/20 and 0/20 raw).
+            force [s]: at ten times the noise the raw force misses the
+            stabilize task's tolerance and the filtered one meets it
+            (``test_a_force_filter_holds_the_force_at_ten_times_the_noise``).
+            The manipulation's band guard reads the raw force (docs/manipulation.md).
     """
 
     params: FingerParams = field(default_factory=FingerParams)
@@ -128,7 +130,7 @@ class GraspControllers:
         """The manipulation controller on the observed ``s*`` from ``touch_point`` [m]."""
         return ManipulationController(
             self.params, target=float(obs[OBS_TARGET]), touch_point=touch_point,
-            move_time=self.manipulation_time, force_time_constant=self.force_time_constant,
+            move_time=self.manipulation_time,
         )  # fmt: skip
 
 

@@ -53,8 +53,11 @@ __all__ = ["DEFAULT_MARGIN", "FunnelSupervisor", "PreparesRelation", "VerifyRepo
 
 Array = npt.NDArray[np.float64]
 
-#: Margins on the estimate, each about three standard deviations of its error
-#: under the default sensors (docs/supervisor.md says how they were measured).
+#: Margins on the estimate under the default sensors. ``funnelgrasp funnels``
+#: measures the estimate's error per running funnel (docs/supervisor.md): the
+#: margins cover its 99th percentile for the pose features, and for speed and
+#: force in steady free motion; impacts and the observer's bias in contact
+#: exceed them (the contact funnels' wide speed bounds and the dwell absorb it).
 DEFAULT_MARGIN: dict[str, float] = {
     "closure": 0.02,
     "off_path": 0.005,
