@@ -186,11 +186,23 @@ class SwitchingPolicy(abc.ABC):
     def switch(
         self, name: str, reason: str, obs: Array, measurement: Measurement
     ) -> None:
-        """Start controller ``name`` now and log it."""
+        """Start controller ``name`` now, bumpless, and log it.
+
+        Every switch is bumpless (:meth:`PIDController.take_over`): the new
+        controller starts from the previous one's velocity estimate and
+        tension. Without it the handover from the force controller to the
+        manipulation drops the several newtons the force integrator held in
+        one sample, and a fall back from a contact controller drops the
+        contact; the approach controllers are stiff enough (``K_cp``) that a
+        carried tension offsets their pose by hundredths of a radian.
+        """
         self.switches.append(Switch(self.time, self.active, name, reason))
         self.active = name
+        previous = self.controller
         self.controller = self._build(name, obs)
         self.controller.reset(self.time, measurement)
+        if previous is not None:
+            self.controller.take_over(previous, measurement)
 
     def predict(
         self,
@@ -222,6 +234,7 @@ class SwitchingPolicy(abc.ABC):
             self.time = 0.0
             self.switches = []
             self.active = ""
+            self.controller = None  # nothing carries over from the last episode
             self.touch_point = None
         else:
             self._steps += 1

@@ -275,25 +275,18 @@ class FunnelSupervisor(SwitchingPolicy):
     def switch(
         self, name: str, reason: str, obs: Array, measurement: Measurement
     ) -> None:
-        """Start funnel ``name`` from where the previous controller stops.
+        """Start funnel ``name`` (bumpless, :meth:`SwitchingPolicy.switch`).
 
-        Every switch is bumpless (:meth:`PIDController.take_over`: the
-        velocity estimate and the tension carry over). A fall back is no
-        exception: dropping to a fresh integrator's tension at a switch out of
-        a contact funnel is what loses the contact (measured at ten times the
-        noise), and the approach controllers are stiff enough (``K_cp``) that
-        a carried tension offsets their pose by only hundredths of a radian.
+        At a handover into contact the estimator first confirms the touch, so
+        that the manipulation's travel is measured from where the contact began.
         """
-        previous = self.controller
         index = next(k for k, f in enumerate(self.funnels) if f.name == name)
         if self._needs_contact(index) and not (
             self._index >= 0 and self._needs_contact(self._index)
-        ):  # a contact begins: anchor the travel where it began (before building)
+        ):
             self.estimator.confirm_touch()
         super().switch(name, reason, obs, measurement)
         self._index = index
-        if previous is not None and self.controller is not None:
-            self.controller.take_over(previous, measurement)
 
     def _needs_contact(self, index: int) -> bool:
         """Whether funnel ``index``'s domain holds only states in contact."""
