@@ -7,17 +7,24 @@ import pytest
 from scipy import stats
 
 from funnelgrasp.controllers import GraspApproachController
-from funnelgrasp.experiments.funnels import measure_domain
+from funnelgrasp.envs.tasks import ObjectRanges
+from funnelgrasp.experiments.evaluate import make_env
+from funnelgrasp.experiments.funnels import PRESS_FORCE, measure_domain
 from funnelgrasp.plant import FingerModel
 from funnelgrasp.supervisors import GraspFunnel, grasp_funnels
-from funnelgrasp.supervisors.estimate import FEATURES
 
 
-def test_starts_lie_in_the_domain_and_the_grasp_funnel_reaches_its_goal() -> None:
+def test_starts_press_in_the_domain_and_the_grasp_funnel_reaches_its_goal() -> None:
+    """Replayed from their recorded seeds and options, the starts press the object with
+    a force inside the stabilization's domain and move no faster than it allows."""
     measured = measure_domain("stabilize", samples=6, seed=3)
-    domain = grasp_funnels()[2].domain
-    features = np.array([[s["features"][f] for f in FEATURES] for s in measured.starts])
-    assert domain.contains(features).all()
+    low, high = grasp_funnels()[2].domain.bounds["force"]
+    env = make_env("stabilize", object_ranges=ObjectRanges(initial_force=PRESS_FORCE))
+    for start in measured.starts:
+        options = {k: np.asarray(v) for k, v in start["options"].items()}
+        _, info = env.reset(seed=start["seed"], options=options)
+        assert low <= info["contact_force"] <= high
+        assert np.linalg.norm(info["qdot"]) <= 4.0
     assert measured.reached == sum(s["outcome"] == "reached" for s in measured.starts)
     assert measured.reached == 6
     assert measured.lower_bound == pytest.approx(stats.beta.ppf(0.05, 6, 1))

@@ -11,7 +11,8 @@ import pytest
 import funnelgrasp  # noqa: F401  (registers the env)
 from funnelgrasp.envs.observation import default_noise
 from funnelgrasp.supervisors import Box, FunnelSupervisor, GraspFunnel, grasp_funnels
-from funnelgrasp.supervisors.estimate import FEATURES
+from funnelgrasp.supervisors.estimate import FEATURES, GraspEstimator
+from funnelgrasp.supervisors.supervisor import DEFAULT_MARGIN
 
 
 def _env(noise_scale: float = 1.0) -> gym.Env:
@@ -41,10 +42,13 @@ def _run(supervisor: FunnelSupervisor, env: gym.Env, seed: int, check=None) -> d
 def test_the_grasp_chain_verifies_with_the_runtime_margin() -> None:
     report = FunnelSupervisor().verify(samples=500, seed=1)
     assert report.ok, str(report)
-    assert [(r.source, r.destination) for r in report.relations] == [
-        ("preshape", "approach"), ("approach", "stabilize"), ("stabilize", "manipulate"),
+    assert [(r.kind, r.source, r.destination) for r in report.relations] == [
+        ("prepares", "preshape", "approach"), ("prepares", "approach", "stabilize"),
+        ("prepares", "stabilize", "manipulate"), ("keeps", "preshape", "preshape"),
+        ("keeps", "approach", "approach"), ("keeps", "stabilize", "stabilize"),
+        ("keeps", "manipulate", "manipulate"),
     ]  # fmt: skip
-    assert all(r.inside == r.samples == 500 and r.slack >= 0 for r in report.relations)
+    assert all(r.slack >= 0 and r.inside == r.samples == 500 for r in report.relations)
 
 
 def test_verify_names_the_relation_that_fails_and_why() -> None:
@@ -53,7 +57,7 @@ def test_verify_names_the_relation_that_fails_and_why() -> None:
     hard_press = GraspFunnel(
         "hard-press",
         domain=Box({"force": (0.05, 3.0)}),
-        # forces beyond manipulate's domain (≤ 2.9 N less the margin)
+        # forces beyond manipulate's domain (2.9 N less twice the margin)
         goal=Box(
             {"force": (2.0, 2.95), "speed": (0.0, 0.3), "manipulating": (1.0, 1.0)}
         ),
@@ -61,28 +65,39 @@ def test_verify_names_the_relation_that_fails_and_why() -> None:
     )
     report = FunnelSupervisor([preshape, approach, hard_press, manipulate]).verify(200)
     assert not report.ok
-    failing = report.failing
-    assert [(r.source, r.destination) for r in failing] == [
+    assert [(r.source, r.destination) for r in report.failing] == [
         ("hard-press", "manipulate")
     ]
-    relation = failing[0]
+    relation = report.failing[0]
     assert relation.tightest == "force"
-    assert relation.slack < 0
-    assert list(relation.violated) == ["force"]
-    assert 0 < relation.violated["force"] == relation.samples - relation.inside
-    assert relation.counterexample is not None
-    assert relation.counterexample["force"] > 2.9 - 0.03
+    assert relation.slack == pytest.approx(2.9 - 0.06 - 2.95)  # exact, not sampled
+    assert relation.counterexample["force"] == pytest.approx(2.95)
+    assert relation.inside < relation.samples
     assert "hard-press → manipulate" in str(report)
 
 
-def test_a_margin_wider_than_the_slack_breaks_the_relation() -> None:
-    """The margin is part of the check: approach → stabilize has 0.01 N of slack on force."""
-    ok = FunnelSupervisor(margin={"force": 0.035}).verify(300)
-    assert ok.ok
-    tight = FunnelSupervisor(margin={"force": 0.05}).verify(300)
-    assert [(r.source, r.destination) for r in tight.failing] == [
-        ("approach", "stabilize")
-    ]
+def test_verify_is_exact_where_samples_would_miss() -> None:
+    """A goal 0.05 mN past the bound, and one unbounded towards it: both fail."""
+    _, approach, stabilize, _ = grasp_funnels()
+    entry = stabilize.domain.bounds["force"][0] + 2 * DEFAULT_MARGIN["force"]
+    for low in (entry - 5e-5, -math.inf):
+        goal = Box({"force": (low, 0.3), "speed": (0.0, 0.5)})
+        sliver = GraspFunnel("sliver", approach.domain, goal, approach.make)
+        relation = FunnelSupervisor([sliver, stabilize]).verify(50).relations[0]
+        assert not relation.holds
+        assert relation.tightest == "force"
+        assert relation.slack == pytest.approx(low - entry, abs=1e-9)
+
+
+def test_a_margin_wider_than_the_slack_breaks_the_relations() -> None:
+    """The margin is part of the check: at 0.04 N of force margin (not 0.03) the
+    stabilization's goal (F_ref ± 0.03 N, F_ref ≥ 0.1 N) leaves the manipulation's
+    entry (0.005 N + twice the margin) and its own domain (0.035 N + the margin)."""
+    assert FunnelSupervisor(margin=DEFAULT_MARGIN).verify(100).ok
+    wide = FunnelSupervisor(margin={**DEFAULT_MARGIN, "force": 0.04}).verify(100)
+    assert [(r.kind, r.source, r.destination) for r in wide.failing] == [
+        ("prepares", "stabilize", "manipulate"), ("keeps", "stabilize", "stabilize"),
+    ]  # fmt: skip
 
 
 # -- the run-time rules ---------------------------------------------------------------
@@ -104,29 +119,32 @@ def test_the_running_funnel_contains_the_estimate_unless_none_does() -> None:
         seen["none"] += 1
 
     env = _env()
-    for seed in (0, 23):  # 23: an episode where the fingertip slips and no domain holds
+    for seed in (0, 4):  # 4: an impact shakes the estimate out of every domain briefly
         _run(supervisor, env, seed, check)
     assert seen["contained"] > 1000
+    assert seen["none"] > 0  # the nearest-domain rule is exercised
 
 
 def test_a_higher_funnel_must_hold_its_domain_for_the_dwell() -> None:
-    """Feed estimates by hand: the approach → stabilize handover waits ``dwell`` seconds."""
-    supervisor = FunnelSupervisor(dwell=0.01)
-    obs = np.zeros(8, dtype=np.float32)
-    model = supervisor.controllers.model
-    obs[0:2] = model.static_equilibrium(1.2)  # past the preshape pose, free
-    obs[3], obs[4], obs[5] = 0.3, 0.006, 1.0
-    supervisor.predict(obs, episode_start=True)
-    assert supervisor.active == "approach"
-    obs[2] = 0.3  # touching, well inside stabilize's domain
-    steps = 0
-    while supervisor.active == "approach":
-        supervisor.predict(obs)
-        steps += 1
-        assert steps < 100
-    # the filtered force takes a few samples to cross the entry band, then the dwell
-    assert supervisor.switches[-1].destination == "stabilize"
-    assert steps * supervisor.control_dt >= 0.01 - 1e-9
+    """Feed estimates by hand: the approach → stabilize handover comes ``dwell`` after
+    the first sample at which stabilize's domain holds the estimate with the entry band."""
+    for dwell in (0.004, 0.01):
+        supervisor = FunnelSupervisor(dwell=dwell)
+        obs = np.zeros(8, dtype=np.float32)
+        model = supervisor.controllers.model
+        obs[0:2] = model.static_equilibrium(1.2)  # past the preshape pose, free
+        obs[3], obs[4] = 0.3, 0.006
+        supervisor.predict(obs, episode_start=True)
+        assert supervisor.active == "approach"
+        obs[2] = 0.3  # touching, well inside stabilize's domain
+        first = None
+        while supervisor.active == "approach":
+            supervisor.predict(obs)
+            if first is None and supervisor.contains(2, supervisor.estimate, 1.0):
+                first = supervisor.time
+            assert supervisor.time < 0.2
+        assert supervisor.switches[-1].destination == "stabilize"
+        assert supervisor.switches[-1].time - first == pytest.approx(dwell, abs=1e-9)
 
 
 def test_hysteresis_keeps_noise_at_a_boundary_from_chattering() -> None:
@@ -195,8 +213,7 @@ def test_an_episode_does_not_depend_on_the_one_before() -> None:
 def test_fixed_seeds_complete_the_full_task() -> None:
     supervisor = FunnelSupervisor()
     env = _env()
-    # seed 4 is one of the 7 in 200 that fail (README): an impact at the handover
-    for seed in (0, 1, 2, 3, 5):
+    for seed in range(5):
         info = _run(supervisor, env, seed)
         assert info["termination_reason"] == "success", (seed, supervisor.switch_log())
         names = [s.destination for s in supervisor.switches]
@@ -236,8 +253,12 @@ def test_bad_arguments_name_themselves() -> None:
         FunnelSupervisor(grasp_funnels()[:1] * 2)
     with pytest.raises(ValueError, match="dwell"):
         FunnelSupervisor(dwell=-1.0)
-    with pytest.raises(ValueError, match="margin"):
+    with pytest.raises(ValueError, match=r"margin\['force'\].*\[N\]"):
         FunnelSupervisor(margin={"force": -0.1})
+    with pytest.raises(ValueError, match="name must be one of the funnels"):
+        FunnelSupervisor()._build("bogus", np.zeros(8))
+    with pytest.raises(TypeError, match="domain must be a Box"):
+        GraspFunnel("x", {"force": (0, 1)}, Box(), grasp_funnels()[0].make)
     with pytest.raises(ValueError, match="unknown feature 'forse'"):
         Box({"forse": (0.0, 1.0)})
     with pytest.raises(ValueError, match=r"bounds\['force'\].*\[N\]"):
@@ -257,3 +278,32 @@ def test_a_margin_shrinks_a_box_but_not_at_a_floor(rng) -> None:
     assert samples.shape == (300, len(FEATURES))
     assert box.contains(samples).all()
     assert samples[:, FEATURES.index("force")].min() >= 0.1
+
+
+def test_the_touch_point_is_where_the_contact_began() -> None:
+    """Noise over the threshold before the touch does not anchor it; a later contact
+    does not move it."""
+    estimator = GraspEstimator()
+    model = estimator.model
+    obs = np.zeros(8)
+    obs[3], obs[4] = 0.3, 0.006
+    poses = [model.static_equilibrium(1.0 + 0.001 * k) for k in range(300)]
+    for k, q in enumerate(poses):
+        obs[0:2] = q
+        # a noise spike that takes the filtered force over 0.05 N, then the touch
+        obs[2] = 2.0 if k == 20 else (0.5 if k >= 200 else 0.0)
+        estimator.update(k * 1e-3, obs, None)
+        if k == 20:
+            assert estimator.force > estimator.touch_force
+    estimator.confirm_touch()
+    # the touch's first sample: the 10 ms filter has the force at 0.048 N there
+    np.testing.assert_allclose(
+        estimator.touch_point, model.fingertip_position(poses[200])
+    )
+    before = estimator.touch_point.copy()
+    estimator.confirm_touch()
+    np.testing.assert_array_equal(estimator.touch_point, before)
+    with pytest.raises(ValueError, match="slide_direction"):
+        GraspEstimator(slide_direction=(0.0, 0.0))
+    with pytest.raises(ValueError, match="history"):
+        GraspEstimator(history=0)

@@ -196,7 +196,8 @@ class PIDController(abc.ABC):
     def take_over(self, previous: PIDController, measurement: Measurement) -> None:
         """Continue from ``previous`` (call right after :meth:`reset`): bumpless transfer.
 
-        The estimator starts from ``previous``'s velocity estimate, and in
+        The estimator starts from ``previous``'s velocity estimate (and the
+        force filter from its filtered force, if it filtered), and in
         tendon mode the integrator starts at what makes the first tension
         ``previous``'s last one plus this controller's own feedback: the
         tension ``previous`` held less the spring compensation's, along
@@ -206,6 +207,8 @@ class PIDController(abc.ABC):
         """
         q = np.atleast_2d(measurement.q)
         self.estimator.reset(self._t, q, previous.estimator.velocity)
+        if previous.force_time_constant > 0:  # the filtered force too, not a raw sample
+            self.force = previous.force.copy()
         if self.tendon is None or previous.tendon is None:
             return
         held = previous.tendon.unclipped_tension(previous.torque)

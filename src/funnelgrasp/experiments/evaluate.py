@@ -36,7 +36,7 @@ import numpy as np
 
 from funnelgrasp.envs.observation import default_noise
 from funnelgrasp.envs.pushes import PushConfig, Pushes
-from funnelgrasp.envs.tasks import TASKS, TaskLimits
+from funnelgrasp.envs.tasks import TASKS, ObjectRanges, TaskLimits
 
 __all__ = [
     "CONTROLLERS",
@@ -102,11 +102,25 @@ def make_controller(name: str) -> Any:
     }[name]()
 
 
-def make_env(task: str, noise_scale: float = 1.0, pushes: bool = False) -> gym.Env:
-    """The evaluations' env: tendon mode, the default sensors (noise scaled), pushes or not."""
+def make_env(
+    task: str,
+    noise_scale: float = 1.0,
+    pushes: bool = False,
+    object_ranges: ObjectRanges | None = None,
+) -> gym.Env:
+    """The evaluations' env: tendon mode, the default sensors (noise scaled), pushes or not.
+
+    Args:
+        task: The task.
+        noise_scale: Multiplies the default sensors' noise.
+        pushes: Wrap in :class:`~funnelgrasp.envs.pushes.Pushes` (its defaults).
+        object_ranges: Where the unknown objects are drawn from; the
+            environment's defaults if ``None``.
+    """
     joints, sensor = default_noise(noise_scale)
     env = gym.make(
         "UnderactuatedFinger-v0", task=task, observation_noise=joints, force_sensor=sensor,
+        object_ranges=object_ranges,
     )  # fmt: skip
     return Pushes(env, PushConfig()) if pushes else env
 

@@ -42,7 +42,7 @@ import numpy as np
 from scipy import stats
 
 from funnelgrasp.controllers import GraspApproachController
-from funnelgrasp.envs.tasks import TaskLimits, pose_pressing
+from funnelgrasp.envs.tasks import ObjectRanges, TaskLimits, pose_pressing
 from funnelgrasp.experiments.evaluate import make_env
 from funnelgrasp.sim.closed_loop import Measurement
 from funnelgrasp.supervisors import (
@@ -64,6 +64,13 @@ START_TASK = {
     "stabilize": "stabilize",
     "manipulate": "manipulate",
 }
+#: [rad/s] how far the observer's velocity starts from the truth: the 99th
+#: percentile of the estimate's speed error while each funnel runs
+#: (``estimate_errors``, 10 episodes from seed 0)
+OBSERVER_ERROR = {"preshape": 0.8, "approach": 0.4, "stabilize": 1.3, "manipulate": 1.9}
+#: [N] the drawn pressing force of the contact funnels' starts (the tendon
+#: presses about 1 N at most at 10 N of tension)
+PRESS_FORCE = (0.04, 0.8)
 #: the drawn ranges of the free starts' closure [N] and off-path offset [rad]
 FREE_CLOSURE = {"preshape": (-0.5, 2.1), "approach": (0.6, 2.1)}
 OFF_PATH = 0.1
@@ -158,9 +165,11 @@ def measure_domain(
     supervisor = FunnelSupervisor()
     if funnel is None:
         funnel = next(f for f in supervisor.funnels if f.name == name)
-    speed_max = min(float(funnel.domain.bounds["speed"][1]), 10.0)
-    margin = supervisor.margin["speed"]
-    env = make_env(START_TASK[name])
+    speed_max = min(float(funnel.domain.bounds.get("speed", (0.0, 10.0))[1]), 10.0)
+    error_max = OBSERVER_ERROR[name]
+    # contact funnels: press the objects across the domain's forces
+    ranges = None if name in FREE_CLOSURE else ObjectRanges(initial_force=PRESS_FORCE)
+    env = make_env(START_TASK[name], object_ranges=ranges)
     asks = START_TASK[name] == "manipulate"  # the task asks for manipulation
     control_dt = float(env.unwrapped.batch.control_dt)
     rng = np.random.default_rng([seed, sorted(HORIZON).index(name)])
@@ -200,11 +209,12 @@ def measure_domain(
         controller.take_over(holder, measurement)
         # the observer starts where a handover would leave it: near the truth
         error = rng.normal(size=2)
-        error *= rng.uniform(0.0, margin) / np.linalg.norm(error)
+        error *= rng.uniform(0.0, error_max) / np.linalg.norm(error)
         controller.estimator.reset(
             0.0, measurement.q, np.asarray(info["qdot"])[None] + error
         )
         outcome = "timeout"
+        held = 0  # consecutive steps in the goal
         for step in range(round(HORIZON[name] / control_dt)):
             t = step * control_dt
             measurement = Measurement(
@@ -213,12 +223,16 @@ def measure_domain(
             estimator.update(t, obs, controller.estimator)
             action = np.asarray(controller.update(t, measurement), np.float32)
             obs, _, terminated, truncated, info = env.step(action.reshape(1))
-            # the stabilize task's success is its asking for the manipulation
             success = info["termination_reason"] == "success"
-            done = asks or success
-            # the task's own success is the same goal, judged by the task
-            if success or funnel.goal.contains(
-                _true_features(info, obs, estimator, done)
+            # the stabilize task's success is its asking for the manipulation
+            inside = funnel.goal.contains(
+                _true_features(info, obs, estimator, asks or success)
+            )
+            held = held + 1 if inside else 0
+            # held for the supervisor's dwell (its handover), or at a success that
+            # ends the task
+            if held * control_dt >= supervisor.dwell + control_dt - 1e-12 or (
+                inside and success
             ):
                 outcome = "reached"
                 break
@@ -230,6 +244,7 @@ def measure_domain(
         starts.append(
             {
                 "seed": episode_seed,
+                "options": {k: np.asarray(v).tolist() for k, v in options.items()},
                 "features": dict(zip(FEATURES, map(float, features), strict=True)),
                 "estimate_error": float(np.linalg.norm(error)),
                 "outcome": outcome,
@@ -330,7 +345,12 @@ def format_funnels(report: dict[str, Any]) -> str:
     ]
     for relation in report["verify"]["relations"]:
         verdict = "holds" if relation["holds"] else "FAILS"
-        lines.append(f"  {relation['source']} -> {relation['destination']}: {verdict}")
+        what = (
+            f"{relation['source']} prepares {relation['destination']}"
+            if relation["kind"] == "prepares"
+            else f"{relation['source']} keeps its goal"
+        )
+        lines.append(f"  {what}: {verdict}")
     funnels = list(report["estimate_errors"])
     lines.append("estimate |error| p99 while each funnel runs, beside the margin:")
     lines.append(

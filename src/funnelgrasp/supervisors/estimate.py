@@ -42,6 +42,7 @@ import numpy.typing as npt
 
 from funnelgrasp.controllers.estimators import VelocityEstimator
 from funnelgrasp.controllers.manipulation import SLIDE_DIRECTION
+from funnelgrasp.envs.tasks import ObjectRanges
 from funnelgrasp.plant import FingerModel, FingerParams
 
 __all__ = [
@@ -75,19 +76,55 @@ _INDEX = {name: k for k, name in enumerate(FEATURES)}
 _FLOOR = np.array(
     [0.0 if name in ("off_path", "speed") else -math.inf for name in FEATURES]
 )
+#: what the world allows, whatever a box says: the references lie in the
+#: environment's ranges, the flag in [0, 1], norms are non-negative
+#: (:meth:`Box.within` reasons with these; the rest is unbounded)
+WORLD = {
+    "force_reference": ObjectRanges().force_reference,
+    "target": ObjectRanges().target,
+    "manipulating": (0.0, 1.0),
+    "speed": (0.0, math.inf),
+    "off_path": (0.0, math.inf),
+}
 #: where :meth:`Box.sample` draws a base feature that a box leaves unbounded:
 #: the physically meaningful span of each (tension up to F_max, speeds the
-#: finger reaches, forces up to the safety limit, the references' ranges)
+#: finger reaches, forces up to the safety limit); the world's where it has one
 SAMPLING_RANGE = {
     "closure": (-1.0, 10.0),
     "off_path": (0.0, 0.5),
     "speed": (0.0, 10.0),
     "force": (0.0, 5.0),
     "travel": (-0.02, 0.02),
-    "force_reference": (0.1, 0.6),
-    "target": (0.003, 0.012),
-    "manipulating": (0.0, 1.0),
+    "force_reference": WORLD["force_reference"],
+    "target": WORLD["target"],
+    "manipulating": WORLD["manipulating"],
 }
+#: the features as linear maps of the base features: features = base @ _LINEAR.T
+_LINEAR = np.vstack([
+    np.eye(len(BASE_FEATURES)),
+    np.eye(len(BASE_FEATURES))[3] - np.eye(len(BASE_FEATURES))[5],  # force_error
+    np.eye(len(BASE_FEATURES))[4] - np.eye(len(BASE_FEATURES))[6],  # travel_error
+])  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Containment:
+    """Whether one box lies inside another shrunk by a margin, found exactly (linear programs).
+
+    Attributes:
+        holds: Every point of the inner box (within the world's bounds) lies
+            inside the outer box shrunk by the margin.
+        slack: Per feature, the least distance inside the shrunk outer bound
+            over the inner box [the feature's unit]; ``inf`` where the outer
+            box does not bound it, ``-inf`` where the inner box is unbounded
+            towards an outer bound.
+        worst: The point of the inner box farthest out on the feature with
+            the least slack (a counterexample when ``holds`` is false).
+    """
+
+    holds: bool
+    slack: Array
+    worst: Array
 
 
 def complete(base: npt.ArrayLike) -> Array:
@@ -180,8 +217,11 @@ class Box:
         :data:`SAMPLING_RANGE`; ``manipulating`` is 0 or 1.
 
         Raises:
-            ValueError: If the box holds no sample after ``max_rounds`` rounds.
+            ValueError: If ``n`` is not positive, or the box holds no sample
+                after ``max_rounds`` rounds.
         """
+        if n < 1:
+            raise ValueError(f"n must be at least 1 sample, got {n!r}")
         low = np.empty(len(BASE_FEATURES))
         high = np.empty(len(BASE_FEATURES))
         for k, name in enumerate(BASE_FEATURES):
@@ -212,6 +252,68 @@ class Box:
             f"the box {dict(self.bounds)} holds no sampled point: is it empty?"
         )
 
+    def within(
+        self,
+        outer: Box,
+        margin: Mapping[str, float] | Array | None = None,
+        scale: Array | None = None,
+    ) -> Containment:
+        """Whether this box lies inside ``outer`` shrunk by ``margin``, exactly.
+
+        The box is a polytope in the base features (its bounds on the derived
+        ones are linear constraints), intersected with :data:`WORLD`; for
+        every bound of the shrunk ``outer`` a linear program finds the
+        extreme of that feature over the polytope.
+
+        Args:
+            outer: The box that must contain this one.
+            margin: Shrinks ``outer`` (see :meth:`contains`).
+            scale: Per-feature units the least slack is judged in (the
+                margins); ones if ``None``.
+
+        Raises:
+            ValueError: If this box holds no point of the world.
+        """
+        from scipy.optimize import linprog
+
+        low, high = outer._shrunk(margin_vector(margin))
+        rows, bounds = [], []
+        for j in range(len(FEATURES)):
+            if math.isfinite(self._high[j]):
+                rows.append(_LINEAR[j])
+                bounds.append(self._high[j])
+            if math.isfinite(self._low[j]):
+                rows.append(-_LINEAR[j])
+                bounds.append(-self._low[j])
+        variables = [WORLD.get(name, (-math.inf, math.inf)) for name in BASE_FEATURES]
+        variables = [(None if not math.isfinite(a) else a, None if not math.isfinite(b) else b)
+                     for a, b in variables]  # fmt: skip
+        a_ub = np.array(rows) if rows else None
+        b_ub = np.array(bounds) if rows else None
+        slack = np.full(len(FEATURES), math.inf)
+        points: list[Array] = [np.zeros(len(BASE_FEATURES))] * len(FEATURES)
+        for j in range(len(FEATURES)):
+            for sign, bound in ((1.0, high[j]), (-1.0, low[j])):
+                if not math.isfinite(bound):
+                    continue
+                # maximise sign · feature_j over the polytope
+                result = linprog(-sign * _LINEAR[j], A_ub=a_ub, b_ub=b_ub,
+                                 bounds=variables, method="highs")  # fmt: skip
+                if result.status == 2:
+                    raise ValueError(
+                        f"the box {dict(self.bounds)} holds no point of the world"
+                    )
+                if result.status == 3:  # unbounded towards the outer bound
+                    value, point = -math.inf, points[j]
+                else:
+                    extreme = float(sign * _LINEAR[j] @ result.x)
+                    value, point = sign * bound - extreme, result.x
+                if value < slack[j]:
+                    slack[j], points[j] = value, point
+        units = np.ones(len(FEATURES)) if scale is None else np.asarray(scale, float)
+        tightest = int(np.argmin(slack / units))
+        return Containment(bool(np.all(slack >= 0)), slack, _LINEAR @ points[tightest])
+
     def as_dict(self) -> dict[str, list[float]]:
         """For the JSON records (``inf`` as strings is not JSON: ``None`` for unbounded)."""
         return {
@@ -235,8 +337,13 @@ def margin_vector(margin: Mapping[str, float] | npt.ArrayLike | None) -> Array:
             raise ValueError(
                 f"margin must be a mapping or a ({len(FEATURES)},) vector, got {vector.shape}"
             )
-    if not np.all((vector >= 0) & np.isfinite(vector)):
-        raise ValueError(f"margin must be non-negative and finite, got {margin!r}")
+    bad = np.flatnonzero(~((vector >= 0) & np.isfinite(vector)))
+    if bad.size:
+        name = FEATURES[int(bad[0])]
+        raise ValueError(
+            f"margin[{name!r}] must be non-negative and finite [{FEATURE_UNITS[name]}], "
+            f"got {vector[bad[0]]!r}"
+        )
     return vector
 
 
@@ -249,7 +356,8 @@ class GraspEstimator:
         speed_time_constant: Time constant of the speed filter [s].
         touch_force: A filtered force at or below it counts as free when
             :meth:`confirm_touch` looks back for where the contact began [N].
-        history: How far back :meth:`confirm_touch` looks [s].
+        history: How many samples back :meth:`confirm_touch` looks (500:
+            0.5 s at the environment's 1 ms).
         slide_direction: The slide the travel is measured along.
     """
 
@@ -259,7 +367,7 @@ class GraspEstimator:
         force_time_constant: float = 0.01,
         speed_time_constant: float = 0.01,
         touch_force: float = 0.05,
-        history: float = 0.5,
+        history: int = 500,
         slide_direction: tuple[float, float] = SLIDE_DIRECTION,
     ) -> None:
         """Validate; :meth:`reset` starts an episode."""
@@ -269,14 +377,25 @@ class GraspEstimator:
         ):
             if not (value > 0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be positive [s], got {value!r}")
+        if not (touch_force >= 0 and math.isfinite(touch_force)):
+            raise ValueError(
+                f"touch_force must be non-negative [N], got {touch_force!r}"
+            )
+        if isinstance(history, bool) or not (isinstance(history, int) and history >= 1):
+            raise ValueError(
+                f"history must be a whole number of samples >= 1, got {history!r}"
+            )
+        direction = np.asarray(slide_direction, dtype=np.float64)
+        if direction.shape != (2,) or not (np.linalg.norm(direction) > 0):
+            raise ValueError(
+                f"slide_direction must be a non-zero (2,) vector, got {slide_direction!r}"
+            )
         self.params = params if params is not None else FingerParams()
         self.model = FingerModel(self.params)
         self.force_time_constant = float(force_time_constant)
         self.speed_time_constant = float(speed_time_constant)
         self.touch_force = float(touch_force)
-        self._history: deque[tuple[float, Array]] = deque(
-            maxlen=max(1, round(history / 1e-3))
-        )
+        self._history: deque[tuple[float, Array]] = deque(maxlen=int(history))
         self.slide_direction = np.asarray(slide_direction, dtype=np.float64)
         self.slide_direction /= np.linalg.norm(self.slide_direction)
         # dq*/dF_a: the rest poses q_rest + K⁻¹ J_aᵀ F_a form a line in joint space
@@ -307,13 +426,16 @@ class GraspEstimator:
 
         The touch point is the fingertip at the last sample of the recent
         history whose filtered force was free (at most ``touch_force``): the
-        object was at rest there. A contact that has lasted longer than the
-        history keeps the touch point it has. Looking back, instead of taking
+        object was at rest there. Only the episode's first contact sets it:
+        after a fall back the object may still be on its way back along its
+        slide, and the first touch is where it was at rest. Looking back, instead of taking
         the first force over a threshold, keeps sensor noise (which crosses
         any low threshold before the real touch) from anchoring the travel
         early, and keeps the approach's light pushing after the touch from
         anchoring it late.
         """
+        if self.touch_point is not None:
+            return
         for force, q in reversed(self._history):
             if force <= self.touch_force:
                 self.touch(q)
@@ -337,7 +459,7 @@ class GraspEstimator:
             estimator: The active controller's velocity estimator (``None``
                 before the first controller runs: speed 0).
         """
-        q = np.asarray(obs[0:2], dtype=np.float64)
+        q = np.array(obs[0:2], dtype=np.float64)  # a copy: the history keeps it
         measured = float(obs[2])
         speed = 0.0 if estimator is None else float(np.linalg.norm(estimator.velocity))
         if self._t is None:

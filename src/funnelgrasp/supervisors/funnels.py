@@ -80,9 +80,14 @@ class GraspFunnel:
     evidence: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        """Check the name."""
+        """Check the name and the boxes."""
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"name must be a non-empty string, got {self.name!r}")
+        for field_name in ("domain", "goal"):
+            if not isinstance(getattr(self, field_name), Box):
+                raise TypeError(
+                    f"{field_name} must be a Box, got {type(getattr(self, field_name)).__name__}"
+                )
 
     def controller(self, obs: Array, estimator: GraspEstimator) -> PIDController:
         """``make(obs, estimator)``."""
@@ -102,7 +107,6 @@ def grasp_funnels(
     limits = limits or TaskLimits()
     touch = limits.touch_force
     low, high = limits.force_band
-    closed = plan.close_tension + 0.4  # the close's target pose, and a little more
     # past the last touch pose of the drawn objects a free finger has missed its
     # object: the close would press on nothing (measured: it times out there)
     last_touch = ObjectRanges().touch_tension[1] + 0.1
@@ -117,7 +121,7 @@ def grasp_funnels(
         domain=Box({"force": free, "speed": (0.0, 5.0)}),
         goal=Box(
             {
-                "force": (-inf, touch - 0.02),
+                "force": (-inf, touch - 0.04),
                 "closure": (plan.preshape_tension - 0.1, plan.preshape_tension + 0.1),
                 "off_path": (0.0, 0.05),
                 "speed": (0.0, 0.3),
@@ -140,17 +144,26 @@ def grasp_funnels(
         ),
         goal=Box(
             {
-                "force": (touch + 0.05, 0.4),
-                "closure": (plan.preshape_tension - 0.2, closed),
+                "force": (touch + 0.08, 0.33),
+                "closure": (plan.preshape_tension - 0.15, last_touch - 0.05),
+                "off_path": (0.0, 0.09),
                 "speed": (0.0, 0.8),
             }
         ),
-        make=lambda obs, est: plan.close(),
+        make=lambda obs, est: plan.close(obs),
         evidence=dict(design),
     )
     stabilize = GraspFunnel(
         "stabilize",
-        domain=Box({"force": (touch + 0.01, high), "speed": (0.0, 4.0)}),
+        # measured: starts pressing harder than 0.7 N, more than 0.33 N over F_ref,
+        # or moving faster than 3.7 rad/s overshoot to the safety limit
+        domain=Box(
+            {
+                "force": (touch - 0.015, 0.7),
+                "force_error": (-inf, 0.3),
+                "speed": (0.0, 3.0),
+            }
+        ),
         # the force held, and the task says so by asking for the manipulation
         goal=Box(
             {
@@ -166,17 +179,15 @@ def grasp_funnels(
         "manipulate",
         domain=Box(
             {
-                "force": (low - 0.03, high - 0.1),
+                "force": (low - 0.045, high - 0.1),
                 "speed": (0.0, 4.0),
                 "manipulating": (1.0, 1.0),
             }
         ),
         goal=Box(
             {
-                "travel_error": (
-                    -0.5 * limits.position_tolerance,
-                    0.5 * limits.position_tolerance,
-                ),
+                # the task's own goal: s within its tolerance of s*
+                "travel_error": (-limits.position_tolerance, limits.position_tolerance),
                 "force": (low + 0.05, high - 0.2),
                 "speed": (0.0, 0.3),
                 "manipulating": (1.0, 1.0),

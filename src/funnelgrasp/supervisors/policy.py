@@ -79,7 +79,7 @@ class GraspControllers:
     preshape_tension: float = 0.8
     preshape_time: float = 0.4
     close_tension: float = 2.6
-    close_time: float = 1.6
+    close_time: float = 2.2
     manipulation_time: float = 0.5
     force_time_constant: float = 0.1
 
@@ -110,11 +110,26 @@ class GraspControllers:
             duration=self.preshape_time, action_mode="tendon",
         )  # fmt: skip
 
-    def close(self) -> PIDController:
-        """GAC from where the finger is to the closed pose, slowly."""
+    def close(self, obs: Array | None = None) -> PIDController:
+        """GAC from where the finger is to the closed pose, slowly.
+
+        From the preshape pose the move takes ``close_time``; from elsewhere
+        (observation ``obs``) its length scales with the tension still to
+        close, so the closing speed, and with it the impact at the touch, does
+        not depend on where the close begins (at least a tenth of ``close_time``).
+        """
+        duration = self.close_time
+        if obs is not None:
+            path = self.model.tendon_jacobian() / np.asarray(self.params.stiffness)
+            offset = np.asarray(obs[OBS_Q], dtype=np.float64) - self.params.q_rest
+            closure = float(offset @ path / (path @ path))
+            share = (self.close_tension - closure) / (
+                self.close_tension - self.preshape_tension
+            )
+            duration = self.close_time * min(max(share, 0.1), 2.0)
         return GraspApproachController(
             self.params, self.model.static_equilibrium(self.close_tension),
-            duration=self.close_time, action_mode="tendon",
+            duration=duration, action_mode="tendon",
         )  # fmt: skip
 
     def stabilize(self, obs: Array) -> PIDController:
@@ -168,7 +183,7 @@ class SwitchingPolicy(abc.ABC):
         if name == "preshape":
             return plan.preshape()
         if name == "close":
-            return plan.close()
+            return plan.close(obs)
         if name == "stabilize":
             return plan.stabilize(obs)
         if name == "manipulate":

@@ -16,8 +16,10 @@ At run time, at every sample:
    dwell time: noise must move the estimate across the band, and keep it
    there, to cause a switch);
 4. when the active funnel's domain stops containing ``ξ̂`` (a push, a lost
-   contact), control falls back at once to the highest funnel whose domain
-   contains it with the margin;
+   contact), control falls back at once to the highest funnel *below* it
+   whose domain contains it with the margin; if none below does, a higher
+   funnel whose domain contains it with the entry band takes over at once
+   (the dwell is waived: the active funnel cannot run on outside its domain);
 5. when no domain contains it, the funnel whose domain is *nearest* runs (the
    one whose worst-violated bound is violated least, in units of the margin;
    the active one stays unless another is nearer by ``1 + entry_band``
@@ -49,7 +51,7 @@ from funnelgrasp.supervisors.estimate import (
 from funnelgrasp.supervisors.funnels import FunnelLike, grasp_funnels
 from funnelgrasp.supervisors.policy import GraspControllers, SwitchingPolicy
 
-__all__ = ["DEFAULT_MARGIN", "FunnelSupervisor", "PreparesRelation", "VerifyReport"]
+__all__ = ["DEFAULT_MARGIN", "FunnelSupervisor", "Relation", "VerifyReport"]
 
 Array = npt.NDArray[np.float64]
 
@@ -70,49 +72,56 @@ DEFAULT_MARGIN: dict[str, float] = {
 
 
 @dataclass(frozen=True)
-class PreparesRelation:
-    """Whether ``source``'s goal lies inside ``destination``'s domain, on samples.
+class Relation:
+    """A goal inside a domain shrunk by a margin: found exactly, illustrated by samples.
+
+    ``kind`` is ``"prepares"`` (``source``'s goal inside ``destination``'s
+    domain shrunk by the *entry* margin, ``(1 + entry_band) ×`` the margin: the
+    handover needs it) or ``"keeps"`` (a funnel's goal inside its own domain
+    shrunk by the margin: it runs on at its goal).
 
     Attributes:
-        source: The funnel whose goal is sampled.
+        kind: ``"prepares"`` or ``"keeps"``.
+        source: The funnel whose goal is checked.
         destination: The funnel whose domain must contain it.
-        holds: Every sample lies inside the domain shrunk by the margin.
-        samples: Goal samples drawn.
+        holds: Every point of the goal (within the world's bounds,
+            :data:`~.estimate.WORLD`) lies in the shrunk domain, by linear
+            programs (:meth:`~.estimate.Box.within`).
+        tightest: The feature with the least slack, in units of its margin.
+        slack: That least slack [the feature's unit] (negative: outside).
+        counterexample: The goal's point farthest out on that feature when the
+            relation fails ``{feature: value}``, else ``None``.
+        samples: Goal points drawn uniformly (evidence beside the exact check).
         inside: How many of them lie inside.
         seed: Seed of the samples.
-        tightest: The feature with the least slack over the samples, in
-            units of its margin (of its unit where the margin is 0).
-        slack: That least slack [the feature's unit] (negative: outside).
-        violated: ``{feature: samples outside on it}`` for every feature
-            some sample violates.
-        counterexample: A goal sample outside the domain ``{feature: value}``,
-            or ``None``.
     """
 
+    kind: str
     source: str
     destination: str
     holds: bool
-    samples: int
-    inside: int
-    seed: int
     tightest: str
     slack: float
     counterexample: dict[str, float] | None
-    violated: dict[str, int]
+    samples: int
+    inside: int
+    seed: int
 
     def __str__(self) -> str:
         """One line."""
         verdict = "holds" if self.holds else "FAILS"
         unit = FEATURE_UNITS[self.tightest]
-        line = (
-            f"{self.source} prepares {self.destination}: {verdict} "
-            f"({self.inside}/{self.samples} goal samples inside; least slack "
-            f"{self.slack:.3g} {unit} on {self.tightest})"
+        what = (
+            f"{self.source} prepares {self.destination}"
+            if self.kind == "prepares"
+            else f"{self.source} keeps its goal"
         )
-        if self.violated:
-            line += "; outside on " + ", ".join(
-                f"{k} ({n})" for k, n in self.violated.items()
-            )
+        line = (
+            f"{what}: {verdict} (least slack {self.slack:.3g} {unit} on "
+            f"{self.tightest}; {self.inside}/{self.samples} goal samples inside)"
+        )
+        if not math.isfinite(self.slack):
+            line += "; the goal is unbounded on it"
         if self.counterexample is not None:
             shown = ", ".join(f"{k}={v:.3g}" for k, v in self.counterexample.items())
             line += f"; e.g. {shown}"
@@ -123,7 +132,7 @@ class PreparesRelation:
 class VerifyReport:
     """Every prepares relation of a sequence, and the margin they were checked with."""
 
-    relations: tuple[PreparesRelation, ...]
+    relations: tuple[Relation, ...]
     margin: dict[str, float]
 
     @property
@@ -132,7 +141,7 @@ class VerifyReport:
         return all(r.holds for r in self.relations)
 
     @property
-    def failing(self) -> list[PreparesRelation]:
+    def failing(self) -> list[Relation]:
         """The relations that fail."""
         return [r for r in self.relations if not r.holds]
 
@@ -149,11 +158,13 @@ class VerifyReport:
 
     def as_dict(self) -> dict[str, Any]:
         """For the JSON records."""
-        return {
-            "ok": self.ok,
-            "margin": self.margin,
-            "relations": [asdict(r) for r in self.relations],
-        }
+        relations = []
+        for relation in self.relations:
+            record = asdict(relation)
+            if not math.isfinite(record["slack"]):  # JSON has no infinities
+                record["slack"] = None
+            relations.append(record)
+        return {"ok": self.ok, "margin": self.margin, "relations": relations}
 
 
 class FunnelSupervisor(SwitchingPolicy):
@@ -216,49 +227,40 @@ class FunnelSupervisor(SwitchingPolicy):
 
     # -- composition -----------------------------------------------------------
     def verify(self, samples: int = 2000, seed: int = 0) -> VerifyReport:
-        """Check that each funnel's goal lies inside the next one's domain, on samples.
+        """Check every handover of the chain, and that each funnel keeps its goal.
 
-        ``samples`` points are drawn uniformly from each goal
-        (:meth:`~.estimate.Box.sample`) and tested against the next domain
-        shrunk by the runtime margin; the report gives, per relation, how many
-        were inside, the feature with the least slack and a counterexample.
+        For each consecutive pair, the first funnel's goal must lie inside the
+        next one's domain shrunk by the entry margin (``(1 + entry_band) ×`` the
+        margin: what the handover asks); each goal must lie inside its own
+        domain shrunk by the margin. Both are decided exactly by linear
+        programs over the goal box (:meth:`~.estimate.Box.within`); ``samples``
+        points drawn from each goal are counted beside as evidence.
         """
         if samples < 1:
             raise ValueError(f"samples must be at least 1, got {samples!r}")
+        entry = (1.0 + self.entry_band) * self._margin
+        checks = [
+            ("prepares", source, destination, entry)
+            for source, destination in zip(self.funnels, self.funnels[1:], strict=False)
+        ] + [("keeps", funnel, funnel, self._margin) for funnel in self.funnels]
         relations = []
-        for k, (source, destination) in enumerate(
-            zip(self.funnels, self.funnels[1:], strict=False)
-        ):
-            rng = np.random.default_rng([seed, k])
-            points = source.goal.sample(samples, rng)
-            inside = destination.domain.contains(points, self._margin)
-            slack = destination.domain.slack(points, self._margin)
-            worst = slack.min(axis=0)
-            tightest = int(np.argmin(worst / self._scale))
-            violated = {
-                name: int(n)
-                for name, n in zip(FEATURES, (slack < 0).sum(axis=0), strict=True)
-                if n
-            }
-            outside = np.flatnonzero(~inside)
+        for k, (kind, source, destination, margin) in enumerate(checks):
+            exact = source.goal.within(destination.domain, margin, self._scale)
+            tightest = int(np.argmin(exact.slack / self._scale))
+            points = source.goal.sample(samples, np.random.default_rng([seed, k]))
+            inside = destination.domain.contains(points, margin)
             example = None
-            if outside.size:
-                point = points[outside[0]]
-                example = {name: float(point[j]) for j, name in enumerate(FEATURES)}
+            if not exact.holds and math.isfinite(exact.slack[tightest]):
+                example = {
+                    name: float(v)
+                    for name, v in zip(FEATURES, exact.worst, strict=True)
+                }
             relations.append(
-                PreparesRelation(
-                    source.name,
-                    destination.name,
-                    bool(inside.all()),
-                    samples,
-                    int(inside.sum()),
-                    seed,
-                    FEATURES[tightest],
-                    float(worst[tightest]),
-                    example,
-                    violated,
+                Relation(
+                    kind, source.name, destination.name, exact.holds, FEATURES[tightest],
+                    float(exact.slack[tightest]), example, samples, int(inside.sum()), seed,
                 )
-            )
+            )  # fmt: skip
         return VerifyReport(tuple(relations), dict(self.margin))
 
     # -- run time --------------------------------------------------------------
@@ -268,9 +270,16 @@ class FunnelSupervisor(SwitchingPolicy):
             self.funnels[index].domain.contains(estimate, (1.0 + extra) * self._margin)
         )
 
+    def _position(self, name: str) -> int:
+        for k, funnel in enumerate(self.funnels):
+            if funnel.name == name:
+                return k
+        raise ValueError(
+            f"name must be one of the funnels {[f.name for f in self.funnels]}, got {name!r}"
+        )
+
     def _build(self, name: str, obs: Array) -> PIDController:
-        funnel = next(f for f in self.funnels if f.name == name)
-        return funnel.controller(obs, self.estimator)
+        return self.funnels[self._position(name)].controller(obs, self.estimator)
 
     def switch(
         self, name: str, reason: str, obs: Array, measurement: Measurement
@@ -280,7 +289,7 @@ class FunnelSupervisor(SwitchingPolicy):
         At a handover into contact the estimator first confirms the touch, so
         that the manipulation's travel is measured from where the contact began.
         """
-        index = next(k for k, f in enumerate(self.funnels) if f.name == name)
+        index = self._position(name)
         if self._needs_contact(index) and not (
             self._index >= 0 and self._needs_contact(self._index)
         ):
@@ -301,27 +310,31 @@ class FunnelSupervisor(SwitchingPolicy):
         estimator = None if self.controller is None else self.controller.estimator
         self.estimate = estimate = self.estimator.update(self.time, obs, estimator)
         containing = [k for k in range(len(self.funnels)) if self.contains(k, estimate)]
-        best = containing[-1] if containing else None
-        if self._index < 0 or self._index not in containing:
+        if self._index < 0:  # the episode starts
+            if containing:
+                name = self.funnels[containing[-1]].name
+                return name, "start: its domain contains the estimate"
+            return self._nearest_choice(estimate)
+        if self._index not in containing:
             self._candidate = -1
-            if best is None:
-                nearest = self.nearest(estimate)
-                if nearest == self._index or (
-                    self._index >= 0
-                    and self._violation(self._index, estimate)
-                    <= self._violation(nearest, estimate) + 1.0 + self.entry_band
-                ):  # hysteresis here too: the active one stays unless clearly farther
-                    return None
+            why = f"left {self.active}'s domain ({self._left(self._index, estimate)})"
+            below = [k for k in containing if k < self._index]
+            if below:  # fall back down the chain
+                return self.funnels[below[-1]].name, why
+            # nothing below holds: a higher funnel may take over if it holds the
+            # estimate with the entry band (the dwell is waived: the active funnel
+            # cannot go on running outside its domain while one is counted)
+            above = [
+                k for k in containing
+                if k > self._index and self.contains(k, estimate, self.entry_band)
+            ]  # fmt: skip
+            if above:
+                name = self.funnels[above[-1]].name
                 return (
-                    self.funnels[nearest].name,
-                    f"no domain contains the estimate; the nearest is {self.funnels[nearest].name}'s",
+                    name,
+                    f"{why}; none below holds, {name}'s holds with the entry band",
                 )
-            if self._index < 0:
-                return self.funnels[
-                    best
-                ].name, "start: its domain contains the estimate"
-            why = self._left(self._index, estimate)
-            return self.funnels[best].name, f"left {self.active}'s domain ({why})"
+            return self._nearest_choice(estimate)
         # the active funnel still applies: a higher one must earn the switch
         higher = [
             k
@@ -338,6 +351,18 @@ class FunnelSupervisor(SwitchingPolicy):
             return None
         self._candidate = -1
         return self.funnels[top].name, "its domain contains the estimate"
+
+    def _nearest_choice(self, estimate: Array) -> tuple[str, str] | None:
+        """Rule 5: no domain holds the estimate; the nearest runs (the active one if close)."""
+        nearest = self.nearest(estimate)
+        if nearest == self._index or (
+            self._index >= 0
+            and self._violation(self._index, estimate)
+            <= self._violation(nearest, estimate) + 1.0 + self.entry_band
+        ):  # hysteresis here too: the active one stays unless clearly farther
+            return None
+        name = self.funnels[nearest].name
+        return name, f"no domain contains the estimate; the nearest is {name}'s"
 
     def _violation(self, index: int, estimate: Array) -> float:
         """How far ``estimate`` lies outside funnel ``index``'s domain: its worst bound, in margins."""
