@@ -42,7 +42,7 @@ class TimedSwitching(ApproachOnly):
         control_dt: The environment's control period [s].
         stabilize_at: When force control starts [s]; after the close has
             reached the last touch pose of the drawn objects (2 N of tension:
-            1.70 s into the episode with the default preshape and close).
+            1.35 s into the episode with the default preshape and close).
         manipulate_at: When manipulation starts [s].
     """
 
@@ -50,8 +50,8 @@ class TimedSwitching(ApproachOnly):
         self,
         controllers: GraspControllers | None = None,
         control_dt: float = 1e-3,
-        stabilize_at: float = 1.75,
-        manipulate_at: float = 2.95,
+        stabilize_at: float = 1.4,
+        manipulate_at: float = 2.6,
     ) -> None:
         """Check the timetable's order."""
         super().__init__(controllers, control_dt)

@@ -136,7 +136,7 @@ def grasp_funnels(
         # it may run into light contact (it is slow) so that the handover has room
         domain=Box(
             {
-                "force": (-inf, 0.5),
+                "force": (-inf, 0.7),
                 "closure": (plan.preshape_tension - 0.2, last_touch),
                 "off_path": (0.0, 0.1),
                 "speed": (0.0, 1.5),
@@ -144,7 +144,9 @@ def grasp_funnels(
         ),
         goal=Box(
             {
-                "force": (touch + 0.08, 0.33),
+                # a light contact: what the stabilization's entry takes
+                "force": (touch + 0.08, 0.63),
+                "force_error": (-inf, 0.24),
                 "closure": (plan.preshape_tension - 0.15, last_touch - 0.05),
                 "off_path": (0.0, 0.09),
                 "speed": (0.0, 0.8),

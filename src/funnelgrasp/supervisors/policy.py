@@ -79,7 +79,7 @@ class GraspControllers:
     preshape_tension: float = 0.8
     preshape_time: float = 0.4
     close_tension: float = 2.6
-    close_time: float = 2.2
+    close_time: float = 1.6
     manipulation_time: float = 0.5
     force_time_constant: float = 0.1
 

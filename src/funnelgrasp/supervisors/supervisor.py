@@ -17,9 +17,10 @@ At run time, at every sample:
    there, to cause a switch);
 4. when the active funnel's domain stops containing ``ξ̂`` (a push, a lost
    contact), control falls back at once to the highest funnel *below* it
-   whose domain contains it with the margin; if none below does, a higher
-   funnel whose domain contains it with the entry band takes over at once
-   (the dwell is waived: the active funnel cannot run on outside its domain);
+   whose domain contains it with the margin; if none below does, the highest
+   funnel above whose domain contains it takes over at once (the active
+   funnel cannot run on outside its domain; the entry band and the dwell are
+   for switches by choice);
 5. when no domain contains it, the funnel whose domain is *nearest* runs (the
    one whose worst-violated bound is violated least, in units of the margin;
    the active one stays unless another is nearer by ``1 + entry_band``
@@ -321,19 +322,13 @@ class FunnelSupervisor(SwitchingPolicy):
             below = [k for k in containing if k < self._index]
             if below:  # fall back down the chain
                 return self.funnels[below[-1]].name, why
-            # nothing below holds: a higher funnel may take over if it holds the
-            # estimate with the entry band (the dwell is waived: the active funnel
-            # cannot go on running outside its domain while one is counted)
-            above = [
-                k for k in containing
-                if k > self._index and self.contains(k, estimate, self.entry_band)
-            ]  # fmt: skip
+            # nothing below holds: the active funnel cannot run on outside its
+            # domain, so a higher one whose domain holds the estimate takes over
+            # at once (the entry band and the dwell are for switches by choice)
+            above = [k for k in containing if k > self._index]
             if above:
                 name = self.funnels[above[-1]].name
-                return (
-                    name,
-                    f"{why}; none below holds, {name}'s holds with the entry band",
-                )
+                return name, f"{why}; none below holds, {name}'s does"
             return self._nearest_choice(estimate)
         # the active funnel still applies: a higher one must earn the switch
         higher = [
