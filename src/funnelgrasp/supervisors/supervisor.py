@@ -360,8 +360,15 @@ class FunnelSupervisor(SwitchingPolicy):
         return name, f"no domain contains the estimate; the nearest is {name}'s"
 
     def _violation(self, index: int, estimate: Array) -> float:
-        """How far ``estimate`` lies outside funnel ``index``'s domain: its worst bound, in margins."""
+        """How far ``estimate`` lies outside funnel ``index``'s domain: its worst bound, in margins.
+
+        Infinite where it violates a bound on a feature without a margin.
+        """
         slack = self.funnels[index].domain.slack(estimate, self._margin)
+        # a bound without margin is a condition, not a distance (the task asking
+        # for manipulation): a funnel that violates one is never near
+        if np.any((slack < 0) & (self._margin == 0) & np.isfinite(slack)):
+            return math.inf
         return float(np.max(-slack / self._scale))
 
     def nearest(self, estimate: Array) -> int:
