@@ -146,7 +146,7 @@ def grasp_funnels(
             {
                 # a light contact: what the stabilization's entry takes
                 "force": (touch + 0.08, 0.63),
-                "force_error": (-inf, 0.24),
+                "force_error": (-inf, 0.23),
                 "closure": (plan.preshape_tension - 0.15, last_touch - 0.05),
                 "off_path": (0.0, 0.09),
                 "speed": (0.0, 0.8),
