@@ -1,4 +1,4 @@
-"""The ``funnelgrasp`` command: ``demo``, ``fig2``, ``doa``, ``funnels``, ``evaluate``, ``bench``."""
+"""The ``funnelgrasp`` command: ``demo``, ``fig2``, ``doa``, ``funnels``, ``evaluate``, ``train``, ``bench``."""
 
 from __future__ import annotations
 
@@ -41,6 +41,27 @@ def _funnels(args: argparse.Namespace) -> int:
     report = run_funnels(args.out, samples=args.samples, seed=args.seed)
     print(format_funnels(report))
     print(f"written to {(Path(args.out) / 'funnels.json').resolve()}")
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    from funnelgrasp.rl import TrainConfig, train
+
+    config = TrainConfig(
+        algo=args.algo, task=args.task, timesteps=args.timesteps, seed=args.seed,
+        n_envs=args.n_envs, eval_freq=args.eval_freq, eval_episodes=args.eval_episodes,
+        checkpoints=args.checkpoints, tensorboard=args.tensorboard,
+        progress=not args.no_progress,
+    )  # fmt: skip
+    record = train(config, args.out)
+    last = record["mean_return"][-1] if record["mean_return"] else None
+    success = record["success_rate"][-1] if record["success_rate"] else None
+    print(
+        f"{args.algo} on {args.task}: {args.timesteps} steps in {record['seconds']:.0f} s "
+        f"({record['steps_per_second']:.0f}/s); last evaluation: return {last}, "
+        f"success {success}"
+    )
+    print(f"written to {Path(args.out).resolve()}")
     return 0
 
 
@@ -246,6 +267,27 @@ def build_parser() -> argparse.ArgumentParser:
     funnels.add_argument("--seed", type=int, default=0)
     funnels.add_argument("--out", default="results/funnels", help="output folder")
     funnels.set_defaults(func=_funnels)
+    training = commands.add_parser(
+        "train", help="train an SB3 agent (PPO or SAC) on the batched finger (rl extra)"
+    )
+    training.add_argument("--algo", default="ppo", choices=("ppo", "sac"))
+    training.add_argument("--task", default="approach", choices=("approach", "full"))
+    training.add_argument("--timesteps", type=int, default=100_000)
+    training.add_argument("--seed", type=int, default=0)
+    training.add_argument(
+        "--n-envs", type=int, default=None, help="the YAML's if omitted"
+    )
+    training.add_argument(
+        "--eval-freq", type=int, default=20_000, help="steps between evaluations"
+    )
+    training.add_argument("--eval-episodes", type=int, default=8)
+    training.add_argument(
+        "--checkpoints", type=int, default=0, help="steps between checkpoints (0: none)"
+    )
+    training.add_argument("--tensorboard", default=None, help="TensorBoard log folder")
+    training.add_argument("--no-progress", action="store_true", help="no progress bar")
+    training.add_argument("--out", default="results/train", help="output folder")
+    training.set_defaults(func=_train)
     bench = commands.add_parser(
         "bench", help="speed of the plant kernel, the env and the closed loop"
     )

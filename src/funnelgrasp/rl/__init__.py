@@ -1,0 +1,16 @@
+"""Stable-Baselines3 baselines on the same environment (needs the ``rl`` extra).
+
+- :mod:`.train`: :func:`train` (PPO, SAC) from the YAML hyperparameters in
+  ``hyperparams/`` (RL Zoo's layout), saving the model, its observation
+  normalisation, the resolved configuration and the learning curve.
+"""
+
+from funnelgrasp.rl.train import (
+    ALGOS,
+    TrainConfig,
+    load_hyperparams,
+    make_vec_env,
+    train,
+)
+
+__all__ = ["ALGOS", "TrainConfig", "load_hyperparams", "make_vec_env", "train"]

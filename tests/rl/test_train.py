@@ -1,0 +1,70 @@
+"""SB3 training: a short run completes and saves everything; the same seed trains the same agent."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("stable_baselines3")
+
+from stable_baselines3 import PPO
+
+from funnelgrasp.cli import main
+from funnelgrasp.rl import TrainConfig, load_hyperparams, train
+
+
+def _short(seed: int = 0, algo: str = "ppo") -> TrainConfig:
+    return TrainConfig(algo, "approach", timesteps=2048, seed=seed, n_envs=4,
+                       eval_freq=2048, eval_episodes=2, progress=False)  # fmt: skip
+
+
+def test_a_short_run_saves_model_normalisation_config_and_curve(tmp_path) -> None:
+    argv = ["train", "--algo", "ppo", "--task", "approach", "--timesteps", "2048",
+            "--seed", "3", "--n-envs", "4", "--eval-freq", "1024", "--eval-episodes", "2",
+            "--checkpoints", "1024", "--no-progress", "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    for name in ("model.zip", "vecnormalize.pkl", "config.yaml", "evaluations.npz"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert list((tmp_path / "checkpoints").glob("ppo_*_steps.zip"))
+    config = yaml.safe_load((tmp_path / "config.yaml").read_text())
+    assert config["run"]["seed"] == 3
+    assert config["env_kwargs"] == {"task": "approach", "action_mode": "tendon"}
+    assert config["hyperparams"]["n_steps"] == 256  # the YAML's, resolved
+    curve = json.loads((tmp_path / "learning_curve.json").read_text())
+    assert curve["eval_timesteps"] == [1024, 2048]
+    assert len(curve["mean_return"]) == len(curve["success_rate"]) == 2
+    model = PPO.load(tmp_path / "model.zip")
+    assert model.action_space.low.tolist() == [-1.0]  # actions rescaled to [-1, 1]
+
+
+def test_the_same_seed_trains_the_same_agent(tmp_path) -> None:
+    parameters = []
+    for run in ("a", "b", "c"):
+        train(_short(seed=1 if run != "c" else 2), tmp_path / run)
+        policy = PPO.load(tmp_path / run / "model.zip").policy.state_dict()
+        parameters.append(np.concatenate([v.numpy().ravel() for v in policy.values()]))
+    np.testing.assert_array_equal(parameters[0], parameters[1])
+    assert not np.array_equal(parameters[0], parameters[2])  # the seed matters
+
+
+def test_hyperparams_follow_rl_zoo_and_bad_names_are_refused() -> None:
+    for algo in ("ppo", "sac"):
+        for task in ("approach", "full"):
+            entry = load_hyperparams(algo, task)
+            assert {
+                "n_envs",
+                "n_timesteps",
+                "policy",
+                "normalize",
+                "env_kwargs",
+            } <= set(entry)
+            assert entry["env_kwargs"]["task"] == task
+    with pytest.raises(ValueError, match="algo must be one of"):
+        load_hyperparams("dqn", "full")
+    with pytest.raises(ValueError, match="task must be one of"):
+        load_hyperparams("ppo", "stabilize")
+    with pytest.raises(ValueError, match="timesteps"):
+        TrainConfig(timesteps=0)
