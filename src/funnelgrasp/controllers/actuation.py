@@ -89,6 +89,20 @@ class TendonActuation:
         """The rest pose ``q_rest + K⁻¹ J_aᵀ F_a`` [rad] without contact."""
         return self.model.static_equilibrium(tension)
 
+    @property
+    def rest_path(self) -> Array:
+        """``dq*/dF_a = K⁻¹ J_aᵀ`` [rad/N]: the rest poses form a line along it."""
+        return self.jacobian / self.model.params.stiffness
+
+    def closure(self, q: npt.ArrayLike) -> Array:
+        """The tension [N] whose rest pose is nearest ``q`` (Euclidean), not clipped.
+
+        0 at ``q_rest``, negative for poses opened past it.
+        """
+        path = self.rest_path
+        offset = np.asarray(q, dtype=np.float64) - self.model.params.q_rest
+        return offset @ path / float(path @ path)
+
     def nearest_reachable(self, q: npt.ArrayLike) -> tuple[Array, Array]:
         """The reachable rest pose closest to ``q`` [rad] (Euclidean in joint space).
 
@@ -101,10 +115,7 @@ class TendonActuation:
             ``(q*, F*)``: the pose and the tension [N] that holds it, ``F*`` in
             ``[0, F_max]``.
         """
-        q = np.asarray(q, dtype=np.float64)
-        path = self.jacobian / self.model.params.stiffness  # dq*/dF_a
-        tension = (q - self.model.params.q_rest) @ path / float(path @ path)
-        tension = np.clip(tension, 0.0, self.tension_max)
+        tension = np.clip(self.closure(q), 0.0, self.tension_max)
         return self.equilibrium(tension), tension
 
     def is_reachable(

@@ -139,7 +139,7 @@ def _draw_start(
     if name in FREE_CLOSURE:
         low, high = FREE_CLOSURE[name]
         closure = rng.uniform(low, min(high, touch))
-        path = estimator._path / np.linalg.norm(estimator._path)
+        path = estimator.tendon.rest_path / np.linalg.norm(estimator.tendon.rest_path)
         normal = np.array([-path[1], path[0]])
         offset = rng.uniform(0.0, OFF_PATH) * (1 if rng.random() < 0.5 else -1)
         q = estimator.model.static_equilibrium(closure) + offset * normal

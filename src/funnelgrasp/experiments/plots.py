@@ -48,6 +48,13 @@ def plot_response(result: SimulationResult, path: str | Path, title: str = "") -
     axes[2].set_ylabel("contact force [N]")
     axes[2].set_xlabel("time [s]")
     axes[2].legend(fontsize="small")
+    return _finish(fig, axes, path, title)
+
+
+def _finish(fig: Any, axes: Any, path: str | Path, title: str) -> Path:
+    """Title the top axes, write the PNG and close the figure."""
+    import matplotlib.pyplot as plt
+
     if title:
         axes[0].set_title(title)
     path = Path(path)
@@ -121,13 +128,7 @@ def plot_grasp(
         loc="upper left",
     )
     axes[2].legend(fontsize="small", loc="upper left")
-    if title:
-        axes[0].set_title(title)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _finish(fig, axes, path, title)
 
 
 def save_animation(

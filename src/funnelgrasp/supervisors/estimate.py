@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from funnelgrasp.controllers.actuation import TendonActuation
 from funnelgrasp.controllers.estimators import VelocityEstimator
 from funnelgrasp.controllers.manipulation import SLIDE_DIRECTION
 from funnelgrasp.envs.tasks import ObjectRanges
@@ -398,9 +399,7 @@ class GraspEstimator:
         self._history: deque[tuple[float, Array]] = deque(maxlen=int(history))
         self.slide_direction = np.asarray(slide_direction, dtype=np.float64)
         self.slide_direction /= np.linalg.norm(self.slide_direction)
-        # dq*/dF_a: the rest poses q_rest + K⁻¹ J_aᵀ F_a form a line in joint space
-        self._path = self.model.tendon_jacobian() / np.asarray(self.params.stiffness)
-        self._q_rest = np.asarray(self.params.q_rest, dtype=np.float64)
+        self.tendon = TendonActuation(self.params)
         self.force = 0.0
         self.speed = 0.0
         self.touch_point: Array | None = None
@@ -417,9 +416,8 @@ class GraspEstimator:
     def closure(self, q: npt.ArrayLike) -> tuple[Array, Array]:
         """``(closure [N], off_path [rad])`` of poses ``q`` ``(..., 2)``."""
         q = np.asarray(q, dtype=np.float64)
-        closure = (q - self._q_rest) @ self._path / float(self._path @ self._path)
-        nearest = self._q_rest + closure[..., None] * self._path
-        return closure, np.linalg.norm(q - nearest, axis=-1)
+        closure = self.tendon.closure(q)
+        return closure, np.linalg.norm(q - self.tendon.equilibrium(closure), axis=-1)
 
     def confirm_touch(self) -> None:
         """A contact is confirmed now: take where it began as the touch point.

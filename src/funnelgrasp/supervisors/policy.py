@@ -28,6 +28,7 @@ from funnelgrasp.controllers import (
     GraspApproachController,
     ManipulationController,
 )
+from funnelgrasp.controllers.actuation import TendonActuation
 from funnelgrasp.controllers.base import PIDController
 from funnelgrasp.envs.tasks import ObjectRanges
 from funnelgrasp.plant import FingerModel, FingerParams
@@ -120,9 +121,7 @@ class GraspControllers:
         """
         duration = self.close_time
         if obs is not None:
-            path = self.model.tendon_jacobian() / np.asarray(self.params.stiffness)
-            offset = np.asarray(obs[OBS_Q], dtype=np.float64) - self.params.q_rest
-            closure = float(offset @ path / (path @ path))
+            closure = float(TendonActuation(self.params).closure(obs[OBS_Q]))
             share = (self.close_tension - closure) / (
                 self.close_tension - self.preshape_tension
             )
