@@ -10,6 +10,8 @@ from funnelgrasp.plant import FingerModel, FingerParams, FingerPlant
 
 __version__ = "0.1.0"
 
+#: [s] default env step (the 1 kHz control rate)
+CONTROL_DT = 1e-3
 #: [steps] default episode length: 5 s at the default 1 kHz control rate
 MAX_EPISODE_STEPS = 5000
 
@@ -22,6 +24,7 @@ if "UnderactuatedFinger-v0" not in registry:
     )
 
 __all__ = [
+    "CONTROL_DT",
     "MAX_EPISODE_STEPS",
     "FingerModel",
     "FingerParams",

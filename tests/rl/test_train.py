@@ -24,15 +24,21 @@ def _short(seed: int = 0, algo: str = "ppo") -> TrainConfig:
 def test_a_short_run_saves_model_normalisation_config_and_curve(tmp_path) -> None:
     argv = ["train", "--algo", "ppo", "--task", "approach", "--timesteps", "2048",
             "--seed", "3", "--n-envs", "4", "--eval-freq", "1024", "--eval-episodes", "2",
-            "--checkpoints", "1024", "--no-progress", "--out", str(tmp_path)]  # fmt: skip
+            "--checkpoints", "1024", "--no-progress", "--out", str(tmp_path),
+            "--hyperparams", "n_epochs=2", "env_kwargs.control_dt=0.005"]  # fmt: skip
     assert main(argv) == 0
-    for name in ("model.zip", "vecnormalize.pkl", "config.yaml", "evaluations.npz"):
+    for name in ("model.zip", "vecnormalize.pkl", "config.yaml", "evaluations.npz",
+                 "best_model.zip", "best_vecnormalize.pkl", "progress.csv"):  # fmt: skip
         assert (tmp_path / name).stat().st_size > 0, name
     assert list((tmp_path / "checkpoints").glob("ppo_*_steps.zip"))
     config = yaml.safe_load((tmp_path / "config.yaml").read_text())
     assert config["run"]["seed"] == 3
-    assert config["env_kwargs"] == {"task": "approach", "action_mode": "tendon"}
+    assert config["env_kwargs"]["task"] == "approach"
+    assert config["env_kwargs"]["control_dt"] == 0.005  # overridden
+    assert config["hyperparams"]["n_epochs"] == 2  # overridden
+    assert config["timesteps"] == 2048
     assert config["hyperparams"]["n_steps"] == 256  # the YAML's, resolved
+    assert config["tension_rate"] == 20.0
     curve = json.loads((tmp_path / "learning_curve.json").read_text())
     assert curve["eval_timesteps"] == [1024, 2048]
     assert len(curve["mean_return"]) == len(curve["success_rate"]) == 2
@@ -68,3 +74,8 @@ def test_hyperparams_follow_rl_zoo_and_bad_names_are_refused() -> None:
         load_hyperparams("ppo", "stabilize")
     with pytest.raises(ValueError, match="timesteps"):
         TrainConfig(timesteps=0)
+    assert load_hyperparams("ppo", "full", {"policy_kwargs.net_arch": [8]})[
+        "policy_kwargs"
+    ]["net_arch"] == [8]
+    with pytest.raises(ValueError, match="must reach into mappings"):
+        load_hyperparams("ppo", "full", {"gamma.x": 1})

@@ -10,6 +10,7 @@ import numpy as np
 import numpy.typing as npt
 from gymnasium import spaces
 
+from funnelgrasp import CONTROL_DT
 from funnelgrasp.envs.core import FingerBatch, RewardWeights
 from funnelgrasp.envs.observation import compile_noise, default_noise
 from funnelgrasp.envs.step_kernel import O_REASON, O_REWARD
@@ -52,7 +53,7 @@ def _noise_preset(name: str) -> MeasurementNoise:
 
 
 _KWARGS = {
-    "task": "full", "action_mode": "tendon", "params": None, "control_dt": 1e-3,
+    "task": "full", "action_mode": "tendon", "params": None, "control_dt": CONTROL_DT,
     "physics_dt": DEFAULT_DT, "observation_noise": "default", "force_sensor": None,
     "observe_velocity": False, "object_ranges": None, "limits": None,
     "reward_weights": None, "render_mode": None, "render_size": 400,

@@ -22,7 +22,13 @@ from funnelgrasp import MAX_EPISODE_STEPS
 from funnelgrasp.envs.finger import make_batch
 from funnelgrasp.envs.vector import seeds_for
 
-__all__ = ["FingerSB3VecEnv"]
+__all__ = ["FingerSB3VecEnv", "rescale_action"]
+
+
+def rescale_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Map an action in ``[-1, 1]`` (clipped) linearly onto ``[low, high]``."""
+    unit = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+    return low + 0.5 * (unit + 1.0) * (high - low)
 
 
 class FingerSB3VecEnv(VecEnv):
@@ -84,8 +90,9 @@ class FingerSB3VecEnv(VecEnv):
         """Store the actions for :meth:`step_wait`."""
         actions = np.asarray(actions, dtype=np.float64)
         if self.normalize_actions:
-            low, high = self.batch.action_low, self.batch.action_high
-            actions = low + 0.5 * (np.clip(actions, -1.0, 1.0) + 1.0) * (high - low)
+            actions = rescale_action(
+                actions, self.batch.action_low, self.batch.action_high
+            )
         self._actions = actions
 
     def step_wait(

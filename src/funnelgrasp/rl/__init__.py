@@ -3,8 +3,11 @@
 - :mod:`.train`: :func:`train` (PPO, SAC) from the YAML hyperparameters in
   ``hyperparams/`` (RL Zoo's layout), saving the model, its observation
   normalisation, the resolved configuration and the learning curve.
+- :mod:`.policy`: :class:`SB3Policy`, a trained agent acting on the single env in
+  physical units (what the evaluation runs).
 """
 
+from funnelgrasp.rl.policy import SB3Policy
 from funnelgrasp.rl.train import (
     ALGOS,
     TrainConfig,
@@ -13,4 +16,11 @@ from funnelgrasp.rl.train import (
     train,
 )
 
-__all__ = ["ALGOS", "TrainConfig", "load_hyperparams", "make_vec_env", "train"]
+__all__ = [
+    "ALGOS",
+    "SB3Policy",
+    "TrainConfig",
+    "load_hyperparams",
+    "make_vec_env",
+    "train",
+]

@@ -9,11 +9,19 @@ reads ``hyperparams/<algo>.yml`` (RL Zoo's layout, one entry per
 checkpoints, and writes to ``DIR``:
 
 - ``model.zip`` and ``vecnormalize.pkl`` (the observation statistics the
-  policy needs at evaluation);
+  policy needs at evaluation): the agent at the end of training;
+- ``best_model.zip`` and ``best_vecnormalize.pkl``: the agent of the highest
+  evaluation success rate (the evaluation's seeds are not the training's nor
+  those ``funnelgrasp evaluate`` uses by default);
 - ``config.yaml``: the resolved hyperparameters, the seed and the budget;
 - ``evaluations.npz`` (SB3's) and ``learning_curve.json``: timesteps, mean and
-  spread of the evaluation return, success rate;
+  spread of the evaluation return, success rate, the best agent's step;
+- ``progress.csv``: SB3's training log (losses, entropy, rollout returns);
 - ``checkpoints/``; TensorBoard logs if asked.
+
+An ``env_kwargs`` ``control_dt`` above the env's 1 ms trains an agent that acts
+at that period; :class:`~funnelgrasp.rl.policy.SB3Policy` then holds each of its
+actions for as many 1 ms steps in the evaluation.
 """
 
 from __future__ import annotations
@@ -21,7 +29,7 @@ from __future__ import annotations
 import copy
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -29,10 +37,19 @@ from typing import Any
 import numpy as np
 import yaml
 
+from funnelgrasp import CONTROL_DT, MAX_EPISODE_STEPS
 from funnelgrasp.envs.observation import default_noise
 from funnelgrasp.envs.tasks import TASKS
 
-__all__ = ["ALGOS", "TrainConfig", "load_hyperparams", "make_vec_env", "train"]
+__all__ = [
+    "ALGOS",
+    "TrainConfig",
+    "env_kwargs_from_yaml",
+    "episode_steps",
+    "load_hyperparams",
+    "make_vec_env",
+    "train",
+]
 
 ALGOS = ("ppo", "sac")
 ENV_ID = "UnderactuatedFinger-v0"
@@ -40,11 +57,20 @@ ENV_ID = "UnderactuatedFinger-v0"
 EVAL_SEED_OFFSET = 1_000_000
 
 
-def load_hyperparams(algo: str, task: str) -> dict[str, Any]:
+def load_hyperparams(
+    algo: str, task: str, overrides: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """The YAML entry ``UnderactuatedFinger-v0/<task>`` of ``hyperparams/<algo>.yml``.
 
+    Args:
+        algo: ``"ppo"`` or ``"sac"``.
+        task: The task.
+        overrides: Values that replace the entry's; a dotted key reaches into
+            a mapping (``{"env_kwargs.control_dt": 0.001}``).
+
     Raises:
-        ValueError: For an unknown algorithm or a task without an entry.
+        ValueError: For an unknown algorithm, a task without an entry, or an
+            override whose path crosses a value that is not a mapping.
     """
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
@@ -60,7 +86,19 @@ def load_hyperparams(algo: str, task: str) -> dict[str, Any]:
             f"task must be one of {sorted(k.split('/')[1] for k in entries)} for {algo}, "
             f"got {task!r}"
         )
-    return copy.deepcopy(entries[key])
+    entry = copy.deepcopy(entries[key])
+    for dotted, value in (overrides or {}).items():
+        *parents, leaf = dotted.split(".")
+        node = entry
+        for name in parents:
+            node = node.setdefault(name, {})
+            if not isinstance(node, dict):
+                raise ValueError(
+                    f"hyperparams key {dotted!r} must reach into mappings, but "
+                    f"{name!r} is {node!r}"
+                )
+        node[leaf] = value
+    return entry
 
 
 @dataclass
@@ -70,7 +108,8 @@ class TrainConfig:
     Attributes:
         algo: ``"ppo"`` or ``"sac"``.
         task: The environment's task.
-        timesteps: Environment steps (all environments together).
+        timesteps: Environment steps (all environments together); the YAML's
+            ``n_timesteps`` if ``None``.
         seed: Seed of the agent and of the training environments
             (environment ``i`` is seeded ``seed + i``).
         n_envs: Parallel environments; the YAML's if ``None``.
@@ -79,11 +118,13 @@ class TrainConfig:
         checkpoints: Save a checkpoint every this many steps (0: none).
         tensorboard: Folder for TensorBoard logs, or ``None``.
         progress: Show SB3's progress bar.
+        hyperparams: Overrides of the YAML entry, RL Zoo's ``--hyperparams``:
+            a dotted key reaches into a mapping (``"env_kwargs.control_dt"``).
     """
 
     algo: str = "ppo"
     task: str = "approach"
-    timesteps: int = 100_000
+    timesteps: int | None = None
     seed: int = 0
     n_envs: int | None = None
     eval_freq: int = 20_000
@@ -91,6 +132,7 @@ class TrainConfig:
     checkpoints: int = 0
     tensorboard: str | None = None
     progress: bool = True
+    hyperparams: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         """Validate."""
@@ -99,7 +141,7 @@ class TrainConfig:
         if self.task not in TASKS or self.task == "free":
             raise ValueError(f"task must be one of {TASKS[1:]}, got {self.task!r}")
         for name in ("timesteps", "eval_freq", "eval_episodes"):
-            if getattr(self, name) < 1:
+            if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(
                     f"{name} must be at least 1, got {getattr(self, name)!r}"
                 )
@@ -111,19 +153,51 @@ class TrainConfig:
             )
 
 
+def episode_steps(control_dt: float) -> int:
+    """Steps of the registered episode length (5 s) at ``control_dt`` [s]."""
+    return max(1, round(MAX_EPISODE_STEPS * CONTROL_DT / control_dt))
+
+
+def env_kwargs_from_yaml(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The YAML's ``env_kwargs`` as the env takes them (``reward_weights`` a mapping there)."""
+    from funnelgrasp.envs.core import RewardWeights
+
+    kwargs = dict(env_kwargs)
+    if isinstance(kwargs.get("reward_weights"), dict):
+        kwargs["reward_weights"] = RewardWeights(**kwargs["reward_weights"])
+    return kwargs
+
+
 def make_vec_env(
-    env_kwargs: dict[str, Any], n_envs: int, seed: int, noise_scale: float = 1.0
+    env_kwargs: dict[str, Any],
+    n_envs: int,
+    seed: int,
+    noise_scale: float = 1.0,
+    tension_rate: float | None = None,
 ) -> Any:
-    """The batched SB3 VecEnv with the default sensors, actions in ``[-1, 1]``, monitored."""
+    """The batched SB3 VecEnv with the default sensors, actions in ``[-1, 1]``, monitored.
+
+    An ``env_kwargs`` ``control_dt`` longer than the env's 1 ms makes the agent
+    act at that period (a zero-order hold of its action; the physics is the
+    same, its substeps of ``physics_dt``); the episode stays 5 s long. With
+    ``tension_rate`` [N/s] the actions are rates of tension
+    (:class:`~funnelgrasp.rl.rate.TensionRateVecEnv`).
+    """
     from stable_baselines3.common.vec_env import VecMonitor
 
     from funnelgrasp.envs.sb3 import FingerSB3VecEnv
 
     joints, sensor = default_noise(noise_scale)
+    control_dt = float(env_kwargs.get("control_dt", CONTROL_DT))
     env = FingerSB3VecEnv(
-        n_envs, seed=seed, normalize_actions=True, observation_noise=joints,
-        force_sensor=sensor, **env_kwargs,
+        n_envs, max_episode_steps=episode_steps(control_dt), seed=seed,
+        normalize_actions=tension_rate is None, observation_noise=joints,
+        force_sensor=sensor, **env_kwargs_from_yaml(env_kwargs),
     )  # fmt: skip
+    if tension_rate is not None:
+        from funnelgrasp.rl.rate import TensionRateVecEnv
+
+        env = TensionRateVecEnv(env, tension_rate, control_dt)
     return VecMonitor(env, info_keywords=("is_success",))
 
 
@@ -140,29 +214,34 @@ def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    hyper = load_hyperparams(config.algo, config.task)
+    hyper = load_hyperparams(config.algo, config.task, config.hyperparams)
     env_kwargs = hyper.pop("env_kwargs")
     n_envs = int(config.n_envs or hyper.pop("n_envs"))
     hyper.pop("n_envs", None)
-    hyper.pop("n_timesteps")
+    timesteps = int(config.timesteps or hyper.pop("n_timesteps"))
+    hyper.pop("n_timesteps", None)
     normalize = hyper.pop("normalize")
     policy = hyper.pop("policy")
+    tension_rate = hyper.pop("tension_rate", None)
     torch.set_num_threads(1)  # same numbers on any machine with the same seed
-    venv = VecNormalize(make_vec_env(env_kwargs, n_envs, config.seed), **normalize)
+    venv = VecNormalize(
+        make_vec_env(env_kwargs, n_envs, config.seed, tension_rate=tension_rate),
+        **normalize,
+    )
+    eval_seed = config.seed + EVAL_SEED_OFFSET
     eval_env = VecNormalize(
-        make_vec_env(env_kwargs, config.eval_episodes, config.seed + EVAL_SEED_OFFSET),
+        make_vec_env(env_kwargs, config.eval_episodes, eval_seed, tension_rate=tension_rate),
         training=False, norm_obs=normalize.get("norm_obs", True), norm_reward=False,
     )  # fmt: skip
     algo = {"ppo": PPO, "sac": SAC}[config.algo]
-    model = algo(
-        policy, venv, seed=config.seed, device="cpu", verbose=0,
-        tensorboard_log=config.tensorboard, **hyper,
-    )  # fmt: skip
+    model = algo(policy, venv, seed=config.seed, device="cpu", verbose=0, **hyper)
+    model.set_logger(_logger(out, config.tensorboard))
+    best = _best_by_success(out)
     callbacks: list[Any] = [
         EvalCallback(
             eval_env, n_eval_episodes=config.eval_episodes,
             eval_freq=max(1, config.eval_freq // n_envs), log_path=str(out),
-            deterministic=True, verbose=0,
+            deterministic=True, verbose=0, callback_after_eval=best,
         )
     ]  # fmt: skip
     if config.checkpoints:
@@ -172,26 +251,78 @@ def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
                 name_prefix=config.algo,
             )
         )  # fmt: skip
+    # written first: the best agent is usable while training goes on
+    resolved = {
+        "env_id": ENV_ID, "env_kwargs": env_kwargs, "n_envs": n_envs, "policy": policy,
+        "normalize": normalize, "tension_rate": tension_rate, "hyperparams": hyper,
+        "timesteps": timesteps,
+        "run": asdict(config),
+        "sensors": "envs.observation.default_noise(1.0)",
+        "actions": "rescaled to [-1, 1]" if tension_rate is None
+        else f"tension rate in [-1, 1] x {tension_rate} N/s",
+    }  # fmt: skip
+    (out / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
     started = time.perf_counter()
-    model.learn(config.timesteps, callback=callbacks, progress_bar=config.progress)
+    model.learn(timesteps, callback=callbacks, progress_bar=config.progress)
     seconds = time.perf_counter() - started
     model.save(out / "model.zip")
     venv.save(str(out / "vecnormalize.pkl"))
-    resolved = {
-        "env_id": ENV_ID, "env_kwargs": env_kwargs, "n_envs": n_envs, "policy": policy,
-        "normalize": normalize, "hyperparams": hyper, "run": asdict(config),
-        "sensors": "envs.observation.default_noise(1.0)", "actions": "rescaled to [-1, 1]",
-    }  # fmt: skip
-    (out / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
     curve = _learning_curve(out / "evaluations.npz")
-    record = {**curve, "seconds": seconds, "timesteps": config.timesteps,
-              "steps_per_second": config.timesteps / seconds, "config": resolved}  # fmt: skip
+    record = {**curve, "best": best.record, "seconds": seconds, "timesteps": timesteps,
+              "steps_per_second": timesteps / seconds, "config": resolved}  # fmt: skip
     (out / "learning_curve.json").write_text(
         json.dumps(record, indent=2, allow_nan=False)
     )
     venv.close()
     eval_env.close()
     return record
+
+
+def _logger(out: Path, tensorboard: str | None) -> Any:
+    """SB3's training log: ``progress.csv`` in ``out``, TensorBoard if asked."""
+    from stable_baselines3.common.logger import Logger, make_output_format
+
+    formats = [make_output_format("csv", str(out))]
+    if tensorboard is not None:
+        formats.append(make_output_format("tensorboard", tensorboard))
+    return Logger(str(out), formats)
+
+
+def _best_by_success(out: Path) -> Any:
+    """A callback for after each evaluation: keep the agent with the best evaluation success.
+
+    SB3's own best model is the best mean return; with a failure penalty ten
+    times a phase's bonus, the best return can be an agent that never tries.
+    This keeps ``best_model.zip`` and ``best_vecnormalize.pkl`` (the
+    statistics at that moment) of the highest success rate, the higher
+    return breaking ties.
+    """
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class BestBySuccess(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.best: tuple[float, float] | None = None
+            self.record: dict[str, float] = {}
+
+        def _on_step(self) -> bool:
+            evaluation = self.parent
+            successes = evaluation.evaluations_successes
+            score = (
+                float(np.mean(successes[-1])) if successes else 0.0,
+                float(evaluation.last_mean_reward),
+            )
+            if self.best is None or score > self.best:
+                self.best = score
+                self.record = {"timesteps": int(self.num_timesteps),
+                               "success_rate": score[0], "mean_return": score[1]}  # fmt: skip
+                self.model.save(out / "best_model.zip")
+                normalization = self.model.get_vec_normalize_env()
+                if normalization is not None:
+                    normalization.save(str(out / "best_vecnormalize.pkl"))
+            return True
+
+    return BestBySuccess()
 
 
 def _learning_curve(path: Path) -> dict[str, list[float]]:

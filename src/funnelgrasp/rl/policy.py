@@ -1,0 +1,187 @@
+"""A trained SB3 agent as a controller of the single env, for the shared evaluation protocol.
+
+The agent was trained on the batched ``VecEnv`` with observations normalised by
+``VecNormalize`` and actions in ``[-1, 1]``. :class:`SB3Policy` undoes both for
+one ``gym.make("UnderactuatedFinger-v0")`` env: it normalises each observation
+with the saved statistics (frozen), asks the model for its deterministic action
+and maps it onto the physical tendon-tension bounds. An agent trained at a
+longer step than the env's 1 ms (``control_dt`` in its ``env_kwargs``) acts
+every ``hold`` calls and holds its action in between, exactly as the training
+env's zero-order hold did. It has SB3's ``predict``,
+so :func:`funnelgrasp.experiments.evaluate.run_episode` runs it exactly as it
+runs the funnel supervisor.
+"""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from funnelgrasp import CONTROL_DT
+from funnelgrasp.envs.sb3 import rescale_action
+from funnelgrasp.rl.rate import TensionRate
+from funnelgrasp.rl.train import ALGOS, ENV_ID, env_kwargs_from_yaml
+
+__all__ = ["SB3Policy"]
+
+
+class SB3Policy:
+    """An SB3 model with its observation normalisation, acting in physical units.
+
+    Args:
+        model: The SB3 model (its action space is ``[-1, 1]``).
+        normalization: The training run's ``VecNormalize`` (statistics only;
+            ``None`` if the run did not normalise observations).
+        action_low: Physical lower action bound (the env's ``action_space.low``).
+        action_high: Physical upper action bound.
+        task: The task the model was trained on.
+        algo: ``"ppo"`` or ``"sac"``.
+        hold: Act every this many env steps (the training step over the
+            env's default 1 ms), holding the action in between.
+        tension_rate: If the agent commands tension rates [N/s]
+            (:mod:`funnelgrasp.rl.rate`), the fastest; ``None`` if it commands
+            the tension.
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        normalization: Any | None,
+        action_low: np.ndarray,
+        action_high: np.ndarray,
+        task: str,
+        algo: str,
+        hold: int = 1,
+        tension_rate: float | None = None,
+    ) -> None:
+        """Keep the model, the statistics and the bounds."""
+        if hold < 1:
+            raise ValueError(f"hold must be at least 1 step, got {hold!r}")
+        self.model = model
+        self.normalization = normalization
+        self.action_low = np.asarray(action_low, dtype=np.float64)
+        self.action_high = np.asarray(action_high, dtype=np.float64)
+        self.task = task
+        self.algo = algo
+        self.hold = int(hold)
+        self.rate = (
+            None
+            if tension_rate is None
+            else TensionRate(
+                tension_rate, hold * CONTROL_DT, action_low[0], action_high[0]
+            )
+        )
+        self._held: np.ndarray | None = None
+        self._since = 0
+
+    @classmethod
+    def load(cls, path: str | Path, algo: str | None = None) -> SB3Policy:
+        """Load a ``funnelgrasp train`` output: a model, its normalisation, ``config.yaml``.
+
+        Args:
+            path: The run's folder (its final ``model.zip``), or one of its
+                model files: ``model.zip`` or ``best_model.zip`` (the agent of
+                the best evaluation success). The normalisation saved with it
+                (``vecnormalize.pkl``, ``best_vecnormalize.pkl``) and the
+                run's ``config.yaml`` are read from beside it.
+            algo: The algorithm expected; the run's ``config.yaml`` says which
+                it is, and a mismatch is an error.
+
+        Raises:
+            FileNotFoundError: If the model, its normalisation or the run's
+                configuration is missing.
+            ValueError: If ``algo`` is not the run's algorithm.
+        """
+        import gymnasium as gym
+        from stable_baselines3 import PPO, SAC
+
+        path = Path(path)
+        model_path = path / "model.zip" if path.is_dir() else path
+        folder = model_path.parent
+        config_path = folder / "config.yaml"
+        normalization_path = folder / (
+            model_path.stem.replace("model", "vecnormalize") + ".pkl"
+        )
+        for needed in (model_path, config_path):
+            if not needed.is_file():
+                raise FileNotFoundError(
+                    f"model must be a `funnelgrasp train` output folder or a model.zip "
+                    f"in one (with config.yaml beside it); {needed} does not exist"
+                )
+        config = yaml.safe_load(config_path.read_text())
+        trained = config["run"]["algo"]
+        if algo is not None and algo != trained:
+            raise ValueError(
+                f"model {model_path} was trained with {trained!r}, not {algo!r}"
+            )
+        if trained not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, got {trained!r}")
+        model = {"ppo": PPO, "sac": SAC}[trained].load(model_path, device="cpu")
+        normalization = None
+        if config["normalize"].get("norm_obs", False):
+            if not normalization_path.is_file():
+                raise FileNotFoundError(
+                    f"model {model_path} needs the observation statistics saved with "
+                    f"it; {normalization_path} does not exist"
+                )
+            # statistics only: VecNormalize unpickles without an env (load() needs one)
+            with open(normalization_path, "rb") as file:
+                normalization = pickle.load(file)
+        env_kwargs = config["env_kwargs"]
+        env = gym.make(ENV_ID, **env_kwargs_from_yaml(env_kwargs))
+        space = env.action_space
+        extra = 0 if config.get("tension_rate") is None else 1  # the commanded tension
+        if env.observation_space.shape[0] + extra != model.observation_space.shape[0]:
+            raise ValueError(
+                f"model {model_path} observes shape {model.observation_space.shape}, "
+                f"the env {env.observation_space.shape} (+{extra})"
+            )
+        env.close()
+        policy_dt = float(env_kwargs.get("control_dt", CONTROL_DT))
+        hold = round(policy_dt / CONTROL_DT)
+        if hold < 1 or abs(hold * CONTROL_DT - policy_dt) > 1e-12:
+            raise ValueError(
+                f"control_dt of the training env must be a whole number of the env's "
+                f"{CONTROL_DT} s steps, got {policy_dt!r}"
+            )
+        return cls(model, normalization, space.low, space.high, env_kwargs["task"],
+                   trained, hold, config.get("tension_rate"))  # fmt: skip
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """The physical action for one observation of the env at its 1 ms step.
+
+        Args:
+            observation: The env's observation, unnormalised.
+            state: Unused (the policies are feed-forward).
+            episode_start: True at an episode's first step: the hold restarts.
+            deterministic: Use the policy's mean action (the evaluation does).
+        """
+        if episode_start is not None and np.any(episode_start):
+            self._held, self._since = None, 0
+            if self.rate is not None:
+                self.rate.reset()
+        if self._held is not None and self._since < self.hold:
+            self._since += 1
+            return self._held, None
+        obs = np.asarray(observation, dtype=np.float32)
+        if self.rate is not None:
+            obs = self.rate.observe(obs)
+        if self.normalization is not None:
+            obs = self.normalization.normalize_obs(obs)
+        unit, _ = self.model.predict(obs, deterministic=deterministic)
+        if self.rate is not None:
+            action = self.rate.step(unit)[0]
+        else:
+            action = rescale_action(unit, self.action_low, self.action_high)
+        self._held, self._since = action.astype(np.float32), 1
+        return self._held, None

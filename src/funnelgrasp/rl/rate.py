@@ -1,0 +1,119 @@
+"""A tension-rate action for the agents: they command how fast the tendon's tension changes.
+
+With the env's own action (the tension itself) a feed-forward policy is a
+static map from the observation to the tension. Force regulation on an object
+of unknown stiffness then needs a high gain from a noisy force, and a slow close
+needs the map to creep just ahead of the finger. Commanding the tension's *rate*
+instead makes the policy an integrator: ``a = k (F_ref − F)`` is integral force
+control, a constant ``a`` a ramp. This is the RL practitioner's "delta action".
+
+The integrator is part of the agent, not of the environment: the env still
+takes an absolute tension, the same one the funnel supervisor sends.
+:class:`TensionRate` is the integrator; :class:`TensionRateVecEnv` puts it
+between SB3 and the batched env for training, and
+:class:`~funnelgrasp.rl.policy.SB3Policy` runs the same integrator in the
+evaluation. The agent observes the tension it commands, scaled to ``[0, 1]``,
+after the env's observation.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvWrapper
+
+__all__ = ["TensionRate", "TensionRateVecEnv"]
+
+
+class TensionRate:
+    """Tensions of ``n`` agents, each moved at ``max_rate · a`` for ``a`` in ``[-1, 1]``.
+
+    Args:
+        max_rate: The fastest change of tension [N/s].
+        dt: The agent's step [s].
+        low: Lowest tension [N] (where an episode starts).
+        high: Highest tension [N].
+        n: Number of agents.
+    """
+
+    def __init__(self, max_rate: float, dt: float, low: float, high: float, n: int = 1):
+        """Start every agent at ``low``."""
+        if not (max_rate > 0 and math.isfinite(max_rate)):
+            raise ValueError(f"tension_rate must be positive [N/s], got {max_rate!r}")
+        self.step_size = float(max_rate) * float(dt)
+        self.low, self.high = float(low), float(high)
+        self.tension = np.full(n, self.low)
+
+    def reset(self, indices: Any = slice(None)) -> None:
+        """Episodes start without tension (at ``low``)."""
+        self.tension[indices] = self.low
+
+    def step(self, unit_action: np.ndarray) -> np.ndarray:
+        """Move the tensions by ``a · max_rate · dt``; the new tensions ``(n, 1)`` [N]."""
+        rate = np.clip(np.asarray(unit_action, dtype=np.float64).reshape(-1), -1.0, 1.0)
+        self.tension = np.clip(
+            self.tension + rate * self.step_size, self.low, self.high
+        )
+        return self.tension[:, None].copy()
+
+    def observe(self, observation: np.ndarray) -> np.ndarray:
+        """The env's observation with the commanded tension (over ``high``) appended."""
+        obs = np.asarray(observation, dtype=np.float32)
+        scaled = (self.tension / self.high).astype(np.float32)
+        if obs.ndim == 1:
+            return np.concatenate([obs, scaled[:1]])
+        return np.concatenate([obs, scaled[:, None]], axis=1)
+
+
+class TensionRateVecEnv(VecEnvWrapper):
+    """SB3 ``VecEnv`` whose actions in ``[-1, 1]`` are tension rates (see the module).
+
+    Args:
+        venv: The batched finger taking physical tensions
+            (``FingerSB3VecEnv(normalize_actions=False)``, tendon mode).
+        max_rate: The fastest change of tension [N/s].
+        dt: The env's step [s].
+    """
+
+    def __init__(self, venv: VecEnv, max_rate: float, dt: float) -> None:
+        """Wrap ``venv``; observations gain the commanded tension in ``[0, 1]``."""
+        low, high = venv.action_space.low, venv.action_space.high
+        if low.shape != (1,):
+            raise ValueError(
+                f"action_mode must be 'tendon' for a tension rate, got an action of "
+                f"shape {low.shape}"
+            )
+        self.rate = TensionRate(max_rate, dt, low[0], high[0], venv.num_envs)
+        inner = venv.observation_space
+        observation_space = spaces.Box(
+            np.append(inner.low, 0.0).astype(np.float32),
+            np.append(inner.high, 1.0).astype(np.float32),
+            dtype=np.float32,
+        )
+        action_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+        super().__init__(venv, observation_space, action_space)
+
+    def reset(self) -> np.ndarray:
+        """Reset every env and every integrator."""
+        self.rate.reset()
+        return self.rate.observe(self.venv.reset())
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Integrate the rates into tensions and send them."""
+        self.venv.step_async(self.rate.step(actions))
+
+    def step_wait(
+        self,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        """Step; a finished episode's integrator restarts with the env (same-step autoreset)."""
+        obs, reward, done, infos = self.venv.step_wait()
+        for i in np.flatnonzero(done):
+            terminal = infos[i]["terminal_observation"]
+            infos[i]["terminal_observation"] = np.append(
+                terminal, np.float32(self.rate.tension[i] / self.rate.high)
+            ).astype(np.float32)
+        self.rate.reset(done)
+        return self.rate.observe(obs), reward, done, infos
