@@ -1,4 +1,4 @@
-"""The ``funnelgrasp`` command: ``demo``, ``fig2``, ``doa``, ``funnels``, ``evaluate``, ``train``, ``bench``."""
+"""The ``funnelgrasp`` command: ``demo``, ``fig2``, ``doa``, ``funnels``, ``evaluate``, ``compare``, ``train``, ``bench``."""
 
 from __future__ import annotations
 
@@ -28,10 +28,27 @@ def _evaluate(args: argparse.Namespace) -> int:
     config = EvaluateConfig(
         controller=args.controller, task=args.task, episodes=args.episodes,
         seed=args.seed, noise_scale=args.noise_scale, pushes=args.pushes,
+        objects=args.objects, model=args.model,
     )  # fmt: skip
     report = run_evaluate(config, args.out, progress=print_progress)
     print(format_evaluate(report))
     print(f"written to {(Path(args.out) / 'evaluate.json').resolve()}")
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from funnelgrasp.experiments.compare import CompareConfig, run_compare
+
+    models = {
+        name: path for name, path in (("ppo", args.ppo), ("sac", args.sac)) if path
+    }
+    config = CompareConfig(
+        task=args.task, episodes=args.episodes, seed=args.seed, models=models,
+        conditions=tuple(args.conditions), jobs=args.jobs,
+    )  # fmt: skip
+    result = run_compare(config, args.out)
+    print((Path(args.out) / "compare.md").read_text())
+    print(f"{result['seconds']:.0f} s; written to {Path(args.out).resolve()}")
     return 0
 
 
@@ -44,6 +61,19 @@ def _funnels(args: argparse.Namespace) -> int:
     return 0
 
 
+def _key_values(pairs: Sequence[str]) -> dict[str, object]:
+    """``KEY=VALUE`` arguments as a mapping, each value read as YAML."""
+    import yaml
+
+    parsed: dict[str, object] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--hyperparams takes KEY=VALUE, got {pair!r}")
+        parsed[key] = yaml.safe_load(value)
+    return parsed
+
+
 def _train(args: argparse.Namespace) -> int:
     from funnelgrasp.rl import TrainConfig, train
 
@@ -51,15 +81,15 @@ def _train(args: argparse.Namespace) -> int:
         algo=args.algo, task=args.task, timesteps=args.timesteps, seed=args.seed,
         n_envs=args.n_envs, eval_freq=args.eval_freq, eval_episodes=args.eval_episodes,
         checkpoints=args.checkpoints, tensorboard=args.tensorboard,
-        progress=not args.no_progress,
+        progress=not args.no_progress, hyperparams=_key_values(args.hyperparams),
     )  # fmt: skip
     record = train(config, args.out)
     last = record["mean_return"][-1] if record["mean_return"] else None
     success = record["success_rate"][-1] if record["success_rate"] else None
     print(
-        f"{args.algo} on {args.task}: {args.timesteps} steps in {record['seconds']:.0f} s "
-        f"({record['steps_per_second']:.0f}/s); last evaluation: return {last}, "
-        f"success {success}"
+        f"{args.algo} on {args.task}: {record['timesteps']} steps in "
+        f"{record['seconds']:.0f} s ({record['steps_per_second']:.0f}/s); last "
+        f"evaluation: return {last}, success {success}; best: {record['best']}"
     )
     print(f"written to {Path(args.out).resolve()}")
     return 0
@@ -231,7 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     doa.add_argument("--out", default="results/doa", help="output folder")
     doa.set_defaults(func=_doa)
-    from funnelgrasp.experiments.evaluate import CONTROLLERS
+    from funnelgrasp.experiments.evaluate import CONTROLLERS, OBJECTS
 
     evaluate = commands.add_parser(
         "evaluate", help="success and metrics of a controller over seeded episodes"
@@ -239,7 +269,17 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "--controller", default="supervisor", choices=CONTROLLERS,
         help="supervisor: the funnel supervisor; timed: the grasp's controllers on a "
-        "fixed timetable; approach-only: the approach controller alone",
+        "fixed timetable; approach-only: the approach controller alone; ppo, sac: "
+        "a trained agent (--model)",
+    )  # fmt: skip
+    evaluate.add_argument(
+        "--model", default=None,
+        help="for ppo and sac: a `funnelgrasp train` output folder, e.g. policies/ppo-full",
+    )  # fmt: skip
+    evaluate.add_argument(
+        "--objects", default="training", choices=tuple(OBJECTS),
+        help="training: the environment's object ranges; outside: every physical "
+        "property of the object past them (experiments.evaluate.OBJECTS)",
     )  # fmt: skip
     evaluate.add_argument(
         "--task",
@@ -259,6 +299,25 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     evaluate.add_argument("--out", default="results/evaluate", help="output folder")
     evaluate.set_defaults(func=_evaluate)
+    from funnelgrasp.experiments.compare import CONDITIONS
+
+    compare = commands.add_parser(
+        "compare",
+        help="the funnel supervisor, SB3 agents and simple baselines on the same seeds",
+    )
+    compare.add_argument("--task", default="full", choices=("approach", "full"))
+    compare.add_argument("--ppo", default=None, help="a PPO `funnelgrasp train` folder")
+    compare.add_argument("--sac", default=None, help="a SAC `funnelgrasp train` folder")
+    compare.add_argument("--episodes", type=int, default=100, help="per cell")
+    compare.add_argument("--seed", type=int, default=0, help="episode k uses seed + k")
+    compare.add_argument(
+        "--conditions", nargs="+", default=list(CONDITIONS), choices=tuple(CONDITIONS),
+        help="default, noise10 (ten times the noise), pushes, outside (objects outside "
+        "the training ranges)",
+    )  # fmt: skip
+    compare.add_argument("--jobs", type=int, default=2, help="evaluations at once")
+    compare.add_argument("--out", default="results/compare", help="output folder")
+    compare.set_defaults(func=_compare)
     funnels = commands.add_parser(
         "funnels",
         help="verify the supervisor's composition and measure each grasp funnel's domain",
@@ -272,7 +331,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     training.add_argument("--algo", default="ppo", choices=("ppo", "sac"))
     training.add_argument("--task", default="approach", choices=("approach", "full"))
-    training.add_argument("--timesteps", type=int, default=100_000)
+    training.add_argument(
+        "--timesteps", type=int, default=None, help="the YAML's n_timesteps if omitted"
+    )
+    training.add_argument(
+        "--hyperparams", nargs="+", default=[], metavar="KEY=VALUE",
+        help="override the YAML entry (values in YAML; dotted keys reach into "
+        "mappings), e.g. env_kwargs.control_dt=0.001 n_epochs=5",
+    )  # fmt: skip
     training.add_argument("--seed", type=int, default=0)
     training.add_argument(
         "--n-envs", type=int, default=None, help="the YAML's if omitted"

@@ -40,6 +40,8 @@ from funnelgrasp.envs.tasks import TASKS, ObjectRanges, TaskLimits
 
 __all__ = [
     "CONTROLLERS",
+    "LEARNED",
+    "OBJECTS",
     "EvaluateConfig",
     "format_evaluate",
     "make_env",
@@ -47,8 +49,23 @@ __all__ = [
     "run_evaluate",
 ]
 
-#: the controllers ``funnelgrasp evaluate`` can build by name
-CONTROLLERS = ("supervisor", "timed", "approach-only")
+#: the controllers ``funnelgrasp evaluate`` can build by name (``ppo`` and
+#: ``sac`` load a ``funnelgrasp train`` output given as ``model``)
+CONTROLLERS = ("supervisor", "timed", "approach-only", "ppo", "sac")
+#: controllers that are a trained model
+LEARNED = ("ppo", "sac")
+#: where the unknown objects come from: the ranges the agents were trained on,
+#: or every physical property of the object past them, on one side (stiffer,
+#: heavier, larger, more damped, more slippery, a stiffer slide); where the
+#: object sits and the task's references stay in the training ranges
+OBJECTS = {
+    "training": ObjectRanges(),
+    "outside": ObjectRanges(
+        radius=(0.03, 0.04), contact_stiffness=(5e4, 1e5), contact_damping=(2.0, 4.0),
+        friction=(0.2, 0.3), mass=(0.1, 0.2), slide_stiffness=(50.0, 80.0),
+        slide_damping=(5.0, 8.0),
+    ),
+}  # fmt: skip
 METRICS = (
     "time_to_contact",
     "force_overshoot",
@@ -62,7 +79,18 @@ STEADY_WINDOW = 0.2
 
 @dataclass
 class EvaluateConfig:
-    """What an evaluation runs (all of it goes into ``evaluate.json``)."""
+    """What an evaluation runs (all of it goes into ``evaluate.json``).
+
+    Attributes:
+        controller: One of :data:`CONTROLLERS`.
+        task: The task.
+        episodes: Episode ``k`` resets with ``seed + k``.
+        seed: The first episode's seed.
+        noise_scale: Multiplies the default sensors' noise.
+        pushes: Push the finger once in stabilize and once in manipulate.
+        objects: A key of :data:`OBJECTS`.
+        model: For ``ppo`` and ``sac``: the ``funnelgrasp train`` output folder.
+    """
 
     controller: str = "timed"
     task: str = "full"
@@ -70,6 +98,8 @@ class EvaluateConfig:
     seed: int = 0
     noise_scale: float = 1.0
     pushes: bool = False
+    objects: str = "training"
+    model: str | None = None
 
     def __post_init__(self) -> None:
         """Validate."""
@@ -89,10 +119,23 @@ class EvaluateConfig:
                 "noise_scale must be non-negative and finite (1: the default sensors), "
                 f"got {self.noise_scale!r}"
             )
+        if self.objects not in OBJECTS:
+            raise ValueError(
+                f"objects must be one of {tuple(OBJECTS)}, got {self.objects!r}"
+            )
+        if (self.model is not None) != (self.controller in LEARNED):
+            raise ValueError(
+                f"model must be given for the controllers {LEARNED} and only for them, "
+                f"got model={self.model!r} for controller {self.controller!r}"
+            )
 
 
-def make_controller(name: str) -> Any:
-    """The controller ``name`` (one of :data:`CONTROLLERS`)."""
+def make_controller(name: str, model: str | None = None) -> Any:
+    """The controller ``name`` (one of :data:`CONTROLLERS`); ``ppo``/``sac`` load ``model``."""
+    if name in LEARNED:
+        from funnelgrasp.rl import SB3Policy
+
+        return SB3Policy.load(model, algo=name)
     from funnelgrasp.supervisors import ApproachOnly, FunnelSupervisor, TimedSwitching
 
     return {
@@ -215,8 +258,17 @@ def run_evaluate(
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    policy = policy if policy is not None else make_controller(config.controller)
-    env = make_env(config.task, config.noise_scale, config.pushes)
+    if policy is None:
+        policy = make_controller(config.controller, config.model)
+    trained_on = getattr(policy, "task", config.task)
+    if trained_on != config.task:
+        raise ValueError(
+            f"task must be the one the policy was trained on ({trained_on!r}), "
+            f"got {config.task!r}"
+        )
+    env = make_env(
+        config.task, config.noise_scale, config.pushes, OBJECTS[config.objects]
+    )
     started = time.perf_counter()
     episodes = []
     for k in range(config.episodes):
@@ -239,6 +291,7 @@ def run_evaluate(
         "config": {
             **asdict(config),
             "push_config": PushConfig().as_dict() if config.pushes else None,
+            "object_ranges": OBJECTS[config.objects].to_dict(),
         },
         "seconds": time.perf_counter() - started,
         "machine": platform.platform(),
@@ -249,8 +302,11 @@ def run_evaluate(
 
 def format_evaluate(report: dict[str, Any]) -> str:
     """The report as a plain-text table."""
+    objects = report["config"].get("objects", "training")
     lines = [
-        f"{report['controller']} on {report['task']}: {report['episodes']} episodes from "
+        f"{report['controller']} on {report['task']} ({objects} objects, noise "
+        f"×{report['config']['noise_scale']:g}"
+        f"{', pushes' if report['config']['pushes'] else ''}): {report['episodes']} episodes from "
         f"seed {report['seed']}, success {100 * report['success_rate']:.1f} %",
         f"  ends: {report['termination_reasons']}",
         f"  {'metric':<20} {'mean':>10} {'std':>10} {'episodes':>9}",

@@ -10,7 +10,13 @@ import numpy as np
 
 from funnelgrasp.sim.result import SimulationResult
 
-__all__ = ["plot_grasp", "plot_response", "save_animation"]
+__all__ = [
+    "plot_compare",
+    "plot_grasp",
+    "plot_learning_curves",
+    "plot_response",
+    "save_animation",
+]
 
 #: a colour per funnel of the grasp (others cycle through the rest)
 FUNNEL_COLOURS = {
@@ -152,3 +158,85 @@ def save_animation(
         loop=0,
     )
     return path
+
+
+def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
+    """Success per condition and controller; the metrics under default conditions.
+
+    Args:
+        result: What :func:`funnelgrasp.experiments.compare.run_compare` returns.
+        path: The PNG.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from funnelgrasp.experiments.compare import UNITS
+    from funnelgrasp.experiments.evaluate import METRICS
+
+    table = result["table"]
+    conditions = list(table)
+    controllers = list(next(iter(table.values())))
+    fig = plt.figure(figsize=(12, 6.5), constrained_layout=True)
+    grid = fig.add_gridspec(2, len(METRICS))
+    top = fig.add_subplot(grid[0, :])
+    width = 0.8 / len(controllers)
+    for j, controller in enumerate(controllers):
+        rates = [100 * table[c][controller]["success_rate"] for c in conditions]
+        top.bar(np.arange(len(conditions)) + (j - (len(controllers) - 1) / 2) * width,
+                rates, width, label=controller, color=f"C{j}")  # fmt: skip
+    top.set_xticks(np.arange(len(conditions)), conditions)
+    top.set_ylabel("success [%]")
+    top.set_ylim(0, 105)
+    top.legend(ncol=len(controllers), fontsize="small", loc="upper right")
+    reference = conditions[0]
+    for k, metric in enumerate(METRICS):
+        axis = fig.add_subplot(grid[1, k])
+        scale = 1e3 if UNITS[metric] == "mm" else 1.0
+        for j, controller in enumerate(controllers):
+            summary = table[reference][controller]["metrics"][metric]
+            if summary["mean"] is not None:
+                axis.bar(j, scale * summary["mean"], yerr=scale * summary["std"],
+                         color=f"C{j}", capsize=2)  # fmt: skip
+        axis.set_xticks(range(len(controllers)), controllers, rotation=60,
+                        fontsize="x-small")  # fmt: skip
+        axis.set_title(f"{metric} [{UNITS[metric]}]", fontsize="small")
+    config = result["config"]
+    title = (
+        f"{config['task']} task, {config['episodes']} episodes from seed "
+        f"{config['seed']}; metrics under '{reference}'"
+    )
+    return _finish(fig, [top], path, title)
+
+
+def plot_learning_curves(result: Mapping[str, Any], path: str | Path) -> Path:
+    """The agents' evaluation success and return during training, the supervisor beside.
+
+    Args:
+        result: What :func:`funnelgrasp.experiments.compare.run_compare` returns
+            (its ``learning_curves`` and the supervisor's default-condition row).
+        path: The PNG.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(7, 6), constrained_layout=True)
+    for j, (name, curve) in enumerate(result["learning_curves"].items()):
+        steps = np.asarray(curve["eval_timesteps"], dtype=float)
+        label = f"{name} ({curve['seconds']:.0f} s of training)"
+        axes[0].plot(steps, 100 * np.asarray(curve["success_rate"]), "o-", ms=3,
+                     color=f"C{j + 1}", label=label)  # fmt: skip
+        axes[1].plot(steps, curve["mean_return"], "o-", ms=3, color=f"C{j + 1}")
+    supervisor = next(iter(result["table"].values()))["supervisor"]["success_rate"]
+    axes[0].axhline(100 * supervisor, color="C0", ls="--",
+                    label="funnel supervisor (no training)")  # fmt: skip
+    axes[0].set_ylabel("evaluation success [%]")
+    axes[0].set_ylim(-2, 102)
+    axes[0].legend(fontsize="small")
+    axes[1].set_ylabel("mean evaluation return")
+    axes[1].set_xlabel("training steps (all environments)")
+    title = f"{result['config']['task']} task: learning curves"
+    return _finish(fig, axes, path, title)

@@ -1,0 +1,204 @@
+"""The head-to-head comparison: funnel supervisor, SB3 agents and simple baselines, same seeds.
+
+``funnelgrasp compare --task full --ppo policies/ppo-full --sac policies/sac-full
+--out results/compare`` runs the one evaluation protocol
+(:mod:`funnelgrasp.experiments.evaluate`) for every controller under every
+condition, on the same seeds, and writes:
+
+- ``<condition>/<controller>/evaluate.json``: each evaluation, whole;
+- ``compare.json``: the configuration and, per condition and controller, the
+  success rate and each metric's mean and spread;
+- ``compare.md``: the same as Markdown tables (what the README shows);
+- ``compare.png``: success per condition and controller, and the metrics under
+  default conditions;
+- ``learning_curves.png``: the agents' evaluation success during training
+  (from their ``learning_curve.json``) with the supervisor's success under
+  default conditions as a line beside it.
+
+Conditions: ``default`` (the default sensors), ``noise10`` (ten times their
+noise), ``pushes`` (:class:`~funnelgrasp.envs.pushes.Pushes`) and ``outside``
+(objects outside the training ranges, :data:`~funnelgrasp.experiments.evaluate.OBJECTS`).
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from funnelgrasp.experiments.evaluate import (
+    LEARNED,
+    METRICS,
+    EvaluateConfig,
+    run_evaluate,
+)
+
+__all__ = ["CONDITIONS", "CompareConfig", "format_compare", "run_compare"]
+
+#: condition name → the evaluation settings it changes
+CONDITIONS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "noise10": {"noise_scale": 10.0},
+    "pushes": {"pushes": True},
+    "outside": {"objects": "outside"},
+}
+#: the simple baselines every comparison includes
+BASELINES = ("supervisor", "timed", "approach-only")
+#: units of the metrics, for the tables
+UNITS = {
+    "time_to_contact": "s",
+    "force_overshoot": "N",
+    "steady_force_error": "N",
+    "manipulation_error": "mm",
+    "control_effort": "s",
+}
+
+
+@dataclass
+class CompareConfig:
+    """What a comparison runs (all of it goes into ``compare.json``).
+
+    Attributes:
+        task: The task (the agents must have been trained on it).
+        episodes: Episodes per controller and condition.
+        seed: Episode ``k`` resets with ``seed + k``, for every controller.
+        models: Learned controller (``ppo``, ``sac``) → its ``funnelgrasp
+            train`` output folder.
+        conditions: Names from :data:`CONDITIONS`.
+        jobs: Evaluations run at once (processes).
+    """
+
+    task: str = "full"
+    episodes: int = 100
+    seed: int = 0
+    models: dict[str, str] = field(default_factory=dict)
+    conditions: tuple[str, ...] = tuple(CONDITIONS)
+    jobs: int = 1
+
+    def __post_init__(self) -> None:
+        """Validate."""
+        for name in self.models:
+            if name not in LEARNED:
+                raise ValueError(f"models keys must be in {LEARNED}, got {name!r}")
+        for name in self.conditions:
+            if name not in CONDITIONS:
+                raise ValueError(
+                    f"conditions must be in {tuple(CONDITIONS)}, got {name!r}"
+                )
+        if self.jobs < 1:
+            raise ValueError(f"jobs must be at least 1, got {self.jobs!r}")
+        self.conditions = tuple(self.conditions)
+
+    def controllers(self) -> tuple[str, ...]:
+        """The supervisor, the agents given, then the simple baselines."""
+        return (BASELINES[0], *self.models, *BASELINES[1:])
+
+    def evaluations(self) -> list[tuple[str, EvaluateConfig]]:
+        """Every evaluation with its condition, condition by condition."""
+        pairs = []
+        for condition in self.conditions:
+            for controller in self.controllers():
+                evaluation = EvaluateConfig(
+                    controller=controller, task=self.task, episodes=self.episodes,
+                    seed=self.seed, model=self.models.get(controller),
+                    **CONDITIONS[condition],
+                )  # fmt: skip
+                pairs.append((condition, evaluation))
+        return pairs
+
+
+def _evaluate_one(config: EvaluateConfig, out: str) -> dict[str, Any]:
+    """One evaluation in a worker process (one thread: the workers share the cores)."""
+    import torch
+
+    torch.set_num_threads(1)
+    return run_evaluate(config, out)
+
+
+def run_compare(config: CompareConfig, out: str | Path) -> dict[str, Any]:
+    """Run every evaluation, write the table, the JSON and the plots; return the report."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    labelled = config.evaluations()
+    evaluations = [evaluation for _, evaluation in labelled]
+    folders = [str(out / c / e.controller) for c, e in labelled]
+    if config.jobs == 1:
+        reports = [
+            _evaluate_one(e, f) for e, f in zip(evaluations, folders, strict=True)
+        ]
+    else:
+        with ProcessPoolExecutor(config.jobs) as pool:
+            reports = list(pool.map(_evaluate_one, evaluations, folders))
+    table: dict[str, dict[str, Any]] = {}
+    for (condition, evaluation), report in zip(labelled, reports, strict=True):
+        table.setdefault(condition, {})[evaluation.controller] = {
+            "success_rate": report["success_rate"],
+            "metrics": report["metrics"],
+            "termination_reasons": report["termination_reasons"],
+        }
+    result = {
+        "config": asdict(config),
+        "conditions": {name: CONDITIONS[name] for name in config.conditions},
+        "table": table,
+        "learning_curves": {
+            name: _read_curve(Path(model)) for name, model in config.models.items()
+        },
+        "seconds": time.perf_counter() - started,
+        "machine": platform.platform(),
+    }
+    (out / "compare.json").write_text(json.dumps(result, indent=2, allow_nan=False))
+    (out / "compare.md").write_text(format_compare(result) + "\n")
+    try:
+        from funnelgrasp.experiments.plots import plot_compare, plot_learning_curves
+    except ImportError:  # pragma: no cover - without the plot extra
+        return result
+    plot_compare(result, out / "compare.png")
+    if config.models:
+        plot_learning_curves(result, out / "learning_curves.png")
+    return result
+
+
+def _read_curve(model: Path) -> dict[str, Any]:
+    """The learning curve of the run ``model`` (a folder or a model file in it) came from."""
+    folder = model if model.is_dir() else model.parent
+    record = json.loads((folder / "learning_curve.json").read_text())
+    return {
+        key: record[key]
+        for key in ("eval_timesteps", "mean_return", "success_rate", "seconds")
+    }
+
+
+def _cell(summary: dict[str, Any], metric: str) -> str:
+    """``mean ± std`` of a metric (millimetres for the manipulation error)."""
+    if summary["mean"] is None:
+        return "–"
+    scale = 1e3 if UNITS[metric] == "mm" else 1.0
+    return f"{scale * summary['mean']:.3g} ± {scale * summary['std']:.2g}"
+
+
+def format_compare(result: dict[str, Any]) -> str:
+    """The comparison as Markdown: one table per condition."""
+    config = result["config"]
+    header = ["controller", "success", *(f"{m} [{UNITS[m]}]" for m in METRICS)]
+    lines = [
+        f"Task `{config['task']}`, {config['episodes']} episodes per cell from seed "
+        f"{config['seed']}; mean ± std over the episodes that reach each metric."
+    ]
+    for condition, rows in result["table"].items():
+        lines += [
+            "",
+            f"**{condition}**",
+            "",
+            "| " + " | ".join(header) + " |",
+            "|" + "---|" + "---:|" * (len(header) - 1),
+        ]
+        for controller, row in rows.items():
+            cells = [f"{100 * row['success_rate']:.1f} %"]
+            cells += [_cell(row["metrics"][m], m) for m in METRICS]
+            lines.append(f"| {controller} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

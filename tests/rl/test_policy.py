@@ -1,0 +1,119 @@
+"""Shipped SB3 policies: they load, act in physical units and evaluate deterministically."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("stable_baselines3")
+
+from funnelgrasp.cli import main
+from funnelgrasp.envs.sb3 import rescale_action
+from funnelgrasp.experiments.evaluate import EvaluateConfig, run_evaluate
+from funnelgrasp.rl import SB3Policy, TrainConfig, train
+
+POLICIES = Path(__file__).resolve().parents[2] / "policies"
+SHIPPED = [f"{algo}-{task}" for task in ("approach", "full") for algo in ("ppo", "sac")]
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_a_shipped_policy_is_small_and_has_its_config_and_log(name) -> None:
+    folder = POLICIES / name
+    assert (folder / "model.zip").stat().st_size < 1_000_000
+    config = yaml.safe_load((folder / "config.yaml").read_text())
+    algo, task = name.split("-")
+    assert config["run"]["algo"] == algo
+    assert config["env_kwargs"]["task"] == task
+    curve = json.loads((folder / "learning_curve.json").read_text())
+    assert curve["timesteps"] == config["timesteps"]
+    assert len(curve["eval_timesteps"]) == len(curve["success_rate"]) > 0
+    assert curve["best"]["success_rate"] == max(curve["success_rate"])
+    assert (folder / "progress.csv").stat().st_size > 0  # SB3's training log
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_a_shipped_policy_loads_and_evaluates_deterministically(name, tmp_path) -> None:
+    algo, task = name.split("-")
+    config = EvaluateConfig(controller=algo, task=task, episodes=2, seed=7,
+                            model=str(POLICIES / name))  # fmt: skip
+    first = run_evaluate(config, tmp_path / "a")
+    second = run_evaluate(config, tmp_path / "b")
+    for a, b in zip(first["per_episode"], second["per_episode"], strict=True):
+        assert a == b
+    policy = SB3Policy.load(POLICIES / name)
+    assert policy.task == task
+    assert policy.algo == algo
+
+
+def _short_run(tmp_path) -> Path:
+    train(TrainConfig("ppo", "approach", timesteps=1024, seed=0, n_envs=4,
+                      eval_freq=1024, eval_episodes=2, progress=False), tmp_path)  # fmt: skip
+    return tmp_path
+
+
+def test_the_policy_maps_its_unit_action_onto_the_tension_bounds_and_holds_it(
+    tmp_path,
+) -> None:
+    np.testing.assert_array_equal(
+        rescale_action(np.array([-1.0, 0.0, 1.0, 3.0]), 0.0, 10.0), [0, 5, 10, 10]
+    )
+    policy = SB3Policy.load(_short_run(tmp_path))
+    config = yaml.safe_load((tmp_path / "config.yaml").read_text())
+    policy_dt = config["env_kwargs"].get("control_dt", 1e-3)
+    assert policy.hold == round(policy_dt / 1e-3)
+    rng = np.random.default_rng(0)
+    actions = []
+    for step in range(3 * policy.hold):
+        obs = rng.uniform(-1, 1, 8).astype(np.float32)
+        action, _ = policy.predict(obs, episode_start=step == 0)
+        assert 0.0 <= action[0] <= 10.0
+        actions.append(float(action[0]))
+    held = np.asarray(actions).reshape(3, policy.hold)
+    assert np.all(held == held[:, :1])  # one decision per hold
+    # a new episode decides at once
+    first, _ = policy.predict(np.zeros(8, np.float32), episode_start=True)
+    assert policy._since == 1
+    assert first.shape == (1,)
+
+
+def test_a_model_of_the_wrong_algorithm_or_task_is_refused(tmp_path) -> None:
+    run = _short_run(tmp_path)
+    with pytest.raises(ValueError, match="trained with 'ppo', not 'sac'"):
+        SB3Policy.load(run, algo="sac")
+    with pytest.raises(ValueError, match="task must be the one the policy was trained"):
+        run_evaluate(EvaluateConfig(controller="ppo", task="full", episodes=1,
+                                    model=str(run)), tmp_path / "e")  # fmt: skip
+    with pytest.raises(ValueError, match="model must be given"):
+        EvaluateConfig(controller="ppo")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        SB3Policy.load(tmp_path / "nowhere")
+
+
+def test_evaluate_and_compare_run_a_trained_agent(tmp_path, capsys, mplcleanup) -> None:
+    run = str(_short_run(tmp_path / "run"))
+    argv = ["evaluate", "--controller", "ppo", "--model", run, "--task", "approach",
+            "--episodes", "2", "--objects", "outside", "--out", str(tmp_path / "e")]  # fmt: skip
+    assert main(argv) == 0
+    report = json.loads((tmp_path / "e" / "evaluate.json").read_text())
+    assert report["controller"] == "ppo"
+    assert report["config"]["model"] == run
+    assert report["config"]["object_ranges"]["contact_stiffness"] == [5e4, 1e5]
+    argv = ["compare", "--task", "approach", "--ppo", run, "--episodes", "2",
+            "--conditions", "default", "outside", "--jobs", "1",
+            "--out", str(tmp_path / "c")]  # fmt: skip
+    assert main(argv) == 0
+    result = json.loads((tmp_path / "c" / "compare.json").read_text())
+    assert list(result["table"]) == ["default", "outside"]
+    assert list(result["table"]["default"]) == [
+        "supervisor", "ppo", "timed", "approach-only",
+    ]  # fmt: skip
+    # the compare's cell is the evaluation's: same seeds, same protocol
+    ppo_outside = json.loads((tmp_path / "c/outside/ppo/evaluate.json").read_text())
+    assert ppo_outside["per_episode"] == report["per_episode"]
+    for name in ("compare.md", "compare.png", "learning_curves.png"):
+        assert (tmp_path / "c" / name).stat().st_size > 0
+    assert "| supervisor |" in capsys.readouterr().out
