@@ -344,9 +344,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--n-envs", type=int, default=None, help="the YAML's if omitted"
     )
     training.add_argument(
-        "--eval-freq", type=int, default=20_000, help="steps between evaluations"
+        "--eval-freq", type=int, default=25_000, help="steps between evaluations"
     )
-    training.add_argument("--eval-episodes", type=int, default=8)
+    training.add_argument(
+        "--eval-episodes", type=int, default=32, help="episodes per evaluation"
+    )
     training.add_argument(
         "--checkpoints", type=int, default=0, help="steps between checkpoints (0: none)"
     )

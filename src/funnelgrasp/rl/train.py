@@ -127,8 +127,8 @@ class TrainConfig:
     timesteps: int | None = None
     seed: int = 0
     n_envs: int | None = None
-    eval_freq: int = 20_000
-    eval_episodes: int = 8
+    eval_freq: int = 25_000
+    eval_episodes: int = 32
     checkpoints: int = 0
     tensorboard: str | None = None
     progress: bool = True
