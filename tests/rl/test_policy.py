@@ -23,7 +23,8 @@ SHIPPED = [f"{algo}-{task}" for task in ("approach", "full") for algo in ("ppo",
 @pytest.mark.parametrize("name", SHIPPED)
 def test_a_shipped_policy_is_small_and_has_its_config_and_log(name) -> None:
     folder = POLICIES / name
-    assert (folder / "model.zip").stat().st_size < 1_000_000
+    for model in ("best_model.zip", "model.zip"):
+        assert (folder / model).stat().st_size < 1_000_000
     config = yaml.safe_load((folder / "config.yaml").read_text())
     algo, task = name.split("-")
     assert config["run"]["algo"] == algo
@@ -38,13 +39,16 @@ def test_a_shipped_policy_is_small_and_has_its_config_and_log(name) -> None:
 @pytest.mark.parametrize("name", SHIPPED)
 def test_a_shipped_policy_loads_and_evaluates_deterministically(name, tmp_path) -> None:
     algo, task = name.split("-")
+    shipped = str(POLICIES / name / "best_model.zip")
     config = EvaluateConfig(controller=algo, task=task, episodes=2, seed=7,
-                            model=str(POLICIES / name))  # fmt: skip
+                            model=shipped)  # fmt: skip
     first = run_evaluate(config, tmp_path / "a")
     second = run_evaluate(config, tmp_path / "b")
     for a, b in zip(first["per_episode"], second["per_episode"], strict=True):
         assert a == b
-    policy = SB3Policy.load(POLICIES / name)
+    policy = SB3Policy.load(shipped)
+    assert policy.hold == 10  # acts every 10 ms
+    assert policy.rate is not None
     assert policy.task == task
     assert policy.algo == algo
 

@@ -173,32 +173,56 @@ def _read_curve(model: Path) -> dict[str, Any]:
     }
 
 
+#: how each metric is printed: scale, format
+_FORMATS = {
+    "time_to_contact": (1.0, ".2f"),
+    "force_overshoot": (1.0, ".2f"),
+    "steady_force_error": (1.0, ".2g"),
+    "manipulation_error": (1e3, ".1f"),
+    "control_effort": (1.0, ".2g"),
+}
+
+
 def _cell(summary: dict[str, Any], metric: str) -> str:
     """``mean ± std`` of a metric (millimetres for the manipulation error)."""
     if summary["mean"] is None:
         return "–"
-    scale = 1e3 if UNITS[metric] == "mm" else 1.0
-    return f"{scale * summary['mean']:.3g} ± {scale * summary['std']:.2g}"
+    scale, spec = _FORMATS[metric]
+    return f"{scale * summary['mean']:{spec}} ± {scale * summary['std']:{spec}}"
 
 
 def format_compare(result: dict[str, Any]) -> str:
-    """The comparison as Markdown: one table per condition."""
+    """The comparison as one Markdown table, a block of rows per condition.
+
+    Metrics no episode of any cell reached (the approach task's stabilization
+    and manipulation) are left out; ``ends`` counts the episodes that ended by
+    impact, ran out of time, or ended otherwise (joint limit, force limit,
+    lost contact).
+    """
     config = result["config"]
-    header = ["controller", "success", *(f"{m} [{UNITS[m]}]" for m in METRICS)]
+    cells = [row for rows in result["table"].values() for row in rows.values()]
+    metrics = [
+        m for m in METRICS if any(c["metrics"][m]["mean"] is not None for c in cells)
+    ]
+    header = ["controller", "success", "ends (impact / out of time / other)",
+              *(f"{m} [{UNITS[m]}]" for m in metrics)]  # fmt: skip
     lines = [
         f"Task `{config['task']}`, {config['episodes']} episodes per cell from seed "
-        f"{config['seed']}; mean ± std over the episodes that reach each metric."
+        f"{config['seed']}; mean ± std over the episodes that reach each metric.",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|---|" + "---:|" * (len(header) - 1),
     ]
     for condition, rows in result["table"].items():
-        lines += [
-            "",
-            f"**{condition}**",
-            "",
-            "| " + " | ".join(header) + " |",
-            "|" + "---|" + "---:|" * (len(header) - 1),
-        ]
+        lines.append(f"| **{condition}** |" + " |" * (len(header) - 1))
         for controller, row in rows.items():
-            cells = [f"{100 * row['success_rate']:.1f} %"]
-            cells += [_cell(row["metrics"][m], m) for m in METRICS]
-            lines.append(f"| {controller} | " + " | ".join(cells) + " |")
+            ends = row["termination_reasons"]
+            impact, late = ends.get("impact", 0), ends.get("truncated", 0)
+            other = config["episodes"] - ends.get("success", 0) - impact - late
+            cells_ = [
+                f"{100 * row['success_rate']:.1f} %",
+                f"{impact} / {late} / {other}",
+            ]
+            cells_ += [_cell(row["metrics"][m], m) for m in metrics]
+            lines.append(f"| {controller} | " + " | ".join(cells_) + " |")
     return "\n".join(lines)

@@ -188,8 +188,9 @@ def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
                 rates, width, label=controller, color=f"C{j}")  # fmt: skip
     top.set_xticks(np.arange(len(conditions)), conditions)
     top.set_ylabel("success [%]")
-    top.set_ylim(0, 105)
-    top.legend(ncol=len(controllers), fontsize="small", loc="upper right")
+    top.set_ylim(0, 120)  # the legend sits above the 100 % line
+    top.set_yticks(range(0, 101, 20))
+    top.legend(ncol=len(controllers), fontsize="small", loc="upper center")
     reference = conditions[0]
     for k, metric in enumerate(METRICS):
         axis = fig.add_subplot(grid[1, k])
