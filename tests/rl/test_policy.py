@@ -13,8 +13,8 @@ pytest.importorskip("stable_baselines3")
 
 from funnelgrasp.cli import main
 from funnelgrasp.envs.sb3 import rescale_action
-from funnelgrasp.experiments.evaluate import EvaluateConfig, run_evaluate
-from funnelgrasp.rl import SB3Policy, TrainConfig, train
+from funnelgrasp.experiments.evaluate import EvaluateConfig, make_env, run_evaluate
+from funnelgrasp.rl import SB3Policy, TrainConfig, make_vec_env, train
 
 POLICIES = Path(__file__).resolve().parents[2] / "policies"
 SHIPPED = [f"{algo}-{task}" for task in ("approach", "full") for algo in ("ppo", "sac")]
@@ -67,8 +67,7 @@ def test_the_policy_maps_its_unit_action_onto_the_tension_bounds_and_holds_it(
     )
     policy = SB3Policy.load(_short_run(tmp_path))
     config = yaml.safe_load((tmp_path / "config.yaml").read_text())
-    policy_dt = config["env_kwargs"].get("control_dt", 1e-3)
-    assert policy.hold == round(policy_dt / 1e-3)
+    assert policy.hold == config["action_repeat"]
     rng = np.random.default_rng(0)
     actions = []
     for step in range(3 * policy.hold):
@@ -82,6 +81,37 @@ def test_the_policy_maps_its_unit_action_onto_the_tension_bounds_and_holds_it(
     first, _ = policy.predict(np.zeros(8, np.float32), episode_start=True)
     assert policy._since == 1
     assert first.shape == (1,)
+
+
+def test_the_policy_on_the_1_khz_env_does_what_its_training_env_did(tmp_path) -> None:
+    """Noise-free, the same seed: the same tension every 10 ms, the same observations."""
+    policy = SB3Policy.load(_short_run(tmp_path))
+    config = yaml.safe_load((tmp_path / "config.yaml").read_text())
+    assert (policy.hold, config["tension_rate"]) == (10, 20.0)
+    venv = make_vec_env(config["env_kwargs"], 1, seed=5, noise_scale=0.0,
+                        tension_rate=20.0, action_repeat=10)  # fmt: skip
+    finger = venv.venv.venv.venv  # VecMonitor > TensionRate > ActionRepeat > finger
+    obs = venv.reset()
+    trained = []
+    for _ in range(40):
+        unit, _ = policy.model.predict(policy.normalization.normalize_obs(obs),
+                                       deterministic=True)  # fmt: skip
+        obs, _, done, _ = venv.step(unit)
+        trained.append((finger.batch.applied_action[0, 0], obs[0, :-1]))
+        assert not done[0]
+    env = make_env("approach", noise_scale=0.0)
+    obs, _ = env.reset(seed=5)
+    for step in range(400):
+        action, _ = policy.predict(obs, episode_start=step == 0)
+        obs, *_ = env.step(action)
+        if step % 10 == 9:
+            tension, observed = trained[step // 10]
+            assert action[0] == pytest.approx(tension, abs=1e-6)
+            np.testing.assert_allclose(obs, observed, atol=1e-6)
+    # each decision moves the tension by at most 20 N/s for 10 ms
+    steps = np.diff([0.0, *(t for t, _ in trained)])
+    assert np.all(np.abs(steps) <= 0.2 + 1e-9)
+    assert np.any(steps != 0)
 
 
 def test_a_model_of_the_wrong_algorithm_or_task_is_refused(tmp_path) -> None:

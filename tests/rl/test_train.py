@@ -25,7 +25,7 @@ def test_a_short_run_saves_model_normalisation_config_and_curve(tmp_path) -> Non
     argv = ["train", "--algo", "ppo", "--task", "approach", "--timesteps", "2048",
             "--seed", "3", "--n-envs", "4", "--eval-freq", "1024", "--eval-episodes", "2",
             "--checkpoints", "1024", "--no-progress", "--out", str(tmp_path),
-            "--hyperparams", "n_epochs=2", "env_kwargs.control_dt=0.005"]  # fmt: skip
+            "--hyperparams", "n_epochs=2", "action_repeat=5"]  # fmt: skip
     assert main(argv) == 0
     for name in ("model.zip", "vecnormalize.pkl", "config.yaml", "evaluations.npz",
                  "best_model.zip", "best_vecnormalize.pkl", "progress.csv"):  # fmt: skip
@@ -34,7 +34,7 @@ def test_a_short_run_saves_model_normalisation_config_and_curve(tmp_path) -> Non
     config = yaml.safe_load((tmp_path / "config.yaml").read_text())
     assert config["run"]["seed"] == 3
     assert config["env_kwargs"]["task"] == "approach"
-    assert config["env_kwargs"]["control_dt"] == 0.005  # overridden
+    assert config["action_repeat"] == 5  # overridden
     assert config["hyperparams"]["n_epochs"] == 2  # overridden
     assert config["timesteps"] == 2048
     assert config["hyperparams"]["n_steps"] == 256  # the YAML's, resolved

@@ -5,9 +5,8 @@ The agent was trained on the batched ``VecEnv`` with observations normalised by
 one ``gym.make("UnderactuatedFinger-v0")`` env: it normalises each observation
 with the saved statistics (frozen), asks the model for its deterministic action
 and maps it onto the physical tendon-tension bounds. An agent trained at a
-longer step than the env's 1 ms (``control_dt`` in its ``env_kwargs``) acts
-every ``hold`` calls and holds its action in between, exactly as the training
-env's zero-order hold did. It has SB3's ``predict``,
+``action_repeat`` acts every ``hold`` calls and holds its action in between,
+as its training env did (at the same 1 ms step). It has SB3's ``predict``,
 so :func:`funnelgrasp.experiments.evaluate.run_episode` runs it exactly as it
 runs the funnel supervisor.
 """
@@ -24,7 +23,7 @@ import yaml
 from funnelgrasp import CONTROL_DT
 from funnelgrasp.envs.sb3 import rescale_action
 from funnelgrasp.rl.rate import TensionRate
-from funnelgrasp.rl.train import ALGOS, ENV_ID, env_kwargs_from_yaml
+from funnelgrasp.rl.train import ALGOS, ENV_ID, check_env_kwargs, env_kwargs_from_yaml
 
 __all__ = ["SB3Policy"]
 
@@ -40,8 +39,8 @@ class SB3Policy:
         action_high: Physical upper action bound.
         task: The task the model was trained on.
         algo: ``"ppo"`` or ``"sac"``.
-        hold: Act every this many env steps (the training step over the
-            env's default 1 ms), holding the action in between.
+        hold: Act every this many env steps (the training's
+            ``action_repeat``), holding the action in between.
         tension_rate: If the agent commands tension rates [N/s]
             (:mod:`funnelgrasp.rl.rate`), the fastest; ``None`` if it commands
             the tension.
@@ -132,22 +131,18 @@ class SB3Policy:
             with open(normalization_path, "rb") as file:
                 normalization = pickle.load(file)
         env_kwargs = config["env_kwargs"]
+        check_env_kwargs(env_kwargs)
         env = gym.make(ENV_ID, **env_kwargs_from_yaml(env_kwargs))
         space = env.action_space
         extra = 0 if config.get("tension_rate") is None else 1  # the commanded tension
         if env.observation_space.shape[0] + extra != model.observation_space.shape[0]:
             raise ValueError(
-                f"model {model_path} observes shape {model.observation_space.shape}, "
-                f"the env {env.observation_space.shape} (+{extra})"
+                f"model {model_path} must observe the env's {env.observation_space.shape[0]} "
+                f"values (+{extra}: its tension command), got "
+                f"{model.observation_space.shape[0]}"
             )
         env.close()
-        policy_dt = float(env_kwargs.get("control_dt", CONTROL_DT))
-        hold = round(policy_dt / CONTROL_DT)
-        if hold < 1 or abs(hold * CONTROL_DT - policy_dt) > 1e-12:
-            raise ValueError(
-                f"control_dt of the training env must be a whole number of the env's "
-                f"{CONTROL_DT} s steps, got {policy_dt!r}"
-            )
+        hold = int(config.get("action_repeat", 1))
         return cls(model, normalization, space.low, space.high, env_kwargs["task"],
                    trained, hold, config.get("tension_rate"))  # fmt: skip
 

@@ -25,7 +25,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvWrapper
 
-__all__ = ["TensionRate", "TensionRateVecEnv"]
+__all__ = ["ActionRepeatVecEnv", "TensionRate", "TensionRateVecEnv"]
 
 
 class TensionRate:
@@ -117,3 +117,58 @@ class TensionRateVecEnv(VecEnvWrapper):
             ).astype(np.float32)
         self.rate.reset(done)
         return self.rate.observe(obs), reward, done, infos
+
+
+class ActionRepeatVecEnv(VecEnvWrapper):
+    """Each action held for ``repeat`` steps of the env: an agent that acts less often.
+
+    The env underneath runs at its own 1 ms step, so every step's checks (the
+    impact peak, the limits, the touch and contact timers) are the ones the
+    evaluation makes. A transition ends early for an env whose episode ends
+    inside it; that env restarts at once (SB3's convention) and is held at
+    ``rest_action`` until the others' transition is over, its reward there
+    not counted. Rewards of a transition are summed.
+
+    Args:
+        venv: The batched finger at its 1 ms step.
+        repeat: Env steps per action.
+        rest_action: The action a restarted env is held at for the rest of a
+            transition (no tension).
+    """
+
+    def __init__(self, venv: VecEnv, repeat: int, rest_action: np.ndarray) -> None:
+        """Wrap ``venv``."""
+        if repeat < 1:
+            raise ValueError(f"action_repeat must be at least 1 step, got {repeat!r}")
+        super().__init__(venv)
+        self.repeat = int(repeat)
+        self.rest_action = np.asarray(rest_action, dtype=np.float32)
+        self._actions: np.ndarray | None = None
+
+    def reset(self) -> np.ndarray:
+        """Reset every env."""
+        return self.venv.reset()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Keep the actions for :meth:`step_wait`."""
+        self._actions = np.array(actions, dtype=np.float32)
+
+    def step_wait(
+        self,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        """Step ``repeat`` times, or until every env's episode has ended."""
+        assert self._actions is not None
+        actions = self._actions
+        total = np.zeros(self.num_envs, dtype=np.float32)
+        done = np.zeros(self.num_envs, dtype=bool)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for _ in range(self.repeat):
+            obs, reward, finished, step_infos = self.venv.step(actions)
+            total[~done] += reward[~done]
+            for i in np.flatnonzero(finished & ~done):
+                infos[i] = step_infos[i]
+            done |= finished
+            if done.all():
+                break
+            actions[done] = self.rest_action
+        return obs, total, done, infos

@@ -19,9 +19,10 @@ checkpoints, and writes to ``DIR``:
 - ``progress.csv``: SB3's training log (losses, entropy, rollout returns);
 - ``checkpoints/``; TensorBoard logs if asked.
 
-An ``env_kwargs`` ``control_dt`` above the env's 1 ms trains an agent that acts
-at that period; :class:`~funnelgrasp.rl.policy.SB3Policy` then holds each of its
-actions for as many 1 ms steps in the evaluation.
+The env always runs at its 1 ms step, as in the evaluation. ``action_repeat``
+trains an agent that acts every that many steps, ``tension_rate`` one that
+commands a rate of tension (:mod:`funnelgrasp.rl.rate`);
+:class:`~funnelgrasp.rl.policy.SB3Policy` does the same in the evaluation.
 """
 
 from __future__ import annotations
@@ -37,15 +38,15 @@ from typing import Any
 import numpy as np
 import yaml
 
-from funnelgrasp import CONTROL_DT, MAX_EPISODE_STEPS
+from funnelgrasp import CONTROL_DT
 from funnelgrasp.envs.observation import default_noise
 from funnelgrasp.envs.tasks import TASKS
 
 __all__ = [
     "ALGOS",
     "TrainConfig",
+    "check_env_kwargs",
     "env_kwargs_from_yaml",
-    "episode_steps",
     "load_hyperparams",
     "make_vec_env",
     "train",
@@ -66,7 +67,7 @@ def load_hyperparams(
         algo: ``"ppo"`` or ``"sac"``.
         task: The task.
         overrides: Values that replace the entry's; a dotted key reaches into
-            a mapping (``{"env_kwargs.control_dt": 0.001}``).
+            a mapping (``{"env_kwargs.reward_weights.success": 10.0}``).
 
     Raises:
         ValueError: For an unknown algorithm, a task without an entry, or an
@@ -119,7 +120,7 @@ class TrainConfig:
         tensorboard: Folder for TensorBoard logs, or ``None``.
         progress: Show SB3's progress bar.
         hyperparams: Overrides of the YAML entry, RL Zoo's ``--hyperparams``:
-            a dotted key reaches into a mapping (``"env_kwargs.control_dt"``).
+            a dotted key reaches into a mapping (``"env_kwargs.reward_weights"``).
     """
 
     algo: str = "ppo"
@@ -153,9 +154,26 @@ class TrainConfig:
             )
 
 
-def episode_steps(control_dt: float) -> int:
-    """Steps of the registered episode length (5 s) at ``control_dt`` [s]."""
-    return max(1, round(MAX_EPISODE_STEPS * CONTROL_DT / control_dt))
+#: the ``env_kwargs`` a trained agent may have: the evaluation runs the env's
+#: defaults otherwise (its sensors, step, limits), so an agent trained on other
+#: settings would be evaluated on an env it never met
+TRAINING_ENV_KWARGS = ("task", "action_mode", "reward_weights")
+
+
+def check_env_kwargs(env_kwargs: dict[str, Any]) -> None:
+    """Refuse ``env_kwargs`` the evaluation would not reproduce.
+
+    Raises:
+        ValueError: For a key outside :data:`TRAINING_ENV_KWARGS` (an agent
+            that acts less often than every 1 ms step has ``action_repeat``).
+    """
+    extra = sorted(set(env_kwargs) - set(TRAINING_ENV_KWARGS))
+    if extra:
+        raise ValueError(
+            f"env_kwargs must hold only {TRAINING_ENV_KWARGS} (the evaluation runs "
+            f"the env's defaults otherwise; to act every k ms use action_repeat: k), "
+            f"got {extra}"
+        )
 
 
 def env_kwargs_from_yaml(env_kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -174,30 +192,32 @@ def make_vec_env(
     seed: int,
     noise_scale: float = 1.0,
     tension_rate: float | None = None,
+    action_repeat: int = 1,
 ) -> Any:
     """The batched SB3 VecEnv with the default sensors, actions in ``[-1, 1]``, monitored.
 
-    An ``env_kwargs`` ``control_dt`` longer than the env's 1 ms makes the agent
-    act at that period (a zero-order hold of its action; the physics is the
-    same, its substeps of ``physics_dt``); the episode stays 5 s long. With
-    ``tension_rate`` [N/s] the actions are rates of tension
+    The env runs at its 1 ms step. With ``action_repeat`` the agent's action
+    is held for that many steps (:class:`~funnelgrasp.rl.rate.ActionRepeatVecEnv`);
+    with ``tension_rate`` [N/s] its actions are rates of tension
     (:class:`~funnelgrasp.rl.rate.TensionRateVecEnv`).
     """
     from stable_baselines3.common.vec_env import VecMonitor
 
     from funnelgrasp.envs.sb3 import FingerSB3VecEnv
+    from funnelgrasp.rl.rate import ActionRepeatVecEnv, TensionRateVecEnv
 
+    check_env_kwargs(env_kwargs)
     joints, sensor = default_noise(noise_scale)
-    control_dt = float(env_kwargs.get("control_dt", CONTROL_DT))
     env = FingerSB3VecEnv(
-        n_envs, max_episode_steps=episode_steps(control_dt), seed=seed,
-        normalize_actions=tension_rate is None, observation_noise=joints,
-        force_sensor=sensor, **env_kwargs_from_yaml(env_kwargs),
+        n_envs, seed=seed, normalize_actions=tension_rate is None,
+        observation_noise=joints, force_sensor=sensor,
+        **env_kwargs_from_yaml(env_kwargs),
     )  # fmt: skip
+    if action_repeat != 1:
+        rest = -1.0 if tension_rate is None else env.action_space.low  # no tension
+        env = ActionRepeatVecEnv(env, action_repeat, rest)
     if tension_rate is not None:
-        from funnelgrasp.rl.rate import TensionRateVecEnv
-
-        env = TensionRateVecEnv(env, tension_rate, control_dt)
+        env = TensionRateVecEnv(env, tension_rate, action_repeat * CONTROL_DT)
     return VecMonitor(env, info_keywords=("is_success",))
 
 
@@ -223,14 +243,16 @@ def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
     normalize = hyper.pop("normalize")
     policy = hyper.pop("policy")
     tension_rate = hyper.pop("tension_rate", None)
+    action_repeat = int(hyper.pop("action_repeat", 1))
+    check_env_kwargs(env_kwargs)
     torch.set_num_threads(1)  # same numbers on any machine with the same seed
+    timing = {"tension_rate": tension_rate, "action_repeat": action_repeat}
     venv = VecNormalize(
-        make_vec_env(env_kwargs, n_envs, config.seed, tension_rate=tension_rate),
-        **normalize,
+        make_vec_env(env_kwargs, n_envs, config.seed, **timing), **normalize
     )
     eval_seed = config.seed + EVAL_SEED_OFFSET
     eval_env = VecNormalize(
-        make_vec_env(env_kwargs, config.eval_episodes, eval_seed, tension_rate=tension_rate),
+        make_vec_env(env_kwargs, config.eval_episodes, eval_seed, **timing),
         training=False, norm_obs=normalize.get("norm_obs", True), norm_reward=False,
     )  # fmt: skip
     algo = {"ppo": PPO, "sac": SAC}[config.algo]
@@ -254,7 +276,8 @@ def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
     # written first: the best agent is usable while training goes on
     resolved = {
         "env_id": ENV_ID, "env_kwargs": env_kwargs, "n_envs": n_envs, "policy": policy,
-        "normalize": normalize, "tension_rate": tension_rate, "hyperparams": hyper,
+        "normalize": normalize, "tension_rate": tension_rate,
+        "action_repeat": action_repeat, "hyperparams": hyper,
         "timesteps": timesteps,
         "run": asdict(config),
         "sensors": "envs.observation.default_noise(1.0)",

@@ -1,16 +1,17 @@
 # PPO on UnderactuatedFinger-v0, in RL Zoo's layout: one file per algorithm, one
 # entry per environment. The task is an environment keyword, so each task has its
 # own entry, named <env id>/<task>; env_kwargs holds what gym.make would get.
-# Observations are normalised (VecNormalize). Why the agent acts at 100 Hz
-# (control_dt), commands a tension rate (tension_rate, N/s) and is paid more for
-# completing a phase (reward_weights): docs/rl.md, with the runs that decided it.
+# Observations are normalised (VecNormalize). Why the agent acts every 10 ms
+# (action_repeat, on the env's 1 ms step), commands a tension rate (tension_rate,
+# N/s) and is paid more for completing a phase (reward_weights): docs/rl.md,
+# with the runs that decided it.
 UnderactuatedFinger-v0/approach:
   env_kwargs:
     task: approach
     action_mode: tendon
-    control_dt: 0.01
     reward_weights: {success: 100.0, force: 20.0, position: 20.0}
   tension_rate: 20.0
+  action_repeat: 10
   n_envs: 16
   n_timesteps: !!float 1e6
   policy: MlpPolicy
@@ -29,9 +30,9 @@ UnderactuatedFinger-v0/full:
   env_kwargs:
     task: full
     action_mode: tendon
-    control_dt: 0.01
     reward_weights: {success: 100.0, force: 20.0, position: 20.0}
   tension_rate: 20.0
+  action_repeat: 10
   n_envs: 16
   n_timesteps: !!float 3e6
   policy: MlpPolicy

@@ -3,9 +3,9 @@ UnderactuatedFinger-v0/approach:
   env_kwargs:
     task: approach
     action_mode: tendon
-    control_dt: 0.01
     reward_weights: {success: 100.0, force: 20.0, position: 20.0}
   tension_rate: 20.0
+  action_repeat: 10
   n_envs: 16
   n_timesteps: !!float 5e5
   policy: MlpPolicy
@@ -23,9 +23,9 @@ UnderactuatedFinger-v0/full:
   env_kwargs:
     task: full
     action_mode: tendon
-    control_dt: 0.01
     reward_weights: {success: 100.0, force: 20.0, position: 20.0}
   tension_rate: 20.0
+  action_repeat: 10
   n_envs: 16
   n_timesteps: !!float 1e6
   policy: MlpPolicy
