@@ -274,7 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     evaluate.add_argument(
         "--model", default=None,
-        help="for ppo and sac: a `funnelgrasp train` output folder, e.g. policies/ppo-full",
+        help="for ppo and sac: a `funnelgrasp train` output folder (its final agent) or a "
+        "model in one, e.g. policies/ppo-full/best_model.zip (the shipped agent)",
     )  # fmt: skip
     evaluate.add_argument(
         "--objects", default="training", choices=tuple(OBJECTS),
@@ -306,8 +307,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="the funnel supervisor, SB3 agents and simple baselines on the same seeds",
     )
     compare.add_argument("--task", default="full", choices=("approach", "full"))
-    compare.add_argument("--ppo", default=None, help="a PPO `funnelgrasp train` folder")
-    compare.add_argument("--sac", default=None, help="a SAC `funnelgrasp train` folder")
+    compare.add_argument(
+        "--ppo", default=None, help="a PPO model, e.g. policies/ppo-full/best_model.zip"
+    )
+    compare.add_argument(
+        "--sac", default=None, help="a SAC model, e.g. policies/sac-full/best_model.zip"
+    )
     compare.add_argument("--episodes", type=int, default=100, help="per cell")
     compare.add_argument("--seed", type=int, default=0, help="episode k uses seed + k")
     compare.add_argument(

@@ -44,8 +44,11 @@ def test_a_shipped_policy_loads_and_evaluates_deterministically(name, tmp_path) 
                             model=shipped)  # fmt: skip
     first = run_evaluate(config, tmp_path / "a")
     second = run_evaluate(config, tmp_path / "b")
-    for a, b in zip(first["per_episode"], second["per_episode"], strict=True):
-        assert a == b
+    assert first["per_episode"] == second["per_episode"]
+    # an episode does not depend on the one before it (one policy, both episodes)
+    alone = run_evaluate(EvaluateConfig(controller=algo, task=task, episodes=1, seed=8,
+                                        model=shipped), tmp_path / "c")  # fmt: skip
+    assert alone["per_episode"][0] == first["per_episode"][1]
     policy = SB3Policy.load(shipped)
     assert policy.hold == 10  # acts every 10 ms
     assert policy.rate is not None

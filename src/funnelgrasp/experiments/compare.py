@@ -1,7 +1,7 @@
 """The head-to-head comparison: funnel supervisor, SB3 agents and simple baselines, same seeds.
 
-``funnelgrasp compare --task full --ppo policies/ppo-full --sac policies/sac-full
---out results/compare`` runs the one evaluation protocol
+``funnelgrasp compare --task full --ppo policies/ppo-full/best_model.zip --sac
+policies/sac-full/best_model.zip --out results/compare`` runs the one evaluation protocol
 (:mod:`funnelgrasp.experiments.evaluate`) for every controller under every
 condition, on the same seeds, and writes:
 

@@ -231,9 +231,11 @@ def plot_learning_curves(result: Mapping[str, Any], path: str | Path) -> Path:
         axes[0].plot(steps, 100 * np.asarray(curve["success_rate"]), "o-", ms=3,
                      color=f"C{j + 1}", label=label)  # fmt: skip
         axes[1].plot(steps, curve["mean_return"], "o-", ms=3, color=f"C{j + 1}")
-    supervisor = next(iter(result["table"].values()))["supervisor"]["success_rate"]
+    table = result["table"]
+    condition = "default" if "default" in table else next(iter(table))
+    supervisor = table[condition]["supervisor"]["success_rate"]
     axes[0].axhline(100 * supervisor, color="C0", ls="--",
-                    label="funnel supervisor (no training)")  # fmt: skip
+                    label=f"funnel supervisor, {condition} (no training)")  # fmt: skip
     axes[0].set_ylabel("evaluation success [%]")
     axes[0].set_ylim(-2, 102)
     axes[0].legend(fontsize="small")

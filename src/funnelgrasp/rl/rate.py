@@ -83,8 +83,8 @@ class TensionRateVecEnv(VecEnvWrapper):
         low, high = venv.action_space.low, venv.action_space.high
         if low.shape != (1,):
             raise ValueError(
-                f"action_mode must be 'tendon' for a tension rate, got an action of "
-                f"shape {low.shape}"
+                f"action_mode must be 'tendon' for a tension rate (one action, the "
+                f"tension), got {low.shape[0]} actions"
             )
         self.rate = TensionRate(max_rate, dt, low[0], high[0], venv.num_envs)
         inner = venv.observation_space

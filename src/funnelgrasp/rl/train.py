@@ -144,13 +144,14 @@ class TrainConfig:
         for name in ("timesteps", "eval_freq", "eval_episodes"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(
-                    f"{name} must be at least 1, got {getattr(self, name)!r}"
+                    f"{name} must be at least 1 (steps or episodes), "
+                    f"got {getattr(self, name)!r}"
                 )
         if self.n_envs is not None and self.n_envs < 1:
             raise ValueError(f"n_envs must be at least 1, got {self.n_envs!r}")
         if self.checkpoints < 0:
             raise ValueError(
-                f"checkpoints must be non-negative, got {self.checkpoints!r}"
+                f"checkpoints must be non-negative (steps; 0: none), got {self.checkpoints!r}"
             )
 
 
@@ -256,7 +257,13 @@ def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
         training=False, norm_obs=normalize.get("norm_obs", True), norm_reward=False,
     )  # fmt: skip
     algo = {"ppo": PPO, "sac": SAC}[config.algo]
-    model = algo(policy, venv, seed=config.seed, device="cpu", verbose=0, **hyper)
+    try:
+        model = algo(policy, venv, seed=config.seed, device="cpu", verbose=0, **hyper)
+    except TypeError as error:  # a misspelt YAML entry or --hyperparams key
+        raise ValueError(
+            f"hyperparams must be keywords of {algo.__name__} (YAML entry and "
+            f"--hyperparams), got {sorted(hyper)}: {error}"
+        ) from error
     model.set_logger(_logger(out, config.tensorboard))
     best = _best_by_success(out)
     callbacks: list[Any] = [
