@@ -2,7 +2,6 @@ env_id: UnderactuatedFinger-v0
 env_kwargs:
   task: approach
   action_mode: tendon
-  control_dt: 0.01
   reward_weights:
     success: 100.0
     force: 20.0
@@ -13,6 +12,7 @@ normalize:
   norm_obs: true
   norm_reward: true
 tension_rate: 20.0
+action_repeat: 10
 hyperparams:
   n_steps: 256
   batch_size: 1024
