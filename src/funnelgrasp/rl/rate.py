@@ -72,10 +72,11 @@ class TensionRateVecEnv(VecEnvWrapper):
     """SB3 ``VecEnv`` whose actions in ``[-1, 1]`` are tension rates (see the module).
 
     Args:
-        venv: The batched finger taking physical tensions
-            (``FingerSB3VecEnv(normalize_actions=False)``, tendon mode).
+        venv: The batched finger taking physical tensions, tendon mode
+            (``FingerSB3VecEnv(normalize_actions=False)``, or that under
+            :class:`ActionRepeatVecEnv`).
         max_rate: The fastest change of tension [N/s].
-        dt: The env's step [s].
+        dt: The agent's step [s] (the env's 1 ms times the action repeat).
     """
 
     def __init__(self, venv: VecEnv, max_rate: float, dt: float) -> None:
