@@ -237,15 +237,13 @@ def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     hyper = load_hyperparams(config.algo, config.task, config.hyperparams)
     env_kwargs = hyper.pop("env_kwargs")
-    n_envs = int(config.n_envs or hyper.pop("n_envs"))
-    hyper.pop("n_envs", None)
-    timesteps = int(config.timesteps or hyper.pop("n_timesteps"))
-    hyper.pop("n_timesteps", None)
+    yaml_envs, yaml_timesteps = hyper.pop("n_envs"), hyper.pop("n_timesteps")
+    n_envs = int(config.n_envs or yaml_envs)
+    timesteps = int(config.timesteps or yaml_timesteps)
     normalize = hyper.pop("normalize")
     policy = hyper.pop("policy")
     tension_rate = hyper.pop("tension_rate", None)
     action_repeat = int(hyper.pop("action_repeat", 1))
-    check_env_kwargs(env_kwargs)
     torch.set_num_threads(1)  # same numbers on any machine with the same seed
     timing = {"tension_rate": tension_rate, "action_repeat": action_repeat}
     venv = VecNormalize(
