@@ -118,10 +118,10 @@ def test_evaluate_writes_the_documented_json(tmp_path, capsys):
 
 def test_evaluate_scales_the_noise(tmp_path):
     """Ten times the noise: the config says so, the sensors get it, the episodes differ."""
-    from funnelgrasp.envs.observation import default_noise
     from funnelgrasp.experiments.evaluate import EvaluateConfig
+    from funnelgrasp.plant.sensors import default_sensors
 
-    joints, sensor = default_noise(10.0)
+    joints, sensor = default_sensors(10.0)
     assert sensor.noise_std == pytest.approx(0.1)
     assert joints.parts[0].std == pytest.approx(5e-3)
     base = ["evaluate", "--episodes", "2", "--seed", "1", "--out"]

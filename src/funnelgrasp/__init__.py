@@ -6,14 +6,10 @@ Importing the package registers ``UnderactuatedFinger-v0`` with Gymnasium;
 
 from gymnasium.envs.registration import register, registry
 
+from funnelgrasp.envs.config import CONTROL_DT, MAX_EPISODE_STEPS
 from funnelgrasp.plant import FingerModel, FingerParams, FingerPlant
 
 __version__ = "0.1.0"
-
-#: [s] default env step (the 1 kHz control rate)
-CONTROL_DT = 1e-3
-#: [steps] default episode length: 5 s at the default 1 kHz control rate
-MAX_EPISODE_STEPS = 5000
 
 if "UnderactuatedFinger-v0" not in registry:
     register(

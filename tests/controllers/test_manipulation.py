@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from funnelgrasp.controllers import ManipulationController
-from funnelgrasp.envs.tasks import TaskLimits, nominal_object
 from funnelgrasp.plant import FingerModel, FingerPlant, ForceSensor
 from funnelgrasp.plant.sensors import GaussianNoise
 from funnelgrasp.sim import simulate
+from funnelgrasp.tasks import TaskLimits, nominal_object
 
 LIMITS = TaskLimits()
 

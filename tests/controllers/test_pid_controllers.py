@@ -200,8 +200,8 @@ def test_internals_hold_the_closed_loop_errors():
 def test_take_over_is_bumpless_in_tendon_mode() -> None:
     """A controller that takes over starts from the previous tension and velocity estimate."""
     from funnelgrasp.controllers import ManipulationController
-    from funnelgrasp.envs.tasks import nominal_object
     from funnelgrasp.sim.closed_loop import Measurement
+    from funnelgrasp.tasks import nominal_object
 
     model = FingerModel()
     # the GAC asks for a pose just past the object (it touches at 1.5 N): its

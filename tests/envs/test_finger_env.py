@@ -200,11 +200,14 @@ def test_out_of_range_actions_are_clipped():
         (
             {"control_dt": 0.0},
             ValueError,
-            r"control_dt must be positive and finite \[s\]",
+            r"control_dt must be positive and finite, in \(0, inf\) \[s\], got 0.0",
         ),
-        ({"observation_noise": "loud"}, ValueError, "observation_noise must be None"),
-        ({"params": {"l_p": 0.1}}, TypeError, "params must be a FingerParams"),
-        ({"render_mode": "ascii"}, ValueError, "render_mode must be None"),
+        ({"observation_noise": "loud"}, ValueError, "observation_noise must be one of"),
+        ({"params": {"l_q": 0.1}}, TypeError, "params: unrecognized field 'l_q'"),
+        ({"params": 3}, TypeError, "params must be a FingerParams or a mapping"),
+        ({"params": {"l_p": -0.1}}, ValueError, r"l_p must be positive .* \[m\]"),
+        ({"observe_velocity": "no"}, TypeError, "observe_velocity must be a bool"),
+        ({"render_mode": "ascii"}, ValueError, "render_mode must be one of"),
     ],
 )
 def test_bad_keywords_raise(kwargs, error, match):

@@ -137,9 +137,19 @@ def test_fixed_object_errors_name_the_problem():
     ("kwargs", "error", "match"),
     [
         (
-            {"limits": TaskLimits(dwell=0.1), "reward_weights": {"ctrl": 1}},
+            {"limits": TaskLimits(dwell=0.1), "reward_weights": {"ctrl": -1}},
+            ValueError,
+            r"reward_weights.ctrl must be non-negative and finite, in \[0, inf\) \[-\], got -1",
+        ),
+        (
+            {"reward_weights": {"speed": 1.0}},
             TypeError,
-            "reward_weights must be a RewardWeights",
+            "reward_weights: unrecognized field 'speed'",
+        ),
+        (
+            {"reward_weights": [1.0]},
+            TypeError,
+            "reward_weights must be a RewardWeights or a mapping of its fields, got list",
         ),
         (
             {"physics_dt": 1e-9},
@@ -150,7 +160,7 @@ def test_fixed_object_errors_name_the_problem():
         (
             {"render_size": 0},
             ValueError,
-            r"render_size must be an integer in \[16, 4096\] px",
+            r"render_size must be an integer in \[16, 4096\] \[px\], got 0",
         ),
     ],
 )

@@ -7,7 +7,8 @@ import pytest
 
 from funnelgrasp.controllers import GraspApproachController, NonlinearObserver
 from funnelgrasp.funnels import ClosedLoop
-from funnelgrasp.funnels.closed_loop import OUTCOME_DIVERGED, reference_rates
+from funnelgrasp.funnels.closed_loop import Outcome, reference_rates
+from funnelgrasp.sim import Measurement
 
 SPREAD = np.array([0.3, 0.3, 3.0, 3.0, 0.3, 0.3, 3.0, 3.0, 0.05, 0.05])
 
@@ -27,6 +28,58 @@ def test_kernel_matches_the_numpy_statement(loop: ClosedLoop) -> None:
     reference = np.array([reference_rates(loop, row) for row in x])
     scale = np.abs(reference).max(axis=0) + 1.0
     assert np.max(np.abs(compiled - reference) / scale) < 1e-10
+
+
+@pytest.mark.parametrize(
+    ("loop_kwargs", "bound"),
+    [
+        ({}, 1e6),
+        ({"K_od": (50.0, 2000.0), "K_cp": (3.0, 7.0), "K_ci": (0.5, 2.0)}, 1e6),
+        ({"torque_bound": 0.05, "target": (0.3, 0.9)}, 0.05),
+    ],
+)
+def test_the_kernel_is_the_sampled_controllers_law(loop_kwargs, bound) -> None:
+    """Point by point, Theorem 1's loop is the GAC and the observer that ``evaluate`` runs.
+
+    At each state, the running ``GraspApproachController`` (joint-torque mode,
+    holding the target, its observer and integrator set to the state's) gives
+    the torque whose accelerations, integrator rate and observer rates are the
+    compiled loop's; so the domains measured on the loop are the controller's.
+    """
+    loop = ClosedLoop(**loop_kwargs)
+    rng = np.random.default_rng(7)
+    x = loop.equilibrium() + rng.normal(size=(40, 10)) * SPREAD
+    rates = loop.rates(x)
+    clipped = 0
+    for row, rate in zip(x, rates, strict=True):
+        q, qdot, q_hat, qdot_hat, integrator = np.split(row, 5)
+        controller = GraspApproachController(
+            target=loop.target,
+            start=loop.target,  # the reference holds the target
+            K_cp=loop.K_cp,
+            K_cd=loop.K_cd,
+            K_ci=loop.K_ci,
+            estimator=NonlinearObserver(K_od=loop.K_od, K_op=loop.K_op),
+            action_mode="joint_torque",
+            action_bound=bound,
+        )
+        measurement = Measurement(q[None, :], np.zeros(1))
+        controller.reset(0.0, measurement)
+        controller.estimator.reset(0.0, q_hat[None, :], qdot_hat[None, :])
+        controller.integrator = integrator[None, :]
+        # a sample at the same instant: no time passes, the torque is the law's
+        torque = controller.update(0.0, measurement)[0]
+        np.testing.assert_allclose(
+            loop.model.forward_dynamics(q, qdot, torque), rate[2:4], rtol=1e-10, atol=1e-9
+        )
+        law = controller.feedback(0.0, measurement, qdot_hat[None, :])
+        np.testing.assert_allclose(law.integrator_rate[0], rate[8:10], rtol=1e-12)
+        observer = controller.estimator.rates(q[None, :], torque[None, :])[0]
+        np.testing.assert_allclose(observer, rate[4:8], rtol=1e-10, atol=1e-9)
+        design = controller.model.spring_torque(q) + law.torque[0] + integrator
+        clipped += int(np.any(np.abs(design) > bound))
+    if bound < 1e6:  # the bound is reached at some states: the clipping is compared too
+        assert clipped > 0
 
 
 def test_equilibrium_is_the_target_at_rest_without_disturbance() -> None:
@@ -77,10 +130,10 @@ def test_divergence_stops_a_sample_with_a_flag() -> None:
     loop = ClosedLoop(K_od=20.0)
     x0 = loop.equilibrium()[None, :].repeat(2, axis=0)
     x0[1, 6] = 5e4  # a wildly wrong velocity estimate
-    x_end, outcome, steps = loop.simulate(x0, np.eye(10), -1.0, horizon=0.5, dt=1e-4)
-    assert outcome[1] == OUTCOME_DIVERGED
-    assert steps[1] < steps[0]
-    assert np.all(np.isfinite(x_end[0]))
+    runs = loop.simulate(x0, horizon=0.5, dt=1e-4)
+    assert runs.outcome.tolist() == [Outcome.UNDECIDED, Outcome.DIVERGED]
+    assert runs.steps[1] < runs.steps[0]
+    assert np.all(np.isfinite(runs.x_end[0]))
 
 
 def test_bad_arguments_name_themselves() -> None:

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from funnelgrasp.funnels import DomainEstimate, approach_funnel
-from funnelgrasp.funnels.closed_loop import OUTCOME_CONVERGED
 
 
 @pytest.fixture(scope="module")
@@ -38,11 +37,11 @@ def test_states_in_the_goal_converge_at_once(funnel) -> None:
     w = funnel.lyapunov.sample(0.9 * funnel.goal.rho, 20, rng)
     x = funnel.lyapunov.x_of_w(w)
     assert np.all(funnel.goal_contains(x))
-    _, outcome, steps = funnel.loop.simulate(
-        x, funnel.lyapunov.terminal_matrix(), funnel.goal.rho, 1.0, 1e-4
+    runs = funnel.loop.simulate(
+        x, 1.0, 1e-4, funnel.lyapunov.terminal_matrix(), funnel.goal.rho
     )
-    assert np.all(outcome == OUTCOME_CONVERGED)
-    assert np.all(steps == 0)
+    assert np.all(runs.converged)
+    assert np.all(runs.steps == 0)
 
 
 def test_estimates_carry_their_evidence(funnel) -> None:

@@ -35,9 +35,8 @@ def test_v_decreases_along_trajectories_inside_the_certified_level(
     w = lyapunov.sample(0.95 * level.rho, 200, rng)
     x = lyapunov.x_of_w(w)
     values = [lyapunov.value(w)]
-    never = np.zeros((10, 10))
     for _ in range(20):  # 20 chunks of 5 ms
-        x, _, _ = loop.simulate(x, never, -1.0, horizon=5e-3, dt=1e-5)
+        x = loop.simulate(x, horizon=5e-3, dt=1e-5).x_end
         values.append(lyapunov.value(lyapunov.w_of_x(x)))
     values = np.array(values)
     assert np.all(np.diff(values, axis=0) < 0)
@@ -76,8 +75,7 @@ def test_paper_v_rate_matches_a_finite_difference(loop: ClosedLoop) -> None:
     w = rng.normal(size=(5, 10)) * 0.5
     x = paper.loop.from_z(w * paper.scale)
     h = 1e-7
-    never = np.zeros((10, 10))
-    ahead, _, _ = loop.simulate(x, never, -1.0, horizon=h, dt=h)
+    ahead = loop.simulate(x, horizon=h, dt=h).x_end
     w_ahead = loop.to_z(ahead) / paper.scale
     difference = (paper.value(w_ahead) - paper.value(w)) / h
     np.testing.assert_allclose(paper.rate(w), difference, rtol=1e-4, atol=1e-9)

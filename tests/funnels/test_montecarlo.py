@@ -12,7 +12,6 @@ from funnelgrasp.funnels import (
     shell_points,
     terminal_set,
 )
-from funnelgrasp.funnels.closed_loop import OUTCOME_CONVERGED
 
 FAST = {"dt": 1e-4, "horizon": 60.0, "bisections": 3}
 
@@ -48,11 +47,14 @@ def test_fresh_samples_inside_the_estimate_converge(loop, terminal, directions) 
     rng = np.random.default_rng(99)  # fresh samples, strictly inside
     radii = estimate.radius * rng.uniform(0.1, 0.9, size=(48, 1))
     w = shell_points(rng, 48, 1.0, directions) * radii
-    _, outcome, _ = loop.simulate(
-        terminal.lyapunov.x_of_w(w), terminal.lyapunov.terminal_matrix(), terminal.rho,
-        FAST["horizon"], FAST["dt"],
-    )  # fmt: skip
-    assert np.all(outcome == OUTCOME_CONVERGED)
+    runs = loop.simulate(
+        terminal.lyapunov.x_of_w(w),
+        FAST["horizon"],
+        FAST["dt"],
+        terminal.lyapunov.terminal_matrix(),
+        terminal.rho,
+    )
+    assert np.all(runs.converged)
 
 
 def test_estimate_is_reproducible_from_its_seed(loop, terminal) -> None:

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from funnelgrasp.controllers import ContactForceController
-from funnelgrasp.envs.tasks import nominal_object
 from funnelgrasp.funnels import StabilizationLoop, stabilization_funnel
-from funnelgrasp.funnels.closed_loop import OUTCOME_CONVERGED
+from funnelgrasp.funnels.closed_loop import Outcome
 from funnelgrasp.funnels.montecarlo import shell_points
 from funnelgrasp.funnels.stabilization import stabilization_reference_rates
 from funnelgrasp.sim.closed_loop import Measurement
+from funnelgrasp.tasks import nominal_object
 
 # [rad, rad/s, rad, rad/s, N]: spreads that leave and re-enter contact
 SPREAD = np.array([0.02, 0.02, 0.5, 0.5, 0.02, 0.02, 0.5, 0.5, 0.5])
@@ -91,7 +91,7 @@ def test_the_kernel_is_the_sampled_controllers_law() -> None:
     for row, rate, tension in zip(x, rates, tensions, strict=True):
         controller.integrator = row[8] * tendon[None, :]
         measurement = Measurement(row[None, 0:2], np.array([loop.contact_force(row)]))
-        feedback, integrator_rate = controller._error_torque(
+        feedback, integrator_rate = controller.feedback(
             0.0, measurement, row[None, 6:8]
         )
         design = loop.model.spring_torque(row[0:2]) + feedback + controller.integrator
@@ -125,11 +125,14 @@ def test_fresh_samples_on_a_small_shell_converge(funnel) -> None:
     rng = np.random.default_rng(11)
     for directions in ("full", "observer"):
         w = shell_points(rng, 6, 1.0, directions, funnel.loop.n_states)
-        _, outcome, _ = funnel.loop.simulate(
-            funnel.lyapunov.x_of_w(w), funnel.lyapunov.terminal_matrix(),
-            funnel.goal.rho, horizon=60.0, dt=5e-5,
-        )  # fmt: skip
-        assert np.all(outcome == OUTCOME_CONVERGED), directions
+        runs = funnel.loop.simulate(
+            funnel.lyapunov.x_of_w(w),
+            horizon=60.0,
+            dt=5e-5,
+            terminal=funnel.lyapunov.terminal_matrix(),
+            rho=funnel.goal.rho,
+        )
+        assert np.all(runs.converged), directions
 
 
 def test_a_finger_lifted_off_the_object_closes_on_it_again(loop, funnel) -> None:
@@ -138,10 +141,10 @@ def test_a_finger_lifted_off_the_object_closes_on_it_again(loop, funnel) -> None
     x0[0:2] -= 0.05  # open both joints: the fingertip leaves the disk
     x0[4:6] = x0[0:2]
     assert loop.contact_force(x0) == 0.0
-    _, outcome, _ = loop.simulate(
-        x0, funnel.lyapunov.terminal_matrix(), funnel.goal.rho, 60.0, 5e-5
+    runs = loop.simulate(
+        x0, 60.0, 5e-5, funnel.lyapunov.terminal_matrix(), funnel.goal.rho
     )
-    assert outcome[0] == OUTCOME_CONVERGED
+    assert runs.outcome[0] == Outcome.CONVERGED
 
 
 def test_bad_arguments_name_themselves() -> None:
@@ -154,4 +157,4 @@ def test_bad_arguments_name_themselves() -> None:
     with pytest.raises(ValueError, match=r"tension_max = 3\.0 N"):
         StabilizationLoop(tension_max=3.0).equilibrium()  # it needs about 4.4 N
     with pytest.raises(ValueError, match="x0 must have 9 columns"):
-        StabilizationLoop().simulate(np.zeros((1, 10)), np.eye(9), 1.0, 1.0)
+        StabilizationLoop().simulate(np.zeros((1, 10)), 1.0)

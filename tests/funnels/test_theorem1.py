@@ -25,21 +25,22 @@ def test_region_bounds_bound_the_model_inside_the_region() -> None:
     q *= np.minimum(1.0, delta / np.linalg.norm(q, axis=1, keepdims=True))
     qdot = rng.normal(size=(500, 2))
     eigenvalues = np.linalg.eigvalsh(model.mass_matrix(q))
-    assert np.all(eigenvalues[:, 1] <= bounds["M_max_kg_m2"] * (1 + 1e-9))
-    assert np.all(eigenvalues[:, 0] >= bounds["M_min_kg_m2"] * (1 - 1e-9))
+    assert np.all(eigenvalues[:, 1] <= bounds.mass_max * (1 + 1e-9))
+    assert np.all(eigenvalues[:, 0] >= bounds.mass_min * (1 - 1e-9))
     coriolis = np.linalg.norm(model.coriolis_matrix(q, qdot), ord=2, axis=(-2, -1))
     assert np.all(
-        coriolis <= bounds["alpha_c_kg_m2"] * np.linalg.norm(qdot, axis=1) * (1 + 1e-3)
+        coriolis <= bounds.alpha_c * np.linalg.norm(qdot, axis=1) * (1 + 1e-3)
     )
-    assert 0 < bounds["M_min_kg_m2"] < bounds["M_max_kg_m2"]
+    assert 0 < bounds.mass_min < bounds.mass_max
 
 
 def test_table_ii_gains_meet_the_conditions_and_a_weak_k_cp_does_not() -> None:
-    assert gain_conditions(ClosedLoop(), 1.7)["holds"]
+    assert gain_conditions(ClosedLoop(), 1.7).holds
     weak = gain_conditions(ClosedLoop(K_cp=0.5), 1.7)
-    assert not weak["holds"]
-    assert not weak["eq22"]["holds"]
-    assert weak["eq21"]["holds"]
+    assert not weak.holds
+    assert not weak.eq22.holds
+    assert weak.eq21.holds
+    assert weak.eq22.gain == pytest.approx(0.5)
     with pytest.raises(ValueError, match="delta_x1"):
         region_bounds(None, -1.0)
 
@@ -49,7 +50,7 @@ def test_tuning_raises_the_failing_gain_and_k_od_until_the_radius_is_reached() -
         150.0, ClosedLoop(K_cp=0.5), directions="observer", samples=12,
         kod_ladder=(20.0, 200.0, 2000.0), **FAST,
     )  # fmt: skip
-    assert result.conditions["holds"]
+    assert result.conditions.holds
     assert result.achieved
     assert result.radius >= 150.0
     assert next(h["kod"] for h in result.history) == 20.0

@@ -14,7 +14,6 @@ from funnelgrasp.plant import (
     FingerModel,
     FingerParams,
     FingerPlant,
-    ForceSensor,
     contact_state,
     kernel,
 )
@@ -281,17 +280,6 @@ def test_disturbance_waits_for_its_start():
     states, _ = integrate(plant, [*q_rest, 0, 0], [0.0, 0.2, 0.4])
     np.testing.assert_allclose(states[1, :4], [*q_rest, 0, 0], atol=1e-15)
     assert np.abs(states[2, :2] - q_rest).max() > 1e-3
-
-
-def test_force_sensor_is_separate_from_the_true_force(rng):
-    true = np.array([0.0, 0.5, 2.0])
-    np.testing.assert_array_equal(ForceSensor().measure(true, rng), true)
-    noisy = ForceSensor(noise_std=0.05, bias=0.1, resolution=0.01)
-    readings = np.stack([noisy.measure(true, rng) for _ in range(2000)])
-    np.testing.assert_allclose(readings.mean(axis=0), true + 0.1, atol=0.01)
-    np.testing.assert_allclose(readings.std(axis=0), 0.05, rtol=0.1)
-    np.testing.assert_allclose(readings / 0.01, np.round(readings / 0.01), atol=1e-9)
-    assert ForceSensor(max_force=1.0).measure(true, rng)[2] == 1.0
 
 
 @pytest.mark.parametrize(

@@ -16,7 +16,7 @@ from funnelgrasp.plant import (
     kernel,
 )
 from funnelgrasp.sim import (
-    DEFAULT_DT,
+    DEFAULT_PHYSICS_DT,
     PiecewiseConstantInput,
     integrate,
     reference_solution,
@@ -147,11 +147,11 @@ def test_batch_equals_runs_one_by_one(rng, n):
     assert touching.sum() >= 0.4 * n  # the rest separate fast enough to lift off
     u = np.c_[rng.uniform(0, 3, n), np.zeros((n, 4))]
     p = np.stack([plant.pack() for plant in plants])
-    batch, status = rk4_step(x0.copy(), u, p, 0.0, DEFAULT_DT, 200)
+    batch, status = rk4_step(x0.copy(), u, p, 0.0, DEFAULT_PHYSICS_DT, 200)
     picks = range(n) if n < 10 else rng.choice(n, 40, replace=False)
     for i in picks:
         single, _ = rk4_step(
-            x0[i : i + 1].copy(), u[i : i + 1], p[i : i + 1], 0.0, DEFAULT_DT, 200
+            x0[i : i + 1].copy(), u[i : i + 1], p[i : i + 1], 0.0, DEFAULT_PHYSICS_DT, 200
         )
         np.testing.assert_array_equal(batch[i], single[0])
     assert np.all(status == kernel.STATUS_OK)
@@ -160,9 +160,9 @@ def test_batch_equals_runs_one_by_one(rng, n):
 def test_shared_parameters_broadcast(rng):
     x0 = np.c_[rng.uniform(0, 1, (4, 2)), np.zeros((4, 4))]
     p = FingerPlant().pack()
-    shared, _ = rk4_step(x0.copy(), np.zeros((1, 5)), p[None], 0.0, DEFAULT_DT, 50)
+    shared, _ = rk4_step(x0.copy(), np.zeros((1, 5)), p[None], 0.0, DEFAULT_PHYSICS_DT, 50)
     tiled, _ = rk4_step(
-        x0.copy(), np.zeros((4, 5)), np.tile(p, (4, 1)), 0.0, DEFAULT_DT, 50
+        x0.copy(), np.zeros((4, 5)), np.tile(p, (4, 1)), 0.0, DEFAULT_PHYSICS_DT, 50
     )
     np.testing.assert_array_equal(shared, tiled)
 

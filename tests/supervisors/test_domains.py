@@ -7,11 +7,11 @@ import pytest
 from scipy import stats
 
 from funnelgrasp.controllers import GraspApproachController
-from funnelgrasp.envs.tasks import ObjectRanges
 from funnelgrasp.experiments.evaluate import make_env
 from funnelgrasp.experiments.funnels import PRESS_FORCE, measure_domain
 from funnelgrasp.plant import FingerModel
 from funnelgrasp.supervisors import GraspFunnel, grasp_funnels
+from funnelgrasp.tasks import ObjectRanges
 
 
 def test_starts_press_in_the_domain_and_the_grasp_funnel_reaches_its_goal() -> None:

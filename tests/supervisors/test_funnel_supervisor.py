@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 
 import funnelgrasp  # noqa: F401  (registers the env)
-from funnelgrasp.envs.observation import default_noise
+from funnelgrasp.plant.sensors import default_sensors
 from funnelgrasp.supervisors import Box, FunnelSupervisor, GraspFunnel, grasp_funnels
 from funnelgrasp.supervisors.estimate import FEATURES, GraspEstimator
 from funnelgrasp.supervisors.supervisor import DEFAULT_MARGIN
 
 
 def _env(noise_scale: float = 1.0) -> gym.Env:
-    joints, sensor = default_noise(noise_scale)
+    joints, sensor = default_sensors(noise_scale)
     return gym.make(
         "UnderactuatedFinger-v0",
         task="full",

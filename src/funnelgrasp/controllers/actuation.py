@@ -22,13 +22,17 @@ import numpy.typing as npt
 
 from funnelgrasp.controllers.gains import scalar_gain
 from funnelgrasp.plant import FingerModel, FingerParams
+from funnelgrasp.tasks import TaskLimits
 
 __all__ = ["ACTION_BOUNDS", "TendonActuation", "clip_torque"]
 
 Array = npt.NDArray[np.float64]
 
-#: Default actuator bounds, as in the environment: tension [N], joint torque [N·m].
-ACTION_BOUNDS = {"tendon": 10.0, "joint_torque": 0.2}
+#: Default actuator bounds, the tasks' (``TaskLimits``): tension [N], joint torque [N·m].
+ACTION_BOUNDS = {
+    "tendon": TaskLimits().tension_max,
+    "joint_torque": TaskLimits().joint_torque_max,
+}
 
 
 def clip_torque(torque: Array, bound: float | None) -> Array:
@@ -94,7 +98,7 @@ class TendonActuation:
         """``dq*/dF_a = K⁻¹ J_aᵀ`` [rad/N]: the rest poses form a line along it."""
         return self.jacobian / self.model.params.stiffness
 
-    def closure(self, q: npt.ArrayLike) -> Array:
+    def rest_tension(self, q: npt.ArrayLike) -> Array:
         """The tension [N] whose rest pose is nearest ``q`` (Euclidean), not clipped.
 
         0 at ``q_rest``, negative for poses opened past it.
@@ -115,7 +119,7 @@ class TendonActuation:
             ``(q*, F*)``: the pose and the tension [N] that holds it, ``F*`` in
             ``[0, F_max]``.
         """
-        tension = np.clip(self.closure(q), 0.0, self.tension_max)
+        tension = np.clip(self.rest_tension(q), 0.0, self.tension_max)
         return self.equilibrium(tension), tension
 
     def is_reachable(

@@ -7,14 +7,14 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from funnelgrasp.controllers.base import PIDController
+from funnelgrasp.controllers.base import Feedback, PIDController
 from funnelgrasp.controllers.estimators import NonlinearObserver, VelocityEstimator
-from funnelgrasp.controllers.gains import diagonal_gain, scalar_gain
+from funnelgrasp.controllers.gains import TABLE_II, diagonal_gain, scalar_gain
 from funnelgrasp.controllers.reference import MinimumJerkReference
 from funnelgrasp.plant import FingerParams
 from funnelgrasp.sim.closed_loop import Measurement
 
-__all__ = ["GraspApproachController"]
+__all__ = ["FIG2_TARGET", "GraspApproachController"]
 
 Array = npt.NDArray[np.float64]
 
@@ -60,9 +60,9 @@ class GraspApproachController(PIDController):
         target: npt.ArrayLike = FIG2_TARGET,
         duration: float = 1.0,
         start: npt.ArrayLike | None = None,
-        K_cp: npt.ArrayLike = 5.8,
-        K_cd: npt.ArrayLike = 0.03,
-        K_ci: npt.ArrayLike = 1.0,
+        K_cp: npt.ArrayLike = TABLE_II.K_cp,
+        K_cd: npt.ArrayLike = TABLE_II.K_cd,
+        K_ci: npt.ArrayLike = TABLE_II.K_ci,
         estimator: str | VelocityEstimator = "observer",
         action_mode: str = "joint_torque",
         action_bound: float | None = None,
@@ -87,14 +87,13 @@ class GraspApproachController(PIDController):
         self.tracking_error = np.atleast_2d(measurement.q) - start
         self.reference = MinimumJerkReference(start, self.target, self.duration, t0=t)
 
-    def _error_torque(
-        self, t: float, measurement: Measurement, velocity: Array
-    ) -> tuple[Array, Array]:
+    def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
+        """See :meth:`PIDController.feedback`."""
         assert self.reference is not None, "Call reset before update."
         q_ref, _, _ = self.reference(t)
         error = np.atleast_2d(measurement.q) - q_ref  # x̃₁
         self.tracking_error = error
-        return -self.K_cp * error - self.K_cd * velocity, -self.K_ci * error
+        return Feedback(-self.K_cp * error - self.K_cd * velocity, -self.K_ci * error)
 
     def integrator_equilibrium(self, unknown_torque: npt.ArrayLike) -> Array:
         """``ε₁*`` at rest on the target under a constant unmodelled torque ``τ_u`` [N·m].

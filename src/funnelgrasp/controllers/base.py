@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import abc
 import math
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -23,9 +24,22 @@ from funnelgrasp.controllers.gains import scalar_gain
 from funnelgrasp.plant import FingerModel, FingerParams
 from funnelgrasp.sim.closed_loop import ACTION_MODES, Measurement
 
-__all__ = ["PIDController", "make_estimator"]
+__all__ = ["Feedback", "PIDController", "make_estimator"]
 
 Array = npt.NDArray[np.float64]
+
+
+class Feedback(NamedTuple):
+    """A PID law's feedback at one sample (:meth:`PIDController.feedback`).
+
+    Attributes:
+        torque: Proportional and damping torque ``(N, 2)`` [N·m] (the design
+            adds the elasticity compensation and the integrator to it).
+        integrator_rate: ``dε/dt`` ``(N, 2)`` [N·m/s].
+    """
+
+    torque: Array
+    integrator_rate: Array
 
 
 def make_estimator(
@@ -46,7 +60,7 @@ def make_estimator(
 class PIDController(abc.ABC):
     """A sampled nonlinear PID with elasticity compensation and a velocity estimator.
 
-    Subclasses define the error the integrator sees (:meth:`_error_torque`)
+    Subclasses define the feedback and the error the integrator sees (:meth:`feedback`)
     and the reference; this class holds the integrator ``ε``, the estimator,
     the actuation mapping and the anti-windup:
 
@@ -115,11 +129,13 @@ class PIDController(abc.ABC):
         """Subclass set-up at reset (the reference, the pose to hold)."""
 
     @abc.abstractmethod
-    def _error_torque(
-        self, t: float, measurement: Measurement, velocity: Array
-    ) -> tuple[Array, Array]:
-        """``(proportional and damping torque, integrator rate)``, both ``(N, 2)`` [N·m, N·m/s]."""
-        ...
+    def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
+        """The law's feedback at time ``t`` for a measurement and a velocity estimate.
+
+        Called once per sample by :meth:`update` (it may update what the
+        records show: the tracking error, the filtered force). The torque the
+        controller designs is ``K (y − q_rest) + feedback.torque + ε``.
+        """
 
     # -- controller protocol --------------------------------------------------------
     def reset(self, t: float, measurement: Measurement) -> None:
@@ -145,7 +161,7 @@ class PIDController(abc.ABC):
         self.contact_torque = measured_contact_torque(
             self.model, q, np.ravel(measurement.contact_force)
         )
-        feedback, rate = self._error_torque(t, measurement, velocity)
+        feedback, rate = self.feedback(t, measurement, velocity)
         design = (
             self.model.spring_torque(q) + feedback + self.integrator
         )  # elasticity comp.
@@ -172,7 +188,7 @@ class PIDController(abc.ABC):
     def _filtered_force(self, t: float, measurement: Measurement) -> Array:
         """The measured force through the low-pass filter (raw if its time constant is 0).
 
-        For :meth:`_error_torque` to call once per sample at time ``t``; it
+        For :meth:`feedback` to call once per sample at time ``t``; it
         also leaves the result in :attr:`force`.
         """
         measured = np.ravel(measurement.contact_force)

@@ -14,7 +14,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from funnelgrasp.controllers.gains import diagonal_gain, scalar_gain
+from funnelgrasp.controllers.gains import TABLE_II, diagonal_gain, scalar_gain
 from funnelgrasp.plant import FingerModel, FingerParams, kernel, pack_plant_params
 
 __all__ = [
@@ -108,6 +108,16 @@ def _observer_derivative(p, row, y0, y1, torque, kod, kop, a0, a1, a2, a3, i):
 
 
 @numba.njit(cache=True)
+def _observer_rates_batch(state, q, torque, p, kod, kop, out):
+    """``d/dt [x̂₁, x̂₂]`` of every row at measurement ``q`` and torque ``torque``."""
+    for i in range(state.shape[0]):
+        row = i if p.shape[0] > 1 else 0
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = _observer_derivative(
+            p, row, q[i, 0], q[i, 1], torque, kod, kop, state[i, 0], state[i, 1],
+            state[i, 2], state[i, 3], i)  # fmt: skip
+
+
+@numba.njit(cache=True)
 def _observer_rk4(state, y_start, y_end, torque, p, kod, kop, h, n_steps):
     """Integrate the observer over ``n_steps`` RK4 steps of ``h``, in place.
 
@@ -171,8 +181,8 @@ class NonlinearObserver:
     def __init__(
         self,
         params: FingerParams | None = None,
-        K_od: npt.ArrayLike = 500.0,
-        K_op: npt.ArrayLike = 5.8,
+        K_od: npt.ArrayLike = TABLE_II.K_od,
+        K_op: npt.ArrayLike = TABLE_II.K_op,
     ) -> None:
         """Validate the gains."""
         self.params = params if params is not None else FingerParams()
@@ -230,6 +240,23 @@ class NonlinearObserver:
         self._last_q = q.copy()
         self._t = t
         return self.velocity
+
+    def rates(self, q: npt.ArrayLike, torque: npt.ArrayLike) -> Array:
+        """``d/dt [x̂₁, x̂₂]`` ``(N, 4)`` at the current estimate, for a measurement and a torque.
+
+        The law :meth:`update` integrates between samples, evaluated once: for
+        tests that set the analysed closed loop beside the running observer.
+
+        Args:
+            q: Measured angles ``(N, 2)`` [rad].
+            torque: Torque known to act, actuation plus measured contact ``(N, 2)`` [N·m].
+        """
+        shape = self._state[:, 0:2].shape
+        q = np.ascontiguousarray(np.broadcast_to(q, shape), dtype=np.float64)
+        torque = np.ascontiguousarray(np.broadcast_to(torque, shape), dtype=np.float64)
+        out = np.empty_like(self._state)
+        _observer_rates_batch(self._state, q, torque, self._p, self.K_od, self.K_op, out)
+        return out
 
     @property
     def position(self) -> Array:

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from funnelgrasp.controllers.base import PIDController
+from funnelgrasp.controllers.base import Feedback, PIDController
 from funnelgrasp.controllers.estimators import VelocityEstimator
-from funnelgrasp.controllers.gains import diagonal_gain
+from funnelgrasp.controllers.gains import FORCE_GAINS, diagonal_gain
 from funnelgrasp.plant import FingerParams
 from funnelgrasp.sim.closed_loop import Measurement
 
@@ -67,10 +67,10 @@ class ContactForceController(PIDController):
         self,
         params: FingerParams | None = None,
         force_reference: npt.ArrayLike = 0.3,
-        K_fp: npt.ArrayLike = 0.3,
-        K_fd: npt.ArrayLike = 0.01,
-        K_fi: npt.ArrayLike = 3.0,
-        K_hold: npt.ArrayLike = 2.0,
+        K_fp: npt.ArrayLike = FORCE_GAINS.K_fp,
+        K_fd: npt.ArrayLike = FORCE_GAINS.K_fd,
+        K_fi: npt.ArrayLike = FORCE_GAINS.K_fi,
+        K_hold: npt.ArrayLike = FORCE_GAINS.K_hold,
         estimator: str | VelocityEstimator = "observer",
         action_mode: str = "tendon",
         action_bound: float | None = None,
@@ -99,9 +99,8 @@ class ContactForceController(PIDController):
         self.hold_pose = np.atleast_2d(measurement.q).copy()
         self.force_error = self.force - self.force_reference
 
-    def _error_torque(
-        self, t: float, measurement: Measurement, velocity: Array
-    ) -> tuple[Array, Array]:
+    def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
+        """See :meth:`PIDController.feedback`."""
         q = np.atleast_2d(measurement.q)
         self.force_error = (
             self._filtered_force(t, measurement) - self.force_reference
@@ -118,7 +117,7 @@ class ContactForceController(PIDController):
                 drift - np.sum(drift * direction, axis=-1, keepdims=True) * direction
             )
             feedback = feedback - self.K_hold * across
-        return feedback, rate
+        return Feedback(feedback, rate)
 
     def internals(self) -> dict[str, Array]:
         """The PID's internals plus the force error [N]."""

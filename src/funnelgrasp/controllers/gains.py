@@ -1,13 +1,72 @@
-"""Checking controller gains: diagonal, non-negative, finite, named in every error."""
+"""The controllers' default gains, stated once, and the checks every gain goes through.
+
+:data:`TABLE_II` holds the paper's Table II gains (the Grasp Approach
+Controller's and the observer's); :data:`FORCE_GAINS` the contact-force
+controller's, which the paper does not print (ours, docs/paper-deviations.md).
+Every controller and every analysed closed loop takes its defaults from these
+objects, so that Theorem 1's loop and the running controller start from the
+same numbers.
+"""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["diagonal_gain", "scalar_gain"]
+__all__ = [
+    "FORCE_GAINS",
+    "TABLE_II",
+    "ForceGains",
+    "TableIIGains",
+    "diagonal_gain",
+    "scalar_gain",
+]
+
+
+@dataclass(frozen=True)
+class TableIIGains:
+    """The paper's Table II gains: the GAC (eqs. 16–17) and the observer (eq. 19).
+
+    Attributes:
+        K_cp: GAC proportional gain [N·m/rad].
+        K_cd: GAC damping gain (on the velocity estimate) [N·m·s/rad].
+        K_ci: GAC integral gain [N·m/(rad·s)].
+        K_od: Observer position-injection gain [1/s].
+        K_op: Observer velocity-injection gain [N·m/rad].
+    """
+
+    K_cp: float = 5.8
+    K_cd: float = 0.03
+    K_ci: float = 1.0
+    K_od: float = 500.0
+    K_op: float = 5.8
+
+
+@dataclass(frozen=True)
+class ForceGains:
+    """The contact-force controller's gains (eq. 26; the paper prints none).
+
+    Attributes:
+        K_fp: Proportional gain (torque-space force error to torque) [-].
+        K_fd: Damping gain on the velocity estimate [N·m·s/rad].
+        K_fi: Integral gain [1/s].
+        K_hold: ``joint_torque`` mode: stiffness holding the pose across the
+            force direction [N·m/rad].
+    """
+
+    K_fp: float = 0.3
+    K_fd: float = 0.01
+    K_fi: float = 3.0
+    K_hold: float = 2.0
+
+
+#: the paper's Table II
+TABLE_II = TableIIGains()
+#: the contact-force controller's defaults (ours)
+FORCE_GAINS = ForceGains()
 
 
 def diagonal_gain(

@@ -9,21 +9,18 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from funnelgrasp.controllers.base import PIDController
+from funnelgrasp.controllers.base import Feedback, PIDController
 from funnelgrasp.controllers.estimators import VelocityEstimator
 from funnelgrasp.controllers.gains import diagonal_gain, scalar_gain
 from funnelgrasp.controllers.reference import MinimumJerkReference
 from funnelgrasp.plant import FingerParams
 from funnelgrasp.sim.closed_loop import Measurement
+from funnelgrasp.tasks import SLIDE_DIRECTION, TaskLimits
 
 __all__ = ["ManipulationController"]
 
 Array = npt.NDArray[np.float64]
 
-#: The environment's slide: the fingertip pushes the object along −x.
-SLIDE_DIRECTION = (-1.0, 0.0)
-#: [N] the environment's manipulation force band
-FORCE_BAND = (0.05, 3.0)
 
 
 class ManipulationController(PIDController):
@@ -89,7 +86,7 @@ class ManipulationController(PIDController):
         K_si: float = 300.0,
         K_band: float = 0.3,
         K_band_i: float = 30.0,
-        force_band: tuple[float, float] = FORCE_BAND,
+        force_band: tuple[float, float] = TaskLimits().force_band,
         band_margin: float = 0.03,
         estimator: str | VelocityEstimator = "observer",
         action_mode: str = "tendon",
@@ -169,9 +166,8 @@ class ManipulationController(PIDController):
     def _displacement(self, q: Array) -> Array:
         return (self.model.fingertip_position(q) - self.anchor) @ self.slide_direction
 
-    def _error_torque(
-        self, t: float, measurement: Measurement, velocity: Array
-    ) -> tuple[Array, Array]:
+    def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
+        """See :meth:`PIDController.feedback`."""
         q = np.atleast_2d(measurement.q)
         self.displacement = self._displacement(q)  # ŝ
         reference = self.target if self.reference is None else self.reference(t)[0]
@@ -189,7 +185,8 @@ class ManipulationController(PIDController):
             - self.K_sd * velocity
             - self.K_band * outside * normal
         )
-        return feedback, -self.K_si * error * push - self.K_band_i * outside * normal
+        rate = -self.K_si * error * push - self.K_band_i * outside * normal
+        return Feedback(feedback, rate)
 
     def internals(self) -> dict[str, Array]:
         """The PID's internals plus the displacement estimate ``ŝ`` [m]."""

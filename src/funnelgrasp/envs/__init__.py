@@ -1,24 +1,35 @@
-"""Gymnasium environments: the single env, its native vector env, SB3's VecEnv."""
+"""Gymnasium environments: the single env, its native vector env, SB3's VecEnv.
 
-from funnelgrasp.envs.core import (
-    OBSERVATION_NAMES,
-    REWARD_TERMS,
-    TERMINATION_REASONS,
-    FingerBatch,
+The tasks' definitions (:data:`TASKS`, :class:`ObjectRanges`, :class:`TaskLimits`)
+live in :mod:`funnelgrasp.tasks` and are re-exported here for convenience.
+"""
+
+from funnelgrasp.envs.config import (
+    CONTROL_DT,
+    MAX_EPISODE_STEPS,
+    NOISE_PRESETS,
+    FingerEnvConfig,
     RewardWeights,
 )
+from funnelgrasp.envs.core import REWARD_TERMS, TERMINATION_REASONS, FingerBatch
 from funnelgrasp.envs.finger import UnderactuatedFingerEnv
-from funnelgrasp.envs.tasks import PHASES, TASKS, ObjectRanges, TaskLimits
+from funnelgrasp.envs.vector import UnderactuatedFingerVectorEnv
+from funnelgrasp.tasks import OBSERVATION_NAMES, PHASES, TASKS, ObjectRanges, TaskLimits
 
 __all__ = [
+    "CONTROL_DT",
+    "MAX_EPISODE_STEPS",
+    "NOISE_PRESETS",
     "OBSERVATION_NAMES",
     "PHASES",
     "REWARD_TERMS",
     "TASKS",
     "TERMINATION_REASONS",
     "FingerBatch",
+    "FingerEnvConfig",
     "ObjectRanges",
     "RewardWeights",
     "TaskLimits",
     "UnderactuatedFingerEnv",
+    "UnderactuatedFingerVectorEnv",
 ]

@@ -8,9 +8,10 @@ vector env matches N single envs step for step by construction.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -18,57 +19,62 @@ import numpy.typing as npt
 from gymnasium.utils import seeding
 
 from funnelgrasp.envs import step_kernel
-from funnelgrasp.envs.observation import NoiseConfig
+from funnelgrasp.envs.config import FingerEnvConfig
+from funnelgrasp.envs.episodes import Episode, sample_episode
 from funnelgrasp.envs.rendering import render_frame
-from funnelgrasp.envs.tasks import (
-    PHASES,
-    TASK_PHASE,
-    TASKS,
-    Episode,
-    ObjectRanges,
-    TaskLimits,
-    pose_pressing,
-    sample_episode,
-)
 from funnelgrasp.plant import (
     DiskObject,
     Disturbance,
-    FingerParams,
     FingerPlant,
     contact_state,
     kernel,
 )
-from funnelgrasp.plant.params import check_nonnegative
-from funnelgrasp.sim.closed_loop import ACTION_MODES
+from funnelgrasp.plant.sensors import NoiseStream, compile_sensors
+from funnelgrasp.tasks import (
+    OBSERVATION_NAMES,
+    PHASES,
+    TASK_PHASE,
+    VELOCITY_NAMES,
+    pose_pressing,
+)
 
 __all__ = [
-    "OBSERVATION_NAMES",
     "REWARD_TERMS",
     "TERMINATION_REASONS",
+    "VELOCITY_BOUND",
     "FingerBatch",
-    "RewardWeights",
 ]
 
 Array = npt.NDArray[np.float64]
 
-#: Observation layout (velocities appended only with ``observe_velocity``).
-OBSERVATION_NAMES = (
-    "q_p", "q_d", "contact_force", "force_reference", "target",
-    "phase_approach", "phase_stabilize", "phase_manipulate",
-)  # fmt: skip
-VELOCITY_NAMES = ("qdot_p", "qdot_d")
 #: [rad/s] bound of observed velocities
 VELOCITY_BOUND = 50.0
+#: [rad] how far past the joint limits the observed angles' Box reaches (noise)
+ANGLE_OBSERVATION_SLACK = 0.5
+#: [m] the observation's bound on the manipulation target
+TARGET_BOUND = 0.05
 
 #: The named reward terms, each in ``info`` every step (zero where inactive).
 REWARD_TERMS = (
-    "reward_distance", "reward_impact", "reward_force", "reward_position",
-    "reward_band", "reward_ctrl", "reward_success", "reward_failure",
-)  # fmt: skip
+    "reward_distance",
+    "reward_impact",
+    "reward_force",
+    "reward_position",
+    "reward_band",
+    "reward_ctrl",
+    "reward_success",
+    "reward_failure",
+)
 #: Why an episode ended ("" while it runs).
 TERMINATION_REASONS = (
-    "", "success", "joint_limit", "force_limit", "impact", "lost_contact", "diverged",
-)  # fmt: skip
+    "",
+    "success",
+    "joint_limit",
+    "force_limit",
+    "impact",
+    "lost_contact",
+    "diverged",
+)
 _REASON = {name: code for code, name in enumerate(TERMINATION_REASONS)}
 _REASON_NAMES = np.array(TERMINATION_REASONS)  # fixed-width strings index fast
 _PHASE_NAMES = np.array(PHASES)
@@ -81,42 +87,6 @@ _TASK_OPTIONS = {
     "manipulate": ("q", "qdot", "object", "force_reference", "target"),
     "full": _RESET_OPTIONS,
 }
-
-
-@dataclass(frozen=True)
-class RewardWeights:
-    """Weights of the shaped reward's terms.
-
-    The shaping terms are rates per second (each step adds rate × control
-    period), each capped, so that a whole episode's shaping costs at most about
-    5 per second; the failure penalty is larger than that over the default
-    episode, so failing never pays.
-
-    Attributes:
-        distance: ``approach``: per 5 cm of gap between finger and object, per
-            second (gap capped at 0.2 m).
-        impact: ``approach``: per newton above the impact bound, per second.
-        force: ``stabilize``: per newton of ``|F − F_ref|``, per second.
-        position: ``manipulate``: per centimetre of ``|s − s*|``, per second.
-        band: ``manipulate``: per newton outside the force band, per second.
-        ctrl: Per squared action (normalised to its bound), per second.
-        success: Bonus when a phase is completed.
-        failure: Penalty when the episode fails.
-    """
-
-    distance: float = 1.0
-    impact: float = 1.0
-    force: float = 1.0
-    position: float = 1.0
-    band: float = 1.0
-    ctrl: float = 0.1
-    success: float = 10.0
-    failure: float = 100.0
-
-    def __post_init__(self) -> None:
-        """Every weight is finite and non-negative."""
-        for name in self.__dataclass_fields__:
-            check_nonnegative(name, getattr(self, name), "-")
 
 
 def _joint_option(name: str, value: Any) -> Array:
@@ -132,21 +102,84 @@ def _joint_option(name: str, value: Any) -> Array:
     return array
 
 
+def _pack_config(config: FingerEnvConfig, substep: float, n_substeps: int) -> Array:
+    """The step kernel's configuration vector (the layout of :mod:`.step_kernel`)."""
+    limits, weights = config.limits, config.reward_weights
+    (qp_lo, qp_hi), (qd_lo, qd_hi) = limits.joint_limits
+    task = config.task
+    last_phase = {"free": -1, "full": 2}.get(task, TASK_PHASE[task])
+    packed = np.concatenate(
+        [
+            compile_sensors(config.joint_noise, config.sensor),
+            [
+                limits.touch_force,
+                limits.impact_bound,
+                limits.force_tolerance,
+                limits.position_tolerance,
+                *limits.force_band,
+                limits.dwell,
+                limits.lost_contact_time,
+                limits.safety_force,
+                qp_lo,
+                qp_hi,
+                qd_lo,
+                qd_hi,
+                limits.approach_dwell,
+            ],
+            [getattr(weights, f.name) for f in dataclasses.fields(weights)],
+            [
+                config.control_dt,
+                last_phase,
+                float(config.observe_velocity),
+                float(config.action_mode == "tendon"),
+                substep,
+                float(n_substeps),
+            ],
+        ]
+    )
+    if packed.shape != (step_kernel.N_CONFIG,):
+        raise RuntimeError(  # the layout and the step kernel disagree: a bug here
+            f"the packed configuration has {packed.shape[0]} entries, the step kernel "
+            f"reads {step_kernel.N_CONFIG}"
+        )
+    return packed
+
+
+def _observation_bounds(config: FingerEnvConfig) -> tuple[Array, Array]:
+    """The observation Box's ``(low, high)``, in the order of the observation's names."""
+    (qp_lo, qp_hi), (qd_lo, qd_hi) = config.limits.joint_limits
+    slack, force_max = ANGLE_OBSERVATION_SLACK, config.sensor.max_force
+    low = [qp_lo - slack, qd_lo - slack, -force_max, 0.0, -TARGET_BOUND, 0, 0, 0]
+    high = [
+        qp_hi + slack,
+        qd_hi + slack,
+        force_max,
+        config.limits.safety_force,
+        TARGET_BOUND,
+        1,
+        1,
+        1,
+    ]
+    if config.observe_velocity:
+        low += [-VELOCITY_BOUND] * 2
+        high += [VELOCITY_BOUND] * 2
+    return np.array(low, dtype=np.float32), np.array(high, dtype=np.float32)
+
+
+def _action_bounds(config: FingerEnvConfig) -> tuple[Array, Array]:
+    """The exact physical action bounds ``(low, high)`` [N or N·m]."""
+    if config.action_mode == "tendon":
+        return np.array([0.0]), np.array([config.limits.tension_max])
+    bound = config.limits.joint_torque_max
+    return np.full(2, -bound), np.full(2, bound)
+
+
 class FingerBatch:
     """N independent fingers and their episodes, stepped together.
 
     Args:
         num_envs: Batch size N.
-        task: One of :data:`~funnelgrasp.envs.tasks.TASKS`.
-        action_mode: ``"tendon"`` or ``"joint_torque"``.
-        params: Finger parameters (shared by the batch).
-        control_dt: Period of one env step [s].
-        physics_dt: Largest RK4 substep [s].
-        noise: Compiled observation noise.
-        observe_velocity: Append the true joint velocities to the observation.
-        object_ranges: Where the unknown object is drawn from.
-        limits: Bounds and thresholds of the tasks.
-        reward_weights: Weights of the reward terms.
+        config: The environment's configuration (shared by the batch).
         max_episode_steps: Truncate after this many steps (``None``: never; the
             single env leaves it to Gymnasium's ``TimeLimit``).
     """
@@ -154,44 +187,29 @@ class FingerBatch:
     def __init__(
         self,
         num_envs: int,
-        task: str,
-        action_mode: str,
-        params: FingerParams,
-        control_dt: float,
-        physics_dt: float,
-        noise: NoiseConfig,
-        observe_velocity: bool,
-        object_ranges: ObjectRanges,
-        limits: TaskLimits,
-        reward_weights: RewardWeights,
+        config: FingerEnvConfig,
         max_episode_steps: int | None = None,
     ) -> None:
         """Allocate the batch; call :meth:`reset` before :meth:`step`."""
-        if task not in TASKS:
-            raise ValueError(f"task must be one of {TASKS}, got {task!r}")
-        if action_mode not in ACTION_MODES:
-            raise ValueError(
-                f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}"
-            )
         self.num_envs = n = int(num_envs)
-        self.task, self.action_mode, self.params = task, action_mode, params
-        self.control_dt, self.noise, self.observe_velocity = (
-            control_dt,
-            noise,
-            observe_velocity,
+        self.config = config
+        self.task, self.action_mode, self.params = (
+            config.task,
+            config.action_mode,
+            config.params,
         )
+        self.control_dt, self.observe_velocity = config.control_dt, config.observe_velocity
         self.object_ranges, self.limits, self.weights = (
-            object_ranges,
-            limits,
-            reward_weights,
+            config.object_ranges,
+            config.limits,
+            config.reward_weights,
         )
         self.max_episode_steps = max_episode_steps
-        self.n_substeps = max(1, math.ceil(control_dt / physics_dt - 1e-9))
-        self.substep = control_dt / self.n_substeps
-        self._start_phase = (
-            -1.0 if TASK_PHASE[task] is None else float(TASK_PHASE[task])
-        )
-        self._plain = FingerPlant(params)
+        self.n_substeps = max(1, math.ceil(config.control_dt / config.physics_dt - 1e-9))
+        self.substep = config.control_dt / self.n_substeps
+        phase = TASK_PHASE[self.task]
+        self._start_phase = -1.0 if phase is None else float(phase)
+        self._plain = FingerPlant(self.params)
         self.plants: list[FingerPlant] = [self._plain] * n
         self.p = np.tile(self._plain.pack(), (n, 1))
         self.x = np.zeros((n, kernel.N_STATES))
@@ -202,58 +220,23 @@ class FingerBatch:
         self.terms = np.zeros((n, len(REWARD_TERMS)))
         self._u = np.zeros((n, kernel.N_INPUTS))
         self._threaded = n >= kernel.PARALLEL_THRESHOLD
+        self.packed_config = _pack_config(config, self.substep, self.n_substeps)
 
-        (qp_lo, qp_hi), (qd_lo, qd_hi) = limits.joint_limits
-        w = reward_weights
-        last_phase = {"free": -1, "full": 2}.get(task, TASK_PHASE[task])
-        self.config = np.concatenate([
-            noise.as_array(),
-            [limits.touch_force, limits.impact_bound, limits.force_tolerance,
-             limits.position_tolerance, *limits.force_band, limits.dwell,
-             limits.lost_contact_time, limits.safety_force, qp_lo, qp_hi, qd_lo, qd_hi,
-             limits.approach_dwell],
-            [w.distance, w.impact, w.force, w.position, w.band, w.ctrl, w.success, w.failure],
-            [control_dt, last_phase, float(observe_velocity), float(action_mode == "tendon"),
-             self.substep, float(self.n_substeps)],
-        ])  # fmt: skip
-        assert self.config.shape == (step_kernel.N_CONFIG,)
-
-        low = [qp_lo - 0.5, qd_lo - 0.5, -noise.force_max, 0.0, -0.05, 0.0, 0.0, 0.0]
-        high = [
-            qp_hi + 0.5,
-            qd_hi + 0.5,
-            noise.force_max,
-            limits.safety_force,
-            0.05,
-            1,
-            1,
-            1,
-        ]
-        if observe_velocity:
-            low += [-VELOCITY_BOUND] * 2
-            high += [VELOCITY_BOUND] * 2
-        self.observation_low = np.array(low, dtype=np.float32)
-        self.observation_high = np.array(high, dtype=np.float32)
-        self._obs = np.zeros((n, len(low)), dtype=np.float32)
+        self.observation_low, self.observation_high = _observation_bounds(config)
+        self._obs = np.zeros((n, self.observation_low.size), dtype=np.float32)
         # clip with the exact physical bounds; the Box gets their float32 images
-        if action_mode == "tendon":
-            self._action_low = np.array([0.0])
-            self._action_high = np.array([limits.tension_max])
-        else:
-            self._action_low = np.full(2, -limits.joint_torque_max)
-            self._action_high = np.full(2, limits.joint_torque_max)
+        self._action_low, self._action_high = _action_bounds(config)
         self.action_low = self._action_low.astype(np.float32)
         self.action_high = self._action_high.astype(np.float32)
         self.applied_action = np.zeros((n, self.action_low.shape[0]))
-        self._bounds = np.zeros((4, max(len(low), 2)))
-        self._bounds[step_kernel.B_ACTION_LOW, : self._action_low.size] = (
-            self._action_low
-        )
-        self._bounds[step_kernel.B_ACTION_HIGH, : self._action_high.size] = (
-            self._action_high
-        )
-        self._bounds[step_kernel.B_OBS_LOW, : len(low)] = self.observation_low
-        self._bounds[step_kernel.B_OBS_HIGH, : len(low)] = self.observation_high
+        self._bounds = np.zeros((4, max(self.observation_low.size, 2)))
+        for row, values in (
+            (step_kernel.B_ACTION_LOW, self._action_low),
+            (step_kernel.B_ACTION_HIGH, self._action_high),
+            (step_kernel.B_OBS_LOW, self.observation_low),
+            (step_kernel.B_OBS_HIGH, self.observation_high),
+        ):
+            self._bounds[row, : values.size] = values
         self._no_truncation = np.zeros(n, dtype=bool)
         self.rngs: list[np.random.Generator | None] = [None] * n
 
@@ -286,7 +269,7 @@ class FingerBatch:
             parsed["object"] = self._object_option(options["object"])
         bounds = {
             "force_reference": ("N", 0.0, self.limits.safety_force),
-            "target": ("m", -0.05, 0.05),
+            "target": ("m", -TARGET_BOUND, TARGET_BOUND),
         }
         for key, (unit, lo, hi) in bounds.items():
             if key in options:
@@ -347,9 +330,7 @@ class FingerBatch:
         """Start new episodes for ``indices``, drawing from ``rngs`` (one each)."""
         parsed = self._parse_options(options)
         for i, rng in zip(indices, rngs, strict=True):
-            episode: Episode = sample_episode(
-                self.task, self.params, self.object_ranges, rng, self.limits
-            )
+            episode = sample_episode(self.task, self.params, self.object_ranges, rng)
             obj = parsed.get("object", episode.obj)
             plant = self._plain if obj is None else FingerPlant(self.params, obj)
             self.plants[i] = plant
@@ -369,13 +350,13 @@ class FingerBatch:
                 "force_reference", episode.force_reference
             )
             state[step_kernel.S_TARGET] = parsed.get("target", episode.target)
-            state[step_kernel.S_SINE_PHASE] = episode.sine_phase
-            self.keys[i] = np.uint64(episode.noise_key)
+            state[step_kernel.S_SINE_PHASE] = episode.noise.phase
+            self.keys[i] = np.uint64(episode.noise.key)
             self.terms[i] = 0.0
             self.out[i] = 0.0
             self.applied_action[i] = 0.0
         step_kernel.measure(
-            self.x, self.p, self.task_state, self.keys, self.config, self.out
+            self.x, self.p, self.task_state, self.keys, self.packed_config, self.out
         )
         self._assemble_observation()
 
@@ -411,7 +392,7 @@ class FingerBatch:
         step = step_kernel.step_parallel if self._threaded else step_kernel.step_serial
         ok = step(
             action, self.applied_action, self._u, self.x, self.p, self.status,
-            self.task_state, self.keys, self.config, self._bounds, self.out, self.terms,
+            self.task_state, self.keys, self.packed_config, self._bounds, self.out, self.terms,
             self._obs,
         )  # fmt: skip
         if not ok:
@@ -488,7 +469,7 @@ class FingerBatch:
 
     def _assemble_observation(self) -> None:
         step_kernel.assemble_observation(
-            self.x, self.task_state, self.out, self.config, self._bounds, self._obs
+            self.x, self.task_state, self.out, self.packed_config, self._bounds, self._obs
         )
 
     def observation(self) -> npt.NDArray[np.float32]:
@@ -536,6 +517,12 @@ class FingerBatch:
                 self.rngs[i], _ = seeding.np_random(seed)
             rngs.append(self.rngs[i])
         self.reset(indices, rngs, options)
+
+    def noise_stream(self, i: int) -> NoiseStream:
+        """Env ``i``'s measurement-noise stream this episode (``simulate`` replays it)."""
+        return NoiseStream(
+            int(self.keys[i]), float(self.task_state[i, step_kernel.S_SINE_PHASE])
+        )
 
     def observation_row(self, i: int) -> npt.NDArray[np.float32]:
         """The observation of env ``i`` as of the last step or :meth:`observation` call."""

@@ -2,143 +2,35 @@
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
 
-from funnelgrasp import CONTROL_DT
-from funnelgrasp.envs.core import FingerBatch, RewardWeights
-from funnelgrasp.envs.observation import compile_noise, default_noise
+from funnelgrasp.envs.config import RENDER_MODES, FingerEnvConfig, plain_kwargs
+from funnelgrasp.envs.core import FingerBatch
 from funnelgrasp.envs.step_kernel import O_REASON, O_REWARD
-from funnelgrasp.envs.tasks import ObjectRanges, TaskLimits
-from funnelgrasp.plant import (
-    CompositeNoise,
-    FingerParams,
-    ForceSensor,
-    GaussianNoise,
-    MeasurementNoise,
-    QuantisationNoise,
-    SinusoidalNoise,
-)
-from funnelgrasp.sim.integrators import DEFAULT_DT
 
 __all__ = ["UnderactuatedFingerEnv", "make_batch"]
 
-#: Most RK4 substeps one env step may take (``control_dt / physics_dt``).
-MAX_SUBSTEPS = 10_000
 #: [Hz] how often ``human`` mode redraws its window
 HUMAN_FPS = 50
-#: Named noise presets accepted by ``observation_noise``.
-NOISE_PRESETS = ("default", "gaussian", "sinusoid", "quantised", "all")
-_ENCODER = 2 * math.pi / 4096
-
-
-def _noise_preset(name: str) -> MeasurementNoise:
-    gaussian, sine, quantised = (
-        GaussianNoise(5e-4),
-        SinusoidalNoise(0.01, 5000.0),
-        QuantisationNoise(_ENCODER),
-    )
-    return {
-        "default": default_noise()[0],
-        "gaussian": gaussian,
-        "sinusoid": sine,
-        "quantised": quantised,
-        "all": CompositeNoise((gaussian, sine, quantised)),
-    }[name]
-
-
-_KWARGS = {
-    "task": "full", "action_mode": "tendon", "params": None, "control_dt": CONTROL_DT,
-    "physics_dt": DEFAULT_DT, "observation_noise": "default", "force_sensor": None,
-    "observe_velocity": False, "object_ranges": None, "limits": None,
-    "reward_weights": None, "render_mode": None, "render_size": 400,
-}  # fmt: skip
 
 
 def make_batch(
     num_envs: int, max_episode_steps: int | None = None, **kwargs: Any
-) -> tuple[FingerBatch, dict[str, Any]]:
-    """Validate the env keyword arguments and build the batched engine.
-
-    Returns:
-        The engine and the resolved keyword arguments.
+) -> FingerBatch:
+    """Check the env keyword arguments (:class:`FingerEnvConfig`) and build the batched engine.
 
     Raises:
         TypeError: On an unknown keyword or an argument of the wrong type.
         ValueError: On an argument out of range.
     """
-    for key in kwargs:
-        if key not in _KWARGS:
-            raise TypeError(f"unrecognized keyword: {key}")
-    cfg = {**_KWARGS, **kwargs}
-    params = cfg["params"] if cfg["params"] is not None else FingerParams()
-    if not isinstance(params, FingerParams):
-        raise TypeError(f"params must be a FingerParams, got {type(params).__name__}")
-    for name in ("control_dt", "physics_dt"):
-        value = cfg[name]
-        valid = isinstance(value, int | float) and not isinstance(value, bool)
-        if not (valid and math.isfinite(value) and value > 0):
-            raise ValueError(f"{name} must be positive and finite [s], got {value!r}")
-    if cfg["control_dt"] / cfg["physics_dt"] > MAX_SUBSTEPS:
-        raise ValueError(
-            f"physics_dt must be at least control_dt / {MAX_SUBSTEPS} = "
-            f"{cfg['control_dt'] / MAX_SUBSTEPS:.3g} s, got {cfg['physics_dt']!r}"
-        )
-    for name, kind in (
-        ("object_ranges", ObjectRanges),
-        ("limits", TaskLimits),
-        ("reward_weights", RewardWeights),
-    ):
-        if cfg[name] is not None and not isinstance(cfg[name], kind):
-            raise TypeError(
-                f"{name} must be a {kind.__name__}, got {type(cfg[name]).__name__}"
-            )
-    size = cfg["render_size"]
-    if not isinstance(size, int) or isinstance(size, bool) or not 16 <= size <= 4096:
-        raise ValueError(
-            f"render_size must be an integer in [16, 4096] px, got {size!r}"
-        )
-    noise = cfg["observation_noise"]
-    if isinstance(noise, str):
-        if noise not in NOISE_PRESETS:
-            raise ValueError(
-                f"observation_noise must be None, one of {NOISE_PRESETS} or a noise model, got {noise!r}"
-            )
-        noise = _noise_preset(noise)
-    sensor = cfg["force_sensor"]
-    if sensor is None:  # the default sensor, or an exact one with the same range
-        sensor = (
-            default_noise()[1] if noise is not None else ForceSensor(max_force=20.0)
-        )
-    if sensor is not None and not isinstance(sensor, ForceSensor):
-        raise TypeError(
-            f"force_sensor must be a ForceSensor, got {type(sensor).__name__}"
-        )
-    render_mode = cfg["render_mode"]
-    if render_mode not in (None, *UnderactuatedFingerEnv.metadata["render_modes"]):
-        raise ValueError(
-            f"render_mode must be None, 'human' or 'rgb_array', got {render_mode!r}"
-        )
-    batch = FingerBatch(
-        num_envs=num_envs,
-        task=cfg["task"],
-        action_mode=cfg["action_mode"],
-        params=params,
-        control_dt=float(cfg["control_dt"]),
-        physics_dt=float(cfg["physics_dt"]),
-        noise=compile_noise(noise, sensor),
-        observe_velocity=bool(cfg["observe_velocity"]),
-        object_ranges=cfg["object_ranges"] or ObjectRanges(),
-        limits=cfg["limits"] or TaskLimits(),
-        reward_weights=cfg["reward_weights"] or RewardWeights(),
-        max_episode_steps=max_episode_steps,
-    )
-    return batch, cfg
+    return FingerBatch(num_envs, FingerEnvConfig.from_kwargs(**kwargs), max_episode_steps)
 
 
 class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -299,15 +191,16 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
     Observer Based Control Design for an Under-actuated Compliant Robotic Hand".
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 1000}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 1000}
+    _spec: EnvSpec | None = None
 
     def __init__(self, **kwargs: Any) -> None:
         """Build the env; see the class docstring for the keyword arguments."""
         super().__init__()
-        self._batch, cfg = make_batch(1, None, **kwargs)
-        self.task, self.action_mode = cfg["task"], cfg["action_mode"]
-        self.render_mode, self.render_size = cfg["render_mode"], int(cfg["render_size"])
-        batch = self._batch
+        self._batch = batch = make_batch(1, None, **kwargs)
+        config = batch.config
+        self.task, self.action_mode = config.task, config.action_mode
+        self.render_mode, self.render_size = config.render_mode, config.render_size
         self.observation_space = spaces.Box(
             batch.observation_low, batch.observation_high, dtype=np.float32
         )
@@ -319,6 +212,30 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._human_every = max(1, round(self.metadata["render_fps"] / HUMAN_FPS))
         self._window = None
         self._has_reset = False
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The ``EnvSpec`` that made this env, its kwargs as plain data (JSON-ready).
+
+        ``gym.make`` sets it; a structured argument given as an object
+        (``RewardWeights(...)``) is kept as the mapping of its fields, which
+        builds the same env, so ``EnvSpec.from_json(env.spec.to_json())``
+        round-trips.
+        """
+        return self._spec
+
+    @spec.setter
+    def spec(self, spec: EnvSpec | None) -> None:
+        self._spec = (
+            None
+            if spec is None
+            else dataclasses.replace(spec, kwargs=plain_kwargs(spec.kwargs))
+        )
+
+    @property
+    def config(self) -> FingerEnvConfig:
+        """The env's configuration (every keyword argument, checked)."""
+        return self._batch.config
 
     @property
     def batch(self) -> FingerBatch:

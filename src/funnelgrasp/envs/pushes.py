@@ -19,7 +19,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from funnelgrasp.envs.tasks import PHASES
+from funnelgrasp.tasks import PHASES
 
 __all__ = ["PushConfig", "Pushes"]
 

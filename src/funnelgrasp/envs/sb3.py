@@ -18,7 +18,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
-from funnelgrasp import MAX_EPISODE_STEPS
+from funnelgrasp.envs.config import MAX_EPISODE_STEPS
 from funnelgrasp.envs.finger import make_batch
 from funnelgrasp.envs.vector import seeds_for
 
@@ -53,9 +53,9 @@ class FingerSB3VecEnv(VecEnv):
         **kwargs: Any,
     ) -> None:
         """Build the batch."""
-        self.batch, cfg = make_batch(int(num_envs), max_episode_steps, **kwargs)
-        self.render_mode = cfg["render_mode"]
-        self.render_size = int(cfg["render_size"])
+        self.batch = make_batch(int(num_envs), max_episode_steps, **kwargs)
+        self.render_mode = self.batch.config.render_mode
+        self.render_size = self.batch.config.render_size
         self.normalize_actions = bool(normalize_actions)
         low, high = self.batch.action_low, self.batch.action_high
         if self.normalize_actions:

@@ -12,8 +12,84 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from funnelgrasp.envs.observation import observe_one
 from funnelgrasp.plant import kernel
+from funnelgrasp.plant.sensors import N_SENSOR_CONFIG, read_one
+
+__all__ = [
+    "B_ACTION_HIGH",
+    "B_ACTION_LOW",
+    "B_OBS_HIGH",
+    "B_OBS_LOW",
+    "C_DT",
+    "C_LAST_PHASE",
+    "C_LIMITS",
+    "C_NOISE",
+    "C_N_SUBSTEPS",
+    "C_OBSERVE_VELOCITY",
+    "C_SUBSTEP",
+    "C_TENDON",
+    "C_WEIGHTS",
+    "FORCE_CAP",
+    "GAP_CAP",
+    "GAP_SCALE",
+    "L_APPROACH_DWELL",
+    "L_BAND_HIGH",
+    "L_BAND_LOW",
+    "L_DWELL",
+    "L_FORCE_TOL",
+    "L_IMPACT",
+    "L_LOST",
+    "L_POSITION_TOL",
+    "L_QD_HIGH",
+    "L_QD_LOW",
+    "L_QP_HIGH",
+    "L_QP_LOW",
+    "L_SAFETY",
+    "L_TOUCH",
+    "N_CONFIG",
+    "N_OUTPUTS",
+    "N_TASK_STATE",
+    "O_FORCE",
+    "O_Q_D",
+    "O_Q_P",
+    "O_REASON",
+    "O_REWARD",
+    "POSITION_CAP",
+    "POSITION_SCALE",
+    "R_DIVERGED",
+    "R_FORCE_LIMIT",
+    "R_IMPACT",
+    "R_JOINT_LIMIT",
+    "R_LOST_CONTACT",
+    "R_NONE",
+    "R_SUCCESS",
+    "S_DWELL",
+    "S_FORCE_REFERENCE",
+    "S_LOST",
+    "S_PEAK_FORCE",
+    "S_PHASE",
+    "S_SINE_PHASE",
+    "S_STEPS",
+    "S_TARGET",
+    "W_BAND",
+    "W_CTRL",
+    "W_DISTANCE",
+    "W_FAILURE",
+    "W_FORCE",
+    "W_IMPACT",
+    "W_POSITION",
+    "W_SUCCESS",
+    "assemble_observation",
+    "finish_one",
+    "finish_step",
+    "measure",
+    "measure_one",
+    "observe_row",
+    "prepare_inputs",
+    "step_parallel",
+    "step_serial",
+]
+
 
 # task-state columns
 (S_PHASE, S_FORCE_REFERENCE, S_TARGET, S_PEAK_FORCE, S_DWELL, S_LOST, S_SINE_PHASE,
@@ -23,19 +99,19 @@ N_TASK_STATE = 8
 (O_Q_P, O_Q_D, O_FORCE, O_REWARD, O_REASON) = range(kernel.N_CONTACT_OUTPUTS,
                                                     kernel.N_CONTACT_OUTPUTS + 5)  # fmt: skip
 N_OUTPUTS = kernel.N_CONTACT_OUTPUTS + 5
-# configuration vector: noise (8), limits (13), weights (8), then these
+# configuration vector: the sensors (plant.sensors), limits (14), weights (8), then these
 C_NOISE = 0
-C_LIMITS = 8
+C_LIMITS = N_SENSOR_CONFIG
 (L_TOUCH, L_IMPACT, L_FORCE_TOL, L_POSITION_TOL, L_BAND_LOW, L_BAND_HIGH, L_DWELL,
  L_LOST, L_SAFETY, L_QP_LOW, L_QP_HIGH, L_QD_LOW, L_QD_HIGH,
- L_APPROACH_DWELL) = range(8, 22)  # fmt: skip
+ L_APPROACH_DWELL) = range(C_LIMITS, C_LIMITS + 14)  # fmt: skip
 (W_DISTANCE, W_IMPACT, W_FORCE, W_POSITION, W_BAND, W_CTRL, W_SUCCESS,
  W_FAILURE) = range(8)  # fmt: skip
-C_WEIGHTS = 22
+C_WEIGHTS = C_LIMITS + 14
 (C_DT, C_LAST_PHASE, C_OBSERVE_VELOCITY, C_TENDON, C_SUBSTEP, C_N_SUBSTEPS) = range(
-    30, 36
+    C_WEIGHTS + 8, C_WEIGHTS + 14
 )
-N_CONFIG = 36
+N_CONFIG = C_WEIGHTS + 14
 # rows of the bounds array: action low/high, observation low/high (zero-padded)
 (B_ACTION_LOW, B_ACTION_HIGH, B_OBS_LOW, B_OBS_HIGH) = range(4)
 # termination codes, in the order of TERMINATION_REASONS
@@ -57,7 +133,7 @@ def measure_one(x, p, task, keys, config, out, i):
     """Contact forces and noisy sensor readings of env ``i`` (after a reset or step)."""
     kernel.contact_one(x, p, out, i)
     counter = np.int64(task[i, S_STEPS])
-    q_p, q_d, force = observe_one(
+    q_p, q_d, force = read_one(
         x[i, 0], x[i, 1], out[i, kernel.C_FINGERTIP_FORCE], counter * config[C_DT],
         keys[i], counter, task[i, S_SINE_PHASE], config, C_NOISE)  # fmt: skip
     out[i, O_Q_P] = q_p
@@ -95,7 +171,7 @@ def _score(i, x, status, effort, task, config, out, terms):
     so a whole episode's shaping is bounded (about 5 per second at most) and a
     failure (−100 by default) always costs more than any run that does not fail.
     """
-    # config is read in place (no slices: see observe_one)
+    # config is read in place (no slices: see plant.sensors.read_one)
     lim = config
     dt = config[C_DT]
     for k in range(terms.shape[1]):

@@ -12,7 +12,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from funnelgrasp import MAX_EPISODE_STEPS
+from funnelgrasp.envs.config import MAX_EPISODE_STEPS
 from funnelgrasp.envs.finger import UnderactuatedFingerEnv, make_batch
 
 __all__ = ["UnderactuatedFingerVectorEnv", "seeds_for"]
@@ -61,9 +61,10 @@ class UnderactuatedFingerVectorEnv(VectorEnv):
             or num_envs < 1
         ):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        self.batch, cfg = make_batch(int(num_envs), max_episode_steps, **kwargs)
+        self.batch = make_batch(int(num_envs), max_episode_steps, **kwargs)
         self.num_envs = int(num_envs)
-        self.render_mode, self.render_size = cfg["render_mode"], int(cfg["render_size"])
+        self.render_mode = self.batch.config.render_mode
+        self.render_size = self.batch.config.render_size
         self.metadata = {
             **self.metadata,
             "render_fps": round(1.0 / self.batch.control_dt),

@@ -19,7 +19,7 @@ from scipy.integrate import solve_ivp
 
 from funnelgrasp.plant import DiskObject, FingerPlant, contact_state, kernel
 from funnelgrasp.sim.integrators import (
-    DEFAULT_DT,
+    DEFAULT_PHYSICS_DT,
     PiecewiseConstantInput,
     integrate,
     reference_rhs,
@@ -69,9 +69,9 @@ def _rk4_rate(
     status = kernel.empty_status(batch)
     out = np.empty_like(x)
     n_steps = max(1, int(target_steps // batch))
-    rk4_step(x, u, p, 0.0, DEFAULT_DT, 1, status, out)  # compile / warm up
+    rk4_step(x, u, p, 0.0, DEFAULT_PHYSICS_DT, 1, status, out)  # compile / warm up
     seconds = _best_time(
-        lambda: rk4_step(x, u, p, 0.0, DEFAULT_DT, n_steps, status, out), repeats
+        lambda: rk4_step(x, u, p, 0.0, DEFAULT_PHYSICS_DT, n_steps, status, out), repeats
     )
     return batch * n_steps / seconds
 
@@ -86,11 +86,11 @@ def _single_call_times(
 
     def checked() -> None:
         for _ in range(calls):
-            rk4_step(x, u, p, 0.0, DEFAULT_DT, 1, status, x)
+            rk4_step(x, u, p, 0.0, DEFAULT_PHYSICS_DT, 1, status, x)
 
     def raw() -> None:
         for _ in range(calls):
-            kernel.rk4_serial(x, u, p, 0.0, DEFAULT_DT, 1, x, status)
+            kernel.rk4_serial(x, u, p, 0.0, DEFAULT_PHYSICS_DT, 1, x, status)
 
     checked()
     raw()
@@ -126,7 +126,7 @@ def run_plant_benchmark(
 
     Returns:
         ``{"config", "rk4", "single_step_us", "solve_ivp", ...}``; rates are
-        finger-steps per second at ``dt = DEFAULT_DT`` and ratios divide
+        finger-steps per second at ``dt = DEFAULT_PHYSICS_DT`` and ratios divide
         simulated seconds per wall second by the ``solve_ivp`` loop's.
     """
     target, repeats = (2e5, 2) if quick else (2e6, 5)
@@ -139,7 +139,7 @@ def run_plant_benchmark(
     )
     report: dict[str, Any] = {
         "config": {
-            "dt": DEFAULT_DT,
+            "dt": DEFAULT_PHYSICS_DT,
             "batches": list(batches),
             "quick": quick,
             "repeats": repeats,
@@ -164,7 +164,7 @@ def run_plant_benchmark(
                     "plant": name,
                     "batch": batch,
                     "steps_per_second": rate,
-                    "ratio_to_solve_ivp": rate * DEFAULT_DT / reference_rate,
+                    "ratio_to_solve_ivp": rate * DEFAULT_PHYSICS_DT / reference_rate,
                 }
             )
     report["single_step_us"] = {}
@@ -260,8 +260,8 @@ def run_env_benchmark(quick: bool = False) -> dict[str, Any]:
         )
     vector = []
     for task, physics_dt in (
-        ("free", DEFAULT_DT),
-        ("full", DEFAULT_DT),
+        ("free", DEFAULT_PHYSICS_DT),
+        ("full", DEFAULT_PHYSICS_DT),
         ("full", 2.5e-4),
     ):
         rate = _vector_rate(
@@ -322,10 +322,9 @@ def _loop_speed(
     loop = funnel.loop
     w = shell_points(np.random.default_rng(0), batch, radius, "full", loop.n_states)
     x0 = funnel.lyapunov.x_of_w(w)
-    never = np.zeros((loop.n_states,) * 2)  # V ≡ 0 ≤ -1 never holds: no early stop
-    loop.simulate(x0[:10], never, -1.0, 10 * dt, dt)  # compile / warm up
-    seconds = _best_time(lambda: loop.simulate(x0, never, -1.0, horizon, dt), repeats)
-    _, _, steps = loop.simulate(x0, never, -1.0, horizon, dt)
+    loop.simulate(x0[:10], 10 * dt, dt)  # compile / warm up; no terminal set: no early stop
+    seconds = _best_time(lambda: loop.simulate(x0, horizon, dt), repeats)
+    steps = loop.simulate(x0, horizon, dt).steps
     rate = (
         float(steps.sum()) / seconds
     )  # a diverged sample stops early: count its steps

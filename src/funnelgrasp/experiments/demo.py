@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from funnelgrasp.envs.tasks import PHASES
 from funnelgrasp.experiments.evaluate import METRICS, make_env, run_episode
+from funnelgrasp.tasks import PHASES
 
 __all__ = ["GraspTrace", "run_demo"]
 
@@ -119,7 +119,7 @@ def run_demo(
         "verify": supervisor.verify().as_dict(),
         "config": {
             "action_mode": "tendon",
-            "sensors": "envs.observation.default_noise(1.0)",
+            "sensors": "plant.sensors.default_sensors(1.0)",
             "object": obj.to_dict() if obj is not None else None,
             "funnels": supervisor.evidence(),
             "margin": supervisor.margin,

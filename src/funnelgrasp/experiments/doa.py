@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from funnelgrasp.funnels.closed_loop import OUTCOME_CONVERGED, BatchedLoop
+from funnelgrasp.controllers.approach import FIG2_TARGET
+from funnelgrasp.funnels.closed_loop import BatchedLoop
 from funnelgrasp.funnels.funnel import (
     DomainEstimate,
     Funnel,
@@ -33,7 +34,7 @@ from funnelgrasp.funnels.funnel import (
 )
 from funnelgrasp.funnels.lyapunov import certify_level, paper_lyapunov
 from funnelgrasp.funnels.montecarlo import failing_points
-from funnelgrasp.funnels.theorem1 import gain_conditions
+from funnelgrasp.funnels.theorem1 import KOD_LADDER, gain_conditions
 
 __all__ = ["DoaConfig", "format_doa", "run_doa"]
 
@@ -41,7 +42,7 @@ FUNNELS = ("approach", "stabilize")
 #: [s] default RK4 step per funnel: the stabilization loop's friction is stiff
 #: (a pole near −2e4 1/s at F_ref, growing with the force), so it gets half of
 #: the approach's step (docs/funnels.md)
-DEFAULT_DT = {"approach": 1e-4, "stabilize": 5e-5}
+DEFAULT_LOOP_STEP = {"approach": 1e-4, "stabilize": 5e-5}
 
 
 @dataclass
@@ -49,7 +50,7 @@ class DoaConfig:
     """What a sweep runs (all of it goes into ``doa.json``)."""
 
     funnel: str = "approach"
-    kod: Sequence[float] = (20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0)
+    kod: Sequence[float] = KOD_LADDER
     samples: int = 100
     seed: int = 0
     lyapunov_samples: int = 2000
@@ -59,16 +60,16 @@ class DoaConfig:
     r_max: float = 1e3
     slice_kod: float | None = None
     slice_points: int = 21
-    target: tuple[float, float] = (math.pi / 4, math.pi / 2)
+    target: tuple[float, float] = FIG2_TARGET
     force_reference: float = 0.35
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        """Validate; ``dt`` ``None`` takes the funnel's :data:`DEFAULT_DT`."""
+        """Validate; ``dt`` ``None`` takes the funnel's :data:`DEFAULT_LOOP_STEP`."""
         if self.funnel not in FUNNELS:
             raise ValueError(f"funnel must be one of {FUNNELS}, got {self.funnel!r}")
         if self.dt is None:
-            self.dt = DEFAULT_DT[self.funnel]
+            self.dt = DEFAULT_LOOP_STEP[self.funnel]
         if not self.kod or any(not (k > 0 and math.isfinite(k)) for k in self.kod):
             raise ValueError(f"kod must be positive values [1/s], got {self.kod!r}")
         if self.samples < 1:
@@ -129,7 +130,7 @@ def _paper_estimate(funnel: Funnel, config: DoaConfig) -> dict[str, Any]:
         "paper_note": level.note,
         "conditions": gain_conditions(
             funnel.loop, float(np.max(np.abs(config.target))) + 1.0
-        ),
+        ).as_dict(),
     }
 
 
@@ -173,15 +174,18 @@ def _slice(
     axis = np.linspace(-span, span, n)
     grid_a, grid_b = np.meshgrid(axis, axis, indexing="ij")
     w = grid_a.reshape(-1, 1) * basis[0] + grid_b.reshape(-1, 1) * basis[1]
-    _, outcome, _ = loop.simulate(
-        funnel.lyapunov.x_of_w(w), funnel.lyapunov.terminal_matrix(),
-        funnel.goal.rho, config.horizon, config.dt,
-    )  # fmt: skip
+    runs = loop.simulate(
+        funnel.lyapunov.x_of_w(w),
+        config.horizon,
+        config.dt,
+        funnel.lyapunov.terminal_matrix(),
+        funnel.goal.rho,
+    )
     return {
         "axes": axes,
         "basis": basis.tolist(),
         "values": axis.tolist(),
-        "converged": (outcome == OUTCOME_CONVERGED).reshape(n, n).astype(int).tolist(),
+        "converged": runs.converged.reshape(n, n).astype(int).tolist(),
         "radius_observer": radius,
         "kod": loop.K_od.tolist(),
     }

@@ -34,9 +34,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from funnelgrasp.envs.observation import default_noise
 from funnelgrasp.envs.pushes import PushConfig, Pushes
-from funnelgrasp.envs.tasks import TASKS, ObjectRanges, TaskLimits
+from funnelgrasp.plant.sensors import default_sensors
+from funnelgrasp.tasks import TASKS, ObjectRanges, TaskLimits
 
 __all__ = [
     "CONTROLLERS",
@@ -160,7 +160,7 @@ def make_env(
         object_ranges: Where the unknown objects are drawn from; the
             environment's defaults if ``None``.
     """
-    joints, sensor = default_noise(noise_scale)
+    joints, sensor = default_sensors(noise_scale)
     env = gym.make(
         "UnderactuatedFinger-v0", task=task, observation_noise=joints, force_sensor=sensor,
         object_ranges=object_ranges,

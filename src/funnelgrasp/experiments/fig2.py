@@ -25,7 +25,7 @@ from funnelgrasp.controllers import (
     TendonActuation,
 )
 from funnelgrasp.plant import FingerParams, FingerPlant, SinusoidalNoise
-from funnelgrasp.sim import DEFAULT_DT, SimulationResult, simulate
+from funnelgrasp.sim import DEFAULT_PHYSICS_DT, SimulationResult, simulate
 
 __all__ = [
     "Fig2Config",
@@ -133,7 +133,7 @@ def run_fig2(config: Fig2Config) -> tuple[dict[str, Any], dict[str, SimulationRe
             [*params.q_rest, 0.0, 0.0],
             config.duration,
             control_dt=control_dt,
-            dt=min(DEFAULT_DT, control_dt),
+            dt=min(DEFAULT_PHYSICS_DT, control_dt),
             noise=SinusoidalNoise(config.amplitude, config.frequency),
         )
         methods[method] = fig2_metrics(results[method], config.action_mode, tendon)
@@ -152,7 +152,7 @@ def run_fig2(config: Fig2Config) -> tuple[dict[str, Any], dict[str, SimulationRe
             **asdict(config),
             "target": list(target),
             "control_dt": control_dt,
-            "physics_dt": min(DEFAULT_DT, control_dt),
+            "physics_dt": min(DEFAULT_PHYSICS_DT, control_dt),
             "params": params.to_dict(),
             "gains": gains,
             "target_reachable_by_tendon": reachable,

@@ -17,9 +17,9 @@ entered as the supervisor enters it, by a bumpless handover
 How each funnel's starts are drawn (the domain's box intersected with what a
 start of that kind can be):
 
-- ``preshape``, ``approach``: free poses (no contact) at a drawn closure and
+- ``preshape``, ``approach``: free poses (no contact) at a drawn rest tension and
   off-path offset, moving in a random direction at a drawn speed (task
-  ``full``), before the object (closure below the one at which the closing
+  ``full``), before the object (rest tension below the one at which the closing
   finger first touches it: a free pose past the object is one a grasp reaches
   only by missing it);
 - ``stabilize``: the environment's ``stabilize`` starts (pressing the object at a
@@ -42,7 +42,6 @@ import numpy as np
 from scipy import stats
 
 from funnelgrasp.controllers import GraspApproachController
-from funnelgrasp.envs.tasks import ObjectRanges, TaskLimits, pose_pressing
 from funnelgrasp.experiments.evaluate import make_env
 from funnelgrasp.sim.closed_loop import Measurement
 from funnelgrasp.supervisors import (
@@ -52,6 +51,7 @@ from funnelgrasp.supervisors import (
     grasp_funnels,
 )
 from funnelgrasp.supervisors.estimate import FEATURES, complete
+from funnelgrasp.tasks import ObjectRanges, TaskLimits, pose_pressing
 
 __all__ = ["DomainMeasurement", "measure_domain", "run_funnels"]
 
@@ -71,7 +71,7 @@ OBSERVER_ERROR = {"preshape": 0.8, "approach": 0.4, "stabilize": 1.3, "manipulat
 #: [N] the drawn pressing force of the contact funnels' starts (the tendon
 #: presses about 1 N at most at 10 N of tension)
 PRESS_FORCE = (0.04, 0.8)
-#: the drawn ranges of the free starts' closure [N] and off-path offset [rad]
+#: the drawn ranges of the free starts' rest tension [N] and off-path offset [rad]
 FREE_CLOSURE = {"preshape": (-0.5, 2.1), "approach": (0.6, 2.1)}
 OFF_PATH = 0.1
 
@@ -97,10 +97,10 @@ class DomainMeasurement:
 def _true_features(
     info: dict[str, Any], obs: np.ndarray, estimator: GraspEstimator, manipulating: bool
 ) -> np.ndarray:
-    closure, off_path = estimator.closure(np.asarray(info["q"]))
+    rest_tension, off_path = estimator.pose_features(np.asarray(info["q"]))
     return complete(
         [
-            float(closure),
+            float(rest_tension),
             float(off_path),
             float(np.linalg.norm(info["qdot"])),
             float(info["contact_force"]),
@@ -112,12 +112,12 @@ def _true_features(
     )
 
 
-def _touch_closure(env: Any, seed: int, estimator: GraspEstimator) -> float:
-    """The closure at which the finger, closing along its rest path, first touches seed's object."""
+def _touch_rest_tension(env: Any, seed: int, estimator: GraspEstimator) -> float:
+    """The rest tension at which the finger, closing along its rest path, first touches seed's object."""
     env.reset(seed=seed)
     obj = env.unwrapped.batch.plants[0].obj
     pose = pose_pressing(estimator.params, obj, 1e-6, TaskLimits().tension_max)
-    return float(estimator.closure(pose)[0])
+    return float(estimator.pose_features(pose)[0])
 
 
 def _draw_start(
@@ -129,7 +129,7 @@ def _draw_start(
 ) -> dict[str, Any]:
     """Reset options for one start of funnel ``name`` (a random velocity direction).
 
-    Free starts are drawn before the object (closure below ``touch``, where the
+    Free starts are drawn before the object (rest tension below ``touch``, where the
     closing finger first meets it): a free pose past it is one a grasp reaches
     only by missing the object, and no closing controller recovers from it.
     """
@@ -138,11 +138,11 @@ def _draw_start(
     options: dict[str, Any] = {"qdot": qdot}
     if name in FREE_CLOSURE:
         low, high = FREE_CLOSURE[name]
-        closure = rng.uniform(low, min(high, touch))
+        rest_tension = rng.uniform(low, min(high, touch))
         path = estimator.tendon.rest_path / np.linalg.norm(estimator.tendon.rest_path)
         normal = np.array([-path[1], path[0]])
         offset = rng.uniform(0.0, OFF_PATH) * (1 if rng.random() < 0.5 else -1)
-        q = estimator.model.static_equilibrium(closure) + offset * normal
+        q = estimator.model.static_equilibrium(rest_tension) + offset * normal
         options["q"] = q
     return options
 
@@ -180,7 +180,7 @@ def measure_domain(
         for attempt in range(100):  # redraw starts outside the domain (touching, ...)
             episode_seed = (seed * 1_000 + k) * 100 + attempt
             touch = (
-                _touch_closure(env, episode_seed, estimator)
+                _touch_rest_tension(env, episode_seed, estimator)
                 if name in FREE_CLOSURE
                 else math.inf
             )
@@ -200,11 +200,11 @@ def measure_domain(
         controller.reset(0.0, measurement)
         # entered as the supervisor enters a funnel, by a bumpless handover: from a
         # controller that held the start pose (the environment's starts are rest
-        # poses on the tendon's path, held by the tension of their closure)
+        # poses on the tendon's path, held by their rest tension)
         holder = GraspApproachController(target=measurement.q[0], action_mode="tendon")
         holder.reset(0.0, measurement)
         holder.torque = holder.tendon.torque(
-            np.clip(estimator.closure(measurement.q[0])[0], 0.0, holder.action_bound)
+            np.clip(estimator.pose_features(measurement.q[0])[0], 0.0, holder.action_bound)
         )[None, :]
         controller.take_over(holder, measurement)
         # the observer starts where a handover would leave it: near the truth
@@ -330,7 +330,7 @@ def run_funnels(out: str | Path, samples: int = 50, seed: int = 0) -> dict[str, 
             "samples": samples,
             "seed": seed,
             "horizon": HORIZON,
-            "sensors": "envs.observation.default_noise(1.0)",
+            "sensors": "plant.sensors.default_sensors(1.0)",
         },
         "seconds": time.perf_counter() - started,
     }

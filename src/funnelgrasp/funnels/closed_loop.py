@@ -32,26 +32,29 @@ theorem's loop has none.
 from __future__ import annotations
 
 import abc
+import enum
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numba
 import numpy as np
 import numpy.typing as npt
 from scipy.optimize import fsolve
 
+from funnelgrasp.controllers.approach import FIG2_TARGET
 from funnelgrasp.controllers.estimators import observer_rates
-from funnelgrasp.controllers.gains import diagonal_gain
+from funnelgrasp.controllers.gains import TABLE_II, diagonal_gain
 from funnelgrasp.plant import FingerModel, FingerParams, kernel, pack_plant_params
 
 __all__ = [
     "N_CLOSED_LOOP",
-    "OUTCOME_CONVERGED",
-    "OUTCOME_DIVERGED",
-    "OUTCOME_UNDECIDED",
     "STATE_NAMES",
     "BatchedLoop",
     "ClosedLoop",
+    "LoopRuns",
+    "Outcome",
+    "observer_reference_rates",
     "reference_rates",
 ]
 
@@ -78,7 +81,45 @@ MODE_APPROACH, MODE_STABILIZE = 0.0, 1.0
 Z_OF_X = np.eye(N_CLOSED_LOOP)
 Z_OF_X[4:8, 0:4] = -np.eye(4)
 
-OUTCOME_UNDECIDED, OUTCOME_CONVERGED, OUTCOME_DIVERGED = 0, 1, 2
+
+
+class Outcome(enum.IntEnum):
+    """How a closed-loop run ended (the codes :class:`LoopRuns` holds)."""
+
+    #: neither converged nor diverged within the horizon
+    UNDECIDED = 0
+    #: entered the terminal set
+    CONVERGED = 1
+    #: left the divergence bounds (or became NaN)
+    DIVERGED = 2
+
+
+# the codes as plain integers for the compiled kernel
+_UNDECIDED, _CONVERGED, _DIVERGED = (int(o) for o in Outcome)
+
+
+class LoopRuns(NamedTuple):
+    """The ends of a batch of closed-loop runs (:meth:`BatchedLoop.simulate`).
+
+    Attributes:
+        x_end: Final closed-loop states ``(N, n_states)``.
+        outcome: :class:`Outcome` code of each run ``(N,)``.
+        steps: RK4 steps each run took ``(N,)``.
+    """
+
+    x_end: Array
+    outcome: npt.NDArray[np.int64]
+    steps: npt.NDArray[np.int64]
+
+    @property
+    def converged(self) -> npt.NDArray[np.bool_]:
+        """Which runs entered the terminal set."""
+        return self.outcome == Outcome.CONVERGED
+
+    @property
+    def diverged(self) -> npt.NDArray[np.bool_]:
+        """Which runs diverged."""
+        return self.outcome == Outcome.DIVERGED
 #: [rad/s] a rate or velocity estimate beyond this is divergence
 MAX_RATE = kernel.MAX_RATE
 #: [N·m] an integrator beyond this is divergence
@@ -105,7 +146,7 @@ def _approach_rates(x, g, p, row, u, i):
     # callers zero u, so only the joint torques are written)
     u[i, 1] = tau_p + g[G_TAU_E]
     u[i, 2] = tau_d + g[G_TAU_E + 1]
-    _, _, a_p, a_d, _, _ = kernel._derivative(
+    _, _, a_p, a_d, _, _ = kernel.derivative_trig(
         0.0, q_p, q_d, v_p, v_d, 0.0, 0.0, cos_p, sin_p, cos_d, sin_d, u, i, p, row,
         False, False, False)  # fmt: skip
     # the observer measures y = q and knows the applied torque (no contact here)
@@ -133,7 +174,7 @@ def _stabilize_rates(x, g, p, row, u, i, movable):
     cos_a = cos_p * cos_d - sin_p * sin_d
     sin_a = sin_p * cos_d + cos_p * sin_d
     # the sensor: the distal link's normal force
-    contact = kernel._contact(cos_p, sin_p, cos_a, sin_a, v_p, v_d, slide, slide_rate,
+    contact = kernel.link_contacts(cos_p, sin_p, cos_a, sin_a, v_p, v_d, slide, slide_rate,
                               p, row, False)  # fmt: skip
     force = contact[kernel.C_FINGERTIP_FORCE]
     error = force - g[G_FORCE_REF]  # F̃
@@ -156,7 +197,7 @@ def _stabilize_rates(x, g, p, row, u, i, movable):
     u[i, 2] = g[G_TAU_E + 1]
     # the plant: the kernel's derivative without contact, plus the contact
     # evaluated once above (the sensor and the dynamics see the same contact)
-    _, _, a_p, a_d, s_rate, s_accel = kernel._derivative(
+    _, _, a_p, a_d, s_rate, s_accel = kernel.derivative_trig(
         0.0, q_p, q_d, v_p, v_d, slide, slide_rate, cos_p, sin_p, cos_d, sin_d, u, i,
         p, row, False, False, False)  # fmt: skip
     load_p, load_d, push = kernel.contact_load(contact, cos_p, sin_p, cos_a, sin_a, p,
@@ -237,7 +278,7 @@ def _simulate(x0, g, p, dt, max_steps, check_every, x_star, terminal, rho, limit
     The terminal set is ``{X : (X − X*)ᵀ T (X − X*) ≤ rho}``, checked every
     ``check_every`` steps; a state outside ``limits[0] < X < limits[1]``
     (``(2, width)``) has diverged (or left the workspace). Writes the final
-    state, the outcome (``OUTCOME_*``) and the number of steps taken.
+    state, the outcome (:class:`Outcome`) and the number of steps taken.
 
     The step runs on all :data:`N_KERNEL` entries whatever the loop's width
     (fixed-length loops the compiler unrolls, 2.5× faster than loops over the
@@ -257,11 +298,11 @@ def _simulate(x0, g, p, dt, max_steps, check_every, x_star, terminal, rho, limit
         total = np.zeros(N_KERNEL)
         for k in range(width):
             s[k] = x0[i, k]
-        result = OUTCOME_UNDECIDED
+        result = _UNDECIDED
         taken = 0
         if _in_terminal_set(s, x_star, terminal, rho, width):
-            result = OUTCOME_CONVERGED
-        while result == OUTCOME_UNDECIDED and taken < max_steps:
+            result = _CONVERGED
+        while result == _UNDECIDED and taken < max_steps:
             k1 = _rates(s, g, p, row, u, i, width, mode)
             for k in range(N_KERNEL):
                 total[k] = k1[k]
@@ -279,11 +320,11 @@ def _simulate(x0, g, p, dt, max_steps, check_every, x_star, terminal, rho, limit
                 s[k] += dt / 6.0 * (total[k] + k4[k])
             taken += 1
             if not _finite(s, bounds):  # NaN fails every comparison too
-                result = OUTCOME_DIVERGED
+                result = _DIVERGED
             elif taken % check_every == 0 and _in_terminal_set(
                 s, x_star, terminal, rho, width
             ):
-                result = OUTCOME_CONVERGED
+                result = _CONVERGED
         for k in range(width):
             x_end[i, k] = s[k]
         outcome[i] = result
@@ -423,24 +464,26 @@ class BatchedLoop(abc.ABC):
     def simulate(
         self,
         x0: npt.ArrayLike,
-        terminal: npt.ArrayLike,
-        rho: float,
         horizon: float,
         dt: float = 1e-5,
+        terminal: npt.ArrayLike | None = None,
+        rho: float | None = None,
         check_every: int = 100,
-    ) -> tuple[Array, npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    ) -> LoopRuns:
         """Batched RK4 from ``x0`` ``(N, n_states)`` until the terminal set, divergence or ``horizon``.
 
         Args:
             x0: Initial closed-loop states.
-            terminal: ``T`` of the terminal set ``(X − X*)ᵀ T (X − X*) ≤ rho``.
-            rho: Its level (negative: run to the horizon).
             horizon: Longest simulated time [s].
             dt: RK4 step [s] (1e-5: 100 kHz).
+            terminal: ``T`` of the terminal set ``(X − X*)ᵀ T (X − X*) ≤ rho``;
+                ``None`` (with ``rho``) runs every sample to the horizon.
+            rho: The terminal set's level.
             check_every: Steps between terminal-set checks.
 
-        Returns:
-            ``(x_end, outcome, steps)``: final states, ``OUTCOME_*`` codes, steps taken.
+        Raises:
+            ValueError: On a non-positive ``dt`` or ``horizon``, or ``terminal``
+                given without ``rho`` (or the reverse).
         """
         states = self._states(x0, "x0")
         if not (dt > 0 and horizon > 0):
@@ -448,35 +491,55 @@ class BatchedLoop(abc.ABC):
                 f"dt and horizon must be positive [s], got {dt!r}, {horizon!r}"
             )
         return self._integrate(
-            states, self.equilibrium(), terminal, rho,
-            math.ceil(horizon / dt - 1e-9), dt, check_every,
-        )  # fmt: skip
+            states,
+            self.equilibrium(),
+            terminal,
+            rho,
+            math.ceil(horizon / dt - 1e-9),
+            dt,
+            check_every,
+        )
 
     def _integrate(
         self,
         states: Array,
         x_star: Array,
-        terminal: npt.ArrayLike,
-        rho: float,
+        terminal: npt.ArrayLike | None,
+        rho: float | None,
         max_steps: int,
         dt: float,
         check_every: int,
-    ) -> tuple[Array, npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    ) -> LoopRuns:
         """The loop's simulation kernel (:func:`_simulate`) on checked ``states`` around ``x_star``."""
+        if (terminal is None) != (rho is None):
+            raise ValueError(
+                "terminal and rho must be given together (or neither: run to the "
+                f"horizon), got terminal={terminal!r}, rho={rho!r}"
+            )
+        if terminal is None:  # a level below every value: no run ever enters
+            terminal, rho = np.zeros((self.n_states,) * 2), -1.0
         terminal = np.ascontiguousarray(terminal, dtype=np.float64)
         x_end = np.empty_like(states)
         outcome = np.empty(states.shape[0], dtype=np.int64)
         steps = np.empty(states.shape[0], dtype=np.int64)
-        simulate = (
-            simulate_approach_batch if self.gains[G_MODE] == MODE_APPROACH
-            else simulate_stabilize_batch
-        )  # fmt: skip
+        approach = self.gains[G_MODE] == MODE_APPROACH
+        simulate = simulate_approach_batch if approach else simulate_stabilize_batch
         simulate(
-            states, self.gains, self.packed_params, float(dt), int(max_steps),
-            int(check_every), np.ascontiguousarray(x_star, dtype=np.float64),
-            terminal, float(rho), self.limits, x_end, outcome, steps,
-        )  # fmt: skip
-        return x_end, outcome, steps
+            states,
+            self.gains,
+            self.packed_params,
+            float(dt),
+            int(max_steps),
+            int(check_every),
+            np.ascontiguousarray(x_star, dtype=np.float64),
+            terminal,
+            float(rho),
+            self.limits,
+            x_end,
+            outcome,
+            steps,
+        )
+        return LoopRuns(x_end, outcome, steps)
 
 
 @dataclass
@@ -496,12 +559,12 @@ class ClosedLoop(BatchedLoop):
     """
 
     params: FingerParams = field(default_factory=FingerParams)
-    target: tuple[float, float] = (math.pi / 4, math.pi / 2)
-    K_cp: npt.ArrayLike = 5.8
-    K_cd: npt.ArrayLike = 0.03
-    K_ci: npt.ArrayLike = 1.0
-    K_od: npt.ArrayLike = 500.0
-    K_op: npt.ArrayLike = 5.8
+    target: tuple[float, float] = FIG2_TARGET
+    K_cp: npt.ArrayLike = TABLE_II.K_cp
+    K_cd: npt.ArrayLike = TABLE_II.K_cd
+    K_ci: npt.ArrayLike = TABLE_II.K_ci
+    K_od: npt.ArrayLike = TABLE_II.K_od
+    K_op: npt.ArrayLike = TABLE_II.K_op
     disturbance: tuple[float, float] = (0.0, 0.0)
     torque_bound: float = math.inf
 

@@ -30,8 +30,6 @@ import numpy.typing as npt
 
 from funnelgrasp.funnels.closed_loop import (
     N_CLOSED_LOOP,
-    OUTCOME_CONVERGED,
-    OUTCOME_DIVERGED,
     BatchedLoop,
 )
 from funnelgrasp.funnels.lyapunov import (
@@ -203,18 +201,18 @@ def montecarlo_radius(
     def shell_converges(radius: float) -> bool:
         w = _shell(loop, seed, len(shells), samples, radius, directions)
         x0 = transform.x_of_w(w)
-        _, outcome, steps = loop.simulate(
-            x0, terminal_matrix, terminal.rho, horizon, dt, check_every
+        runs = loop.simulate(
+            x0, horizon, dt, terminal_matrix, terminal.rho, check_every
         )
-        converged = int(np.sum(outcome == OUTCOME_CONVERGED))
-        diverged = int(np.sum(outcome == OUTCOME_DIVERGED))
+        converged = int(np.sum(runs.converged))
+        diverged = int(np.sum(runs.diverged))
         shells.append(
             {
                 "radius": radius,
                 "converged": converged,
                 "diverged": diverged,
                 "undecided": samples - converged - diverged,
-                "longest_time_s": float(steps.max() * dt),
+                "longest_time_s": float(runs.steps.max() * dt),
             }
         )
         if progress is not None:
@@ -284,12 +282,15 @@ def failing_points(
         w = _shell(
             loop, int(evidence["seed"]), index, samples, radius, evidence["directions"]
         )
-        _, outcome, _ = loop.simulate(
-            terminal.lyapunov.x_of_w(w), terminal.lyapunov.terminal_matrix(),
-            terminal.rho, evidence["horizon_s"], evidence["dt_s"],
+        runs = loop.simulate(
+            terminal.lyapunov.x_of_w(w),
+            evidence["horizon_s"],
+            evidence["dt_s"],
+            terminal.lyapunov.terminal_matrix(),
+            terminal.rho,
             evidence["check_every"],
-        )  # fmt: skip
-        points.append(w[outcome != OUTCOME_CONVERGED])
+        )
+        points.append(w[~runs.converged])
         if max_points is not None and sum(len(p) for p in points) >= max_points:
             break
     return np.concatenate(points)

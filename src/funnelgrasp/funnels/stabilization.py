@@ -40,7 +40,7 @@ import numpy as np
 import numpy.typing as npt
 
 from funnelgrasp.controllers.actuation import ACTION_BOUNDS
-from funnelgrasp.envs.tasks import TaskLimits, nominal_object, pose_pressing
+from funnelgrasp.controllers.gains import FORCE_GAINS, TABLE_II
 from funnelgrasp.funnels.closed_loop import (
     G_FORCE_REF,
     G_KFD,
@@ -50,7 +50,6 @@ from funnelgrasp.funnels.closed_loop import (
     MAX_INTEGRATOR,
     MAX_RATE,
     MODE_STABILIZE,
-    OUTCOME_DIVERGED,
     Z_OF_X,
     BatchedLoop,
     observer_reference_rates,
@@ -64,6 +63,7 @@ from funnelgrasp.plant import (
     pack_plant_params,
 )
 from funnelgrasp.plant.system import contact_state
+from funnelgrasp.tasks import TaskLimits, nominal_object, pose_pressing
 
 __all__ = ["StabilizationLoop", "stabilization_reference_rates"]
 
@@ -96,8 +96,8 @@ class StabilizationLoop(BatchedLoop):
     Args:
         params: The finger.
         obj: The object (unknown to the controller); the middle of the
-            environment's :class:`~funnelgrasp.envs.tasks.ObjectRanges` if
-            ``None`` (:func:`~funnelgrasp.envs.tasks.nominal_object`).
+            environment's :class:`~funnelgrasp.tasks.ObjectRanges` if
+            ``None`` (:func:`~funnelgrasp.tasks.nominal_object`).
         force_reference: ``F_ref`` [N].
         K_fp: Proportional gain [-] (force error in torque space to torque).
         K_fd: Damping gain on ``x̂₂`` [N·m·s/rad].
@@ -117,11 +117,11 @@ class StabilizationLoop(BatchedLoop):
     params: FingerParams = field(default_factory=FingerParams)
     obj: DiskObject | None = None
     force_reference: float = 0.35
-    K_fp: npt.ArrayLike = 0.3
-    K_fd: npt.ArrayLike = 0.01
-    K_fi: npt.ArrayLike = 3.0
-    K_od: npt.ArrayLike = 500.0
-    K_op: npt.ArrayLike = 5.8
+    K_fp: npt.ArrayLike = FORCE_GAINS.K_fp
+    K_fd: npt.ArrayLike = FORCE_GAINS.K_fd
+    K_fi: npt.ArrayLike = FORCE_GAINS.K_fi
+    K_od: npt.ArrayLike = TABLE_II.K_od
+    K_op: npt.ArrayLike = TABLE_II.K_op
     disturbance: tuple[float, float] = (0.0, 0.0)
     tension_max: float = ACTION_BOUNDS["tendon"]
     joint_limits: tuple[tuple[float, float], tuple[float, float]] | None = (
@@ -195,7 +195,7 @@ class StabilizationLoop(BatchedLoop):
         """The pressing equilibrium ``X*`` (``F = F_ref`` at rest), solved numerically.
 
         The guess is the rest pose on the tendon's path that presses with
-        ``F_ref`` (:func:`~funnelgrasp.envs.tasks.pose_pressing`), estimates
+        ``F_ref`` (:func:`~funnelgrasp.tasks.pose_pressing`), estimates
         exact, zero integrator; the loop runs :data:`SETTLE_TIME` from it and
         :func:`scipy.optimize.fsolve` polishes the end.
 
@@ -220,14 +220,13 @@ class StabilizationLoop(BatchedLoop):
                 raise ValueError(
                     f"the finger cannot press on obj with this force: {settings} ({error})"
                 ) from error
-            settled, outcome, _ = self._integrate(
-                guess[None, :], guess, np.zeros((self.n_states,) * 2), -1.0,
-                round(SETTLE_TIME / 1e-5), 1e-5, 1000,
-            )  # fmt: skip
+            settled = self._integrate(
+                guess[None, :], guess, None, None, round(SETTLE_TIME / 1e-5), 1e-5, 1000
+            )
             try:
-                if outcome[0] == OUTCOME_DIVERGED:
+                if settled.diverged[0]:
                     raise RuntimeError("the loop left its bounds from the guess")
-                solution = self._solve_equilibrium(settled[0])
+                solution = self._solve_equilibrium(settled.x_end[0])
             except RuntimeError as error:
                 raise ValueError(
                     f"no pressing equilibrium: {settings} ({error})"

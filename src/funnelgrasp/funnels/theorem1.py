@@ -22,23 +22,58 @@ from funnelgrasp.funnels.closed_loop import ClosedLoop
 from funnelgrasp.funnels.montecarlo import montecarlo_radius, terminal_set
 from funnelgrasp.plant import FingerModel, FingerParams
 
-__all__ = ["TuningResult", "gain_conditions", "region_bounds", "tune_for_domain"]
+__all__ = [
+    "KOD_LADDER",
+    "GainCondition",
+    "GainConditions",
+    "RegionBounds",
+    "TuningResult",
+    "gain_conditions",
+    "region_bounds",
+    "tune_for_domain",
+]
 
 Array = npt.NDArray[np.float64]
 
-#: the K_od ladder tune_for_domain climbs [1/s]
-KOD_LADDER = (20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0, 5000.0)
+#: the K_od ladder [1/s] the domain sweep measures and tune_for_domain climbs
+KOD_LADDER = (20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0)
+
+
+@dataclass(frozen=True)
+class RegionBounds:
+    """``M_max``, ``M_min`` and ``α_c`` over the region ``{q : |q| ≤ Δ_{x1}}``.
+
+    Attributes:
+        delta_x1: ``Δ_{x1}`` [rad].
+        mass_max: Largest eigenvalue of ``M`` over the region [kg·m²].
+        mass_min: Smallest eigenvalue of ``M`` over the region [kg·m²].
+        alpha_c: ``max ‖C(q, q̇)‖₂ / ‖q̇‖`` over the region [kg·m²].
+    """
+
+    delta_x1: float
+    mass_max: float
+    mass_min: float
+    alpha_c: float
+
+    def as_dict(self) -> dict[str, float]:
+        """For the JSON records (units in the keys)."""
+        return {
+            "delta_x1_rad": self.delta_x1,
+            "M_max_kg_m2": self.mass_max,
+            "M_min_kg_m2": self.mass_min,
+            "alpha_c_kg_m2": self.alpha_c,
+        }
 
 
 def region_bounds(
     params: FingerParams | None, delta_x1: float, points: int = 721
-) -> dict[str, float]:
+) -> RegionBounds:
     """``M_max``, ``M_min`` and ``α_c`` over ``{q : |q| ≤ Δ_{x1}}``.
 
     ``M`` depends on ``q_d`` only, so the region is swept along ``|q_d| ≤ Δ``.
     ``M_min`` is the *smallest* eigenvalue over the region (the paper prints
-    "max", DESIGN §3.3). ``α_c`` is ``max ‖C(q, q̇)‖₂ / ‖q̇‖`` over the region
-    and all directions of ``q̇`` (``C`` is linear in ``q̇``).
+    "max", docs/paper-deviations.md). ``α_c`` is ``max ‖C(q, q̇)‖₂ / ‖q̇‖``
+    over the region and all directions of ``q̇`` (``C`` is linear in ``q̇``).
 
     Args:
         params: The finger.
@@ -58,42 +93,94 @@ def region_bounds(
     grid_q = np.broadcast_to(q[:, None, :], (points, points, 2))
     grid_qdot = np.broadcast_to(directions[None, :, :], (points, points, 2))
     coriolis = model.coriolis_matrix(grid_q, grid_qdot)
-    alpha_c = float(np.linalg.norm(coriolis, ord=2, axis=(-2, -1)).max())
-    return {
-        "delta_x1_rad": float(delta_x1),
-        "M_max_kg_m2": float(eigenvalues[:, 1].max()),
-        "M_min_kg_m2": float(eigenvalues[:, 0].min()),
-        "alpha_c_kg_m2": alpha_c,
-    }
+    return RegionBounds(
+        delta_x1=float(delta_x1),
+        mass_max=float(eigenvalues[:, 1].max()),
+        mass_min=float(eigenvalues[:, 0].min()),
+        alpha_c=float(np.linalg.norm(coriolis, ord=2, axis=(-2, -1)).max()),
+    )
 
 
-def gain_conditions(loop: ClosedLoop, delta_x1: float) -> dict[str, object]:
+@dataclass(frozen=True)
+class GainCondition:
+    """One of Theorem 1's gain conditions: a gain's smallest eigenvalue above a bound.
+
+    Attributes:
+        gain: The gain's smallest eigenvalue (``λ_min(K_cd)`` or ``λ_min(K_cp)``).
+        bound: The right-hand side it must exceed.
+    """
+
+    gain: float
+    bound: float
+
+    @property
+    def holds(self) -> bool:
+        """``gain > bound``."""
+        return self.gain > self.bound
+
+
+@dataclass(frozen=True)
+class GainConditions:
+    """Conditions (21)–(23) of Theorem 1 for one loop's gains.
+
+    Attributes:
+        region: The bounds of ``M`` and ``C`` over the region.
+        eq21: ``λ_min(K_cd) > M_max − d_min + α_c Δ_{x1}``.
+        eq22: ``λ_min(K_cp) > max(λ_max(K_ci), δ₁)``.
+        delta_1: ``δ₁`` of (23).
+    """
+
+    region: RegionBounds
+    eq21: GainCondition
+    eq22: GainCondition
+    delta_1: float
+
+    #: the conditions compare quantities of different units, as printed
+    units = (
+        "SI, as printed: (21) sets N·m·s/rad against kg·m², (22) N·m/rad "
+        "against N·m/(rad·s)"
+    )
+
+    @property
+    def holds(self) -> bool:
+        """Both conditions hold."""
+        return self.eq21.holds and self.eq22.holds
+
+    def as_dict(self) -> dict[str, object]:
+        """For the JSON records."""
+        return {
+            **self.region.as_dict(),
+            "eq21": {
+                "lambda_min_K_cd": self.eq21.gain,
+                "bound": self.eq21.bound,
+                "holds": self.eq21.holds,
+            },
+            "eq23_delta_1": self.delta_1,
+            "eq22": {
+                "lambda_min_K_cp": self.eq22.gain,
+                "bound": self.eq22.bound,
+                "holds": self.eq22.holds,
+            },
+            "holds": self.holds,
+            "units": self.units,
+        }
+
+
+def gain_conditions(loop: ClosedLoop, delta_x1: float) -> GainConditions:
     """Conditions (21)–(23) of Theorem 1 for the loop's gains, each side and the verdict."""
-    bounds = region_bounds(loop.params, delta_x1)
+    region = region_bounds(loop.params, delta_x1)
     d_min = float(np.min(loop.params.damping))
     kcd_min, kcp_min = float(np.min(loop.K_cd)), float(np.min(loop.K_cp))
     kci_max = float(np.max(loop.K_ci))
-    m_max, alpha_c = bounds["M_max_kg_m2"], bounds["alpha_c_kg_m2"]
-    rhs_21 = m_max - d_min + alpha_c * delta_x1
-    delta_1 = m_max - d_min + kci_max - kcd_min
-    rhs_22 = max(kci_max, delta_1)
-    return {
-        **bounds,
-        "eq21": {
-            "lambda_min_K_cd": kcd_min,
-            "bound": rhs_21,
-            "holds": kcd_min > rhs_21,
-        },
-        "eq23_delta_1": delta_1,
-        "eq22": {
-            "lambda_min_K_cp": kcp_min,
-            "bound": rhs_22,
-            "holds": kcp_min > rhs_22,
-        },
-        "holds": kcd_min > rhs_21 and kcp_min > rhs_22,
-        "units": "SI, as printed: (21) sets N·m·s/rad against kg·m², (22) N·m/rad "
-        "against N·m/(rad·s)",
-    }
+    delta_1 = region.mass_max - d_min + kci_max - kcd_min
+    return GainConditions(
+        region=region,
+        eq21=GainCondition(
+            kcd_min, region.mass_max - d_min + region.alpha_c * delta_x1
+        ),
+        eq22=GainCondition(kcp_min, max(kci_max, delta_1)),
+        delta_1=delta_1,
+    )
 
 
 @dataclass
@@ -103,7 +190,7 @@ class TuningResult:
     achieved: bool
     radius: float
     loop: ClosedLoop
-    conditions: dict[str, object]
+    conditions: GainConditions
     history: list[dict[str, float]] = field(default_factory=list)
     message: str = ""
 
@@ -153,11 +240,11 @@ def tune_for_domain(
     if delta_x1 is None:
         delta_x1 = float(np.max(np.abs(loop.target))) + 0.1 * radius
     conditions = gain_conditions(loop, delta_x1)
-    if not conditions["eq21"]["holds"]:  # type: ignore[index]
-        loop = replace(loop, K_cd=margin * conditions["eq21"]["bound"])  # type: ignore[index]
+    if not conditions.eq21.holds:
+        loop = replace(loop, K_cd=margin * conditions.eq21.bound)
     conditions = gain_conditions(loop, delta_x1)
-    if not conditions["eq22"]["holds"]:  # type: ignore[index]
-        loop = replace(loop, K_cp=margin * conditions["eq22"]["bound"])  # type: ignore[index]
+    if not conditions.eq22.holds:
+        loop = replace(loop, K_cp=margin * conditions.eq22.bound)
     conditions = gain_conditions(loop, delta_x1)
     history: list[dict[str, float]] = []
     for kod in kod_ladder:

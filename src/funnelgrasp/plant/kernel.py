@@ -26,6 +26,81 @@ import math
 import numba
 import numpy as np
 
+__all__ = [
+    "BROAD_PHASE_ACCELERATION",
+    "BROAD_PHASE_MARGIN",
+    "CONTACT_PER_LINK",
+    "C_DISTANCE",
+    "C_FINGERTIP_FORCE",
+    "C_FORCE_X",
+    "C_FORCE_Y",
+    "C_MOMENT",
+    "C_NORMAL",
+    "C_PENETRATION",
+    "MAX_ANGLE",
+    "MAX_DISPLACEMENT",
+    "MAX_RATE",
+    "MAX_SPEED",
+    "N_CONTACT_OUTPUTS",
+    "N_FINGER_PARAMS",
+    "N_INPUTS",
+    "N_PARAMS",
+    "N_STATES",
+    "PARALLEL_THRESHOLD",
+    "P_CENTER_X",
+    "P_CENTER_Y",
+    "P_CONTACT_DAMPING",
+    "P_CONTACT_EXPONENT",
+    "P_CONTACT_STIFFNESS",
+    "P_DIST_AMPLITUDE_D",
+    "P_DIST_AMPLITUDE_P",
+    "P_DIST_B_D",
+    "P_DIST_B_P",
+    "P_DIST_FREQUENCY",
+    "P_DIST_OFFSET_D",
+    "P_DIST_OFFSET_P",
+    "P_DIST_PHASE",
+    "P_DIST_START",
+    "P_D_D",
+    "P_D_P",
+    "P_FRICTION",
+    "P_FRICTION_VELOCITY",
+    "P_HAS_OBJECT",
+    "P_INVERSE_MASS",
+    "P_K_D",
+    "P_K_P",
+    "P_L_D",
+    "P_L_P",
+    "P_M_D",
+    "P_M_P",
+    "P_PAD_RADIUS",
+    "P_Q_D0",
+    "P_Q_P0",
+    "P_RADIUS",
+    "P_R_D",
+    "P_R_P",
+    "P_SLIDE_DAMPING",
+    "P_SLIDE_STIFFNESS",
+    "P_SLIDE_X",
+    "P_SLIDE_Y",
+    "STATUS_DIVERGED",
+    "STATUS_OK",
+    "advance",
+    "check_shapes",
+    "contact_batch",
+    "contact_load",
+    "contact_one",
+    "derivative",
+    "derivative_batch",
+    "derivative_trig",
+    "empty_status",
+    "link_contacts",
+    "mass_terms",
+    "rk4_parallel",
+    "rk4_serial",
+]
+
+
 # ----------------------------------------------------------------- layout
 N_STATES = 6
 N_INPUTS = 5
@@ -165,7 +240,7 @@ def _link_contact(px, py, ex, ey, length, vax, vay, vex, vey, omega, s, sdot, p,
 
 
 @_jit
-def _contact(cos_p, sin_p, cos_a, sin_a, x2, x3, s, sdot, p, row, exact_gap,
+def link_contacts(cos_p, sin_p, cos_a, sin_a, x2, x3, s, sdot, p, row, exact_gap,
              proximal=True, distal=True):  # fmt: skip
     """Contact on both links: the proximal 6-tuple of :func:`_link_contact`, then the distal.
 
@@ -229,7 +304,7 @@ def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
     decides it once per step (at the step's midpoint) so that a step ending at
     the onset sees none of it and RK4 keeps its order when steps align with it.
     """
-    return _derivative(
+    return derivative_trig(
         t,
         x0,
         x1,
@@ -250,7 +325,7 @@ def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
 
 
 @_inline
-def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, p, row,
+def derivative_trig(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, p, row,
                 disturbance_on, proximal_near=True, distal_near=True):  # fmt: skip
     """:func:`derivative` with the sines and cosines of ``q_p`` and ``q_d`` given.
 
@@ -299,7 +374,7 @@ def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, 
     push = 0.0  # contact force on the disk along its slide [N]
     if (proximal_near or distal_near) and p[row, P_HAS_OBJECT] != 0.0:
         contact_p, contact_d, push = contact_load(
-            _contact(cos_p, sin_p, cos_a, sin_a, x2, x3, x4, object_rate, p, row, False,
+            link_contacts(cos_p, sin_p, cos_a, sin_a, x2, x3, x4, object_rate, p, row, False,
                      proximal_near, distal_near),
             cos_p, sin_p, cos_a, sin_a, p, row)  # fmt: skip
         tau_p += contact_p
@@ -316,7 +391,7 @@ def _derivative(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, 
 
 @_inline
 def contact_load(contact, cos_p, sin_p, cos_a, sin_a, p, row):
-    """``(τ_p, τ_d, push)`` of a :func:`_contact` result: joint torques [N·m], slide force [N].
+    """``(τ_p, τ_d, push)`` of a :func:`link_contacts` result: joint torques [N·m], slide force [N].
 
     ``τ = Jᵀ F`` at each contact point plus the friction moments on each link;
     the reaction pushes the disk along its slide.
@@ -411,22 +486,22 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
         cp, sp, cd, sd = math.cos(y0), math.sin(y0), math.cos(y1), math.sin(y1)
         near_p, near_d = _near_object(y2, y3, y4, y5, cp, sp, cp * cd - sp * sd,
                                       sp * cd + cp * sd, p, row, dt)  # fmt: skip
-        a0, a1, a2, a3, a4, a5 = _derivative(
+        a0, a1, a2, a3, a4, a5 = derivative_trig(
             t, y0, y1, y2, y3, y4, y5, cp, sp, cd, sd, u, ur, p, row, on, near_p, near_d)  # fmt: skip
         rotate_p = tip_force or near_p or near_d
         cpb, spb = _rotate(cp, sp, h * a0) if rotate_p else (cp, sp)
         cdb, sdb = _rotate(cd, sd, h * a1)
-        b0, b1, b2, b3, b4, b5 = _derivative(
+        b0, b1, b2, b3, b4, b5 = derivative_trig(
             t + h, y0 + h * a0, y1 + h * a1, y2 + h * a2, y3 + h * a3, y4 + h * a4,
             y5 + h * a5, cpb, spb, cdb, sdb, u, ur, p, row, on, near_p, near_d)  # fmt: skip
         cpc, spc = _rotate(cp, sp, h * b0) if rotate_p else (cp, sp)
         cdc, sdc = _rotate(cd, sd, h * b1)
-        c0, c1, c2, c3, c4, c5 = _derivative(
+        c0, c1, c2, c3, c4, c5 = derivative_trig(
             t + h, y0 + h * b0, y1 + h * b1, y2 + h * b2, y3 + h * b3, y4 + h * b4,
             y5 + h * b5, cpc, spc, cdc, sdc, u, ur, p, row, on, near_p, near_d)  # fmt: skip
         cpd, spd = _rotate(cp, sp, dt * c0) if rotate_p else (cp, sp)
         cdd, sdd = _rotate(cd, sd, dt * c1)
-        d0, d1, d2, d3, d4, d5 = _derivative(
+        d0, d1, d2, d3, d4, d5 = derivative_trig(
             t + dt, y0 + dt * c0, y1 + dt * c1, y2 + dt * c2, y3 + dt * c3,
             y4 + dt * c4, y5 + dt * c5, cpd, spd, cdd, sdd, u, ur, p, row, on, near_p, near_d)  # fmt: skip
         n0 = y0 + sixth * (a0 + 2.0 * (b0 + c0) + d0)
@@ -527,7 +602,7 @@ def contact_one(x, p, out, i):
         return
     angle = x[i, 0] + x[i, 1]
     object_rate = x[i, 5] if p[row, P_INVERSE_MASS] != 0.0 else 0.0
-    c = _contact(math.cos(x[i, 0]), math.sin(x[i, 0]), math.cos(angle), math.sin(angle),
+    c = link_contacts(math.cos(x[i, 0]), math.sin(x[i, 0]), math.cos(angle), math.sin(angle),
                  x[i, 2], x[i, 3], x[i, 4], object_rate, p, row, True)  # fmt: skip
     for k in range(N_CONTACT_OUTPUTS):
         out[i, k] = c[k]

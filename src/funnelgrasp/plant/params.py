@@ -5,62 +5,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import numbers
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["FingerParams", "check_finite", "check_nonnegative", "check_positive"]
+from funnelgrasp.checks import check_finite, check_nonnegative, check_positive
 
-
-def _check(name: str, value: object, unit: str, expected: str, accept) -> float:
-    # a real number only: no strings, and no booleans passing for 0 and 1
-    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
-        number = math.nan
-    else:
-        number = float(value)
-    if not (math.isfinite(number) and accept(number)):
-        raise ValueError(f"{name} must be {expected} [{unit}], got {value!r}")
-    return number
-
-
-def check_finite(name: str, value: object, unit: str) -> float:
-    """Return ``value`` as a float or raise ``ValueError`` if it is not finite.
-
-    Args:
-        name: Name of the argument, used in the message.
-        value: The value received.
-        unit: Its unit, shown in the message (for example ``"rad"``).
-
-    Raises:
-        ValueError: If ``value`` is not a finite real number; the message names
-            the argument, the expected range with its unit, and the value.
-    """
-    return _check(name, value, unit, "a finite real number", lambda v: True)
-
-
-def check_positive(name: str, value: object, unit: str) -> float:
-    """Return ``value`` as a float or raise ``ValueError`` unless it is in (0, inf).
-
-    Raises:
-        ValueError: If ``value`` is not finite and strictly positive.
-    """
-    return _check(
-        name, value, unit, "positive and finite, in (0, inf)", lambda v: v > 0
-    )
-
-
-def check_nonnegative(name: str, value: object, unit: str) -> float:
-    """Return ``value`` as a float or raise ``ValueError`` unless it is in [0, inf).
-
-    Raises:
-        ValueError: If ``value`` is not finite and non-negative.
-    """
-    return _check(
-        name, value, unit, "non-negative and finite, in [0, inf)", lambda v: v >= 0
-    )
+__all__ = ["FingerParams"]
 
 
 #: Field name -> (kind of check, unit). Order is the kernel's packing order.

@@ -20,10 +20,10 @@ from typing import Any
 import numpy as np
 import yaml
 
-from funnelgrasp import CONTROL_DT
+from funnelgrasp.envs.config import CONTROL_DT
 from funnelgrasp.envs.sb3 import rescale_action
 from funnelgrasp.rl.rate import TensionRate
-from funnelgrasp.rl.train import ALGOS, ENV_ID, check_env_kwargs, env_kwargs_from_yaml
+from funnelgrasp.rl.train import ALGOS, ENV_ID, check_env_kwargs
 
 __all__ = ["SB3Policy"]
 
@@ -132,7 +132,7 @@ class SB3Policy:
                 normalization = pickle.load(file)
         env_kwargs = config["env_kwargs"]
         check_env_kwargs(env_kwargs)
-        env = gym.make(ENV_ID, **env_kwargs_from_yaml(env_kwargs))
+        env = gym.make(ENV_ID, **env_kwargs)
         space = env.action_space
         extra = 0 if config.get("tension_rate") is None else 1  # the commanded tension
         if env.observation_space.shape[0] + extra != model.observation_space.shape[0]:

@@ -38,15 +38,14 @@ from typing import Any
 import numpy as np
 import yaml
 
-from funnelgrasp import CONTROL_DT
-from funnelgrasp.envs.observation import default_noise
-from funnelgrasp.envs.tasks import TASKS
+from funnelgrasp.envs.config import CONTROL_DT
+from funnelgrasp.plant.sensors import default_sensors
+from funnelgrasp.tasks import TASKS
 
 __all__ = [
     "ALGOS",
     "TrainConfig",
     "check_env_kwargs",
-    "env_kwargs_from_yaml",
     "load_hyperparams",
     "make_vec_env",
     "train",
@@ -177,16 +176,6 @@ def check_env_kwargs(env_kwargs: dict[str, Any]) -> None:
         )
 
 
-def env_kwargs_from_yaml(env_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """The YAML's ``env_kwargs`` as the env takes them (``reward_weights`` a mapping there)."""
-    from funnelgrasp.envs.core import RewardWeights
-
-    kwargs = dict(env_kwargs)
-    if isinstance(kwargs.get("reward_weights"), dict):
-        kwargs["reward_weights"] = RewardWeights(**kwargs["reward_weights"])
-    return kwargs
-
-
 def make_vec_env(
     env_kwargs: dict[str, Any],
     n_envs: int,
@@ -208,11 +197,11 @@ def make_vec_env(
     from funnelgrasp.rl.rate import ActionRepeatVecEnv, TensionRateVecEnv
 
     check_env_kwargs(env_kwargs)
-    joints, sensor = default_noise(noise_scale)
+    joints, sensor = default_sensors(noise_scale)
     env = FingerSB3VecEnv(
         n_envs, seed=seed, normalize_actions=tension_rate is None,
         observation_noise=joints, force_sensor=sensor,
-        **env_kwargs_from_yaml(env_kwargs),
+        **env_kwargs,
     )  # fmt: skip
     if action_repeat != 1:
         rest = -1.0 if tension_rate is None else env.action_space.low  # no tension
@@ -285,7 +274,7 @@ def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
         "action_repeat": action_repeat, "hyperparams": hyper,
         "timesteps": timesteps,
         "run": asdict(config),
-        "sensors": "envs.observation.default_noise(1.0)",
+        "sensors": "plant.sensors.default_sensors(1.0)",
         "actions": "rescaled to [-1, 1]" if tension_rate is None
         else f"tension rate in [-1, 1] x {tension_rate} N/s",
     }  # fmt: skip

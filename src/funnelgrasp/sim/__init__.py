@@ -8,7 +8,7 @@ from funnelgrasp.sim.closed_loop import (
     simulate,
 )
 from funnelgrasp.sim.integrators import (
-    DEFAULT_DT,
+    DEFAULT_PHYSICS_DT,
     PiecewiseConstantInput,
     as_state_batch,
     integrate,
@@ -20,7 +20,7 @@ from funnelgrasp.sim.result import SimulationResult
 
 __all__ = [
     "ACTION_MODES",
-    "DEFAULT_DT",
+    "DEFAULT_PHYSICS_DT",
     "Controller",
     "Measurement",
     "OpenLoopController",

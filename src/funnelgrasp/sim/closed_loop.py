@@ -16,11 +16,17 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
+from funnelgrasp.checks import check_positive
 from funnelgrasp.plant import kernel
-from funnelgrasp.plant.params import check_positive
-from funnelgrasp.plant.sensors import ForceSensor, MeasurementNoise
+from funnelgrasp.plant.sensors import (
+    ForceSensor,
+    MeasurementNoise,
+    NoiseStream,
+    compile_sensors,
+    read_batch,
+)
 from funnelgrasp.plant.system import FingerPlant, pack_plants
-from funnelgrasp.sim.integrators import DEFAULT_DT, as_state_batch, rk4_step
+from funnelgrasp.sim.integrators import DEFAULT_PHYSICS_DT, as_state_batch, rk4_step
 from funnelgrasp.sim.result import SimulationResult
 
 __all__ = [
@@ -198,16 +204,32 @@ def _message(divergence_time: Array, duration: float, stopped_at: float | None) 
     return message
 
 
+def _stream_arrays(
+    streams: Sequence[NoiseStream] | None, seed: int | None, n: int
+) -> tuple[npt.NDArray[np.uint64], Array]:
+    """The runs' noise keys and phases: the given streams, or ``n`` drawn from ``seed``."""
+    if streams is None:
+        rng = np.random.default_rng(seed)
+        streams = [NoiseStream.draw(rng) for _ in range(n)]
+    elif len(streams) != n:
+        raise ValueError(
+            f"noise_streams must hold one stream per run ({n}), got {len(streams)}"
+        )
+    keys = np.array([stream.key for stream in streams], dtype=np.uint64)
+    return keys, np.array([stream.phase for stream in streams], dtype=np.float64)
+
+
 def simulate(
     plants: FingerPlant | Sequence[FingerPlant],
     controller: Controller,
     x0: npt.ArrayLike,
     duration: float,
     control_dt: float = 1e-3,
-    dt: float = DEFAULT_DT,
+    dt: float = DEFAULT_PHYSICS_DT,
     noise: MeasurementNoise | None = None,
     sensor: ForceSensor | None = None,
     seed: int | None = None,
+    noise_streams: Sequence[NoiseStream] | None = None,
 ) -> SimulationResult:
     """Simulate a sampled controller on one plant or a batch.
 
@@ -227,7 +249,10 @@ def simulate(
             substeps no longer than ``dt``, and also at disturbance onsets.
         noise: Joint-angle measurement noise; exact angles if ``None``.
         sensor: The fingertip force sensor; exact force if ``None``.
-        seed: Seed of the generator that draws the measurement noise.
+        seed: Seed of the generator that draws each run's noise stream
+            (:meth:`NoiseStream.draw`, run by run).
+        noise_streams: One noise stream per run instead (to replay an env
+            episode's readings: ``FingerBatch.noise_stream``).
 
     Returns:
         The record. A run that diverges is stopped and flagged, and the
@@ -259,7 +284,8 @@ def simulate(
     if p.shape[0] not in (1, n):
         raise ValueError(f"plants must be one plant or {n} plants, got {p.shape[0]}")
     onsets = _onsets(plants)
-    rng = np.random.default_rng(seed)
+    sensor_config = compile_sensors(noise, sensor)
+    keys, phases = _stream_arrays(noise_streams, seed, n)
     has_internals = callable(getattr(controller, "internals", None))
 
     time = np.arange(n_samples + 1) * control_dt
@@ -279,10 +305,12 @@ def simulate(
         live = ~diverged
         kernel.contact_batch(x, p, contact)
         true_force = contact[:, kernel.C_FINGERTIP_FORCE].copy()
-        q_measured = x[:, :2].copy() if noise is None else noise.apply(t, x[:, :2], rng)
-        force_measured = (
-            true_force if sensor is None else sensor.measure(true_force, rng)
-        )
+        q_measured = np.empty((n, 2))
+        force_measured = np.empty(n)
+        read_batch(
+            np.ascontiguousarray(x[:, :2]), true_force, t, keys, phases, k,
+            sensor_config, q_measured, force_measured,
+        )  # fmt: skip
         states[k, live] = x[live]
         measured_q[k, live] = q_measured[live]
         forces[k, live] = np.stack(

@@ -22,7 +22,7 @@ from funnelgrasp.plant.model import FingerModel
 from funnelgrasp.plant.system import FingerPlant, contact_state, pack_plants
 
 __all__ = [
-    "DEFAULT_DT",
+    "DEFAULT_PHYSICS_DT",
     "PiecewiseConstantInput",
     "as_state_batch",
     "integrate",
@@ -37,7 +37,7 @@ Array = npt.NDArray[np.float64]
 #: 114 rad/s and the fastest damping rate about 400 1/s; at 1e-4 s RK4 stays
 #: within about 2e-9 rad of an rtol-1e-12 solution over 0.5 s and the energy
 #: drifts by less than 1e-8 over 1 s (tests/sim/test_accuracy.py).
-DEFAULT_DT = 1e-4
+DEFAULT_PHYSICS_DT = 1e-4
 
 
 def as_state_batch(x0: npt.ArrayLike) -> tuple[Array, bool]:
@@ -69,7 +69,7 @@ def rk4_step(
     u: Array,
     p: Array,
     t: float = 0.0,
-    dt: float = DEFAULT_DT,
+    dt: float = DEFAULT_PHYSICS_DT,
     n_steps: int = 1,
     status: npt.NDArray[np.int8] | None = None,
     out: Array | None = None,
@@ -186,7 +186,7 @@ def integrate(
     x0: npt.ArrayLike,
     timepts: npt.ArrayLike,
     inputs: PiecewiseConstantInput | None = None,
-    dt: float = DEFAULT_DT,
+    dt: float = DEFAULT_PHYSICS_DT,
 ) -> tuple[Array, npt.NDArray[np.int8]]:
     """Open-loop RK4 from ``x0``, recorded at ``timepts``.
 

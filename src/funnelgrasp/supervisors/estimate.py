@@ -7,7 +7,7 @@ controller's observer:
 =================  =====  ===========================================================
 feature            unit   estimate
 =================  =====  ===========================================================
-``closure``        N      tendon tension whose rest pose is nearest the measured ``q``
+``rest_tension``        N      tendon tension whose rest pose is nearest the measured ``q``
                           (``(q − q_rest)ᵀ P / |P|²``, ``P = K⁻¹ J_aᵀ`` the rest path);
                           0 at the rest pose, negative when opened past it
 ``off_path``       rad    distance of ``q`` from that rest pose
@@ -42,9 +42,8 @@ import numpy.typing as npt
 
 from funnelgrasp.controllers.actuation import TendonActuation
 from funnelgrasp.controllers.estimators import VelocityEstimator
-from funnelgrasp.controllers.manipulation import SLIDE_DIRECTION
-from funnelgrasp.envs.tasks import ObjectRanges
 from funnelgrasp.plant import FingerModel, FingerParams
+from funnelgrasp.tasks import SLIDE_DIRECTION, ObjectRanges
 
 __all__ = [
     "BASE_FEATURES",
@@ -58,7 +57,7 @@ __all__ = [
 Array = npt.NDArray[np.float64]
 
 BASE_FEATURES = (
-    "closure",
+    "rest_tension",
     "off_path",
     "speed",
     "force",
@@ -91,7 +90,7 @@ WORLD = {
 #: the physically meaningful span of each (tension up to F_max, speeds the
 #: finger reaches, forces up to the safety limit); the world's where it has one
 SAMPLING_RANGE = {
-    "closure": (-1.0, 10.0),
+    "rest_tension": (-1.0, 10.0),
     "off_path": (0.0, 0.5),
     "speed": (0.0, 10.0),
     "force": (0.0, 5.0),
@@ -413,11 +412,11 @@ class GraspEstimator:
         self._t = None
         self._history.clear()
 
-    def closure(self, q: npt.ArrayLike) -> tuple[Array, Array]:
-        """``(closure [N], off_path [rad])`` of poses ``q`` ``(..., 2)``."""
+    def pose_features(self, q: npt.ArrayLike) -> tuple[Array, Array]:
+        """``(rest_tension [N], off_path [rad])`` of poses ``q`` ``(..., 2)``."""
         q = np.asarray(q, dtype=np.float64)
-        closure = self.tendon.closure(q)
-        return closure, np.linalg.norm(q - self.tendon.equilibrium(closure), axis=-1)
+        rest_tension = self.tendon.rest_tension(q)
+        return rest_tension, np.linalg.norm(q - self.tendon.equilibrium(rest_tension), axis=-1)
 
     def confirm_touch(self) -> None:
         """A contact is confirmed now: take where it began as the touch point.
@@ -472,7 +471,7 @@ class GraspEstimator:
             )
         self._t = t
         self._history.append((self.force, q))
-        closure, off_path = self.closure(q)
+        rest_tension, off_path = self.pose_features(q)
         travel = (
             0.0
             if self.touch_point is None
@@ -484,7 +483,7 @@ class GraspEstimator:
         manipulating = float(obs[7]) if obs.shape[0] > 7 else 0.0
         return complete(
             [
-                float(closure),
+                float(rest_tension),
                 float(off_path),
                 self.speed,
                 self.force,

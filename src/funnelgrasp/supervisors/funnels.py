@@ -37,9 +37,9 @@ import numpy as np
 import numpy.typing as npt
 
 from funnelgrasp.controllers.base import PIDController
-from funnelgrasp.envs.tasks import ObjectRanges, TaskLimits
 from funnelgrasp.supervisors.estimate import Box, GraspEstimator
 from funnelgrasp.supervisors.policy import GraspControllers
+from funnelgrasp.tasks import ObjectRanges, TaskLimits
 
 __all__ = ["FunnelLike", "GraspFunnel", "grasp_funnels"]
 
@@ -122,12 +122,12 @@ def grasp_funnels(
         goal=Box(
             {
                 "force": (-inf, touch - 0.04),
-                "closure": (plan.preshape_tension - 0.1, plan.preshape_tension + 0.1),
+                "rest_tension": (plan.preshape_tension - 0.1, plan.preshape_tension + 0.1),
                 "off_path": (0.0, 0.05),
                 "speed": (0.0, 0.3),
             }
         ),
-        make=lambda obs, est: plan.preshape(),
+        make=lambda obs, est: plan.preshape_controller(),
         evidence=dict(design),
     )
     approach = GraspFunnel(
@@ -137,7 +137,7 @@ def grasp_funnels(
         domain=Box(
             {
                 "force": (-inf, 0.7),
-                "closure": (plan.preshape_tension - 0.2, last_touch),
+                "rest_tension": (plan.preshape_tension - 0.2, last_touch),
                 "off_path": (0.0, 0.1),
                 "speed": (0.0, 1.5),
             }
@@ -147,12 +147,12 @@ def grasp_funnels(
                 # a light contact: what the stabilization's entry takes
                 "force": (touch + 0.08, 0.63),
                 "force_error": (-inf, 0.23),
-                "closure": (plan.preshape_tension - 0.15, last_touch - 0.05),
+                "rest_tension": (plan.preshape_tension - 0.15, last_touch - 0.05),
                 "off_path": (0.0, 0.09),
                 "speed": (0.0, 0.8),
             }
         ),
-        make=lambda obs, est: plan.close(obs),
+        make=lambda obs, est: plan.close_controller(obs),
         evidence=dict(design),
     )
     stabilize = GraspFunnel(
@@ -174,7 +174,7 @@ def grasp_funnels(
                 "manipulating": (1.0, 1.0),
             }
         ),
-        make=lambda obs, est: plan.stabilize(obs),
+        make=lambda obs, est: plan.stabilize_controller(obs),
         evidence=dict(design),
     )
     manipulate = GraspFunnel(
@@ -195,7 +195,7 @@ def grasp_funnels(
                 "manipulating": (1.0, 1.0),
             }
         ),
-        make=lambda obs, est: plan.manipulate(obs, est.touch_point),
+        make=lambda obs, est: plan.manipulate_controller(obs, est.touch_point),
         evidence=dict(design),
     )
     return [preshape, approach, stabilize, manipulate]

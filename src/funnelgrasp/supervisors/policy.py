@@ -30,9 +30,9 @@ from funnelgrasp.controllers import (
 )
 from funnelgrasp.controllers.actuation import TendonActuation
 from funnelgrasp.controllers.base import PIDController
-from funnelgrasp.envs.tasks import ObjectRanges
 from funnelgrasp.plant import FingerModel, FingerParams
 from funnelgrasp.sim.closed_loop import Measurement
+from funnelgrasp.tasks import ObjectRanges
 
 __all__ = ["GraspControllers", "Switch", "SwitchingPolicy"]
 
@@ -104,14 +104,14 @@ class GraspControllers:
                 )
         self.model = FingerModel(self.params)
 
-    def preshape(self) -> PIDController:
+    def preshape_controller(self) -> PIDController:
         """GAC to the preshape pose."""
         return GraspApproachController(
             self.params, self.model.static_equilibrium(self.preshape_tension),
             duration=self.preshape_time, action_mode="tendon",
         )  # fmt: skip
 
-    def close(self, obs: Array | None = None) -> PIDController:
+    def close_controller(self, obs: Array | None = None) -> PIDController:
         """GAC from where the finger is to the closed pose, slowly.
 
         From the preshape pose the move takes ``close_time``; from elsewhere
@@ -121,8 +121,8 @@ class GraspControllers:
         """
         duration = self.close_time
         if obs is not None:
-            closure = float(TendonActuation(self.params).closure(obs[OBS_Q]))
-            share = (self.close_tension - closure) / (
+            rest_tension = float(TendonActuation(self.params).rest_tension(obs[OBS_Q]))
+            share = (self.close_tension - rest_tension) / (
                 self.close_tension - self.preshape_tension
             )
             duration = self.close_time * min(max(share, 0.1), 2.0)
@@ -131,7 +131,7 @@ class GraspControllers:
             duration=duration, action_mode="tendon",
         )  # fmt: skip
 
-    def stabilize(self, obs: Array) -> PIDController:
+    def stabilize_controller(self, obs: Array) -> PIDController:
         """The contact-force controller on the observed ``F_ref``."""
         return ContactForceController(
             self.params,
@@ -140,7 +140,7 @@ class GraspControllers:
             force_time_constant=self.force_time_constant,
         )
 
-    def manipulate(self, obs: Array, touch_point: Array | None) -> PIDController:
+    def manipulate_controller(self, obs: Array, touch_point: Array | None) -> PIDController:
         """The manipulation controller on the observed ``s*`` from ``touch_point`` [m]."""
         return ManipulationController(
             self.params, target=float(obs[OBS_TARGET]), touch_point=touch_point,
@@ -180,13 +180,13 @@ class SwitchingPolicy(abc.ABC):
     def _build(self, name: str, obs: Array) -> PIDController:
         plan = self.controllers
         if name == "preshape":
-            return plan.preshape()
+            return plan.preshape_controller()
         if name == "close":
-            return plan.close(obs)
+            return plan.close_controller(obs)
         if name == "stabilize":
-            return plan.stabilize(obs)
+            return plan.stabilize_controller(obs)
         if name == "manipulate":
-            return plan.manipulate(obs, self.touch_point)
+            return plan.manipulate_controller(obs, self.touch_point)
         raise ValueError(
             "controller name must be 'preshape', 'close', 'stabilize' or 'manipulate', "
             f"got {name!r}"

@@ -62,7 +62,7 @@ Array = npt.NDArray[np.float64]
 #: force in steady free motion; impacts and the observer's bias in contact
 #: exceed them (the contact funnels' wide speed bounds and the dwell absorb it).
 DEFAULT_MARGIN: dict[str, float] = {
-    "closure": 0.02,
+    "rest_tension": 0.02,
     "off_path": 0.005,
     "speed": 0.3,
     "force": 0.03,

@@ -1,33 +1,47 @@
-"""The tasks of a grasp: constants, the unknown object's ranges, starting states.
+"""The tasks of a grasp, defined once: names, phases, limits, the unknown object's ranges.
 
-Everything an episode draws comes from the env's ``np_random`` through
-:func:`sample_episode`; the numbers below are the documented ranges and limits
-(they appear in the env's docstring).
+Everything here is a definition (what a task is, what it measures, where its
+objects come from); drawing an episode from these ranges is the environment's
+job (:mod:`funnelgrasp.envs.episodes`). The controllers, the funnels and the
+supervisor read the same definitions, so that a limit or a range is typed in
+one place: the numbers below are the documented ranges and limits (they appear
+in the env's docstring).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from funnelgrasp.checks import (
+    check_interval,
+    check_positive,
+    check_range,
+    dataclass_from_data,
+    dataclass_to_data,
+)
 from funnelgrasp.plant import DiskObject, FingerModel, FingerParams, FingerPlant
-from funnelgrasp.plant.params import check_positive
 from funnelgrasp.plant.system import contact_state
 
 __all__ = [
+    "OBSERVATION_NAMES",
     "PHASES",
+    "SLIDE_DIRECTION",
     "TASKS",
-    "Episode",
+    "TASK_PHASE",
+    "VELOCITY_NAMES",
     "ObjectRanges",
     "TaskLimits",
+    "closing_direction",
     "nominal_object",
+    "object_material",
+    "place_touching",
     "pose_pressing",
-    "sample_episode",
 ]
 
 #: Task names, in the order of a grasp ("free" is the finger alone).
@@ -39,13 +53,50 @@ TASK_PHASE = {"free": None, "approach": 0, "stabilize": 1, "manipulate": 2, "ful
 #: The slide of a movable object: the fingertip pushes it along -x (the palm's
 #: length), and its spring pulls it back.
 SLIDE_DIRECTION = (-1.0, 0.0)
+#: What a controller observes, in order: the measured joint angles and fingertip
+#: force, the task's references and its phase one-hot (the env's observation;
+#: the true velocities are appended, :data:`VELOCITY_NAMES`, only on request).
+OBSERVATION_NAMES = (
+    "q_p",
+    "q_d",
+    "contact_force",
+    "force_reference",
+    "target",
+    "phase_approach",
+    "phase_stabilize",
+    "phase_manipulate",
+)
+VELOCITY_NAMES = ("qdot_p", "qdot_d")
 
 
+#: the scalar limits and their units (each must be positive)
 _LIMIT_UNITS = {
-    "tension_max": "N", "joint_torque_max": "N·m", "safety_force": "N", "impact_bound": "N",
-    "touch_force": "N", "force_tolerance": "N", "position_tolerance": "m", "dwell": "s",
-    "lost_contact_time": "s", "approach_dwell": "s",
-}  # fmt: skip
+    "tension_max": "N",
+    "joint_torque_max": "N·m",
+    "safety_force": "N",
+    "impact_bound": "N",
+    "touch_force": "N",
+    "force_tolerance": "N",
+    "position_tolerance": "m",
+    "dwell": "s",
+    "lost_contact_time": "s",
+    "approach_dwell": "s",
+}
+#: each range's unit and the smallest value its low end may take
+_RANGE_UNITS = {
+    "touch_tension": ("N", 0.0),
+    "approach_angle": ("rad", -math.inf),
+    "radius": ("m", 1e-6),
+    "contact_stiffness": ("N/m^1.5", 1e-6),
+    "contact_damping": ("s/m", 0.0),
+    "friction": ("-", 0.0),
+    "mass": ("kg", 1e-9),
+    "slide_stiffness": ("N/m", 0.0),
+    "slide_damping": ("N·s/m", 0.0),
+    "initial_force": ("N", 0.0),
+    "force_reference": ("N", 0.0),
+    "target": ("m", -math.inf),
+}
 
 
 @dataclass(frozen=True)
@@ -86,29 +137,41 @@ class TaskLimits:
 
     def __post_init__(self) -> None:
         """Check every bound is finite and ordered and every threshold positive."""
-        for name in (
-            "tension_max",
-            "joint_torque_max",
-            "safety_force",
-            "impact_bound",
-            "touch_force",
-            "force_tolerance",
-            "position_tolerance",
-            "dwell",
-            "lost_contact_time",
-            "approach_dwell",
-        ):
-            check_positive(name, getattr(self, name), _LIMIT_UNITS[name])
-        for name, pair in (
-            ("joint_limits[0]", self.joint_limits[0]),
-            ("joint_limits[1]", self.joint_limits[1]),
-            ("force_band", self.force_band),
-        ):
-            low, high = (float(v) for v in pair)
-            if not (math.isfinite(low) and math.isfinite(high) and low < high):
-                raise ValueError(
-                    f"{name} must be a finite (low, high) with low < high, got {pair!r}"
-                )
+        for name, unit in _LIMIT_UNITS.items():
+            object.__setattr__(self, name, check_positive(name, getattr(self, name), unit))
+        joints = self.joint_limits
+        if not (isinstance(joints, tuple | list) and len(joints) == 2):
+            raise ValueError(
+                "joint_limits must be ((q_p_min, q_p_max), (q_d_min, q_d_max)) [rad], "
+                f"got {joints!r}"
+            )
+        object.__setattr__(
+            self,
+            "joint_limits",
+            tuple(
+                check_interval(f"joint_limits[{k}]", pair, "rad", strict=True)
+                for k, pair in enumerate(joints)
+            ),
+        )
+        object.__setattr__(
+            self,
+            "force_band",
+            check_interval("force_band", self.force_band, "N", floor=0.0, strict=True),
+        )
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TaskLimits:
+        """From a mapping of its fields (lists for the pairs, as JSON and YAML give them).
+
+        Raises:
+            TypeError: On a name that is not a field.
+            ValueError: On a value out of its range.
+        """
+        return dataclass_from_data(cls, data, "limits")
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready ``dict`` (:meth:`from_dict` reads it back)."""
+        return dataclass_to_data(self)
 
 
 @dataclass(frozen=True)
@@ -153,43 +216,29 @@ class ObjectRanges:
     target: tuple[float, float] = (0.003, 0.012)
 
     def __post_init__(self) -> None:
-        """Check every range is finite and ordered."""
-        for name, value in self.__dict__.items():
-            if name == "movable_probability":
-                if not 0.0 <= value <= 1.0:
-                    raise ValueError(
-                        f"movable_probability must be in [0, 1], got {value!r}"
-                    )
-                continue
-            low, high = value
-            if not (math.isfinite(low) and math.isfinite(high) and low <= high):
-                raise ValueError(
-                    f"{name} must be a finite (low, high) with low <= high, got {value!r}"
-                )
+        """Check every range is finite, ordered and physical (named with its unit)."""
+        for name, (unit, floor) in _RANGE_UNITS.items():
+            pair = check_interval(name, getattr(self, name), unit, floor=floor)
+            object.__setattr__(self, name, pair)
+        object.__setattr__(
+            self,
+            "movable_probability",
+            check_range("movable_probability", self.movable_probability, "-", 0.0, 1.0),
+        )
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ObjectRanges:
+        """From a mapping of its fields (lists for the ranges, as JSON and YAML give them).
+
+        Raises:
+            TypeError: On a name that is not a field.
+            ValueError: On a range that is not finite, ordered and physical.
+        """
+        return dataclass_from_data(cls, data, "object_ranges")
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready ``dict``."""
-        return {
-            k: list(v) if isinstance(v, tuple) else v for k, v in self.__dict__.items()
-        }
-
-
-@dataclass
-class Episode:
-    """What one episode starts from (drawn by :func:`sample_episode`)."""
-
-    q: npt.NDArray[np.float64]
-    qdot: npt.NDArray[np.float64]
-    obj: DiskObject | None
-    force_reference: float = 0.0
-    target: float = 0.0
-    initial_force: float = 0.0
-    noise_key: int = 0
-    sine_phase: float = 0.0
-
-
-def _uniform(rng: np.random.Generator, bounds: tuple[float, float]) -> float:
-    return float(rng.uniform(bounds[0], bounds[1]))
+        """A JSON-ready ``dict`` (:meth:`from_dict` reads it back)."""
+        return dataclass_to_data(self)
 
 
 def closing_direction(model: FingerModel, tension: float) -> npt.NDArray[np.float64]:
@@ -200,7 +249,7 @@ def closing_direction(model: FingerModel, tension: float) -> npt.NDArray[np.floa
     return velocity / np.linalg.norm(velocity)
 
 
-def _material(
+def object_material(
     pick: Callable[[tuple[float, float]], float], ranges: ObjectRanges, movable: bool
 ) -> dict:
     """The object's material, each quantity ``pick(range)`` (a draw or the midpoint)."""
@@ -220,17 +269,11 @@ def _material(
     return material
 
 
-def _draw_material(
-    rng: np.random.Generator, ranges: ObjectRanges, movable: bool
-) -> dict:
-    return _material(lambda bounds: _uniform(rng, bounds), ranges, movable)
-
-
 def _middle(bounds: tuple[float, float]) -> float:
     return 0.5 * (bounds[0] + bounds[1])
 
 
-def _place_touching(
+def place_touching(
     model: FingerModel, tension: float, angle: float, material: dict, penetration: float
 ) -> DiskObject:
     """A disk touching the fingertip at the rest pose under ``tension`` [N].
@@ -263,11 +306,11 @@ def nominal_object(
     """
     params = params if params is not None else FingerParams()
     ranges = ranges if ranges is not None else ObjectRanges()
-    return _place_touching(
+    return place_touching(
         FingerModel(params),
         _middle(ranges.touch_tension),
         _middle(ranges.approach_angle),
-        _material(_middle, ranges, movable),
+        object_material(_middle, ranges, movable),
         penetration=0.0,
     )
 
@@ -314,58 +357,3 @@ def pose_pressing(
     return model.static_equilibrium(high)
 
 
-def sample_episode(
-    task: str,
-    params: FingerParams,
-    ranges: ObjectRanges,
-    rng: np.random.Generator,
-    limits: TaskLimits,
-) -> Episode:
-    """Draw the starting state, the unknown object and the task's references."""
-    model = FingerModel(params)
-    movable = (
-        task in ("manipulate", "full") or rng.uniform() < ranges.movable_probability
-    )
-    episode_force_ref = _uniform(rng, ranges.force_reference)
-    target = _uniform(rng, ranges.target)
-    force = _uniform(rng, ranges.initial_force)
-    if task == "free":
-        q = params.q_rest + rng.uniform(-0.2, 0.2, 2)
-        obj = None
-    elif task in ("approach", "full"):
-        q = params.q_rest + rng.uniform(-0.1, 0.1, 2)
-        for _ in range(20):  # redraw the rare object that overlaps the open finger
-            obj = _place_touching(
-                model,
-                _uniform(rng, ranges.touch_tension),
-                _uniform(rng, ranges.approach_angle),
-                _draw_material(rng, ranges, movable),
-                penetration=0.0,
-            )
-            if (
-                contact_state(
-                    FingerPlant(params, obj), np.r_[q, 0, 0, 0, 0]
-                ).penetration.max()
-                < -2e-3
-            ):
-                break
-    else:  # stabilize, manipulate: start in contact, in a grasp pose
-        tension = _uniform(rng, ranges.touch_tension)
-        q = model.static_equilibrium(tension)
-        material = _draw_material(rng, ranges, movable)
-        penetration = (force / material["contact_stiffness"]) ** (1 / 1.5)
-        obj = _place_touching(
-            model, tension, _uniform(rng, ranges.approach_angle), material, penetration
-        )
-    return Episode(
-        q=np.asarray(q, dtype=np.float64),
-        qdot=np.zeros(2),
-        obj=obj,
-        force_reference=episode_force_ref
-        if task in ("stabilize", "manipulate", "full")
-        else 0.0,
-        target=target if task in ("manipulate", "full") else 0.0,
-        initial_force=force,
-        noise_key=int(rng.integers(0, 2**63 - 1)),
-        sine_phase=float(rng.uniform(0.0, 2 * math.pi)),
-    )

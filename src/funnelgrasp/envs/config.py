@@ -1,0 +1,296 @@
+"""The environment's configuration as data: one frozen dataclass, every field checked.
+
+``gym.make("UnderactuatedFinger-v0", **kwargs)``, ``gym.make_vec`` and the SB3
+``VecEnv`` all turn their keyword arguments into one :class:`FingerEnvConfig`.
+Each structured argument (``params``, ``observation_noise``, ``force_sensor``,
+``object_ranges``, ``limits``, ``reward_weights``) takes its class or a plain
+mapping of its fields, so a configuration can be written in JSON or YAML (RL
+Zoo's and Hydra's ``env_kwargs``) and ``env.spec.to_json()`` round-trips:
+:meth:`FingerEnvConfig.to_kwargs` gives the same configuration as plain data.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import numbers
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from funnelgrasp.checks import (
+    check_nonnegative,
+    check_positive,
+    dataclass_from_data,
+    dataclass_to_data,
+)
+from funnelgrasp.plant import FingerParams
+from funnelgrasp.plant.sensors import (
+    CompositeNoise,
+    ForceSensor,
+    GaussianNoise,
+    MeasurementNoise,
+    QuantisationNoise,
+    SinusoidalNoise,
+    default_sensors,
+    noise_from_data,
+    noise_to_data,
+)
+from funnelgrasp.sim import ACTION_MODES, DEFAULT_PHYSICS_DT
+from funnelgrasp.tasks import TASKS, ObjectRanges, TaskLimits
+
+__all__ = [
+    "CONTROL_DT",
+    "MAX_EPISODE_STEPS",
+    "MAX_SUBSTEPS",
+    "NOISE_PRESETS",
+    "RENDER_MODES",
+    "FingerEnvConfig",
+    "RewardWeights",
+    "plain_kwargs",
+]
+
+#: [s] default env step (the 1 kHz control rate)
+CONTROL_DT = 1e-3
+#: [steps] default episode length: 5 s at the default 1 kHz control rate
+MAX_EPISODE_STEPS = 5000
+#: most RK4 substeps one env step may take (``control_dt / physics_dt``)
+MAX_SUBSTEPS = 10_000
+#: named noise presets accepted by ``observation_noise``
+NOISE_PRESETS = ("default", "gaussian", "sinusoid", "quantised", "all")
+RENDER_MODES = ("human", "rgb_array")
+#: [px] the range of ``render_size``
+RENDER_SIZES = (16, 4096)
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the shaped reward's terms [-], each finite and non-negative.
+
+    The shaping terms are rates per second (each step adds rate × control
+    period), each capped, so that a whole episode's shaping costs at most about
+    5 per second; the failure penalty is larger than that over the default
+    episode, so failing never pays.
+
+    Attributes:
+        distance: ``approach``: per 5 cm of gap between finger and object, per
+            second (gap capped at 0.2 m).
+        impact: ``approach``: per newton above the impact bound, per second.
+        force: ``stabilize``: per newton of ``|F − F_ref|``, per second.
+        position: ``manipulate``: per centimetre of ``|s − s*|``, per second.
+        band: ``manipulate``: per newton outside the force band, per second.
+        ctrl: Per squared action (normalised to its bound), per second.
+        success: Bonus when a phase is completed.
+        failure: Penalty when the episode fails.
+    """
+
+    distance: float = 1.0
+    impact: float = 1.0
+    force: float = 1.0
+    position: float = 1.0
+    band: float = 1.0
+    ctrl: float = 0.1
+    success: float = 10.0
+    failure: float = 100.0
+
+    def __post_init__(self) -> None:
+        """Every weight is finite and non-negative."""
+        for f in dataclasses.fields(self):
+            value = check_nonnegative(
+                f"reward_weights.{f.name}", getattr(self, f.name), "-"
+            )
+            object.__setattr__(self, f.name, value)
+
+
+def _noise_preset(name: str) -> MeasurementNoise:
+    gaussian = GaussianNoise(5e-4)
+    sine = SinusoidalNoise(0.01, 5000.0, phase=None)  # the phase drawn per episode
+    quantised = QuantisationNoise()
+    return {
+        "default": default_sensors()[0],
+        "gaussian": gaussian,
+        "sinusoid": sine,
+        "quantised": quantised,
+        "all": CompositeNoise((gaussian, sine, quantised)),
+    }[name]
+
+
+def _choice(name: str, value: Any, choices: tuple[Any, ...]) -> Any:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class FingerEnvConfig:
+    """Every keyword argument of ``UnderactuatedFinger-v0``, checked once.
+
+    Attributes:
+        task: ``"free"``, ``"approach"``, ``"stabilize"``, ``"manipulate"`` or ``"full"``.
+        action_mode: ``"tendon"`` (tension [N]) or ``"joint_torque"`` (two torques [N·m]).
+        params: The finger; Table II by default. A mapping of
+            :class:`~funnelgrasp.plant.FingerParams` fields is accepted.
+        control_dt: Seconds per env step, in (0, inf) [s].
+        physics_dt: Largest RK4 substep, in [control_dt / 10 000, inf) [s].
+        observation_noise: Joint-angle noise: a preset name
+            (:data:`NOISE_PRESETS`), a noise model, its mapping
+            (``{"kind": "gaussian", "std": 5e-4}``, see
+            :func:`~funnelgrasp.plant.sensors.noise_from_data`) or ``None`` (exact).
+        force_sensor: The fingertip force sensor (or a mapping of its fields);
+            ``None``: the default sensor, or an exact one with the same ±20 N
+            range when ``observation_noise`` is ``None``.
+        observe_velocity: Append the true joint velocities to the observation
+            (ablations); a bool.
+        object_ranges: Where the unknown object is drawn from (or a mapping).
+        limits: Bounds and thresholds of the tasks (or a mapping).
+        reward_weights: Weights of the reward terms (or a mapping).
+        render_mode: ``None``, ``"human"`` or ``"rgb_array"``.
+        render_size: Frame width and height, an integer in [16, 4096] [px].
+
+    Raises:
+        TypeError: On an unknown keyword (:meth:`from_kwargs`), an unknown
+            field in a mapping, or a value of the wrong type.
+        ValueError: On a value out of its range (the message names the field,
+            the range with its unit, and the value).
+
+    Example:
+        >>> config = FingerEnvConfig(task="approach", reward_weights={"success": 100.0})
+        >>> FingerEnvConfig.from_kwargs(**config.to_kwargs()) == config
+        True
+    """
+
+    task: str = "full"
+    action_mode: str = "tendon"
+    params: FingerParams = field(default_factory=FingerParams)
+    control_dt: float = CONTROL_DT
+    physics_dt: float = DEFAULT_PHYSICS_DT
+    observation_noise: str | MeasurementNoise | None = "default"
+    force_sensor: ForceSensor | None = None
+    observe_velocity: bool = False
+    object_ranges: ObjectRanges = field(default_factory=ObjectRanges)
+    limits: TaskLimits = field(default_factory=TaskLimits)
+    reward_weights: RewardWeights = field(default_factory=RewardWeights)
+    render_mode: str | None = None
+    render_size: int = 400
+
+    def __post_init__(self) -> None:
+        """Check every field; turn mappings into their classes."""
+        _choice("task", self.task, TASKS)
+        _choice("action_mode", self.action_mode, ACTION_MODES)
+        _choice("render_mode", self.render_mode, (None, *RENDER_MODES))
+        set_field = object.__setattr__
+        for name, cls in (
+            ("params", FingerParams),
+            ("object_ranges", ObjectRanges),
+            ("limits", TaskLimits),
+            ("reward_weights", RewardWeights),
+        ):
+            value = getattr(self, name)
+            set_field(self, name, cls() if value is None else value)
+            set_field(self, name, dataclass_from_data(cls, getattr(self, name), name))
+        if self.force_sensor is not None:
+            sensor = dataclass_from_data(ForceSensor, self.force_sensor, "force_sensor")
+            set_field(self, "force_sensor", sensor)
+        set_field(self, "observation_noise", self._checked_noise())
+        control_dt = check_positive("control_dt", self.control_dt, "s")
+        physics_dt = check_positive("physics_dt", self.physics_dt, "s")
+        if control_dt / physics_dt > MAX_SUBSTEPS:
+            raise ValueError(
+                f"physics_dt must be at least control_dt / {MAX_SUBSTEPS} = "
+                f"{control_dt / MAX_SUBSTEPS:.3g} s, got {self.physics_dt!r}"
+            )
+        set_field(self, "control_dt", control_dt)
+        set_field(self, "physics_dt", physics_dt)
+        if not isinstance(self.observe_velocity, bool):
+            raise TypeError(
+                f"observe_velocity must be a bool, got {self.observe_velocity!r}"
+            )
+        size, (low, high) = self.render_size, RENDER_SIZES
+        if (
+            not isinstance(size, numbers.Integral)
+            or isinstance(size, bool)
+            or not low <= size <= high
+        ):
+            raise ValueError(
+                f"render_size must be an integer in [{low}, {high}] [px], got {size!r}"
+            )
+        set_field(self, "render_size", int(size))
+
+    def _checked_noise(self) -> str | MeasurementNoise | None:
+        noise = self.observation_noise
+        if isinstance(noise, str):
+            return _choice("observation_noise", noise, NOISE_PRESETS)
+        if isinstance(noise, Mapping):
+            return noise_from_data(noise, "observation_noise")
+        if noise is not None and not isinstance(
+            noise, GaussianNoise | SinusoidalNoise | QuantisationNoise | CompositeNoise
+        ):
+            raise TypeError(
+                f"observation_noise must be None, one of {NOISE_PRESETS}, a noise "
+                f"model or its mapping, got {type(noise).__name__}"
+            )
+        return noise
+
+    @classmethod
+    def from_kwargs(cls, **kwargs: Any) -> FingerEnvConfig:
+        """The configuration of ``gym.make``'s keyword arguments.
+
+        Raises:
+            TypeError: On a keyword that is not a field (named in the message).
+        """
+        names = [f.name for f in dataclasses.fields(cls)]
+        for key in kwargs:
+            if key not in names:
+                raise TypeError(f"unrecognized keyword: {key}; expected some of {names}")
+        return cls(**kwargs)
+
+    @property
+    def joint_noise(self) -> MeasurementNoise | None:
+        """The joint-angle noise model (a preset resolved)."""
+        noise = self.observation_noise
+        return _noise_preset(noise) if isinstance(noise, str) else noise
+
+    @property
+    def sensor(self) -> ForceSensor:
+        """The force sensor: the given one, the default, or an exact one of ±20 N."""
+        if self.force_sensor is not None:
+            return self.force_sensor
+        default = default_sensors()[1]
+        if self.observation_noise is None:
+            return ForceSensor(max_force=default.max_force)
+        return default
+
+    def to_kwargs(self) -> dict[str, Any]:
+        """The configuration as plain data: ``gym.make``'s keyword arguments, JSON-ready."""
+        kwargs = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        for name in ("params", "object_ranges", "limits", "reward_weights"):
+            kwargs[name] = dataclass_to_data(kwargs[name])
+        if self.force_sensor is not None:
+            kwargs["force_sensor"] = dataclass_to_data(self.force_sensor)
+        if not isinstance(self.observation_noise, str):
+            kwargs["observation_noise"] = noise_to_data(self.observation_noise)
+        return kwargs
+
+
+def plain_kwargs(kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """``kwargs`` with every structured value as plain data (for a JSON-ready ``EnvSpec``).
+
+    Keys the configuration does not know are left as they are.
+    """
+    plain = dict(kwargs)
+    structured = {
+        "params",
+        "object_ranges",
+        "limits",
+        "reward_weights",
+        "force_sensor",
+        "observation_noise",
+    }
+    for name in structured & set(plain):
+        value = plain[name]
+        if isinstance(value, str | Mapping) or value is None:
+            continue
+        if name == "observation_noise":
+            plain[name] = noise_to_data(value)
+        elif dataclasses.is_dataclass(value):
+            plain[name] = dataclass_to_data(value)
+    return plain
