@@ -185,3 +185,62 @@ def test_funnels_writes_the_verify_report_and_the_domains(tmp_path, capsys):
     )
     assert report["config"]["seed"] == 1
     assert "95% lower" in capsys.readouterr().out
+
+
+def _subcommand_configs():
+    import importlib
+
+    from funnelgrasp.cli import subcommands
+
+    for name, _, _, path in subcommands():
+        module, cls = path.split(":")
+        yield name, getattr(importlib.import_module(module), cls)
+
+
+@pytest.mark.parametrize(("name", "config"), list(_subcommand_configs()))
+def test_each_command_takes_its_configurations_defaults_choices_and_units(
+    name, config, capsys
+):
+    """The options are the configuration's fields: same defaults, choices, help, units."""
+    import dataclasses
+
+    from funnelgrasp.cli import build_parser, config_from_args
+
+    parser = build_parser()
+    args = parser.parse_args([name])
+    built = config_from_args(config, args)
+    assert built == config()
+    with pytest.raises(SystemExit):
+        parser.parse_args([name, "--help"])
+    text = capsys.readouterr().out
+    for field in dataclasses.fields(config):
+        if not field.metadata.get("command_line", True):
+            continue
+        assert f"--{field.name.replace('_', '-')}" in text
+        if field.metadata.get("unit"):
+            assert f"[{field.metadata['unit']}]" in " ".join(text.split())
+        for choice in field.metadata.get("choices") or ():
+            assert str(choice) in text
+
+
+def test_a_value_the_configuration_refuses_is_an_argparse_error(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["evaluate", "--episodes", "0", "--out", "/nonexistent/never"])
+    assert exit_info.value.code == 2
+    assert "episodes must be at least 1, got 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["fig2", "--rate", "0"])
+    assert "rate must be positive and finite" in capsys.readouterr().err
+
+
+def test_the_yaml_entries_are_the_trainable_tasks():
+    from importlib import resources
+
+    import yaml
+
+    from funnelgrasp.rl.train import ALGOS, ENV_ID, TRAINABLE_TASKS
+
+    for algo in ALGOS:
+        text = resources.files("funnelgrasp.rl").joinpath(f"hyperparams/{algo}.yml")
+        entries = yaml.safe_load(text.read_text())
+        assert sorted(entries) == sorted(f"{ENV_ID}/{task}" for task in TRAINABLE_TASKS)

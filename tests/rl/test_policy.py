@@ -82,7 +82,7 @@ def test_the_policy_maps_its_unit_action_onto_the_tension_bounds_and_holds_it(
     assert np.all(held == held[:, :1])  # one decision per hold
     # a new episode decides at once
     first, _ = policy.predict(np.zeros(8, np.float32), episode_start=True)
-    assert policy._since == 1
+    assert policy.steps_since_decision == 1
     assert first.shape == (1,)
 
 

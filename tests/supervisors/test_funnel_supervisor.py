@@ -109,7 +109,7 @@ def test_the_running_funnel_contains_the_estimate_unless_none_does() -> None:
     seen = {"contained": 0, "none": 0}
 
     def check(sup: FunnelSupervisor) -> None:
-        k = sup._index
+        k = sup.active_index
         if sup.contains(k, sup.estimate):
             seen["contained"] += 1
             return
@@ -117,8 +117,8 @@ def test_the_running_funnel_contains_the_estimate_unless_none_does() -> None:
             sup.contains(j, sup.estimate) for j in range(len(sup.funnels))
         ), f"{sup.active} runs outside its domain while another contains {sup.estimate}"
         # documented: the nearest domain, the active one kept within the band
-        nearest = sup._violation(sup.nearest(sup.estimate), sup.estimate)
-        assert sup._violation(k, sup.estimate) <= nearest + 1.0 + sup.entry_band + 1e-12
+        nearest = sup.violation(sup.nearest(sup.estimate), sup.estimate)
+        assert sup.violation(k, sup.estimate) <= nearest + 1.0 + sup.entry_band + 1e-12
         seen["none"] += 1
 
     env = _env()
@@ -261,7 +261,7 @@ def test_bad_arguments_name_themselves() -> None:
     with pytest.raises(ValueError, match=r"margin\['force'\].*\[N\]"):
         FunnelSupervisor(margin={"force": -0.1})
     with pytest.raises(ValueError, match="name must be one of the funnels"):
-        FunnelSupervisor()._build("bogus", np.zeros(8))
+        FunnelSupervisor().build("bogus", np.zeros(8))
     with pytest.raises(TypeError, match="domain must be a Box"):
         GraspFunnel("x", {"force": (0, 1)}, Box(), grasp_funnels()[0].make)
     with pytest.raises(ValueError, match="unknown feature 'forse'"):

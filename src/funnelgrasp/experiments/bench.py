@@ -8,15 +8,19 @@ test: speed is reported, never asserted.
 
 from __future__ import annotations
 
+import json
 import platform
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 from scipy.integrate import solve_ivp
 
+from funnelgrasp.options import option
 from funnelgrasp.plant import DiskObject, FingerPlant, contact_state, kernel
 from funnelgrasp.sim.integrators import (
     DEFAULT_PHYSICS_DT,
@@ -26,7 +30,17 @@ from funnelgrasp.sim.integrators import (
     rk4_step,
 )
 
-__all__ = ["run_closed_loop_benchmark", "run_env_benchmark", "run_plant_benchmark"]
+__all__ = [
+    "BENCHMARKS",
+    "BenchConfig",
+    "format_closed_loop_report",
+    "format_env_report",
+    "format_report",
+    "run_bench",
+    "run_closed_loop_benchmark",
+    "run_env_benchmark",
+    "run_plant_benchmark",
+]
 
 X0 = (0.4, 1.1, 0.5, -0.5, 0.0, 0.0)
 #: [N] tendon tension held in the timed runs
@@ -215,9 +229,7 @@ def _env_rate(env: Any, action: Any, steps: int, repeats: int) -> float:
 
 def _vector_rate(num_envs: int, steps: int, repeats: int, **kwargs: Any) -> float:
     """Env-steps per second of the native vector env (NEXT_STEP autoreset)."""
-    import gymnasium as gym
-
-    import funnelgrasp  # noqa: F401  (registers the ids)
+    import gymnasium as gym  # the ids are registered: funnelgrasp is imported
 
     venv = gym.make_vec(
         "UnderactuatedFinger-v0",
@@ -242,9 +254,7 @@ def run_env_benchmark(quick: bool = False) -> dict[str, Any]:
     Returns:
         ``{"config", "acrobot_steps_per_second", "single", "vector"}``.
     """
-    import gymnasium as gym
-
-    import funnelgrasp  # noqa: F401  (registers the ids)
+    import gymnasium as gym  # the ids are registered: funnelgrasp is imported
 
     steps, repeats = (2_000, 2) if quick else (20_000, 5)
     vector_steps = 20 if quick else 200
@@ -387,3 +397,44 @@ def format_closed_loop_report(report: dict[str, Any]) -> str:
             f"x{part['ratio_to_solve_ivp']:.3g} a per-sample solve_ivp loop"
         )
     return "\n".join(lines)
+
+
+#: what ``funnelgrasp bench`` can measure
+BENCHMARKS = ("plant", "env", "closed-loop", "all")
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """What ``funnelgrasp bench`` measures.
+
+    Attributes:
+        what: One benchmark, or all of them.
+        quick: A short smoke run (the ratios are then rough).
+    """
+
+    what: str = option("all", help="which benchmark to run", choices=BENCHMARKS)
+    quick: bool = option(False, help="a short smoke run")
+
+    def __post_init__(self) -> None:
+        """Validate."""
+        if self.what not in BENCHMARKS:
+            raise ValueError(f"what must be one of {BENCHMARKS}, got {self.what!r}")
+
+
+def run_bench(config: BenchConfig, out: str | Path) -> dict[str, Any]:
+    """Run the benchmarks asked for, print each table, write ``out/bench.json``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)  # before the runs: a bad folder fails now
+    runs = {
+        "plant": (run_plant_benchmark, format_report),
+        "env": (run_env_benchmark, format_env_report),
+        "closed-loop": (run_closed_loop_benchmark, format_closed_loop_report),
+    }
+    report: dict[str, Any] = {}
+    for name, (run, format_table) in runs.items():
+        if config.what in (name, "all"):
+            key = name.replace("-", "_")
+            report[key] = run(quick=config.quick)
+            print(format_table(report[key]))
+    (out / "bench.json").write_text(json.dumps(report, indent=2))
+    return report

@@ -26,16 +26,18 @@ import json
 import platform
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 from funnelgrasp.experiments.evaluate import (
     LEARNED,
+    METRIC_DISPLAY,
     METRICS,
     EvaluateConfig,
     run_evaluate,
 )
+from funnelgrasp.options import option
 
 __all__ = ["CONDITIONS", "CompareConfig", "format_compare", "run_compare"]
 
@@ -46,16 +48,10 @@ CONDITIONS: dict[str, dict[str, Any]] = {
     "pushes": {"pushes": True},
     "outside": {"objects": "outside"},
 }
+#: the tasks the shipped agents were trained on
+COMPARED_TASKS = ("approach", "full")
 #: the simple baselines every comparison includes
 BASELINES = ("supervisor", "timed", "approach-only")
-#: units of the metrics, for the tables
-UNITS = {
-    "time_to_contact": "s",
-    "force_overshoot": "N",
-    "steady_force_error": "N",
-    "manipulation_error": "mm",
-    "control_effort": "s",
-}
 
 
 @dataclass
@@ -72,15 +68,32 @@ class CompareConfig:
         jobs: Evaluations run at once (processes).
     """
 
-    task: str = "full"
-    episodes: int = 100
-    seed: int = 0
-    models: dict[str, str] = field(default_factory=dict)
-    conditions: tuple[str, ...] = tuple(CONDITIONS)
-    jobs: int = 1
+    task: str = option(
+        "full",
+        help="the task (the agents must have been trained on it)",
+        choices=COMPARED_TASKS,
+    )
+    episodes: int = option(100, help="episodes per controller and condition")
+    seed: int = option(0, help="episode k resets with seed + k, for every controller")
+    models: dict[str, str] = option(
+        help="learned controller (ppo, sac) -> its model",
+        default_factory=dict,
+        command_line=False,
+    )
+    conditions: tuple[str, ...] = option(
+        tuple(CONDITIONS),
+        help="default, noise10 (ten times the noise), pushes, outside (objects "
+        "outside the training ranges)",
+        choices=tuple(CONDITIONS),
+    )
+    jobs: int = option(2, help="evaluations run at once (processes)")
 
     def __post_init__(self) -> None:
         """Validate."""
+        if self.task not in COMPARED_TASKS:
+            raise ValueError(f"task must be one of {COMPARED_TASKS}, got {self.task!r}")
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be at least 1, got {self.episodes!r}")
         for name in self.models:
             if name not in LEARNED:
                 raise ValueError(f"models keys must be in {LEARNED}, got {name!r}")
@@ -173,13 +186,13 @@ def _read_curve(model: Path) -> dict[str, Any]:
     }
 
 
-#: how each metric is printed: scale, format
+#: how each metric is printed (its display unit and scale: METRIC_DISPLAY)
 _FORMATS = {
-    "time_to_contact": (1.0, ".2f"),
-    "force_overshoot": (1.0, ".2f"),
-    "steady_force_error": (1.0, ".2g"),
-    "manipulation_error": (1e3, ".1f"),
-    "control_effort": (1.0, ".2g"),
+    "time_to_contact": ".2f",
+    "force_overshoot": ".2f",
+    "steady_force_error": ".2g",
+    "manipulation_error": ".1f",
+    "control_effort": ".2g",
 }
 
 
@@ -187,7 +200,8 @@ def _cell(summary: dict[str, Any], metric: str) -> str:
     """``mean ± std`` of a metric (millimetres for the manipulation error)."""
     if summary["mean"] is None:
         return "–"
-    scale, spec = _FORMATS[metric]
+    _, scale = METRIC_DISPLAY[metric]
+    spec = _FORMATS[metric]
     return f"{scale * summary['mean']:{spec}} ± {scale * summary['std']:{spec}}"
 
 
@@ -205,7 +219,7 @@ def format_compare(result: dict[str, Any]) -> str:
         m for m in METRICS if any(c["metrics"][m]["mean"] is not None for c in cells)
     ]
     header = ["controller", "success", "ends (impact / out of time / other)",
-              *(f"{m} [{UNITS[m]}]" for m in metrics)]  # fmt: skip
+              *(f"{m} [{METRIC_DISPLAY[m][0]}]" for m in metrics)]  # fmt: skip
     lines = [
         f"Task `{config['task']}`, {config['episodes']} episodes per cell from seed "
         f"{config['seed']}; mean ± std over the episodes that reach each metric.",

@@ -26,9 +26,10 @@ import numpy as np
 import numpy.typing as npt
 
 from funnelgrasp.experiments.evaluate import METRICS, make_env, run_episode
+from funnelgrasp.options import option
 from funnelgrasp.tasks import PHASES
 
-__all__ = ["GraspTrace", "run_demo"]
+__all__ = ["DemoConfig", "GraspTrace", "format_demo", "run_demo"]
 
 #: one animation frame every this many control steps (25 frames per second)
 FRAME_EVERY = 40
@@ -82,20 +83,33 @@ def record(env: Any, policy: Any, trace: GraspTrace, frames: bool) -> Any:
     return on_step
 
 
+@dataclass(frozen=True)
+class DemoConfig:
+    """What ``funnelgrasp demo`` runs.
+
+    Attributes:
+        seed: The reset's seed (object, references, noise).
+        animation: Also write ``demo.gif``.
+    """
+
+    seed: int = option(0, help="seed of the object, the references and the noise")
+    animation: bool = option(True, help="write demo.gif")
+
+
 def run_demo(
-    out: str | Path, seed: int = 0, animate: bool = True, quiet: bool = False
+    config: DemoConfig, out: str | Path, quiet: bool = False
 ) -> dict[str, Any]:
     """Run the supervisor on one unknown object; write demo.{json,npz,png,gif}.
 
     Args:
+        config: The seed and whether to animate.
         out: Output folder.
-        seed: The reset's seed (object, references, noise).
-        animate: Also write ``demo.gif``.
         quiet: Do not print the switch log and metrics.
 
     Returns:
         What ``demo.json`` holds.
     """
+    seed, animate = config.seed, config.animation
     from funnelgrasp.supervisors import FunnelSupervisor
 
     out = Path(out)

@@ -18,7 +18,7 @@ import platform
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +35,7 @@ from funnelgrasp.funnels.funnel import (
 from funnelgrasp.funnels.lyapunov import certify_level, paper_lyapunov
 from funnelgrasp.funnels.montecarlo import failing_points
 from funnelgrasp.funnels.theorem1 import KOD_LADDER, gain_conditions
+from funnelgrasp.options import option
 
 __all__ = ["DoaConfig", "format_doa", "run_doa"]
 
@@ -49,20 +50,43 @@ DEFAULT_LOOP_STEP = {"approach": 1e-4, "stabilize": 5e-5}
 class DoaConfig:
     """What a sweep runs (all of it goes into ``doa.json``)."""
 
-    funnel: str = "approach"
-    kod: Sequence[float] = KOD_LADDER
-    samples: int = 100
-    seed: int = 0
-    lyapunov_samples: int = 2000
-    dt: float | None = None
-    horizon: float = 60.0
-    bisections: int = 6
-    r_max: float = 1e3
-    slice_kod: float | None = None
-    slice_points: int = 21
-    target: tuple[float, float] = FIG2_TARGET
-    force_reference: float = 0.35
-    extra: dict[str, Any] = field(default_factory=dict)
+    funnel: str = option(
+        "approach",
+        help="approach: GAC + observer; stabilize: force controller + observer on "
+        "the middle object of the environment's ranges",
+        choices=FUNNELS,
+    )
+    kod: Sequence[float] = option(
+        KOD_LADDER, help="observer gains K_od, comma-separated", unit="1/s"
+    )
+    samples: int = option(100, help="Monte-Carlo samples per shell")
+    seed: int = option(0, help="seed of every sample")
+    lyapunov_samples: int = option(
+        2000, help="points per round of a Lyapunov level's sampled check"
+    )
+    dt: float | None = option(
+        None,
+        help="RK4 step; the funnel's if omitted ("
+        + ", ".join(f"{step:g} for {name}" for name, step in DEFAULT_LOOP_STEP.items())
+        + ")",
+        unit="s",
+    )
+    horizon: float = option(60.0, help="longest run", unit="s")
+    bisections: int = option(6, help="bisection steps after the first failing shell")
+    r_max: float = option(1e3, help="largest shell radius tried (scaled units)")
+    slice_kod: float | None = option(
+        None, help="K_od of the 2-D slice; the ladder's middle if omitted", unit="1/s"
+    )
+    slice_points: int = option(21, help="grid points per axis of the slice")
+    target: tuple[float, float] = option(
+        FIG2_TARGET, help="approach: the target pose 'q_p,q_d'", unit="rad"
+    )
+    force_reference: float = option(
+        0.35, help="stabilize: the reference force F_ref", unit="N"
+    )
+    extra: dict[str, Any] = option(
+        help="anything else to record", default_factory=dict, command_line=False
+    )
 
     def __post_init__(self) -> None:
         """Validate; ``dt`` ``None`` takes the funnel's :data:`DEFAULT_LOOP_STEP`."""

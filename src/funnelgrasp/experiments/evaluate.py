@@ -35,12 +35,16 @@ import gymnasium as gym
 import numpy as np
 
 from funnelgrasp.envs.pushes import PushConfig, Pushes
+from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
 from funnelgrasp.tasks import TASKS, ObjectRanges, TaskLimits
 
 __all__ = [
     "CONTROLLERS",
     "LEARNED",
+    "METRICS",
+    "METRIC_DISPLAY",
+    "METRIC_UNITS",
     "OBJECTS",
     "EvaluateConfig",
     "format_evaluate",
@@ -54,6 +58,8 @@ __all__ = [
 CONTROLLERS = ("supervisor", "timed", "approach-only", "ppo", "sac")
 #: controllers that are a trained model
 LEARNED = ("ppo", "sac")
+#: the tasks an evaluation can run (all but the finger alone)
+EVALUATED_TASKS = tuple(task for task in TASKS if task != "free")
 #: where the unknown objects come from: the ranges the agents were trained on,
 #: or every physical property of the object past them, on one side (stiffer,
 #: heavier, larger, more damped, more slippery, a stiffer slide); where the
@@ -73,6 +79,19 @@ METRICS = (
     "manipulation_error",
     "control_effort",
 )
+#: each metric's unit in ``evaluate.json`` (SI)
+METRIC_UNITS = {
+    "time_to_contact": "s",
+    "force_overshoot": "N",
+    "steady_force_error": "N",
+    "manipulation_error": "m",
+    "control_effort": "s",
+}
+#: each metric as the tables and plots show it: ``(unit, scale from the SI value)``
+METRIC_DISPLAY = {
+    name: ("mm", 1e3) if unit == "m" else (unit, 1.0)
+    for name, unit in METRIC_UNITS.items()
+}
 #: [s] the window of the steady force error
 STEADY_WINDOW = 0.2
 
@@ -92,14 +111,34 @@ class EvaluateConfig:
         model: For ``ppo`` and ``sac``: the ``funnelgrasp train`` output folder.
     """
 
-    controller: str = "timed"
-    task: str = "full"
-    episodes: int = 200
-    seed: int = 0
-    noise_scale: float = 1.0
-    pushes: bool = False
-    objects: str = "training"
-    model: str | None = None
+    controller: str = option(
+        "supervisor",
+        help="supervisor: the funnel supervisor; timed: the grasp's controllers on a "
+        "fixed timetable; approach-only: the approach controller alone; ppo, sac: a "
+        "trained agent (--model)",
+        choices=CONTROLLERS,
+    )
+    task: str = option("full", help="the task", choices=EVALUATED_TASKS)
+    episodes: int = option(200, help="episodes; episode k resets with seed + k")
+    seed: int = option(0, help="the first episode's seed")
+    noise_scale: float = option(
+        1.0, help="multiplies the default sensors' noise (10: ten times the noise)"
+    )
+    pushes: bool = option(
+        False,
+        help="push the finger once in the stabilize and once in the manipulate phase",
+    )
+    objects: str = option(
+        "training",
+        help="training: the environment's object ranges; outside: every physical "
+        "property of the object past them",
+        choices=tuple(OBJECTS),
+    )
+    model: str | None = option(
+        None,
+        help="for ppo and sac: a `funnelgrasp train` output folder (its final agent) "
+        "or a model in one, e.g. policies/ppo-full/best_model.zip",
+    )
 
     def __post_init__(self) -> None:
         """Validate."""
@@ -107,11 +146,8 @@ class EvaluateConfig:
             raise ValueError(
                 f"controller must be one of {CONTROLLERS}, got {self.controller!r}"
             )
-        if self.task not in TASKS or self.task == "free":
-            raise ValueError(
-                f"task must be one of {tuple(t for t in TASKS if t != 'free')}, "
-                f"got {self.task!r}"
-            )
+        if self.task not in EVALUATED_TASKS:
+            raise ValueError(f"task must be one of {EVALUATED_TASKS}, got {self.task!r}")
         if self.episodes < 1:
             raise ValueError(f"episodes must be at least 1, got {self.episodes!r}")
         if not (self.noise_scale >= 0 and math.isfinite(self.noise_scale)):

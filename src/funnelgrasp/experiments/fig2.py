@@ -19,11 +19,13 @@ from typing import Any
 
 import numpy as np
 
+from funnelgrasp.checks import check_finite, check_nonnegative, check_positive
 from funnelgrasp.controllers import (
     FIG2_TARGET,
     GraspApproachController,
     TendonActuation,
 )
+from funnelgrasp.options import option
 from funnelgrasp.plant import FingerParams, FingerPlant, SinusoidalNoise
 from funnelgrasp.sim import DEFAULT_PHYSICS_DT, SimulationResult, simulate
 
@@ -39,8 +41,13 @@ __all__ = [
 ]
 
 METHODS = ("observer", "numdiff")
+#: the README table's grid: noise amplitudes [rad] × control rates [Hz]
+SWEEP_AMPLITUDES = (0.0, 1e-3, 1e-2)
+SWEEP_RATES = (1e3, 1e4, 1e5)
 #: [N·m] the "unbounded" joint torque of the paper's idealisation
 UNBOUNDED_TORQUE = 100.0
+#: the most controller samples one run may take (memory: a few records per sample)
+MAX_SAMPLES = 2e6
 
 
 @dataclass(frozen=True)
@@ -59,14 +66,46 @@ class Fig2Config:
         damping: Joint damping ``d_p = d_d`` [N·m·s/rad].
     """
 
-    amplitude: float = 0.01
-    frequency: float = 5000.0
-    rate: float = 100_000.0
-    action_mode: str = "joint_torque"
-    target: tuple[float, float] | None = None
-    duration: float = 2.0
-    move: float = 1.0
-    damping: float = 5e-3
+    amplitude: float = option(0.01, help="noise amplitude a", unit="rad")
+    frequency: float = option(5000.0, help="noise frequency", unit="rad/s")
+    rate: float = option(100_000.0, help="controller and observer rate", unit="Hz")
+    action_mode: str = option(
+        "joint_torque", help="actuation", choices=("joint_torque", "tendon")
+    )
+    target: tuple[float, float] | None = option(
+        None,
+        help="target pose 'q_p,q_d' (the paper's if omitted, or its nearest "
+        "reachable pose in tendon mode)",
+        unit="rad",
+    )
+    duration: float = option(2.0, help="simulated time", unit="s")
+    move: float = option(1.0, help="length of the minimum-jerk move", unit="s")
+    damping: float = option(5e-3, help="joint damping d_p = d_d", unit="N·m·s/rad")
+
+    def __post_init__(self) -> None:
+        """Check every field (named, with its range and unit)."""
+        check_nonnegative("amplitude", self.amplitude, "rad")
+        check_finite("frequency", self.frequency, "rad/s")
+        check_positive("rate", self.rate, "Hz")
+        check_positive("duration", self.duration, "s")
+        check_positive("move", self.move, "s")
+        check_nonnegative("damping", self.damping, "N·m·s/rad")
+        if self.action_mode not in ("joint_torque", "tendon"):
+            raise ValueError(
+                "action_mode must be 'joint_torque' or 'tendon', "
+                f"got {self.action_mode!r}"
+            )
+        if self.rate * self.duration > MAX_SAMPLES:
+            raise ValueError(
+                f"rate × duration must be at most {MAX_SAMPLES:.0e} samples, got "
+                f"{self.rate!r} Hz × {self.duration!r} s"
+            )
+        if self.target is not None:
+            target = np.asarray(self.target, dtype=np.float64)
+            if target.shape != (2,) or not np.all(np.isfinite(target)):
+                raise ValueError(
+                    f"target must be two finite angles [rad], got {self.target!r}"
+                )
 
     def resolved_target(self, params: FingerParams) -> tuple[float, float]:
         """The target actually used."""
@@ -226,10 +265,10 @@ def write_fig2(config: Fig2Config, out: str | Path) -> dict[str, Any]:
 
 
 def run_fig2_sweep(
-    amplitudes: tuple[float, ...],
-    rates: tuple[float, ...],
     out: str | Path,
     action_mode: str = "joint_torque",
+    amplitudes: tuple[float, ...] = SWEEP_AMPLITUDES,
+    rates: tuple[float, ...] = SWEEP_RATES,
 ) -> list[dict[str, Any]]:
     """The README table: every amplitude × rate, written to ``fig2_sweep.json``."""
     rows = []

@@ -43,6 +43,7 @@ from scipy import stats
 
 from funnelgrasp.controllers import GraspApproachController
 from funnelgrasp.experiments.evaluate import make_env
+from funnelgrasp.options import option
 from funnelgrasp.sim.closed_loop import Measurement
 from funnelgrasp.supervisors import (
     FunnelLike,
@@ -53,7 +54,14 @@ from funnelgrasp.supervisors import (
 from funnelgrasp.supervisors.estimate import FEATURES, complete
 from funnelgrasp.tasks import ObjectRanges, TaskLimits, pose_pressing
 
-__all__ = ["DomainMeasurement", "measure_domain", "run_funnels"]
+__all__ = [
+    "DomainMeasurement",
+    "FunnelsConfig",
+    "estimate_errors",
+    "format_funnels",
+    "measure_domain",
+    "run_funnels",
+]
 
 #: [s] how long each funnel gets to reach its goal
 HORIZON = {"preshape": 1.5, "approach": 4.0, "stabilize": 3.0, "manipulate": 3.0}
@@ -311,8 +319,27 @@ def estimate_errors(episodes: int, seed: int) -> dict[str, dict[str, dict[str, f
     return report
 
 
-def run_funnels(out: str | Path, samples: int = 50, seed: int = 0) -> dict[str, Any]:
+@dataclass(frozen=True)
+class FunnelsConfig:
+    """What ``funnelgrasp funnels`` runs (all of it goes into ``funnels.json``).
+
+    Attributes:
+        samples: Starts per funnel.
+        seed: Seed of the starts, the objects and the noise.
+    """
+
+    samples: int = option(100, help="starts per funnel")
+    seed: int = option(0, help="seed of the starts, the objects and the noise")
+
+    def __post_init__(self) -> None:
+        """Validate."""
+        if self.samples < 1:
+            raise ValueError(f"samples must be at least 1, got {self.samples!r}")
+
+
+def run_funnels(config: FunnelsConfig, out: str | Path) -> dict[str, Any]:
     """``verify()`` and every funnel's domain measurement; writes ``out/funnels.json``."""
+    samples, seed = config.samples, config.seed
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()

@@ -172,8 +172,7 @@ def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from funnelgrasp.experiments.compare import UNITS
-    from funnelgrasp.experiments.evaluate import METRICS
+    from funnelgrasp.experiments.evaluate import METRIC_DISPLAY, METRICS
 
     table = result["table"]
     conditions = list(table)
@@ -194,7 +193,7 @@ def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
     reference = conditions[0]
     for k, metric in enumerate(METRICS):
         axis = fig.add_subplot(grid[1, k])
-        scale = 1e3 if UNITS[metric] == "mm" else 1.0
+        unit, scale = METRIC_DISPLAY[metric]
         for j, controller in enumerate(controllers):
             summary = table[reference][controller]["metrics"][metric]
             if summary["mean"] is not None:
@@ -202,7 +201,7 @@ def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
                          color=f"C{j}", capsize=2)  # fmt: skip
         axis.set_xticks(range(len(controllers)), controllers, rotation=60,
                         fontsize="x-small")  # fmt: skip
-        axis.set_title(f"{metric} [{UNITS[metric]}]", fontsize="small")
+        axis.set_title(f"{metric} [{unit}]", fontsize="small")
     config = result["config"]
     title = (
         f"{config['task']} task, {config['episodes']} episodes from seed "

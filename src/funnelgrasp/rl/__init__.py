@@ -7,9 +7,16 @@
   env's 1 ms step and a tension-rate integrator, as VecEnv wrappers.
 - :mod:`.policy`: :class:`SB3Policy`, a trained agent acting on the single env in
   physical units, with the same repeat and integrator (what the evaluation runs).
+
+:class:`SB3Policy` is imported on first use, so that reading a configuration
+(:class:`TrainConfig`) does not import Stable-Baselines3 and torch.
 """
 
-from funnelgrasp.rl.policy import SB3Policy
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
 from funnelgrasp.rl.train import (
     ALGOS,
     TrainConfig,
@@ -26,3 +33,19 @@ __all__ = [
     "make_vec_env",
     "train",
 ]
+
+_LAZY = {"SB3Policy": "funnelgrasp.rl.policy"}
+
+
+def __getattr__(name: str) -> Any:
+    """Import a public name from its module on first use (PEP 562)."""
+    if name not in _LAZY:
+        raise AttributeError(f"module 'funnelgrasp.rl' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_LAZY[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    """The public names."""
+    return sorted(__all__)

@@ -146,6 +146,11 @@ class SB3Policy:
         return cls(model, normalization, space.low, space.high, env_kwargs["task"],
                    trained, hold, config.get("tension_rate"))  # fmt: skip
 
+    @property
+    def steps_since_decision(self) -> int:
+        """Env steps the held action has acted, the current one included (0: none yet)."""
+        return self._since
+
     def predict(
         self,
         observation: np.ndarray,

@@ -30,7 +30,7 @@ from __future__ import annotations
 import copy
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -39,11 +39,12 @@ import numpy as np
 import yaml
 
 from funnelgrasp.envs.config import CONTROL_DT
+from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
-from funnelgrasp.tasks import TASKS
 
 __all__ = [
     "ALGOS",
+    "TRAINABLE_TASKS",
     "TrainConfig",
     "check_env_kwargs",
     "load_hyperparams",
@@ -52,6 +53,8 @@ __all__ = [
 ]
 
 ALGOS = ("ppo", "sac")
+#: the tasks with an entry in every ``hyperparams/<algo>.yml`` (a test checks it)
+TRAINABLE_TASKS = ("approach", "full")
 ENV_ID = "UnderactuatedFinger-v0"
 #: seeds of the evaluation environments start this far from the training ones
 EVAL_SEED_OFFSET = 1_000_000
@@ -122,24 +125,40 @@ class TrainConfig:
             a dotted key reaches into a mapping (``"env_kwargs.reward_weights"``).
     """
 
-    algo: str = "ppo"
-    task: str = "approach"
-    timesteps: int | None = None
-    seed: int = 0
-    n_envs: int | None = None
-    eval_freq: int = 25_000
-    eval_episodes: int = 32
-    checkpoints: int = 0
-    tensorboard: str | None = None
-    progress: bool = True
-    hyperparams: dict[str, Any] = field(default_factory=dict)
+    algo: str = option("ppo", help="the algorithm", choices=ALGOS)
+    task: str = option(
+        "approach",
+        help="the task (one with an entry in hyperparams/<algo>.yml)",
+        choices=TRAINABLE_TASKS,
+    )
+    timesteps: int | None = option(
+        None, help="environment steps; the YAML's n_timesteps if omitted"
+    )
+    seed: int = option(0, help="seed of the agent and of the training environments")
+    n_envs: int | None = option(
+        None, help="parallel environments; the YAML's if omitted"
+    )
+    eval_freq: int = option(25_000, help="environment steps between evaluations")
+    eval_episodes: int = option(32, help="episodes per evaluation")
+    checkpoints: int = option(
+        0, help="environment steps between checkpoints (0: none)"
+    )
+    tensorboard: str | None = option(None, help="TensorBoard log folder")
+    progress: bool = option(True, help="show SB3's progress bar")
+    hyperparams: dict[str, Any] = option(
+        help="overrides of the YAML entry",
+        default_factory=dict,
+        command_line=False,
+    )
 
     def __post_init__(self) -> None:
         """Validate."""
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
-        if self.task not in TASKS or self.task == "free":
-            raise ValueError(f"task must be one of {TASKS[1:]}, got {self.task!r}")
+        if self.task not in TRAINABLE_TASKS:
+            raise ValueError(
+                f"task must be one of {TRAINABLE_TASKS}, got {self.task!r}"
+            )
         for name in ("timesteps", "eval_freq", "eval_episodes"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(

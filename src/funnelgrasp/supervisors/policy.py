@@ -177,7 +177,12 @@ class SwitchingPolicy(abc.ABC):
     def _choose(self, obs: Array, measurement: Measurement) -> tuple[str, str] | None:
         """``(controller name, reason)`` to switch to now, or ``None`` to keep the active one."""
 
-    def _build(self, name: str, obs: Array) -> PIDController:
+    def build(self, name: str, obs: Array) -> PIDController:
+        """A fresh controller ``name`` (preshape, close, stabilize, manipulate) for ``obs``.
+
+        Raises:
+            ValueError: For another name.
+        """
         plan = self.controllers
         if name == "preshape":
             return plan.preshape_controller()
@@ -213,7 +218,7 @@ class SwitchingPolicy(abc.ABC):
         self.switches.append(Switch(self.time, self.active, name, reason))
         self.active = name
         previous = self.controller
-        self.controller = self._build(name, obs)
+        self.controller = self.build(name, obs)
         self.controller.reset(self.time, measurement)
         if previous is not None:
             self.controller.take_over(previous, measurement)

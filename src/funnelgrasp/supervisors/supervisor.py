@@ -265,6 +265,11 @@ class FunnelSupervisor(SwitchingPolicy):
         return VerifyReport(tuple(relations), dict(self.margin))
 
     # -- run time --------------------------------------------------------------
+    @property
+    def active_index(self) -> int:
+        """Position of the running funnel in :attr:`funnels` (-1 before the episode starts)."""
+        return self._index
+
     def contains(self, index: int, estimate: Array, extra: float = 0.0) -> bool:
         """Whether funnel ``index``'s domain contains ``estimate`` with ``(1 + extra) ×`` the margin."""
         return bool(
@@ -279,7 +284,12 @@ class FunnelSupervisor(SwitchingPolicy):
             f"name must be one of the funnels {[f.name for f in self.funnels]}, got {name!r}"
         )
 
-    def _build(self, name: str, obs: Array) -> PIDController:
+    def build(self, name: str, obs: Array) -> PIDController:
+        """A fresh controller for funnel ``name``, from the observation and the estimate.
+
+        Raises:
+            ValueError: If no funnel has that name.
+        """
         return self.funnels[self._position(name)].controller(obs, self.estimator)
 
     def switch(
@@ -352,14 +362,14 @@ class FunnelSupervisor(SwitchingPolicy):
         nearest = self.nearest(estimate)
         if nearest == self._index or (
             self._index >= 0
-            and self._violation(self._index, estimate)
-            <= self._violation(nearest, estimate) + 1.0 + self.entry_band
+            and self.violation(self._index, estimate)
+            <= self.violation(nearest, estimate) + 1.0 + self.entry_band
         ):  # hysteresis here too: the active one stays unless clearly farther
             return None
         name = self.funnels[nearest].name
         return name, f"no domain contains the estimate; the nearest is {name}'s"
 
-    def _violation(self, index: int, estimate: Array) -> float:
+    def violation(self, index: int, estimate: Array) -> float:
         """How far ``estimate`` lies outside funnel ``index``'s domain: its worst bound, in margins.
 
         Infinite where it violates a bound on a feature without a margin.
@@ -374,7 +384,7 @@ class FunnelSupervisor(SwitchingPolicy):
     def nearest(self, estimate: Array) -> int:
         """The funnel whose domain is nearest ``estimate`` (least :meth:`_violation`)."""
         return int(
-            np.argmin([self._violation(k, estimate) for k in range(len(self.funnels))])
+            np.argmin([self.violation(k, estimate) for k in range(len(self.funnels))])
         )
 
     def _left(self, index: int, estimate: Array) -> str:
