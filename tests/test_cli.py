@@ -49,9 +49,23 @@ def test_bench_quick_writes_json(tmp_path):
 
 
 def test_doa_writes_the_documented_json(tmp_path, capsys, mplcleanup):
-    argv = ["doa", "--funnel", "approach", "--kod", "100,1000", "--samples", "6",
-            "--seed", "2", "--slice-points", "5", "--lyapunov-samples", "300",
-            "--out", str(tmp_path)]  # fmt: skip
+    argv = [
+        "doa",
+        "--funnel",
+        "approach",
+        "--kod",
+        "100,1000",
+        "--samples",
+        "6",
+        "--seed",
+        "2",
+        "--slice-points",
+        "5",
+        "--lyapunov-samples",
+        "300",
+        "--out",
+        str(tmp_path),
+    ]
     assert main(argv) == 0
     report = json.loads((tmp_path / "doa.json").read_text())
     assert report["funnel"] == "approach"
@@ -76,9 +90,23 @@ def test_doa_writes_the_documented_json(tmp_path, capsys, mplcleanup):
 
 
 def test_doa_runs_the_stabilization_funnel(tmp_path, capsys, mplcleanup):
-    argv = ["doa", "--funnel", "stabilize", "--kod", "500", "--samples", "3",
-            "--seed", "1", "--slice-points", "3", "--lyapunov-samples", "300",
-            "--out", str(tmp_path)]  # fmt: skip
+    argv = [
+        "doa",
+        "--funnel",
+        "stabilize",
+        "--kod",
+        "500",
+        "--samples",
+        "3",
+        "--seed",
+        "1",
+        "--slice-points",
+        "3",
+        "--lyapunov-samples",
+        "300",
+        "--out",
+        str(tmp_path),
+    ]
     assert main(argv) == 0
     report = json.loads((tmp_path / "doa.json").read_text())
     assert report["funnel"] == "stabilize"
@@ -92,12 +120,30 @@ def test_doa_runs_the_stabilization_funnel(tmp_path, capsys, mplcleanup):
 
 
 def test_evaluate_writes_the_documented_json(tmp_path, capsys):
-    argv = ["evaluate", "--controller", "timed", "--task", "full", "--episodes", "3",
-            "--seed", "4", "--out", str(tmp_path)]  # fmt: skip
+    argv = [
+        "evaluate",
+        "--controller",
+        "timed",
+        "--task",
+        "full",
+        "--episodes",
+        "3",
+        "--seed",
+        "4",
+        "--out",
+        str(tmp_path),
+    ]
     assert main(argv) == 0
     report = json.loads((tmp_path / "evaluate.json").read_text())
-    assert {"controller", "task", "episodes", "seed", "success_rate", "metrics",
-            "per_episode"} <= set(report)  # fmt: skip
+    assert {
+        "controller",
+        "task",
+        "episodes",
+        "seed",
+        "success_rate",
+        "metrics",
+        "per_episode",
+    } <= set(report)
     assert (report["controller"], report["task"], report["seed"]) == (
         "timed",
         "full",
@@ -105,8 +151,13 @@ def test_evaluate_writes_the_documented_json(tmp_path, capsys):
     )
     assert [e["seed"] for e in report["per_episode"]] == [4, 5, 6]
     assert 0.0 <= report["success_rate"] <= 1.0
-    for name in ("time_to_contact", "force_overshoot", "steady_force_error",
-                 "manipulation_error", "control_effort"):  # fmt: skip
+    for name in (
+        "time_to_contact",
+        "force_overshoot",
+        "steady_force_error",
+        "manipulation_error",
+        "control_effort",
+    ):
         assert {"mean", "std"} <= set(report["metrics"][name])
     assert all(e["switches"] for e in report["per_episode"])
     assert "success" in capsys.readouterr().out
@@ -137,8 +188,18 @@ def test_evaluate_scales_the_noise(tmp_path):
 
 
 def test_evaluate_the_supervisor_with_pushes(tmp_path):
-    argv = ["evaluate", "--controller", "supervisor", "--episodes", "2", "--seed", "0",
-            "--pushes", "--out", str(tmp_path)]  # fmt: skip
+    argv = [
+        "evaluate",
+        "--controller",
+        "supervisor",
+        "--episodes",
+        "2",
+        "--seed",
+        "0",
+        "--pushes",
+        "--out",
+        str(tmp_path),
+    ]
     assert main(argv) == 0
     report = json.loads((tmp_path / "evaluate.json").read_text())
     assert report["controller"] == "supervisor"

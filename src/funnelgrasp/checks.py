@@ -168,4 +168,3 @@ def dataclass_to_data(obj: Any) -> dict[str, Any]:
         return value
 
     return {f.name: plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-

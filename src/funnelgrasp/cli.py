@@ -108,9 +108,7 @@ def add_config_options(
         )
 
 
-def config_from_args(
-    config: type, args: argparse.Namespace, **values: Any
-) -> Any:
+def config_from_args(config: type, args: argparse.Namespace, **values: Any) -> Any:
     """The ``config`` dataclass from the parsed options (and ``values`` besides).
 
     A configuration that refuses a value (``ValueError``, ``TypeError``) ends
@@ -157,7 +155,9 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _compare(args: argparse.Namespace) -> int:
     from funnelgrasp.experiments.compare import CompareConfig, run_compare
 
-    models = {name: path for name, path in (("ppo", args.ppo), ("sac", args.sac)) if path}
+    models = {
+        name: path for name, path in (("ppo", args.ppo), ("sac", args.sac)) if path
+    }
     config = config_from_args(CompareConfig, args, models=models)
     result = run_compare(config, args.out)
     print((Path(args.out) / "compare.md").read_text())

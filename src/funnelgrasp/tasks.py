@@ -138,7 +138,9 @@ class TaskLimits:
     def __post_init__(self) -> None:
         """Check every bound is finite and ordered and every threshold positive."""
         for name, unit in _LIMIT_UNITS.items():
-            object.__setattr__(self, name, check_positive(name, getattr(self, name), unit))
+            object.__setattr__(
+                self, name, check_positive(name, getattr(self, name), unit)
+            )
         joints = self.joint_limits
         if not (isinstance(joints, tuple | list) and len(joints) == 2):
             raise ValueError(
@@ -355,5 +357,3 @@ def pose_pressing(
         middle = 0.5 * (low + high)
         low, high = (middle, high) if depth(middle) < 0.0 else (low, middle)
     return model.static_equilibrium(high)
-
-

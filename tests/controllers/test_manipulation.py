@@ -22,18 +22,26 @@ def _push(target, **material):
     plant = FingerPlant(obj=replace(nominal_object(movable=True), **material))
     controller = ManipulationController(target=target)
     result = simulate(
-        plant, controller, [*q0, 0.0, 0.0, 0.0, 0.0], 3.0,
-        sensor=ForceSensor(noise_std=0.01), noise=GaussianNoise(5e-4), seed=0,
-    )  # fmt: skip
+        plant,
+        controller,
+        [*q0, 0.0, 0.0, 0.0, 0.0],
+        3.0,
+        sensor=ForceSensor(noise_std=0.01),
+        noise=GaussianNoise(5e-4),
+        seed=0,
+    )
     return result, controller
 
 
 @pytest.mark.parametrize("target", [0.003, 0.008, 0.012])
 @pytest.mark.parametrize(
     "material",
-    [{"contact_stiffness": 1e4}, {"contact_stiffness": 5e4, "slide_stiffness": 50.0},
-     {"slide_stiffness": 20.0, "mass": 0.1, "friction": 0.3}],
-)  # fmt: skip
+    [
+        {"contact_stiffness": 1e4},
+        {"contact_stiffness": 5e4, "slide_stiffness": 50.0},
+        {"slide_stiffness": 20.0, "mass": 0.1, "friction": 0.3},
+    ],
+)
 def test_reaches_the_target_with_the_force_in_the_band(target, material) -> None:
     """The env's manipulation success: |s − s*| ≤ 2 mm, force in [0.05, 3] N, held."""
     result, _ = _push(target, **material)
@@ -91,9 +99,10 @@ def test_a_timed_move_follows_a_far_pushed_object_back_in_contact() -> None:
         x_pressed = pressed.states[-1]
         assert x_pressed[4] > 0.012  # the object sits far down its slide
         controller = ManipulationController(
-            target=0.003, move_time=move_time,
+            target=0.003,
+            move_time=move_time,
             touch_point=model.fingertip_position(q0),
-        )  # fmt: skip
+        )
         results[move_time] = simulate(plant, controller, x_pressed, 1.5, seed=0)
     below = {
         k: int(np.sum(r.contact_force < LIMITS.force_band[0]))

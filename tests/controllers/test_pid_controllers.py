@@ -241,9 +241,10 @@ def test_a_force_filter_holds_the_force_at_ten_times_the_noise() -> None:
         for seed in range(5):
             obs, _ = env.reset(seed=seed)
             controller = ContactForceController(
-                force_reference=float(obs[3]), action_mode="tendon",
+                force_reference=float(obs[3]),
+                action_mode="tendon",
                 force_time_constant=time_constant,
-            )  # fmt: skip
+            )
             controller.reset(0.0, Measurement(obs[None, 0:2].astype(float), obs[2:3]))
             for k in range(3000):
                 measurement = Measurement(

@@ -70,7 +70,10 @@ def test_the_kernel_is_the_sampled_controllers_law(loop_kwargs, bound) -> None:
         # a sample at the same instant: no time passes, the torque is the law's
         torque = controller.update(0.0, measurement)[0]
         np.testing.assert_allclose(
-            loop.model.forward_dynamics(q, qdot, torque), rate[2:4], rtol=1e-10, atol=1e-9
+            loop.model.forward_dynamics(q, qdot, torque),
+            rate[2:4],
+            rtol=1e-10,
+            atol=1e-9,
         )
         law = controller.feedback(0.0, measurement, qdot_hat[None, :])
         np.testing.assert_allclose(law.integrator_rate[0], rate[8:10], rtol=1e-12)

@@ -67,9 +67,14 @@ def test_diverging_samples_give_a_smaller_domain_not_a_crash(loop, terminal) -> 
     """Start far outside (observer errors of 1000 rad/s and more): shells diverge."""
     low_gain = ClosedLoop(K_od=20.0)
     estimate = montecarlo_radius(
-        low_gain, terminal_set(low_gain, fraction=1.0), 16, seed=2,
-        directions="observer", r_start=1000.0, **FAST,
-    )  # fmt: skip
+        low_gain,
+        terminal_set(low_gain, fraction=1.0),
+        16,
+        seed=2,
+        directions="observer",
+        r_start=1000.0,
+        **FAST,
+    )
     assert estimate.radius < 1000.0
     assert estimate.shells[0]["diverged"] > 0
     assert all(np.isfinite(shell["radius"]) for shell in estimate.shells)

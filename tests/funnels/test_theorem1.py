@@ -47,9 +47,13 @@ def test_table_ii_gains_meet_the_conditions_and_a_weak_k_cp_does_not() -> None:
 
 def test_tuning_raises_the_failing_gain_and_k_od_until_the_radius_is_reached() -> None:
     result = tune_for_domain(
-        150.0, ClosedLoop(K_cp=0.5), directions="observer", samples=12,
-        kod_ladder=(20.0, 200.0, 2000.0), **FAST,
-    )  # fmt: skip
+        150.0,
+        ClosedLoop(K_cp=0.5),
+        directions="observer",
+        samples=12,
+        kod_ladder=(20.0, 200.0, 2000.0),
+        **FAST,
+    )
     assert result.conditions.holds
     assert result.achieved
     assert result.radius >= 150.0

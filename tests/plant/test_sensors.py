@@ -80,8 +80,12 @@ def test_sinusoid_uses_its_phase_or_the_streams():
 
 def test_a_composite_applies_its_parts_in_order():
     step = ENCODER_RESOLUTION
-    noisy_then_quantised = CompositeNoise((GaussianNoise(1e-3), QuantisationNoise(step)))
-    quantised_then_noisy = CompositeNoise((QuantisationNoise(step), GaussianNoise(1e-3)))
+    noisy_then_quantised = CompositeNoise(
+        (GaussianNoise(1e-3), QuantisationNoise(step))
+    )
+    quantised_then_noisy = CompositeNoise(
+        (QuantisationNoise(step), GaussianNoise(1e-3))
+    )
     q1, _ = _readings(noisy_then_quantised, None, [0.4, 1.1], 0.0, 200)
     q2, _ = _readings(quantised_then_noisy, None, [0.4, 1.1], 0.0, 200)
     np.testing.assert_allclose(q1 / step, np.round(q1 / step), atol=1e-9)
@@ -90,7 +94,9 @@ def test_a_composite_applies_its_parts_in_order():
     # the second applies the same normals to the quantised truth
     exact = np.round(np.array([0.4, 1.1]) / step) * step
     np.testing.assert_allclose(
-        q2 - exact, _readings(GaussianNoise(1e-3), None, [0, 0], 0.0, 200)[0], atol=1e-15
+        q2 - exact,
+        _readings(GaussianNoise(1e-3), None, [0, 0], 0.0, 200)[0],
+        atol=1e-15,
     )
 
 
@@ -116,7 +122,11 @@ def test_noise_models_round_trip_through_plain_data():
         "default",
         CompositeNoise((QuantisationNoise(), GaussianNoise(2e-3))),
         CompositeNoise(
-            (SinusoidalNoise(0.01, 300.0, None), GaussianNoise(1e-3), QuantisationNoise())
+            (
+                SinusoidalNoise(0.01, 300.0, None),
+                GaussianNoise(1e-3),
+                QuantisationNoise(),
+            )
         ),
         SinusoidalNoise(0.01, 5000.0, 0.25),
     ],

@@ -40,14 +40,17 @@ def test_a_shipped_policy_is_small_and_has_its_config_and_log(name) -> None:
 def test_a_shipped_policy_loads_and_evaluates_deterministically(name, tmp_path) -> None:
     algo, task = name.split("-")
     shipped = str(POLICIES / name / "best_model.zip")
-    config = EvaluateConfig(controller=algo, task=task, episodes=2, seed=7,
-                            model=shipped)  # fmt: skip
+    config = EvaluateConfig(
+        controller=algo, task=task, episodes=2, seed=7, model=shipped
+    )
     first = run_evaluate(config, tmp_path / "a")
     second = run_evaluate(config, tmp_path / "b")
     assert first["per_episode"] == second["per_episode"]
     # an episode does not depend on the one before it (one policy, both episodes)
-    alone = run_evaluate(EvaluateConfig(controller=algo, task=task, episodes=1, seed=8,
-                                        model=shipped), tmp_path / "c")  # fmt: skip
+    alone = run_evaluate(
+        EvaluateConfig(controller=algo, task=task, episodes=1, seed=8, model=shipped),
+        tmp_path / "c",
+    )
     assert alone["per_episode"][0] == first["per_episode"][1]
     policy = SB3Policy.load(shipped)
     assert policy.hold == 10  # acts every 10 ms
@@ -57,8 +60,19 @@ def test_a_shipped_policy_loads_and_evaluates_deterministically(name, tmp_path) 
 
 
 def _short_run(tmp_path) -> Path:
-    train(TrainConfig("ppo", "approach", timesteps=1024, seed=0, n_envs=4,
-                      eval_freq=1024, eval_episodes=2, progress=False), tmp_path)  # fmt: skip
+    train(
+        TrainConfig(
+            "ppo",
+            "approach",
+            timesteps=1024,
+            seed=0,
+            n_envs=4,
+            eval_freq=1024,
+            eval_episodes=2,
+            progress=False,
+        ),
+        tmp_path,
+    )
     return tmp_path
 
 
@@ -91,14 +105,21 @@ def test_the_policy_on_the_1_khz_env_does_what_its_training_env_did(tmp_path) ->
     policy = SB3Policy.load(_short_run(tmp_path))
     config = yaml.safe_load((tmp_path / "config.yaml").read_text())
     assert (policy.hold, config["tension_rate"]) == (10, 20.0)
-    venv = make_vec_env(config["env_kwargs"], 1, seed=5, noise_scale=0.0,
-                        tension_rate=20.0, action_repeat=10)  # fmt: skip
+    venv = make_vec_env(
+        config["env_kwargs"],
+        1,
+        seed=5,
+        noise_scale=0.0,
+        tension_rate=20.0,
+        action_repeat=10,
+    )
     finger = venv.venv.venv.venv  # VecMonitor > TensionRate > ActionRepeat > finger
     obs = venv.reset()
     trained = []
     for _ in range(40):
-        unit, _ = policy.model.predict(policy.normalization.normalize_obs(obs),
-                                       deterministic=True)  # fmt: skip
+        unit, _ = policy.model.predict(
+            policy.normalization.normalize_obs(obs), deterministic=True
+        )
         obs, _, done, _ = venv.step(unit)
         trained.append((finger.batch.applied_action[0, 0], obs[0, :-1]))
         assert not done[0]
@@ -122,8 +143,10 @@ def test_a_model_of_the_wrong_algorithm_or_task_is_refused(tmp_path) -> None:
     with pytest.raises(ValueError, match="trained with 'ppo', not 'sac'"):
         SB3Policy.load(run, algo="sac")
     with pytest.raises(ValueError, match="task must be the one the policy was trained"):
-        run_evaluate(EvaluateConfig(controller="ppo", task="full", episodes=1,
-                                    model=str(run)), tmp_path / "e")  # fmt: skip
+        run_evaluate(
+            EvaluateConfig(controller="ppo", task="full", episodes=1, model=str(run)),
+            tmp_path / "e",
+        )
     with pytest.raises(ValueError, match="model must be given"):
         EvaluateConfig(controller="ppo")
     with pytest.raises(FileNotFoundError, match="does not exist"):
@@ -132,22 +155,51 @@ def test_a_model_of_the_wrong_algorithm_or_task_is_refused(tmp_path) -> None:
 
 def test_evaluate_and_compare_run_a_trained_agent(tmp_path, capsys, mplcleanup) -> None:
     run = str(_short_run(tmp_path / "run"))
-    argv = ["evaluate", "--controller", "ppo", "--model", run, "--task", "approach",
-            "--episodes", "2", "--objects", "outside", "--out", str(tmp_path / "e")]  # fmt: skip
+    argv = [
+        "evaluate",
+        "--controller",
+        "ppo",
+        "--model",
+        run,
+        "--task",
+        "approach",
+        "--episodes",
+        "2",
+        "--objects",
+        "outside",
+        "--out",
+        str(tmp_path / "e"),
+    ]
     assert main(argv) == 0
     report = json.loads((tmp_path / "e" / "evaluate.json").read_text())
     assert report["controller"] == "ppo"
     assert report["config"]["model"] == run
     assert report["config"]["object_ranges"]["contact_stiffness"] == [5e4, 1e5]
-    argv = ["compare", "--task", "approach", "--ppo", run, "--episodes", "2",
-            "--conditions", "default", "outside", "--jobs", "1",
-            "--out", str(tmp_path / "c")]  # fmt: skip
+    argv = [
+        "compare",
+        "--task",
+        "approach",
+        "--ppo",
+        run,
+        "--episodes",
+        "2",
+        "--conditions",
+        "default",
+        "outside",
+        "--jobs",
+        "1",
+        "--out",
+        str(tmp_path / "c"),
+    ]
     assert main(argv) == 0
     result = json.loads((tmp_path / "c" / "compare.json").read_text())
     assert list(result["table"]) == ["default", "outside"]
     assert list(result["table"]["default"]) == [
-        "supervisor", "ppo", "timed", "approach-only",
-    ]  # fmt: skip
+        "supervisor",
+        "ppo",
+        "timed",
+        "approach-only",
+    ]
     # the compare's cell is the evaluation's: same seeds, same protocol
     ppo_outside = json.loads((tmp_path / "c/outside/ppo/evaluate.json").read_text())
     assert ppo_outside["per_episode"] == report["per_episode"]

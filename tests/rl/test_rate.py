@@ -31,8 +31,9 @@ def test_the_integrator_ramps_saturates_and_restarts() -> None:
 def test_the_vec_env_sends_the_integrated_tension_and_restarts_finished_episodes() -> (
     None
 ):
-    inner = FingerSB3VecEnv(3, max_episode_steps=5, seed=0, task="approach",
-                            control_dt=0.01)  # fmt: skip
+    inner = FingerSB3VecEnv(
+        3, max_episode_steps=5, seed=0, task="approach", control_dt=0.01
+    )
     env = TensionRateVecEnv(inner, max_rate=20.0, dt=0.01)
     obs = env.reset()
     assert obs.shape == (3, 9)

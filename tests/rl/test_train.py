@@ -17,18 +17,54 @@ from funnelgrasp.rl import TrainConfig, load_hyperparams, train
 
 
 def _short(seed: int = 0, algo: str = "ppo") -> TrainConfig:
-    return TrainConfig(algo, "approach", timesteps=2048, seed=seed, n_envs=4,
-                       eval_freq=2048, eval_episodes=2, progress=False)  # fmt: skip
+    return TrainConfig(
+        algo,
+        "approach",
+        timesteps=2048,
+        seed=seed,
+        n_envs=4,
+        eval_freq=2048,
+        eval_episodes=2,
+        progress=False,
+    )
 
 
 def test_a_short_run_saves_model_normalisation_config_and_curve(tmp_path) -> None:
-    argv = ["train", "--algo", "ppo", "--task", "approach", "--timesteps", "2048",
-            "--seed", "3", "--n-envs", "4", "--eval-freq", "1024", "--eval-episodes", "2",
-            "--checkpoints", "1024", "--no-progress", "--out", str(tmp_path),
-            "--hyperparams", "n_epochs=2", "action_repeat=5"]  # fmt: skip
+    argv = [
+        "train",
+        "--algo",
+        "ppo",
+        "--task",
+        "approach",
+        "--timesteps",
+        "2048",
+        "--seed",
+        "3",
+        "--n-envs",
+        "4",
+        "--eval-freq",
+        "1024",
+        "--eval-episodes",
+        "2",
+        "--checkpoints",
+        "1024",
+        "--no-progress",
+        "--out",
+        str(tmp_path),
+        "--hyperparams",
+        "n_epochs=2",
+        "action_repeat=5",
+    ]
     assert main(argv) == 0
-    for name in ("model.zip", "vecnormalize.pkl", "config.yaml", "evaluations.npz",
-                 "best_model.zip", "best_vecnormalize.pkl", "progress.csv"):  # fmt: skip
+    for name in (
+        "model.zip",
+        "vecnormalize.pkl",
+        "config.yaml",
+        "evaluations.npz",
+        "best_model.zip",
+        "best_vecnormalize.pkl",
+        "progress.csv",
+    ):
         assert (tmp_path / name).stat().st_size > 0, name
     assert list((tmp_path / "checkpoints").glob("ppo_*_steps.zip"))
     config = yaml.safe_load((tmp_path / "config.yaml").read_text())

@@ -151,7 +151,12 @@ def test_batch_equals_runs_one_by_one(rng, n):
     picks = range(n) if n < 10 else rng.choice(n, 40, replace=False)
     for i in picks:
         single, _ = rk4_step(
-            x0[i : i + 1].copy(), u[i : i + 1], p[i : i + 1], 0.0, DEFAULT_PHYSICS_DT, 200
+            x0[i : i + 1].copy(),
+            u[i : i + 1],
+            p[i : i + 1],
+            0.0,
+            DEFAULT_PHYSICS_DT,
+            200,
         )
         np.testing.assert_array_equal(batch[i], single[0])
     assert np.all(status == kernel.STATUS_OK)
@@ -160,7 +165,9 @@ def test_batch_equals_runs_one_by_one(rng, n):
 def test_shared_parameters_broadcast(rng):
     x0 = np.c_[rng.uniform(0, 1, (4, 2)), np.zeros((4, 4))]
     p = FingerPlant().pack()
-    shared, _ = rk4_step(x0.copy(), np.zeros((1, 5)), p[None], 0.0, DEFAULT_PHYSICS_DT, 50)
+    shared, _ = rk4_step(
+        x0.copy(), np.zeros((1, 5)), p[None], 0.0, DEFAULT_PHYSICS_DT, 50
+    )
     tiled, _ = rk4_step(
         x0.copy(), np.zeros((4, 5)), np.tile(p, (4, 1)), 0.0, DEFAULT_PHYSICS_DT, 50
     )

@@ -36,11 +36,13 @@ def test_a_controller_that_cannot_reach_the_goal_is_measured_so() -> None:
     approach = grasp_funnels()[1]
     rest = FingerModel().static_equilibrium(0.0)
     idle = GraspFunnel(
-        "approach", approach.domain, approach.goal,
+        "approach",
+        approach.domain,
+        approach.goal,
         make=lambda obs, estimate: GraspApproachController(
             target=rest, duration=0.2, action_mode="tendon"
         ),
-    )  # fmt: skip
+    )
     measured = measure_domain("approach", samples=3, seed=0, funnel=idle)
     assert measured.reached == 0
     assert measured.outcomes == {"timeout": 3}

@@ -43,11 +43,14 @@ def test_the_grasp_chain_verifies_with_the_runtime_margin() -> None:
     report = FunnelSupervisor().verify(samples=500, seed=1)
     assert report.ok, str(report)
     assert [(r.kind, r.source, r.destination) for r in report.relations] == [
-        ("prepares", "preshape", "approach"), ("prepares", "approach", "stabilize"),
-        ("prepares", "stabilize", "manipulate"), ("keeps", "preshape", "preshape"),
-        ("keeps", "approach", "approach"), ("keeps", "stabilize", "stabilize"),
+        ("prepares", "preshape", "approach"),
+        ("prepares", "approach", "stabilize"),
+        ("prepares", "stabilize", "manipulate"),
+        ("keeps", "preshape", "preshape"),
+        ("keeps", "approach", "approach"),
+        ("keeps", "stabilize", "stabilize"),
         ("keeps", "manipulate", "manipulate"),
-    ]  # fmt: skip
+    ]
     assert all(r.slack >= 0 and r.inside == r.samples == 500 for r in report.relations)
 
 
@@ -98,9 +101,10 @@ def test_a_margin_wider_than_the_slack_breaks_the_relations() -> None:
     assert FunnelSupervisor(margin=DEFAULT_MARGIN).verify(100).ok
     wide = FunnelSupervisor(margin={**DEFAULT_MARGIN, "force": 0.04}).verify(100)
     assert [(r.kind, r.source, r.destination) for r in wide.failing] == [
-        ("prepares", "approach", "stabilize"), ("prepares", "stabilize", "manipulate"),
+        ("prepares", "approach", "stabilize"),
+        ("prepares", "stabilize", "manipulate"),
         ("keeps", "stabilize", "stabilize"),
-    ]  # fmt: skip
+    ]
 
 
 # -- the run-time rules ---------------------------------------------------------------
@@ -161,10 +165,15 @@ def test_hysteresis_keeps_noise_at_a_boundary_from_chattering() -> None:
     _, approach, stabilize, _ = grasp_funnels()
 
     def switches(seed: int, **settings) -> int:
-        a = GraspFunnel("a", Box({"force": (-math.inf, 0.5)}), Box({"force": (0.1, 0.4)}),
-                        approach.make)  # fmt: skip
-        b = GraspFunnel("b", Box({"force": (0.06, 3.0)}), Box({"force": (0.2, 0.4)}),
-                        stabilize.make)  # fmt: skip
+        a = GraspFunnel(
+            "a",
+            Box({"force": (-math.inf, 0.5)}),
+            Box({"force": (0.1, 0.4)}),
+            approach.make,
+        )
+        b = GraspFunnel(
+            "b", Box({"force": (0.06, 3.0)}), Box({"force": (0.2, 0.4)}), stabilize.make
+        )
         supervisor = FunnelSupervisor([a, b], **settings)
         obs = np.zeros(8, dtype=np.float32)
         obs[0:2] = supervisor.controllers.model.static_equilibrium(1.2)
@@ -235,8 +244,13 @@ def test_a_user_funnel_joins_the_chain() -> None:
 
     class Hold:  # the manipulation's controller, held once the object is near s*
         name = "hold"
-        domain = Box({"travel_error": (-3e-3, 3e-3), "force": (0.05, 2.9),
-                      "manipulating": (1.0, 1.0)})  # fmt: skip
+        domain = Box(
+            {
+                "travel_error": (-3e-3, 3e-3),
+                "force": (0.05, 2.9),
+                "manipulating": (1.0, 1.0),
+            }
+        )
         goal = manipulate.goal
         evidence = {"kind": "test"}
 

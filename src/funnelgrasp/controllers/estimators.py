@@ -71,8 +71,26 @@ class VelocityEstimator(Protocol):
 
 
 @numba.njit(cache=True, inline="always")
-def observer_rates(p, row, m11, m12, m22, hh, y0, y1, tau_p, tau_d, kod_p, kod_d,
-                   kop_p, kop_d, a0, a1, a2, a3):  # fmt: skip
+def observer_rates(
+    p,
+    row,
+    m11,
+    m12,
+    m22,
+    hh,
+    y0,
+    y1,
+    tau_p,
+    tau_d,
+    kod_p,
+    kod_d,
+    kop_p,
+    kop_d,
+    a0,
+    a1,
+    a2,
+    a3,
+):
     """``d/dt [x̂₁, x̂₂]`` of the observer (see :class:`NonlinearObserver`).
 
     ``m11, m12, m22, hh`` are :func:`~funnelgrasp.plant.kernel.mass_terms` at the
@@ -86,10 +104,20 @@ def observer_rates(p, row, m11, m12, m22, hh, y0, y1, tau_p, tau_d, kod_p, kod_d
     # C(y, x̂₂) x̂₂ in the plant's Christoffel form
     coriolis_p = -hh * a3 * (2.0 * a2 + a3)
     coriolis_d = hh * a2 * a2
-    f_p = (tau_p - p[row, kernel.P_K_P] * (y0 - p[row, kernel.P_Q_P0]) - coriolis_p
-           - p[row, kernel.P_D_P] * a2 + kop_p * e0)  # fmt: skip
-    f_d = (tau_d - p[row, kernel.P_K_D] * (y1 - p[row, kernel.P_Q_D0]) - coriolis_d
-           - p[row, kernel.P_D_D] * a3 + kop_d * e1)  # fmt: skip
+    f_p = (
+        tau_p
+        - p[row, kernel.P_K_P] * (y0 - p[row, kernel.P_Q_P0])
+        - coriolis_p
+        - p[row, kernel.P_D_P] * a2
+        + kop_p * e0
+    )
+    f_d = (
+        tau_d
+        - p[row, kernel.P_K_D] * (y1 - p[row, kernel.P_Q_D0])
+        - coriolis_d
+        - p[row, kernel.P_D_D] * a3
+        + kop_d * e1
+    )
     inverse_det = 1.0 / (m11 * m22 - m12 * m12)
     return (
         a2 + kod_p * e0,
@@ -103,8 +131,26 @@ def observer_rates(p, row, m11, m12, m22, hh, y0, y1, tau_p, tau_d, kod_p, kod_d
 def _observer_derivative(p, row, y0, y1, torque, kod, kop, a0, a1, a2, a3, i):
     """``d/dt [x̂₁, x̂₂]`` at measurement ``(y0, y1)`` for sample ``i``."""
     m11, m12, m22, hh = kernel.mass_terms(p, row, math.cos(y1), math.sin(y1))
-    return observer_rates(p, row, m11, m12, m22, hh, y0, y1, torque[i, 0], torque[i, 1],
-                          kod[0], kod[1], kop[0], kop[1], a0, a1, a2, a3)  # fmt: skip
+    return observer_rates(
+        p,
+        row,
+        m11,
+        m12,
+        m22,
+        hh,
+        y0,
+        y1,
+        torque[i, 0],
+        torque[i, 1],
+        kod[0],
+        kod[1],
+        kop[0],
+        kop[1],
+        a0,
+        a1,
+        a2,
+        a3,
+    )
 
 
 @numba.njit(cache=True)
@@ -113,8 +159,19 @@ def _observer_rates_batch(state, q, torque, p, kod, kop, out):
     for i in range(state.shape[0]):
         row = i if p.shape[0] > 1 else 0
         out[i, 0], out[i, 1], out[i, 2], out[i, 3] = _observer_derivative(
-            p, row, q[i, 0], q[i, 1], torque, kod, kop, state[i, 0], state[i, 1],
-            state[i, 2], state[i, 3], i)  # fmt: skip
+            p,
+            row,
+            q[i, 0],
+            q[i, 1],
+            torque,
+            kod,
+            kop,
+            state[i, 0],
+            state[i, 1],
+            state[i, 2],
+            state[i, 3],
+            i,
+        )
 
 
 @numba.njit(cache=True)
@@ -137,17 +194,51 @@ def _observer_rk4(state, y_start, y_end, torque, p, kod, kop, h, n_steps):
             yb0, yb1 = ya0 + rate0 * 0.5 * h, ya1 + rate1 * 0.5 * h
             yd0, yd1 = ya0 + rate0 * h, ya1 + rate1 * h
             k10, k11, k12, k13 = _observer_derivative(
-                p, row, ya0, ya1, torque, kod, kop, s0, s1, s2, s3, i)  # fmt: skip
+                p, row, ya0, ya1, torque, kod, kop, s0, s1, s2, s3, i
+            )
             g = 0.5 * h
             k20, k21, k22, k23 = _observer_derivative(
-                p, row, yb0, yb1, torque, kod, kop, s0 + g * k10, s1 + g * k11,
-                s2 + g * k12, s3 + g * k13, i)  # fmt: skip
+                p,
+                row,
+                yb0,
+                yb1,
+                torque,
+                kod,
+                kop,
+                s0 + g * k10,
+                s1 + g * k11,
+                s2 + g * k12,
+                s3 + g * k13,
+                i,
+            )
             k30, k31, k32, k33 = _observer_derivative(
-                p, row, yb0, yb1, torque, kod, kop, s0 + g * k20, s1 + g * k21,
-                s2 + g * k22, s3 + g * k23, i)  # fmt: skip
+                p,
+                row,
+                yb0,
+                yb1,
+                torque,
+                kod,
+                kop,
+                s0 + g * k20,
+                s1 + g * k21,
+                s2 + g * k22,
+                s3 + g * k23,
+                i,
+            )
             k40, k41, k42, k43 = _observer_derivative(
-                p, row, yd0, yd1, torque, kod, kop, s0 + h * k30, s1 + h * k31,
-                s2 + h * k32, s3 + h * k33, i)  # fmt: skip
+                p,
+                row,
+                yd0,
+                yd1,
+                torque,
+                kod,
+                kop,
+                s0 + h * k30,
+                s1 + h * k31,
+                s2 + h * k32,
+                s3 + h * k33,
+                i,
+            )
             w = h / 6.0
             s0 += w * (k10 + 2.0 * (k20 + k30) + k40)
             s1 += w * (k11 + 2.0 * (k21 + k31) + k41)
@@ -255,7 +346,9 @@ class NonlinearObserver:
         q = np.ascontiguousarray(np.broadcast_to(q, shape), dtype=np.float64)
         torque = np.ascontiguousarray(np.broadcast_to(torque, shape), dtype=np.float64)
         out = np.empty_like(self._state)
-        _observer_rates_batch(self._state, q, torque, self._p, self.K_od, self.K_op, out)
+        _observer_rates_batch(
+            self._state, q, torque, self._p, self.K_od, self.K_op, out
+        )
         return out
 
     @property

@@ -79,9 +79,13 @@ class ContactForceController(PIDController):
     ) -> None:
         """Validate the gains and the reference."""
         super().__init__(
-            params, estimator, action_mode, action_bound, integrator_limit,
+            params,
+            estimator,
+            action_mode,
+            action_bound,
+            integrator_limit,
             force_time_constant,
-        )  # fmt: skip
+        )
         self.K_fp = diagonal_gain("K_fp", K_fp, "-")
         self.K_fd = diagonal_gain("K_fd", K_fd, "N·m·s/rad")
         self.K_fi = diagonal_gain("K_fi", K_fi, "1/s")

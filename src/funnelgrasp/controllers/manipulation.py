@@ -22,7 +22,6 @@ __all__ = ["ManipulationController"]
 Array = npt.NDArray[np.float64]
 
 
-
 class ManipulationController(PIDController):
     """Fingertip position PID along the object's slide, with a contact-force band guard.
 
@@ -97,9 +96,13 @@ class ManipulationController(PIDController):
     ) -> None:
         """Validate the gains, the target and the band."""
         super().__init__(
-            params, estimator, action_mode, action_bound, integrator_limit,
+            params,
+            estimator,
+            action_mode,
+            action_bound,
+            integrator_limit,
             force_time_constant,
-        )  # fmt: skip
+        )
         self.target = np.asarray(target, dtype=np.float64)
         if not np.all(np.isfinite(self.target)) or self.target.ndim > 1:
             raise ValueError(

@@ -240,7 +240,9 @@ class FingerEnvConfig:
         names = [f.name for f in dataclasses.fields(cls)]
         for key in kwargs:
             if key not in names:
-                raise TypeError(f"unrecognized keyword: {key}; expected some of {names}")
+                raise TypeError(
+                    f"unrecognized keyword: {key}; expected some of {names}"
+                )
         return cls(**kwargs)
 
     @property

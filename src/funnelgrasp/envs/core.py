@@ -198,14 +198,19 @@ class FingerBatch:
             config.action_mode,
             config.params,
         )
-        self.control_dt, self.observe_velocity = config.control_dt, config.observe_velocity
+        self.control_dt, self.observe_velocity = (
+            config.control_dt,
+            config.observe_velocity,
+        )
         self.object_ranges, self.limits, self.weights = (
             config.object_ranges,
             config.limits,
             config.reward_weights,
         )
         self.max_episode_steps = max_episode_steps
-        self.n_substeps = max(1, math.ceil(config.control_dt / config.physics_dt - 1e-9))
+        self.n_substeps = max(
+            1, math.ceil(config.control_dt / config.physics_dt - 1e-9)
+        )
         self.substep = config.control_dt / self.n_substeps
         phase = TASK_PHASE[self.task]
         self._start_phase = -1.0 if phase is None else float(phase)
@@ -391,10 +396,20 @@ class FingerBatch:
             action = action.reshape(self.applied_action.shape)
         step = step_kernel.step_parallel if self._threaded else step_kernel.step_serial
         ok = step(
-            action, self.applied_action, self._u, self.x, self.p, self.status,
-            self.task_state, self.keys, self.packed_config, self._bounds, self.out, self.terms,
+            action,
+            self.applied_action,
+            self._u,
+            self.x,
+            self.p,
+            self.status,
+            self.task_state,
+            self.keys,
+            self.packed_config,
+            self._bounds,
+            self.out,
+            self.terms,
             self._obs,
-        )  # fmt: skip
+        )
         if not ok:
             unit = "N" if self.action_mode == "tendon" else "N·m"
             raise ValueError(f"action must be finite [{unit}], got {action!r}")
@@ -469,7 +484,12 @@ class FingerBatch:
 
     def _assemble_observation(self) -> None:
         step_kernel.assemble_observation(
-            self.x, self.task_state, self.out, self.packed_config, self._bounds, self._obs
+            self.x,
+            self.task_state,
+            self.out,
+            self.packed_config,
+            self._bounds,
+            self._obs,
         )
 
     def observation(self) -> npt.NDArray[np.float32]:

@@ -30,7 +30,9 @@ def make_batch(
         TypeError: On an unknown keyword or an argument of the wrong type.
         ValueError: On an argument out of range.
     """
-    return FingerBatch(num_envs, FingerEnvConfig.from_kwargs(**kwargs), max_episode_steps)
+    return FingerBatch(
+        num_envs, FingerEnvConfig.from_kwargs(**kwargs), max_episode_steps
+    )
 
 
 class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):

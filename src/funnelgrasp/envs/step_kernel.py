@@ -92,21 +92,44 @@ __all__ = [
 
 
 # task-state columns
-(S_PHASE, S_FORCE_REFERENCE, S_TARGET, S_PEAK_FORCE, S_DWELL, S_LOST, S_SINE_PHASE,
- S_STEPS) = range(8)  # fmt: skip
+(
+    S_PHASE,
+    S_FORCE_REFERENCE,
+    S_TARGET,
+    S_PEAK_FORCE,
+    S_DWELL,
+    S_LOST,
+    S_SINE_PHASE,
+    S_STEPS,
+) = range(8)
 N_TASK_STATE = 8
 # output columns: the kernel's contact outputs first, then these
-(O_Q_P, O_Q_D, O_FORCE, O_REWARD, O_REASON) = range(kernel.N_CONTACT_OUTPUTS,
-                                                    kernel.N_CONTACT_OUTPUTS + 5)  # fmt: skip
+(O_Q_P, O_Q_D, O_FORCE, O_REWARD, O_REASON) = range(
+    kernel.N_CONTACT_OUTPUTS, kernel.N_CONTACT_OUTPUTS + 5
+)
 N_OUTPUTS = kernel.N_CONTACT_OUTPUTS + 5
 # configuration vector: the sensors (plant.sensors), limits (14), weights (8), then these
 C_NOISE = 0
 C_LIMITS = N_SENSOR_CONFIG
-(L_TOUCH, L_IMPACT, L_FORCE_TOL, L_POSITION_TOL, L_BAND_LOW, L_BAND_HIGH, L_DWELL,
- L_LOST, L_SAFETY, L_QP_LOW, L_QP_HIGH, L_QD_LOW, L_QD_HIGH,
- L_APPROACH_DWELL) = range(C_LIMITS, C_LIMITS + 14)  # fmt: skip
-(W_DISTANCE, W_IMPACT, W_FORCE, W_POSITION, W_BAND, W_CTRL, W_SUCCESS,
- W_FAILURE) = range(8)  # fmt: skip
+(
+    L_TOUCH,
+    L_IMPACT,
+    L_FORCE_TOL,
+    L_POSITION_TOL,
+    L_BAND_LOW,
+    L_BAND_HIGH,
+    L_DWELL,
+    L_LOST,
+    L_SAFETY,
+    L_QP_LOW,
+    L_QP_HIGH,
+    L_QD_LOW,
+    L_QD_HIGH,
+    L_APPROACH_DWELL,
+) = range(C_LIMITS, C_LIMITS + 14)
+(W_DISTANCE, W_IMPACT, W_FORCE, W_POSITION, W_BAND, W_CTRL, W_SUCCESS, W_FAILURE) = (
+    range(8)
+)
 C_WEIGHTS = C_LIMITS + 14
 (C_DT, C_LAST_PHASE, C_OBSERVE_VELOCITY, C_TENDON, C_SUBSTEP, C_N_SUBSTEPS) = range(
     C_WEIGHTS + 8, C_WEIGHTS + 14
@@ -115,8 +138,15 @@ N_CONFIG = C_WEIGHTS + 14
 # rows of the bounds array: action low/high, observation low/high (zero-padded)
 (B_ACTION_LOW, B_ACTION_HIGH, B_OBS_LOW, B_OBS_HIGH) = range(4)
 # termination codes, in the order of TERMINATION_REASONS
-(R_NONE, R_SUCCESS, R_JOINT_LIMIT, R_FORCE_LIMIT, R_IMPACT, R_LOST_CONTACT,
- R_DIVERGED) = range(7)  # fmt: skip
+(
+    R_NONE,
+    R_SUCCESS,
+    R_JOINT_LIMIT,
+    R_FORCE_LIMIT,
+    R_IMPACT,
+    R_LOST_CONTACT,
+    R_DIVERGED,
+) = range(7)
 #: [m] approach: the gap that costs one unit of reward per second, and its cap
 GAP_SCALE = 0.05
 GAP_CAP = 0.2
@@ -134,8 +164,16 @@ def measure_one(x, p, task, keys, config, out, i):
     kernel.contact_one(x, p, out, i)
     counter = np.int64(task[i, S_STEPS])
     q_p, q_d, force = read_one(
-        x[i, 0], x[i, 1], out[i, kernel.C_FINGERTIP_FORCE], counter * config[C_DT],
-        keys[i], counter, task[i, S_SINE_PHASE], config, C_NOISE)  # fmt: skip
+        x[i, 0],
+        x[i, 1],
+        out[i, kernel.C_FINGERTIP_FORCE],
+        counter * config[C_DT],
+        keys[i],
+        counter,
+        task[i, S_SINE_PHASE],
+        config,
+        C_NOISE,
+    )
     out[i, O_Q_P] = q_p
     out[i, O_Q_D] = q_d
     out[i, O_FORCE] = force
@@ -285,8 +323,9 @@ def prepare_inputs(action, bounds, applied, tendon, u):
                 return False
     for i in range(action.shape[0]):
         for k in range(action.shape[1]):
-            applied[i, k] = min(max(action[i, k], bounds[B_ACTION_LOW, k]),
-                                bounds[B_ACTION_HIGH, k])  # fmt: skip
+            applied[i, k] = min(
+                max(action[i, k], bounds[B_ACTION_LOW, k]), bounds[B_ACTION_HIGH, k]
+            )
         if tendon:
             u[i, 0] = applied[i, 0]
         else:
@@ -305,8 +344,9 @@ def finish_step(x, p, status, applied, task, keys, config, bounds, out, terms, o
 
 
 @numba.njit(cache=True)
-def step_serial(action, applied, u, x, p, status, task, keys, config, bounds, out, terms,
-                obs):  # fmt: skip
+def step_serial(
+    action, applied, u, x, p, status, task, keys, config, bounds, out, terms, obs
+):
     """One env step of a small batch in one call: clip, integrate, measure, score, observe.
 
     Few arguments on purpose (unboxing each costs more than the step of a
@@ -319,15 +359,17 @@ def step_serial(action, applied, u, x, p, status, task, keys, config, bounds, ou
     """
     if not prepare_inputs(action, bounds, applied, config[C_TENDON] != 0.0, u):
         return False
-    kernel.rk4_serial(x, u, p, 0.0, config[C_SUBSTEP], np.int64(config[C_N_SUBSTEPS]), x,
-                      status)  # fmt: skip
+    kernel.rk4_serial(
+        x, u, p, 0.0, config[C_SUBSTEP], np.int64(config[C_N_SUBSTEPS]), x, status
+    )
     finish_step(x, p, status, applied, task, keys, config, bounds, out, terms, obs)
     return True
 
 
 @numba.njit(cache=True, parallel=True)
-def step_parallel(action, applied, u, x, p, status, task, keys, config, bounds, out, terms,
-                  obs):  # fmt: skip
+def step_parallel(
+    action, applied, u, x, p, status, task, keys, config, bounds, out, terms, obs
+):
     """:func:`step_serial` for large batches: one threaded loop integrates and scores each env.
 
     Arrays are passed whole and indexed in place: slicing a shared array inside

@@ -85,7 +85,8 @@ def _rk4_rate(
     n_steps = max(1, int(target_steps // batch))
     rk4_step(x, u, p, 0.0, DEFAULT_PHYSICS_DT, 1, status, out)  # compile / warm up
     seconds = _best_time(
-        lambda: rk4_step(x, u, p, 0.0, DEFAULT_PHYSICS_DT, n_steps, status, out), repeats
+        lambda: rk4_step(x, u, p, 0.0, DEFAULT_PHYSICS_DT, n_steps, status, out),
+        repeats,
     )
     return batch * n_steps / seconds
 
@@ -332,7 +333,9 @@ def _loop_speed(
     loop = funnel.loop
     w = shell_points(np.random.default_rng(0), batch, radius, "full", loop.n_states)
     x0 = funnel.lyapunov.x_of_w(w)
-    loop.simulate(x0[:10], 10 * dt, dt)  # compile / warm up; no terminal set: no early stop
+    loop.simulate(
+        x0[:10], 10 * dt, dt
+    )  # compile / warm up; no terminal set: no early stop
     seconds = _best_time(lambda: loop.simulate(x0, horizon, dt), repeats)
     steps = loop.simulate(x0, horizon, dt).steps
     rate = (
@@ -342,20 +345,30 @@ def _loop_speed(
     start = time.perf_counter()
     for k in range(ivp_samples):
         solve_ivp(
-            lambda t, x: reference(loop, x), (0.0, ivp_horizon), x0[k],
-            method="DOP853", rtol=1e-9, atol=1e-11,
-        )  # fmt: skip
+            lambda t, x: reference(loop, x),
+            (0.0, ivp_horizon),
+            x0[k],
+            method="DOP853",
+            rtol=1e-9,
+            atol=1e-11,
+        )
     ivp = ivp_samples * ivp_horizon / (time.perf_counter() - start)
     simulated = rate * dt  # simulated trajectory-seconds per wall second
     return {
-        "config": {"batch": batch, "horizon_s": horizon, "dt_s": dt, "repeats": repeats,
-                   "shell_radius": radius, "solve_ivp_samples": ivp_samples,
-                   "machine": platform.platform()},
+        "config": {
+            "batch": batch,
+            "horizon_s": horizon,
+            "dt_s": dt,
+            "repeats": repeats,
+            "shell_radius": radius,
+            "solve_ivp_samples": ivp_samples,
+            "machine": platform.platform(),
+        },
         "sample_steps_per_second": rate,
         "seconds_for_1e4_trajectories_of_1s": 1e4 / simulated,
         "solve_ivp_simulated_seconds_per_second": ivp,
         "ratio_to_solve_ivp": simulated / ivp,
-    }  # fmt: skip
+    }
 
 
 def run_closed_loop_benchmark(quick: bool = False) -> dict[str, Any]:
@@ -387,9 +400,13 @@ def run_closed_loop_benchmark(quick: bool = False) -> dict[str, Any]:
 def format_closed_loop_report(report: dict[str, Any]) -> str:
     """A plain-text summary of :func:`run_closed_loop_benchmark`."""
     lines = []
-    for name, part in (("plant + GAC + observer", report),
-                       ("stabilization, plant on an object + force controller + observer",
-                        report["stabilize"])):  # fmt: skip
+    for name, part in (
+        ("plant + GAC + observer", report),
+        (
+            "stabilization, plant on an object + force controller + observer",
+            report["stabilize"],
+        ),
+    ):
         lines.append(
             f"closed loop ({name}), batch {part['config']['batch']} at 100 kHz: "
             f"{part['sample_steps_per_second']:.3g} sample-steps/s, 1e4 trajectories of "

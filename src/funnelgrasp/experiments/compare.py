@@ -116,10 +116,13 @@ class CompareConfig:
         for condition in self.conditions:
             for controller in self.controllers():
                 evaluation = EvaluateConfig(
-                    controller=controller, task=self.task, episodes=self.episodes,
-                    seed=self.seed, model=self.models.get(controller),
+                    controller=controller,
+                    task=self.task,
+                    episodes=self.episodes,
+                    seed=self.seed,
+                    model=self.models.get(controller),
                     **CONDITIONS[condition],
-                )  # fmt: skip
+                )
                 pairs.append((condition, evaluation))
         return pairs
 
@@ -218,8 +221,12 @@ def format_compare(result: dict[str, Any]) -> str:
     metrics = [
         m for m in METRICS if any(c["metrics"][m]["mean"] is not None for c in cells)
     ]
-    header = ["controller", "success", "ends (impact / out of time / other)",
-              *(f"{m} [{METRIC_DISPLAY[m][0]}]" for m in metrics)]  # fmt: skip
+    header = [
+        "controller",
+        "success",
+        "ends (impact / out of time / other)",
+        *(f"{m} [{METRIC_DISPLAY[m][0]}]" for m in metrics),
+    ]
     lines = [
         f"Task `{config['task']}`, {config['episodes']} episodes per cell from seed "
         f"{config['seed']}; mean ± std over the episodes that reach each metric.",

@@ -343,8 +343,15 @@ def _plot(report: dict[str, Any], out: Path) -> None:
         data = report["slice"]
         values = np.asarray(data["values"])
         fig, ax = plt.subplots(figsize=(5, 4.5), constrained_layout=True)
-        ax.pcolormesh(values, values, np.asarray(data["converged"]).T, cmap="RdYlGn",
-                      vmin=0, vmax=1, shading="nearest")  # fmt: skip
+        ax.pcolormesh(
+            values,
+            values,
+            np.asarray(data["converged"]).T,
+            cmap="RdYlGn",
+            vmin=0,
+            vmax=1,
+            shading="nearest",
+        )
         circle = plt.Circle(
             (0, 0), data["radius_observer"], fill=False, color="k", ls="--"
         )

@@ -67,11 +67,15 @@ EVALUATED_TASKS = tuple(task for task in TASKS if task != "free")
 OBJECTS = {
     "training": ObjectRanges(),
     "outside": ObjectRanges(
-        radius=(0.03, 0.04), contact_stiffness=(5e4, 1e5), contact_damping=(2.0, 4.0),
-        friction=(0.2, 0.3), mass=(0.1, 0.2), slide_stiffness=(50.0, 80.0),
+        radius=(0.03, 0.04),
+        contact_stiffness=(5e4, 1e5),
+        contact_damping=(2.0, 4.0),
+        friction=(0.2, 0.3),
+        mass=(0.1, 0.2),
+        slide_stiffness=(50.0, 80.0),
         slide_damping=(5.0, 8.0),
     ),
-}  # fmt: skip
+}
 METRICS = (
     "time_to_contact",
     "force_overshoot",
@@ -147,7 +151,9 @@ class EvaluateConfig:
                 f"controller must be one of {CONTROLLERS}, got {self.controller!r}"
             )
         if self.task not in EVALUATED_TASKS:
-            raise ValueError(f"task must be one of {EVALUATED_TASKS}, got {self.task!r}")
+            raise ValueError(
+                f"task must be one of {EVALUATED_TASKS}, got {self.task!r}"
+            )
         if self.episodes < 1:
             raise ValueError(f"episodes must be at least 1, got {self.episodes!r}")
         if not (self.noise_scale >= 0 and math.isfinite(self.noise_scale)):
@@ -198,9 +204,12 @@ def make_env(
     """
     joints, sensor = default_sensors(noise_scale)
     env = gym.make(
-        "UnderactuatedFinger-v0", task=task, observation_noise=joints, force_sensor=sensor,
+        "UnderactuatedFinger-v0",
+        task=task,
+        observation_noise=joints,
+        force_sensor=sensor,
         object_ranges=object_ranges,
-    )  # fmt: skip
+    )
     return Pushes(env, PushConfig()) if pushes else env
 
 

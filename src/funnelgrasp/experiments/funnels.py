@@ -212,7 +212,9 @@ def measure_domain(
         holder = GraspApproachController(target=measurement.q[0], action_mode="tendon")
         holder.reset(0.0, measurement)
         holder.torque = holder.tendon.torque(
-            np.clip(estimator.pose_features(measurement.q[0])[0], 0.0, holder.action_bound)
+            np.clip(
+                estimator.pose_features(measurement.q[0])[0], 0.0, holder.action_bound
+            )
         )[None, :]
         controller.take_over(holder, measurement)
         # the observer starts where a handover would leave it: near the truth

@@ -183,8 +183,13 @@ def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
     width = 0.8 / len(controllers)
     for j, controller in enumerate(controllers):
         rates = [100 * table[c][controller]["success_rate"] for c in conditions]
-        top.bar(np.arange(len(conditions)) + (j - (len(controllers) - 1) / 2) * width,
-                rates, width, label=controller, color=f"C{j}")  # fmt: skip
+        top.bar(
+            np.arange(len(conditions)) + (j - (len(controllers) - 1) / 2) * width,
+            rates,
+            width,
+            label=controller,
+            color=f"C{j}",
+        )
     top.set_xticks(np.arange(len(conditions)), conditions)
     top.set_ylabel("success [%]")
     top.set_ylim(0, 120)  # the legend sits above the 100 % line
@@ -197,10 +202,16 @@ def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
         for j, controller in enumerate(controllers):
             summary = table[reference][controller]["metrics"][metric]
             if summary["mean"] is not None:
-                axis.bar(j, scale * summary["mean"], yerr=scale * summary["std"],
-                         color=f"C{j}", capsize=2)  # fmt: skip
-        axis.set_xticks(range(len(controllers)), controllers, rotation=60,
-                        fontsize="x-small")  # fmt: skip
+                axis.bar(
+                    j,
+                    scale * summary["mean"],
+                    yerr=scale * summary["std"],
+                    color=f"C{j}",
+                    capsize=2,
+                )
+        axis.set_xticks(
+            range(len(controllers)), controllers, rotation=60, fontsize="x-small"
+        )
         axis.set_title(f"{metric} [{unit}]", fontsize="small")
     config = result["config"]
     title = (
@@ -227,14 +238,24 @@ def plot_learning_curves(result: Mapping[str, Any], path: str | Path) -> Path:
     for j, (name, curve) in enumerate(result["learning_curves"].items()):
         steps = np.asarray(curve["eval_timesteps"], dtype=float)
         label = f"{name} ({curve['seconds']:.0f} s of training)"
-        axes[0].plot(steps, 100 * np.asarray(curve["success_rate"]), "o-", ms=3,
-                     color=f"C{j + 1}", label=label)  # fmt: skip
+        axes[0].plot(
+            steps,
+            100 * np.asarray(curve["success_rate"]),
+            "o-",
+            ms=3,
+            color=f"C{j + 1}",
+            label=label,
+        )
         axes[1].plot(steps, curve["mean_return"], "o-", ms=3, color=f"C{j + 1}")
     table = result["table"]
     condition = "default" if "default" in table else next(iter(table))
     supervisor = table[condition]["supervisor"]["success_rate"]
-    axes[0].axhline(100 * supervisor, color="C0", ls="--",
-                    label=f"funnel supervisor, {condition} (no training)")  # fmt: skip
+    axes[0].axhline(
+        100 * supervisor,
+        color="C0",
+        ls="--",
+        label=f"funnel supervisor, {condition} (no training)",
+    )
     axes[0].set_ylabel("evaluation success [%]")
     axes[0].set_ylim(-2, 102)
     axes[0].legend(fontsize="small")

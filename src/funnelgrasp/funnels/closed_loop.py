@@ -62,9 +62,17 @@ Array = npt.NDArray[np.float64]
 
 N_CLOSED_LOOP = 10
 STATE_NAMES = (
-    "q_p", "q_d", "qdot_p", "qdot_d", "q_hat_p", "q_hat_d", "qdot_hat_p",
-    "qdot_hat_d", "integrator_p", "integrator_d",
-)  # fmt: skip
+    "q_p",
+    "q_d",
+    "qdot_p",
+    "qdot_d",
+    "q_hat_p",
+    "q_hat_d",
+    "qdot_hat_p",
+    "qdot_hat_d",
+    "integrator_p",
+    "integrator_d",
+)
 #: the widest closed-loop state the kernel carries (the stabilization loop with a
 #: movable object: 8 finger/observer states, the integrator, the object's s and ṡ)
 N_KERNEL = 11
@@ -80,7 +88,6 @@ MODE_APPROACH, MODE_STABILIZE = 0.0, 1.0
 #: the linear part of X ↦ z: z₁ = x̂₁ − q and z₂ = x̂₂ − q̇ (the rest as they are)
 Z_OF_X = np.eye(N_CLOSED_LOOP)
 Z_OF_X[4:8, 0:4] = -np.eye(4)
-
 
 
 class Outcome(enum.IntEnum):
@@ -120,6 +127,8 @@ class LoopRuns(NamedTuple):
     def diverged(self) -> npt.NDArray[np.bool_]:
         """Which runs diverged."""
         return self.outcome == Outcome.DIVERGED
+
+
 #: [rad/s] a rate or velocity estimate beyond this is divergence
 MAX_RATE = kernel.MAX_RATE
 #: [N·m] an integrator beyond this is divergence
@@ -135,10 +144,18 @@ def _approach_rates(x, g, p, row, u, i):
     # GAC (16)-(17): elasticity compensation + PID on the measured angles and x̂₂
     error_p = q_p - g[G_TARGET]
     error_d = q_d - g[G_TARGET + 1]
-    tau_p = (p[row, kernel.P_K_P] * (q_p - p[row, kernel.P_Q_P0])
-             - g[G_KCP] * error_p - g[G_KCD] * x[6] + x[8])  # fmt: skip
-    tau_d = (p[row, kernel.P_K_D] * (q_d - p[row, kernel.P_Q_D0])
-             - g[G_KCP + 1] * error_d - g[G_KCD + 1] * x[7] + x[9])  # fmt: skip
+    tau_p = (
+        p[row, kernel.P_K_P] * (q_p - p[row, kernel.P_Q_P0])
+        - g[G_KCP] * error_p
+        - g[G_KCD] * x[6]
+        + x[8]
+    )
+    tau_d = (
+        p[row, kernel.P_K_D] * (q_d - p[row, kernel.P_Q_D0])
+        - g[G_KCP + 1] * error_d
+        - g[G_KCD + 1] * x[7]
+        + x[9]
+    )
     bound = g[G_TORQUE_BOUND]
     tau_p = min(max(tau_p, -bound), bound)
     tau_d = min(max(tau_d, -bound), bound)
@@ -147,15 +164,60 @@ def _approach_rates(x, g, p, row, u, i):
     u[i, 1] = tau_p + g[G_TAU_E]
     u[i, 2] = tau_d + g[G_TAU_E + 1]
     _, _, a_p, a_d, _, _ = kernel.derivative_trig(
-        0.0, q_p, q_d, v_p, v_d, 0.0, 0.0, cos_p, sin_p, cos_d, sin_d, u, i, p, row,
-        False, False, False)  # fmt: skip
+        0.0,
+        q_p,
+        q_d,
+        v_p,
+        v_d,
+        0.0,
+        0.0,
+        cos_p,
+        sin_p,
+        cos_d,
+        sin_d,
+        u,
+        i,
+        p,
+        row,
+        False,
+        False,
+        False,
+    )
     # the observer measures y = q and knows the applied torque (no contact here)
     m11, m12, m22, hh = kernel.mass_terms(p, row, cos_d, sin_d)
     o0, o1, o2, o3 = observer_rates(
-        p, row, m11, m12, m22, hh, q_p, q_d, tau_p, tau_d, g[G_KOD], g[G_KOD + 1],
-        g[G_KOP], g[G_KOP + 1], x[4], x[5], x[6], x[7])  # fmt: skip
-    return (v_p, v_d, a_p, a_d, o0, o1, o2, o3, -g[G_KCI] * error_p,
-            -g[G_KCI + 1] * error_d, 0.0)  # fmt: skip
+        p,
+        row,
+        m11,
+        m12,
+        m22,
+        hh,
+        q_p,
+        q_d,
+        tau_p,
+        tau_d,
+        g[G_KOD],
+        g[G_KOD + 1],
+        g[G_KOP],
+        g[G_KOP + 1],
+        x[4],
+        x[5],
+        x[6],
+        x[7],
+    )
+    return (
+        v_p,
+        v_d,
+        a_p,
+        a_d,
+        o0,
+        o1,
+        o2,
+        o3,
+        -g[G_KCI] * error_p,
+        -g[G_KCI + 1] * error_d,
+        0.0,
+    )
 
 
 @numba.njit(cache=True, inline="always")
@@ -174,8 +236,9 @@ def _stabilize_rates(x, g, p, row, u, i, movable):
     cos_a = cos_p * cos_d - sin_p * sin_d
     sin_a = sin_p * cos_d + cos_p * sin_d
     # the sensor: the distal link's normal force
-    contact = kernel.link_contacts(cos_p, sin_p, cos_a, sin_a, v_p, v_d, slide, slide_rate,
-                              p, row, False)  # fmt: skip
+    contact = kernel.link_contacts(
+        cos_p, sin_p, cos_a, sin_a, v_p, v_d, slide, slide_rate, p, row, False
+    )
     force = contact[kernel.C_FINGERTIP_FORCE]
     error = force - g[G_FORCE_REF]  # F̃
     # n ∝ J_cᵀ [0, 1] (fingertip force perpendicular to the distal link)
@@ -183,10 +246,16 @@ def _stabilize_rates(x, g, p, row, u, i, movable):
     lever_d = p[row, kernel.P_L_D]
     norm = math.sqrt(lever_p * lever_p + lever_d * lever_d)
     n_p, n_d = lever_p / norm, lever_d / norm
-    design_p = (p[row, kernel.P_K_P] * (q_p - p[row, kernel.P_Q_P0])
-                - g[G_KFP] * error * n_p - g[G_KFD] * x[6])  # fmt: skip
-    design_d = (p[row, kernel.P_K_D] * (q_d - p[row, kernel.P_Q_D0])
-                - g[G_KFP + 1] * error * n_d - g[G_KFD + 1] * x[7])  # fmt: skip
+    design_p = (
+        p[row, kernel.P_K_P] * (q_p - p[row, kernel.P_Q_P0])
+        - g[G_KFP] * error * n_p
+        - g[G_KFD] * x[6]
+    )
+    design_d = (
+        p[row, kernel.P_K_D] * (q_d - p[row, kernel.P_Q_D0])
+        - g[G_KFP + 1] * error * n_d
+        - g[G_KFD + 1] * x[7]
+    )
     # one tendon: the least-squares tension of the design plus the integrator
     r_p, r_d = p[row, kernel.P_R_P], p[row, kernel.P_R_D]
     jj = r_p * r_p + r_d * r_d
@@ -198,10 +267,28 @@ def _stabilize_rates(x, g, p, row, u, i, movable):
     # the plant: the kernel's derivative without contact, plus the contact
     # evaluated once above (the sensor and the dynamics see the same contact)
     _, _, a_p, a_d, s_rate, s_accel = kernel.derivative_trig(
-        0.0, q_p, q_d, v_p, v_d, slide, slide_rate, cos_p, sin_p, cos_d, sin_d, u, i,
-        p, row, False, False, False)  # fmt: skip
-    load_p, load_d, push = kernel.contact_load(contact, cos_p, sin_p, cos_a, sin_a, p,
-                                               row)  # fmt: skip
+        0.0,
+        q_p,
+        q_d,
+        v_p,
+        v_d,
+        slide,
+        slide_rate,
+        cos_p,
+        sin_p,
+        cos_d,
+        sin_d,
+        u,
+        i,
+        p,
+        row,
+        False,
+        False,
+        False,
+    )
+    load_p, load_d, push = kernel.contact_load(
+        contact, cos_p, sin_p, cos_a, sin_a, p, row
+    )
     m11, m12, m22, hh = kernel.mass_terms(p, row, cos_d, sin_d)
     inverse_det = 1.0 / (m11 * m22 - m12 * m12)
     a_p += (m22 * load_p - m12 * load_d) * inverse_det
@@ -210,14 +297,34 @@ def _stabilize_rates(x, g, p, row, u, i, movable):
     # the observer knows the tendon's torque and the measured force's, modelled
     # at the fingertip perpendicular to the distal link (a_d = l_d)
     o0, o1, o2, o3 = observer_rates(
-        p, row, m11, m12, m22, hh, q_p, q_d, r_p * tension - force * lever_p,
-        r_d * tension - force * lever_d, g[G_KOD], g[G_KOD + 1], g[G_KOP],
-        g[G_KOP + 1], x[4], x[5], x[6], x[7])  # fmt: skip
+        p,
+        row,
+        m11,
+        m12,
+        m22,
+        hh,
+        q_p,
+        q_d,
+        r_p * tension - force * lever_p,
+        r_d * tension - force * lever_d,
+        g[G_KOD],
+        g[G_KOD + 1],
+        g[G_KOP],
+        g[G_KOP + 1],
+        x[4],
+        x[5],
+        x[6],
+        x[7],
+    )
     # the controller's integrator rate −K_fi F̃ n, kept along n (one force, one
     # direction), then along J_aᵀ as a tension: ẇ = −F̃ (nᵀK_fi n)(n·J_a)/|J_a|²,
     # and not further into a clipped bound (the controller's anti-windup)
-    w_rate = (-error * (g[G_KFI] * n_p * n_p + g[G_KFI + 1] * n_d * n_d)
-              * (n_p * r_p + n_d * r_d) / jj)  # fmt: skip
+    w_rate = (
+        -error
+        * (g[G_KFI] * n_p * n_p + g[G_KFI + 1] * n_d * n_d)
+        * (n_p * r_p + n_d * r_d)
+        / jj
+    )
     if (unclipped <= 0.0 and w_rate < 0.0) or (
         unclipped >= g[G_TENSION_MAX] and w_rate > 0.0
     ):
@@ -271,8 +378,22 @@ def _in_terminal_set(s, x_star, terminal, rho, width):
 
 
 @numba.njit(cache=True, inline="always")
-def _simulate(x0, g, p, dt, max_steps, check_every, x_star, terminal, rho, limits,
-              x_end, outcome, steps, mode):  # fmt: skip
+def _simulate(
+    x0,
+    g,
+    p,
+    dt,
+    max_steps,
+    check_every,
+    x_star,
+    terminal,
+    rho,
+    limits,
+    x_end,
+    outcome,
+    steps,
+    mode,
+):
     """RK4 from every row of ``x0`` until it enters the terminal set, diverges, or times out.
 
     The terminal set is ``{X : (X − X*)ᵀ T (X − X*) ≤ rho}``, checked every
@@ -332,19 +453,73 @@ def _simulate(x0, g, p, dt, max_steps, check_every, x_star, terminal, rho, limit
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def simulate_approach_batch(x0, g, p, dt, max_steps, check_every, x_star, terminal,
-                            rho, limits, x_end, outcome, steps):  # fmt: skip
+def simulate_approach_batch(
+    x0,
+    g,
+    p,
+    dt,
+    max_steps,
+    check_every,
+    x_star,
+    terminal,
+    rho,
+    limits,
+    x_end,
+    outcome,
+    steps,
+):
     """:func:`_simulate` for the approach loop (arguments as there)."""
-    _simulate(x0, g, p, dt, max_steps, check_every, x_star, terminal, rho, limits,
-              x_end, outcome, steps, MODE_APPROACH)  # fmt: skip
+    _simulate(
+        x0,
+        g,
+        p,
+        dt,
+        max_steps,
+        check_every,
+        x_star,
+        terminal,
+        rho,
+        limits,
+        x_end,
+        outcome,
+        steps,
+        MODE_APPROACH,
+    )
 
 
 @numba.njit(cache=True, parallel=True, nogil=True)
-def simulate_stabilize_batch(x0, g, p, dt, max_steps, check_every, x_star, terminal,
-                             rho, limits, x_end, outcome, steps):  # fmt: skip
+def simulate_stabilize_batch(
+    x0,
+    g,
+    p,
+    dt,
+    max_steps,
+    check_every,
+    x_star,
+    terminal,
+    rho,
+    limits,
+    x_end,
+    outcome,
+    steps,
+):
     """:func:`_simulate` for the stabilization loop (arguments as there)."""
-    _simulate(x0, g, p, dt, max_steps, check_every, x_star, terminal, rho, limits,
-              x_end, outcome, steps, MODE_STABILIZE)  # fmt: skip
+    _simulate(
+        x0,
+        g,
+        p,
+        dt,
+        max_steps,
+        check_every,
+        x_star,
+        terminal,
+        rho,
+        limits,
+        x_end,
+        outcome,
+        steps,
+        MODE_STABILIZE,
+    )
 
 
 class BatchedLoop(abc.ABC):
@@ -578,8 +753,12 @@ class ClosedLoop(BatchedLoop):
     )
     z_of_x = Z_OF_X
     limits = np.array([-1.0, 1.0])[:, None] * np.array(
-        [kernel.MAX_ANGLE] * 2 + [MAX_RATE] * 2 + [kernel.MAX_ANGLE] * 2
-        + [MAX_RATE] * 2 + [MAX_INTEGRATOR] * 2)  # fmt: skip
+        [kernel.MAX_ANGLE] * 2
+        + [MAX_RATE] * 2
+        + [kernel.MAX_ANGLE] * 2
+        + [MAX_RATE] * 2
+        + [MAX_INTEGRATOR] * 2
+    )
 
     def __post_init__(self) -> None:
         """Validate and pack the gains."""
@@ -658,9 +837,13 @@ def reference_rates(loop: ClosedLoop, x: npt.ArrayLike) -> Array:
     )
     qddot = model.forward_dynamics(q, qdot, tau + np.asarray(loop.disturbance))
     return np.concatenate(
-        [qdot, qddot, *observer_reference_rates(loop, q, q_hat, qdot_hat, tau),
-         -loop.K_ci * error]
-    )  # fmt: skip
+        [
+            qdot,
+            qddot,
+            *observer_reference_rates(loop, q, q_hat, qdot_hat, tau),
+            -loop.K_ci * error,
+        ]
+    )
 
 
 def observer_reference_rates(

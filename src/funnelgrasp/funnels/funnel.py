@@ -160,9 +160,13 @@ class Funnel:
         level = self.lyapunov.certify(samples, seed)
         radius = math.sqrt(level.rho / float(np.linalg.eigvalsh(self.lyapunov.P)[-1]))
         estimate = DomainEstimate(
-            "lyapunov", radius, level.samples, seed, level=level.rho,
+            "lyapunov",
+            radius,
+            level.samples,
+            seed,
+            level=level.rho,
             evidence={"certificate": level.as_dict()},
-        )  # fmt: skip
+        )
         self.domains.append(estimate)
         return estimate
 
@@ -174,9 +178,13 @@ class Funnel:
             self.loop, self.goal, samples, seed, directions, **options
         )
         estimate = DomainEstimate(
-            "montecarlo", result.radius, samples, seed, directions=directions,
+            "montecarlo",
+            result.radius,
+            samples,
+            seed,
+            directions=directions,
             evidence=result.as_dict(),
-        )  # fmt: skip
+        )
         self.domains.append(estimate)
         return estimate
 

@@ -70,9 +70,16 @@ __all__ = ["StabilizationLoop", "stabilization_reference_rates"]
 Array = npt.NDArray[np.float64]
 
 _FINGER_NAMES = (
-    "q_p", "q_d", "qdot_p", "qdot_d", "q_hat_p", "q_hat_d", "qdot_hat_p",
-    "qdot_hat_d", "integrator_tension",
-)  # fmt: skip
+    "q_p",
+    "q_d",
+    "qdot_p",
+    "qdot_d",
+    "q_hat_p",
+    "q_hat_d",
+    "qdot_hat_p",
+    "qdot_hat_d",
+    "integrator_tension",
+)
 _FINGER_UNITS = (
     ("angle",) * 2 + ("rate",) * 2 + ("angle",) * 2 + ("rate",) * 2 + ("tension",)
 )
@@ -213,9 +220,11 @@ class StabilizationLoop(BatchedLoop):
             guess = np.zeros(self.n_states)
             try:
                 guess[0:2] = guess[4:6] = pose_pressing(
-                    self.params, self.obj, self.force_reference,
+                    self.params,
+                    self.obj,
+                    self.force_reference,
                     min(self.tension_max, 100.0),
-                )  # fmt: skip
+                )
             except ValueError as error:
                 raise ValueError(
                     f"the finger cannot press on obj with this force: {settings} ({error})"

@@ -250,9 +250,14 @@ def tune_for_domain(
     for kod in kod_ladder:
         candidate = replace(loop, K_od=kod)
         estimate = montecarlo_radius(
-            candidate, terminal_set(candidate, seed=seed), samples, seed, directions,
-            r_max=2.0 * radius, **montecarlo,
-        )  # fmt: skip
+            candidate,
+            terminal_set(candidate, seed=seed),
+            samples,
+            seed,
+            directions,
+            r_max=2.0 * radius,
+            **montecarlo,
+        )
         history.append({"kod": kod, "radius": estimate.radius})
         if progress is not None:
             progress(f"K_od={kod:g}: radius {estimate.radius:.4g} (want {radius:g})")

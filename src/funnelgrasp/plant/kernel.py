@@ -177,8 +177,9 @@ _inline = numba.njit(cache=True, fastmath=False, nogil=True, inline="always")
 
 
 @_jit
-def _link_contact(px, py, ex, ey, length, vax, vay, vex, vey, omega, s, sdot, p, row,
-                  exact_gap):  # fmt: skip
+def _link_contact(
+    px, py, ex, ey, length, vax, vay, vex, vey, omega, s, sdot, p, row, exact_gap
+):
     """Contact of one link, a capsule around the segment from ``(px, py)`` along ``(ex, ey)``.
 
     A point at distance ``a`` along the centre line moves at ``va + a · ve``
@@ -240,8 +241,21 @@ def _link_contact(px, py, ex, ey, length, vax, vay, vex, vey, omega, s, sdot, p,
 
 
 @_jit
-def link_contacts(cos_p, sin_p, cos_a, sin_a, x2, x3, s, sdot, p, row, exact_gap,
-             proximal=True, distal=True):  # fmt: skip
+def link_contacts(
+    cos_p,
+    sin_p,
+    cos_a,
+    sin_a,
+    x2,
+    x3,
+    s,
+    sdot,
+    p,
+    row,
+    exact_gap,
+    proximal=True,
+    distal=True,
+):
     """Contact on both links: the proximal 6-tuple of :func:`_link_contact`, then the distal.
 
     ``cos_p, sin_p`` are of ``q_p`` and ``cos_a, sin_a`` of ``q_p + q_d``. With
@@ -255,16 +269,44 @@ def link_contacts(cos_p, sin_p, cos_a, sin_a, x2, x3, s, sdot, p, row, exact_gap
     fn_p, fx_p, fy_p, pen_p, a_p, m_p = 0.0, 0.0, 0.0, -1.0, 0.0, 0.0
     if proximal:
         fn_p, fx_p, fy_p, pen_p, a_p, m_p = _link_contact(
-            0.0, 0.0, cos_p, sin_p, l_p, 0.0, 0.0, -sin_p * x2, cos_p * x2, x2, s, sdot, p,
-            row, exact_gap)  # fmt: skip
+            0.0,
+            0.0,
+            cos_p,
+            sin_p,
+            l_p,
+            0.0,
+            0.0,
+            -sin_p * x2,
+            cos_p * x2,
+            x2,
+            s,
+            sdot,
+            p,
+            row,
+            exact_gap,
+        )
     # distal link: base at the distal joint, which moves with the proximal link
     fn_d, fx_d, fy_d, pen_d, a_d, m_d = 0.0, 0.0, 0.0, -1.0, 0.0, 0.0
     if distal:
         kx = l_p * cos_p
         ky = l_p * sin_p
         fn_d, fx_d, fy_d, pen_d, a_d, m_d = _link_contact(
-            kx, ky, cos_a, sin_a, p[row, P_L_D], -ky * x2, kx * x2, -sin_a * rate,
-            cos_a * rate, rate, s, sdot, p, row, exact_gap)  # fmt: skip
+            kx,
+            ky,
+            cos_a,
+            sin_a,
+            p[row, P_L_D],
+            -ky * x2,
+            kx * x2,
+            -sin_a * rate,
+            cos_a * rate,
+            rate,
+            s,
+            sdot,
+            p,
+            row,
+            exact_gap,
+        )
     if distal and proximal and a_d == 0.0 and a_p == l_p and fn_p > 0.0:
         # both links touch at the knuckle: one contact, counted on the proximal link
         fn_d, fx_d, fy_d, m_d = 0.0, 0.0, 0.0, 0.0
@@ -325,8 +367,26 @@ def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
 
 
 @_inline
-def derivative_trig(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, urow, p, row,
-                disturbance_on, proximal_near=True, distal_near=True):  # fmt: skip
+def derivative_trig(
+    t,
+    x0,
+    x1,
+    x2,
+    x3,
+    x4,
+    x5,
+    cos_p,
+    sin_p,
+    cos_d,
+    sin_d,
+    u,
+    urow,
+    p,
+    row,
+    disturbance_on,
+    proximal_near=True,
+    distal_near=True,
+):
     """:func:`derivative` with the sines and cosines of ``q_p`` and ``q_d`` given.
 
     ``proximal_near`` / ``distal_near`` False skip that link's contact law (the
@@ -374,9 +434,28 @@ def derivative_trig(t, x0, x1, x2, x3, x4, x5, cos_p, sin_p, cos_d, sin_d, u, ur
     push = 0.0  # contact force on the disk along its slide [N]
     if (proximal_near or distal_near) and p[row, P_HAS_OBJECT] != 0.0:
         contact_p, contact_d, push = contact_load(
-            link_contacts(cos_p, sin_p, cos_a, sin_a, x2, x3, x4, object_rate, p, row, False,
-                     proximal_near, distal_near),
-            cos_p, sin_p, cos_a, sin_a, p, row)  # fmt: skip
+            link_contacts(
+                cos_p,
+                sin_p,
+                cos_a,
+                sin_a,
+                x2,
+                x3,
+                x4,
+                object_rate,
+                p,
+                row,
+                False,
+                proximal_near,
+                distal_near,
+            ),
+            cos_p,
+            sin_p,
+            cos_a,
+            sin_a,
+            p,
+            row,
+        )
         tau_p += contact_p
         tau_d += contact_d
     # the slide's spring and damper act whether or not the finger touches
@@ -398,8 +477,12 @@ def contact_load(contact, cos_p, sin_p, cos_a, sin_a, p, row):
     """
     _, fx_p, fy_p, _, a_p, m_p, _, fx_d, fy_d, _, a_d, m_d = contact
     tip_force_d = a_d * (-sin_a * fx_d + cos_a * fy_d) + m_d
-    tau_p = (a_p * (-sin_p * fx_p + cos_p * fy_p) + m_p
-             + p[row, P_L_P] * (-sin_p * fx_d + cos_p * fy_d) + tip_force_d)  # fmt: skip
+    tau_p = (
+        a_p * (-sin_p * fx_p + cos_p * fy_p)
+        + m_p
+        + p[row, P_L_P] * (-sin_p * fx_d + cos_p * fy_d)
+        + tip_force_d
+    )
     push = -((fx_p + fx_d) * p[row, P_SLIDE_X] + (fy_p + fy_d) * p[row, P_SLIDE_Y])
     return tau_p, tip_force_d, push
 
@@ -484,26 +567,79 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
         on = t + h >= p[row, P_DIST_START]
         # exact sines and cosines once per step; the stages rotate them
         cp, sp, cd, sd = math.cos(y0), math.sin(y0), math.cos(y1), math.sin(y1)
-        near_p, near_d = _near_object(y2, y3, y4, y5, cp, sp, cp * cd - sp * sd,
-                                      sp * cd + cp * sd, p, row, dt)  # fmt: skip
+        near_p, near_d = _near_object(
+            y2, y3, y4, y5, cp, sp, cp * cd - sp * sd, sp * cd + cp * sd, p, row, dt
+        )
         a0, a1, a2, a3, a4, a5 = derivative_trig(
-            t, y0, y1, y2, y3, y4, y5, cp, sp, cd, sd, u, ur, p, row, on, near_p, near_d)  # fmt: skip
+            t, y0, y1, y2, y3, y4, y5, cp, sp, cd, sd, u, ur, p, row, on, near_p, near_d
+        )
         rotate_p = tip_force or near_p or near_d
         cpb, spb = _rotate(cp, sp, h * a0) if rotate_p else (cp, sp)
         cdb, sdb = _rotate(cd, sd, h * a1)
         b0, b1, b2, b3, b4, b5 = derivative_trig(
-            t + h, y0 + h * a0, y1 + h * a1, y2 + h * a2, y3 + h * a3, y4 + h * a4,
-            y5 + h * a5, cpb, spb, cdb, sdb, u, ur, p, row, on, near_p, near_d)  # fmt: skip
+            t + h,
+            y0 + h * a0,
+            y1 + h * a1,
+            y2 + h * a2,
+            y3 + h * a3,
+            y4 + h * a4,
+            y5 + h * a5,
+            cpb,
+            spb,
+            cdb,
+            sdb,
+            u,
+            ur,
+            p,
+            row,
+            on,
+            near_p,
+            near_d,
+        )
         cpc, spc = _rotate(cp, sp, h * b0) if rotate_p else (cp, sp)
         cdc, sdc = _rotate(cd, sd, h * b1)
         c0, c1, c2, c3, c4, c5 = derivative_trig(
-            t + h, y0 + h * b0, y1 + h * b1, y2 + h * b2, y3 + h * b3, y4 + h * b4,
-            y5 + h * b5, cpc, spc, cdc, sdc, u, ur, p, row, on, near_p, near_d)  # fmt: skip
+            t + h,
+            y0 + h * b0,
+            y1 + h * b1,
+            y2 + h * b2,
+            y3 + h * b3,
+            y4 + h * b4,
+            y5 + h * b5,
+            cpc,
+            spc,
+            cdc,
+            sdc,
+            u,
+            ur,
+            p,
+            row,
+            on,
+            near_p,
+            near_d,
+        )
         cpd, spd = _rotate(cp, sp, dt * c0) if rotate_p else (cp, sp)
         cdd, sdd = _rotate(cd, sd, dt * c1)
         d0, d1, d2, d3, d4, d5 = derivative_trig(
-            t + dt, y0 + dt * c0, y1 + dt * c1, y2 + dt * c2, y3 + dt * c3,
-            y4 + dt * c4, y5 + dt * c5, cpd, spd, cdd, sdd, u, ur, p, row, on, near_p, near_d)  # fmt: skip
+            t + dt,
+            y0 + dt * c0,
+            y1 + dt * c1,
+            y2 + dt * c2,
+            y3 + dt * c3,
+            y4 + dt * c4,
+            y5 + dt * c5,
+            cpd,
+            spd,
+            cdd,
+            sdd,
+            u,
+            ur,
+            p,
+            row,
+            on,
+            near_p,
+            near_d,
+        )
         n0 = y0 + sixth * (a0 + 2.0 * (b0 + c0) + d0)
         n1 = y1 + sixth * (a1 + 2.0 * (b1 + c1) + d1)
         n2 = y2 + sixth * (a2 + 2.0 * (b2 + c2) + d2)
@@ -512,9 +648,13 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
         n5 = y5 + sixth * (a5 + 2.0 * (b5 + c5) + d5)
         # NaN fails every comparison, so "not within bounds" also catches it
         if not (
-            abs(n0) < MAX_ANGLE and abs(n1) < MAX_ANGLE and abs(n2) < MAX_RATE
-            and abs(n3) < MAX_RATE and abs(n4) < MAX_DISPLACEMENT and abs(n5) < MAX_SPEED
-        ):  # fmt: skip
+            abs(n0) < MAX_ANGLE
+            and abs(n1) < MAX_ANGLE
+            and abs(n2) < MAX_RATE
+            and abs(n3) < MAX_RATE
+            and abs(n4) < MAX_DISPLACEMENT
+            and abs(n5) < MAX_SPEED
+        ):
             ok = False
             break
         y0, y1, y2, y3, y4, y5 = n0, n1, n2, n3, n4, n5
@@ -602,8 +742,19 @@ def contact_one(x, p, out, i):
         return
     angle = x[i, 0] + x[i, 1]
     object_rate = x[i, 5] if p[row, P_INVERSE_MASS] != 0.0 else 0.0
-    c = link_contacts(math.cos(x[i, 0]), math.sin(x[i, 0]), math.cos(angle), math.sin(angle),
-                 x[i, 2], x[i, 3], x[i, 4], object_rate, p, row, True)  # fmt: skip
+    c = link_contacts(
+        math.cos(x[i, 0]),
+        math.sin(x[i, 0]),
+        math.cos(angle),
+        math.sin(angle),
+        x[i, 2],
+        x[i, 3],
+        x[i, 4],
+        object_rate,
+        p,
+        row,
+        True,
+    )
     for k in range(N_CONTACT_OUTPUTS):
         out[i, k] = c[k]
 

@@ -143,8 +143,16 @@ class SB3Policy:
             )
         env.close()
         hold = int(config.get("action_repeat", 1))
-        return cls(model, normalization, space.low, space.high, env_kwargs["task"],
-                   trained, hold, config.get("tension_rate"))  # fmt: skip
+        return cls(
+            model,
+            normalization,
+            space.low,
+            space.high,
+            env_kwargs["task"],
+            trained,
+            hold,
+            config.get("tension_rate"),
+        )
 
     @property
     def steps_since_decision(self) -> int:

@@ -140,9 +140,7 @@ class TrainConfig:
     )
     eval_freq: int = option(25_000, help="environment steps between evaluations")
     eval_episodes: int = option(32, help="episodes per evaluation")
-    checkpoints: int = option(
-        0, help="environment steps between checkpoints (0: none)"
-    )
+    checkpoints: int = option(0, help="environment steps between checkpoints (0: none)")
     tensorboard: str | None = option(None, help="TensorBoard log folder")
     progress: bool = option(True, help="show SB3's progress bar")
     hyperparams: dict[str, Any] = option(
@@ -218,10 +216,13 @@ def make_vec_env(
     check_env_kwargs(env_kwargs)
     joints, sensor = default_sensors(noise_scale)
     env = FingerSB3VecEnv(
-        n_envs, seed=seed, normalize_actions=tension_rate is None,
-        observation_noise=joints, force_sensor=sensor,
+        n_envs,
+        seed=seed,
+        normalize_actions=tension_rate is None,
+        observation_noise=joints,
+        force_sensor=sensor,
         **env_kwargs,
-    )  # fmt: skip
+    )
     if action_repeat != 1:
         rest = -1.0 if tension_rate is None else env.action_space.low  # no tension
         env = ActionRepeatVecEnv(env, action_repeat, rest)
@@ -260,8 +261,10 @@ def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
     eval_seed = config.seed + EVAL_SEED_OFFSET
     eval_env = VecNormalize(
         make_vec_env(env_kwargs, config.eval_episodes, eval_seed, **timing),
-        training=False, norm_obs=normalize.get("norm_obs", True), norm_reward=False,
-    )  # fmt: skip
+        training=False,
+        norm_obs=normalize.get("norm_obs", True),
+        norm_reward=False,
+    )
     algo = {"ppo": PPO, "sac": SAC}[config.algo]
     try:
         model = algo(policy, venv, seed=config.seed, device="cpu", verbose=0, **hyper)
@@ -274,29 +277,40 @@ def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
     best = _best_by_success(out)
     callbacks: list[Any] = [
         EvalCallback(
-            eval_env, n_eval_episodes=config.eval_episodes,
-            eval_freq=max(1, config.eval_freq // n_envs), log_path=str(out),
-            deterministic=True, verbose=0, callback_after_eval=best,
+            eval_env,
+            n_eval_episodes=config.eval_episodes,
+            eval_freq=max(1, config.eval_freq // n_envs),
+            log_path=str(out),
+            deterministic=True,
+            verbose=0,
+            callback_after_eval=best,
         )
-    ]  # fmt: skip
+    ]
     if config.checkpoints:
         callbacks.append(
             CheckpointCallback(
-                max(1, config.checkpoints // n_envs), str(out / "checkpoints"),
+                max(1, config.checkpoints // n_envs),
+                str(out / "checkpoints"),
                 name_prefix=config.algo,
             )
-        )  # fmt: skip
+        )
     # written first: the best agent is usable while training goes on
     resolved = {
-        "env_id": ENV_ID, "env_kwargs": env_kwargs, "n_envs": n_envs, "policy": policy,
-        "normalize": normalize, "tension_rate": tension_rate,
-        "action_repeat": action_repeat, "hyperparams": hyper,
+        "env_id": ENV_ID,
+        "env_kwargs": env_kwargs,
+        "n_envs": n_envs,
+        "policy": policy,
+        "normalize": normalize,
+        "tension_rate": tension_rate,
+        "action_repeat": action_repeat,
+        "hyperparams": hyper,
         "timesteps": timesteps,
         "run": asdict(config),
         "sensors": "plant.sensors.default_sensors(1.0)",
-        "actions": "rescaled to [-1, 1]" if tension_rate is None
+        "actions": "rescaled to [-1, 1]"
+        if tension_rate is None
         else f"tension rate in [-1, 1] x {tension_rate} N/s",
-    }  # fmt: skip
+    }
     (out / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
     started = time.perf_counter()
     model.learn(timesteps, callback=callbacks, progress_bar=config.progress)
@@ -304,8 +318,14 @@ def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
     model.save(out / "model.zip")
     venv.save(str(out / "vecnormalize.pkl"))
     curve = _learning_curve(out / "evaluations.npz")
-    record = {**curve, "best": best.record, "seconds": seconds, "timesteps": timesteps,
-              "steps_per_second": timesteps / seconds, "config": resolved}  # fmt: skip
+    record = {
+        **curve,
+        "best": best.record,
+        "seconds": seconds,
+        "timesteps": timesteps,
+        "steps_per_second": timesteps / seconds,
+        "config": resolved,
+    }
     (out / "learning_curve.json").write_text(
         json.dumps(record, indent=2, allow_nan=False)
     )
@@ -350,8 +370,11 @@ def _best_by_success(out: Path) -> Any:
             )
             if self.best is None or score > self.best:
                 self.best = score
-                self.record = {"timesteps": int(self.num_timesteps),
-                               "success_rate": score[0], "mean_return": score[1]}  # fmt: skip
+                self.record = {
+                    "timesteps": int(self.num_timesteps),
+                    "success_rate": score[0],
+                    "mean_return": score[1],
+                }
                 self.model.save(out / "best_model.zip")
                 normalization = self.model.get_vec_normalize_env()
                 if normalization is not None:

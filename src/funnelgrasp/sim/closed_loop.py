@@ -308,9 +308,16 @@ def simulate(
         q_measured = np.empty((n, 2))
         force_measured = np.empty(n)
         read_batch(
-            np.ascontiguousarray(x[:, :2]), true_force, t, keys, phases, k,
-            sensor_config, q_measured, force_measured,
-        )  # fmt: skip
+            np.ascontiguousarray(x[:, :2]),
+            true_force,
+            t,
+            keys,
+            phases,
+            k,
+            sensor_config,
+            q_measured,
+            force_measured,
+        )
         states[k, live] = x[live]
         measured_q[k, live] = q_measured[live]
         forces[k, live] = np.stack(

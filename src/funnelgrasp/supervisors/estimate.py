@@ -100,11 +100,13 @@ SAMPLING_RANGE = {
     "manipulating": WORLD["manipulating"],
 }
 #: the features as linear maps of the base features: features = base @ _LINEAR.T
-_LINEAR = np.vstack([
-    np.eye(len(BASE_FEATURES)),
-    np.eye(len(BASE_FEATURES))[3] - np.eye(len(BASE_FEATURES))[5],  # force_error
-    np.eye(len(BASE_FEATURES))[4] - np.eye(len(BASE_FEATURES))[6],  # travel_error
-])  # fmt: skip
+_LINEAR = np.vstack(
+    [
+        np.eye(len(BASE_FEATURES)),
+        np.eye(len(BASE_FEATURES))[3] - np.eye(len(BASE_FEATURES))[5],  # force_error
+        np.eye(len(BASE_FEATURES))[4] - np.eye(len(BASE_FEATURES))[6],  # travel_error
+    ]
+)
 
 
 @dataclass(frozen=True)
@@ -286,8 +288,10 @@ class Box:
                 rows.append(-_LINEAR[j])
                 bounds.append(-self._low[j])
         variables = [WORLD.get(name, (-math.inf, math.inf)) for name in BASE_FEATURES]
-        variables = [(None if not math.isfinite(a) else a, None if not math.isfinite(b) else b)
-                     for a, b in variables]  # fmt: skip
+        variables = [
+            (None if not math.isfinite(a) else a, None if not math.isfinite(b) else b)
+            for a, b in variables
+        ]
         a_ub = np.array(rows) if rows else None
         b_ub = np.array(bounds) if rows else None
         slack = np.full(len(FEATURES), math.inf)
@@ -297,8 +301,13 @@ class Box:
                 if not math.isfinite(bound):
                     continue
                 # maximise sign · feature_j over the polytope
-                result = linprog(-sign * _LINEAR[j], A_ub=a_ub, b_ub=b_ub,
-                                 bounds=variables, method="highs")  # fmt: skip
+                result = linprog(
+                    -sign * _LINEAR[j],
+                    A_ub=a_ub,
+                    b_ub=b_ub,
+                    bounds=variables,
+                    method="highs",
+                )
                 if result.status == 2:
                     raise ValueError(
                         f"the box {dict(self.bounds)} holds no point of the world"
@@ -416,7 +425,9 @@ class GraspEstimator:
         """``(rest_tension [N], off_path [rad])`` of poses ``q`` ``(..., 2)``."""
         q = np.asarray(q, dtype=np.float64)
         rest_tension = self.tendon.rest_tension(q)
-        return rest_tension, np.linalg.norm(q - self.tendon.equilibrium(rest_tension), axis=-1)
+        return rest_tension, np.linalg.norm(
+            q - self.tendon.equilibrium(rest_tension), axis=-1
+        )
 
     def confirm_touch(self) -> None:
         """A contact is confirmed now: take where it began as the touch point.

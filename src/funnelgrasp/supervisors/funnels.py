@@ -122,7 +122,10 @@ def grasp_funnels(
         goal=Box(
             {
                 "force": (-inf, touch - 0.04),
-                "rest_tension": (plan.preshape_tension - 0.1, plan.preshape_tension + 0.1),
+                "rest_tension": (
+                    plan.preshape_tension - 0.1,
+                    plan.preshape_tension + 0.1,
+                ),
                 "off_path": (0.0, 0.05),
                 "speed": (0.0, 0.3),
             }

@@ -107,9 +107,11 @@ class GraspControllers:
     def preshape_controller(self) -> PIDController:
         """GAC to the preshape pose."""
         return GraspApproachController(
-            self.params, self.model.static_equilibrium(self.preshape_tension),
-            duration=self.preshape_time, action_mode="tendon",
-        )  # fmt: skip
+            self.params,
+            self.model.static_equilibrium(self.preshape_tension),
+            duration=self.preshape_time,
+            action_mode="tendon",
+        )
 
     def close_controller(self, obs: Array | None = None) -> PIDController:
         """GAC from where the finger is to the closed pose, slowly.
@@ -127,9 +129,11 @@ class GraspControllers:
             )
             duration = self.close_time * min(max(share, 0.1), 2.0)
         return GraspApproachController(
-            self.params, self.model.static_equilibrium(self.close_tension),
-            duration=duration, action_mode="tendon",
-        )  # fmt: skip
+            self.params,
+            self.model.static_equilibrium(self.close_tension),
+            duration=duration,
+            action_mode="tendon",
+        )
 
     def stabilize_controller(self, obs: Array) -> PIDController:
         """The contact-force controller on the observed ``F_ref``."""
@@ -140,12 +144,16 @@ class GraspControllers:
             force_time_constant=self.force_time_constant,
         )
 
-    def manipulate_controller(self, obs: Array, touch_point: Array | None) -> PIDController:
+    def manipulate_controller(
+        self, obs: Array, touch_point: Array | None
+    ) -> PIDController:
         """The manipulation controller on the observed ``s*`` from ``touch_point`` [m]."""
         return ManipulationController(
-            self.params, target=float(obs[OBS_TARGET]), touch_point=touch_point,
+            self.params,
+            target=float(obs[OBS_TARGET]),
+            touch_point=touch_point,
             move_time=self.manipulation_time,
-        )  # fmt: skip
+        )
 
 
 class SwitchingPolicy(abc.ABC):

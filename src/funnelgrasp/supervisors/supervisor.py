@@ -258,10 +258,18 @@ class FunnelSupervisor(SwitchingPolicy):
                 }
             relations.append(
                 Relation(
-                    kind, source.name, destination.name, exact.holds, FEATURES[tightest],
-                    float(exact.slack[tightest]), example, samples, int(inside.sum()), seed,
+                    kind,
+                    source.name,
+                    destination.name,
+                    exact.holds,
+                    FEATURES[tightest],
+                    float(exact.slack[tightest]),
+                    example,
+                    samples,
+                    int(inside.sum()),
+                    seed,
                 )
-            )  # fmt: skip
+            )
         return VerifyReport(tuple(relations), dict(self.margin))
 
     # -- run time --------------------------------------------------------------
