@@ -174,6 +174,23 @@ def _observer_rates_batch(state, q, torque, p, kod, kop, out):
         )
 
 
+@numba.njit(cache=True, inline="always")
+def _observer_stage(s, k, g):
+    """The RK4 stage estimate ``s + g · k`` of the 4-tuples ``s`` and ``k`` (``g`` [s])."""
+    return s[0] + g * k[0], s[1] + g * k[1], s[2] + g * k[2], s[3] + g * k[3]
+
+
+@numba.njit(cache=True, inline="always")
+def _observer_combine(s, k1, k2, k3, k4, w):
+    """The estimate 4-tuple after an RK4 step: ``s + w (k1 + 2 (k2 + k3) + k4)``, ``w = h / 6``."""
+    return (
+        s[0] + w * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+        s[1] + w * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+        s[2] + w * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+        s[3] + w * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+    )
+
+
 @numba.njit(cache=True)
 def _observer_rk4(state, y_start, y_end, torque, p, kod, kop, h, n_steps):
     """Integrate the observer over ``n_steps`` RK4 steps of ``h``, in place.
@@ -193,62 +210,31 @@ def _observer_rk4(state, y_start, y_end, torque, p, kod, kop, h, n_steps):
             ya0, ya1 = y_start[i, 0] + rate0 * t, y_start[i, 1] + rate1 * t
             yb0, yb1 = ya0 + rate0 * 0.5 * h, ya1 + rate1 * 0.5 * h
             yd0, yd1 = ya0 + rate0 * h, ya1 + rate1 * h
-            k10, k11, k12, k13 = _observer_derivative(
+            # the compiled calls stay here: inside an inlined helper, numba would
+            # count the arrays' references at every stage
+            s = (s0, s1, s2, s3)
+            k1 = _observer_derivative(
                 p, row, ya0, ya1, torque, kod, kop, s0, s1, s2, s3, i
             )
             g = 0.5 * h
-            k20, k21, k22, k23 = _observer_derivative(
-                p,
-                row,
-                yb0,
-                yb1,
-                torque,
-                kod,
-                kop,
-                s0 + g * k10,
-                s1 + g * k11,
-                s2 + g * k12,
-                s3 + g * k13,
-                i,
+            b0, b1, b2, b3 = _observer_stage(s, k1, g)
+            k2 = _observer_derivative(
+                p, row, yb0, yb1, torque, kod, kop, b0, b1, b2, b3, i
             )
-            k30, k31, k32, k33 = _observer_derivative(
-                p,
-                row,
-                yb0,
-                yb1,
-                torque,
-                kod,
-                kop,
-                s0 + g * k20,
-                s1 + g * k21,
-                s2 + g * k22,
-                s3 + g * k23,
-                i,
+            c0, c1, c2, c3 = _observer_stage(s, k2, g)
+            k3 = _observer_derivative(
+                p, row, yb0, yb1, torque, kod, kop, c0, c1, c2, c3, i
             )
-            k40, k41, k42, k43 = _observer_derivative(
-                p,
-                row,
-                yd0,
-                yd1,
-                torque,
-                kod,
-                kop,
-                s0 + h * k30,
-                s1 + h * k31,
-                s2 + h * k32,
-                s3 + h * k33,
-                i,
+            d0, d1, d2, d3 = _observer_stage(s, k3, h)
+            k4 = _observer_derivative(
+                p, row, yd0, yd1, torque, kod, kop, d0, d1, d2, d3, i
             )
-            w = h / 6.0
-            s0 += w * (k10 + 2.0 * (k20 + k30) + k40)
-            s1 += w * (k11 + 2.0 * (k21 + k31) + k41)
-            s2 += w * (k12 + 2.0 * (k22 + k32) + k42)
-            s3 += w * (k13 + 2.0 * (k23 + k33) + k43)
+            s0, s1, s2, s3 = _observer_combine(s, k1, k2, k3, k4, h / 6.0)
         state[i, 0], state[i, 1], state[i, 2], state[i, 3] = s0, s1, s2, s3
 
 
 class NonlinearObserver:
-    """The Nicosia–Tomei velocity observer, in one consistent form (DESIGN §3.2).
+    """The Nicosia–Tomei velocity observer, in one consistent form (docs/paper-deviations.md §7).
 
     With the estimation error ``e = y − x̂₁`` (measurement minus estimate):
 

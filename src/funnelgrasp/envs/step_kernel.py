@@ -202,6 +202,54 @@ def _failure(q_p, q_d, status, proximal_force, force, lim):
 
 
 @numba.njit(cache=True, inline="always")
+def _approach_shaping(i, force, dt, config, out, terms):
+    """Write env ``i``'s approach shaping terms: the gap to the object and the impact.
+
+    The deeper link's gap [m] and the fingertip force above the impact limit
+    [N], each capped, as rates per second times the control period ``dt`` [s].
+    """
+    lim = config  # the limits and weights are columns of config, read in place
+    deepest = max(
+        out[i, kernel.C_PENETRATION],
+        out[i, kernel.CONTACT_PER_LINK + kernel.C_PENETRATION],
+    )
+    gap = min(max(-deepest, 0.0), GAP_CAP)
+    terms[i, W_DISTANCE] = -config[C_WEIGHTS + W_DISTANCE] * gap / GAP_SCALE * dt
+    excess = min(max(force - lim[L_IMPACT], 0.0), FORCE_CAP)
+    terms[i, W_IMPACT] = -config[C_WEIGHTS + W_IMPACT] * excess * dt
+
+
+@numba.njit(cache=True, inline="always")
+def _stabilize_shaping(i, force, dt, task, config, terms):
+    """Write env ``i``'s stabilization shaping term; return its force error [N].
+
+    The error of the fingertip force against the reference, capped, as a
+    rate per second times the control period ``dt`` [s].
+    """
+    error = abs(force - task[i, S_FORCE_REFERENCE])
+    terms[i, W_FORCE] = -config[C_WEIGHTS + W_FORCE] * min(error, FORCE_CAP) * dt
+    return error
+
+
+@numba.njit(cache=True, inline="always")
+def _manipulate_shaping(i, x, force, dt, task, config, terms):
+    """Write env ``i``'s manipulation shaping terms; return ``(error, outside)``.
+
+    The object's position error [m] against the target and the force outside
+    the band [N], each capped, as rates per second times the control period
+    ``dt`` [s].
+    """
+    lim = config  # the limits and weights are columns of config, read in place
+    error = abs(x[i, 4] - task[i, S_TARGET])
+    terms[i, W_POSITION] = (
+        -config[C_WEIGHTS + W_POSITION] * min(error, POSITION_CAP) / POSITION_SCALE * dt
+    )
+    outside = max(lim[L_BAND_LOW] - force, 0.0) + max(force - lim[L_BAND_HIGH], 0.0)
+    terms[i, W_BAND] = -config[C_WEIGHTS + W_BAND] * min(outside, FORCE_CAP) * dt
+    return error, outside
+
+
+@numba.njit(cache=True, inline="always")
 def _score(i, x, status, effort, task, config, out, terms):
     """Update env ``i``'s task state, write its reward terms, return its termination code.
 
@@ -221,35 +269,21 @@ def _score(i, x, status, effort, task, config, out, terms):
     task[i, S_PEAK_FORCE] = max(task[i, S_PEAK_FORCE], force)
     completed = False
     phase = task[i, S_PHASE]
+    # the phases' timers are updated here: a helper that branched on task or
+    # config would count their references on every step
     if phase == 0.0:
-        deepest = max(
-            out[i, kernel.C_PENETRATION],
-            out[i, kernel.CONTACT_PER_LINK + kernel.C_PENETRATION],
-        )
-        gap = min(max(-deepest, 0.0), GAP_CAP)
-        terms[i, W_DISTANCE] = -config[C_WEIGHTS + W_DISTANCE] * gap / GAP_SCALE * dt
-        excess = min(max(force - lim[L_IMPACT], 0.0), FORCE_CAP)
-        terms[i, W_IMPACT] = -config[C_WEIGHTS + W_IMPACT] * excess * dt
+        _approach_shaping(i, force, dt, config, out, terms)
         task[i, S_DWELL] = task[i, S_DWELL] + dt if touching else 0.0
         if task[i, S_PEAK_FORCE] > lim[L_IMPACT] and code == R_NONE:
             code = R_IMPACT
         completed = task[i, S_DWELL] >= lim[L_APPROACH_DWELL] - _EPS
     elif phase == 1.0:
-        error = abs(force - task[i, S_FORCE_REFERENCE])
-        terms[i, W_FORCE] = -config[C_WEIGHTS + W_FORCE] * min(error, FORCE_CAP) * dt
+        error = _stabilize_shaping(i, force, dt, task, config, terms)
         inside = error <= max(lim[L_FORCE_TOL], 0.1 * task[i, S_FORCE_REFERENCE])
         task[i, S_DWELL] = task[i, S_DWELL] + dt if inside else 0.0
         completed = task[i, S_DWELL] >= lim[L_DWELL] - _EPS
     elif phase == 2.0:
-        error = abs(x[i, 4] - task[i, S_TARGET])
-        terms[i, W_POSITION] = (
-            -config[C_WEIGHTS + W_POSITION]
-            * min(error, POSITION_CAP)
-            / POSITION_SCALE
-            * dt
-        )
-        outside = max(lim[L_BAND_LOW] - force, 0.0) + max(force - lim[L_BAND_HIGH], 0.0)
-        terms[i, W_BAND] = -config[C_WEIGHTS + W_BAND] * min(outside, FORCE_CAP) * dt
+        error, outside = _manipulate_shaping(i, x, force, dt, task, config, terms)
         task[i, S_LOST] = task[i, S_LOST] + dt if not touching else 0.0
         if task[i, S_LOST] >= lim[L_LOST] - _EPS and code == R_NONE:
             code = R_LOST_CONTACT

@@ -136,6 +136,67 @@ MAX_INTEGRATOR = 1e3
 
 
 @numba.njit(cache=True, inline="always")
+def _free_plant_rates(
+    q_p, q_d, v_p, v_d, slide, slide_rate, cos_p, sin_p, cos_d, sin_d, u, i, p, row
+):
+    """The plant kernel's ``ẋ`` 6-tuple of sample ``i`` without contact or disturbance, input ``u[i]``.
+
+    ``slide, slide_rate`` are the object's ``s`` [m] and ``ṡ`` [m/s]; the sines
+    and cosines are of ``q_p`` and ``q_d``.
+    """
+    return kernel.derivative_trig(
+        0.0,
+        q_p,
+        q_d,
+        v_p,
+        v_d,
+        slide,
+        slide_rate,
+        cos_p,
+        sin_p,
+        cos_d,
+        sin_d,
+        u,
+        i,
+        p,
+        row,
+        False,
+        False,
+        False,
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _estimate_rates(x, g, p, row, m11, m12, m22, hh, q_p, q_d, tau_p, tau_d):
+    """``d/dt [x̂₁, x̂₂]`` of the loop's observer at the measurement ``y = (q_p, q_d)`` [rad].
+
+    ``m11, m12, m22, hh`` are :func:`~funnelgrasp.plant.kernel.mass_terms` at
+    ``q``; ``tau_p, tau_d`` the torque the observer knows [N·m]; the estimate
+    is ``x[4:8]`` and the gains ``g``'s ``G_KOD``, ``G_KOP``.
+    """
+    return observer_rates(
+        p,
+        row,
+        m11,
+        m12,
+        m22,
+        hh,
+        q_p,
+        q_d,
+        tau_p,
+        tau_d,
+        g[G_KOD],
+        g[G_KOD + 1],
+        g[G_KOP],
+        g[G_KOP + 1],
+        x[4],
+        x[5],
+        x[6],
+        x[7],
+    )
+
+
+@numba.njit(cache=True, inline="always")
 def _approach_rates(x, g, p, row, u, i):
     """``Ẋ`` of the GAC loop for sample ``i`` as an :data:`N_KERNEL`-tuple (last entry 0)."""
     q_p, q_d, v_p, v_d = x[0], x[1], x[2], x[3]
@@ -163,47 +224,13 @@ def _approach_rates(x, g, p, row, u, i):
     # callers zero u, so only the joint torques are written)
     u[i, 1] = tau_p + g[G_TAU_E]
     u[i, 2] = tau_d + g[G_TAU_E + 1]
-    _, _, a_p, a_d, _, _ = kernel.derivative_trig(
-        0.0,
-        q_p,
-        q_d,
-        v_p,
-        v_d,
-        0.0,
-        0.0,
-        cos_p,
-        sin_p,
-        cos_d,
-        sin_d,
-        u,
-        i,
-        p,
-        row,
-        False,
-        False,
-        False,
+    _, _, a_p, a_d, _, _ = _free_plant_rates(
+        q_p, q_d, v_p, v_d, 0.0, 0.0, cos_p, sin_p, cos_d, sin_d, u, i, p, row
     )
     # the observer measures y = q and knows the applied torque (no contact here)
     m11, m12, m22, hh = kernel.mass_terms(p, row, cos_d, sin_d)
-    o0, o1, o2, o3 = observer_rates(
-        p,
-        row,
-        m11,
-        m12,
-        m22,
-        hh,
-        q_p,
-        q_d,
-        tau_p,
-        tau_d,
-        g[G_KOD],
-        g[G_KOD + 1],
-        g[G_KOP],
-        g[G_KOP + 1],
-        x[4],
-        x[5],
-        x[6],
-        x[7],
+    o0, o1, o2, o3 = _estimate_rates(
+        x, g, p, row, m11, m12, m22, hh, q_p, q_d, tau_p, tau_d
     )
     return (
         v_p,
@@ -218,6 +245,82 @@ def _approach_rates(x, g, p, row, u, i):
         -g[G_KCI + 1] * error_d,
         0.0,
     )
+
+
+@numba.njit(cache=True, inline="always")
+def _fingertip_normal(p, row, cos_d):
+    """``(lever_p, lever_d, n_p, n_d)``: ``J_cᵀ [0, 1]`` [m] and its unit vector ``n``.
+
+    The joint-space direction of a fingertip force perpendicular to the
+    distal link (``cos_d`` of ``q_d``).
+    """
+    lever_p = p[row, kernel.P_L_D] + p[row, kernel.P_L_P] * cos_d
+    lever_d = p[row, kernel.P_L_D]
+    norm = math.sqrt(lever_p * lever_p + lever_d * lever_d)
+    return lever_p, lever_d, lever_p / norm, lever_d / norm
+
+
+@numba.njit(cache=True, inline="always")
+def _tension_command(x, g, p, row, q_p, q_d, error, n_p, n_d, r_p, r_d, jj):
+    """``(unclipped, tension)`` [N]: the force controller's tendon tension, before and after its bounds.
+
+    The design torque (elasticity compensation, ``K_fp`` on the force error
+    ``error`` [N] along ``n``, ``K_fd`` on ``x̂₂``) as its least-squares
+    tension through ``r`` (``jj = |r|²``) plus the integrator ``x[8]``,
+    clipped to ``[0, tension_max]``.
+    """
+    design_p = (
+        p[row, kernel.P_K_P] * (q_p - p[row, kernel.P_Q_P0])
+        - g[G_KFP] * error * n_p
+        - g[G_KFD] * x[6]
+    )
+    design_d = (
+        p[row, kernel.P_K_D] * (q_d - p[row, kernel.P_Q_D0])
+        - g[G_KFP + 1] * error * n_d
+        - g[G_KFD + 1] * x[7]
+    )
+    unclipped = (r_p * design_p + r_d * design_d) / jj + x[8]
+    return unclipped, min(max(unclipped, 0.0), g[G_TENSION_MAX])
+
+
+@numba.njit(cache=True, inline="always")
+def _contact_accelerations(contact, cos_p, sin_p, cos_a, sin_a, m11, m12, m22, p, row):
+    """``(q̈_p, q̈_d, s̈)`` [rad/s², m/s²] the contact adds, for a :func:`~funnelgrasp.plant.kernel.link_contacts` result.
+
+    ``m11, m12, m22`` are the mass terms at ``q_d``
+    (:func:`~funnelgrasp.plant.kernel.mass_terms`); the disk's slide takes
+    the contact's push.
+    """
+    load_p, load_d, push = kernel.contact_load(
+        contact, cos_p, sin_p, cos_a, sin_a, p, row
+    )
+    inverse_det = 1.0 / (m11 * m22 - m12 * m12)
+    return (
+        (m22 * load_p - m12 * load_d) * inverse_det,
+        (m11 * load_d - m12 * load_p) * inverse_det,
+        p[row, kernel.P_INVERSE_MASS] * push,
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _integrator_rate(error, g, n_p, n_d, r_p, r_d, jj, unclipped):
+    """``ẇ`` [N/s]: the force controller's integrator rate as a tension, with anti-windup.
+
+    The rate −K_fi F̃ n, kept along n (one force, one direction), then along
+    J_aᵀ as a tension: ``ẇ = −F̃ (nᵀK_fi n)(n·J_a)/|J_a|²``, and not further
+    into a clipped bound.
+    """
+    w_rate = (
+        -error
+        * (g[G_KFI] * n_p * n_p + g[G_KFI + 1] * n_d * n_d)
+        * (n_p * r_p + n_d * r_d)
+        / jj
+    )
+    if (unclipped <= 0.0 and w_rate < 0.0) or (
+        unclipped >= g[G_TENSION_MAX] and w_rate > 0.0
+    ):
+        w_rate = 0.0
+    return w_rate
 
 
 @numba.njit(cache=True, inline="always")
@@ -242,93 +345,36 @@ def _stabilize_rates(x, g, p, row, u, i, movable):
     force = contact[kernel.C_FINGERTIP_FORCE]
     error = force - g[G_FORCE_REF]  # F̃
     # n ∝ J_cᵀ [0, 1] (fingertip force perpendicular to the distal link)
-    lever_p = p[row, kernel.P_L_D] + p[row, kernel.P_L_P] * cos_d
-    lever_d = p[row, kernel.P_L_D]
-    norm = math.sqrt(lever_p * lever_p + lever_d * lever_d)
-    n_p, n_d = lever_p / norm, lever_d / norm
-    design_p = (
-        p[row, kernel.P_K_P] * (q_p - p[row, kernel.P_Q_P0])
-        - g[G_KFP] * error * n_p
-        - g[G_KFD] * x[6]
-    )
-    design_d = (
-        p[row, kernel.P_K_D] * (q_d - p[row, kernel.P_Q_D0])
-        - g[G_KFP + 1] * error * n_d
-        - g[G_KFD + 1] * x[7]
-    )
+    lever_p, lever_d, n_p, n_d = _fingertip_normal(p, row, cos_d)
     # one tendon: the least-squares tension of the design plus the integrator
     r_p, r_d = p[row, kernel.P_R_P], p[row, kernel.P_R_D]
     jj = r_p * r_p + r_d * r_d
-    unclipped = (r_p * design_p + r_d * design_d) / jj + x[8]
-    tension = min(max(unclipped, 0.0), g[G_TENSION_MAX])
+    unclipped, tension = _tension_command(
+        x, g, p, row, q_p, q_d, error, n_p, n_d, r_p, r_d, jj
+    )
     u[i, 0] = tension
     u[i, 1] = g[G_TAU_E]
     u[i, 2] = g[G_TAU_E + 1]
     # the plant: the kernel's derivative without contact, plus the contact
     # evaluated once above (the sensor and the dynamics see the same contact)
-    _, _, a_p, a_d, s_rate, s_accel = kernel.derivative_trig(
-        0.0,
-        q_p,
-        q_d,
-        v_p,
-        v_d,
-        slide,
-        slide_rate,
-        cos_p,
-        sin_p,
-        cos_d,
-        sin_d,
-        u,
-        i,
-        p,
-        row,
-        False,
-        False,
-        False,
-    )
-    load_p, load_d, push = kernel.contact_load(
-        contact, cos_p, sin_p, cos_a, sin_a, p, row
+    _, _, a_p, a_d, s_rate, s_accel = _free_plant_rates(
+        q_p, q_d, v_p, v_d, slide, slide_rate, cos_p, sin_p, cos_d, sin_d, u, i, p, row
     )
     m11, m12, m22, hh = kernel.mass_terms(p, row, cos_d, sin_d)
-    inverse_det = 1.0 / (m11 * m22 - m12 * m12)
-    a_p += (m22 * load_p - m12 * load_d) * inverse_det
-    a_d += (m11 * load_d - m12 * load_p) * inverse_det
-    s_accel += p[row, kernel.P_INVERSE_MASS] * push
+    load_p, load_d, load_s = _contact_accelerations(
+        contact, cos_p, sin_p, cos_a, sin_a, m11, m12, m22, p, row
+    )
+    a_p += load_p
+    a_d += load_d
+    s_accel += load_s
     # the observer knows the tendon's torque and the measured force's, modelled
     # at the fingertip perpendicular to the distal link (a_d = l_d)
-    o0, o1, o2, o3 = observer_rates(
-        p,
-        row,
-        m11,
-        m12,
-        m22,
-        hh,
-        q_p,
-        q_d,
-        r_p * tension - force * lever_p,
-        r_d * tension - force * lever_d,
-        g[G_KOD],
-        g[G_KOD + 1],
-        g[G_KOP],
-        g[G_KOP + 1],
-        x[4],
-        x[5],
-        x[6],
-        x[7],
+    known_p = r_p * tension - force * lever_p
+    known_d = r_d * tension - force * lever_d
+    o0, o1, o2, o3 = _estimate_rates(
+        x, g, p, row, m11, m12, m22, hh, q_p, q_d, known_p, known_d
     )
-    # the controller's integrator rate −K_fi F̃ n, kept along n (one force, one
-    # direction), then along J_aᵀ as a tension: ẇ = −F̃ (nᵀK_fi n)(n·J_a)/|J_a|²,
-    # and not further into a clipped bound (the controller's anti-windup)
-    w_rate = (
-        -error
-        * (g[G_KFI] * n_p * n_p + g[G_KFI + 1] * n_d * n_d)
-        * (n_p * r_p + n_d * r_d)
-        / jj
-    )
-    if (unclipped <= 0.0 and w_rate < 0.0) or (
-        unclipped >= g[G_TENSION_MAX] and w_rate > 0.0
-    ):
-        w_rate = 0.0
+    w_rate = _integrator_rate(error, g, n_p, n_d, r_p, r_d, jj, unclipped)
     return (v_p, v_d, a_p, a_d, o0, o1, o2, o3, w_rate, s_rate, s_accel)
 
 
@@ -378,6 +424,30 @@ def _in_terminal_set(s, x_star, terminal, rho, width):
 
 
 @numba.njit(cache=True, inline="always")
+def _rk4_step(s, stage, total, g, p, row, u, i, width, mode, dt):
+    """One RK4 step of ``dt`` [s] of sample ``i``'s loop state ``s`` ``(N_KERNEL,)``, in place.
+
+    ``stage`` and ``total`` ``(N_KERNEL,)`` are scratch (the stage state and
+    the weighted sum of the rates); ``u[i]`` too (see :func:`_rates`).
+    """
+    k1 = _rates(s, g, p, row, u, i, width, mode)
+    for k in range(N_KERNEL):
+        total[k] = k1[k]
+        stage[k] = s[k] + 0.5 * dt * k1[k]
+    k2 = _rates(stage, g, p, row, u, i, width, mode)
+    for k in range(N_KERNEL):
+        total[k] += 2.0 * k2[k]
+        stage[k] = s[k] + 0.5 * dt * k2[k]
+    k3 = _rates(stage, g, p, row, u, i, width, mode)
+    for k in range(N_KERNEL):
+        total[k] += 2.0 * k3[k]
+        stage[k] = s[k] + dt * k3[k]
+    k4 = _rates(stage, g, p, row, u, i, width, mode)
+    for k in range(N_KERNEL):
+        s[k] += dt / 6.0 * (total[k] + k4[k])
+
+
+@numba.njit(cache=True, inline="always")
 def _simulate(
     x0,
     g,
@@ -424,21 +494,7 @@ def _simulate(
         if _in_terminal_set(s, x_star, terminal, rho, width):
             result = _CONVERGED
         while result == _UNDECIDED and taken < max_steps:
-            k1 = _rates(s, g, p, row, u, i, width, mode)
-            for k in range(N_KERNEL):
-                total[k] = k1[k]
-                stage[k] = s[k] + 0.5 * dt * k1[k]
-            k2 = _rates(stage, g, p, row, u, i, width, mode)
-            for k in range(N_KERNEL):
-                total[k] += 2.0 * k2[k]
-                stage[k] = s[k] + 0.5 * dt * k2[k]
-            k3 = _rates(stage, g, p, row, u, i, width, mode)
-            for k in range(N_KERNEL):
-                total[k] += 2.0 * k3[k]
-                stage[k] = s[k] + dt * k3[k]
-            k4 = _rates(stage, g, p, row, u, i, width, mode)
-            for k in range(N_KERNEL):
-                s[k] += dt / 6.0 * (total[k] + k4[k])
+            _rk4_step(s, stage, total, g, p, row, u, i, width, mode, dt)
             taken += 1
             if not _finite(s, bounds):  # NaN fails every comparison too
                 result = _DIVERGED

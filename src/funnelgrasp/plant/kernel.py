@@ -1,7 +1,7 @@
 """The compiled plant kernel: finger + object + disturbance, RK4 over batches.
 
 Everything the simulation needs per step is here, written once in scalar form
-and compiled with numba (DESIGN §7). Python-facing wrappers live in
+and compiled with numba (docs/design.md, section 6). Python-facing wrappers live in
 :mod:`funnelgrasp.sim.integrators`; the readable numpy model in
 :mod:`funnelgrasp.plant.model` is the independent reference the tests compare
 against.
@@ -173,20 +173,66 @@ C_FINGERTIP_FORCE = CONTACT_PER_LINK + C_NORMAL
 _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 # the pieces of one RK4 step are inlined into its loop so that the compiler keeps
 # the per-finger parameters in registers across the step's four evaluations
+# (moving a call of a compiled, not inlined, function such as link_contacts into
+# an inlined helper can leave numba counting the arrays' references at each call:
+# compare the NRT_incref calls of inspect_llvm() before and after such a move)
 _inline = numba.njit(cache=True, fastmath=False, nogil=True, inline="always")
 
 
+@_inline
+def _closest_on_link(px, py, ex, ey, length, cx, cy):
+    """``(a, dx, dy)``: the point of a link's centre line closest to the disk centre.
+
+    ``a`` [m] is its distance along the link from the base ``(px, py)`` (unit
+    direction ``(ex, ey)``, clamped to ``[0, length]``) and ``(dx, dy)`` [m] the
+    vector from the disk centre ``(cx, cy)`` to it.
+    """
+    a = (cx - px) * ex + (cy - py) * ey
+    if a < 0.0:
+        a = 0.0
+    elif a > length:
+        a = length
+    return a, px + a * ex - cx, py + a * ey - cy
+
+
+@_inline
+def _normal_force(penetration, penetration_rate, p, row):
+    """Hunt–Crossley normal force [N] at a ``penetration`` [m] growing at ``penetration_rate`` [m/s].
+
+    ``k δⁿ (1 + λ δ̇)``, clipped at zero: the contact never pulls.
+    """
+    exponent = p[row, P_CONTACT_EXPONENT]
+    if exponent == 1.5:  # Hertz, the common case: avoid pow
+        elastic = p[row, P_CONTACT_STIFFNESS] * penetration * math.sqrt(penetration)
+    else:
+        elastic = p[row, P_CONTACT_STIFFNESS] * penetration**exponent
+    fn = elastic * (1.0 + p[row, P_CONTACT_DAMPING] * penetration_rate)
+    if fn < 0.0:
+        fn = 0.0
+    return fn
+
+
+@_inline
+def _friction_force(fn, slip, p, row):
+    """Regularised Coulomb friction [N] along the tangent, for normal force ``fn`` [N] and sliding speed ``slip`` [m/s].
+
+    ``−μ F_n z / sqrt(1 + z²)`` with ``z = slip / v_ε``: an algebraic sigmoid, as
+    smooth as tanh and a third cheaper here.
+    """
+    z = slip / p[row, P_FRICTION_VELOCITY]
+    return -p[row, P_FRICTION] * fn * z / math.sqrt(1.0 + z * z)
+
+
 @_jit
-def _link_contact(
-    px, py, ex, ey, length, vax, vay, vex, vey, omega, s, sdot, p, row, exact_gap
-):
+def _link_contact(px, py, ex, ey, length, vax, vay, omega, s, sdot, p, row, exact_gap):
     """Contact of one link, a capsule around the segment from ``(px, py)`` along ``(ex, ey)``.
 
     A point at distance ``a`` along the centre line moves at ``va + a · ve``
-    (``va`` the base point's velocity, ``ve`` the rate of the unit vector), and
-    the link turns at ``omega``. The normal force acts through the closest point
-    of the centre line; friction acts on the pad surface, a pad radius nearer
-    the disk, whose sliding speed includes ``−pad · omega``.
+    (``va`` the base point's velocity, ``ve = omega · (−ey, ex)`` the rate of
+    the unit vector), and the link turns at ``omega``. The normal force acts
+    through the closest point of the centre line; friction acts on the pad
+    surface, a pad radius nearer the disk, whose sliding speed includes
+    ``−pad · omega``.
 
     Returns:
         ``(fn, fx, fy, penetration, a, moment)``: normal force, world force on the
@@ -196,13 +242,7 @@ def _link_contact(
     cx = p[row, P_CENTER_X] + s * p[row, P_SLIDE_X]
     cy = p[row, P_CENTER_Y] + s * p[row, P_SLIDE_Y]
     # closest point of the link's centre line to the disk centre
-    a = (cx - px) * ex + (cy - py) * ey
-    if a < 0.0:
-        a = 0.0
-    elif a > length:
-        a = length
-    dx = px + a * ex - cx
-    dy = py + a * ey - cy
+    a, dx, dy = _closest_on_link(px, py, ex, ey, length, cx, cy)
     reach = p[row, P_RADIUS] + p[row, P_PAD_RADIUS]
     dist_squared = dx * dx + dy * dy
     if dist_squared >= reach * reach:  # apart
@@ -218,25 +258,16 @@ def _link_contact(
         nx = -ey
         ny = ex
     # relative velocity of the finger's material point against the disk
+    vex = -ey * omega
+    vey = ex * omega
     vx = vax + a * vex - sdot * p[row, P_SLIDE_X]
     vy = vay + a * vey - sdot * p[row, P_SLIDE_Y]
-    penetration_rate = -(vx * nx + vy * ny)
-    exponent = p[row, P_CONTACT_EXPONENT]
-    if exponent == 1.5:  # Hertz, the common case: avoid pow
-        elastic = p[row, P_CONTACT_STIFFNESS] * penetration * math.sqrt(penetration)
-    else:
-        elastic = p[row, P_CONTACT_STIFFNESS] * penetration**exponent
-    fn = elastic * (1.0 + p[row, P_CONTACT_DAMPING] * penetration_rate)
-    if fn < 0.0:
-        fn = 0.0
+    fn = _normal_force(penetration, -(vx * nx + vy * ny), p, row)
     # regularised Coulomb friction against the pad surface's sliding velocity
     tx = -ny
     ty = nx
     pad = p[row, P_PAD_RADIUS]
-    slip = vx * tx + vy * ty - pad * omega
-    # algebraic sigmoid z / sqrt(1 + z²): as smooth as tanh, a third cheaper here
-    z = slip / p[row, P_FRICTION_VELOCITY]
-    ft = -p[row, P_FRICTION] * fn * z / math.sqrt(1.0 + z * z)
+    ft = _friction_force(fn, vx * tx + vy * ty - pad * omega, p, row)
     return fn, fn * nx + ft * tx, fn * ny + ft * ty, penetration, a, -pad * ft
 
 
@@ -269,43 +300,18 @@ def link_contacts(
     fn_p, fx_p, fy_p, pen_p, a_p, m_p = 0.0, 0.0, 0.0, -1.0, 0.0, 0.0
     if proximal:
         fn_p, fx_p, fy_p, pen_p, a_p, m_p = _link_contact(
-            0.0,
-            0.0,
-            cos_p,
-            sin_p,
-            l_p,
-            0.0,
-            0.0,
-            -sin_p * x2,
-            cos_p * x2,
-            x2,
-            s,
-            sdot,
-            p,
-            row,
-            exact_gap,
+            0.0, 0.0, cos_p, sin_p, l_p, 0.0, 0.0, x2, s, sdot, p, row, exact_gap
         )
     # distal link: base at the distal joint, which moves with the proximal link
     fn_d, fx_d, fy_d, pen_d, a_d, m_d = 0.0, 0.0, 0.0, -1.0, 0.0, 0.0
     if distal:
         kx = l_p * cos_p
         ky = l_p * sin_p
+        kvx = -ky * x2  # the distal joint's velocity
+        kvy = kx * x2
+        l_d = p[row, P_L_D]
         fn_d, fx_d, fy_d, pen_d, a_d, m_d = _link_contact(
-            kx,
-            ky,
-            cos_a,
-            sin_a,
-            p[row, P_L_D],
-            -ky * x2,
-            kx * x2,
-            -sin_a * rate,
-            cos_a * rate,
-            rate,
-            s,
-            sdot,
-            p,
-            row,
-            exact_gap,
+            kx, ky, cos_a, sin_a, l_d, kvx, kvy, rate, s, sdot, p, row, exact_gap
         )
     if distal and proximal and a_d == 0.0 and a_p == l_p and fn_p > 0.0:
         # both links touch at the knuckle: one contact, counted on the proximal link
@@ -315,7 +321,7 @@ def link_contacts(
 
 @_inline
 def mass_terms(p, row, cos_d, sin_d):
-    """``(M11, M12, M22, h)`` with ``C = h [[-q̇_d, -(q̇_p+q̇_d)], [q̇_p, 0]]`` (DESIGN §2).
+    """``(M11, M12, M22, h)`` with ``C = h [[-q̇_d, -(q̇_p+q̇_d)], [q̇_p, 0]]`` (docs/design.md §3).
 
     Uniform rods (Assumption 3); ``cos_d, sin_d`` are of ``q_d``.
     """
@@ -367,6 +373,75 @@ def derivative(t, x0, x1, x2, x3, x4, x5, u, urow, p, row, disturbance_on):
 
 
 @_inline
+def _finger_torques(x0, x1, x2, x3, h, cos_p, sin_p, cos_a, sin_a, u, urow, p, row):
+    """``(τ_p, τ_d)`` [N·m] of the inputs ``u[urow]`` less the Coriolis, damper and spring torques.
+
+    The inputs: tendon tension through ``r``, direct joint torques, and the
+    fingertip force through ``J(q)ᵀ``. ``h`` is the Coriolis coefficient of
+    :func:`mass_terms`; ``cos_a, sin_a`` are of ``q_p + q_d``.
+    """
+    # C q̇ with C = h [[-q̇_d, -(q̇_p+q̇_d)], [q̇_p, 0]]
+    coriolis_p = -h * x3 * (2.0 * x2 + x3)
+    coriolis_d = h * x2 * x2
+    tau_p = (
+        u[urow, 1]
+        + p[row, P_R_P] * u[urow, 0]
+        - coriolis_p
+        - p[row, P_D_P] * x2
+        - p[row, P_K_P] * (x0 - p[row, P_Q_P0])
+    )
+    tau_d = (
+        u[urow, 2]
+        + p[row, P_R_D] * u[urow, 0]
+        - coriolis_d
+        - p[row, P_D_D] * x3
+        - p[row, P_K_D] * (x1 - p[row, P_Q_D0])
+    )
+    fx = u[urow, 3]
+    fy = u[urow, 4]
+    tip_d = p[row, P_L_D] * (-sin_a * fx + cos_a * fy)
+    tau_p += p[row, P_L_P] * (-sin_p * fx + cos_p * fy) + tip_d
+    tau_d += tip_d
+    return tau_p, tau_d
+
+
+@_inline
+def _add_disturbance(tau_p, tau_d, t, cos_d, p, row):
+    """``(τ_p, τ_d)`` [N·m] plus the torques of the sinusoidal link disturbance at ``t`` [s].
+
+    The disturbance forces act on the links through ``J_eᵀ``.
+    """
+    wave = math.sin(p[row, P_DIST_FREQUENCY] * t + p[row, P_DIST_PHASE])
+    force_p = p[row, P_DIST_OFFSET_P] + p[row, P_DIST_AMPLITUDE_P] * wave
+    force_d = p[row, P_DIST_OFFSET_D] + p[row, P_DIST_AMPLITUDE_D] * wave
+    b_d = p[row, P_DIST_B_D]
+    tau_p += p[row, P_DIST_B_P] * force_p + (b_d + p[row, P_L_P] * cos_d) * force_d
+    tau_d += b_d * force_d
+    return tau_p, tau_d
+
+
+@_inline
+def _slide_acceleration(push, x4, x5, inverse_mass, p, row):
+    """``s̈`` [m/s²] of the object under the contact's ``push`` [N] and its slide's spring and damper.
+
+    The spring and damper act whether or not the finger touches.
+    """
+    return inverse_mass * (
+        push - p[row, P_SLIDE_STIFFNESS] * x4 - p[row, P_SLIDE_DAMPING] * x5
+    )
+
+
+@_inline
+def _joint_accelerations(m11, m12, m22, tau_p, tau_d):
+    """``(q̈_p, q̈_d)`` [rad/s²] = ``M⁻¹ τ`` for the mass matrix ``[[m11, m12], [m12, m22]]``."""
+    inverse_det = 1.0 / (m11 * m22 - m12 * m12)
+    return (
+        (m22 * tau_p - m12 * tau_d) * inverse_det,
+        (m11 * tau_d - m12 * tau_p) * inverse_det,
+    )
+
+
+@_inline
 def derivative_trig(
     t,
     x0,
@@ -392,79 +467,40 @@ def derivative_trig(
     ``proximal_near`` / ``distal_near`` False skip that link's contact law (the
     integrator's broad phase has shown it clear of the object for the step).
     """
-    l_p = p[row, P_L_P]
-    l_d = p[row, P_L_D]
     m11, m12, m22, h = mass_terms(p, row, cos_d, sin_d)
-    # C q̇ with C = h [[-q̇_d, -(q̇_p+q̇_d)], [q̇_p, 0]]
-    coriolis_p = -h * x3 * (2.0 * x2 + x3)
-    coriolis_d = h * x2 * x2
-    tau_p = (
-        u[urow, 1]
-        + p[row, P_R_P] * u[urow, 0]
-        - coriolis_p
-        - p[row, P_D_P] * x2
-        - p[row, P_K_P] * (x0 - p[row, P_Q_P0])
-    )
-    tau_d = (
-        u[urow, 2]
-        + p[row, P_R_D] * u[urow, 0]
-        - coriolis_d
-        - p[row, P_D_D] * x3
-        - p[row, P_K_D] * (x1 - p[row, P_Q_D0])
-    )
     # angle-sum identities: two trig calls fewer per evaluation
     cos_a = cos_p * cos_d - sin_p * sin_d
     sin_a = sin_p * cos_d + cos_p * sin_d
-    # fingertip force through J(q)ᵀ, and the disturbance through J_eᵀ
-    fx = u[urow, 3]
-    fy = u[urow, 4]
-    tip_d = l_d * (-sin_a * fx + cos_a * fy)
-    tau_p += l_p * (-sin_p * fx + cos_p * fy) + tip_d
-    tau_d += tip_d
+    tau_p, tau_d = _finger_torques(
+        x0, x1, x2, x3, h, cos_p, sin_p, cos_a, sin_a, u, urow, p, row
+    )
     if disturbance_on:
-        wave = math.sin(p[row, P_DIST_FREQUENCY] * t + p[row, P_DIST_PHASE])
-        force_p = p[row, P_DIST_OFFSET_P] + p[row, P_DIST_AMPLITUDE_P] * wave
-        force_d = p[row, P_DIST_OFFSET_D] + p[row, P_DIST_AMPLITUDE_D] * wave
-        b_d = p[row, P_DIST_B_D]
-        tau_p += p[row, P_DIST_B_P] * force_p + (b_d + l_p * cos_d) * force_d
-        tau_d += b_d * force_d
+        tau_p, tau_d = _add_disturbance(tau_p, tau_d, t, cos_d, p, row)
     inverse_mass = p[row, P_INVERSE_MASS]
     # a fixed object (inverse mass 0) stays where its slide coordinate puts it
     object_rate = x5 if inverse_mass != 0.0 else 0.0
     push = 0.0  # contact force on the disk along its slide [N]
     if (proximal_near or distal_near) and p[row, P_HAS_OBJECT] != 0.0:
-        contact_p, contact_d, push = contact_load(
-            link_contacts(
-                cos_p,
-                sin_p,
-                cos_a,
-                sin_a,
-                x2,
-                x3,
-                x4,
-                object_rate,
-                p,
-                row,
-                False,
-                proximal_near,
-                distal_near,
-            ),
+        contact = link_contacts(
             cos_p,
             sin_p,
             cos_a,
             sin_a,
+            x2,
+            x3,
+            x4,
+            object_rate,
             p,
             row,
+            False,
+            proximal_near,
+            distal_near,
         )
-        tau_p += contact_p
-        tau_d += contact_d
-    # the slide's spring and damper act whether or not the finger touches
-    object_accel = inverse_mass * (
-        push - p[row, P_SLIDE_STIFFNESS] * x4 - p[row, P_SLIDE_DAMPING] * x5
-    )
-    inverse_det = 1.0 / (m11 * m22 - m12 * m12)
-    qdd_p = (m22 * tau_p - m12 * tau_d) * inverse_det
-    qdd_d = (m11 * tau_d - m12 * tau_p) * inverse_det
+        load_p, load_d, push = contact_load(contact, cos_p, sin_p, cos_a, sin_a, p, row)
+        tau_p += load_p
+        tau_d += load_d
+    object_accel = _slide_acceleration(push, x4, x5, inverse_mass, p, row)
+    qdd_p, qdd_d = _joint_accelerations(m11, m12, m22, tau_p, tau_d)
     return x2, x3, qdd_p, qdd_d, object_rate, object_accel
 
 
@@ -551,8 +587,75 @@ def _near_object(y2, y3, y4, y5, cos_p, sin_p, cos_a, sin_a, p, row, dt):
     return proximal, distal
 
 
+@_inline
+def _derivative_at(t, y, trig, u, ur, p, row, on, near_p, near_d):
+    """:func:`derivative_trig` at a state 6-tuple ``y``, ``trig = (cos q_p, sin q_p, cos q_d, sin q_d)``."""
+    y0, y1, y2, y3, y4, y5 = y
+    cp, sp, cd, sd = trig
+    return derivative_trig(
+        t, y0, y1, y2, y3, y4, y5, cp, sp, cd, sd, u, ur, p, row, on, near_p, near_d
+    )
+
+
+@_inline
+def _rk4_stage(t, y, k, offset, trig, rotate_p, u, ur, p, row, on, near_p, near_d):
+    """One inner RK4 evaluation: ``ẋ`` at time ``t`` [s] and state ``y + offset · k``.
+
+    ``offset`` [s] is ``dt/2`` or ``dt``. The stage's sines and cosines are
+    ``trig`` (the step start's, in :func:`_derivative_at`'s layout) rotated by
+    ``offset · k``; those of ``q_p`` only when ``rotate_p`` (otherwise nothing
+    reads them but a zero force).
+    """
+    cp, sp, cd, sd = trig
+    cps, sps = _rotate(cp, sp, offset * k[0]) if rotate_p else (cp, sp)
+    cds, sds = _rotate(cd, sd, offset * k[1])
+    stage = (
+        y[0] + offset * k[0],
+        y[1] + offset * k[1],
+        y[2] + offset * k[2],
+        y[3] + offset * k[3],
+        y[4] + offset * k[4],
+        y[5] + offset * k[5],
+    )
+    return _derivative_at(
+        t, stage, (cps, sps, cds, sds), u, ur, p, row, on, near_p, near_d
+    )
+
+
+@_inline
+def _rk4_combine(y, a, b, c, d, sixth):
+    """The state 6-tuple after an RK4 step: ``y + (dt/6)(a + 2 (b + c) + d)``, ``sixth = dt / 6``."""
+    return (
+        y[0] + sixth * (a[0] + 2.0 * (b[0] + c[0]) + d[0]),
+        y[1] + sixth * (a[1] + 2.0 * (b[1] + c[1]) + d[1]),
+        y[2] + sixth * (a[2] + 2.0 * (b[2] + c[2]) + d[2]),
+        y[3] + sixth * (a[3] + 2.0 * (b[3] + c[3]) + d[3]),
+        y[4] + sixth * (a[4] + 2.0 * (b[4] + c[4]) + d[4]),
+        y[5] + sixth * (a[5] + 2.0 * (b[5] + c[5]) + d[5]),
+    )
+
+
+@_inline
+def _within_bounds(y0, y1, y2, y3, y4, y5):
+    """Whether a state is inside the divergence bounds (``MAX_*``); NaN is not."""
+    # NaN fails every comparison, so "not within bounds" also catches it
+    return (
+        abs(y0) < MAX_ANGLE
+        and abs(y1) < MAX_ANGLE
+        and abs(y2) < MAX_RATE
+        and abs(y3) < MAX_RATE
+        and abs(y4) < MAX_DISPLACEMENT
+        and abs(y5) < MAX_SPEED
+    )
+
+
 @_jit
 def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
+    """Advance sample ``i`` of ``x`` ``n_steps`` RK4 steps of ``dt`` [s] from ``t0`` into ``out[i]``.
+
+    Sets ``status[i]``: :data:`STATUS_DIVERGED` (keeping the last good state)
+    if the state leaves the bounds, else :data:`STATUS_OK`.
+    """
     row = i if p.shape[0] > 1 else 0
     ur = i if u.shape[0] > 1 else 0
     y0, y1, y2, y3, y4, y5 = x[i, 0], x[i, 1], x[i, 2], x[i, 3], x[i, 4], x[i, 5]
@@ -570,91 +673,21 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
         near_p, near_d = _near_object(
             y2, y3, y4, y5, cp, sp, cp * cd - sp * sd, sp * cd + cp * sd, p, row, dt
         )
-        a0, a1, a2, a3, a4, a5 = derivative_trig(
-            t, y0, y1, y2, y3, y4, y5, cp, sp, cd, sd, u, ur, p, row, on, near_p, near_d
-        )
+        y = (y0, y1, y2, y3, y4, y5)
+        trig = (cp, sp, cd, sd)
+        a = _derivative_at(t, y, trig, u, ur, p, row, on, near_p, near_d)
         rotate_p = tip_force or near_p or near_d
-        cpb, spb = _rotate(cp, sp, h * a0) if rotate_p else (cp, sp)
-        cdb, sdb = _rotate(cd, sd, h * a1)
-        b0, b1, b2, b3, b4, b5 = derivative_trig(
-            t + h,
-            y0 + h * a0,
-            y1 + h * a1,
-            y2 + h * a2,
-            y3 + h * a3,
-            y4 + h * a4,
-            y5 + h * a5,
-            cpb,
-            spb,
-            cdb,
-            sdb,
-            u,
-            ur,
-            p,
-            row,
-            on,
-            near_p,
-            near_d,
+        b = _rk4_stage(
+            t + h, y, a, h, trig, rotate_p, u, ur, p, row, on, near_p, near_d
         )
-        cpc, spc = _rotate(cp, sp, h * b0) if rotate_p else (cp, sp)
-        cdc, sdc = _rotate(cd, sd, h * b1)
-        c0, c1, c2, c3, c4, c5 = derivative_trig(
-            t + h,
-            y0 + h * b0,
-            y1 + h * b1,
-            y2 + h * b2,
-            y3 + h * b3,
-            y4 + h * b4,
-            y5 + h * b5,
-            cpc,
-            spc,
-            cdc,
-            sdc,
-            u,
-            ur,
-            p,
-            row,
-            on,
-            near_p,
-            near_d,
+        c = _rk4_stage(
+            t + h, y, b, h, trig, rotate_p, u, ur, p, row, on, near_p, near_d
         )
-        cpd, spd = _rotate(cp, sp, dt * c0) if rotate_p else (cp, sp)
-        cdd, sdd = _rotate(cd, sd, dt * c1)
-        d0, d1, d2, d3, d4, d5 = derivative_trig(
-            t + dt,
-            y0 + dt * c0,
-            y1 + dt * c1,
-            y2 + dt * c2,
-            y3 + dt * c3,
-            y4 + dt * c4,
-            y5 + dt * c5,
-            cpd,
-            spd,
-            cdd,
-            sdd,
-            u,
-            ur,
-            p,
-            row,
-            on,
-            near_p,
-            near_d,
+        d = _rk4_stage(
+            t + dt, y, c, dt, trig, rotate_p, u, ur, p, row, on, near_p, near_d
         )
-        n0 = y0 + sixth * (a0 + 2.0 * (b0 + c0) + d0)
-        n1 = y1 + sixth * (a1 + 2.0 * (b1 + c1) + d1)
-        n2 = y2 + sixth * (a2 + 2.0 * (b2 + c2) + d2)
-        n3 = y3 + sixth * (a3 + 2.0 * (b3 + c3) + d3)
-        n4 = y4 + sixth * (a4 + 2.0 * (b4 + c4) + d4)
-        n5 = y5 + sixth * (a5 + 2.0 * (b5 + c5) + d5)
-        # NaN fails every comparison, so "not within bounds" also catches it
-        if not (
-            abs(n0) < MAX_ANGLE
-            and abs(n1) < MAX_ANGLE
-            and abs(n2) < MAX_RATE
-            and abs(n3) < MAX_RATE
-            and abs(n4) < MAX_DISPLACEMENT
-            and abs(n5) < MAX_SPEED
-        ):
+        n0, n1, n2, n3, n4, n5 = _rk4_combine(y, a, b, c, d, sixth)
+        if not _within_bounds(n0, n1, n2, n3, n4, n5):
             ok = False
             break
         y0, y1, y2, y3, y4, y5 = n0, n1, n2, n3, n4, n5
