@@ -2,7 +2,7 @@
 
 Absolute times on a shared machine are noise, so every figure comes with a
 reference measured in the same run: a per-sample ``scipy.integrate.solve_ivp``
-loop on the numpy model at comparable accuracy (DESIGN §7). Nothing here is a
+loop on the numpy model at comparable accuracy (docs/design.md, section 6). Nothing here is a
 test: speed is reported, never asserted.
 """
 
@@ -129,6 +129,71 @@ def _solve_ivp_rate(plant: FingerPlant, samples: int, horizon: float) -> float:
     return samples * horizon / (time.perf_counter() - start)
 
 
+def _plant_config(
+    batches: tuple[int, ...], quick: bool, repeats: int, target: float
+) -> dict[str, Any]:
+    """The plant benchmark's settings and the machine, for its report."""
+    return {
+        "dt": DEFAULT_PHYSICS_DT,
+        "batches": list(batches),
+        "quick": quick,
+        "repeats": repeats,
+        "target_steps": target,
+        "parallel_threshold": kernel.PARALLEL_THRESHOLD,
+        "machine": platform.machine(),
+        "python": platform.python_version(),
+    }
+
+
+def _rk4_rows(
+    plants: dict[str, FingerPlant],
+    starts: dict[str, npt.NDArray[np.float64]],
+    batches: tuple[int, ...],
+    target: float,
+    repeats: int,
+    reference_rate: float,
+) -> list[dict[str, Any]]:
+    """Batched RK4's finger-steps per second per plant and batch, and the ratio to solve_ivp.
+
+    Args:
+        plants: The plants to time, by name.
+        starts: Each plant's start state.
+        batches: Batch sizes to time.
+        target: Finger-steps per timed call.
+        repeats: Timed calls (the fastest counts).
+        reference_rate: The ``solve_ivp`` loop's simulated seconds per wall second.
+    """
+    rows = []
+    for name, plant in plants.items():
+        for batch in batches:
+            rate = _rk4_rate(plant, starts[name], batch, target, repeats)
+            rows.append(
+                {
+                    "plant": name,
+                    "batch": batch,
+                    "steps_per_second": rate,
+                    "ratio_to_solve_ivp": rate * DEFAULT_PHYSICS_DT / reference_rate,
+                }
+            )
+    return rows
+
+
+def _single_step_reports(
+    plants: dict[str, FingerPlant],
+    starts: dict[str, npt.NDArray[np.float64]],
+    calls: int,
+    repeats: int,
+) -> tuple[dict[str, float], dict[str, float]]:
+    """Microseconds per one-step, one-finger call per plant: through ``rk4_step``, raw kernel."""
+    checked_us: dict[str, float] = {}
+    raw_us: dict[str, float] = {}
+    for name, plant in plants.items():
+        checked, raw = _single_call_times(plant, starts[name], calls, repeats)
+        checked_us[name] = 1e6 * checked
+        raw_us[name] = 1e6 * raw
+    return checked_us, raw_us
+
+
 def run_plant_benchmark(
     batches: tuple[int, ...] = (1, 100, 10_000, 100_000),
     quick: bool = False,
@@ -153,43 +218,20 @@ def run_plant_benchmark(
         plants["free"], samples=3 if quick else 10, horizon=0.05
     )
     report: dict[str, Any] = {
-        "config": {
-            "dt": DEFAULT_PHYSICS_DT,
-            "batches": list(batches),
-            "quick": quick,
-            "repeats": repeats,
-            "target_steps": target,
-            "parallel_threshold": kernel.PARALLEL_THRESHOLD,
-            "machine": platform.machine(),
-            "python": platform.python_version(),
-        },
+        "config": _plant_config(batches, quick, repeats, target),
         "solve_ivp": {
             "method": "DOP853",
             "rtol": 1e-9,
             "atol": 1e-11,
             "simulated_seconds_per_second": reference_rate,
         },
-        "rk4": [],
+        "rk4": _rk4_rows(plants, starts, batches, target, repeats, reference_rate),
     }
-    for name, plant in plants.items():
-        for batch in batches:
-            rate = _rk4_rate(plant, starts[name], batch, target, repeats)
-            report["rk4"].append(
-                {
-                    "plant": name,
-                    "batch": batch,
-                    "steps_per_second": rate,
-                    "ratio_to_solve_ivp": rate * DEFAULT_PHYSICS_DT / reference_rate,
-                }
-            )
-    report["single_step_us"] = {}
-    report["single_step_raw_kernel_us"] = {}
-    for name, plant in plants.items():
-        checked, raw = _single_call_times(
-            plant, starts[name], 2_000 if quick else 20_000, repeats
-        )
-        report["single_step_us"][name] = 1e6 * checked
-        report["single_step_raw_kernel_us"][name] = 1e6 * raw
+    checked_us, raw_us = _single_step_reports(
+        plants, starts, 2_000 if quick else 20_000, repeats
+    )
+    report["single_step_us"] = checked_us
+    report["single_step_raw_kernel_us"] = raw_us
     report["in_contact"] = {
         name: bool(contact_state(plant, starts[name]).normal_force.max() > 0)
         for name, plant in plants.items()

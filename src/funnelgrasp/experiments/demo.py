@@ -3,7 +3,7 @@
 ``funnelgrasp demo`` resets the full task with a seed (which draws the unknown
 object, ``F_ref``, ``s*`` and the sensors' noise), runs the
 :class:`~funnelgrasp.supervisors.FunnelSupervisor` through it in tendon mode
-with the default sensors, prints the switch log and the metrics of DESIGN §6,
+with the default sensors, prints the switch log and the evaluation's metrics,
 and writes to ``--out``:
 
 - ``demo.json``: the configuration, the seed, the outcome, the metrics, the
@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -28,6 +28,10 @@ import numpy.typing as npt
 from funnelgrasp.experiments.evaluate import METRICS, make_env, run_episode
 from funnelgrasp.options import option
 from funnelgrasp.tasks import PHASES
+
+if TYPE_CHECKING:
+    from funnelgrasp.plant import DiskObject
+    from funnelgrasp.supervisors import FunnelSupervisor
 
 __all__ = ["DemoConfig", "GraspTrace", "format_demo", "run_demo"]
 
@@ -96,6 +100,53 @@ class DemoConfig:
     animation: bool = option(True, help="write demo.gif")
 
 
+def _demo_summary(
+    seed: int,
+    episode: dict[str, Any],
+    supervisor: FunnelSupervisor,
+    obj: DiskObject | None,
+) -> dict[str, Any]:
+    """What ``demo.json`` holds: the outcome, the metrics, the switches, the set-up."""
+    return {
+        "seed": seed,
+        "task": "full",
+        "controller": "supervisor",
+        "success": episode["success"],
+        "termination_reason": episode["termination_reason"],
+        "metrics": {name: episode[name] for name in METRICS},
+        "switches": episode["switches"],
+        "verify": supervisor.verify().as_dict(),
+        "config": {
+            "action_mode": "tendon",
+            "sensors": "plant.sensors.default_sensors(1.0)",
+            "object": obj.to_dict() if obj is not None else None,
+            "funnels": supervisor.evidence(),
+            "margin": supervisor.margin,
+            "entry_band": supervisor.entry_band,
+            "dwell": supervisor.dwell,
+        },
+    }
+
+
+def _write_figures(
+    trace: GraspTrace, episode: dict[str, Any], seed: int, animate: bool, out: Path
+) -> None:
+    """``demo.png`` and, if asked, ``demo.gif``; nothing without the plot extra."""
+    try:
+        from funnelgrasp.experiments.plots import plot_grasp, save_animation
+
+        plot_grasp(
+            trace.arrays(),
+            episode["switches"],
+            out / "demo.png",
+            title=f"funnel supervisor, seed {seed}: {episode['termination_reason']}",
+        )
+        if animate and trace.frames:
+            save_animation(trace.frames, out / "demo.gif", fps=1000 // FRAME_EVERY)
+    except ImportError:  # the plot extra is optional
+        pass
+
+
 def run_demo(
     config: DemoConfig, out: str | Path, quiet: bool = False
 ) -> dict[str, Any]:
@@ -122,40 +173,10 @@ def run_demo(
     )
     obj = env.unwrapped.batch.plants[0].obj
     env.close()
-    summary = {
-        "seed": seed,
-        "task": "full",
-        "controller": "supervisor",
-        "success": episode["success"],
-        "termination_reason": episode["termination_reason"],
-        "metrics": {name: episode[name] for name in METRICS},
-        "switches": episode["switches"],
-        "verify": supervisor.verify().as_dict(),
-        "config": {
-            "action_mode": "tendon",
-            "sensors": "plant.sensors.default_sensors(1.0)",
-            "object": obj.to_dict() if obj is not None else None,
-            "funnels": supervisor.evidence(),
-            "margin": supervisor.margin,
-            "entry_band": supervisor.entry_band,
-            "dwell": supervisor.dwell,
-        },
-    }
+    summary = _demo_summary(seed, episode, supervisor, obj)
     (out / "demo.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
     np.savez_compressed(out / "demo.npz", **trace.arrays())
-    try:
-        from funnelgrasp.experiments.plots import plot_grasp, save_animation
-
-        plot_grasp(
-            trace.arrays(),
-            episode["switches"],
-            out / "demo.png",
-            title=f"funnel supervisor, seed {seed}: {episode['termination_reason']}",
-        )
-        if animate and trace.frames:
-            save_animation(trace.frames, out / "demo.gif", fps=1000 // FRAME_EVERY)
-    except ImportError:  # the plot extra is optional
-        pass
+    _write_figures(trace, episode, seed, animate, out)
     if not quiet:
         print(format_demo(summary))
     return summary

@@ -215,6 +215,67 @@ def _slice(
     }
 
 
+def _fastest_pole_times_dt(loop: BatchedLoop, kod: float, dt: float) -> float:
+    """The loop's fastest pole [1/s] times the RK4 step [s]; warns near RK4's limit."""
+    # RK4 is stable for |λ dt| < 2.8 on a real pole: say so when close
+    lambda_dt = float(np.max(np.abs(np.linalg.eigvals(loop.jacobian())))) * dt
+    if lambda_dt > 2.0:
+        print(
+            f"warning: K_od={kod:g}: the fastest pole times dt is {lambda_dt:.2f}, "
+            "close to RK4's stability limit 2.8: choose a smaller --dt",
+            file=sys.stderr,
+        )
+    return lambda_dt
+
+
+def _sweep_row(
+    funnel: Funnel, config: DoaConfig, kod: float
+) -> tuple[dict[str, Any], DomainEstimate]:
+    """One ``K_od``'s estimates: Lyapunov level, Monte-Carlo radii, the paper's ``V``.
+
+    Returns:
+        The sweep's row and the observer-error shells' estimate (the slice needs it).
+    """
+    lambda_dt = _fastest_pole_times_dt(funnel.loop, kod, config.dt)
+    lyapunov = funnel.estimate_lyapunov(config.lyapunov_samples, config.seed)
+    options = {
+        "horizon": config.horizon,
+        "dt": config.dt,
+        "bisections": config.bisections,
+        "r_max": config.r_max,
+    }
+    full = funnel.estimate_montecarlo(config.samples, config.seed, "full", **options)
+    observer = funnel.estimate_montecarlo(
+        config.samples, config.seed, "observer", **options
+    )
+    row = {
+        "kod": kod,
+        "radius_full": full.radius,
+        "radius_observer": observer.radius,
+        "samples": config.samples,
+        "lyapunov_rho": lyapunov.level,
+        "lyapunov_radius": lyapunov.radius,
+        "lyapunov_samples": lyapunov.samples,
+        "goal_rho": funnel.goal.rho,
+        "fastest_pole_times_dt": lambda_dt,
+        "full_evidence": full.evidence,
+        "observer_evidence": observer.evidence,
+        **_paper_estimate(funnel, config),
+    }
+    return row, observer
+
+
+def _write_outputs(report: dict[str, Any], out: Path) -> None:
+    """``doa.json`` and, with matplotlib, the plots."""
+    (out / "doa.json").write_text(json.dumps(report, indent=2))
+    try:
+        _plot(report, out)
+    except ImportError:
+        print(
+            "matplotlib missing (install the plot extra): no figures", file=sys.stderr
+        )
+
+
 def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
     """Run the sweep, write ``doa.json`` and the plots into ``out``; return the report."""
     out = Path(out)
@@ -226,50 +287,12 @@ def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
     started = time.perf_counter()
     for kod in config.kod:
         funnel = _make_funnel(config, kod)
-        loop = funnel.loop
-        # RK4 is stable for |λ dt| < 2.8 on a real pole: say so when close
-        lambda_dt = (
-            float(np.max(np.abs(np.linalg.eigvals(loop.jacobian())))) * config.dt
-        )
-        if lambda_dt > 2.0:
-            print(
-                f"warning: K_od={kod:g}: the fastest pole times dt is {lambda_dt:.2f}, "
-                "close to RK4's stability limit 2.8: choose a smaller --dt",
-                file=sys.stderr,
-            )
-        lyapunov = funnel.estimate_lyapunov(config.lyapunov_samples, config.seed)
-        options = {
-            "horizon": config.horizon,
-            "dt": config.dt,
-            "bisections": config.bisections,
-            "r_max": config.r_max,
-        }
-        full = funnel.estimate_montecarlo(
-            config.samples, config.seed, "full", **options
-        )
-        observer = funnel.estimate_montecarlo(
-            config.samples, config.seed, "observer", **options
-        )
-        sweep.append(
-            {
-                "kod": kod,
-                "radius_full": full.radius,
-                "radius_observer": observer.radius,
-                "samples": config.samples,
-                "lyapunov_rho": lyapunov.level,
-                "lyapunov_radius": lyapunov.radius,
-                "lyapunov_samples": lyapunov.samples,
-                "goal_rho": funnel.goal.rho,
-                "fastest_pole_times_dt": lambda_dt,
-                "full_evidence": full.evidence,
-                "observer_evidence": observer.evidence,
-                **_paper_estimate(funnel, config),
-            }
-        )
+        row, observer = _sweep_row(funnel, config, kod)
+        sweep.append(row)
         if kod == slice_kod:
-            slice_report = _slice(loop, funnel, observer, config)
+            slice_report = _slice(funnel.loop, funnel, observer, config)
         progress.step(
-            f"K_od={kod:g}: r_full={full.radius:.3g} r_obs={observer.radius:.3g}"
+            f"K_od={kod:g}: r_full={row['radius_full']:.3g} r_obs={observer.radius:.3g}"
         )
     report = {
         "funnel": config.funnel,
@@ -278,17 +301,11 @@ def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
         "sweep": sweep,
         "slice": slice_report,
         "config": asdict(config) | {"kod": list(config.kod)},
-        "loop": loop.config(),
+        "loop": funnel.loop.config(),
         "seconds": time.perf_counter() - started,
         "machine": platform.platform(),
     }
-    (out / "doa.json").write_text(json.dumps(report, indent=2))
-    try:
-        _plot(report, out)
-    except ImportError:
-        print(
-            "matplotlib missing (install the plot extra): no figures", file=sys.stderr
-        )
+    _write_outputs(report, out)
     return report
 
 

@@ -42,6 +42,7 @@ import numpy as np
 from scipy import stats
 
 from funnelgrasp.controllers import GraspApproachController
+from funnelgrasp.controllers.base import PIDController
 from funnelgrasp.experiments.evaluate import make_env
 from funnelgrasp.options import option
 from funnelgrasp.sim.closed_loop import Measurement
@@ -155,6 +156,183 @@ def _draw_start(
     return options
 
 
+@dataclass
+class _DomainStart:
+    """One drawn start inside a funnel's domain, as the environment was reset to it.
+
+    Attributes:
+        seed: The episode's reset seed.
+        options: The reset's options (``qdot`` [rad/s], for free starts ``q`` [rad]).
+        obs: The first observation.
+        info: The reset's info (the true state).
+        features: The true features of the start (:data:`FEATURES`).
+    """
+
+    seed: int
+    options: dict[str, Any]
+    obs: np.ndarray
+    info: dict[str, Any]
+    features: np.ndarray
+
+
+def _measurement(obs: np.ndarray) -> Measurement:
+    """What the controller reads of an observation: joint angles [rad] and force [N]."""
+    return Measurement(obs[None, 0:2].astype(np.float64), np.array([obs[2]]))
+
+
+def _draw_domain_start(
+    env: Any,
+    name: str,
+    funnel: FunnelLike,
+    rng: np.random.Generator,
+    estimator: GraspEstimator,
+    speed_max: float,
+    first_seed: int,
+) -> _DomainStart:
+    """Reset ``env`` to a start whose true features lie in ``funnel``'s domain.
+
+    Args:
+        env: The start task's environment.
+        name: Which of the grasp's funnels (it says how starts are drawn).
+        funnel: The funnel whose domain the start must lie in.
+        rng: The starts' generator.
+        estimator: The start's fresh estimator.
+        speed_max: Fastest drawn joint speed [rad/s].
+        first_seed: The first attempt's reset seed; attempt ``a`` uses ``+ a``.
+
+    Raises:
+        RuntimeError: If no start of 100 draws lies inside the domain.
+    """
+    asks = START_TASK[name] == "manipulate"  # the task asks for manipulation
+    for attempt in range(100):  # redraw starts outside the domain (touching, ...)
+        episode_seed = first_seed + attempt
+        touch = (
+            _touch_rest_tension(env, episode_seed, estimator)
+            if name in FREE_CLOSURE
+            else math.inf
+        )
+        options = _draw_start(name, rng, estimator, speed_max, touch)
+        try:
+            obs, info = env.reset(seed=episode_seed, options=options)
+        except ValueError:
+            continue
+        features = _true_features(info, obs, estimator, asks)
+        if funnel.domain.contains(features):
+            return _DomainStart(episode_seed, options, obs, info, features)
+    raise RuntimeError(f"no start inside {name}'s domain in 100 draws")
+
+
+def _enter_funnel(
+    funnel: FunnelLike,
+    start: _DomainStart,
+    estimator: GraspEstimator,
+    rng: np.random.Generator,
+    error_max: float,
+) -> tuple[PIDController, np.ndarray]:
+    """The funnel's controller, handed over to as the supervisor would, observer near the truth.
+
+    Args:
+        funnel: The funnel whose controller runs.
+        start: The start it runs from.
+        estimator: The start's estimator.
+        rng: The starts' generator (it draws the observer's error).
+        error_max: Largest drawn error of the observer's velocity [rad/s].
+
+    Returns:
+        The controller and the observer's initial velocity error ``(2,)`` [rad/s].
+    """
+    measurement = _measurement(start.obs)
+    estimator.update(0.0, start.obs, None)
+    controller = funnel.controller(start.obs, estimator)
+    controller.reset(0.0, measurement)
+    # entered as the supervisor enters a funnel, by a bumpless handover: from a
+    # controller that held the start pose (the environment's starts are rest
+    # poses on the tendon's path, held by their rest tension)
+    holder = GraspApproachController(target=measurement.q[0], action_mode="tendon")
+    holder.reset(0.0, measurement)
+    holder.torque = holder.tendon.torque(
+        np.clip(estimator.pose_features(measurement.q[0])[0], 0.0, holder.action_bound)
+    )[None, :]
+    controller.take_over(holder, measurement)
+    # the observer starts where a handover would leave it: near the truth
+    error = rng.normal(size=2)
+    error *= rng.uniform(0.0, error_max) / np.linalg.norm(error)
+    controller.estimator.reset(
+        0.0, measurement.q, np.asarray(start.info["qdot"])[None] + error
+    )
+    return controller, error
+
+
+def _run_to_goal(
+    env: Any,
+    name: str,
+    funnel: FunnelLike,
+    controller: PIDController,
+    estimator: GraspEstimator,
+    start: _DomainStart,
+    dwell: float,
+) -> tuple[str, dict[str, Any]]:
+    """Run the controller alone until the true state holds the goal, fails or times out.
+
+    Args:
+        env: The environment, reset to ``start``.
+        name: Which of the grasp's funnels (its horizon and start task).
+        funnel: The funnel whose goal is checked.
+        controller: Its controller, entered at the start.
+        estimator: The start's estimator.
+        start: Where the run starts.
+        dwell: How long the goal must hold (the supervisor's handover) [s].
+
+    Returns:
+        The outcome (``"reached"``, ``"timeout"`` or the termination reason)
+        and the last step's info.
+    """
+    asks = START_TASK[name] == "manipulate"  # the task asks for manipulation
+    control_dt = float(env.unwrapped.batch.control_dt)
+    obs, info = start.obs, start.info
+    held = 0  # consecutive steps in the goal
+    for step in range(round(HORIZON[name] / control_dt)):
+        t = step * control_dt
+        measurement = _measurement(obs)
+        estimator.update(t, obs, controller.estimator)
+        action = np.asarray(controller.update(t, measurement), np.float32)
+        obs, _, terminated, truncated, info = env.step(action.reshape(1))
+        success = info["termination_reason"] == "success"
+        # the stabilize task's success is its asking for the manipulation
+        inside = funnel.goal.contains(
+            _true_features(info, obs, estimator, asks or success)
+        )
+        held = held + 1 if inside else 0
+        # held for the supervisor's dwell (its handover), or at a success that
+        # ends the task
+        if held * control_dt >= dwell + control_dt - 1e-12 or (inside and success):
+            return "reached", info
+        if terminated or truncated:
+            return info["termination_reason"] or "truncated", info
+    return "timeout", info
+
+
+def _start_record(
+    start: _DomainStart, error: np.ndarray, outcome: str, info: dict[str, Any]
+) -> dict[str, Any]:
+    """One start's entry of :attr:`DomainMeasurement.starts` (``time``: its end [s])."""
+    return {
+        "seed": start.seed,
+        "options": {k: np.asarray(v).tolist() for k, v in start.options.items()},
+        "features": dict(zip(FEATURES, map(float, start.features), strict=True)),
+        "estimate_error": float(np.linalg.norm(error)),
+        "outcome": outcome,
+        "time": float(info["time"]),
+    }
+
+
+def _success_lower_bound(reached: int, samples: int) -> float:
+    """One-sided 95 % lower bound of a binomial proportion (Clopper–Pearson)."""
+    if reached == 0:
+        return 0.0
+    return float(stats.beta.ppf(0.05, reached, samples - reached + 1))
+
+
 def measure_domain(
     name: str, samples: int, seed: int, funnel: FunnelLike | None = None
 ) -> DomainMeasurement:
@@ -174,102 +352,36 @@ def measure_domain(
     if funnel is None:
         funnel = next(f for f in supervisor.funnels if f.name == name)
     speed_max = min(float(funnel.domain.bounds.get("speed", (0.0, 10.0))[1]), 10.0)
-    error_max = OBSERVER_ERROR[name]
     # contact funnels: press the objects across the domain's forces
     ranges = None if name in FREE_CLOSURE else ObjectRanges(initial_force=PRESS_FORCE)
     env = make_env(START_TASK[name], object_ranges=ranges)
-    asks = START_TASK[name] == "manipulate"  # the task asks for manipulation
-    control_dt = float(env.unwrapped.batch.control_dt)
     rng = np.random.default_rng([seed, sorted(HORIZON).index(name)])
     starts, reached = [], 0
     outcomes: dict[str, int] = {}
     for k in range(samples):
         estimator = GraspEstimator()
-        for attempt in range(100):  # redraw starts outside the domain (touching, ...)
-            episode_seed = (seed * 1_000 + k) * 100 + attempt
-            touch = (
-                _touch_rest_tension(env, episode_seed, estimator)
-                if name in FREE_CLOSURE
-                else math.inf
-            )
-            options = _draw_start(name, rng, estimator, speed_max, touch)
-            try:
-                obs, info = env.reset(seed=episode_seed, options=options)
-            except ValueError:
-                continue
-            features = _true_features(info, obs, estimator, asks)
-            if funnel.domain.contains(features):
-                break
-        else:
-            raise RuntimeError(f"no start inside {name}'s domain in 100 draws")
-        measurement = Measurement(obs[None, 0:2].astype(np.float64), np.array([obs[2]]))
-        estimator.update(0.0, obs, None)
-        controller = funnel.controller(obs, estimator)
-        controller.reset(0.0, measurement)
-        # entered as the supervisor enters a funnel, by a bumpless handover: from a
-        # controller that held the start pose (the environment's starts are rest
-        # poses on the tendon's path, held by their rest tension)
-        holder = GraspApproachController(target=measurement.q[0], action_mode="tendon")
-        holder.reset(0.0, measurement)
-        holder.torque = holder.tendon.torque(
-            np.clip(
-                estimator.pose_features(measurement.q[0])[0], 0.0, holder.action_bound
-            )
-        )[None, :]
-        controller.take_over(holder, measurement)
-        # the observer starts where a handover would leave it: near the truth
-        error = rng.normal(size=2)
-        error *= rng.uniform(0.0, error_max) / np.linalg.norm(error)
-        controller.estimator.reset(
-            0.0, measurement.q, np.asarray(info["qdot"])[None] + error
+        start = _draw_domain_start(
+            env, name, funnel, rng, estimator, speed_max, (seed * 1_000 + k) * 100
         )
-        outcome = "timeout"
-        held = 0  # consecutive steps in the goal
-        for step in range(round(HORIZON[name] / control_dt)):
-            t = step * control_dt
-            measurement = Measurement(
-                obs[None, 0:2].astype(np.float64), np.array([obs[2]])
-            )
-            estimator.update(t, obs, controller.estimator)
-            action = np.asarray(controller.update(t, measurement), np.float32)
-            obs, _, terminated, truncated, info = env.step(action.reshape(1))
-            success = info["termination_reason"] == "success"
-            # the stabilize task's success is its asking for the manipulation
-            inside = funnel.goal.contains(
-                _true_features(info, obs, estimator, asks or success)
-            )
-            held = held + 1 if inside else 0
-            # held for the supervisor's dwell (its handover), or at a success that
-            # ends the task
-            if held * control_dt >= supervisor.dwell + control_dt - 1e-12 or (
-                inside and success
-            ):
-                outcome = "reached"
-                break
-            if terminated or truncated:
-                outcome = info["termination_reason"] or "truncated"
-                break
+        controller, error = _enter_funnel(
+            funnel, start, estimator, rng, OBSERVER_ERROR[name]
+        )
+        outcome, info = _run_to_goal(
+            env, name, funnel, controller, estimator, start, supervisor.dwell
+        )
         reached += outcome == "reached"
         outcomes[outcome] = outcomes.get(outcome, 0) + 1
-        starts.append(
-            {
-                "seed": episode_seed,
-                "options": {k: np.asarray(v).tolist() for k, v in options.items()},
-                "features": dict(zip(FEATURES, map(float, features), strict=True)),
-                "estimate_error": float(np.linalg.norm(error)),
-                "outcome": outcome,
-                "time": float(info["time"]),
-            }
-        )
+        starts.append(_start_record(start, error, outcome, info))
     env.close()
-    # one-sided 95 % lower bound of a binomial proportion (Clopper–Pearson)
-    lower = (
-        0.0
-        if reached == 0
-        else float(stats.beta.ppf(0.05, reached, samples - reached + 1))
-    )
     return DomainMeasurement(
-        name, samples, reached, seed, HORIZON[name], lower, outcomes, starts
+        name,
+        samples,
+        reached,
+        seed,
+        HORIZON[name],
+        _success_lower_bound(reached, samples),
+        outcomes,
+        starts,
     )
 
 

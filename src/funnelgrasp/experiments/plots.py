@@ -70,6 +70,64 @@ def _finish(fig: Any, axes: Any, path: str | Path, title: str) -> Path:
     return path
 
 
+def _funnel_bands(
+    axes: Any, switches: Sequence[Mapping[str, Any]], end: float
+) -> dict[str, Any]:
+    """Shade each funnel's run [s] on every axes; returns the colour of each funnel."""
+    import matplotlib.pyplot as plt
+
+    spare = iter(plt.get_cmap("Pastel2").colors)
+    colours: dict[str, Any] = {}
+    for k, switch in enumerate(switches):
+        name = str(switch["destination"])
+        colour = colours.setdefault(name, FUNNEL_COLOURS.get(name) or next(spare))
+        stop = float(switches[k + 1]["time"]) if k + 1 < len(switches) else end
+        for ax in axes:
+            ax.axvspan(float(switch["time"]), stop, color=colour, lw=0, zorder=0)
+    return colours
+
+
+def _phase_changes(axes: Any, t: np.ndarray, phase: np.ndarray) -> None:
+    """A dotted line on every axes where the task's phase changes (``t`` [s])."""
+    changes = np.flatnonzero(np.diff(phase) != 0) + 1
+    for k in changes:
+        for ax in axes:
+            ax.axvline(t[k], color="k", ls=":", lw=0.8)
+
+
+def _grasp_signals(axes: Any, t: np.ndarray, trace: Mapping[str, np.ndarray]) -> None:
+    """Joint angles [rad], tendon tension [N] and contact force [N] on the three axes."""
+    q, measured = np.asarray(trace["q"]), np.asarray(trace["measured_q"])
+    axes[0].plot(t, q[:, 0], label="q_p")
+    axes[0].plot(t, q[:, 1], label="q_d")
+    axes[0].plot(t, measured[:, 0], lw=0.4, alpha=0.6, color="C0")
+    axes[0].plot(t, measured[:, 1], lw=0.4, alpha=0.6, color="C1")
+    axes[0].set_ylabel("joint angle [rad]")
+    axes[1].plot(t, trace["tension"], color="C3")
+    axes[1].set_ylabel("tendon tension [N]")
+    axes[2].plot(
+        t, trace["measured_force"], lw=0.4, alpha=0.6, color="C7", label="sensor"
+    )
+    axes[2].plot(t, trace["contact_force"], color="C2", label="true")
+    axes[2].plot(t, trace["force_reference"], color="k", ls="--", lw=0.8, label="F_ref")
+    axes[2].set_ylabel("contact force [N]")
+    axes[2].set_xlabel("time [s]  (dotted: the task's phase changes)")
+
+
+def _grasp_legends(axes: Any, colours: Mapping[str, Any]) -> None:
+    """The joint angles' legend with a patch per funnel, and the force's legend."""
+    from matplotlib.patches import Patch
+
+    handles = [Patch(color=c, label=n) for n, c in colours.items()]
+    axes[0].legend(
+        handles=axes[0].get_legend_handles_labels()[0] + handles,
+        ncol=3,
+        fontsize="small",
+        loc="upper left",
+    )
+    axes[2].legend(fontsize="small", loc="upper left")
+
+
 def plot_grasp(
     trace: Mapping[str, np.ndarray],
     switches: Sequence[Mapping[str, Any]],
@@ -91,49 +149,16 @@ def plot_grasp(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Patch
 
     t = np.asarray(trace["time"])
     fig, axes = plt.subplots(
         3, 1, sharex=True, figsize=(8, 7.5), constrained_layout=True
     )
     end = float(t[-1]) if t.size else 0.0
-    spare = iter(plt.get_cmap("Pastel2").colors)
-    colours: dict[str, Any] = {}
-    for k, switch in enumerate(switches):
-        name = str(switch["destination"])
-        colour = colours.setdefault(name, FUNNEL_COLOURS.get(name) or next(spare))
-        stop = float(switches[k + 1]["time"]) if k + 1 < len(switches) else end
-        for ax in axes:
-            ax.axvspan(float(switch["time"]), stop, color=colour, lw=0, zorder=0)
-    phase = np.asarray(trace["phase"])
-    changes = np.flatnonzero(np.diff(phase) != 0) + 1
-    for k in changes:
-        for ax in axes:
-            ax.axvline(t[k], color="k", ls=":", lw=0.8)
-    q, measured = np.asarray(trace["q"]), np.asarray(trace["measured_q"])
-    axes[0].plot(t, q[:, 0], label="q_p")
-    axes[0].plot(t, q[:, 1], label="q_d")
-    axes[0].plot(t, measured[:, 0], lw=0.4, alpha=0.6, color="C0")
-    axes[0].plot(t, measured[:, 1], lw=0.4, alpha=0.6, color="C1")
-    axes[0].set_ylabel("joint angle [rad]")
-    axes[1].plot(t, trace["tension"], color="C3")
-    axes[1].set_ylabel("tendon tension [N]")
-    axes[2].plot(
-        t, trace["measured_force"], lw=0.4, alpha=0.6, color="C7", label="sensor"
-    )
-    axes[2].plot(t, trace["contact_force"], color="C2", label="true")
-    axes[2].plot(t, trace["force_reference"], color="k", ls="--", lw=0.8, label="F_ref")
-    axes[2].set_ylabel("contact force [N]")
-    axes[2].set_xlabel("time [s]  (dotted: the task's phase changes)")
-    handles = [Patch(color=c, label=n) for n, c in colours.items()]
-    axes[0].legend(
-        handles=axes[0].get_legend_handles_labels()[0] + handles,
-        ncol=3,
-        fontsize="small",
-        loc="upper left",
-    )
-    axes[2].legend(fontsize="small", loc="upper left")
+    colours = _funnel_bands(axes, switches, end)
+    _phase_changes(axes, t, np.asarray(trace["phase"]))
+    _grasp_signals(axes, t, trace)
+    _grasp_legends(axes, colours)
     return _finish(fig, axes, path, title)
 
 

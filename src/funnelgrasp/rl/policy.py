@@ -95,53 +95,15 @@ class SB3Policy:
                 configuration is missing.
             ValueError: If ``algo`` is not the run's algorithm.
         """
-        import gymnasium as gym
         from stable_baselines3 import PPO, SAC
 
-        path = Path(path)
-        model_path = path / "model.zip" if path.is_dir() else path
-        folder = model_path.parent
-        config_path = folder / "config.yaml"
-        normalization_path = folder / (
-            model_path.stem.replace("model", "vecnormalize") + ".pkl"
-        )
-        for needed in (model_path, config_path):
-            if not needed.is_file():
-                raise FileNotFoundError(
-                    f"model must be a `funnelgrasp train` output folder or a model.zip "
-                    f"in one (with config.yaml beside it); {needed} does not exist"
-                )
+        model_path, config_path, normalization_path = _run_files(Path(path))
         config = yaml.safe_load(config_path.read_text())
-        trained = config["run"]["algo"]
-        if algo is not None and algo != trained:
-            raise ValueError(
-                f"model {model_path} was trained with {trained!r}, not {algo!r}"
-            )
-        if trained not in ALGOS:
-            raise ValueError(f"algo must be one of {ALGOS}, got {trained!r}")
+        trained = _trained_algo(config, model_path, algo)
         model = {"ppo": PPO, "sac": SAC}[trained].load(model_path, device="cpu")
-        normalization = None
-        if config["normalize"].get("norm_obs", False):
-            if not normalization_path.is_file():
-                raise FileNotFoundError(
-                    f"model {model_path} needs the observation statistics saved with "
-                    f"it; {normalization_path} does not exist"
-                )
-            # statistics only: VecNormalize unpickles without an env (load() needs one)
-            with open(normalization_path, "rb") as file:
-                normalization = pickle.load(file)
+        normalization = _load_normalization(config, model_path, normalization_path)
         env_kwargs = config["env_kwargs"]
-        check_env_kwargs(env_kwargs)
-        env = gym.make(ENV_ID, **env_kwargs)
-        space = env.action_space
-        extra = 0 if config.get("tension_rate") is None else 1  # the commanded tension
-        if env.observation_space.shape[0] + extra != model.observation_space.shape[0]:
-            raise ValueError(
-                f"model {model_path} must observe the env's {env.observation_space.shape[0]} "
-                f"values (+{extra}: its tension command), got "
-                f"{model.observation_space.shape[0]}"
-            )
-        env.close()
+        space = _checked_action_space(config, model, model_path)
         hold = int(config.get("action_repeat", 1))
         return cls(
             model,
@@ -193,3 +155,89 @@ class SB3Policy:
             action = rescale_action(unit, self.action_low, self.action_high)
         self._held, self._since = action.astype(np.float32), 1
         return self._held, None
+
+
+def _run_files(path: Path) -> tuple[Path, Path, Path]:
+    """The model, the run's ``config.yaml`` and the normalisation saved with the model.
+
+    Args:
+        path: A ``funnelgrasp train`` output folder (its ``model.zip``) or a
+            model file in one.
+
+    Raises:
+        FileNotFoundError: If the model or the run's configuration is missing.
+    """
+    model_path = path / "model.zip" if path.is_dir() else path
+    folder = model_path.parent
+    config_path = folder / "config.yaml"
+    normalization_path = folder / (
+        model_path.stem.replace("model", "vecnormalize") + ".pkl"
+    )
+    for needed in (model_path, config_path):
+        if not needed.is_file():
+            raise FileNotFoundError(
+                f"model must be a `funnelgrasp train` output folder or a model.zip "
+                f"in one (with config.yaml beside it); {needed} does not exist"
+            )
+    return model_path, config_path, normalization_path
+
+
+def _trained_algo(config: dict[str, Any], model_path: Path, algo: str | None) -> str:
+    """The run's algorithm, checked against the one expected (``None``: any).
+
+    Raises:
+        ValueError: If it is not ``algo`` or not one of :data:`ALGOS`.
+    """
+    trained = config["run"]["algo"]
+    if algo is not None and algo != trained:
+        raise ValueError(
+            f"model {model_path} was trained with {trained!r}, not {algo!r}"
+        )
+    if trained not in ALGOS:
+        raise ValueError(f"algo must be one of {ALGOS}, got {trained!r}")
+    return trained
+
+
+def _load_normalization(
+    config: dict[str, Any], model_path: Path, normalization_path: Path
+) -> Any | None:
+    """The run's ``VecNormalize`` statistics, or ``None`` if it did not normalise observations.
+
+    Raises:
+        FileNotFoundError: If the run normalised but the statistics are missing.
+    """
+    if not config["normalize"].get("norm_obs", False):
+        return None
+    if not normalization_path.is_file():
+        raise FileNotFoundError(
+            f"model {model_path} needs the observation statistics saved with "
+            f"it; {normalization_path} does not exist"
+        )
+    # statistics only: VecNormalize unpickles without an env (load() needs one)
+    with open(normalization_path, "rb") as file:
+        return pickle.load(file)
+
+
+def _checked_action_space(config: dict[str, Any], model: Any, model_path: Path) -> Any:
+    """The physical action space of the run's env, once the model is seen to observe it.
+
+    Raises:
+        ValueError: If the run's ``env_kwargs`` are not the evaluation's, or the
+            model observes another number of values than the env (+1 for a
+            tension-rate agent's command).
+    """
+    import gymnasium as gym
+
+    env_kwargs = config["env_kwargs"]
+    check_env_kwargs(env_kwargs)
+    env = gym.make(ENV_ID, **env_kwargs)
+    space = env.action_space
+    extra = 0 if config.get("tension_rate") is None else 1  # the commanded tension
+    if env.observation_space.shape[0] + extra != model.observation_space.shape[0]:
+        raise ValueError(
+            f"model {model_path} must observe the env's {env.observation_space.shape[0]} "
+            f"values (+{extra}: its tension command), got "
+            f"{model.observation_space.shape[0]}"
+        )
+    env.close()
+    return space

@@ -231,50 +231,99 @@ def make_vec_env(
     return VecMonitor(env, info_keywords=("is_success",))
 
 
-def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
-    """Train, save the model, its normalisation, the resolved config and the learning curve.
+@dataclass
+class _TrainingSetup:
+    """The YAML entry resolved against the run's options.
 
-    Returns:
-        The learning curve and the run's record (what ``learning_curve.json`` holds).
+    Attributes:
+        env_kwargs: The environment's keywords (:data:`TRAINING_ENV_KWARGS`).
+        n_envs: Parallel training environments.
+        timesteps: Environment steps (all environments together).
+        normalize: ``VecNormalize``'s keywords.
+        policy: SB3's policy name.
+        tension_rate: Fastest commanded tension rate [N/s]; ``None``: the
+            agent commands the tension.
+        action_repeat: Env steps (1 ms each) each action is held.
+        hyperparams: The rest of the entry: the algorithm's keywords.
     """
-    import torch
-    from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
-    from stable_baselines3.common.vec_env import VecNormalize
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    env_kwargs: dict[str, Any]
+    n_envs: int
+    timesteps: int
+    normalize: dict[str, Any]
+    policy: str
+    tension_rate: float | None
+    action_repeat: int
+    hyperparams: dict[str, Any]
+
+    @property
+    def timing(self) -> dict[str, Any]:
+        """The :func:`make_vec_env` keywords of how often and what the agent commands."""
+        return {"tension_rate": self.tension_rate, "action_repeat": self.action_repeat}
+
+
+def _resolve_setup(config: TrainConfig) -> _TrainingSetup:
+    """Split the YAML entry (with the run's overrides) into its parts."""
     hyper = load_hyperparams(config.algo, config.task, config.hyperparams)
     env_kwargs = hyper.pop("env_kwargs")
     yaml_envs, yaml_timesteps = hyper.pop("n_envs"), hyper.pop("n_timesteps")
-    n_envs = int(config.n_envs or yaml_envs)
-    timesteps = int(config.timesteps or yaml_timesteps)
-    normalize = hyper.pop("normalize")
-    policy = hyper.pop("policy")
-    tension_rate = hyper.pop("tension_rate", None)
-    action_repeat = int(hyper.pop("action_repeat", 1))
-    torch.set_num_threads(1)  # same numbers on any machine with the same seed
-    timing = {"tension_rate": tension_rate, "action_repeat": action_repeat}
+    return _TrainingSetup(
+        env_kwargs=env_kwargs,
+        n_envs=int(config.n_envs or yaml_envs),
+        timesteps=int(config.timesteps or yaml_timesteps),
+        normalize=hyper.pop("normalize"),
+        policy=hyper.pop("policy"),
+        tension_rate=hyper.pop("tension_rate", None),
+        action_repeat=int(hyper.pop("action_repeat", 1)),
+        hyperparams=hyper,
+    )
+
+
+def _training_envs(config: TrainConfig, setup: _TrainingSetup) -> tuple[Any, Any]:
+    """The normalised training VecEnv and the evaluation one (frozen statistics, seeded apart)."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
     venv = VecNormalize(
-        make_vec_env(env_kwargs, n_envs, config.seed, **timing), **normalize
+        make_vec_env(setup.env_kwargs, setup.n_envs, config.seed, **setup.timing),
+        **setup.normalize,
     )
     eval_seed = config.seed + EVAL_SEED_OFFSET
     eval_env = VecNormalize(
-        make_vec_env(env_kwargs, config.eval_episodes, eval_seed, **timing),
+        make_vec_env(setup.env_kwargs, config.eval_episodes, eval_seed, **setup.timing),
         training=False,
-        norm_obs=normalize.get("norm_obs", True),
+        norm_obs=setup.normalize.get("norm_obs", True),
         norm_reward=False,
     )
+    return venv, eval_env
+
+
+def _make_model(config: TrainConfig, setup: _TrainingSetup, venv: Any) -> Any:
+    """The SB3 agent on ``venv``, seeded, on the CPU.
+
+    Raises:
+        ValueError: If the hyperparameters are not the algorithm's keywords.
+    """
+    from stable_baselines3 import PPO, SAC
+
     algo = {"ppo": PPO, "sac": SAC}[config.algo]
+    hyper = setup.hyperparams
     try:
-        model = algo(policy, venv, seed=config.seed, device="cpu", verbose=0, **hyper)
+        return algo(
+            setup.policy, venv, seed=config.seed, device="cpu", verbose=0, **hyper
+        )
     except TypeError as error:  # a misspelt YAML entry or --hyperparams key
         raise ValueError(
             f"hyperparams must be keywords of {algo.__name__} (YAML entry and "
             f"--hyperparams), got {sorted(hyper)}: {error}"
         ) from error
-    model.set_logger(_logger(out, config.tensorboard))
-    best = _best_by_success(out)
+
+
+def _callbacks(
+    config: TrainConfig, n_envs: int, eval_env: Any, best: Any, out: Path
+) -> list[Any]:
+    """The evaluation callback (``best`` after each evaluation) and the checkpoints if asked."""
+    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+
     callbacks: list[Any] = [
         EvalCallback(
             eval_env,
@@ -294,24 +343,50 @@ def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
                 name_prefix=config.algo,
             )
         )
-    # written first: the best agent is usable while training goes on
-    resolved = {
+    return callbacks
+
+
+def _resolved_config(config: TrainConfig, setup: _TrainingSetup) -> dict[str, Any]:
+    """What ``config.yaml`` holds: the resolved hyperparameters, the run, the budget."""
+    return {
         "env_id": ENV_ID,
-        "env_kwargs": env_kwargs,
-        "n_envs": n_envs,
-        "policy": policy,
-        "normalize": normalize,
-        "tension_rate": tension_rate,
-        "action_repeat": action_repeat,
-        "hyperparams": hyper,
-        "timesteps": timesteps,
+        "env_kwargs": setup.env_kwargs,
+        "n_envs": setup.n_envs,
+        "policy": setup.policy,
+        "normalize": setup.normalize,
+        "tension_rate": setup.tension_rate,
+        "action_repeat": setup.action_repeat,
+        "hyperparams": setup.hyperparams,
+        "timesteps": setup.timesteps,
         "run": asdict(config),
         "sensors": "plant.sensors.default_sensors(1.0)",
         "actions": "rescaled to [-1, 1]"
-        if tension_rate is None
-        else f"tension rate in [-1, 1] x {tension_rate} N/s",
+        if setup.tension_rate is None
+        else f"tension rate in [-1, 1] x {setup.tension_rate} N/s",
     }
+
+
+def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
+    """Train, save the model, its normalisation, the resolved config and the learning curve.
+
+    Returns:
+        The learning curve and the run's record (what ``learning_curve.json`` holds).
+    """
+    import torch
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    setup = _resolve_setup(config)
+    torch.set_num_threads(1)  # same numbers on any machine with the same seed
+    venv, eval_env = _training_envs(config, setup)
+    model = _make_model(config, setup, venv)
+    model.set_logger(_logger(out, config.tensorboard))
+    best = _best_by_success(out)
+    callbacks = _callbacks(config, setup.n_envs, eval_env, best, out)
+    # written first: the best agent is usable while training goes on
+    resolved = _resolved_config(config, setup)
     (out / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
+    timesteps = setup.timesteps
     started = time.perf_counter()
     model.learn(timesteps, callback=callbacks, progress_bar=config.progress)
     seconds = time.perf_counter() - started
