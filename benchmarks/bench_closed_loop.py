@@ -1,4 +1,4 @@
-"""Closed-loop speed (issue 5, point 6): ``python benchmarks/bench_closed_loop.py [--quick] [--out DIR]``.
+"""Closed-loop speed of the funnels' batched loops: ``python benchmarks/bench_closed_loop.py [--quick] [--out DIR]``.
 
 The funnels' batched closed loops (plant + controller + observer: Theorem 1's
 GAC loop and the stabilization loop) in sample-steps per second at 100 kHz, and

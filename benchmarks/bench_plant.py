@@ -1,4 +1,4 @@
-"""Plant-kernel speed (issue 2, point 8): ``python benchmarks/bench_plant.py [--quick] [--out DIR]``.
+"""Plant-kernel speed against solve_ivp: ``python benchmarks/bench_plant.py [--quick] [--out DIR]``.
 
 The same measurement as ``funnelgrasp bench --what plant``; figures are ratios
 against a per-sample ``solve_ivp`` loop timed in the same process.

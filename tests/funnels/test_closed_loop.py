@@ -93,7 +93,7 @@ def test_equilibrium_is_the_target_at_rest_without_disturbance() -> None:
 
 
 def test_disturbed_equilibrium_matches_the_controllers_prediction() -> None:
-    """Issue 4 found ε* = −τ_e + K_cd x̂₂* with x̂₂* = −(D + K_op/K_od)⁻¹ τ_e (linearised)."""
+    """ε* = −τ_e + K_cd x̂₂* with x̂₂* = −(D + K_op/K_od)⁻¹ τ_e (linearised), as the controller predicts."""
     tau = np.array([2e-3, -1e-3])
     loop = ClosedLoop(K_od=500.0, disturbance=tuple(tau))
     x_star = loop.equilibrium()

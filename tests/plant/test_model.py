@@ -27,7 +27,7 @@ def _printed_mass_matrix(alpha, gamma, eta, q_d):
 
 
 def test_printed_off_diagonal_is_not_positive_definite():
-    """DESIGN §3.1: with the rods' constants, the printed 2γ off the diagonal makes
+    """With the rods' constants, the printed 2γ off the diagonal makes
     M indefinite at Table II (smaller eigenvalue about −5e-5 kg·m² at q_d = 0)."""
     model = FingerModel()
     a, b, c = model.inertia_a, model.inertia_b, model.inertia_c

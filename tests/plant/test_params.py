@@ -5,7 +5,7 @@ import pytest
 
 from funnelgrasp.plant import FingerParams
 
-DESIGN_FIELDS = [
+DOCUMENTED_FIELDS = [
     "l_p",
     "l_d",
     "r_p",
@@ -33,8 +33,8 @@ POSITIVE = {
 NONNEGATIVE = {"d_p": "N·m·s/rad", "d_d": "N·m·s/rad"}
 
 
-def test_fields_are_exactly_design_section_2():
-    assert [f.name for f in dataclasses.fields(FingerParams)] == DESIGN_FIELDS
+def test_fields_are_exactly_the_documented_ones():
+    assert [f.name for f in dataclasses.fields(FingerParams)] == DOCUMENTED_FIELDS
 
 
 def test_defaults_are_table_two():

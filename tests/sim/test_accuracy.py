@@ -6,7 +6,7 @@ import pytest
 from funnelgrasp.plant import Disturbance, FingerParams, FingerPlant
 from funnelgrasp.sim import PiecewiseConstantInput, integrate, reference_solution
 
-#: [rad] required agreement over 0.5 s (issue 2, point 7)
+#: [rad] required agreement over 0.5 s
 TOLERANCE = 1e-8
 
 PARAMS = {

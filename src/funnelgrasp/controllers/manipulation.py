@@ -22,6 +22,29 @@ __all__ = ["ManipulationController"]
 Array = npt.NDArray[np.float64]
 
 
+def _unit_vector(direction: tuple[float, float]) -> Array:
+    """``direction`` normalised; refused unless a non-zero finite ``(2,)`` vector."""
+    vector = np.asarray(direction, dtype=np.float64)
+    norm = float(np.linalg.norm(vector)) if vector.shape == (2,) else 0.0
+    if not (norm > 0 and np.isfinite(norm)):
+        raise ValueError(
+            f"slide_direction must be a non-zero finite (2,) vector, got {direction!r}"
+        )
+    return vector / norm
+
+
+def _guard_band(force_band: tuple[float, float], margin: float) -> tuple[float, float]:
+    """The band the guard keeps [N]: ``force_band`` narrowed by ``margin`` on each side."""
+    low, high = (float(v) for v in force_band)
+    inset = scalar_gain("band_margin", margin, "N")
+    if not (0 <= low + inset < high - inset):
+        raise ValueError(
+            "force_band narrowed by band_margin must be a non-empty range of "
+            f"non-negative forces [N], got {force_band!r} with margin {margin!r}"
+        )
+    return low + inset, high - inset
+
+
 class ManipulationController(PIDController):
     """Fingertip position PID along the object's slide, with a contact-force band guard.
 
@@ -118,26 +141,13 @@ class ManipulationController(PIDController):
             raise ValueError(
                 f"touch_point must be finite with shape (2,) or (N, 2) [m], got {touch_point!r}"
             )
-        direction = np.asarray(slide_direction, dtype=np.float64)
-        norm = float(np.linalg.norm(direction)) if direction.shape == (2,) else 0.0
-        if not (norm > 0 and np.isfinite(norm)):
-            raise ValueError(
-                f"slide_direction must be a non-zero finite (2,) vector, got {slide_direction!r}"
-            )
-        self.slide_direction = direction / norm
+        self.slide_direction = _unit_vector(slide_direction)
         self.K_sp = scalar_gain("K_sp", K_sp, "N/m")
         self.K_sd = diagonal_gain("K_sd", K_sd, "N·m·s/rad")
         self.K_si = scalar_gain("K_si", K_si, "N/(m·s)")
         self.K_band = scalar_gain("K_band", K_band, "-")
         self.K_band_i = scalar_gain("K_band_i", K_band_i, "1/s")
-        low, high = (float(v) for v in force_band)
-        margin = scalar_gain("band_margin", band_margin, "N")
-        if not (0 <= low + margin < high - margin):
-            raise ValueError(
-                "force_band narrowed by band_margin must be a non-empty range of "
-                f"non-negative forces [N], got {force_band!r} with margin {band_margin!r}"
-            )
-        self.guard_band = (low + margin, high - margin)
+        self.guard_band = _guard_band(force_band, band_margin)
         if not (move_time >= 0 and np.isfinite(move_time)):
             raise ValueError(
                 f"move_time must be non-negative and finite [s], got {move_time!r}"

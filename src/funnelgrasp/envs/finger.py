@@ -91,9 +91,13 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
     10 mN Gaussian noise and 1 mN resolution; the sensor saturates at ±20 N
     (also without noise, unless ``force_sensor`` says otherwise). ``"gaussian"``, ``"sinusoid"``
     (the paper's 0.01 sin(5000 t + φ) rad, φ drawn per episode),
-    ``"quantised"``, ``"all"`` (their sum), any ``GaussianNoise`` /
-    ``SinusoidalNoise`` / ``QuantisationNoise`` / ``CompositeNoise``, or
-    ``None`` (exact). All noise is drawn from the env's ``np_random``. Nothing
+    ``"quantised"``, ``"all"`` (applied in that order), any ``GaussianNoise`` /
+    ``SinusoidalNoise`` / ``QuantisationNoise`` / ``CompositeNoise`` (applied
+    in its order; a sinusoid's ``phase`` as given, ``None`` drawn per episode),
+    its mapping (``{"kind": "gaussian", "std": 5e-4}``), or ``None`` (exact).
+    The readings are those ``funnelgrasp.sim.simulate`` gives for the same
+    models and noise stream (``batch.noise_stream(0)``). All noise is drawn from
+    the env's ``np_random``. Nothing
     in the observation tells where the object is or what it is made of.
     ``F_ref`` is 0 and ``s*`` 0 in tasks that have none; the phase entries are
     all 0 in ``free``. ``s`` is the object's displacement along its slide,
@@ -159,17 +163,23 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
     |---|---|---|---|
     | `task` | str | `"full"` | `"free"`, `"approach"`, `"stabilize"`, `"manipulate"`, `"full"` |
     | `action_mode` | str | `"tendon"` | `"tendon"` or `"joint_torque"` |
-    | `params` | FingerParams | Table II | the finger |
-    | `control_dt` | float | `1e-3` | seconds per env step |
-    | `physics_dt` | float | `1e-4` | largest RK4 substep [s] |
-    | `observation_noise` | str, noise or None | `"default"` | see above |
-    | `force_sensor` | ForceSensor or None | default sensor | fingertip force sensor |
+    | `params` | FingerParams or mapping | Table II | the finger |
+    | `control_dt` | float | `1e-3` | seconds per env step, > 0 [s] |
+    | `physics_dt` | float | `1e-4` | largest RK4 substep, ≥ control_dt / 10⁴ [s] |
+    | `observation_noise` | str, noise, mapping or None | `"default"` | see above |
+    | `force_sensor` | ForceSensor, mapping or None | default sensor | fingertip force sensor |
     | `observe_velocity` | bool | `False` | append true q̇ (ablations) |
-    | `object_ranges` | ObjectRanges | defaults | the unknown object's ranges |
-    | `limits` | TaskLimits | defaults | bounds and thresholds |
-    | `reward_weights` | RewardWeights | defaults | weights of the reward terms |
+    | `object_ranges` | ObjectRanges or mapping | defaults | the unknown object's ranges |
+    | `limits` | TaskLimits or mapping | defaults | bounds and thresholds |
+    | `reward_weights` | RewardWeights or mapping | defaults | weights of the reward terms |
     | `render_mode` | str or None | `None` | `"rgb_array"` or `"human"` |
-    | `render_size` | int | `400` | frame width and height [px] |
+    | `render_size` | int | `400` | frame width and height, in [16, 4096] [px] |
+
+    The arguments form one ``FingerEnvConfig`` (``env.unwrapped.config``),
+    which checks each with its unit and range; a mapping takes the fields of
+    its class (JSON and YAML give lists for the pairs). ``env.spec`` keeps them
+    as plain data, so ``EnvSpec.from_json(env.spec.to_json())`` makes the same
+    env.
 
     >>> import gymnasium as gym
     >>> import funnelgrasp
@@ -185,7 +195,10 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Version History
 
-    - v0: initial release.
+    - v0: initial release. Corrected within v0: a ``SinusoidalNoise`` given
+      explicitly is applied with its own ``phase`` (it was redrawn per
+      episode) and a ``CompositeNoise`` in its own order (quantisation was
+      always last); the presets and the default noise read as before.
 
     ## References
 

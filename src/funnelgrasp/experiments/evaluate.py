@@ -1,4 +1,4 @@
-"""One evaluation protocol for every controller (DESIGN §6): same seeds, objects, noise, metrics.
+"""One evaluation protocol for every controller: same seeds, objects, noise, metrics.
 
 Episode ``k`` of an evaluation with seed ``S`` resets the environment with
 seed ``S + k``, so every controller meets the same unknown objects, references

@@ -1,6 +1,6 @@
 """The paper's Fig. 2: GAC with the nonlinear observer against GAC with numerical differentiation.
 
-Scenario (issue 4): start at rest at ``q_rest`` with the observer initialised at
+Scenario: start at rest at ``q_rest`` with the observer initialised at
 the first measurement; a minimum-jerk reference from ``q_rest`` to
 ``(π/4, π/2)`` over 1 s, then hold, 2 s in all; Table II gains,
 ``D = 5e-3 N·m·s/rad``; measurement noise ``a sin(5000 t)`` on both joints;

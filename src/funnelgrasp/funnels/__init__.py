@@ -1,4 +1,4 @@
-"""Funnels: controllers that carry the evidence of their domains of attraction (DESIGN §5).
+"""Funnels: controllers that carry the evidence of their domains of attraction.
 
 - :mod:`.closed_loop`: Theorem 1's closed loop (plant + GAC + observer) as one
   compiled batched kernel, with its equilibrium, linearisation and state map.

@@ -163,6 +163,47 @@ def _shell(
     return shell_points(rng, samples, radius, directions, loop.n_states)
 
 
+def _largest_converging_radius(
+    converges: Callable[[float], bool], r_start: float, r_max: float, bisections: int
+) -> tuple[float, bool]:
+    """Double from ``r_start`` until a shell fails (or ``r_max``), then bisect.
+
+    Args:
+        converges: Whether every sample of the shell of a radius converges
+            (called once per shell, in the order of the search).
+        r_start: First radius tried.
+        r_max: Largest radius tried.
+        bisections: Geometric bisection steps after the first failing shell.
+
+    Returns:
+        ``(radius, capped)``: the largest radius whose shell converged (0 if
+        none), and whether even ``r_max`` converged.
+    """
+    lo, hi = 0.0, math.inf
+    radius = r_start
+    while radius <= r_max:
+        if converges(radius):
+            lo = radius
+            radius *= 2.0
+        else:
+            hi = radius
+            break
+    if math.isinf(hi) and lo < r_max:
+        if converges(r_max):
+            lo = r_max
+        else:
+            hi = r_max
+    capped = math.isinf(hi)
+    if not capped:
+        for _ in range(bisections):
+            middle = math.sqrt(lo * hi) if lo > 0 else hi / 2.0
+            if converges(middle):
+                lo = middle
+            else:
+                hi = middle
+    return lo, capped
+
+
 def montecarlo_radius(
     loop: BatchedLoop,
     terminal: TerminalSet,
@@ -221,28 +262,7 @@ def montecarlo_radius(
             )
         return converged == samples
 
-    lo, hi = 0.0, math.inf
-    radius = r_start
-    while radius <= r_max:
-        if shell_converges(radius):
-            lo = radius
-            radius *= 2.0
-        else:
-            hi = radius
-            break
-    if math.isinf(hi) and lo < r_max:
-        if shell_converges(r_max):
-            lo = r_max
-        else:
-            hi = r_max
-    capped = math.isinf(hi)
-    if not capped:
-        for _ in range(bisections):
-            middle = math.sqrt(lo * hi) if lo > 0 else hi / 2.0
-            if shell_converges(middle):
-                lo = middle
-            else:
-                hi = middle
+    lo, capped = _largest_converging_radius(shell_converges, r_start, r_max, bisections)
     return MonteCarloEstimate(
         radius=lo,
         directions=directions,

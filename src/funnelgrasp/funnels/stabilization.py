@@ -48,10 +48,11 @@ from funnelgrasp.funnels.closed_loop import (
     G_KFP,
     G_TENSION_MAX,
     MAX_INTEGRATOR,
-    MAX_RATE,
     MODE_STABILIZE,
+    STATE_NAMES,
     Z_OF_X,
     BatchedLoop,
+    ClosedLoop,
     observer_reference_rates,
 )
 from funnelgrasp.plant import (
@@ -69,29 +70,13 @@ __all__ = ["StabilizationLoop", "stabilization_reference_rates"]
 
 Array = npt.NDArray[np.float64]
 
-_FINGER_NAMES = (
-    "q_p",
-    "q_d",
-    "qdot_p",
-    "qdot_d",
-    "q_hat_p",
-    "q_hat_d",
-    "qdot_hat_p",
-    "qdot_hat_d",
-    "integrator_tension",
-)
-_FINGER_UNITS = (
-    ("angle",) * 2 + ("rate",) * 2 + ("angle",) * 2 + ("rate",) * 2 + ("tension",)
-)
+#: the finger's and the observer's columns are Theorem 1's loop's; the integrator
+#: is a tension here (the tendon's one degree of freedom)
+_FINGER_NAMES = (*STATE_NAMES[:8], "integrator_tension")
+_FINGER_UNITS = (*ClosedLoop.units[:8], "tension")
 #: divergence bounds (symmetric) of every column; the joint angles' are replaced
 #: by the joint limits
-_FINGER_LIMITS = (
-    [kernel.MAX_ANGLE] * 2
-    + [MAX_RATE] * 2
-    + [kernel.MAX_ANGLE] * 2
-    + [MAX_RATE] * 2
-    + [MAX_INTEGRATOR]
-)
+_FINGER_LIMITS = [*ClosedLoop.limits[1, :8], MAX_INTEGRATOR]
 #: [s] how long the loop runs from the guess before the solver polishes it
 SETTLE_TIME = 30.0
 

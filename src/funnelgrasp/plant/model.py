@@ -1,8 +1,9 @@
 """Rigid-body model of the two-link finger, vectorised over leading batch axes.
 
-The equations are DESIGN §2 (the standard two-link form of Murray, Li and
-Sastry), not the paper's printed inertia matrix, which is not even positive
-definite with Table II values (see ``docs/paper-deviations.md``). Every method
+The equations are the standard two-link form of Murray, Li and Sastry for
+uniform rods (docs/design.md, section 3), not the paper's printed inertia
+matrix, which with the rods' constants is indefinite at Table II values
+(``docs/paper-deviations.md`` §1). Every method
 takes arrays whose last axis is the joint axis (length 2) and broadcasts over
 any leading axes. This module is the readable, independent reference; the
 compiled simulation kernel in :mod:`funnelgrasp.plant.kernel` is checked
@@ -44,7 +45,7 @@ class FingerModel:
     """
 
     def __init__(self, params: FingerParams | None = None) -> None:
-        """Store the parameters and the inertia constants ``a, b, c`` of DESIGN §2."""
+        """Store the parameters and the inertia constants ``a, b, c`` (docs/design.md, section 3)."""
         self.params = params if params is not None else FingerParams()
         p = self.params
         inertia_p = p.m_p * p.l_p**2 / 12.0

@@ -44,7 +44,7 @@ class FingerParams:
     """Physical parameters of the under-actuated finger.
 
     Defaults are the paper's Table II; the paper gives no joint damping, so
-    ``d_p = d_d = 5e-3`` is ours (DESIGN §2). Links are uniform rods, so each
+    ``d_p = d_d = 5e-3`` is ours (docs/paper-deviations.md §3). Links are uniform rods, so each
     centre of mass sits at half the link length and ``I = m l² / 12``.
 
     Attributes:

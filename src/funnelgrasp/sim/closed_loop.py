@@ -41,7 +41,7 @@ __all__ = [
 
 Array = npt.NDArray[np.float64]
 
-#: The two ways a controller can drive the finger (DESIGN §3.4).
+#: The two ways a controller can drive the finger (docs/design.md, section 3).
 ACTION_MODES = ("tendon", "joint_torque")
 
 
@@ -219,6 +219,197 @@ def _stream_arrays(
     return keys, np.array([stream.phase for stream in streams], dtype=np.float64)
 
 
+def _plant_list(plants: FingerPlant | Sequence[FingerPlant]) -> list[dict[str, Any]]:
+    """Each plant's description, for the record's configuration."""
+    listed = [plants] if isinstance(plants, FingerPlant) else list(plants)
+    return [plant.to_dict() for plant in listed]
+
+
+def _batch(
+    plants: FingerPlant | Sequence[FingerPlant], x0: npt.ArrayLike
+) -> tuple[Array, bool, Array]:
+    """``(states (N, 6), whether x0 was a batch, packed plant parameters)``, checked."""
+    x, batched = as_state_batch(x0)
+    p = pack_plants(plants)
+    if p.shape[0] not in (1, x.shape[0]):
+        raise ValueError(
+            f"plants must be one plant or {x.shape[0]} plants, got {p.shape[0]}"
+        )
+    return x, batched, p
+
+
+def _sample_count(duration: float, control_dt: float) -> int:
+    """``duration / control_dt``, refused unless a positive whole number."""
+    n_samples = round(duration / control_dt)
+    if n_samples < 1 or abs(n_samples * control_dt - duration) > 1e-9 * max(
+        duration, 1.0
+    ):
+        raise ValueError(
+            f"duration must be a positive whole multiple of control_dt = {control_dt!r} s, "
+            f"got {duration!r} s"
+        )
+    return n_samples
+
+
+def _integrate_period(
+    x: Array,
+    u: Array,
+    p: Array,
+    t: float,
+    control_dt: float,
+    dt: float,
+    onsets: Array,
+    status: npt.NDArray[np.int64],
+) -> None:
+    """Advance ``x`` in place over one control period, split at any disturbance onset."""
+    edges = np.concatenate(
+        [[t], onsets[(onsets > t) & (onsets < t + control_dt)], [t + control_dt]]
+    )
+    for start, stop in itertools.pairwise(edges):
+        pieces = math.ceil((stop - start) / dt - 1e-9)
+        rk4_step(x, u, p, start, (stop - start) / pieces, pieces, status, x)
+
+
+class _Record:
+    """The arrays a simulation fills, one row per sampling instant ``t_0 … t_K``."""
+
+    def __init__(self, n_samples: int, n: int, control_dt: float) -> None:
+        rows = n_samples + 1
+        self.n_samples, self.control_dt = n_samples, control_dt
+        self.time = np.arange(rows) * control_dt
+        self.states = np.full((rows, n, kernel.N_STATES), np.nan)
+        self.inputs = np.full((rows, n, kernel.N_INPUTS), np.nan)
+        self.measured_q = np.full((rows, n, 2), np.nan)
+        self.forces = np.full((rows, n, 3), np.nan)  # true tip, true proximal, sensor
+        self.actions: list[Array] = []
+        self.internals: dict[str, list[Array]] = {}
+        self.last = n_samples  # the last row recorded
+        self.diverged = np.zeros(n, dtype=bool)
+        self.divergence_time = np.full(n, np.nan)
+
+    def sample(
+        self, k: int, x: Array, contact: Array, measured: tuple[Array, Array]
+    ) -> None:
+        """The state, the readings and the true forces at instant ``k`` (live runs)."""
+        live = ~self.diverged
+        self.states[k, live] = x[live]
+        self.measured_q[k, live] = measured[0][live]
+        true = [contact[:, kernel.C_FINGERTIP_FORCE], contact[:, kernel.C_NORMAL]]
+        self.forces[k, live] = np.stack([*true, measured[1]], axis=-1)[live]
+
+    def action(self, k: int, rows: Array, u: Array) -> None:
+        """The action held from instant ``k`` and the plant input it makes."""
+        live = ~self.diverged
+        self.inputs[k, live] = u[live]
+        self.actions.append(np.where(live[:, None], rows, np.nan))
+
+    def divergence(self, k: int, status: npt.NDArray[np.int64], end: float) -> bool:
+        """Flag the runs that diverged in period ``k`` (ending at ``end`` [s]); all gone?"""
+        newly = (status != kernel.STATUS_OK) & ~self.diverged
+        self.divergence_time[newly] = end
+        self.diverged |= newly
+        if self.diverged.all():
+            self.last = k + 1
+            self.states[self.last] = np.nan  # the runs ended inside the period
+            return True
+        return False
+
+    def result(
+        self, batched: bool, duration: float, config: dict[str, Any]
+    ) -> SimulationResult:
+        """The :class:`SimulationResult` of the rows recorded."""
+        last = self.last
+        keep = slice(0, last + 1)
+
+        def finish(values: list[Array]) -> Array:
+            """Stack per-sample records and add the NaN row of the final instant."""
+            stacked = np.stack(values)
+            tail = np.full((last + 1 - stacked.shape[0], *stacked.shape[1:]), np.nan)
+            return np.concatenate([stacked, tail])
+
+        def squeeze(array: Array) -> Array:
+            return array if batched else array[:, 0]
+
+        stopped = self.time[last] if last < self.n_samples else None
+        return SimulationResult(
+            time=self.time[keep],
+            states=squeeze(self.states[keep]),
+            inputs=squeeze(self.inputs[keep]),
+            actions=squeeze(finish(self.actions)),
+            measured_q=squeeze(self.measured_q[keep]),
+            contact_force=squeeze(self.forces[keep, :, 0]),
+            proximal_contact_force=squeeze(self.forces[keep, :, 1]),
+            measured_contact_force=squeeze(self.forces[keep, :, 2]),
+            diverged=self.diverged if batched else self.diverged[0],
+            divergence_time=(
+                self.divergence_time if batched else self.divergence_time[0]
+            ),
+            success=not self.diverged.any(),
+            message=_message(self.divergence_time, duration, stopped),
+            internals={
+                name: squeeze(finish(values)) for name, values in self.internals.items()
+            },
+            config=config,
+        )
+
+
+def _run(
+    controller: Controller,
+    record: _Record,
+    x: Array,
+    p: Array,
+    sensors: tuple[Array, npt.NDArray[np.uint64], Array],
+    onsets: Array,
+    dt: float,
+) -> None:
+    """The sampling loop: read the sensors, ask the controller, hold, integrate; record.
+
+    Args:
+        controller: The controller.
+        record: Where the samples go (its ``n_samples`` and time grid rule).
+        x: The runs' states ``(N, 6)``, advanced in place.
+        p: Packed plant parameters.
+        sensors: ``(compiled sensors, noise keys, noise phases)``.
+        onsets: Disturbance onsets [s] the periods are split at.
+        dt: Largest RK4 substep [s].
+    """
+    n, mode = x.shape[0], controller.action_mode
+    control_dt = record.control_dt
+    sensor_config, keys, phases = sensors
+    has_internals = callable(getattr(controller, "internals", None))
+    status = kernel.empty_status(n)
+    contact = np.empty((n, kernel.N_CONTACT_OUTPUTS))
+    for k in range(record.n_samples + 1):
+        t = k * control_dt
+        kernel.contact_batch(x, p, contact)
+        measured = (np.empty((n, 2)), np.empty(n))
+        read_batch(
+            np.ascontiguousarray(x[:, :2]),
+            contact[:, kernel.C_FINGERTIP_FORCE].copy(),
+            t,
+            keys,
+            phases,
+            k,
+            sensor_config,
+            *measured,
+        )
+        record.sample(k, x, contact, measured)
+        if k == record.n_samples:
+            return
+        measurement = Measurement(*measured)
+        if k == 0:
+            controller.reset(t, measurement)
+        rows = action_rows(controller.update(t, measurement), mode, n)
+        rows[record.diverged] = 0.0  # a diverged run's controller is not listened to
+        u = actions_to_inputs(rows, mode)
+        record.action(k, rows, u)
+        if has_internals:
+            _record_internals(controller, record.diverged, record.internals)
+        _integrate_period(x, u, p, t, control_dt, dt, onsets, status)
+        if record.divergence(k, status, t + control_dt):
+            return
+
+
 def simulate(
     plants: FingerPlant | Sequence[FingerPlant],
     controller: Controller,
@@ -265,130 +456,29 @@ def simulate(
     duration = check_positive("duration", duration, "s")
     control_dt = check_positive("control_dt", control_dt, "s")
     dt = check_positive("dt", dt, "s")
-    n_samples = round(duration / control_dt)
-    if n_samples < 1 or abs(n_samples * control_dt - duration) > 1e-9 * max(
-        duration, 1.0
-    ):
+    n_samples = _sample_count(duration, control_dt)
+    mode = controller.action_mode
+    if mode not in ACTION_MODES:
         raise ValueError(
-            f"duration must be a positive whole multiple of control_dt = {control_dt!r} s, "
-            f"got {duration!r} s"
+            f"controller.action_mode must be one of {ACTION_MODES}, got {mode!r}"
         )
-    if controller.action_mode not in ACTION_MODES:
-        raise ValueError(
-            f"controller.action_mode must be one of {ACTION_MODES}, got "
-            f"{controller.action_mode!r}"
-        )
-    x, batched = as_state_batch(x0)
+    x, batched, p = _batch(plants, x0)
     n = x.shape[0]
-    p = pack_plants(plants)
-    if p.shape[0] not in (1, n):
-        raise ValueError(f"plants must be one plant or {n} plants, got {p.shape[0]}")
-    onsets = _onsets(plants)
-    sensor_config = compile_sensors(noise, sensor)
-    keys, phases = _stream_arrays(noise_streams, seed, n)
-    has_internals = callable(getattr(controller, "internals", None))
-
-    time = np.arange(n_samples + 1) * control_dt
-    states = np.full((n_samples + 1, n, kernel.N_STATES), np.nan)
-    inputs = np.full((n_samples + 1, n, kernel.N_INPUTS), np.nan)
-    measured_q = np.full((n_samples + 1, n, 2), np.nan)
-    forces = np.full((n_samples + 1, n, 3), np.nan)  # true tip, true proximal, sensor
-    actions: list[Array] = []
-    internals: dict[str, list[Array]] = {}
-    status = kernel.empty_status(n)
-    diverged = np.zeros(n, dtype=bool)
-    divergence_time = np.full(n, np.nan)
-    contact = np.empty((n, kernel.N_CONTACT_OUTPUTS))
-    last = n_samples
-    for k in range(n_samples + 1):
-        t = k * control_dt
-        live = ~diverged
-        kernel.contact_batch(x, p, contact)
-        true_force = contact[:, kernel.C_FINGERTIP_FORCE].copy()
-        q_measured = np.empty((n, 2))
-        force_measured = np.empty(n)
-        read_batch(
-            np.ascontiguousarray(x[:, :2]),
-            true_force,
-            t,
-            keys,
-            phases,
-            k,
-            sensor_config,
-            q_measured,
-            force_measured,
-        )
-        states[k, live] = x[live]
-        measured_q[k, live] = q_measured[live]
-        forces[k, live] = np.stack(
-            [true_force, contact[:, kernel.C_NORMAL], force_measured], axis=-1
-        )[live]
-        if k == n_samples:
-            break
-        measurement = Measurement(q_measured, force_measured)
-        if k == 0:
-            controller.reset(t, measurement)
-        rows = action_rows(controller.update(t, measurement), controller.action_mode, n)
-        rows[diverged] = 0.0  # a diverged run's controller is no longer listened to
-        u = actions_to_inputs(rows, controller.action_mode)
-        inputs[k, live] = u[live]
-        actions.append(np.where(live[:, None], rows, np.nan))
-        if has_internals:
-            _record_internals(controller, diverged, internals)
-        # integrate the period, split at any disturbance onset inside it
-        edges = np.concatenate(
-            [[t], onsets[(onsets > t) & (onsets < t + control_dt)], [t + control_dt]]
-        )
-        for start, stop in itertools.pairwise(edges):
-            pieces = math.ceil((stop - start) / dt - 1e-9)
-            rk4_step(x, u, p, start, (stop - start) / pieces, pieces, status, x)
-        newly = (status != kernel.STATUS_OK) & ~diverged
-        divergence_time[newly] = t + control_dt
-        diverged |= newly
-        if diverged.all():
-            last = k + 1
-            states[last] = np.nan  # the runs ended inside the period
-            break
-
-    keep = slice(0, last + 1)
-    message = _message(
-        divergence_time, duration, time[last] if last < n_samples else None
-    )
-
-    def finish(values: list[Array]) -> Array:
-        """Stack per-sample records and add the NaN row of the final instant."""
-        stacked = np.stack(values)
-        tail = np.full((last + 1 - stacked.shape[0], *stacked.shape[1:]), np.nan)
-        return np.concatenate([stacked, tail])
-
-    def squeeze(array: Array) -> Array:
-        return array if batched else array[:, 0]
-
-    plant_list = [plants] if isinstance(plants, FingerPlant) else list(plants)
-    return SimulationResult(
-        time=time[keep],
-        states=squeeze(states[keep]),
-        inputs=squeeze(inputs[keep]),
-        actions=squeeze(finish(actions)),
-        measured_q=squeeze(measured_q[keep]),
-        contact_force=squeeze(forces[keep, :, 0]),
-        proximal_contact_force=squeeze(forces[keep, :, 1]),
-        measured_contact_force=squeeze(forces[keep, :, 2]),
-        diverged=diverged if batched else diverged[0],
-        divergence_time=divergence_time if batched else divergence_time[0],
-        success=not diverged.any(),
-        message=message,
-        internals={name: squeeze(finish(values)) for name, values in internals.items()},
-        config={
-            "plants": [plant.to_dict() for plant in plant_list],
-            "x0": np.asarray(x0, dtype=np.float64).tolist(),
-            "duration": duration,
-            "control_dt": control_dt,
-            "dt": dt,
-            "action_mode": controller.action_mode,
-            "controller": type(controller).__name__,
-            "noise": _describe(noise),
-            "sensor": _describe(sensor),
-            "seed": seed,
-        },
-    )
+    record = _Record(n_samples, n, control_dt)
+    streams = _stream_arrays(noise_streams, seed, n)
+    sensors = (compile_sensors(noise, sensor), *streams)
+    _run(controller, record, x, p, sensors, _onsets(plants), dt)
+    config = {
+        "plants": _plant_list(plants),
+        "x0": np.asarray(x0, dtype=np.float64).tolist(),
+        "duration": duration,
+        "control_dt": control_dt,
+        "dt": dt,
+        "action_mode": mode,
+        "controller": type(controller).__name__,
+        "noise": _describe(noise),
+        "sensor": _describe(sensor),
+        "seed": seed,
+        "noise_streams": None if noise_streams is None else [*map(list, noise_streams)],
+    }
+    return record.result(batched, duration, config)

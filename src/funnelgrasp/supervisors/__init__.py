@@ -1,4 +1,4 @@
-"""Hybrid controllers over the grasp's funnels, and the simpler baselines (DESIGN §5).
+"""Hybrid controllers over the grasp's funnels, and the simpler baselines.
 
 - :mod:`.policy`: :class:`SwitchingPolicy` (one sampled controller at a time,
   a switch log, SB3's ``predict``) and :class:`GraspControllers`.

@@ -1,4 +1,4 @@
-"""Simpler switching baselines: what funnels must beat (issue 6, point 3).
+"""Simpler switching baselines: what the funnels must beat.
 
 - :class:`TimedSwitching`: the grasp's controllers on a fixed timetable, blind
   to contact (what a designer without events or domains would do).

@@ -279,21 +279,7 @@ class Box:
         from scipy.optimize import linprog
 
         low, high = outer._shrunk(margin_vector(margin))
-        rows, bounds = [], []
-        for j in range(len(FEATURES)):
-            if math.isfinite(self._high[j]):
-                rows.append(_LINEAR[j])
-                bounds.append(self._high[j])
-            if math.isfinite(self._low[j]):
-                rows.append(-_LINEAR[j])
-                bounds.append(-self._low[j])
-        variables = [WORLD.get(name, (-math.inf, math.inf)) for name in BASE_FEATURES]
-        variables = [
-            (None if not math.isfinite(a) else a, None if not math.isfinite(b) else b)
-            for a, b in variables
-        ]
-        a_ub = np.array(rows) if rows else None
-        b_ub = np.array(bounds) if rows else None
+        a_ub, b_ub, variables = self._polytope()
         slack = np.full(len(FEATURES), math.inf)
         points: list[Array] = [np.zeros(len(BASE_FEATURES))] * len(FEATURES)
         for j in range(len(FEATURES)):
@@ -322,6 +308,31 @@ class Box:
         units = np.ones(len(FEATURES)) if scale is None else np.asarray(scale, float)
         tightest = int(np.argmin(slack / units))
         return Containment(bool(np.all(slack >= 0)), slack, _LINEAR @ points[tightest])
+
+    def _polytope(
+        self,
+    ) -> tuple[Array | None, Array | None, list[tuple[float | None, float | None]]]:
+        """The box in the base features, as ``linprog`` takes it: ``A_ub``, ``b_ub``, bounds.
+
+        Its bounds on every feature (derived ones included) are rows of
+        ``A_ub x ≤ b_ub``; the base features' own bounds are the world's.
+        """
+        rows, bounds = [], []
+        for j in range(len(FEATURES)):
+            if math.isfinite(self._high[j]):
+                rows.append(_LINEAR[j])
+                bounds.append(self._high[j])
+            if math.isfinite(self._low[j]):
+                rows.append(-_LINEAR[j])
+                bounds.append(-self._low[j])
+        world = [WORLD.get(name, (-math.inf, math.inf)) for name in BASE_FEATURES]
+        variables = [
+            (None if not math.isfinite(a) else a, None if not math.isfinite(b) else b)
+            for a, b in world
+        ]
+        if not rows:
+            return None, None, variables
+        return np.array(rows), np.array(bounds), variables
 
     def as_dict(self) -> dict[str, list[float]]:
         """For the JSON records (``inf`` as strings is not JSON: ``None`` for unbounded)."""

@@ -94,34 +94,21 @@ class GraspFunnel:
         return self.make(obs, estimator)
 
 
-def grasp_funnels(
-    controllers: GraspControllers | None = None, limits: TaskLimits | None = None
-) -> list[GraspFunnel]:
-    """The four funnels of the full grasp: preshape, approach, stabilize, manipulate.
+#: how the boxes below were obtained (the records name it)
+_EVIDENCE = {"kind": "montecarlo", "measured_by": "funnelgrasp funnels"}
 
-    Args:
-        controllers: The grasp's controllers (their preshape pose, closing speed).
-        limits: The task's thresholds (touch force, force band).
-    """
-    plan = controllers or GraspControllers()
-    limits = limits or TaskLimits()
+
+def _preshape_funnel(plan: GraspControllers, limits: TaskLimits) -> GraspFunnel:
     touch = limits.touch_force
-    low, high = limits.force_band
-    # past the last touch pose of the drawn objects a free finger has missed its
-    # object: the close would press on nothing (measured: it times out there)
-    last_touch = ObjectRanges().touch_tension[1] + 0.1
-    inf = math.inf
-    free = (-inf, touch)
-    design = {"kind": "montecarlo", "measured_by": "funnelgrasp funnels"}
-    preshape = GraspFunnel(
+    return GraspFunnel(
         "preshape",
         # any free state not rushing at the object: the fast move opens or closes
         # to a pose no drawn object can touch, so the root catches what lost contact
         # (measured: starts at 7–9 rad/s toward the object hit it within 20 ms)
-        domain=Box({"force": free, "speed": (0.0, 5.0)}),
+        domain=Box({"force": (-math.inf, touch), "speed": (0.0, 5.0)}),
         goal=Box(
             {
-                "force": (-inf, touch - 0.04),
+                "force": (-math.inf, touch - 0.04),
                 "rest_tension": (
                     plan.preshape_tension - 0.1,
                     plan.preshape_tension + 0.1,
@@ -131,15 +118,21 @@ def grasp_funnels(
             }
         ),
         make=lambda obs, est: plan.preshape_controller(),
-        evidence=dict(design),
+        evidence=dict(_EVIDENCE),
     )
-    approach = GraspFunnel(
+
+
+def _approach_funnel(plan: GraspControllers, limits: TaskLimits) -> GraspFunnel:
+    # past the last touch pose of the drawn objects a free finger has missed its
+    # object: the close would press on nothing (measured: it times out there)
+    last_touch = ObjectRanges().touch_tension[1] + 0.1
+    return GraspFunnel(
         "approach",
         # slow and past the preshape pose: the close reaches the object slowly;
         # it may run into light contact (it is slow) so that the handover has room
         domain=Box(
             {
-                "force": (-inf, 0.7),
+                "force": (-math.inf, 0.7),
                 "rest_tension": (plan.preshape_tension - 0.2, last_touch),
                 "off_path": (0.0, 0.1),
                 "speed": (0.0, 1.5),
@@ -148,24 +141,27 @@ def grasp_funnels(
         goal=Box(
             {
                 # a light contact: what the stabilization's entry takes
-                "force": (touch + 0.08, 0.63),
-                "force_error": (-inf, 0.23),
+                "force": (limits.touch_force + 0.08, 0.63),
+                "force_error": (-math.inf, 0.23),
                 "rest_tension": (plan.preshape_tension - 0.15, last_touch - 0.05),
                 "off_path": (0.0, 0.09),
                 "speed": (0.0, 0.8),
             }
         ),
         make=lambda obs, est: plan.close_controller(obs),
-        evidence=dict(design),
+        evidence=dict(_EVIDENCE),
     )
-    stabilize = GraspFunnel(
+
+
+def _stabilize_funnel(plan: GraspControllers, limits: TaskLimits) -> GraspFunnel:
+    return GraspFunnel(
         "stabilize",
         # measured: starts pressing harder than 0.7 N, more than 0.33 N over F_ref,
         # or moving faster than 3.7 rad/s overshoot to the safety limit
         domain=Box(
             {
-                "force": (touch - 0.015, 0.7),
-                "force_error": (-inf, 0.3),
+                "force": (limits.touch_force - 0.015, 0.7),
+                "force_error": (-math.inf, 0.3),
                 "speed": (0.0, 3.0),
             }
         ),
@@ -178,9 +174,14 @@ def grasp_funnels(
             }
         ),
         make=lambda obs, est: plan.stabilize_controller(obs),
-        evidence=dict(design),
+        evidence=dict(_EVIDENCE),
     )
-    manipulate = GraspFunnel(
+
+
+def _manipulate_funnel(plan: GraspControllers, limits: TaskLimits) -> GraspFunnel:
+    low, high = limits.force_band
+    tolerance = limits.position_tolerance
+    return GraspFunnel(
         "manipulate",
         domain=Box(
             {
@@ -192,13 +193,32 @@ def grasp_funnels(
         goal=Box(
             {
                 # the task's own goal: s within its tolerance of s*
-                "travel_error": (-limits.position_tolerance, limits.position_tolerance),
+                "travel_error": (-tolerance, tolerance),
                 "force": (low + 0.05, high - 0.2),
                 "speed": (0.0, 0.3),
                 "manipulating": (1.0, 1.0),
             }
         ),
         make=lambda obs, est: plan.manipulate_controller(obs, est.touch_point),
-        evidence=dict(design),
+        evidence=dict(_EVIDENCE),
     )
-    return [preshape, approach, stabilize, manipulate]
+
+
+def grasp_funnels(
+    controllers: GraspControllers | None = None, limits: TaskLimits | None = None
+) -> list[GraspFunnel]:
+    """The four funnels of the full grasp: preshape, approach, stabilize, manipulate.
+
+    Args:
+        controllers: The grasp's controllers (their preshape pose, closing speed).
+        limits: The task's thresholds (touch force, force band).
+    """
+    plan = controllers or GraspControllers()
+    limits = limits or TaskLimits()
+    builders = (
+        _preshape_funnel,
+        _approach_funnel,
+        _stabilize_funnel,
+        _manipulate_funnel,
+    )
+    return [build(plan, limits) for build in builders]

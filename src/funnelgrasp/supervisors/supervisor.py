@@ -1,4 +1,4 @@
-"""The System-of-Funnels supervisor: sequential composition, checked and run (DESIGN §5).
+"""The System-of-Funnels supervisor: sequential composition, checked and run.
 
 ``FunnelSupervisor([f₀, f₁, …, fₙ])`` composes funnels in priority order: a
 later funnel is closer to the task's goal, and ``fᵢ`` *prepares* ``fᵢ₊₁`` when
