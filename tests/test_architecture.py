@@ -5,14 +5,17 @@ The layers, from the bottom (docs/design.md draws them)::
     checks, options → plant → sim → tasks → controllers → funnels
         → supervisors → envs → rl → experiments → cli → funnelgrasp/__init__
 
-A module may import its own layer and the layers below it; every import
-(at module level or inside a function) counts.
+A module may import its own layer and the layers below it. Every import
+counts: at module level or inside a function, absolute or relative, and a
+module named in a string (``importlib.import_module("funnelgrasp.x")``, the
+command's ``"funnelgrasp.x:Config"``).
 """
 
 from __future__ import annotations
 
 import ast
-from collections.abc import Iterator
+import re
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import pytest
@@ -34,21 +37,21 @@ LAYERS = (
     "cli",
     "__init__",
 )
-
-
-def _module_name(path: Path) -> str:
-    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
-    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
-
-
-MODULES = {_module_name(path): path for path in sorted(PACKAGE.rglob("*.py"))}
-
-
 RANK = {
     name: rank
     for rank, layer in enumerate(LAYERS)
     for name in (layer if isinstance(layer, tuple) else (layer,))
 }
+#: a module named in a string: "funnelgrasp.a.b" or "funnelgrasp.a.b:Name"
+MODULE_STRING = re.compile(r"^(funnelgrasp(?:\.\w+)+)(?::\w+)?$")
+
+
+def _module_name(path: Path, root: Path = PACKAGE) -> str:
+    parts = path.relative_to(root.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {_module_name(path): path for path in sorted(PACKAGE.rglob("*.py"))}
 
 
 def _layer(module: str) -> int:
@@ -57,50 +60,58 @@ def _layer(module: str) -> int:
     return RANK[parts[1] if len(parts) > 1 else "__init__"]
 
 
-def _imports(module: str) -> Iterator[tuple[str, str, int]]:
+def _absolute(module: str, node: ast.ImportFrom, modules: Mapping[str, Path]) -> str:
+    """The module an ``ImportFrom`` names, relative imports resolved against ``module``."""
+    if not node.level:
+        return node.module or ""
+    package = (
+        module if modules[module].name == "__init__.py" else module.rsplit(".", 1)[0]
+    )
+    base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+    return f"{base}.{node.module}" if node.module else base
+
+
+def _imports(
+    module: str, modules: Mapping[str, Path] = MODULES
+) -> Iterator[tuple[str, str, int]]:
     """``(imported module, imported name or "", line)`` for every funnelgrasp import."""
-    tree = ast.parse(MODULES[module].read_text())
+    tree = ast.parse(modules[module].read_text())
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for alias in node.names:
                 if alias.name.split(".")[0] == "funnelgrasp":
                     yield alias.name, "", node.lineno
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            if node.level or node.module.split(".")[0] != "funnelgrasp":
+        elif isinstance(node, ast.ImportFrom):
+            source = _absolute(module, node, modules)
+            if source.split(".")[0] != "funnelgrasp":
                 continue
             for alias in node.names:
-                submodule = f"{node.module}.{alias.name}"
-                if submodule in MODULES:  # ``from package import submodule``
+                submodule = f"{source}.{alias.name}"
+                if submodule in modules:  # ``from package import submodule``
                     yield submodule, "", node.lineno
                 else:
-                    yield node.module, alias.name, node.lineno
+                    yield source, alias.name, node.lineno
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str):
+            named = MODULE_STRING.match(node.value)
+            if named and named.group(1) in modules:
+                yield named.group(1), "", node.lineno
 
 
-def _edges() -> dict[str, set[str]]:
-    return {
-        module: {target for target, _, _ in _imports(module) if target != module}
-        for module in MODULES
-    }
-
-
-def test_the_layers_cover_the_package():
-    for module in MODULES:
-        assert _layer(module) >= 0, module
-
-
-def test_imports_only_go_down_the_layers():
-    uphill = [
+def _uphill(modules: Mapping[str, Path]) -> list[str]:
+    return [
         f"{module}:{line} imports {target}"
-        for module in MODULES
-        for target, _, line in _imports(module)
+        for module in modules
+        for target, _, line in _imports(module, modules)
         if _layer(target) > _layer(module)
     ]
-    assert uphill == []
 
 
-def test_the_import_graph_has_no_circle():
-    """No strongly connected component of more than one module (Tarjan's algorithm)."""
-    edges = _edges()
+def _circles(modules: Mapping[str, Path]) -> list[list[str]]:
+    """Strongly connected components of more than one module (Tarjan's algorithm)."""
+    edges = {
+        module: {t for t, _, _ in _imports(module, modules) if t != module}
+        for module in modules
+    }
     index: dict[str, int] = {}
     low: dict[str, int] = {}
     stack: list[str] = []
@@ -111,8 +122,8 @@ def test_the_import_graph_has_no_circle():
         index[node] = low[node] = len(index)
         stack.append(node)
         on_stack.add(node)
-        for target in edges.get(node, ()):
-            if target not in MODULES:
+        for target in edges[node]:
+            if target not in modules:
                 continue
             if target not in index:
                 visit(target)
@@ -130,34 +141,37 @@ def test_the_import_graph_has_no_circle():
             if len(component) > 1:
                 circles.append(sorted(component))
 
-    for module in MODULES:
+    for module in modules:
         if module not in index:
             visit(module)
-    assert circles == []
+    return circles
 
 
-def test_no_module_imports_another_modules_private_names():
-    private = [
+def _private_uses(modules: Mapping[str, Path]) -> list[str]:
+    """Imports of another module's ``_name`` and reads of ``module._name``."""
+    found = [
         f"{module}:{line} imports {target}.{name}"
-        for module in MODULES
-        for target, name, line in _imports(module)
+        for module in modules
+        for target, name, line in _imports(module, modules)
         if name.startswith("_") and not name.startswith("__")
     ]
-    assert private == []
-
-
-def test_no_module_reaches_into_another_modules_private_attributes():
-    """``kernel._derivative`` and the like: an imported funnelgrasp module's private names."""
-    found = []
-    for module, path in MODULES.items():
+    for module, path in modules.items():
         tree = ast.parse(path.read_text())
-        aliases = {
-            alias.asname or alias.name
-            for node in ast.walk(tree)
-            if isinstance(node, ast.ImportFrom) and node.module
-            for alias in node.names
-            if f"{node.module}.{alias.name}" in MODULES
-        }
+        aliases = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                source = _absolute(module, node, modules)
+                aliases |= {
+                    alias.asname or alias.name
+                    for alias in node.names
+                    if f"{source}.{alias.name}" in modules
+                }
+            elif isinstance(node, ast.Import):
+                aliases |= {
+                    alias.asname or alias.name
+                    for alias in node.names
+                    if alias.name in modules
+                }
         for node in ast.walk(tree):
             if (
                 isinstance(node, ast.Attribute)
@@ -167,7 +181,24 @@ def test_no_module_reaches_into_another_modules_private_attributes():
                 and not node.attr.startswith("__")
             ):
                 found.append(f"{module}:{node.lineno} {node.value.id}.{node.attr}")
-    assert found == []
+    return found
+
+
+def test_every_subpackage_has_a_layer():
+    unplaced = {m.split(".")[1] for m in MODULES if "." in m} - set(RANK)
+    assert unplaced == set()
+
+
+def test_imports_only_go_down_the_layers():
+    assert _uphill(MODULES) == []
+
+
+def test_the_import_graph_has_no_circle():
+    assert _circles(MODULES) == []
+
+
+def test_no_module_uses_another_modules_private_names():
+    assert _private_uses(MODULES) == []
 
 
 @pytest.mark.parametrize(
@@ -185,18 +216,40 @@ def test_every_module_states_its_public_names(module):
     assert "__all__" in names, f"{module} has no __all__"
 
 
-def test_the_checker_sees_an_uphill_import(tmp_path, monkeypatch):
-    """The rule can fail: a plant module importing the env is caught."""
-    fake = tmp_path / "funnelgrasp" / "plant" / "fake.py"
-    fake.parent.mkdir(parents=True)
-    fake.write_text("from funnelgrasp.envs import FingerBatch\n")
-    monkeypatch.setitem(MODULES, "funnelgrasp.plant.fake", fake)
-    uphill = [
-        target
-        for target, _, _ in _imports("funnelgrasp.plant.fake")
-        if _layer(target) > _layer("funnelgrasp.plant.fake")
+def _fake_package(tmp_path: Path, files: Mapping[str, str]) -> dict[str, Path]:
+    """Modules written under ``tmp_path/funnelgrasp`` from ``{relative path: source}``."""
+    root = tmp_path / "funnelgrasp"
+    for relative, source in files.items():
+        path = root / relative
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(source)
+    return {_module_name(p, root): p for p in sorted(root.rglob("*.py"))}
+
+
+def test_the_checks_see_what_they_forbid(tmp_path):
+    """Each rule fails on a package that breaks it (the rules can fail)."""
+    modules = _fake_package(
+        tmp_path,
+        {
+            "__init__.py": "",
+            "plant/__init__.py": "",
+            "plant/a.py": "from funnelgrasp.envs import core\n",
+            "plant/b.py": "from . import c\nimport funnelgrasp.plant.c as m\nm._hidden\n",
+            "plant/c.py": "from funnelgrasp.plant.b import _secret\n",
+            "envs/__init__.py": "",
+            "envs/core.py": "import importlib\nimportlib.import_module('funnelgrasp.cli')\n",
+            "cli.py": "",
+        },
+    )
+    assert sorted(_uphill(modules)) == [
+        "funnelgrasp.envs.core:2 imports funnelgrasp.cli",
+        "funnelgrasp.plant.a:1 imports funnelgrasp.envs.core",
     ]
-    assert uphill == ["funnelgrasp.envs"]
+    assert _circles(modules) == [["funnelgrasp.plant.b", "funnelgrasp.plant.c"]]
+    assert sorted(_private_uses(modules)) == [
+        "funnelgrasp.plant.b:3 m._hidden",
+        "funnelgrasp.plant.c:1 imports funnelgrasp.plant.b._secret",
+    ]
 
 
 def test_the_tests_use_the_public_api():

@@ -258,30 +258,47 @@ def _subcommand_configs():
         yield name, getattr(importlib.import_module(module), cls)
 
 
+def _option_blocks(text: str) -> dict[str, str]:
+    """Each option's lines of a ``--help`` text, joined: ``{"--seed": "..."}``."""
+    blocks: dict[str, str] = {}
+    current = None
+    for line in text.splitlines():
+        stripped = line.strip()
+        if line.startswith("  -") and stripped.startswith("--"):
+            current = stripped.split()[0].rstrip(",")
+            blocks[current] = stripped
+        elif current is not None and line.startswith("    "):
+            blocks[current] += " " + stripped
+        else:
+            current = None
+    return blocks
+
+
 @pytest.mark.parametrize(("name", "config"), list(_subcommand_configs()))
 def test_each_command_takes_its_configurations_defaults_choices_and_units(
     name, config, capsys
 ):
-    """The options are the configuration's fields: same defaults, choices, help, units."""
+    """Each option is a configuration field: its default, choices, help and unit."""
     import dataclasses
 
     from funnelgrasp.cli import build_parser, config_from_args
 
     parser = build_parser()
     args = parser.parse_args([name])
-    built = config_from_args(config, args)
-    assert built == config()
+    assert config_from_args(config, args) == config()
     with pytest.raises(SystemExit):
         parser.parse_args([name, "--help"])
-    text = capsys.readouterr().out
+    blocks = _option_blocks(capsys.readouterr().out)
     for field in dataclasses.fields(config):
         if not field.metadata.get("command_line", True):
             continue
-        assert f"--{field.name.replace('_', '-')}" in text
+        block = blocks[f"--{field.name.replace('_', '-')}"]
+        assert field.metadata["help"].split()[0] in block
+        assert "(default:" in block
         if field.metadata.get("unit"):
-            assert f"[{field.metadata['unit']}]" in " ".join(text.split())
+            assert f"[{field.metadata['unit']}]" in block
         for choice in field.metadata.get("choices") or ():
-            assert str(choice) in text
+            assert str(choice) in block
 
 
 def test_a_value_the_configuration_refuses_is_an_argparse_error(capsys):

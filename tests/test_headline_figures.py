@@ -23,45 +23,29 @@ def _run(tmp_path, *argv: str) -> dict:
     return json.loads((tmp_path / name[argv[0]]).read_text())
 
 
+def _full_task_success(tmp_path, *controller: str) -> float:
+    """``funnelgrasp evaluate ... --task full --episodes 200 --seed 0``: the success rate."""
+    argv = ("--task", "full", "--episodes", "200", "--seed", "0")
+    return _run(tmp_path, "evaluate", "--controller", *controller, *argv)[
+        "success_rate"
+    ]
+
+
 @pytest.mark.parametrize(
     ("extra", "success"),
     [((), 0.970), (("--pushes",), 0.925), (("--noise-scale", "10"), 0.520)],
 )
 def test_the_supervisors_success_on_the_full_task(tmp_path, extra, success):
     """README, "Evaluation and the baselines": 97.0 %, 92.5 % with pushes, 52.0 % at 10× noise."""
-    report = _run(
-        tmp_path,
-        "evaluate",
-        "--controller",
-        "supervisor",
-        "--task",
-        "full",
-        "--episodes",
-        "200",
-        "--seed",
-        "0",
-        *extra,
-    )
-    assert report["success_rate"] == pytest.approx(success, abs=1e-9)
+    rate = _full_task_success(tmp_path, "supervisor", *extra)
+    assert rate == pytest.approx(success, abs=1e-9)
 
 
 def test_the_shipped_ppo_agent_on_the_full_task(tmp_path):
     """README, "The comparison": PPO 65.0 % on the full task, default conditions."""
-    report = _run(
-        tmp_path,
-        "evaluate",
-        "--controller",
-        "ppo",
-        "--model",
-        "policies/ppo-full/best_model.zip",
-        "--task",
-        "full",
-        "--episodes",
-        "200",
-        "--seed",
-        "0",
-    )
-    assert report["success_rate"] == pytest.approx(0.650, abs=1e-9)
+    model = ("--model", "policies/ppo-full/best_model.zip")
+    rate = _full_task_success(tmp_path, "ppo", *model)
+    assert rate == pytest.approx(0.650, abs=1e-9)
 
 
 def test_the_approach_domain_grows_with_the_observer_gain(tmp_path):

@@ -6,8 +6,8 @@ Importing the package registers ``UnderactuatedFinger-v0`` with Gymnasium;
 
 from gymnasium.envs.registration import register, registry
 
-from funnelgrasp.envs.config import CONTROL_DT, MAX_EPISODE_STEPS
 from funnelgrasp.plant import FingerModel, FingerParams, FingerPlant
+from funnelgrasp.tasks import CONTROL_DT, MAX_EPISODE_STEPS
 
 __version__ = "0.1.0"
 

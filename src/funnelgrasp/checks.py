@@ -133,7 +133,8 @@ def dataclass_from_data(cls: type[T], data: Any, name: str) -> T:
     """An instance of the dataclass ``cls`` from itself or a mapping of its fields.
 
     Lists become tuples (JSON and YAML have no tuples). The instance's own
-    ``__post_init__`` checks the values.
+    ``__post_init__`` checks the values; its message is prefixed with
+    ``name`` (``"limits: dwell must be positive ..."``).
 
     Args:
         cls: The dataclass.
@@ -156,7 +157,10 @@ def dataclass_from_data(cls: type[T], data: Any, name: str) -> T:
         raise TypeError(
             f"{name}: unrecognized field {unknown[0]!r}; expected some of {sorted(fields)}"
         )
-    return cls(**{key: _tuples(value) for key, value in data.items()})
+    try:
+        return cls(**{key: _tuples(value) for key, value in data.items()})
+    except ValueError as error:
+        raise ValueError(f"{name}: {error}") from None
 
 
 def dataclass_to_data(obj: Any) -> dict[str, Any]:

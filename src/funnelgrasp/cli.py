@@ -34,7 +34,7 @@ DESCRIPTION = (
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Shows each option's default; keeps the description's paragraphs."""
+    """Shows each option's default after its help."""
 
 
 def _numbers(text: str) -> tuple[float, ...]:
@@ -99,6 +99,10 @@ def add_config_options(
             keywords["choices"] = choices
         if keywords.get("nargs") == "+":
             default = list(default)
+        elif keywords.get("type") in (_numbers, _pair) and default is not None:
+            # as the command line writes it (argparse parses a string default);
+            # repr-exact, so the parsed default is the field's to the last bit
+            default = ",".join(str(float(value)) for value in default)
         parser.add_argument(
             f"--{field.name.replace('_', '-')}",
             dest=field.name,
@@ -187,17 +191,24 @@ def _key_values(pairs: Sequence[str]) -> dict[str, object]:
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep or not key:
-            raise SystemExit(f"--hyperparams takes KEY=VALUE, got {pair!r}")
-        parsed[key] = yaml.safe_load(value)
+            raise ValueError(f"--hyperparams takes KEY=VALUE, got {pair!r}")
+        try:
+            parsed[key] = yaml.safe_load(value)
+        except yaml.YAMLError as error:
+            raise ValueError(
+                f"--hyperparams {key}: the value is not YAML, got {value!r}"
+            ) from error
     return parsed
 
 
 def _train(args: argparse.Namespace) -> int:
     from funnelgrasp.rl import TrainConfig, train
 
-    config = config_from_args(
-        TrainConfig, args, hyperparams=_key_values(args.hyperparams)
-    )
+    try:
+        overrides = _key_values(args.hyperparams)
+    except ValueError as error:  # not KEY=VALUE, or a value YAML cannot read
+        args.parser.error(str(error))
+    config = config_from_args(TrainConfig, args, hyperparams=overrides)
     record = train(config, args.out)
     last = record["mean_return"][-1] if record["mean_return"] else None
     success = record["success_rate"][-1] if record["success_rate"] else None

@@ -29,7 +29,18 @@ from funnelgrasp.plant import DiskObject, FingerModel, FingerParams, FingerPlant
 from funnelgrasp.plant.system import contact_state
 
 __all__ = [
+    "CONTROL_DT",
+    "MAX_EPISODE_STEPS",
     "OBSERVATION_NAMES",
+    "OBS_FORCE",
+    "OBS_FORCE_REFERENCE",
+    "OBS_MANIPULATING",
+    "OBS_PHASE",
+    "OBS_Q",
+    "OBS_Q_D",
+    "OBS_Q_P",
+    "OBS_TARGET",
+    "OBS_VELOCITY",
     "PHASES",
     "SLIDE_DIRECTION",
     "TASKS",
@@ -67,6 +78,24 @@ OBSERVATION_NAMES = (
     "phase_manipulate",
 )
 VELOCITY_NAMES = ("qdot_p", "qdot_d")
+#: Columns of the observation, by name (what the env writes, what the
+#: supervisor and the studies read).
+OBS_Q_P, OBS_Q_D, OBS_FORCE, OBS_FORCE_REFERENCE, OBS_TARGET = (
+    OBSERVATION_NAMES.index(name)
+    for name in ("q_p", "q_d", "contact_force", "force_reference", "target")
+)
+#: the measured joint angles
+OBS_Q = slice(OBS_Q_P, OBS_Q_D + 1)
+#: the first of the three one-hot phase columns (approach, stabilize, manipulate)
+OBS_PHASE = OBSERVATION_NAMES.index("phase_approach")
+#: the phase column that says the task asks for manipulation
+OBS_MANIPULATING = OBSERVATION_NAMES.index("phase_manipulate")
+#: the first velocity column (``observe_velocity`` only)
+OBS_VELOCITY = len(OBSERVATION_NAMES)
+#: [s] the environments' default control period (the 1 kHz control rate)
+CONTROL_DT = 1e-3
+#: [steps] the default episode length: 5 s at the default control rate
+MAX_EPISODE_STEPS = 5000
 
 
 #: the scalar limits and their units (each must be positive)
@@ -343,14 +372,12 @@ def pose_pressing(
     grid = np.linspace(0.0, tension_max, 201)
     depths = np.array([depth(t) for t in grid])
     if depths[0] >= 0.0:
-        raise ValueError(
-            "reset option 'object' overlaps the finger at its rest pose; give 'q' too"
-        )
+        raise ValueError("the object overlaps the finger at its rest pose")
     above = np.flatnonzero(depths >= 0.0)
     if above.size == 0:
         raise ValueError(
-            "reset option 'object' is off the finger's closing path: no tension in "
-            f"[0, {tension_max}] N makes the finger touch it; give 'q' too"
+            "the object is off the finger's closing path: no tension in "
+            f"[0, {tension_max}] N makes the finger touch it"
         )
     low, high = grid[above[0] - 1], grid[above[0]]
     for _ in range(60):  # bisection on the penetration

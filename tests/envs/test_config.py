@@ -56,6 +56,18 @@ def test_mappings_build_the_same_env_as_objects():
     assert env.unwrapped.config == config
 
 
+def test_the_vector_envs_spec_round_trips_too():
+    venv = gym.make_vec(
+        "UnderactuatedFinger-v0",
+        num_envs=2,
+        vectorization_mode="vector_entry_point",
+        **OBJECTS,
+    )
+    again = gym.make_vec(EnvSpec.from_json(venv.spec.to_json()))
+    assert again.unwrapped.batch.config == venv.unwrapped.batch.config
+    assert again.num_envs == 2
+
+
 def test_the_vector_envs_take_mappings_too():
     venv = gym.make_vec(
         "UnderactuatedFinger-v0",

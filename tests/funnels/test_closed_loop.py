@@ -39,18 +39,24 @@ def test_kernel_matches_the_numpy_statement(loop: ClosedLoop) -> None:
     ],
 )
 def test_the_kernel_is_the_sampled_controllers_law(loop_kwargs, bound) -> None:
-    """Point by point, Theorem 1's loop is the GAC and the observer that ``evaluate`` runs.
+    """Point by point, Theorem 1's loop is ``GraspApproachController`` and ``NonlinearObserver``.
 
-    At each state, the running ``GraspApproachController`` (joint-torque mode,
-    holding the target, its observer and integrator set to the state's) gives
-    the torque whose accelerations, integrator rate and observer rates are the
-    compiled loop's; so the domains measured on the loop are the controller's.
+    The classes ``evaluate`` runs (there in tendon mode, through
+    ``TendonActuation``), here in Theorem 1's setting: joint-torque mode,
+    holding the target. At each state, with the controller's observer and
+    integrator set to the state's, the torque it applies gives the loop's
+    accelerations, its observer the loop's estimate rates, and its integrator
+    moves at the loop's rate over a short sample. Where the torque bound is
+    reached and the increment pushes further, the controller's anti-windup
+    holds the integrator while the loop's has none (Theorem 1's has none):
+    there they differ, as documented, and only there.
     """
     loop = ClosedLoop(**loop_kwargs)
     rng = np.random.default_rng(7)
     x = loop.equilibrium() + rng.normal(size=(40, 10)) * SPREAD
     rates = loop.rates(x)
-    clipped = 0
+    h = 1e-6  # [s] one short sample: the integrator's increment over it
+    held = 0
     for row, rate in zip(x, rates, strict=True):
         q, qdot, q_hat, qdot_hat, integrator = np.split(row, 5)
         controller = GraspApproachController(
@@ -75,14 +81,25 @@ def test_the_kernel_is_the_sampled_controllers_law(loop_kwargs, bound) -> None:
             rtol=1e-10,
             atol=1e-9,
         )
-        law = controller.feedback(0.0, measurement, qdot_hat[None, :])
-        np.testing.assert_allclose(law.integrator_rate[0], rate[8:10], rtol=1e-12)
         observer = controller.estimator.rates(q[None, :], torque[None, :])[0]
         np.testing.assert_allclose(observer, rate[4:8], rtol=1e-10, atol=1e-9)
-        design = controller.model.spring_torque(q) + law.torque[0] + integrator
-        clipped += int(np.any(np.abs(design) > bound))
-    if bound < 1e6:  # the bound is reached at some states: the clipping is compared too
-        assert clipped > 0
+        design = (
+            controller.model.spring_torque(q)
+            + controller.feedback(0.0, measurement, qdot_hat[None, :]).torque[0]
+            + integrator
+        )
+        controller.update(h, measurement)
+        moved = (controller.integrator[0] - integrator) / h
+        windup = ((design >= bound) & (rate[8:10] > 0)) | (
+            (design <= -bound) & (rate[8:10] < 0)
+        )
+        np.testing.assert_allclose(moved[~windup], rate[8:10][~windup], rtol=1e-7)
+        np.testing.assert_array_equal(moved[windup], 0.0)
+        held += int(windup.sum())
+    if bound < 1e6:  # the bound is reached: clipping and anti-windup are exercised
+        assert held > 0
+    else:
+        assert held == 0
 
 
 def test_equilibrium_is_the_target_at_rest_without_disturbance() -> None:

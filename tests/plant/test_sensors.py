@@ -116,6 +116,7 @@ def test_noise_models_round_trip_through_plain_data():
         CompositeNoise((GaussianNoise(), sensor))
 
 
+@pytest.mark.parametrize("task", ["free", "stabilize"])
 @pytest.mark.parametrize(
     "noise",
     [
@@ -131,36 +132,45 @@ def test_noise_models_round_trip_through_plain_data():
         SinusoidalNoise(0.01, 5000.0, 0.25),
     ],
 )
-def test_simulate_and_the_env_read_the_same(noise):
-    """The same noise objects and stream give the same readings in ``simulate`` and the env."""
+def test_simulate_and_the_env_read_the_same(noise, task):
+    """The same noise objects and stream give the same readings in ``simulate`` and the env.
+
+    ``stabilize`` starts pressing on the object, so the force sensor reads a
+    true contact force through both paths.
+    """
     joints = default_sensors()[0] if noise == "default" else noise
     sensor = ForceSensor(noise_std=0.02, bias=0.01, resolution=1e-3, max_force=20.0)
     env = gym.make(
         "UnderactuatedFinger-v0",
-        task="free",
+        task=task,
         observation_noise=joints,
         force_sensor=sensor,
         physics_dt=1e-4,
     )
-    obs, info = env.reset(seed=4)
-    tension = lambda t: 1.0 + 0.5 * math.sin(20.0 * t)  # noqa: E731
+    obs, _ = env.reset(seed=4)
+    batch = env.unwrapped.batch
+    plant, x0 = batch.plants[0], batch.x[0].copy()
+    tension = lambda t: 2.5 + 0.5 * math.sin(20.0 * t)  # noqa: E731
     readings = [obs[:3]]
     for k in range(200):
-        obs, *_ = env.step([tension(k * 1e-3)])
+        obs, _, terminated, _, _ = env.step([tension(k * 1e-3)])
+        assert not terminated
         readings.append(obs[:3])
     env_readings = np.array(readings, dtype=np.float64)
     resp = simulate(
-        FingerPlant(env.unwrapped.config.params),
+        plant,
         OpenLoopController(tension),
-        x0=[*info["q"], *info["qdot"]],
+        x0=x0,
         duration=0.2,
         control_dt=1e-3,
         dt=1e-4,
         noise=joints,
         sensor=sensor,
-        noise_streams=[env.unwrapped.batch.noise_stream(0)],
+        noise_streams=[batch.noise_stream(0)],
     )
     simulated = np.column_stack([resp.measured_q, resp.measured_contact_force])
+    if task == "stabilize":
+        assert np.all(resp.contact_force > 0.01)  # pressing all along
     # the env observes in float32
     np.testing.assert_array_equal(env_readings, simulated.astype(np.float32))
 

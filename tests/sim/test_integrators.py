@@ -211,7 +211,9 @@ def test_integrate_rejects_bad_time_grids(timepts, match):
 
 @pytest.mark.parametrize("dt", [0.0, -1e-4, np.nan, np.inf])
 def test_integrate_rejects_bad_steps(dt):
-    with pytest.raises(ValueError, match=r"dt must be positive and finite \[s\]"):
+    with pytest.raises(
+        ValueError, match=r"dt must be positive and finite, in \(0, inf\) \[s\]"
+    ):
         integrate(FingerPlant(), [0.4, 1.1, 0, 0], [0.0, 0.1], dt=dt)
 
 

@@ -9,6 +9,7 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from funnelgrasp.checks import check_nonnegative
 from funnelgrasp.controllers.actuation import (
     ACTION_BOUNDS,
     TendonActuation,
@@ -103,12 +104,9 @@ class PIDController(abc.ABC):
         bound = ACTION_BOUNDS[action_mode] if action_bound is None else action_bound
         self.action_bound = scalar_gain("action_bound", bound, "N or N·m")
         self.integrator_limit = scalar_gain("integrator_limit", integrator_limit, "N·m")
-        if not (force_time_constant >= 0 and np.isfinite(force_time_constant)):
-            raise ValueError(
-                "force_time_constant must be non-negative and finite [s], "
-                f"got {force_time_constant!r}"
-            )
-        self.force_time_constant = float(force_time_constant)
+        self.force_time_constant = check_nonnegative(
+            "force_time_constant", force_time_constant, "s"
+        )
         self.force = np.zeros(1)  # the (filtered) measured force the design uses [N]
         self.estimator = make_estimator(estimator, self.params)
         self.tendon = (

@@ -17,6 +17,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from gymnasium.envs.registration import EnvSpec
+
 from funnelgrasp.checks import (
     check_nonnegative,
     check_positive,
@@ -25,6 +27,7 @@ from funnelgrasp.checks import (
 )
 from funnelgrasp.plant import FingerParams
 from funnelgrasp.plant.sensors import (
+    NOISE_MODELS,
     CompositeNoise,
     ForceSensor,
     GaussianNoise,
@@ -36,23 +39,23 @@ from funnelgrasp.plant.sensors import (
     noise_to_data,
 )
 from funnelgrasp.sim import ACTION_MODES, DEFAULT_PHYSICS_DT
-from funnelgrasp.tasks import TASKS, ObjectRanges, TaskLimits
+from funnelgrasp.tasks import (
+    CONTROL_DT,
+    TASKS,
+    ObjectRanges,
+    TaskLimits,
+)
 
 __all__ = [
-    "CONTROL_DT",
-    "MAX_EPISODE_STEPS",
     "MAX_SUBSTEPS",
     "NOISE_PRESETS",
     "RENDER_MODES",
     "FingerEnvConfig",
+    "PlainDataSpec",
     "RewardWeights",
     "plain_kwargs",
 ]
 
-#: [s] default env step (the 1 kHz control rate)
-CONTROL_DT = 1e-3
-#: [steps] default episode length: 5 s at the default 1 kHz control rate
-MAX_EPISODE_STEPS = 5000
 #: most RK4 substeps one env step may take (``control_dt / physics_dt``)
 MAX_SUBSTEPS = 10_000
 #: named noise presets accepted by ``observation_noise``
@@ -101,6 +104,16 @@ class RewardWeights:
             object.__setattr__(self, f.name, value)
 
 
+#: the arguments that are dataclasses (each also taken as a mapping of its fields)
+_DATACLASS_FIELDS: dict[str, type] = {
+    "params": FingerParams,
+    "object_ranges": ObjectRanges,
+    "limits": TaskLimits,
+    "reward_weights": RewardWeights,
+    "force_sensor": ForceSensor,
+}
+
+
 def _noise_preset(name: str) -> MeasurementNoise:
     gaussian = GaussianNoise(5e-4)
     sine = SinusoidalNoise(0.01, 5000.0, phase=None)  # the phase drawn per episode
@@ -110,7 +123,8 @@ def _noise_preset(name: str) -> MeasurementNoise:
         "gaussian": gaussian,
         "sinusoid": sine,
         "quantised": quantised,
-        "all": CompositeNoise((gaussian, sine, quantised)),
+        # the sinusoid first: the sum reads as it always has, bit for bit
+        "all": CompositeNoise((sine, gaussian, quantised)),
     }[name]
 
 
@@ -178,18 +192,12 @@ class FingerEnvConfig:
         _choice("action_mode", self.action_mode, ACTION_MODES)
         _choice("render_mode", self.render_mode, (None, *RENDER_MODES))
         set_field = object.__setattr__
-        for name, cls in (
-            ("params", FingerParams),
-            ("object_ranges", ObjectRanges),
-            ("limits", TaskLimits),
-            ("reward_weights", RewardWeights),
-        ):
+        for name, cls in _DATACLASS_FIELDS.items():
             value = getattr(self, name)
-            set_field(self, name, cls() if value is None else value)
-            set_field(self, name, dataclass_from_data(cls, getattr(self, name), name))
-        if self.force_sensor is not None:
-            sensor = dataclass_from_data(ForceSensor, self.force_sensor, "force_sensor")
-            set_field(self, "force_sensor", sensor)
+            if value is None and name != "force_sensor":  # None: the defaults
+                value = cls()
+            if value is not None:
+                set_field(self, name, dataclass_from_data(cls, value, name))
         set_field(self, "observation_noise", self._checked_noise())
         control_dt = check_positive("control_dt", self.control_dt, "s")
         physics_dt = check_positive("physics_dt", self.physics_dt, "s")
@@ -221,9 +229,7 @@ class FingerEnvConfig:
             return _choice("observation_noise", noise, NOISE_PRESETS)
         if isinstance(noise, Mapping):
             return noise_from_data(noise, "observation_noise")
-        if noise is not None and not isinstance(
-            noise, GaussianNoise | SinusoidalNoise | QuantisationNoise | CompositeNoise
-        ):
+        if noise is not None and not isinstance(noise, NOISE_MODELS):
             raise TypeError(
                 f"observation_noise must be None, one of {NOISE_PRESETS}, a noise "
                 f"model or its mapping, got {type(noise).__name__}"
@@ -263,14 +269,34 @@ class FingerEnvConfig:
 
     def to_kwargs(self) -> dict[str, Any]:
         """The configuration as plain data: ``gym.make``'s keyword arguments, JSON-ready."""
-        kwargs = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        for name in ("params", "object_ranges", "limits", "reward_weights"):
-            kwargs[name] = dataclass_to_data(kwargs[name])
-        if self.force_sensor is not None:
-            kwargs["force_sensor"] = dataclass_to_data(self.force_sensor)
-        if not isinstance(self.observation_noise, str):
-            kwargs["observation_noise"] = noise_to_data(self.observation_noise)
-        return kwargs
+        return plain_kwargs(
+            {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        )
+
+
+class PlainDataSpec:
+    """An env whose ``spec`` keeps its kwargs as plain data (a JSON-ready ``EnvSpec``).
+
+    ``gym.make`` and ``gym.make_vec`` set ``spec``; a structured argument given
+    as an object (``RewardWeights(...)``) is kept as the mapping of its fields,
+    which builds the same env, so ``EnvSpec.from_json(env.spec.to_json())``
+    round-trips.
+    """
+
+    _spec: EnvSpec | None = None
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The ``EnvSpec`` that made this env, its kwargs as plain data."""
+        return self._spec
+
+    @spec.setter
+    def spec(self, spec: EnvSpec | None) -> None:
+        self._spec = (
+            None
+            if spec is None
+            else dataclasses.replace(spec, kwargs=plain_kwargs(spec.kwargs))
+        )
 
 
 def plain_kwargs(kwargs: Mapping[str, Any]) -> dict[str, Any]:
@@ -279,20 +305,9 @@ def plain_kwargs(kwargs: Mapping[str, Any]) -> dict[str, Any]:
     Keys the configuration does not know are left as they are.
     """
     plain = dict(kwargs)
-    structured = {
-        "params",
-        "object_ranges",
-        "limits",
-        "reward_weights",
-        "force_sensor",
-        "observation_noise",
-    }
-    for name in structured & set(plain):
-        value = plain[name]
-        if isinstance(value, str | Mapping) or value is None:
-            continue
-        if name == "observation_noise":
+    for name, value in kwargs.items():
+        if name == "observation_noise" and isinstance(value, NOISE_MODELS):
             plain[name] = noise_to_data(value)
-        elif dataclasses.is_dataclass(value):
+        elif name in _DATACLASS_FIELDS and dataclasses.is_dataclass(value):
             plain[name] = dataclass_to_data(value)
     return plain

@@ -149,20 +149,20 @@ def _observation_bounds(config: FingerEnvConfig) -> tuple[Array, Array]:
     """The observation Box's ``(low, high)``, in the order of the observation's names."""
     (qp_lo, qp_hi), (qd_lo, qd_hi) = config.limits.joint_limits
     slack, force_max = ANGLE_OBSERVATION_SLACK, config.sensor.max_force
-    low = [qp_lo - slack, qd_lo - slack, -force_max, 0.0, -TARGET_BOUND, 0, 0, 0]
-    high = [
-        qp_hi + slack,
-        qd_hi + slack,
-        force_max,
-        config.limits.safety_force,
-        TARGET_BOUND,
-        1,
-        1,
-        1,
-    ]
-    if config.observe_velocity:
-        low += [-VELOCITY_BOUND] * 2
-        high += [VELOCITY_BOUND] * 2
+    bounds = {
+        "q_p": (qp_lo - slack, qp_hi + slack),
+        "q_d": (qd_lo - slack, qd_hi + slack),
+        "contact_force": (-force_max, force_max),
+        "force_reference": (0.0, config.limits.safety_force),
+        "target": (-TARGET_BOUND, TARGET_BOUND),
+        "phase_approach": (0.0, 1.0),
+        "phase_stabilize": (0.0, 1.0),
+        "phase_manipulate": (0.0, 1.0),
+        "qdot_p": (-VELOCITY_BOUND, VELOCITY_BOUND),
+        "qdot_d": (-VELOCITY_BOUND, VELOCITY_BOUND),
+    }
+    names = OBSERVATION_NAMES + (VELOCITY_NAMES if config.observe_velocity else ())
+    low, high = zip(*(bounds[name] for name in names), strict=True)
     return np.array(low, dtype=np.float32), np.array(high, dtype=np.float32)
 
 
@@ -317,13 +317,19 @@ class FingerBatch:
         parsed: dict[str, Any],
         episode: Episode,
         obj: DiskObject | None,
-        rng_force: float,
+        initial_force: float,
     ) -> npt.NDArray[np.float64]:
         """The episode's start pose, placed against a given object where the task needs it."""
         if "q" in parsed:
             return parsed["q"]
         if "object" in parsed and self.task in ("stabilize", "manipulate"):
-            return pose_pressing(self.params, obj, rng_force, self.limits.tension_max)
+            tension_max = self.limits.tension_max
+            try:
+                return pose_pressing(self.params, obj, initial_force, tension_max)
+            except ValueError as error:
+                raise ValueError(
+                    f"reset option 'object': {error}; give 'q' too"
+                ) from None
         return episode.q
 
     def reset(

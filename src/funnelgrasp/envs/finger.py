@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 from gymnasium import spaces
-from gymnasium.envs.registration import EnvSpec
 
-from funnelgrasp.envs.config import RENDER_MODES, FingerEnvConfig, plain_kwargs
+from funnelgrasp.envs.config import RENDER_MODES, FingerEnvConfig, PlainDataSpec
 from funnelgrasp.envs.core import FingerBatch
 from funnelgrasp.envs.step_kernel import O_REASON, O_REWARD
 
@@ -35,7 +33,7 @@ def make_batch(
     )
 
 
-class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
+class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
     """A tendon-driven, compliant two-link finger grasping an object it does not know.
 
     ## Description
@@ -91,7 +89,7 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
     10 mN Gaussian noise and 1 mN resolution; the sensor saturates at ±20 N
     (also without noise, unless ``force_sensor`` says otherwise). ``"gaussian"``, ``"sinusoid"``
     (the paper's 0.01 sin(5000 t + φ) rad, φ drawn per episode),
-    ``"quantised"``, ``"all"`` (applied in that order), any ``GaussianNoise`` /
+    ``"quantised"``, ``"all"`` (sinusoid, Gaussian, then the encoder), any ``GaussianNoise`` /
     ``SinusoidalNoise`` / ``QuantisationNoise`` / ``CompositeNoise`` (applied
     in its order; a sinusoid's ``phase`` as given, ``None`` drawn per episode),
     its mapping (``{"kind": "gaussian", "std": 5e-4}``), or ``None`` (exact).
@@ -195,10 +193,14 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Version History
 
-    - v0: initial release. Corrected within v0: a ``SinusoidalNoise`` given
-      explicitly is applied with its own ``phase`` (it was redrawn per
-      episode) and a ``CompositeNoise`` in its own order (quantisation was
-      always last); the presets and the default noise read as before.
+    - v0: initial release. Corrected within v0, before any release of the
+      package: a ``SinusoidalNoise`` given explicitly is applied with its own
+      ``phase`` (it was redrawn per episode; ``phase=None`` still is), a
+      ``CompositeNoise`` in its own order (quantisation was always last) and
+      several ``GaussianNoise`` parts draw independent normals (their
+      variances were summed). The default noise and every preset read bit for
+      bit as before, so every published figure and the shipped agents stand;
+      docs/design.md gives the reasons for not bumping the version.
 
     ## References
 
@@ -207,7 +209,6 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 1000}
-    _spec: EnvSpec | None = None
 
     def __init__(self, **kwargs: Any) -> None:
         """Build the env; see the class docstring for the keyword arguments."""
@@ -227,25 +228,6 @@ class UnderactuatedFingerEnv(gym.Env[np.ndarray, np.ndarray]):
         self._human_every = max(1, round(self.metadata["render_fps"] / HUMAN_FPS))
         self._window = None
         self._has_reset = False
-
-    @property
-    def spec(self) -> EnvSpec | None:
-        """The ``EnvSpec`` that made this env, its kwargs as plain data (JSON-ready).
-
-        ``gym.make`` sets it; a structured argument given as an object
-        (``RewardWeights(...)``) is kept as the mapping of its fields, which
-        builds the same env, so ``EnvSpec.from_json(env.spec.to_json())``
-        round-trips.
-        """
-        return self._spec
-
-    @spec.setter
-    def spec(self, spec: EnvSpec | None) -> None:
-        self._spec = (
-            None
-            if spec is None
-            else dataclasses.replace(spec, kwargs=plain_kwargs(spec.kwargs))
-        )
 
     @property
     def config(self) -> FingerEnvConfig:

@@ -12,13 +12,13 @@ an unpushed one with the same seeds.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from funnelgrasp.checks import check_interval, check_positive
 from funnelgrasp.tasks import PHASES
 
 __all__ = ["PushConfig", "Pushes"]
@@ -49,14 +49,8 @@ class PushConfig:
             if phase not in PHASES:
                 raise ValueError(f"phases must be some of {PHASES}, got {phase!r}")
         for name, unit in (("magnitude", "N"), ("delay", "s")):
-            low, high = (float(v) for v in getattr(self, name))
-            if not (0 <= low <= high and math.isfinite(high)):
-                raise ValueError(
-                    f"{name} must be (low, high) with 0 <= low <= high [{unit}], "
-                    f"got {getattr(self, name)!r}"
-                )
-        if not (self.duration > 0 and math.isfinite(self.duration)):
-            raise ValueError(f"duration must be positive [s], got {self.duration!r}")
+            check_interval(name, getattr(self, name), unit, floor=0.0)
+        check_positive("duration", self.duration, "s")
 
     def as_dict(self) -> dict[str, Any]:
         """For the JSON records."""

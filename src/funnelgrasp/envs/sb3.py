@@ -18,9 +18,9 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
-from funnelgrasp.envs.config import MAX_EPISODE_STEPS
 from funnelgrasp.envs.finger import make_batch
 from funnelgrasp.envs.vector import seeds_for
+from funnelgrasp.tasks import MAX_EPISODE_STEPS
 
 __all__ = ["FingerSB3VecEnv", "rescale_action"]
 

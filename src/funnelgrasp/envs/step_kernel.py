@@ -14,6 +14,15 @@ import numpy as np
 
 from funnelgrasp.plant import kernel
 from funnelgrasp.plant.sensors import N_SENSOR_CONFIG, read_one
+from funnelgrasp.tasks import (
+    OBS_FORCE,
+    OBS_FORCE_REFERENCE,
+    OBS_PHASE,
+    OBS_Q_D,
+    OBS_Q_P,
+    OBS_TARGET,
+    OBS_VELOCITY,
+)
 
 __all__ = [
     "B_ACTION_HIGH",
@@ -306,16 +315,16 @@ def _score(i, x, status, effort, task, config, out, terms):
 @numba.njit(cache=True, inline="always")
 def observe_row(x, task, out, config, bounds, obs, i):
     """Write env ``i``'s clipped float32 observation into ``obs[i]``."""
-    obs[i, 0] = out[i, O_Q_P]
-    obs[i, 1] = out[i, O_Q_D]
-    obs[i, 2] = out[i, O_FORCE]
-    obs[i, 3] = task[i, S_FORCE_REFERENCE]
-    obs[i, 4] = task[i, S_TARGET]
+    obs[i, OBS_Q_P] = out[i, O_Q_P]
+    obs[i, OBS_Q_D] = out[i, O_Q_D]
+    obs[i, OBS_FORCE] = out[i, O_FORCE]
+    obs[i, OBS_FORCE_REFERENCE] = task[i, S_FORCE_REFERENCE]
+    obs[i, OBS_TARGET] = task[i, S_TARGET]
     for k in range(3):
-        obs[i, 5 + k] = 1.0 if task[i, S_PHASE] == k else 0.0
+        obs[i, OBS_PHASE + k] = 1.0 if task[i, S_PHASE] == k else 0.0
     if config[C_OBSERVE_VELOCITY] != 0.0:
-        obs[i, 8] = x[i, 2]
-        obs[i, 9] = x[i, 3]
+        obs[i, OBS_VELOCITY] = x[i, 2]
+        obs[i, OBS_VELOCITY + 1] = x[i, 3]
     for k in range(obs.shape[1]):
         obs[i, k] = min(max(obs[i, k], bounds[B_OBS_LOW, k]), bounds[B_OBS_HIGH, k])
 

@@ -12,8 +12,9 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from funnelgrasp.envs.config import MAX_EPISODE_STEPS
+from funnelgrasp.envs.config import PlainDataSpec
 from funnelgrasp.envs.finger import UnderactuatedFingerEnv, make_batch
+from funnelgrasp.tasks import MAX_EPISODE_STEPS
 
 __all__ = ["UnderactuatedFingerVectorEnv", "seeds_for"]
 
@@ -30,7 +31,7 @@ def seeds_for(seed: int | Sequence[int | None] | None, n: int) -> list[int | Non
     return seeds
 
 
-class UnderactuatedFingerVectorEnv(VectorEnv):
+class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
     """``N`` fingers stepped in one batched kernel, with Gymnasium's NEXT_STEP autoreset.
 
     Built by ``gym.make_vec("UnderactuatedFinger-v0", num_envs=N,

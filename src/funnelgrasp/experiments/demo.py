@@ -27,7 +27,7 @@ import numpy.typing as npt
 
 from funnelgrasp.experiments.evaluate import METRICS, make_env, run_episode
 from funnelgrasp.options import option
-from funnelgrasp.tasks import PHASES
+from funnelgrasp.tasks import OBS_FORCE, OBS_FORCE_REFERENCE, OBS_Q_D, OBS_Q_P, PHASES
 
 if TYPE_CHECKING:
     from funnelgrasp.plant import DiskObject
@@ -71,11 +71,11 @@ def record(env: Any, policy: Any, trace: GraspTrace, frames: bool) -> Any:
     def on_step(obs: np.ndarray, info: dict[str, Any]) -> None:
         trace.time.append(float(info["time"]))
         trace.q.append([float(v) for v in info["q"]])
-        trace.measured_q.append([float(obs[0]), float(obs[1])])
+        trace.measured_q.append([float(obs[OBS_Q_P]), float(obs[OBS_Q_D])])
         trace.tension.append(float(np.ravel(info["action"])[0]))
         trace.contact_force.append(float(info["contact_force"]))
-        trace.measured_force.append(float(obs[2]))
-        trace.force_reference.append(float(obs[3]))
+        trace.measured_force.append(float(obs[OBS_FORCE]))
+        trace.force_reference.append(float(obs[OBS_FORCE_REFERENCE]))
         trace.phase.append(
             PHASES.index(info["phase"]) if info["phase"] in PHASES else -1
         )

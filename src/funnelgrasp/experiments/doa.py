@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from funnelgrasp.checks import check_positive
 from funnelgrasp.controllers.approach import FIG2_TARGET
 from funnelgrasp.funnels.closed_loop import BatchedLoop
 from funnelgrasp.funnels.funnel import (
@@ -98,10 +99,8 @@ class DoaConfig:
             raise ValueError(f"kod must be positive values [1/s], got {self.kod!r}")
         if self.samples < 1:
             raise ValueError(f"samples must be at least 1, got {self.samples!r}")
-        if not (self.dt > 0 and self.horizon > 0):
-            raise ValueError(
-                f"dt and horizon must be positive [s], got {self.dt}, {self.horizon}"
-            )
+        check_positive("dt", self.dt, "s")
+        check_positive("horizon", self.horizon, "s")
 
 
 class _Progress:

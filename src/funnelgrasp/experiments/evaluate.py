@@ -37,7 +37,13 @@ import numpy as np
 from funnelgrasp.envs.pushes import PushConfig, Pushes
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
-from funnelgrasp.tasks import TASKS, ObjectRanges, TaskLimits
+from funnelgrasp.tasks import (
+    OBS_FORCE_REFERENCE,
+    OBS_TARGET,
+    TASKS,
+    ObjectRanges,
+    TaskLimits,
+)
 
 __all__ = [
     "CONTROLLERS",
@@ -232,7 +238,7 @@ def run_episode(
     limits: TaskLimits = env.unwrapped.batch.limits
     bound = float(env.action_space.high.max())
     control_dt = float(env.unwrapped.batch.control_dt)
-    force_reference, target = float(obs[3]), float(obs[4])
+    force_reference, target = float(obs[OBS_FORCE_REFERENCE]), float(obs[OBS_TARGET])
     contact_at: float | None = None
     peak = 0.0
     effort = 0.0

@@ -53,7 +53,16 @@ from funnelgrasp.supervisors import (
     grasp_funnels,
 )
 from funnelgrasp.supervisors.estimate import FEATURES, complete
-from funnelgrasp.tasks import ObjectRanges, TaskLimits, pose_pressing
+from funnelgrasp.tasks import (
+    OBS_FORCE,
+    OBS_FORCE_REFERENCE,
+    OBS_MANIPULATING,
+    OBS_Q,
+    OBS_TARGET,
+    ObjectRanges,
+    TaskLimits,
+    pose_pressing,
+)
 
 __all__ = [
     "DomainMeasurement",
@@ -114,8 +123,8 @@ def _true_features(
             float(np.linalg.norm(info["qdot"])),
             float(info["contact_force"]),
             float(info["object_position"]),
-            float(obs[3]),
-            float(obs[4]),
+            float(obs[OBS_FORCE_REFERENCE]),
+            float(obs[OBS_TARGET]),
             1.0 if manipulating else 0.0,
         ]
     )
@@ -177,7 +186,7 @@ class _DomainStart:
 
 def _measurement(obs: np.ndarray) -> Measurement:
     """What the controller reads of an observation: joint angles [rad] and force [N]."""
-    return Measurement(obs[None, 0:2].astype(np.float64), np.array([obs[2]]))
+    return Measurement(obs[None, OBS_Q].astype(np.float64), np.array([obs[OBS_FORCE]]))
 
 
 def _draw_domain_start(
@@ -410,11 +419,15 @@ def estimate_errors(episodes: int, seed: int) -> dict[str, dict[str, dict[str, f
             errors.setdefault(supervisor.active, []).append(
                 np.abs(supervisor.estimate - truth[0])
             )
-        truth[:] = [_true_features(info, obs, supervisor.estimator, bool(obs[7]))]
+        truth[:] = [
+            _true_features(info, obs, supervisor.estimator, bool(obs[OBS_MANIPULATING]))
+        ]
 
     for k in range(episodes):
         obs, info = env.reset(seed=seed + k)
-        truth[:] = [_true_features(info, obs, supervisor.estimator, bool(obs[7]))]
+        truth[:] = [
+            _true_features(info, obs, supervisor.estimator, bool(obs[OBS_MANIPULATING]))
+        ]
         run_episode(env, supervisor, seed + k, on_step)
         truth.clear()
     env.close()

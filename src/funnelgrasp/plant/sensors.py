@@ -20,8 +20,9 @@ hashing and Box–Muller). A batch of N runs therefore draws exactly what N
 single runs with the same streams draw, without a Python loop over N
 generators.
 
-Adding a noise model: a frozen dataclass here, a stage kind (``STAGE_*``) and
-its line in :func:`read_one`, and its entry in :func:`noise_from_data`.
+Adding a noise model: a frozen dataclass here, its entry in :data:`NOISE_KINDS`
+(its name in plain data), a stage kind (``STAGE_*``), its stage in
+:func:`_stages` and its branch in :func:`read_one`.
 """
 
 from __future__ import annotations
@@ -39,8 +40,15 @@ import numpy.typing as npt
 from funnelgrasp.checks import check_finite, check_nonnegative, check_positive
 
 __all__ = [
+    "ENCODER_RESOLUTION",
     "MAX_NOISE_STAGES",
+    "NOISE_KINDS",
+    "NOISE_MODELS",
     "N_SENSOR_CONFIG",
+    "STAGE_END",
+    "STAGE_GAUSSIAN",
+    "STAGE_QUANTISE",
+    "STAGE_SINE",
     "CompositeNoise",
     "ForceSensor",
     "GaussianNoise",
@@ -145,7 +153,7 @@ class CompositeNoise:
         """Check the parts."""
         object.__setattr__(self, "parts", tuple(self.parts))
         for k, part in enumerate(self.parts):
-            if not isinstance(part, _NOISE_TYPES):
+            if not isinstance(part, NOISE_MODELS):
                 raise TypeError(
                     f"parts[{k}] must be GaussianNoise, SinusoidalNoise, "
                     f"QuantisationNoise or CompositeNoise, got {type(part).__name__}"
@@ -162,7 +170,15 @@ class CompositeNoise:
 MeasurementNoise: TypeAlias = (
     GaussianNoise | SinusoidalNoise | QuantisationNoise | CompositeNoise
 )
-_NOISE_TYPES = (GaussianNoise, SinusoidalNoise, QuantisationNoise, CompositeNoise)
+#: the noise models by the ``kind`` their plain-data form names them with
+NOISE_KINDS: dict[str, type] = {
+    "gaussian": GaussianNoise,
+    "sinusoid": SinusoidalNoise,
+    "quantisation": QuantisationNoise,
+    "composite": CompositeNoise,
+}
+#: the noise model classes (what ``isinstance`` checks take)
+NOISE_MODELS = tuple(NOISE_KINDS.values())
 
 
 @dataclass(frozen=True)
@@ -424,19 +440,13 @@ def read_sensors(
 
 
 # ------------------------------------------------------------ as plain data
-_NOISE_KINDS: dict[str, type] = {
-    "gaussian": GaussianNoise,
-    "sinusoid": SinusoidalNoise,
-    "quantisation": QuantisationNoise,
-    "composite": CompositeNoise,
-}
 
 
 def noise_to_data(noise: MeasurementNoise | None) -> dict[str, Any] | None:
     """A noise model as plain data (JSON, YAML): ``{"kind": ..., <fields>}``."""
     if noise is None:
         return None
-    kind = next(name for name, cls in _NOISE_KINDS.items() if isinstance(noise, cls))
+    kind = next(name for name, cls in NOISE_KINDS.items() if isinstance(noise, cls))
     if isinstance(noise, CompositeNoise):
         return {"kind": kind, "parts": [noise_to_data(part) for part in noise.parts]}
     return {"kind": kind, **dataclasses.asdict(noise)}
@@ -454,13 +464,17 @@ def noise_from_data(data: Mapping[str, Any], name: str = "noise") -> Measurement
         TypeError: On a missing or unknown kind, or an unknown field.
         ValueError: On a field out of range.
     """
+    if not isinstance(data, Mapping):
+        raise TypeError(
+            f"{name} must be a mapping with a 'kind', got {type(data).__name__}"
+        )
     fields = dict(data)
     kind = fields.pop("kind", None)
-    if kind not in _NOISE_KINDS:
+    if kind not in NOISE_KINDS:
         raise TypeError(
-            f"{name} must name its 'kind', one of {tuple(_NOISE_KINDS)}, got {kind!r}"
+            f"{name} must name its 'kind', one of {tuple(NOISE_KINDS)}, got {kind!r}"
         )
-    cls = _NOISE_KINDS[kind]
+    cls = NOISE_KINDS[kind]
     allowed = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(fields) - allowed)
     if unknown:
@@ -470,10 +484,17 @@ def noise_from_data(data: Mapping[str, Any], name: str = "noise") -> Measurement
         )
     if cls is CompositeNoise:
         parts = fields.get("parts", ())
+        if not isinstance(parts, list | tuple):
+            raise TypeError(
+                f"{name}.parts must be a list of noise models, got {type(parts).__name__}"
+            )
         return CompositeNoise(
             tuple(
                 noise_from_data(part, f"{name}.parts[{k}]")
                 for k, part in enumerate(parts)
             )
         )
-    return cls(**fields)
+    try:
+        return cls(**fields)
+    except ValueError as error:
+        raise ValueError(f"{name}: {error}") from None

@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from funnelgrasp.envs.config import CONTROL_DT
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
+from funnelgrasp.tasks import CONTROL_DT
 
 __all__ = [
     "ALGOS",
@@ -77,11 +77,7 @@ def load_hyperparams(
     """
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    text = (
-        resources.files("funnelgrasp.rl")
-        .joinpath(f"hyperparams/{algo}.yml")
-        .read_text()
-    )
+    text = resources.files(__package__).joinpath(f"hyperparams/{algo}.yml").read_text()
     entries = yaml.safe_load(text)
     key = f"{ENV_ID}/{task}"
     if key not in entries:

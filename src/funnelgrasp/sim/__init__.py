@@ -10,6 +10,7 @@ from funnelgrasp.sim.closed_loop import (
 from funnelgrasp.sim.integrators import (
     DEFAULT_PHYSICS_DT,
     PiecewiseConstantInput,
+    Trajectory,
     as_state_batch,
     integrate,
     reference_rhs,
@@ -26,6 +27,7 @@ __all__ = [
     "OpenLoopController",
     "PiecewiseConstantInput",
     "SimulationResult",
+    "Trajectory",
     "as_state_batch",
     "integrate",
     "reference_rhs",

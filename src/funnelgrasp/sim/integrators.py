@@ -12,11 +12,13 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 from scipy.integrate import solve_ivp
 
+from funnelgrasp.checks import check_positive
 from funnelgrasp.plant import kernel
 from funnelgrasp.plant.model import FingerModel
 from funnelgrasp.plant.system import FingerPlant, contact_state, pack_plants
@@ -24,6 +26,7 @@ from funnelgrasp.plant.system import FingerPlant, contact_state, pack_plants
 __all__ = [
     "DEFAULT_PHYSICS_DT",
     "PiecewiseConstantInput",
+    "Trajectory",
     "as_state_batch",
     "integrate",
     "reference_rhs",
@@ -93,8 +96,7 @@ def rk4_step(
     Raises:
         ValueError: On a bad ``dt`` or arrays whose rows do not match.
     """
-    if not (dt > 0.0 and math.isfinite(dt)):
-        raise ValueError(f"dt must be positive and finite [s], got {dt!r}")
+    check_positive("dt", dt, "s")
     if status is None:
         status = np.zeros(x.shape[0], dtype=np.int8)
     if out is None:
@@ -181,13 +183,31 @@ def _grid_with_breakpoints(
     return np.union1d(timepts, inner)
 
 
+class Trajectory(NamedTuple):
+    """What :func:`integrate` records.
+
+    Attributes:
+        states: States at the recorded times, ``(T, N, 6)`` (``(T, 6)`` for an
+            unbatched start).
+        status: Each sample's final ``kernel.STATUS_*`` code ``(N,)``.
+    """
+
+    states: Array
+    status: npt.NDArray[np.int8]
+
+    @property
+    def diverged(self) -> npt.NDArray[np.bool_]:
+        """Which samples left the kernel's bounds (their states are not to be trusted)."""
+        return self.status != kernel.STATUS_OK
+
+
 def integrate(
     plants: FingerPlant | Sequence[FingerPlant],
     x0: npt.ArrayLike,
     timepts: npt.ArrayLike,
     inputs: PiecewiseConstantInput | None = None,
     dt: float = DEFAULT_PHYSICS_DT,
-) -> tuple[Array, npt.NDArray[np.int8]]:
+) -> Trajectory:
     """Open-loop RK4 from ``x0``, recorded at ``timepts``.
 
     Each interval of the grid (``timepts`` plus the input's switch times and
@@ -195,8 +215,7 @@ def integrate(
     so every discontinuity falls on a step boundary and RK4 keeps its order.
 
     Returns:
-        States at ``timepts``, ``(T, N, 6)`` (``(T, 6)`` for an unbatched
-        ``x0``), and the final per-sample status.
+        The states at ``timepts`` and each sample's final status.
     """
     x, batched = as_state_batch(x0)
     p = pack_plants(plants)
@@ -205,8 +224,7 @@ def integrate(
             f"plants must be one plant or {x.shape[0]} plants, got {p.shape[0]}"
         )
     timepts = check_timepts(timepts)
-    if not (dt > 0.0 and math.isfinite(dt)):
-        raise ValueError(f"dt must be positive and finite [s], got {dt!r}")
+    check_positive("dt", dt, "s")
     inputs = (
         inputs if inputs is not None else PiecewiseConstantInput.constant(np.zeros(5))
     )
@@ -225,7 +243,7 @@ def integrate(
         if keep:
             states[k] = x
             k += 1
-    return (states if batched else states[:, 0]), status
+    return Trajectory(states if batched else states[:, 0], status)
 
 
 def reference_rhs(

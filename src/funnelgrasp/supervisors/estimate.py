@@ -43,7 +43,16 @@ import numpy.typing as npt
 from funnelgrasp.controllers.actuation import TendonActuation
 from funnelgrasp.controllers.estimators import VelocityEstimator
 from funnelgrasp.plant import FingerModel, FingerParams
-from funnelgrasp.tasks import SLIDE_DIRECTION, ObjectRanges
+from funnelgrasp.tasks import (
+    OBS_FORCE,
+    OBS_FORCE_REFERENCE,
+    OBS_MANIPULATING,
+    OBS_Q,
+    OBS_TARGET,
+    SLIDE_DIRECTION,
+    ObjectRanges,
+    TaskLimits,
+)
 
 __all__ = [
     "BASE_FEATURES",
@@ -90,10 +99,10 @@ WORLD = {
 #: the physically meaningful span of each (tension up to F_max, speeds the
 #: finger reaches, forces up to the safety limit); the world's where it has one
 SAMPLING_RANGE = {
-    "rest_tension": (-1.0, 10.0),
+    "rest_tension": (-1.0, TaskLimits().tension_max),
     "off_path": (0.0, 0.5),
     "speed": (0.0, 10.0),
-    "force": (0.0, 5.0),
+    "force": (0.0, TaskLimits().safety_force),
     "travel": (-0.02, 0.02),
     "force_reference": WORLD["force_reference"],
     "target": WORLD["target"],
@@ -478,8 +487,8 @@ class GraspEstimator:
             estimator: The active controller's velocity estimator (``None``
                 before the first controller runs: speed 0).
         """
-        q = np.array(obs[0:2], dtype=np.float64)  # a copy: the history keeps it
-        measured = float(obs[2])
+        q = np.array(obs[OBS_Q], dtype=np.float64)  # a copy: the history keeps it
+        measured = float(obs[OBS_FORCE])
         speed = 0.0 if estimator is None else float(np.linalg.norm(estimator.velocity))
         if self._t is None:
             self.force, self.speed = measured, speed
@@ -502,7 +511,9 @@ class GraspEstimator:
                 @ self.slide_direction
             )
         )
-        manipulating = float(obs[7]) if obs.shape[0] > 7 else 0.0
+        manipulating = (
+            float(obs[OBS_MANIPULATING]) if obs.shape[0] > OBS_MANIPULATING else 0.0
+        )
         return complete(
             [
                 float(rest_tension),
@@ -510,8 +521,8 @@ class GraspEstimator:
                 self.speed,
                 self.force,
                 travel,
-                float(obs[3]),
-                float(obs[4]),
+                float(obs[OBS_FORCE_REFERENCE]),
+                float(obs[OBS_TARGET]),
                 manipulating,
             ]
         )

@@ -32,14 +32,17 @@ from funnelgrasp.controllers.actuation import TendonActuation
 from funnelgrasp.controllers.base import PIDController
 from funnelgrasp.plant import FingerModel, FingerParams
 from funnelgrasp.sim.closed_loop import Measurement
-from funnelgrasp.tasks import ObjectRanges
+from funnelgrasp.tasks import (
+    OBS_FORCE,
+    OBS_FORCE_REFERENCE,
+    OBS_Q,
+    OBS_TARGET,
+    ObjectRanges,
+)
 
 __all__ = ["GraspControllers", "Switch", "SwitchingPolicy"]
 
 Array = npt.NDArray[np.float64]
-
-#: observation columns (the environment's layout)
-OBS_Q, OBS_FORCE, OBS_FORCE_REFERENCE, OBS_TARGET = slice(0, 2), 2, 3, 4
 
 
 @dataclass(frozen=True)
