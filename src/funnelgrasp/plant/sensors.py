@@ -63,6 +63,7 @@ __all__ = [
     "read_batch",
     "read_one",
     "read_sensors",
+    "stream_arrays",
 ]
 
 Array = npt.NDArray[np.float64]
@@ -403,6 +404,14 @@ def read_batch(q, force, t, keys, phases, counter, config, q_out, force_out):
         )
 
 
+def stream_arrays(
+    streams: Sequence[NoiseStream],
+) -> tuple[npt.NDArray[np.uint64], Array]:
+    """The streams' keys ``(N,)`` (uint64) and phases ``(N,)`` [rad], as the kernel reads them."""
+    keys = np.array([stream.key for stream in streams], dtype=np.uint64)
+    return keys, np.array([stream.phase for stream in streams], dtype=np.float64)
+
+
 def read_sensors(
     config: Array,
     streams: Sequence[NoiseStream],
@@ -426,8 +435,7 @@ def read_sensors(
     """
     q = np.ascontiguousarray(np.atleast_2d(q), dtype=np.float64)
     force = np.ascontiguousarray(np.atleast_1d(force), dtype=np.float64)
-    keys = np.array([stream.key for stream in streams], dtype=np.uint64)
-    phases = np.array([stream.phase for stream in streams], dtype=np.float64)
+    keys, phases = stream_arrays(streams)
     if not (q.shape[0] == force.shape[0] == keys.shape[0]):
         raise ValueError(
             f"q, force and streams must have one entry per run, got {q.shape[0]}, "

@@ -24,6 +24,7 @@ from funnelgrasp.plant.sensors import (
     NoiseStream,
     compile_sensors,
     read_batch,
+    stream_arrays,
 )
 from funnelgrasp.plant.system import FingerPlant, pack_plants
 from funnelgrasp.sim.integrators import DEFAULT_PHYSICS_DT, as_state_batch, rk4_step
@@ -215,8 +216,7 @@ def _stream_arrays(
         raise ValueError(
             f"noise_streams must hold one stream per run ({n}), got {len(streams)}"
         )
-    keys = np.array([stream.key for stream in streams], dtype=np.uint64)
-    return keys, np.array([stream.phase for stream in streams], dtype=np.float64)
+    return stream_arrays(streams)
 
 
 def _plant_list(plants: FingerPlant | Sequence[FingerPlant]) -> list[dict[str, Any]]:
