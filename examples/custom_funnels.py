@@ -3,12 +3,16 @@
     python examples/custom_funnels.py [--out results/examples]
 
 The user-made funnel, ``creep``, replaces the grasp's approach: the same GAC,
-closing three times slower, on a narrower domain (slower entry). ``verify()``
-checks that each goal lies in the next domain; the supervisor then runs the
-full task on one unknown object and the figure shows which funnel ran when.
+closing three times slower, on a narrower domain (slower entry) and with a
+slower goal: speeds to 0.6 rad/s where the approach allows 0.8 (measured: its
+estimated speed stays under 0.5 rad/s on seeds 0-11). ``verify()`` checks that
+each goal lies in the next domain, and in its own, with the margins; if it
+fails, the script stops with exit status 1. The supervisor then runs the full
+task on one unknown object and the figure shows which funnel ran when.
 """
 
 import argparse
+import sys
 from pathlib import Path
 
 from funnelgrasp.controllers import GraspApproachController
@@ -29,13 +33,17 @@ closed_pose = FingerModel().static_equilibrium(2.6)  # the rest pose of 2.6 N of
 creep = GraspFunnel(
     "creep",
     domain=Box({**approach.domain.bounds, "speed": (0.0, 1.0)}),
-    goal=approach.goal,
+    # inside its own domain with the 0.3 rad/s speed margin: 0.6 + 0.3 ≤ 1.0
+    goal=Box({**approach.goal.bounds, "speed": (0.0, 0.6)}),
     make=lambda obs, estimate: GraspApproachController(
         target=closed_pose, duration=4.8, action_mode="tendon"
     ),
 )
 supervisor = FunnelSupervisor([preshape, creep, stabilize, manipulate])
-print(supervisor.verify())
+report = supervisor.verify()
+print(report)
+if not report.ok:
+    sys.exit("the composition does not verify: not running it")
 # ---------------------------------------------------------------------------------------
 
 env = make_env("full")

@@ -1,4 +1,4 @@
-"""The README's Python snippets run as written."""
+"""The README's Python snippets run as written, and do what their text says."""
 
 import re
 from pathlib import Path
@@ -9,11 +9,34 @@ README = Path(__file__).parents[1] / "README.md"
 BLOCKS = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.DOTALL)
 
 
+def _check_doa_block(namespace, printed):
+    """The funnels section: the numbers its text and comments promise at K_od = 500."""
+    level, observer = namespace["level"], namespace["observer"]
+    assert level.level == pytest.approx(1.04, abs=0.005)
+    assert level.radius == pytest.approx(0.59, abs=0.005)
+    assert observer.radius == pytest.approx(211, abs=0.5)
+    assert "ρ 1.04, ball 0.59, observer 211" in printed
+    assert namespace["inside"] is True  # the margin fits inside the sampled ball
+    assert namespace["funnel"].contains(namespace["funnel"].equilibrium, 0.6) is False
+    assert namespace["conditions"] is True
+
+
+#: per block (found by a line it contains): what its text promises
+CHECKS = {"funnel = approach_funnel(K_od=500.0)": _check_doa_block}
+
+
 @pytest.mark.parametrize("index", range(len(BLOCKS)))
-def test_readme_block_runs(index, tmp_path, monkeypatch):
+def test_readme_block_runs(index, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)  # the tour saves a file
-    exec(compile(BLOCKS[index], f"README block {index}", "exec"), {})
+    namespace = {}
+    exec(compile(BLOCKS[index], f"README block {index}", "exec"), namespace)
+    printed = capsys.readouterr().out
+    for marker, check in CHECKS.items():
+        if marker in BLOCKS[index]:
+            check(namespace, printed)
 
 
 def test_readme_has_blocks():
     assert len(BLOCKS) >= 2
+    for marker in CHECKS:  # every check finds its block
+        assert any(marker in block for block in BLOCKS), marker

@@ -54,5 +54,8 @@ def test_estimates_carry_their_evidence(funnel) -> None:
     montecarlo = next(d for d in funnel.domains if d.kind == "montecarlo")
     assert montecarlo.evidence["shells"]
     assert montecarlo.evidence["failing_fraction_below_95"] > 0
+    lyapunov = next(d for d in funnel.domains if d.kind == "lyapunov")
+    assert lyapunov.evidence["sampled_level"]["rho"] == lyapunov.level
+    assert funnel.goal.as_dict()["sampled_level"]["samples"] > 0
     with pytest.raises(ValueError, match="kind"):
         DomainEstimate("guess", 1.0, 1, 0)

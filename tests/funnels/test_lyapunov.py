@@ -7,9 +7,9 @@ import pytest
 
 from funnelgrasp.funnels import (
     ClosedLoop,
-    certify_level,
     paper_lyapunov,
     quadratic_lyapunov,
+    sampled_level,
 )
 
 
@@ -25,13 +25,13 @@ def test_quadratic_lyapunov_solves_its_equation(loop: ClosedLoop) -> None:
     assert np.linalg.eigvalsh(lyapunov.P)[0] > 0
 
 
-def test_v_decreases_along_trajectories_inside_the_certified_level(
+def test_v_decreases_along_trajectories_inside_the_sampled_level(
     loop: ClosedLoop,
 ) -> None:
     lyapunov = quadratic_lyapunov(loop)
-    level = certify_level(lyapunov.value, lyapunov.rate, lyapunov.sample, 1e6, 1000, 3)
+    level = sampled_level(lyapunov.value, lyapunov.rate, lyapunov.sample, 1e6, 1000, 3)
     assert level.rho > 0
-    rng = np.random.default_rng(7)  # fresh points, not the certificate's
+    rng = np.random.default_rng(7)  # fresh points, not the sampled level's
     w = lyapunov.sample(0.95 * level.rho, 200, rng)
     x = lyapunov.x_of_w(w)
     values = [lyapunov.value(w)]
@@ -43,21 +43,21 @@ def test_v_decreases_along_trajectories_inside_the_certified_level(
     assert np.all(values <= level.rho)
 
 
-def test_certificate_is_reproducible_from_its_seed(loop: ClosedLoop) -> None:
+def test_sampled_level_is_reproducible_from_its_seed(loop: ClosedLoop) -> None:
     lyapunov = quadratic_lyapunov(loop)
-    first = certify_level(lyapunov.value, lyapunov.rate, lyapunov.sample, 1e6, 500, 11)
-    again = certify_level(lyapunov.value, lyapunov.rate, lyapunov.sample, 1e6, 500, 11)
+    first = sampled_level(lyapunov.value, lyapunov.rate, lyapunov.sample, 1e6, 500, 11)
+    again = sampled_level(lyapunov.value, lyapunov.rate, lyapunov.sample, 1e6, 500, 11)
     assert first == again
 
 
-def test_certified_points_all_decrease(loop: ClosedLoop) -> None:
-    """The evidence: the certificate's last round had V̇ < 0 everywhere (redrawn here)."""
+def test_sampled_points_all_decrease(loop: ClosedLoop) -> None:
+    """The evidence: the sampled level's last round had V̇ < 0 everywhere (redrawn here)."""
     lyapunov = quadratic_lyapunov(loop)
-    level = certify_level(lyapunov.value, lyapunov.rate, lyapunov.sample, 1e6, 500, 5)
+    level = sampled_level(lyapunov.value, lyapunov.rate, lyapunov.sample, 1e6, 500, 5)
     rng = np.random.default_rng(5)
     for _ in range(level.rounds - 1):  # replay the rounds before the last
         lyapunov.sample(1.0, 500, rng)
-    # the last round's points at the certified level: all decrease
+    # the last round's points at the sampled level: all decrease
     # (the sampler's draws do not depend on rho, only their scale does)
     w = lyapunov.sample(level.rho, 500, rng)
     assert np.all(lyapunov.rate(w) < 0)

@@ -112,7 +112,7 @@ def test_a_stronger_push_needs_more_tension(loop) -> None:
     assert harder.tension(harder.equilibrium()) > loop.tension(loop.equilibrium())
 
 
-def test_goal_is_certified_and_its_states_converge_at_once(funnel) -> None:
+def test_goal_is_a_sampled_level_and_its_states_converge_at_once(funnel) -> None:
     assert funnel.goal.rho > 0
     assert funnel.goal_contains(funnel.equilibrium)
     rng = np.random.default_rng(0)

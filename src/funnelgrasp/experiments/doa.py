@@ -2,9 +2,9 @@
 
 For each ``K_od``: the funnel's closed loop (Grasp Approach at Table II gains,
 or Grasp Stabilization on the middle object of the environment's ranges), the
-certified level of the linearisation's Lyapunov function, for the approach
-the paper's ``V = zᵀ B(y) z`` (where ``B`` is positive definite, the level it
-certifies; the paper gives no ``V`` for the force loop), and Monte-Carlo radii
+largest sampled level of the linearisation's Lyapunov function, for the
+approach the paper's ``V = zᵀ B(y) z`` (where ``B`` is positive definite, its
+largest sampled level; the paper gives no ``V`` for the force loop), and Monte-Carlo radii
 on full shells and on observer-error shells.
 Writes ``doa.json``, ``doa_radius.png`` (radius against ``K_od``) and
 ``doa_slice.png`` (a 2-D slice of the domain), and prints the table.
@@ -33,7 +33,7 @@ from funnelgrasp.funnels.funnel import (
     approach_funnel,
     stabilization_funnel,
 )
-from funnelgrasp.funnels.lyapunov import certify_level, paper_lyapunov
+from funnelgrasp.funnels.lyapunov import paper_lyapunov, sampled_level
 from funnelgrasp.funnels.montecarlo import failing_points
 from funnelgrasp.funnels.theorem1 import KOD_LADDER, gain_conditions
 from funnelgrasp.options import option
@@ -144,7 +144,7 @@ def _paper_estimate(funnel: Funnel, config: DoaConfig) -> dict[str, Any]:
         }
     paper = paper_lyapunov(funnel.loop, funnel.scaling)
     b_min = float(paper.smallest_eigenvalue(np.linspace(-math.pi, math.pi, 361)).min())
-    level = certify_level(
+    level = sampled_level(
         paper.value, paper.rate, paper.sample, 1e3, config.lyapunov_samples, config.seed
     )
     return {

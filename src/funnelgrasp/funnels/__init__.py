@@ -3,7 +3,7 @@
 - :mod:`.closed_loop`: Theorem 1's closed loop (plant + GAC + observer) as one
   compiled batched kernel, with its equilibrium, linearisation and state map.
 - :mod:`.lyapunov`: the linearisation's quadratic Lyapunov function and the
-  paper's ``V = zᵀ B(y) z``, with certified levels.
+  paper's ``V = zᵀ B(y) z``, with sampled levels (evidence, not proofs).
 - :mod:`.montecarlo`: shells, bisection and confidence.
 - :mod:`.theorem1`: ``M_max``, ``M_min``, ``α_c``, conditions (21)–(23) and
   :func:`tune_for_domain`.
@@ -28,9 +28,9 @@ from funnelgrasp.funnels.funnel import (
 from funnelgrasp.funnels.lyapunov import (
     LevelEstimate,
     Scaling,
-    certify_level,
     paper_lyapunov,
     quadratic_lyapunov,
+    sampled_level,
 )
 from funnelgrasp.funnels.montecarlo import (
     MonteCarloEstimate,
@@ -61,7 +61,6 @@ __all__ = [
     "StabilizationLoop",
     "TuningResult",
     "approach_funnel",
-    "certify_level",
     "confidence_bound",
     "failing_points",
     "gain_conditions",
@@ -69,6 +68,7 @@ __all__ = [
     "paper_lyapunov",
     "quadratic_lyapunov",
     "region_bounds",
+    "sampled_level",
     "shell_points",
     "stabilization_funnel",
     "terminal_set",

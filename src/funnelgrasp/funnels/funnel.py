@@ -1,7 +1,7 @@
 """A funnel: a controller with its goal set, its domain estimates, and their evidence.
 
 A :class:`Funnel` wraps a closed loop (controller + observer + plant, the
-state of Theorem 1), its terminal *goal* set (a certified level set of the
+state of Theorem 1), its terminal *goal* set (a sampled level set of the
 linearisation's Lyapunov function) and a list of :class:`DomainEstimate`.
 Membership is tested on closed-loop states ``X`` (:mod:`.closed_loop`) in the
 scaled coordinates ``w = z / scale`` of a documented
@@ -42,7 +42,7 @@ class DomainEstimate:
         kind: ``"lyapunov"`` (the level set ``{V ≤ level}`` of the
             linearisation's ``V``) or ``"montecarlo"`` (the ball ``|w| ≤ radius``).
         radius: Radius of the largest scaled ball inside the estimate.
-        level: The certified level ``ρ`` (``lyapunov`` only).
+        level: The sampled level ``ρ`` (``lyapunov`` only).
         directions: Which directions the estimate covers (``"full"`` or
             ``"observer"``); only ``"full"`` estimates decide membership.
         samples: Sampled points (per shell for Monte Carlo).
@@ -75,9 +75,9 @@ class Funnel:
         name: The funnel's name (``"approach"``).
         loop: The closed loop.
         scaling: Units of the scaled coordinates.
-        goal_fraction: The goal set is this fraction of the certified level of
-            the linearisation's Lyapunov function.
-        seed: Seed of the goal set's certificate.
+        goal_fraction: The goal set is this fraction of the largest sampled
+            level of the linearisation's Lyapunov function.
+        seed: Seed of the goal set's sampled level.
     """
 
     def __init__(
@@ -88,7 +88,7 @@ class Funnel:
         goal_fraction: float = 1.0,
         seed: int = 0,
     ) -> None:
-        """Build the Lyapunov function and the certified goal set."""
+        """Build the Lyapunov function and the sampled goal set."""
         self.name = name
         self.loop = loop
         self.scaling = scaling or Scaling()
@@ -121,7 +121,7 @@ class Funnel:
 
     # ------------------------------------------------------------ membership
     def goal_contains(self, x: npt.ArrayLike) -> npt.NDArray[np.bool_] | bool:
-        """Whether closed-loop states lie in the goal set (a certified level set)."""
+        """Whether closed-loop states lie in the goal set (a sampled level set)."""
         w = np.atleast_2d(self.scaled(x))
         inside = self.goal.contains(w)
         return inside if np.ndim(x) > 1 else bool(inside[0])
@@ -132,9 +132,9 @@ class Funnel:
         """Whether the ball of scaled radius ``margin`` around ``x`` lies in a domain estimate.
 
         Any ``"full"`` estimate may vouch: the Monte-Carlo ball ``|w| ≤ r``, or
-        the certified level set ``{V ≤ ρ}`` (a ball of radius ``m`` around
+        the sampled level set ``{V ≤ ρ}`` (a ball of radius ``m`` around
         ``w`` is inside when ``√V(w) + m √λ_max(P) ≤ √ρ``). The goal set always
-        counts (it is certified). Without estimates only the goal set does.
+        counts (a sampled level too). Without estimates only the goal set does.
         """
         if not (margin >= 0 and math.isfinite(margin)):
             raise ValueError(
@@ -156,8 +156,8 @@ class Funnel:
 
     # ------------------------------------------------------------ estimates
     def estimate_lyapunov(self, samples: int = 2000, seed: int = 0) -> DomainEstimate:
-        """Certify a level of the linearisation's ``V`` and add it as an estimate."""
-        level = self.lyapunov.certify(samples, seed)
+        """Sample the largest level of the linearisation's ``V`` and add it as an estimate."""
+        level = self.lyapunov.sampled_level(samples, seed)
         radius = math.sqrt(level.rho / float(np.linalg.eigvalsh(self.lyapunov.P)[-1]))
         estimate = DomainEstimate(
             "lyapunov",
@@ -165,7 +165,7 @@ class Funnel:
             level.samples,
             seed,
             level=level.rho,
-            evidence={"certificate": level.as_dict()},
+            evidence={"sampled_level": level.as_dict()},
         )
         self.domains.append(estimate)
         return estimate

@@ -11,8 +11,10 @@ torques are comparable.
   proof of Theorem 1, its ``V̇`` along the closed loop, and where ``B`` is
   positive definite.
 
-:func:`certify_level` finds, for either, the largest level ``ρ`` at which
-``V̇ < 0`` held at all ``N`` sampled points of ``{V ≤ ρ}`` (seeded).
+:func:`sampled_level` finds, for either, the largest level ``ρ`` at which
+``V̇ < 0`` held at all ``N`` sampled points of ``{V ≤ ρ}`` (seeded): the
+*sampled level*. It is evidence, not a certificate: between the points ``V̇``
+could be positive, and only a proof (e.g. sum-of-squares) would certify it.
 """
 
 from __future__ import annotations
@@ -31,9 +33,9 @@ __all__ = [
     "LevelEstimate",
     "QuadraticLyapunov",
     "Scaling",
-    "certify_level",
     "paper_lyapunov",
     "quadratic_lyapunov",
+    "sampled_level",
 ]
 
 Array = npt.NDArray[np.float64]
@@ -86,7 +88,7 @@ def _sample_ball(rng: np.random.Generator, n: int, dim: int) -> Array:
 
 @dataclass
 class LevelEstimate:
-    """A certified level: ``V̇ < 0`` at all ``samples`` points of ``{V ≤ rho}``."""
+    """A sampled level: ``V̇ < 0`` at all ``samples`` points of ``{V ≤ rho}`` (not a proof)."""
 
     rho: float
     samples: int
@@ -99,7 +101,7 @@ class LevelEstimate:
         return asdict(self)
 
 
-def certify_level(
+def sampled_level(
     value: Callable[[Array], Array],
     rate: Callable[[Array], Array],
     sample: Callable[[float, int, np.random.Generator], Array],
@@ -138,7 +140,7 @@ def certify_level(
             rho = float(values[failing].min()) * (1.0 - 1e-9)
         if rho <= 0.0:
             break
-    return LevelEstimate(0.0, samples, seed, max_rounds, "no level certified")
+    return LevelEstimate(0.0, samples, seed, max_rounds, "no sampled level")
 
 
 @dataclass
@@ -185,9 +187,11 @@ class QuadraticLyapunov:
         ball = _sample_ball(rng, n, self.loop.n_states)
         return math.sqrt(rho) * np.linalg.solve(chol.T, ball.T).T
 
-    def certify(self, samples: int, seed: int, rho_max: float = 1e6) -> LevelEstimate:
-        """:func:`certify_level` of this ``V`` from ``rho_max``."""
-        return certify_level(self.value, self.rate, self.sample, rho_max, samples, seed)
+    def sampled_level(
+        self, samples: int, seed: int, rho_max: float = 1e6
+    ) -> LevelEstimate:
+        """:func:`sampled_level` of this ``V`` from ``rho_max``."""
+        return sampled_level(self.value, self.rate, self.sample, rho_max, samples, seed)
 
     def terminal_matrix(self) -> Array:
         """``T`` with ``V = (X − X*)ᵀ T (X − X*)`` in closed-loop states."""

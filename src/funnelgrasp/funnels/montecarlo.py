@@ -4,10 +4,11 @@ Initial states lie on shells ``|w| = r`` of the scaled coordinates
 ``w = z / scale`` (:class:`~funnelgrasp.funnels.lyapunov.Scaling`): in all
 directions of the loop's state (``"full"``) or in the observer-error directions ``z₁, z₂`` alone
 (``"observer"``: the true state at rest on the target, the estimate wrong).
-A sample *converges* when it enters a certified terminal set, a small level
-set of the linearisation's Lyapunov function on which ``V̇ < 0`` was checked
-(:func:`~funnelgrasp.funnels.lyapunov.certify_level`); inside it the
-trajectory cannot leave, so no fixed horizon decides. A sample that leaves the
+A sample *converges* when it enters a sampled terminal set, a small level
+set of the linearisation's Lyapunov function on which ``V̇ < 0`` held at every
+sampled point (:func:`~funnelgrasp.funnels.lyapunov.sampled_level`); inside
+it, by that evidence, the trajectory does not leave, so no fixed horizon
+decides. A sample that leaves the
 divergence bounds stops at once (*diverged*); one that does neither within the
 horizon is *undecided* and counts as not converged.
 
@@ -83,11 +84,11 @@ def shell_points(
 
 @dataclass
 class TerminalSet:
-    """``{w : wᵀ P w ≤ rho}``, a fraction of a certified level of the linearisation's ``V``."""
+    """``{w : wᵀ P w ≤ rho}``, a fraction of a sampled level of the linearisation's ``V``."""
 
     lyapunov: QuadraticLyapunov
     rho: float
-    certificate: LevelEstimate
+    sampled: LevelEstimate
 
     def contains(self, w: Array) -> npt.NDArray[np.bool_]:
         """Whether scaled points ``(N, n_states)`` lie inside."""
@@ -95,7 +96,7 @@ class TerminalSet:
 
     def as_dict(self) -> dict[str, object]:
         """For the JSON records."""
-        return {"rho": self.rho, "certified": self.certificate.as_dict()}
+        return {"rho": self.rho, "sampled_level": self.sampled.as_dict()}
 
 
 def terminal_set(
@@ -105,18 +106,19 @@ def terminal_set(
     samples: int = 2000,
     seed: int = 0,
 ) -> TerminalSet:
-    """A terminal set: ``fraction`` of the certified level of the linearisation's ``V``.
+    """A terminal set: ``fraction`` of the largest sampled level of the linearisation's ``V``.
 
     Raises:
-        ValueError: If no level could be certified.
+        ValueError: If sampling finds no level (``V̇ ≥ 0`` near the equilibrium).
     """
     lyapunov = lyapunov or quadratic_lyapunov(loop)
-    certificate = lyapunov.certify(samples, seed)
-    if certificate.rho <= 0.0:
+    level = lyapunov.sampled_level(samples, seed)
+    if level.rho <= 0.0:
         raise ValueError(
-            "no level of the linearisation's Lyapunov function is certified"
+            "no sampled level of the linearisation's Lyapunov function: "
+            "V̇ ≥ 0 at sampled points of every level tried"
         )
-    return TerminalSet(lyapunov, fraction * certificate.rho, certificate)
+    return TerminalSet(lyapunov, fraction * level.rho, level)
 
 
 @dataclass

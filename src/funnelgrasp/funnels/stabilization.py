@@ -10,7 +10,7 @@ runs in the same compiled kernel as Theorem 1's loop
 Why tendon mode. In ``joint_torque`` mode the force controller integrates
 along one torque direction (one force is one degree of freedom), so its
 equilibria form a curve and the linearisation has a zero eigenvalue: no
-quadratic Lyapunov function, no certified goal set. The tendon has one degree
+quadratic Lyapunov function, no sampled goal set. The tendon has one degree
 of freedom too, so the integrator is a scalar, a tension ``w`` [N]
 (``ε = w J_aᵀ``), and with the contact's three equations (two joints in
 equilibrium, ``F = F_ref``) for three unknowns (``q``, ``w``) the equilibrium
