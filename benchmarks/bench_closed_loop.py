@@ -1,6 +1,6 @@
-"""Closed-loop speed of the funnels' batched loops: ``python benchmarks/bench_closed_loop.py [--quick] [--out DIR]``.
+"""Closed-loop speed of the analysed batched loops: ``python benchmarks/bench_closed_loop.py [--quick] [--out DIR]``.
 
-The funnels' batched closed loops (plant + controller + observer: Theorem 1's
+The analysed batched closed loops (plant + controller + observer: Theorem 1's
 GAC loop and the stabilization loop) in sample-steps per second at 100 kHz, and
 as a ratio to a per-sample ``solve_ivp`` loop on the same closed loop timed in
 the same process. The same measurement as ``funnelgrasp bench --what closed-loop``.

@@ -51,7 +51,7 @@ def test_bench_quick_writes_json(tmp_path):
 def test_doa_writes_the_documented_json(tmp_path, capsys, mplcleanup):
     argv = [
         "doa",
-        "--funnel",
+        "--loop",
         "approach",
         "--kod",
         "100,1000",
@@ -69,6 +69,7 @@ def test_doa_writes_the_documented_json(tmp_path, capsys, mplcleanup):
     assert main(argv) == 0
     report = json.loads((tmp_path / "doa.json").read_text())
     assert report["funnel"] == "approach"
+    assert report["config"]["loop"] == "approach"
     assert report["seed"] == 2
     assert report["scaling"]["angle_rad"] > 0
     assert [row["kod"] for row in report["sweep"]] == [100.0, 1000.0]
@@ -89,10 +90,10 @@ def test_doa_writes_the_documented_json(tmp_path, capsys, mplcleanup):
     assert "2/2" in out.err
 
 
-def test_doa_runs_the_stabilization_funnel(tmp_path, capsys, mplcleanup):
+def test_doa_runs_the_stabilization_loop(tmp_path, capsys, mplcleanup):
     argv = [
         "doa",
-        "--funnel",
+        "--funnel",  # the earlier name of --loop
         "stabilize",
         "--kod",
         "500",
@@ -110,6 +111,7 @@ def test_doa_runs_the_stabilization_funnel(tmp_path, capsys, mplcleanup):
     assert main(argv) == 0
     report = json.loads((tmp_path / "doa.json").read_text())
     assert report["funnel"] == "stabilize"
+    assert report["config"]["loop"] == "stabilize"
     assert report["config"]["dt"] == 5e-5  # the stabilization loop's default step
     assert report["loop"]["object"]["radius"] > 0
     (row,) = report["sweep"]

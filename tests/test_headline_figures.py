@@ -53,7 +53,7 @@ def test_the_approach_domain_grows_with_the_observer_gain(tmp_path):
     report = _run(
         tmp_path,
         "doa",
-        "--funnel",
+        "--loop",
         "approach",
         "--kod",
         "20,50,100,200,500,1000,2000",

@@ -10,19 +10,20 @@ BLOCKS = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.DOTALL)
 
 
 def _check_doa_block(namespace, printed):
-    """The funnels section: the numbers its text and comments promise at K_od = 500."""
+    """The domain-of-attraction section: the numbers its text and comments promise at K_od = 500."""
     level, observer = namespace["level"], namespace["observer"]
     assert level.level == pytest.approx(1.04, abs=0.005)
     assert level.radius == pytest.approx(0.59, abs=0.005)
     assert observer.radius == pytest.approx(211, abs=0.5)
     assert "ρ 1.04, ball 0.59, observer 211" in printed
     assert namespace["inside"] is True  # the margin fits inside the sampled ball
-    assert namespace["funnel"].contains(namespace["funnel"].equilibrium, 0.6) is False
+    analysis = namespace["analysis"]
+    assert analysis.contains(analysis.equilibrium, 0.6) is False
     assert namespace["conditions"] is True
 
 
 #: per block (found by a line it contains): what its text promises
-CHECKS = {"funnel = approach_funnel(K_od=500.0)": _check_doa_block}
+CHECKS = {"analysis = approach_analysis(K_od=500.0)": _check_doa_block}
 
 
 @pytest.mark.parametrize("index", range(len(BLOCKS)))

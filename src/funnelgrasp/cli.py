@@ -281,7 +281,9 @@ def subcommands() -> list[tuple[str, str, Callable[[argparse.Namespace], int], s
         ),
         (
             "doa",
-            "domain of attraction against the observer gain K_od",
+            "the domain of attraction of Theorem 1's loop or the stabilization "
+            "loop, by Monte-Carlo shells and sampled Lyapunov levels, against the "
+            "observer gain K_od",
             _doa,
             "funnelgrasp.experiments.doa:DoaConfig",
         ),
@@ -345,6 +347,16 @@ def _extra_options(name: str, parser: argparse.ArgumentParser) -> None:
             action="store_true",
             help="the README table: every noise amplitude × control rate of "
             "experiments.fig2.SWEEP_AMPLITUDES and SWEEP_RATES",
+        )
+    elif name == "doa":
+        from funnelgrasp.experiments.doa import LOOPS
+
+        parser.add_argument(
+            "--funnel",
+            dest="loop",
+            choices=LOOPS,
+            default=argparse.SUPPRESS,
+            help="the earlier name of --loop",
         )
     elif name == "compare":
         for algo in ("ppo", "sac"):

@@ -1,4 +1,4 @@
-"""The Grasp Stabilization loop and funnel: kernel, pressing equilibrium, convergence."""
+"""The Grasp Stabilization loop and its analysis: kernel, pressing equilibrium, convergence."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from funnelgrasp.controllers import ContactForceController
-from funnelgrasp.funnels import StabilizationLoop, stabilization_funnel
+from funnelgrasp.funnels import StabilizationLoop, stabilization_analysis
 from funnelgrasp.funnels.closed_loop import Outcome
 from funnelgrasp.funnels.montecarlo import shell_points
 from funnelgrasp.funnels.stabilization import stabilization_reference_rates
@@ -28,8 +28,8 @@ def movable_loop() -> StabilizationLoop:
 
 
 @pytest.fixture(scope="module")
-def funnel(loop):
-    return stabilization_funnel(loop)
+def analysis(loop):
+    return stabilization_analysis(loop)
 
 
 def _spread(loop: StabilizationLoop) -> np.ndarray:
@@ -112,37 +112,37 @@ def test_a_stronger_push_needs_more_tension(loop) -> None:
     assert harder.tension(harder.equilibrium()) > loop.tension(loop.equilibrium())
 
 
-def test_goal_is_a_sampled_level_and_its_states_converge_at_once(funnel) -> None:
-    assert funnel.goal.rho > 0
-    assert funnel.goal_contains(funnel.equilibrium)
+def test_goal_is_a_sampled_level_and_its_states_converge_at_once(analysis) -> None:
+    assert analysis.goal.rho > 0
+    assert analysis.goal_contains(analysis.equilibrium)
     rng = np.random.default_rng(0)
-    w = funnel.lyapunov.sample(funnel.goal.rho, 200, rng)
-    assert np.all(funnel.lyapunov.rate(w) < 0)
+    w = analysis.lyapunov.sample(analysis.goal.rho, 200, rng)
+    assert np.all(analysis.lyapunov.rate(w) < 0)
 
 
-def test_fresh_samples_on_a_small_shell_converge(funnel) -> None:
+def test_fresh_samples_on_a_small_shell_converge(analysis) -> None:
     """The sweep measured every shell up to radius 8 (observer) converging; 1 is well inside."""
     rng = np.random.default_rng(11)
     for directions in ("full", "observer"):
-        w = shell_points(rng, 6, 1.0, directions, funnel.loop.n_states)
-        runs = funnel.loop.simulate(
-            funnel.lyapunov.x_of_w(w),
+        w = shell_points(rng, 6, 1.0, directions, analysis.loop.n_states)
+        runs = analysis.loop.simulate(
+            analysis.lyapunov.x_of_w(w),
             horizon=60.0,
             dt=5e-5,
-            terminal=funnel.lyapunov.terminal_matrix(),
-            rho=funnel.goal.rho,
+            terminal=analysis.lyapunov.terminal_matrix(),
+            rho=analysis.goal.rho,
         )
         assert np.all(runs.converged), directions
 
 
-def test_a_finger_lifted_off_the_object_closes_on_it_again(loop, funnel) -> None:
+def test_a_finger_lifted_off_the_object_closes_on_it_again(loop, analysis) -> None:
     """Off the object the force error is −F_ref: the integrator pulls until contact returns."""
     x0 = loop.equilibrium()
     x0[0:2] -= 0.05  # open both joints: the fingertip leaves the disk
     x0[4:6] = x0[0:2]
     assert loop.contact_force(x0) == 0.0
     runs = loop.simulate(
-        x0, 60.0, 5e-5, funnel.lyapunov.terminal_matrix(), funnel.goal.rho
+        x0, 60.0, 5e-5, analysis.lyapunov.terminal_matrix(), analysis.goal.rho
     )
     assert runs.outcome[0] == Outcome.CONVERGED
 

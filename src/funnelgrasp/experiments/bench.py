@@ -362,19 +362,19 @@ def format_env_report(report: dict[str, Any]) -> str:
 
 
 def _loop_speed(
-    funnel: Any,
+    analysis: Any,
     reference: Callable[[Any, np.ndarray], np.ndarray],
     radius: float,
     quick: bool,
 ) -> dict[str, Any]:
-    """Sample-steps per second of one funnel's batched loop, and the same loop under solve_ivp."""
+    """Sample-steps per second of one analysed batched loop, and the same loop under solve_ivp."""
     from funnelgrasp.funnels.montecarlo import shell_points
 
     batch, horizon, repeats = (1_000, 0.01, 2) if quick else (10_000, 0.05, 3)
     dt = 1e-5
-    loop = funnel.loop
+    loop = analysis.loop
     w = shell_points(np.random.default_rng(0), batch, radius, "full", loop.n_states)
-    x0 = funnel.lyapunov.x_of_w(w)
+    x0 = analysis.lyapunov.x_of_w(w)
     loop.simulate(
         x0[:10], 10 * dt, dt
     )  # compile / warm up; no terminal set: no early stop
@@ -414,7 +414,7 @@ def _loop_speed(
 
 
 def run_closed_loop_benchmark(quick: bool = False) -> dict[str, Any]:
-    """The funnels' closed loops (plant + controller + observer) batched, against solve_ivp.
+    """The analysed closed loops (plant + controller + observer) batched, against solve_ivp.
 
     Theorem 1's loop (GAC, the top-level keys) starts on a shell of scaled
     radius 5 around its equilibrium, the stabilization loop (``"stabilize"``,
@@ -428,13 +428,13 @@ def run_closed_loop_benchmark(quick: bool = False) -> dict[str, Any]:
         ``{"config", "sample_steps_per_second", "seconds_for_1e4_trajectories_of_1s",
         "solve_ivp_simulated_seconds_per_second", "ratio_to_solve_ivp", "stabilize"}``.
     """
-    from funnelgrasp.funnels import approach_funnel, stabilization_funnel
+    from funnelgrasp.funnels import approach_analysis, stabilization_analysis
     from funnelgrasp.funnels.closed_loop import reference_rates
     from funnelgrasp.funnels.stabilization import stabilization_reference_rates
 
-    report = _loop_speed(approach_funnel(), reference_rates, 5.0, quick)
+    report = _loop_speed(approach_analysis(), reference_rates, 5.0, quick)
     report["stabilize"] = _loop_speed(
-        stabilization_funnel(), stabilization_reference_rates, 1.0, quick
+        stabilization_analysis(), stabilization_reference_rates, 1.0, quick
     )
     return report
 

@@ -1,11 +1,16 @@
 """The domain-of-attraction sweep: does the domain grow with ``K_od`` (Theorem 1, Remark 1)?
 
-For each ``K_od``: the funnel's closed loop (Grasp Approach at Table II gains,
-or Grasp Stabilization on the middle object of the environment's ranges), the
-largest sampled level of the linearisation's Lyapunov function, for the
-approach the paper's ``V = zᵀ B(y) z`` (where ``B`` is positive definite, its
-largest sampled level; the paper gives no ``V`` for the force loop), and Monte-Carlo radii
-on full shells and on observer-error shells.
+It measures the domain of attraction of Theorem 1's loop (GAC + observer at
+Table II gains, no torque bound and no joint stops) or of the stabilization
+loop (force controller in tendon mode + observer on the middle object of the
+environment's ranges), in continuous time without sampling or noise, by
+Monte-Carlo shells and sampled Lyapunov levels. For each ``K_od`` a
+:class:`~funnelgrasp.funnels.analysis.LoopAnalysis` gives the largest sampled
+level of the linearisation's Lyapunov function, for the approach the paper's
+``V = zᵀ B(y) z`` (where ``B`` is positive definite, its largest sampled level;
+the paper gives no ``V`` for the force loop), and Monte-Carlo radii on full
+shells and on observer-error shells. These are analyses of the loops, not the
+supervisor's funnels.
 Writes ``doa.json``, ``doa_radius.png`` (radius against ``K_od``) and
 ``doa_slice.png`` (a 2-D slice of the domain), and prints the table.
 """
@@ -26,22 +31,23 @@ import numpy as np
 
 from funnelgrasp.checks import check_positive
 from funnelgrasp.controllers.approach import FIG2_TARGET
-from funnelgrasp.funnels.closed_loop import BatchedLoop
-from funnelgrasp.funnels.funnel import (
+from funnelgrasp.funnels.analysis import (
     DomainEstimate,
-    Funnel,
-    approach_funnel,
-    stabilization_funnel,
+    LoopAnalysis,
+    approach_analysis,
+    stabilization_analysis,
 )
+from funnelgrasp.funnels.closed_loop import BatchedLoop
 from funnelgrasp.funnels.lyapunov import paper_lyapunov, sampled_level
 from funnelgrasp.funnels.montecarlo import failing_points
 from funnelgrasp.funnels.theorem1 import KOD_LADDER, gain_conditions
 from funnelgrasp.options import option
 
-__all__ = ["DoaConfig", "format_doa", "run_doa"]
+__all__ = ["LOOPS", "DoaConfig", "format_doa", "run_doa"]
 
-FUNNELS = ("approach", "stabilize")
-#: [s] default RK4 step per funnel: the stabilization loop's friction is stiff
+#: the loops a sweep can analyse: Theorem 1's and the stabilization loop
+LOOPS = ("approach", "stabilize")
+#: [s] default RK4 step per loop: the stabilization loop's friction is stiff
 #: (a pole near −2e4 1/s at F_ref, growing with the force), so it gets half of
 #: the approach's step (docs/funnels.md)
 DEFAULT_LOOP_STEP = {"approach": 1e-4, "stabilize": 5e-5}
@@ -51,11 +57,12 @@ DEFAULT_LOOP_STEP = {"approach": 1e-4, "stabilize": 5e-5}
 class DoaConfig:
     """What a sweep runs (all of it goes into ``doa.json``)."""
 
-    funnel: str = option(
+    loop: str = option(
         "approach",
-        help="approach: GAC + observer; stabilize: force controller + observer on "
-        "the middle object of the environment's ranges",
-        choices=FUNNELS,
+        help="the closed loop analysed: approach, Theorem 1's (GAC + observer); "
+        "stabilize, the force controller (tendon) + observer on the middle object "
+        "of the environment's ranges",
+        choices=LOOPS,
     )
     kod: Sequence[float] = option(
         KOD_LADDER, help="observer gains K_od, comma-separated", unit="1/s"
@@ -67,7 +74,7 @@ class DoaConfig:
     )
     dt: float | None = option(
         None,
-        help="RK4 step; the funnel's if omitted ("
+        help="RK4 step; the loop's if omitted ("
         + ", ".join(f"{step:g} for {name}" for name, step in DEFAULT_LOOP_STEP.items())
         + ")",
         unit="s",
@@ -90,11 +97,11 @@ class DoaConfig:
     )
 
     def __post_init__(self) -> None:
-        """Validate; ``dt`` ``None`` takes the funnel's :data:`DEFAULT_LOOP_STEP`."""
-        if self.funnel not in FUNNELS:
-            raise ValueError(f"funnel must be one of {FUNNELS}, got {self.funnel!r}")
+        """Validate; ``dt`` ``None`` takes the loop's :data:`DEFAULT_LOOP_STEP`."""
+        if self.loop not in LOOPS:
+            raise ValueError(f"loop must be one of {LOOPS}, got {self.loop!r}")
         if self.dt is None:
-            self.dt = DEFAULT_LOOP_STEP[self.funnel]
+            self.dt = DEFAULT_LOOP_STEP[self.loop]
         if not self.kod or any(not (k > 0 and math.isfinite(k)) for k in self.kod):
             raise ValueError(f"kod must be positive values [1/s], got {self.kod!r}")
         if self.samples < 1:
@@ -127,22 +134,22 @@ class _Progress:
         sys.stderr.flush()
 
 
-def _make_funnel(config: DoaConfig, kod: float) -> Funnel:
-    if config.funnel == "approach":
-        return approach_funnel(target=config.target, K_od=kod)
-    return stabilization_funnel(force_reference=config.force_reference, K_od=kod)
+def _make_analysis(config: DoaConfig, kod: float) -> LoopAnalysis:
+    if config.loop == "approach":
+        return approach_analysis(target=config.target, K_od=kod)
+    return stabilization_analysis(force_reference=config.force_reference, K_od=kod)
 
 
-def _paper_estimate(funnel: Funnel, config: DoaConfig) -> dict[str, Any]:
+def _paper_estimate(analysis: LoopAnalysis, config: DoaConfig) -> dict[str, Any]:
     """The paper's ``V = zᵀ B(y) z`` for the approach loop; nothing for the others."""
-    if config.funnel != "approach":
+    if config.loop != "approach":
         return {
             "paper_B_min_eigenvalue": None,
             "paper_rho": None,
             "paper_note": "the paper gives no Lyapunov function for this loop",
             "conditions": None,
         }
-    paper = paper_lyapunov(funnel.loop, funnel.scaling)
+    paper = paper_lyapunov(analysis.loop, analysis.scaling)
     b_min = float(paper.smallest_eigenvalue(np.linspace(-math.pi, math.pi, 361)).min())
     level = sampled_level(
         paper.value, paper.rate, paper.sample, 1e3, config.lyapunov_samples, config.seed
@@ -152,13 +159,16 @@ def _paper_estimate(funnel: Funnel, config: DoaConfig) -> dict[str, Any]:
         "paper_rho": level.rho,
         "paper_note": level.note,
         "conditions": gain_conditions(
-            funnel.loop, float(np.max(np.abs(config.target))) + 1.0
+            analysis.loop, float(np.max(np.abs(config.target))) + 1.0
         ).as_dict(),
     }
 
 
 def _slice(
-    loop: BatchedLoop, funnel: Funnel, observer: DomainEstimate, config: DoaConfig
+    loop: BatchedLoop,
+    analysis: LoopAnalysis,
+    observer: DomainEstimate,
+    config: DoaConfig,
 ) -> dict[str, Any]:
     """Convergence over a plane through failing observer-error directions.
 
@@ -171,7 +181,7 @@ def _slice(
     """
     n = config.slice_points
     radius = observer.radius
-    failing = failing_points(loop, funnel.goal, observer.evidence, max_points=2)
+    failing = failing_points(loop, analysis.goal, observer.evidence, max_points=2)
     failing = failing / np.linalg.norm(failing, axis=1, keepdims=True)
     basis = np.zeros((2, loop.n_states))
     if failing.shape[0] == 0:
@@ -198,11 +208,11 @@ def _slice(
     grid_a, grid_b = np.meshgrid(axis, axis, indexing="ij")
     w = grid_a.reshape(-1, 1) * basis[0] + grid_b.reshape(-1, 1) * basis[1]
     runs = loop.simulate(
-        funnel.lyapunov.x_of_w(w),
+        analysis.lyapunov.x_of_w(w),
         config.horizon,
         config.dt,
-        funnel.lyapunov.terminal_matrix(),
-        funnel.goal.rho,
+        analysis.lyapunov.terminal_matrix(),
+        analysis.goal.rho,
     )
     return {
         "axes": axes,
@@ -228,23 +238,23 @@ def _fastest_pole_times_dt(loop: BatchedLoop, kod: float, dt: float) -> float:
 
 
 def _sweep_row(
-    funnel: Funnel, config: DoaConfig, kod: float
+    analysis: LoopAnalysis, config: DoaConfig, kod: float
 ) -> tuple[dict[str, Any], DomainEstimate]:
     """One ``K_od``'s estimates: Lyapunov level, Monte-Carlo radii, the paper's ``V``.
 
     Returns:
         The sweep's row and the observer-error shells' estimate (the slice needs it).
     """
-    lambda_dt = _fastest_pole_times_dt(funnel.loop, kod, config.dt)
-    lyapunov = funnel.estimate_lyapunov(config.lyapunov_samples, config.seed)
+    lambda_dt = _fastest_pole_times_dt(analysis.loop, kod, config.dt)
+    lyapunov = analysis.estimate_lyapunov(config.lyapunov_samples, config.seed)
     options = {
         "horizon": config.horizon,
         "dt": config.dt,
         "bisections": config.bisections,
         "r_max": config.r_max,
     }
-    full = funnel.estimate_montecarlo(config.samples, config.seed, "full", **options)
-    observer = funnel.estimate_montecarlo(
+    full = analysis.estimate_montecarlo(config.samples, config.seed, "full", **options)
+    observer = analysis.estimate_montecarlo(
         config.samples, config.seed, "observer", **options
     )
     row = {
@@ -255,11 +265,11 @@ def _sweep_row(
         "lyapunov_rho": lyapunov.level,
         "lyapunov_radius": lyapunov.radius,
         "lyapunov_samples": lyapunov.samples,
-        "goal_rho": funnel.goal.rho,
+        "goal_rho": analysis.goal.rho,
         "fastest_pole_times_dt": lambda_dt,
         "full_evidence": full.evidence,
         "observer_evidence": observer.evidence,
-        **_paper_estimate(funnel, config),
+        **_paper_estimate(analysis, config),
     }
     return row, observer
 
@@ -285,22 +295,23 @@ def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
     slice_report: dict[str, Any] | None = None
     started = time.perf_counter()
     for kod in config.kod:
-        funnel = _make_funnel(config, kod)
-        row, observer = _sweep_row(funnel, config, kod)
+        analysis = _make_analysis(config, kod)
+        row, observer = _sweep_row(analysis, config, kod)
         sweep.append(row)
         if kod == slice_kod:
-            slice_report = _slice(funnel.loop, funnel, observer, config)
+            slice_report = _slice(analysis.loop, analysis, observer, config)
         progress.step(
             f"K_od={kod:g}: r_full={row['radius_full']:.3g} r_obs={observer.radius:.3g}"
         )
     report = {
-        "funnel": config.funnel,
-        "scaling": funnel.scaling.as_dict(),
+        # the analysed loop, under the key earlier doa.json files have
+        "funnel": config.loop,
+        "scaling": analysis.scaling.as_dict(),
         "seed": config.seed,
         "sweep": sweep,
         "slice": slice_report,
         "config": asdict(config) | {"kod": list(config.kod)},
-        "loop": funnel.loop.config(),
+        "loop": analysis.loop.config(),
         "seconds": time.perf_counter() - started,
         "machine": platform.platform(),
     }
@@ -311,7 +322,7 @@ def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
 def format_doa(report: dict[str, Any]) -> str:
     """The sweep as a plain-text table."""
     lines = [
-        f"funnel {report['funnel']}, seed {report['seed']}, "
+        f"loop {report['funnel']}, seed {report['seed']}, "
         f"{report['sweep'][0]['samples']} samples per shell, scaling {report['scaling']}",
         f"{'K_od':>7} {'r_full':>8} {'r_observer':>10} {'lyap_rho':>9} {'lyap_r':>7} "
         f"{'paper_rho':>9}",
@@ -351,7 +362,7 @@ def _plot(report: dict[str, Any], out: Path) -> None:
     )
     ax.set_xlabel("observer gain K_od [1/s]")
     ax.set_ylabel("radius (scaled units)")
-    ax.set_title(f"{report['funnel']} funnel: domain against K_od")
+    ax.set_title(f"{report['funnel']} loop: domain of attraction against K_od")
     ax.legend(fontsize="small")
     fig.savefig(out / "doa_radius.png", dpi=120)
     plt.close(fig)

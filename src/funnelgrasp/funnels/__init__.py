@@ -1,4 +1,4 @@
-"""Funnels: controllers that carry the evidence of their domains of attraction.
+"""Closed-loop analyses: domains of attraction of Theorem 1's loop and the stabilization loop, evidence for funnels.
 
 - :mod:`.closed_loop`: Theorem 1's closed loop (plant + GAC + observer) as one
   compiled batched kernel, with its equilibrium, linearisation and state map.
@@ -9,21 +9,22 @@
   :func:`tune_for_domain`.
 - :mod:`.stabilization`: the Grasp Stabilization loop (plant on an object +
   contact-force controller in tendon mode + observer) in the same kernel.
-- :mod:`.funnel`: :class:`Funnel`, :func:`approach_funnel` and
-  :func:`stabilization_funnel`.
+- :mod:`.analysis`: :class:`LoopAnalysis`, one closed loop's domain of
+  attraction analysed (goal set, sampled Lyapunov level, Monte-Carlo radii),
+  built by :func:`approach_analysis` and :func:`stabilization_analysis`.
 """
 
+from funnelgrasp.funnels.analysis import (
+    DomainEstimate,
+    LoopAnalysis,
+    approach_analysis,
+    stabilization_analysis,
+)
 from funnelgrasp.funnels.closed_loop import (
     N_CLOSED_LOOP,
     STATE_NAMES,
     BatchedLoop,
     ClosedLoop,
-)
-from funnelgrasp.funnels.funnel import (
-    DomainEstimate,
-    Funnel,
-    approach_funnel,
-    stabilization_funnel,
 )
 from funnelgrasp.funnels.lyapunov import (
     LevelEstimate,
@@ -54,13 +55,13 @@ __all__ = [
     "BatchedLoop",
     "ClosedLoop",
     "DomainEstimate",
-    "Funnel",
     "LevelEstimate",
+    "LoopAnalysis",
     "MonteCarloEstimate",
     "Scaling",
     "StabilizationLoop",
     "TuningResult",
-    "approach_funnel",
+    "approach_analysis",
     "confidence_bound",
     "failing_points",
     "gain_conditions",
@@ -70,7 +71,7 @@ __all__ = [
     "region_bounds",
     "sampled_level",
     "shell_points",
-    "stabilization_funnel",
+    "stabilization_analysis",
     "terminal_set",
     "tune_for_domain",
 ]

@@ -1,4 +1,4 @@
-"""The funnels' closed loops as one compiled, batched kernel; Theorem 1's loop (plant + GAC + observer).
+"""The analysed closed loops as one compiled, batched kernel; Theorem 1's loop (plant + GAC + observer).
 
 The kernel steps any loop whose rates :func:`_rates` knows (``MODE_*``): the
 approach loop below and the stabilization loop of :mod:`.stabilization`, one
@@ -579,7 +579,7 @@ def simulate_stabilize_batch(
 
 
 class BatchedLoop(abc.ABC):
-    """What every funnel's closed loop offers on top of the compiled kernel.
+    """What every analysed closed loop offers on top of the compiled kernel.
 
     Subclasses set :attr:`state_names`, :attr:`units` (the :class:`Scaling`
     unit of each column of ``z``), :attr:`z_of_x` (the linear part of

@@ -288,7 +288,7 @@ def failing_points(
     """The scaled points ``w`` that did not converge on the failing shells of an estimate.
 
     ``evidence`` is a :meth:`MonteCarloEstimate.as_dict` (a Monte-Carlo
-    :class:`~funnelgrasp.funnels.funnel.DomainEstimate`'s ``evidence``): each
+    :class:`~funnelgrasp.funnels.analysis.DomainEstimate`'s ``evidence``): each
     failing shell is drawn again from its seed and simulated again with the
     estimate's horizon and step. Smallest shell first; empty when none failed.
     With ``max_points``, no further shell is simulated once that many are found.

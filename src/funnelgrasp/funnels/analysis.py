@@ -1,13 +1,16 @@
-"""A funnel: a controller with its goal set, its domain estimates, and their evidence.
+"""An analysis of one closed loop's domain of attraction; its results are evidence for a funnel.
 
-A :class:`Funnel` wraps a closed loop (controller + observer + plant, the
-state of Theorem 1), its terminal *goal* set (a sampled level set of the
-linearisation's Lyapunov function) and a list of :class:`DomainEstimate`.
+A :class:`LoopAnalysis` takes a closed loop (controller + observer + plant,
+continuous time: Theorem 1's loop or the stabilization loop), its terminal
+*goal* set (a sampled level set of the linearisation's Lyapunov function) and
+a list of :class:`DomainEstimate` (sampled Lyapunov levels, Monte-Carlo radii).
 Membership is tested on closed-loop states ``X`` (:mod:`.closed_loop`) in the
 scaled coordinates ``w = z / scale`` of a documented
 :class:`~funnelgrasp.funnels.lyapunov.Scaling`, with a margin in the same
-units. At run time the true state is unknown: a supervisor passes its
-estimate and a margin that covers the estimation error.
+units. The estimates are of the loop's model, not a funnel a supervisor runs:
+a funnel may cite them as its evidence. At run time the true state is
+unknown, so a caller passes its estimate and a margin that covers the
+estimation error.
 """
 
 from __future__ import annotations
@@ -28,7 +31,12 @@ from funnelgrasp.funnels.lyapunov import (
 from funnelgrasp.funnels.montecarlo import TerminalSet, montecarlo_radius, terminal_set
 from funnelgrasp.funnels.stabilization import StabilizationLoop
 
-__all__ = ["DomainEstimate", "Funnel", "approach_funnel", "stabilization_funnel"]
+__all__ = [
+    "DomainEstimate",
+    "LoopAnalysis",
+    "approach_analysis",
+    "stabilization_analysis",
+]
 
 Array = npt.NDArray[np.float64]
 KINDS = ("lyapunov", "montecarlo")
@@ -68,11 +76,11 @@ class DomainEstimate:
         return asdict(self)
 
 
-class Funnel:
-    """A closed loop with its goal set and measured domains of attraction.
+class LoopAnalysis:
+    """A closed loop's domain of attraction, analysed: its goal set, its sampled Lyapunov level and Monte-Carlo radii.
 
     Args:
-        name: The funnel's name (``"approach"``).
+        name: The loop's name (``"approach"``, ``"stabilize"``).
         loop: The closed loop.
         scaling: Units of the scaled coordinates.
         goal_fraction: The goal set is this fraction of the largest sampled
@@ -103,12 +111,12 @@ class Funnel:
         domains = ", ".join(
             f"{d.kind}/{d.directions} r={d.radius:.3g}" for d in self.domains
         )
-        return f"Funnel({self.name!r}, [{domains}])"
+        return f"LoopAnalysis({self.name!r}, [{domains}])"
 
     # ------------------------------------------------------------ state map
     @property
     def equilibrium(self) -> Array:
-        """The closed-loop equilibrium ``X*`` (the funnel's goal point)."""
+        """The closed-loop equilibrium ``X*`` (the goal set's centre)."""
         return self.loop.equilibrium()
 
     def state_map(self, x: npt.ArrayLike) -> Array:
@@ -189,20 +197,20 @@ class Funnel:
         return estimate
 
 
-def approach_funnel(loop: ClosedLoop | None = None, **kwargs: Any) -> Funnel:
-    """The Grasp Approach funnel: GAC + observer holding a target (Table II gains by default).
+def approach_analysis(loop: ClosedLoop | None = None, **kwargs: Any) -> LoopAnalysis:
+    """The analysis of Theorem 1's loop: GAC + observer holding a target (Table II gains by default).
 
     Args:
         loop: The closed loop; ``ClosedLoop(**kwargs)`` if ``None``.
         **kwargs: :class:`ClosedLoop` arguments (``target``, ``K_od``, ...).
     """
-    return Funnel("approach", loop if loop is not None else ClosedLoop(**kwargs))
+    return LoopAnalysis("approach", loop if loop is not None else ClosedLoop(**kwargs))
 
 
-def stabilization_funnel(
+def stabilization_analysis(
     loop: StabilizationLoop | None = None, **kwargs: Any
-) -> Funnel:
-    """The Grasp Stabilization funnel: force controller (tendon) + observer pressing on an object.
+) -> LoopAnalysis:
+    """The analysis of the stabilization loop: force controller (tendon) + observer pressing on an object.
 
     Args:
         loop: The closed loop; ``StabilizationLoop(**kwargs)`` if ``None``
@@ -210,6 +218,6 @@ def stabilization_funnel(
         **kwargs: :class:`StabilizationLoop` arguments (``obj``,
             ``force_reference``, ``K_od``, ...).
     """
-    return Funnel(
+    return LoopAnalysis(
         "stabilize", loop if loop is not None else StabilizationLoop(**kwargs)
     )
