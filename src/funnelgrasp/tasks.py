@@ -41,6 +41,7 @@ __all__ = [
     "OBS_Q_P",
     "OBS_TARGET",
     "OBS_VELOCITY",
+    "OUTSIDE_RANGES",
     "PHASES",
     "SLIDE_DIRECTION",
     "TASKS",
@@ -270,6 +271,22 @@ class ObjectRanges:
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready ``dict`` (:meth:`from_dict` reads it back)."""
         return dataclass_to_data(self)
+
+
+#: Objects past the training ranges in every physical property, on one side
+#: (stiffer, heavier, larger, more damped, more slippery, a stiffer slide);
+#: where the object sits and the task's references stay in the training
+#: ranges. The evaluations' "outside" objects, and the stiffest objects the
+#: grasp's close is designed for.
+OUTSIDE_RANGES = ObjectRanges(
+    radius=(0.03, 0.04),
+    contact_stiffness=(5e4, 1e5),
+    contact_damping=(2.0, 4.0),
+    friction=(0.2, 0.3),
+    mass=(0.1, 0.2),
+    slide_stiffness=(50.0, 80.0),
+    slide_damping=(5.0, 8.0),
+)
 
 
 def closing_direction(model: FingerModel, tension: float) -> npt.NDArray[np.float64]:

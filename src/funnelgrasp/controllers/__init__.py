@@ -8,18 +8,21 @@ from funnelgrasp.controllers.estimators import (
     measured_contact_torque,
 )
 from funnelgrasp.controllers.force import ContactForceController
+from funnelgrasp.controllers.grasp import GraspControllers
 from funnelgrasp.controllers.manipulation import ManipulationController
-from funnelgrasp.controllers.reference import MinimumJerkReference
+from funnelgrasp.controllers.reference import MinimumJerkReference, RampReference
 
 __all__ = [
     "ACTION_BOUNDS",
     "FIG2_TARGET",
     "ContactForceController",
     "GraspApproachController",
+    "GraspControllers",
     "ManipulationController",
     "MinimumJerkReference",
     "NonlinearObserver",
     "NumericalDifferentiator",
+    "RampReference",
     "TendonActuation",
     "measured_contact_torque",
 ]

@@ -10,7 +10,7 @@ import numpy.typing as npt
 from funnelgrasp.controllers.base import Feedback, PIDController
 from funnelgrasp.controllers.estimators import NonlinearObserver, VelocityEstimator
 from funnelgrasp.controllers.gains import TABLE_II, diagonal_gain, scalar_gain
-from funnelgrasp.controllers.reference import MinimumJerkReference
+from funnelgrasp.controllers.reference import MinimumJerkReference, RampReference
 from funnelgrasp.plant import FingerParams
 from funnelgrasp.sim.closed_loop import Measurement
 
@@ -29,7 +29,9 @@ class GraspApproachController(PIDController):
     with ``x̃₁ = y − q_ref(t)`` (eqs. 16–17 as printed: the damping acts on the
     estimated velocity, not on the velocity error). ``q_ref`` moves from the
     first measured pose (or ``start``) to ``target`` in ``duration`` seconds
-    with minimum jerk and then holds. Gains are diagonal; Table II's by default.
+    with minimum jerk and then holds, or, given ``speed``, along a straight
+    ramp at that constant speed (a close whose impact is bounded,
+    :mod:`~.impact`). Gains are diagonal; Table II's by default.
 
     At the closed-loop equilibrium the integrator holds whatever constant torque
     ``τ_u`` the model does not know (a disturbance ``τ_e``, the part of the
@@ -42,8 +44,10 @@ class GraspApproachController(PIDController):
     Args:
         params: The finger.
         target: Target pose [rad], ``(2,)`` or ``(N, 2)``.
-        duration: Length of the move [s].
+        duration: Length of the move [s] (the minimum-jerk move).
         start: Start pose [rad]; the first measurement if ``None``.
+        speed: If given, the reference ramps to ``target`` at this constant
+            speed [rad/s] instead (``duration`` is then unused).
         K_cp: Proportional gain [N·m/rad].
         K_cd: Damping gain [N·m·s/rad].
         K_ci: Integral gain [N·m/(rad·s)].
@@ -67,6 +71,7 @@ class GraspApproachController(PIDController):
         action_mode: str = "joint_torque",
         action_bound: float | None = None,
         integrator_limit: float = 1.0,
+        speed: float | None = None,
     ) -> None:
         """Validate the gains and the reference."""
         super().__init__(params, estimator, action_mode, action_bound, integrator_limit)
@@ -80,12 +85,18 @@ class GraspApproachController(PIDController):
             )
         self.duration = scalar_gain("duration", duration, "s")
         self.start = None if start is None else np.asarray(start, dtype=np.float64)
-        self.reference: MinimumJerkReference | None = None
+        self.speed = None if speed is None else scalar_gain("speed", speed, "rad/s")
+        self.reference: MinimumJerkReference | RampReference | None = None
 
     def _start(self, t: float, measurement: Measurement) -> None:
         start = np.atleast_2d(measurement.q) if self.start is None else self.start
         self.tracking_error = np.atleast_2d(measurement.q) - start
-        self.reference = MinimumJerkReference(start, self.target, self.duration, t0=t)
+        if self.speed is not None:
+            self.reference = RampReference(start, self.target, self.speed, t0=t)
+        else:
+            self.reference = MinimumJerkReference(
+                start, self.target, self.duration, t0=t
+            )
 
     def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
         """See :meth:`PIDController.feedback`."""

@@ -61,6 +61,11 @@ class ContactForceController(PIDController):
             is taken on [s] (:class:`~.base.PIDController`; 0, the paper's
             raw measurement, by default): with a noisy sensor the proportional
             term otherwise turns the sensor's noise into tension noise.
+        reference_rate: If given, the reference moves from the force
+            measured at the first sample to ``force_reference`` at most this
+            fast [N/s] (the paper's step by default): a movable object is
+            then pushed along its slide slowly, so that it does not overshoot
+            the displacement its spring asks for.
     """
 
     def __init__(
@@ -76,6 +81,7 @@ class ContactForceController(PIDController):
         action_bound: float | None = None,
         integrator_limit: float = 1.0,
         force_time_constant: float = 0.0,
+        reference_rate: float | None = None,
     ) -> None:
         """Validate the gains and the reference."""
         super().__init__(
@@ -96,19 +102,37 @@ class ContactForceController(PIDController):
                 f"force_reference must be non-negative and finite [N], got {force_reference!r}"
             )
         self.force_reference = reference
+        if reference_rate is not None and not (
+            reference_rate > 0 and np.isfinite(reference_rate)
+        ):
+            raise ValueError(
+                f"reference_rate must be positive and finite [N/s], got {reference_rate!r}"
+            )
+        self.reference_rate = reference_rate
+        self._ramp: tuple[float, Array] | None = None  # (t0, the force it starts from)
         self.force_error = np.zeros(1)
         self.hold_pose = np.zeros((1, 2))
 
     def _start(self, t: float, measurement: Measurement) -> None:
         self.hold_pose = np.atleast_2d(measurement.q).copy()
         self.force_error = self.force - self.force_reference
+        self._ramp = None  # set at the first sample (after a handover's filter)
+
+    def reference(self, t: float) -> Array:
+        """``F_ref`` at time ``t`` [N]: the ramp from the first sample's force, if any."""
+        if self.reference_rate is None:
+            return self.force_reference
+        if self._ramp is None:
+            self._ramp = (t, self.force.copy())
+        t0, start = self._ramp
+        step = self.reference_rate * max(t - t0, 0.0)
+        return start + np.clip(self.force_reference - start, -step, step)
 
     def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
         """See :meth:`PIDController.feedback`."""
         q = np.atleast_2d(measurement.q)
-        self.force_error = (
-            self._filtered_force(t, measurement) - self.force_reference
-        )  # F̃
+        reference = self.reference(t)
+        self.force_error = self._filtered_force(t, measurement) - reference  # F̃
         direction = self.model.contact_jacobian(q)[..., 1, :]  # J_cᵀ [0, 1]
         direction = direction / np.linalg.norm(direction, axis=-1, keepdims=True)
         error = self.force_error[..., None] * direction  # along n only

@@ -1,4 +1,4 @@
-"""Smooth references for the approach: minimum-jerk moves between poses."""
+"""References for the approach: minimum-jerk moves between poses, and constant-speed ramps."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["MinimumJerkReference"]
+__all__ = ["MinimumJerkReference", "RampReference"]
 
 Array = npt.NDArray[np.float64]
 
@@ -52,3 +52,51 @@ class MinimumJerkReference:
         s, ds, dds = self._phase(t)
         delta = np.asarray(self.goal) - np.asarray(self.start)
         return np.asarray(self.start) + s * delta, ds * delta, dds * delta
+
+
+@dataclass(frozen=True)
+class RampReference:
+    """A straight move from ``start`` to ``goal`` at a constant ``speed``, then a hold.
+
+    ``q(t) = start + (goal − start) min(1, speed (t − t0) / |goal − start|)``:
+    the speed along the path never exceeds ``speed``, which is what bounds the
+    impact of a close on an object whose place is unknown
+    (:mod:`~funnelgrasp.controllers.impact`). The velocity jumps at both ends;
+    the GAC acts on the position error only, so the jump is smoothed by the loop.
+
+    Attributes:
+        start: Start pose ``(..., 2)`` [rad].
+        goal: Goal pose ``(..., 2)`` [rad].
+        speed: Speed along the path [rad/s].
+        t0: When the move starts [s].
+    """
+
+    start: Array
+    goal: Array
+    speed: float
+    t0: float = 0.0
+
+    def __post_init__(self) -> None:
+        """Validate the speed."""
+        if not (np.isfinite(self.speed) and self.speed > 0):
+            raise ValueError(
+                f"speed must be positive and finite [rad/s], got {self.speed!r}"
+            )
+
+    @property
+    def duration(self) -> float:
+        """How long the move takes [s] (the longest of a batch)."""
+        length = np.linalg.norm(np.asarray(self.goal) - np.asarray(self.start), axis=-1)
+        return float(np.max(length)) / self.speed
+
+    def __call__(self, t: float) -> tuple[Array, Array, Array]:
+        """Position [rad], velocity [rad/s] and acceleration [rad/s²] at time ``t`` [s]."""
+        delta = np.asarray(self.goal) - np.asarray(self.start)
+        length = np.linalg.norm(delta, axis=-1, keepdims=True)
+        travelled = self.speed * max(t - self.t0, 0.0)
+        share = np.minimum(1.0, travelled / np.maximum(length, 1e-300))
+        moving = (share < 1.0) & (t > self.t0)
+        velocity = np.where(
+            moving, delta / np.maximum(length, 1e-300) * self.speed, 0.0
+        )
+        return np.asarray(self.start) + share * delta, velocity, np.zeros_like(delta)
