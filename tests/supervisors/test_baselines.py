@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import funnelgrasp  # noqa: F401  (registers the env)
-from funnelgrasp.supervisors import ApproachOnly, GraspControllers, TimedSwitching
+from funnelgrasp.controllers import GraspControllers
+from funnelgrasp.supervisors import ApproachOnly, EventSwitching, TimedSwitching
 
 
 def _episode(policy, seed: int, task: str = "full"):
@@ -47,6 +48,32 @@ def test_approach_only_never_leaves_the_approach() -> None:
     )  # it never stabilizes nor manipulates
 
 
+def test_event_switching_follows_the_touch_and_the_task() -> None:
+    """Preshape, close, the hold at the measured touch, then the task's phases, in order."""
+    policy = EventSwitching()
+    env = gym.make("UnderactuatedFinger-v0", task="full")
+    obs, _ = env.reset(seed=2)
+    start, touched_at, phases = True, None, []
+    while True:
+        action, _ = policy.predict(obs, episode_start=start)
+        start = False
+        obs, _, terminated, truncated, info = env.step(action)
+        phases.append((info["time"], info["phase"]))
+        if touched_at is None and info["contact_force"] > 0.05:
+            touched_at = info["time"]
+        if terminated or truncated:
+            break
+    log = policy.switch_log()
+    names = [e["destination"] for e in log]
+    assert names == ["preshape", "close", "hold", "stabilize", "manipulate"], names
+    # the hold starts after the true touch (the measured force is filtered), soon
+    assert 0.0 < log[2]["time"] - touched_at < 0.03
+    # each later switch follows the task's phase by one sample
+    stabilize_at = next(t for t, p in phases if p == "stabilize")
+    assert log[3]["time"] == pytest.approx(stabilize_at, abs=1e-9)
+    assert info["termination_reason"] == "success"
+
+
 def test_episode_start_resets_the_episode_and_runs_repeat() -> None:
     """Same seed, same actions: the policy holds no state across episode starts."""
     policy = TimedSwitching()
@@ -64,3 +91,5 @@ def test_bad_arguments_name_themselves() -> None:
         ApproachOnly(control_dt=0.0)
     with pytest.raises(ValueError, match="observation"):
         ApproachOnly().predict(np.zeros((2, 8)))
+    with pytest.raises(ValueError, match=r"touch_threshold.*\[N\]"):
+        EventSwitching(touch_threshold=-1.0)

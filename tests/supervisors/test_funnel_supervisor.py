@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import gymnasium as gym
@@ -9,10 +10,10 @@ import numpy as np
 import pytest
 
 import funnelgrasp  # noqa: F401  (registers the env)
+from funnelgrasp.funnels import FEATURES, Box, Funnel, GraspEstimator, grasp_funnels
 from funnelgrasp.plant.sensors import default_sensors
-from funnelgrasp.supervisors import Box, FunnelSupervisor, GraspFunnel, grasp_funnels
-from funnelgrasp.supervisors.estimate import FEATURES, GraspEstimator
-from funnelgrasp.supervisors.supervisor import DEFAULT_MARGIN
+from funnelgrasp.supervisors import FunnelSupervisor
+from funnelgrasp.supervisors.supervisor import PROPOSED_MARGIN
 
 
 def _env(noise_scale: float = 1.0) -> gym.Env:
@@ -39,25 +40,26 @@ def _run(supervisor: FunnelSupervisor, env: gym.Env, seed: int, check=None) -> d
 
 
 # -- verify ------------------------------------------------------------------------
-def test_the_grasp_chain_verifies_with_the_runtime_margin() -> None:
-    report = FunnelSupervisor().verify(samples=500, seed=1)
+@pytest.mark.parametrize("noise_scale", [1.0, 10.0])
+def test_the_grasp_chain_verifies_with_the_measured_margins(noise_scale) -> None:
+    """Both stored sensor settings: every handover and every goal, with their margins."""
+    supervisor = FunnelSupervisor(sensors=default_sensors(noise_scale))
+    report = supervisor.verify(samples=500, seed=1)
     assert report.ok, str(report)
+    names = ["preshape", "approach", "hold", "stabilize", "manipulate"]
     assert [(r.kind, r.source, r.destination) for r in report.relations] == [
-        ("prepares", "preshape", "approach"),
-        ("prepares", "approach", "stabilize"),
-        ("prepares", "stabilize", "manipulate"),
-        ("keeps", "preshape", "preshape"),
-        ("keeps", "approach", "approach"),
-        ("keeps", "stabilize", "stabilize"),
-        ("keeps", "manipulate", "manipulate"),
+        *(("prepares", a, b) for a, b in itertools.pairwise(names)),
+        *(("keeps", a, a) for a in names),
     ]
     assert all(r.slack >= 0 and r.inside == r.samples == 500 for r in report.relations)
+    # the margins are the stored evidence's, per funnel, and they follow the sensors
+    assert report.margin == {f.name: f.evidence["margin"] for f in supervisor.funnels}
 
 
 def test_verify_names_the_relation_that_fails_and_why() -> None:
     """A goal that reaches forces the next domain does not take: the report says so."""
-    preshape, approach, stabilize, manipulate = grasp_funnels()
-    hard_press = GraspFunnel(
+    preshape, approach, hold, stabilize, manipulate = grasp_funnels()
+    hard_press = Funnel(
         "hard-press",
         domain=Box({"force": (0.05, 3.0)}),
         # forces beyond manipulate's domain (2.9 N less twice the margin)
@@ -66,7 +68,8 @@ def test_verify_names_the_relation_that_fails_and_why() -> None:
         ),
         make=stabilize.make,
     )
-    report = FunnelSupervisor([preshape, approach, hard_press, manipulate]).verify(200)
+    chain = [preshape, approach, hold, hard_press, manipulate]
+    report = FunnelSupervisor(chain, margin=PROPOSED_MARGIN).verify(200)
     assert not report.ok
     assert [(r.source, r.destination) for r in report.failing] == [
         ("hard-press", "manipulate")
@@ -81,28 +84,37 @@ def test_verify_names_the_relation_that_fails_and_why() -> None:
 
 def test_verify_is_exact_where_samples_would_miss() -> None:
     """A goal 0.05 mN past the bound, and one unbounded towards it: both fail."""
-    _, approach, stabilize, _ = grasp_funnels()
-    entry = stabilize.domain.bounds["force"][0] + 2 * DEFAULT_MARGIN["force"]
+    _, approach, hold, _, _ = grasp_funnels()
+    entry = hold.domain.bounds["force"][0] + 2 * PROPOSED_MARGIN["force"]
     for low in (entry - 5e-5, -math.inf):
         goal = Box({"force": (low, 0.3), "speed": (0.0, 0.5)})
-        sliver = GraspFunnel("sliver", approach.domain, goal, approach.make)
-        relation = FunnelSupervisor([sliver, stabilize]).verify(50).relations[0]
+        sliver = Funnel("sliver", approach.domain, goal, approach.make)
+        supervisor = FunnelSupervisor([sliver, hold], margin=PROPOSED_MARGIN)
+        relation = supervisor.verify(50).relations[0]
         assert not relation.holds
         assert relation.tightest == "force"
         assert relation.slack == pytest.approx(low - entry, abs=1e-9)
 
 
 def test_a_margin_wider_than_the_slack_breaks_the_relations() -> None:
-    """The margin is part of the check: at 0.04 N of force margin (not 0.03) the
-    approach's goal (up to 0.63 N) leaves the stabilization's entry (0.7 N less
-    twice the margin), and the stabilization's goal (F_ref ± 0.03 N, F_ref ≥ 0.1 N)
-    leaves the manipulation's entry (0.005 N plus twice the margin) and its own
-    domain (0.035 N plus the margin)."""
-    assert FunnelSupervisor(margin=DEFAULT_MARGIN).verify(100).ok
-    wide = FunnelSupervisor(margin={**DEFAULT_MARGIN, "force": 0.04}).verify(100)
-    assert [(r.kind, r.source, r.destination) for r in wide.failing] == [
-        ("prepares", "approach", "stabilize"),
-        ("prepares", "stabilize", "manipulate"),
+    """The margin is part of the check. At 0.14 N of force margin for every funnel
+    (the proposal's 0.03 N verifies):
+
+    - the approach's goal (from 0.31 N) leaves the hold's entry (0.035 N plus
+      twice the margin);
+    - the hold's goal (0.17–0.33 N) leaves its own domain (from 0.035 N plus
+      the margin) and the stabilization's entry (``force_error`` up to 0.5 N
+      less twice the margin, with ``F_ref`` from 0.1 N);
+    - the stabilization's goal (``F_ref`` ± 0.03 N, up to 0.63 N) leaves its own
+      domain (up to 0.75 N less the margin).
+    """
+    assert FunnelSupervisor(margin=PROPOSED_MARGIN).verify(100).ok
+    wide = {**PROPOSED_MARGIN, "force": 0.14, "force_error": 0.14}
+    report = FunnelSupervisor(margin=wide).verify(100)
+    assert [(r.kind, r.source, r.destination) for r in report.failing] == [
+        ("prepares", "approach", "hold"),
+        ("prepares", "hold", "stabilize"),
+        ("keeps", "hold", "hold"),
         ("keeps", "stabilize", "stabilize"),
     ]
 
@@ -133,8 +145,8 @@ def test_the_running_funnel_contains_the_estimate_unless_none_does() -> None:
 
 
 def test_a_higher_funnel_must_hold_its_domain_for_the_dwell() -> None:
-    """Feed estimates by hand: the approach → stabilize handover comes ``dwell`` after
-    the first sample at which stabilize's domain holds the estimate with the entry band."""
+    """Feed estimates by hand: the approach → hold handover comes ``dwell`` after
+    the first sample at which the hold's domain holds the estimate with the entry band."""
     for dwell in (0.004, 0.01):
         supervisor = FunnelSupervisor(dwell=dwell)
         obs = np.zeros(8, dtype=np.float32)
@@ -143,14 +155,14 @@ def test_a_higher_funnel_must_hold_its_domain_for_the_dwell() -> None:
         obs[3], obs[4] = 0.3, 0.006
         supervisor.predict(obs, episode_start=True)
         assert supervisor.active == "approach"
-        obs[2] = 0.3  # touching, well inside stabilize's domain
+        obs[2] = 0.4  # touching, well inside the hold's domain
         first = None
         while supervisor.active == "approach":
             supervisor.predict(obs)
             if first is None and supervisor.contains(2, supervisor.estimate, 1.0):
                 first = supervisor.time
             assert supervisor.time < 0.2
-        assert supervisor.switches[-1].destination == "stabilize"
+        assert supervisor.switches[-1].destination == "hold"
         assert supervisor.switches[-1].time - first == pytest.approx(dwell, abs=1e-9)
 
 
@@ -162,19 +174,19 @@ def test_hysteresis_keeps_noise_at_a_boundary_from_chattering() -> None:
     from 0.06 N. The measured force ramps through the boundary with 30 mN of
     noise (three times the default sensor's).
     """
-    _, approach, stabilize, _ = grasp_funnels()
+    _, approach, _, stabilize, _ = grasp_funnels()
 
     def switches(seed: int, **settings) -> int:
-        a = GraspFunnel(
+        a = Funnel(
             "a",
             Box({"force": (-math.inf, 0.5)}),
             Box({"force": (0.1, 0.4)}),
             approach.make,
         )
-        b = GraspFunnel(
+        b = Funnel(
             "b", Box({"force": (0.06, 3.0)}), Box({"force": (0.2, 0.4)}), stabilize.make
         )
-        supervisor = FunnelSupervisor([a, b], **settings)
+        supervisor = FunnelSupervisor([a, b], margin=PROPOSED_MARGIN, **settings)
         obs = np.zeros(8, dtype=np.float32)
         obs[0:2] = supervisor.controllers.model.static_equilibrium(1.2)
         obs[3], obs[4] = 0.3, 0.006
@@ -199,7 +211,7 @@ def test_switches_stay_few_under_ten_times_the_noise() -> None:
     env = _env(noise_scale=10.0)
     counts = []
     for seed in range(3):
-        supervisor = FunnelSupervisor()
+        supervisor = FunnelSupervisor(sensors=default_sensors(10.0))
         _run(supervisor, env, seed)
         counts.append(len(supervisor.switches))
     assert max(counts) <= 150, counts
@@ -224,15 +236,16 @@ def test_an_episode_does_not_depend_on_the_one_before() -> None:
 
 
 def test_fixed_seeds_complete_the_full_task() -> None:
+    """Seeds 0–5 in a row (the failing seeds of 200 are counted by the expensive
+    regression test of the headline figures, not skipped here)."""
     supervisor = FunnelSupervisor()
     env = _env()
-    # seed 4 is one of the 6 in 200 that fail (README): an impact after the handover
-    for seed in (0, 1, 2, 3, 5):
+    for seed in range(6):
         info = _run(supervisor, env, seed)
         assert info["termination_reason"] == "success", (seed, supervisor.switch_log())
         names = [s.destination for s in supervisor.switches]
         # the chain in order, a fall back or two allowed (a slipping contact)
-        assert names[:3] == ["preshape", "approach", "stabilize"], names
+        assert names[:4] == ["preshape", "approach", "hold", "stabilize"], names
         assert names[-1] == "manipulate"
         assert len(names) <= 8, names
         assert all(math.isfinite(s.time) and s.reason for s in supervisor.switches)
@@ -240,27 +253,40 @@ def test_fixed_seeds_complete_the_full_task() -> None:
 
 def test_a_user_funnel_joins_the_chain() -> None:
     """Any object with the interface composes; the supervisor runs it."""
-    preshape, approach, stabilize, manipulate = grasp_funnels()
+    preshape, approach, hold, stabilize, manipulate = grasp_funnels()
 
-    class Hold:  # the manipulation's controller, held once the object is near s*
-        name = "hold"
+    class Finish:  # the manipulation's controller, held once the object is near s*
+        name = "finish"
         domain = Box(
             {
-                "travel_error": (-3e-3, 3e-3),
+                # near s*: the travel's measured margin while manipulating is
+                # millimetres (the contact's penetration changes with the force)
+                "travel_error": (-0.02, 0.02),
                 "force": (0.05, 2.9),
                 "manipulating": (1.0, 1.0),
             }
         )
         goal = manipulate.goal
-        evidence = {"kind": "test"}
+        # the manipulation's controller: its measured margins (a proposal's box)
+        evidence = {"status": "proposal", "margin": manipulate.evidence["margin"]}
 
         def controller(self, obs, estimator):
             return manipulate.controller(obs, estimator)
 
-    supervisor = FunnelSupervisor([preshape, approach, stabilize, manipulate, Hold()])
-    assert supervisor.verify(100).relations[-1].destination == "hold"
+    chain = [preshape, approach, hold, stabilize, manipulate, Finish()]
+    supervisor = FunnelSupervisor(chain)
+    assert supervisor.verify(100).relations[-1].destination == "finish"
+    assert supervisor.margin["finish"] == manipulate.evidence["margin"]
     _run(supervisor, _env(), seed=0)
-    assert "hold" in [s.destination for s in supervisor.switches]
+    assert "finish" in [s.destination for s in supervisor.switches]
+    # a funnel without margins is checked with the widest measured ones
+    bare = Funnel("bare", Finish.domain, Finish.goal, manipulate.make)
+    widest = {
+        name: max(f.evidence["margin"][name] for f in chain[:-1])
+        for name in chain[0].evidence["margin"]
+    }
+    margins = FunnelSupervisor([*chain[:-1], bare]).margin["bare"]
+    assert margins == {k: v for k, v in widest.items() if v}
 
 
 def test_bad_arguments_name_themselves() -> None:
@@ -277,7 +303,9 @@ def test_bad_arguments_name_themselves() -> None:
     with pytest.raises(ValueError, match="name must be one of the funnels"):
         FunnelSupervisor().build("bogus", np.zeros(8))
     with pytest.raises(TypeError, match="domain must be a Box"):
-        GraspFunnel("x", {"force": (0, 1)}, Box(), grasp_funnels()[0].make)
+        Funnel("x", {"force": (0, 1)}, Box(), grasp_funnels()[0].make)
+    with pytest.raises(ValueError, match="margin must be given"):
+        FunnelSupervisor([Funnel("x", Box(), Box(), grasp_funnels()[0].make)])
     with pytest.raises(ValueError, match="unknown feature 'forse'"):
         Box({"forse": (0.0, 1.0)})
     with pytest.raises(ValueError, match=r"bounds\['force'\].*\[N\]"):

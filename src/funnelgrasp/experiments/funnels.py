@@ -1,18 +1,26 @@
-"""Measure the grasp funnels' domains: run each controller alone from sampled starts inside its domain.
+"""Measure the grasp funnels' evidence: margins from the estimate's errors, domains from sampled starts.
 
-``funnelgrasp funnels --samples N --seed S --out DIR`` checks the supervisor's
-composition (``verify()``) and, for each of the grasp's four funnels, draws
-``N`` start states whose **true** features lie inside the funnel's domain
-(:mod:`funnelgrasp.supervisors.estimate`), each with a fresh unknown object
-from the environment's ranges, runs the funnel's controller alone with the
-default sensors, and counts the starts from which the true state reaches the
-funnel's goal before the horizon without failing. The controller's observer
-starts at the true velocity plus an error inside the supervisor's speed
-margin, as it would after a handover. ``DIR/funnels.json`` holds every start,
-its outcome, and a one-sided 95 % Clopper–Pearson lower bound on the
-probability that a start drawn so reaches the goal. Each controller is
-entered as the supervisor enters it, by a bumpless handover
-(``PIDController.take_over``) from one that held the start pose.
+``funnelgrasp funnels --noise-scale S --samples N --seed K [--store]`` measures,
+for the sensors ``default_sensors(S)``:
+
+1. **the runtime margins**: full-task episodes of the supervisor, the estimate
+   compared with the true state at every sample (from 20 ms after each switch:
+   the filters' settling, which the handover's dwell and entry band cover),
+   per running funnel and feature; the margins are the 99th percentiles;
+2. **each funnel's domain**: ``N`` start states whose *true* features lie in
+   the funnel's proposed domain (:mod:`funnelgrasp.funnels.grasp`), each with a
+   fresh unknown object, the controller entered by a bumpless handover
+   (``PIDController.take_over``) from one that held the start pose, its
+   observer off the true velocity by up to the measured speed margin; a start
+   counts as reached when the true state holds the funnel's goal for the
+   supervisor's dwell before the horizon, without failing. The record keeps
+   every start, its outcome, and a one-sided 95 % Clopper–Pearson lower bound
+   on the probability that a start drawn so reaches the goal;
+3. **the composition**: ``verify()`` with the measured margins.
+
+``DIR/funnels.json`` holds all of it; ``--store`` also writes it into the
+package (``funnelgrasp/funnels/data/grasp-noise-S.json``), where the supervisor
+built for those sensors loads it (:mod:`funnelgrasp.funnels.evidence`).
 
 How each funnel's starts are drawn (the domain's box intersected with what a
 start of that kind can be):
@@ -22,15 +30,16 @@ start of that kind can be):
   ``full``), before the object (rest tension below the one at which the closing
   finger first touches it: a free pose past the object is one a grasp reaches
   only by missing it);
-- ``stabilize``: the environment's ``stabilize`` starts (pressing the object at a
-  drawn force) with a drawn velocity; the goal's "task asks for manipulation"
-  is the task's own success (the force held for its dwell);
+- ``hold``, ``stabilize``: the environment's ``stabilize`` starts (pressing a
+  fixed object at a drawn force) with a drawn velocity; the goal's "task asks
+  for manipulation" is the task's own success (the force held for its dwell);
 - ``manipulate``: the ``manipulate`` starts with a drawn velocity; the goal is
   the task's success.
 """
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import math
 import time
@@ -43,16 +52,31 @@ from scipy import stats
 
 from funnelgrasp.controllers import GraspApproachController
 from funnelgrasp.controllers.base import PIDController
+from funnelgrasp.controllers.grasp import GraspControllers
 from funnelgrasp.experiments.evaluate import make_env
-from funnelgrasp.options import option
-from funnelgrasp.sim.closed_loop import Measurement
-from funnelgrasp.supervisors import (
+from funnelgrasp.funnels import (
+    GRASP_FUNNELS,
+    PROPOSAL,
+    Funnel,
     FunnelLike,
-    FunnelSupervisor,
     GraspEstimator,
+    MissingEvidence,
     grasp_funnels,
+    proposed_funnels,
 )
-from funnelgrasp.supervisors.estimate import FEATURES, complete
+from funnelgrasp.funnels.estimate import FEATURES, complete
+from funnelgrasp.funnels.evidence import (
+    EVIDENCE_FORMAT,
+    fingerprint,
+    measure_command,
+    sensor_record,
+    store_evidence,
+)
+from funnelgrasp.options import option
+from funnelgrasp.plant.sensors import default_sensors
+from funnelgrasp.sim.closed_loop import Measurement
+from funnelgrasp.supervisors import FunnelSupervisor
+from funnelgrasp.supervisors.supervisor import PROPOSED_MARGIN
 from funnelgrasp.tasks import (
     OBS_FORCE,
     OBS_FORCE_REFERENCE,
@@ -69,23 +93,51 @@ __all__ = [
     "FunnelsConfig",
     "estimate_errors",
     "format_funnels",
+    "learned_chain",
+    "learned_evidence_path",
+    "load_learned_chain",
+    "margins_from_errors",
     "measure_domain",
+    "measure_evidence",
+    "measure_learned",
     "run_funnels",
 ]
 
 #: [s] how long each funnel gets to reach its goal
-HORIZON = {"preshape": 1.5, "approach": 4.0, "stabilize": 3.0, "manipulate": 3.0}
+HORIZON = {
+    "preshape": 1.5,
+    "approach": 4.0,
+    "hold": 3.0,
+    "stabilize": 3.0,
+    "manipulate": 3.0,
+}
 #: the task whose starts each funnel's samples use
 START_TASK = {
     "preshape": "full",
     "approach": "full",
+    "hold": "stabilize",
     "stabilize": "stabilize",
     "manipulate": "manipulate",
 }
-#: [rad/s] how far the observer's velocity starts from the truth: the 99th
-#: percentile of the estimate's speed error while each funnel runs
-#: (``estimate_errors``, 10 episodes from seed 0)
-OBSERVER_ERROR = {"preshape": 0.8, "approach": 0.4, "stabilize": 1.3, "manipulate": 1.9}
+#: the quantile of the estimate's error the runtime margins are [%]
+MARGIN_QUANTILE = 99.0
+#: the features whose estimate has an error (the references and the phase
+#: flags are observed exactly), and the feature whose error each derived one has
+ESTIMATED = {
+    "rest_tension": "rest_tension",
+    "off_path": "off_path",
+    "speed": "speed",
+    "force": "force",
+    "travel": "travel",
+    "force_error": "force",
+    "travel_error": "travel",
+}
+#: [s] the estimate's errors are counted from this long after a funnel starts
+#: (two time constants of the estimate's filters: what a handover's dwell and
+#: entry band cover)
+SETTLE = 0.02
+#: [%] the quantiles of the estimate's error recorded per funnel and feature
+ERROR_QUANTILES = (50, 90, 95, 99, 99.9)
 #: [N] the drawn pressing force of the contact funnels' starts (the tendon
 #: presses about 1 N at most at 10 N of tension)
 PRESS_FORCE = (0.04, 0.8)
@@ -113,9 +165,16 @@ class DomainMeasurement:
 
 
 def _true_features(
-    info: dict[str, Any], obs: np.ndarray, estimator: GraspEstimator, manipulating: bool
+    info: dict[str, Any],
+    obs: np.ndarray,
+    estimator: GraspEstimator,
+    manipulating: bool,
+    confirmed: bool | None = None,
 ) -> np.ndarray:
+    """The features of the true state (the flags as observed, or as given)."""
     rest_tension, off_path = estimator.pose_features(np.asarray(info["q"]))
+    if confirmed is None:
+        confirmed = info.get("phase") in ("stabilize", "manipulate")
     return complete(
         [
             float(rest_tension),
@@ -126,6 +185,7 @@ def _true_features(
             float(obs[OBS_FORCE_REFERENCE]),
             float(obs[OBS_TARGET]),
             1.0 if manipulating else 0.0,
+            1.0 if confirmed else 0.0,
         ]
     )
 
@@ -343,7 +403,13 @@ def _success_lower_bound(reached: int, samples: int) -> float:
 
 
 def measure_domain(
-    name: str, samples: int, seed: int, funnel: FunnelLike | None = None
+    name: str,
+    samples: int,
+    seed: int,
+    funnel: FunnelLike | None = None,
+    noise_scale: float = 1.0,
+    observer_error: float = 0.3,
+    dwell: float = 0.005,
 ) -> DomainMeasurement:
     """Run funnel ``name``'s controller from ``samples`` starts in its domain.
 
@@ -351,19 +417,24 @@ def measure_domain(
         name: Which of the grasp's funnels (it says how starts are drawn).
         samples: Starts.
         seed: Seed of the starts and their objects.
-        funnel: The funnel to measure in that role; the grasp's own if ``None``.
+        funnel: The funnel to measure in that role; the grasp's proposed one if
+            ``None``.
+        noise_scale: The sensors: ``default_sensors(noise_scale)``.
+        observer_error: Largest error of the observer's velocity at the
+            start [rad/s] (the measured margin on the speed: where a handover
+            may leave it).
+        dwell: How long the goal must hold (the supervisor's) [s].
     """
     if name not in HORIZON:
         raise ValueError(f"name must be one of {tuple(HORIZON)}, got {name!r}")
     if samples < 1:
         raise ValueError(f"samples must be at least 1, got {samples!r}")
-    supervisor = FunnelSupervisor()
     if funnel is None:
-        funnel = next(f for f in supervisor.funnels if f.name == name)
+        funnel = next(f for f in proposed_funnels() if f.name == name)
     speed_max = min(float(funnel.domain.bounds.get("speed", (0.0, 10.0))[1]), 10.0)
     # contact funnels: press the objects across the domain's forces
     ranges = None if name in FREE_CLOSURE else ObjectRanges(initial_force=PRESS_FORCE)
-    env = make_env(START_TASK[name], object_ranges=ranges)
+    env = make_env(START_TASK[name], noise_scale, object_ranges=ranges)
     rng = np.random.default_rng([seed, sorted(HORIZON).index(name)])
     starts, reached = [], 0
     outcomes: dict[str, int] = {}
@@ -372,11 +443,9 @@ def measure_domain(
         start = _draw_domain_start(
             env, name, funnel, rng, estimator, speed_max, (seed * 1_000 + k) * 100
         )
-        controller, error = _enter_funnel(
-            funnel, start, estimator, rng, OBSERVER_ERROR[name]
-        )
+        controller, error = _enter_funnel(funnel, start, estimator, rng, observer_error)
         outcome, info = _run_to_goal(
-            env, name, funnel, controller, estimator, start, supervisor.dwell
+            env, name, funnel, controller, estimator, start, dwell
         )
         reached += outcome == "reached"
         outcomes[outcome] = outcomes.get(outcome, 0) + 1
@@ -394,28 +463,44 @@ def measure_domain(
     )
 
 
-def estimate_errors(episodes: int, seed: int) -> dict[str, dict[str, dict[str, float]]]:
+def estimate_errors(
+    episodes: int,
+    seed: int,
+    noise_scale: float = 1.0,
+    settle: float = SETTLE,
+    supervisor: FunnelSupervisor | None = None,
+) -> dict[str, dict[str, dict[str, float]]]:
     """How far the supervisor's estimate is from the truth, per running funnel and feature.
 
     The estimate formed at a sample is compared with the true state at that
-    sample, over full default-noise episodes of the supervisor. The margins
-    (:data:`~funnelgrasp.supervisors.supervisor.DEFAULT_MARGIN`) should cover
-    these errors for membership of the estimate to say something of the
-    truth. ``travel`` is compared with the object's true position.
+    sample, over full-task episodes of the supervisor with the sensors
+    ``default_sensors(noise_scale)``, from ``settle`` seconds after each
+    switch on. The runtime margins are quantiles of these errors.
+    ``travel`` is compared with the object's true position.
+
+    Args:
+        episodes: Episodes (seeds ``seed`` on).
+        seed: The first episode's seed.
+        noise_scale: The sensors.
+        settle: How long after a switch the errors are not counted [s].
+        supervisor: The supervisor that runs; over the proposed funnels with
+            :data:`~funnelgrasp.supervisors.supervisor.PROPOSED_MARGIN` if ``None``.
 
     Returns:
-        ``{funnel: {feature: {"std", "p99", "max", "samples"}}}`` of
+        ``{funnel: {feature: {"std", "p50", ..., "max", "samples"}}}`` of
         ``|estimate − truth|``.
     """
     from funnelgrasp.experiments.evaluate import run_episode
 
-    env = make_env("full")
-    supervisor = FunnelSupervisor()
+    env = make_env("full", noise_scale)
+    if supervisor is None:
+        supervisor = FunnelSupervisor(proposed_funnels(), margin=PROPOSED_MARGIN)
     errors: dict[str, list[np.ndarray]] = {}
     truth: list[np.ndarray] = []  # the true features at the sample the policy saw
 
     def on_step(obs: np.ndarray, info: dict[str, Any]) -> None:
-        if truth:
+        since = supervisor.time - supervisor.switches[-1].time
+        if truth and since >= settle - 1e-12:
             errors.setdefault(supervisor.active, []).append(
                 np.abs(supervisor.estimate - truth[0])
             )
@@ -437,13 +522,46 @@ def estimate_errors(episodes: int, seed: int) -> dict[str, dict[str, dict[str, f
         report[funnel] = {
             name: {
                 "std": float(table[:, j].std()),
-                "p99": float(np.percentile(table[:, j], 99)),
+                **{
+                    f"p{q:g}": float(np.percentile(table[:, j], q))
+                    for q in ERROR_QUANTILES
+                },
                 "max": float(table[:, j].max()),
                 "samples": int(table.shape[0]),
             }
             for j, name in enumerate(FEATURES)
         }
     return report
+
+
+def margins_from_errors(
+    errors: dict[str, dict[str, dict[str, float]]], quantile: float = MARGIN_QUANTILE
+) -> dict[str, dict[str, float]]:
+    """Each funnel's runtime margins: the ``quantile`` of the estimate's error while it runs.
+
+    The derived features take their base feature's (``force_error``:
+    ``force``'s); the references and the flags are observed exactly and get
+    none. A funnel that never ran gets the largest of the others'.
+    """
+    key = f"p{quantile:g}"
+    margins = {
+        funnel: {name: float(table[base][key]) for name, base in ESTIMATED.items()}
+        for funnel, table in errors.items()
+        if funnel
+    }
+    widest = {name: max(m[name] for m in margins.values()) for name in ESTIMATED}
+    for funnel in GRASP_FUNNELS:
+        margins.setdefault(funnel, dict(widest))
+    return margins
+
+
+def _with_margins(
+    funnels: list[Funnel], margins: dict[str, dict[str, float]]
+) -> list[Funnel]:
+    """The funnels with ``margins`` in their evidence (what the supervisor reads)."""
+    for funnel in funnels:
+        funnel.evidence = {**PROPOSAL, "margin": margins[funnel.name]}
+    return funnels
 
 
 @dataclass(frozen=True)
@@ -453,72 +571,292 @@ class FunnelsConfig:
     Attributes:
         samples: Starts per funnel.
         seed: Seed of the starts, the objects and the noise.
+        noise_scale: The sensors measured for: ``default_sensors(noise_scale)``.
+        episodes: Full-task episodes the margins are measured on.
+        store: Rewrite the package's stored evidence for these sensors.
     """
 
     samples: int = option(100, help="starts per funnel")
     seed: int = option(0, help="seed of the starts, the objects and the noise")
+    noise_scale: float = option(
+        1.0,
+        help="the sensors measured for: the default sensors' noise times this "
+        "(10: ten times the noise)",
+    )
+    episodes: int = option(
+        20, help="full-task episodes the runtime margins are measured on"
+    )
+    store: bool = option(
+        False,
+        help="rewrite the evidence stored with the package for these sensors "
+        "(funnelgrasp/funnels/data/grasp-noise-S.json), which the supervisor loads; "
+        "with --learned, the learned funnel's beside its model",
+    )
+    learned: str | None = option(
+        None,
+        help="measure an SB3 approach agent (a funnelgrasp train output, e.g. "
+        "policies/ppo-approach/best_model.zip) as the chain's approach funnel "
+        "instead of the grasp's funnels",
+    )
 
     def __post_init__(self) -> None:
         """Validate."""
         if self.samples < 1:
             raise ValueError(f"samples must be at least 1, got {self.samples!r}")
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be at least 1, got {self.episodes!r}")
+        if not (self.noise_scale >= 0 and math.isfinite(self.noise_scale)):
+            raise ValueError(
+                "noise_scale must be non-negative and finite (1: the default "
+                f"sensors), got {self.noise_scale!r}"
+            )
 
 
-def run_funnels(config: FunnelsConfig, out: str | Path) -> dict[str, Any]:
-    """``verify()`` and every funnel's domain measurement; writes ``out/funnels.json``."""
-    samples, seed = config.samples, config.seed
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+def measure_evidence(config: FunnelsConfig) -> dict[str, Any]:
+    """Measure the grasp funnels' margins, domains and composition for one sensor setting.
+
+    1. Margins: the estimate's errors while each funnel runs
+       (:func:`estimate_errors`, the supervisor on the proposed boxes and
+       :data:`~funnelgrasp.supervisors.supervisor.PROPOSED_MARGIN`); their
+       quantiles are the margins. (A second pass on the measured margins
+       would measure the errors of a supervisor that behaves differently, not
+       the sensors' any better: the errors are the sensors' and the
+       controllers' observers'.)
+    2. Each funnel's domain (:func:`measure_domain`): starts inside the
+       proposed domain, the observer off by up to the measured speed margin.
+    3. ``verify()`` of the chain with the measured margins.
+
+    Returns:
+        The evidence record (:mod:`funnelgrasp.funnels.evidence` describes it).
+    """
     started = time.perf_counter()
-    supervisor = FunnelSupervisor()
-    report = {
-        "verify": supervisor.verify(seed=seed).as_dict(),
-        "domains": {
-            f.name: measure_domain(f.name, samples, seed).as_dict()
-            for f in grasp_funnels()
-        },
-        "estimate_errors": estimate_errors(episodes=10, seed=seed),
-        "margin": supervisor.margin,
-        "funnels": supervisor.evidence(),
-        "config": {
-            "samples": samples,
-            "seed": seed,
-            "horizon": HORIZON,
-            "sensors": "plant.sensors.default_sensors(1.0)",
+    sensors = default_sensors(config.noise_scale)
+    errors = estimate_errors(config.episodes, config.seed, config.noise_scale)
+    margins = margins_from_errors(errors)
+    funnels = _with_margins(proposed_funnels(), margins)
+    supervisor = FunnelSupervisor(funnels)
+    domains = {
+        f.name: measure_domain(
+            f.name,
+            config.samples,
+            config.seed,
+            f,
+            config.noise_scale,
+            observer_error=margins[f.name]["speed"],
+            dwell=supervisor.dwell,
+        ).as_dict()
+        for f in funnels
+    }
+    verify = supervisor.verify(seed=config.seed).as_dict()
+    version = importlib.metadata.version("funnelgrasp")
+    record = {
+        "format": EVIDENCE_FORMAT,
+        "sensors": sensor_record(sensors),
+        "noise_scale": config.noise_scale,
+        "objects": ObjectRanges().to_dict(),
+        "limits": TaskLimits().to_dict(),
+        "controllers": asdict(GraspControllers()),
+        "fingerprint": fingerprint(proposed_funnels()),
+        "command": measure_command(sensors).replace(
+            "--store", f"--samples {config.samples} --seed {config.seed} --store"
+        ),
+        "config": asdict(config),
+        "code_version": version,
+        "margin_quantile": MARGIN_QUANTILE,
+        "settle": SETTLE,
+        "estimate_errors": errors,
+        "estimate_errors_margin": PROPOSED_MARGIN,
+        "verify": verify,
+        "funnels": {
+            f.name: {
+                "status": "measured",
+                "domain": f.domain.as_dict(),
+                "goal": f.goal.as_dict(),
+                "margin": margins[f.name],
+                **domains[f.name],
+            }
+            for f in funnels
         },
         "seconds": time.perf_counter() - started,
     }
-    (out / "funnels.json").write_text(json.dumps(report, indent=2, allow_nan=False))
-    return report
+    return record
 
 
-def format_funnels(report: dict[str, Any]) -> str:
-    """The verify report's verdict and a line per measured domain."""
+#: the role a learned funnel takes in the grasp's chain, and its name there
+LEARNED_ROLE, LEARNED_NAME = "approach", "learned-approach"
+
+
+def learned_evidence_path(model: str | Path, noise_scale: float) -> Path:
+    """Where a learned funnel's evidence is stored: beside its model."""
+    model = Path(model)
+    folder = model if model.is_dir() else model.parent
+    stem = "model" if model.is_dir() else model.stem
+    return folder / f"funnel-{stem}-noise-{noise_scale:g}.json"
+
+
+def learned_chain(
+    model: str | Path, noise_scale: float = 1.0, evidence: dict[str, Any] | None = None
+) -> list[Funnel]:
+    """The grasp's stored chain with an SB3 approach agent in the approach's place.
+
+    The agent's funnel has the approach's domain and goal; its evidence is
+    ``evidence`` (a measurement) or, unmeasured, a proposal with the
+    approach's margins.
+    """
+    from funnelgrasp.rl import SB3Policy
+    from funnelgrasp.rl.funnel import learned_funnel
+
+    funnels = grasp_funnels(sensors=default_sensors(noise_scale))
+    index = GRASP_FUNNELS.index(LEARNED_ROLE)
+    designed = funnels[index]
+    policy = SB3Policy.load(model)
+    if evidence is None:
+        evidence = {**PROPOSAL, "margin": designed.evidence["margin"]}
+    funnels[index] = learned_funnel(
+        policy, LEARNED_NAME, designed.domain, designed.goal, evidence
+    )
+    return funnels
+
+
+def load_learned_chain(model: str | Path, noise_scale: float = 1.0) -> list[Funnel]:
+    """:func:`learned_chain` with the stored measurement of the agent's funnel.
+
+    Raises:
+        MissingEvidence: If the agent was not measured for these sensors, or
+            was measured on another chain (the message names the command).
+    """
+    path = learned_evidence_path(model, noise_scale)
+    command = (
+        f"funnelgrasp funnels --learned {model} --noise-scale {noise_scale:g} --store"
+    )
+    if not path.exists():
+        raise MissingEvidence(
+            f"the learned funnel {model} has no evidence for noise x{noise_scale:g} "
+            f"({path.name}); measure it with `{command}`"
+        )
+    record = json.loads(path.read_text())
+    designed = proposed_funnels()
+    if record.get("fingerprint") != fingerprint(designed):
+        raise MissingEvidence(
+            f"{path.name} was measured with other funnel boxes or controllers: "
+            f"measure it again with `{command}`"
+        )
+    return learned_chain(model, noise_scale, record["funnels"][LEARNED_NAME])
+
+
+def measure_learned(config: FunnelsConfig) -> dict[str, Any]:
+    """Measure an SB3 agent as the approach funnel: its margins, its domain, the chain's verify.
+
+    As :func:`measure_evidence` does for a designed funnel: the estimate's
+    errors while it runs in the supervisor's chain (full-task episodes), its
+    domain from starts in the approach's domain, then ``verify()``.
+    """
+    assert config.learned is not None
+    started = time.perf_counter()
+    chain = learned_chain(config.learned, config.noise_scale)
+    errors = estimate_errors(
+        config.episodes,
+        config.seed,
+        config.noise_scale,
+        supervisor=FunnelSupervisor(chain),
+    )
+    margin = (
+        margins_from_errors(errors)[LEARNED_NAME] if LEARNED_NAME in errors else None
+    )
+    if margin is None:
+        raise RuntimeError(f"{LEARNED_NAME} never ran in {config.episodes} episodes")
+    index = GRASP_FUNNELS.index(LEARNED_ROLE)
+    chain[index].evidence = {**PROPOSAL, "margin": margin}
+    supervisor = FunnelSupervisor(chain)
+    domain = measure_domain(
+        LEARNED_ROLE,
+        config.samples,
+        config.seed,
+        chain[index],
+        config.noise_scale,
+        observer_error=margin["speed"],
+        dwell=supervisor.dwell,
+    ).as_dict()
+    learned = chain[index]
+    return {
+        "format": EVIDENCE_FORMAT,
+        "model": str(config.learned),
+        "role": LEARNED_ROLE,
+        "sensors": sensor_record(default_sensors(config.noise_scale)),
+        "noise_scale": config.noise_scale,
+        "fingerprint": fingerprint(proposed_funnels()),
+        "command": f"funnelgrasp funnels --learned {config.learned} --noise-scale "
+        f"{config.noise_scale:g} --samples {config.samples} --seed {config.seed} --store",
+        "config": asdict(config),
+        "code_version": importlib.metadata.version("funnelgrasp"),
+        "margin_quantile": MARGIN_QUANTILE,
+        "settle": SETTLE,
+        "estimate_errors": errors,
+        "verify": supervisor.verify(seed=config.seed).as_dict(),
+        "funnels": {
+            LEARNED_NAME: {
+                "status": "measured",
+                "domain": learned.domain.as_dict(),
+                "goal": learned.goal.as_dict(),
+                "margin": margin,
+                **domain,
+            }
+        },
+        "seconds": time.perf_counter() - started,
+    }
+
+
+def run_funnels(config: FunnelsConfig, out: str | Path) -> dict[str, Any]:
+    """Measure the evidence, write ``out/funnels.json``, and with ``store`` the stored file."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if config.learned is not None:
+        record = measure_learned(config)
+        if config.store:
+            path = learned_evidence_path(config.learned, config.noise_scale)
+            path.write_text(json.dumps(record, indent=1, allow_nan=False) + "\n")
+            record["stored_as"] = str(path)
+    else:
+        record = measure_evidence(config)
+    if config.store and config.learned is None:
+        label = f"noise-{config.noise_scale:g}"
+        record["stored_as"] = str(store_evidence(record, label).name)
+    (out / "funnels.json").write_text(json.dumps(record, indent=1, allow_nan=False))
+    return record
+
+
+def format_funnels(record: dict[str, Any]) -> str:
+    """The composition's verdict, the margins beside the errors, a line per measured domain."""
+    verify = record["verify"]
     lines = [
-        "prepares relations: " + ("all hold" if report["verify"]["ok"] else "SOME FAIL")
+        f"sensors: noise x{record['noise_scale']:g}; relations: "
+        + ("all hold" if verify["ok"] else "SOME FAIL")
     ]
-    for relation in report["verify"]["relations"]:
+    for relation in verify["relations"]:
         verdict = "holds" if relation["holds"] else "FAILS"
         what = (
             f"{relation['source']} prepares {relation['destination']}"
             if relation["kind"] == "prepares"
             else f"{relation['source']} keeps its goal"
         )
-        lines.append(f"  {what}: {verdict}")
-    funnels = list(report["estimate_errors"])
-    lines.append("estimate |error| p99 while each funnel runs, beside the margin:")
+        lines.append(f"  {what}: {verdict} (least slack on {relation['tightest']})")
+    funnels = list(record["funnels"])
     lines.append(
-        f"  {'feature':<14} {'margin':>8} " + " ".join(f"{f:>10}" for f in funnels)
+        f"margins (p{record['margin_quantile']:g} of the estimate's error while each "
+        "funnel runs):"
     )
-    for name, margin in report["margin"].items():
-        p99 = " ".join(
-            f"{report['estimate_errors'][f][name]['p99']:>10.3g}" for f in funnels
+    lines.append(f"  {'feature':<14} " + " ".join(f"{f:>10}" for f in funnels))
+    for name in ESTIMATED:
+        values = " ".join(
+            f"{record['funnels'][f]['margin'][name]:>10.3g}" for f in funnels
         )
-        lines.append(f"  {name:<14} {margin:>8.3g} {p99}")
+        lines.append(f"  {name:<14} {values}")
     lines.append(f"{'funnel':<12} {'reached':>9} {'95% lower':>10}  outcomes")
-    for name, d in report["domains"].items():
+    for name, d in record["funnels"].items():
         lines.append(
             f"{name:<12} {d['reached']:>4}/{d['samples']:<4} {d['lower_bound']:>10.3f}  "
             f"{d['outcomes']}"
         )
+    if "stored_as" in record:
+        lines.append(f"stored as {record['stored_as']}")
     return "\n".join(lines)

@@ -1,4 +1,18 @@
-"""Closed-loop analyses: domains of attraction of Theorem 1's loop and the stabilization loop, evidence for funnels.
+"""Funnels: controllers that carry their domain, their goal and the evidence for both.
+
+The funnel:
+
+- :mod:`.funnel`: :class:`Funnel` (a controller factory, a domain, a goal,
+  evidence) and :class:`FunnelLike`, what the supervisor composes.
+- :mod:`.estimate`: the supervisor's estimate (:data:`FEATURES`),
+  :class:`GraspEstimator` and the :class:`Box` es domains and goals are.
+- :mod:`.grasp`: the grasp's five funnels (:func:`grasp_funnels`), their
+  proposed boxes paired with the stored measurement.
+- :mod:`.evidence`: the stored measurements (``funnels/data/``), found per
+  sensor setting and checked against the code.
+
+Closed-loop analyses (domains of attraction of Theorem 1's loop and the
+stabilization loop in their own coordinates, evidence about the paper's claim):
 
 - :mod:`.closed_loop`: Theorem 1's closed loop (plant + GAC + observer) as one
   compiled batched kernel, with its equilibrium, linearisation and state map.
@@ -26,6 +40,15 @@ from funnelgrasp.funnels.closed_loop import (
     BatchedLoop,
     ClosedLoop,
 )
+from funnelgrasp.funnels.estimate import (
+    FEATURE_UNITS,
+    FEATURES,
+    Box,
+    GraspEstimator,
+)
+from funnelgrasp.funnels.evidence import MissingEvidence, load_evidence
+from funnelgrasp.funnels.funnel import PROPOSAL, Funnel, FunnelLike
+from funnelgrasp.funnels.grasp import GRASP_FUNNELS, grasp_funnels, proposed_funnels
 from funnelgrasp.funnels.lyapunov import (
     LevelEstimate,
     Scaling,
@@ -50,13 +73,22 @@ from funnelgrasp.funnels.theorem1 import (
 )
 
 __all__ = [
+    "FEATURES",
+    "FEATURE_UNITS",
+    "GRASP_FUNNELS",
     "N_CLOSED_LOOP",
+    "PROPOSAL",
     "STATE_NAMES",
     "BatchedLoop",
+    "Box",
     "ClosedLoop",
     "DomainEstimate",
+    "Funnel",
+    "FunnelLike",
+    "GraspEstimator",
     "LevelEstimate",
     "LoopAnalysis",
+    "MissingEvidence",
     "MonteCarloEstimate",
     "Scaling",
     "StabilizationLoop",
@@ -65,8 +97,11 @@ __all__ = [
     "confidence_bound",
     "failing_points",
     "gain_conditions",
+    "grasp_funnels",
+    "load_evidence",
     "montecarlo_radius",
     "paper_lyapunov",
+    "proposed_funnels",
     "quadratic_lyapunov",
     "region_bounds",
     "sampled_level",

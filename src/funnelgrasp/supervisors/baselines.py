@@ -4,16 +4,29 @@
   to contact (what a designer without events or domains would do).
 - :class:`ApproachOnly`: the approach controller alone (preshape, then close):
   no force control, no manipulation.
+- :class:`EventSwitching`: the grasp's controllers switched on events (the
+  first measured touch, the task's phase): a plain state machine, the strong
+  simple baseline. What the funnels add to it is their domains: knowing when a
+  controller no longer applies (a push, a slip) and where to fall back.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from funnelgrasp.controllers.grasp import GraspControllers
+from funnelgrasp.funnels.estimate import FEATURES, GraspEstimator
 from funnelgrasp.sim.closed_loop import Measurement
-from funnelgrasp.supervisors.policy import GraspControllers, SwitchingPolicy
+from funnelgrasp.supervisors.policy import SwitchingPolicy
+from funnelgrasp.tasks import ObjectRanges
 
-__all__ = ["ApproachOnly", "TimedSwitching"]
+__all__ = ["ApproachOnly", "EventSwitching", "TimedSwitching"]
+
+_FORCE, _CONFIRMED, _MANIPULATING = (
+    FEATURES.index(name) for name in ("force", "touch_confirmed", "manipulating")
+)
 
 
 class ApproachOnly(SwitchingPolicy):
@@ -40,21 +53,32 @@ class TimedSwitching(ApproachOnly):
     Args:
         controllers: The grasp's controllers.
         control_dt: The environment's control period [s].
-        stabilize_at: When force control starts [s]; after the close has
-            reached the last touch pose of the drawn objects (2 N of tension:
-            1.35 s into the episode with the default preshape and close).
-        manipulate_at: When manipulation starts [s].
+        stabilize_at: When force control starts [s]; if ``None``, when the
+            close's reference has reached the last touch pose of the drawn
+            objects (``ObjectRanges.touch_tension``'s top) plus 0.05 s.
+        manipulate_at: When manipulation starts [s]; if ``None``, 1.2 s after
+            ``stabilize_at``.
     """
 
     def __init__(
         self,
         controllers: GraspControllers | None = None,
         control_dt: float = 1e-3,
-        stabilize_at: float = 1.4,
-        manipulate_at: float = 2.6,
+        stabilize_at: float | None = None,
+        manipulate_at: float | None = None,
     ) -> None:
         """Check the timetable's order."""
         super().__init__(controllers, control_dt)
+        if stabilize_at is None:
+            plan = self.controllers
+            model = plan.model
+            path = np.linalg.norm(
+                model.static_equilibrium(ObjectRanges().touch_tension[1])
+                - model.static_equilibrium(plan.preshape_tension)
+            )
+            stabilize_at = plan.preshape_time + float(path) / plan.close_speed + 0.05
+        if manipulate_at is None:
+            manipulate_at = stabilize_at + 1.2
         if not (self.controllers.preshape_time < stabilize_at < manipulate_at):
             raise ValueError(
                 "the timetable must satisfy preshape_time < stabilize_at < manipulate_at "
@@ -76,4 +100,63 @@ class TimedSwitching(ApproachOnly):
             return "stabilize", "timetable"
         if self.active == "stabilize" and self.time >= self.manipulate_at:
             return "manipulate", "timetable"
+        return None
+
+
+class EventSwitching(ApproachOnly):
+    """The grasp's controllers switched on events, bumpless, never back.
+
+    Preshape from 0, close from ``preshape_time``; at the first measured touch
+    (the supervisor's filtered force above ``touch_threshold``) the force
+    controller on a light contact (``hold``); when the task confirms the touch
+    (its stabilize phase), the force controller on ``F_ref``; when the task's
+    phase asks for manipulation, the manipulation controller, its travel
+    measured from where the touch began (the supervisor's
+    :meth:`~.estimate.GraspEstimator.confirm_touch`). The switches are the
+    supervisor's own (bumpless); what it lacks are the domains: it never
+    falls back.
+
+    Args:
+        controllers: The grasp's controllers.
+        control_dt: The environment's control period [s].
+        touch_threshold: Filtered measured force that counts as the touch [N].
+    """
+
+    def __init__(
+        self,
+        controllers: GraspControllers | None = None,
+        control_dt: float = 1e-3,
+        touch_threshold: float = 0.1,
+    ) -> None:
+        """Check the threshold."""
+        super().__init__(controllers, control_dt)
+        if not (touch_threshold >= 0 and math.isfinite(touch_threshold)):
+            raise ValueError(
+                "touch_threshold must be non-negative and finite [N], "
+                f"got {touch_threshold!r}"
+            )
+        self.touch_threshold = float(touch_threshold)
+        self.estimator = GraspEstimator(self.controllers.params)
+
+    def _choose(
+        self, obs: np.ndarray, measurement: Measurement
+    ) -> tuple[str, str] | None:
+        if self.active == "":
+            self.estimator.reset()
+        estimator = None if self.controller is None else self.controller.estimator
+        estimate = self.estimator.update(self.time, obs, estimator)
+        approach = super()._choose(obs, measurement)  # preshape, then close
+        if approach is not None:
+            return approach
+        if (
+            self.active in ("preshape", "close")
+            and estimate[_FORCE] > self.touch_threshold
+        ):
+            self.estimator.confirm_touch()
+            self.touch_point = self.estimator.touch_point
+            return "hold", "touch measured"
+        if self.active == "hold" and estimate[_CONFIRMED] > 0.5:
+            return "stabilize", "the task confirms the touch"
+        if self.active in ("hold", "stabilize") and estimate[_MANIPULATING] > 0.5:
+            return "manipulate", "the task asks for manipulation"
         return None

@@ -1,4 +1,4 @@
-"""Sampled controllers as policies: SB3's ``predict``, a switch log, and the grasp's controllers.
+"""Sampled controllers as policies: SB3's ``predict`` and a switch log.
 
 :class:`SwitchingPolicy` is what every hybrid controller here shares: it reads
 the environment's observation (measured ``q``, measured fingertip force,
@@ -8,39 +8,24 @@ from, to and reason, and offers Stable-Baselines3's
 ``predict(obs, state, episode_start, deterministic)`` so that it is evaluated
 exactly like a policy. Subclasses say when to switch (:meth:`_choose`).
 
-:class:`GraspControllers` builds the controllers of a grasp in tendon mode: a
-fast *preshape* to a pose the drawn objects cannot be touching, a slow
-*close* through the poses where they can, the contact-force controller and the
-manipulation controller.
+The controllers themselves are :class:`~funnelgrasp.controllers.grasp.GraspControllers`.
 """
 
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from funnelgrasp.controllers import (
-    ContactForceController,
-    GraspApproachController,
-    ManipulationController,
-)
-from funnelgrasp.controllers.actuation import TendonActuation
 from funnelgrasp.controllers.base import PIDController
-from funnelgrasp.plant import FingerModel, FingerParams
+from funnelgrasp.controllers.grasp import GraspControllers
 from funnelgrasp.sim.closed_loop import Measurement
-from funnelgrasp.tasks import (
-    OBS_FORCE,
-    OBS_FORCE_REFERENCE,
-    OBS_Q,
-    OBS_TARGET,
-    ObjectRanges,
-)
+from funnelgrasp.tasks import OBS_FORCE, OBS_Q
 
-__all__ = ["GraspControllers", "Switch", "SwitchingPolicy"]
+__all__ = ["Switch", "SwitchingPolicy"]
 
 Array = npt.NDArray[np.float64]
 
@@ -53,110 +38,6 @@ class Switch:
     source: str
     destination: str
     reason: str
-
-
-@dataclass
-class GraspControllers:
-    """The controllers of a grasp (tendon mode), built from what was measured.
-
-    The drawn objects touch the fingertip on its closing path at a tension in
-    ``ObjectRanges.touch_tension`` (1–2 N); the rest poses below
-    ``preshape_tension`` cannot touch them, so the finger goes there fast and
-    closes slowly from there to the rest pose of ``close_tension``: the impact
-    at first touch grows with the closing speed.
-
-    Attributes:
-        params: The finger (known to the controllers).
-        preshape_tension: Rest pose of the preshape [N of tension].
-        preshape_time: Length of the preshape move [s].
-        close_tension: Rest pose the close aims at [N of tension].
-        close_time: Length of the close move [s].
-        manipulation_time: Length of the manipulation's move to ``s*`` [s].
-        force_time_constant: The force controller's filter on the measured
-            force [s]: at ten times the noise the raw force misses the
-            stabilize task's tolerance and the filtered one meets it
-            (``test_a_force_filter_holds_the_force_at_ten_times_the_noise``).
-            The manipulation's band guard reads the raw force (docs/manipulation.md).
-    """
-
-    params: FingerParams = field(default_factory=FingerParams)
-    preshape_tension: float = 0.8
-    preshape_time: float = 0.4
-    close_tension: float = 2.6
-    close_time: float = 1.6
-    manipulation_time: float = 0.5
-    force_time_constant: float = 0.1
-
-    def __post_init__(self) -> None:
-        """Check the plan against the environment's touch tensions."""
-        low = ObjectRanges().touch_tension[0]
-        if not (0 <= self.preshape_tension < low):
-            raise ValueError(
-                f"preshape_tension must be in [0, {low}) N (below the first touch), "
-                f"got {self.preshape_tension!r}"
-            )
-        if not (self.close_tension > self.preshape_tension):
-            raise ValueError(
-                f"close_tension must exceed preshape_tension = {self.preshape_tension} N, "
-                f"got {self.close_tension!r}"
-            )
-        for name in ("preshape_time", "close_time", "manipulation_time"):
-            if not (getattr(self, name) > 0):
-                raise ValueError(
-                    f"{name} must be positive [s], got {getattr(self, name)!r}"
-                )
-        self.model = FingerModel(self.params)
-
-    def preshape_controller(self) -> PIDController:
-        """GAC to the preshape pose."""
-        return GraspApproachController(
-            self.params,
-            self.model.static_equilibrium(self.preshape_tension),
-            duration=self.preshape_time,
-            action_mode="tendon",
-        )
-
-    def close_controller(self, obs: Array | None = None) -> PIDController:
-        """GAC from where the finger is to the closed pose, slowly.
-
-        From the preshape pose the move takes ``close_time``; from elsewhere
-        (observation ``obs``) its length scales with the tension still to
-        close, so the closing speed, and with it the impact at the touch, does
-        not depend on where the close begins (at least a tenth of ``close_time``).
-        """
-        duration = self.close_time
-        if obs is not None:
-            rest_tension = float(TendonActuation(self.params).rest_tension(obs[OBS_Q]))
-            share = (self.close_tension - rest_tension) / (
-                self.close_tension - self.preshape_tension
-            )
-            duration = self.close_time * min(max(share, 0.1), 2.0)
-        return GraspApproachController(
-            self.params,
-            self.model.static_equilibrium(self.close_tension),
-            duration=duration,
-            action_mode="tendon",
-        )
-
-    def stabilize_controller(self, obs: Array) -> PIDController:
-        """The contact-force controller on the observed ``F_ref``."""
-        return ContactForceController(
-            self.params,
-            force_reference=float(obs[OBS_FORCE_REFERENCE]),
-            action_mode="tendon",
-            force_time_constant=self.force_time_constant,
-        )
-
-    def manipulate_controller(
-        self, obs: Array, touch_point: Array | None
-    ) -> PIDController:
-        """The manipulation controller on the observed ``s*`` from ``touch_point`` [m]."""
-        return ManipulationController(
-            self.params,
-            target=float(obs[OBS_TARGET]),
-            touch_point=touch_point,
-            move_time=self.manipulation_time,
-        )
 
 
 class SwitchingPolicy(abc.ABC):
@@ -189,7 +70,7 @@ class SwitchingPolicy(abc.ABC):
         """``(controller name, reason)`` to switch to now, or ``None`` to keep the active one."""
 
     def build(self, name: str, obs: Array) -> PIDController:
-        """A fresh controller ``name`` (preshape, close, stabilize, manipulate) for ``obs``.
+        """A fresh controller ``name`` (preshape, close, stabilize, hold, manipulate) for ``obs``.
 
         Raises:
             ValueError: For another name.
@@ -201,10 +82,13 @@ class SwitchingPolicy(abc.ABC):
             return plan.close_controller(obs)
         if name == "stabilize":
             return plan.stabilize_controller(obs)
+        if name == "hold":
+            return plan.hold_controller(obs)
         if name == "manipulate":
             return plan.manipulate_controller(obs, self.touch_point)
         raise ValueError(
-            "controller name must be 'preshape', 'close', 'stabilize' or 'manipulate', "
+            "controller name must be 'preshape', 'close', 'stabilize', 'hold' or "
+            "'manipulate', "
             f"got {name!r}"
         )
 
@@ -275,6 +159,9 @@ class SwitchingPolicy(abc.ABC):
         assert self.controller is not None, (
             "_choose must pick a controller at the start"
         )
+        observe = getattr(self.controller, "observe", None)
+        if observe is not None:  # a learned controller reads the whole observation
+            observe(obs)
         action = np.asarray(self.controller.update(self.time, measurement), np.float32)
         return action.reshape(1), state
 

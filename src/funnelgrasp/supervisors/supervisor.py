@@ -42,26 +42,28 @@ import numpy as np
 import numpy.typing as npt
 
 from funnelgrasp.controllers.base import PIDController
-from funnelgrasp.sim.closed_loop import Measurement
-from funnelgrasp.supervisors.estimate import (
+from funnelgrasp.controllers.grasp import GraspControllers
+from funnelgrasp.funnels.estimate import (
     FEATURE_UNITS,
     FEATURES,
     GraspEstimator,
     margin_vector,
 )
-from funnelgrasp.supervisors.funnels import FunnelLike, grasp_funnels
-from funnelgrasp.supervisors.policy import GraspControllers, SwitchingPolicy
+from funnelgrasp.funnels.evidence import Sensors
+from funnelgrasp.funnels.funnel import FunnelLike
+from funnelgrasp.funnels.grasp import grasp_funnels
+from funnelgrasp.sim.closed_loop import Measurement
+from funnelgrasp.supervisors.policy import SwitchingPolicy
 
-__all__ = ["DEFAULT_MARGIN", "FunnelSupervisor", "Relation", "VerifyReport"]
+__all__ = ["PROPOSED_MARGIN", "FunnelSupervisor", "Relation", "VerifyReport"]
 
 Array = npt.NDArray[np.float64]
 
-#: Margins on the estimate under the default sensors. ``funnelgrasp funnels``
-#: measures the estimate's error per running funnel (docs/supervisor.md): the
-#: margins cover its 99th percentile for the pose features, and for speed and
-#: force in steady free motion; impacts and the observer's bias in contact
-#: exceed them (the contact funnels' wide speed bounds and the dwell absorb it).
-DEFAULT_MARGIN: dict[str, float] = {
+#: Margins for funnels that carry no measured ones and a chain built without
+#: stored evidence (``evidence="proposal"``): a proposal, about the estimate's
+#: error under the default sensors, which ``funnelgrasp funnels`` replaces by
+#: measured quantiles; the supervisor labels a run on it in its records.
+PROPOSED_MARGIN: dict[str, float] = {
     "rest_tension": 0.02,
     "off_path": 0.005,
     "speed": 0.3,
@@ -77,9 +79,11 @@ class Relation:
     """A goal inside a domain shrunk by a margin: found exactly, illustrated by samples.
 
     ``kind`` is ``"prepares"`` (``source``'s goal inside ``destination``'s
-    domain shrunk by the *entry* margin, ``(1 + entry_band) ×`` the margin: the
-    handover needs it) or ``"keeps"`` (a funnel's goal inside its own domain
-    shrunk by the margin: it runs on at its goal).
+    domain shrunk by the *entry* margin, the larger of ``(1 + entry_band) ×``
+    the source's margin — the handover is decided while the source runs — and
+    the destination's own, which it must hold once it runs) or ``"keeps"`` (a
+    funnel's goal inside its own domain shrunk by its margin: it runs on at
+    its goal).
 
     Attributes:
         kind: ``"prepares"`` or ``"keeps"``.
@@ -131,10 +135,10 @@ class Relation:
 
 @dataclass(frozen=True)
 class VerifyReport:
-    """Every prepares relation of a sequence, and the margin they were checked with."""
+    """Every relation of a sequence, and the margins (per funnel) they were checked with."""
 
     relations: tuple[Relation, ...]
-    margin: dict[str, float]
+    margin: dict[str, dict[str, float]]
 
     @property
     def ok(self) -> bool:
@@ -173,16 +177,30 @@ class FunnelSupervisor(SwitchingPolicy):
 
     Args:
         funnels: Funnels in priority order (the first is the root and the last
-            is closest to the task's goal); :func:`grasp_funnels` if ``None``.
+            is closest to the task's goal); :func:`grasp_funnels` for
+            ``sensors`` if ``None``.
         control_dt: The environment's control period [s].
-        margin: Per-feature margins on the estimate ``{feature: value}``
-            (:data:`DEFAULT_MARGIN` if ``None``); features not named get 0.
+        margin: Per-feature margins on the estimate ``{feature: value}`` for
+            every funnel; if ``None``, each funnel's measured margins (its
+            ``evidence["margin"]``: quantiles of the estimate's error while it
+            runs, for the sensors it was measured with), and for a funnel
+            without, the largest of the others'; features not named get 0.
+            A chain in which no funnel carries measured margins needs them
+            given.
         entry_band: Extra margin to *enter* a higher funnel, as a multiple of
             ``margin`` [-] (the hysteresis band).
         dwell: How long a higher funnel's domain must contain the estimate
             before it takes over [s].
         estimator: Forms the estimate; a default :class:`GraspEstimator` if ``None``.
         controllers: The grasp's controllers (for :func:`grasp_funnels`).
+        sensors: ``(joint noise, force sensor)`` the grasp's funnels'
+            evidence must hold for (:func:`grasp_funnels`); the default
+            sensors if ``None``.
+
+    Raises:
+        MissingEvidence: If ``funnels`` is ``None`` and no stored evidence
+            holds for ``sensors`` (the message names the command that measures it).
+        ValueError: If no margin is given and no funnel carries measured ones.
     """
 
     def __init__(
@@ -194,10 +212,13 @@ class FunnelSupervisor(SwitchingPolicy):
         dwell: float = 0.005,
         estimator: GraspEstimator | None = None,
         controllers: GraspControllers | None = None,
+        sensors: Sensors | None = None,
     ) -> None:
         """Check the funnels and the switching settings."""
         super().__init__(controllers, control_dt)
-        funnels = list(grasp_funnels(self.controllers) if funnels is None else funnels)
+        if funnels is None:
+            funnels = grasp_funnels(self.controllers, sensors=sensors)
+        funnels = list(funnels)
         if not funnels:
             raise ValueError("funnels must hold at least one funnel, got none")
         for k, funnel in enumerate(funnels):
@@ -210,10 +231,11 @@ class FunnelSupervisor(SwitchingPolicy):
         if len(set(names)) != len(names):
             raise ValueError(f"funnel names must be unique, got {names}")
         self.funnels = funnels
-        self.margin = dict(DEFAULT_MARGIN if margin is None else margin)
-        self._margin = margin_vector(self.margin)
+        self.margin = _funnel_margins(funnels, margin)
+        self._margins = np.array([margin_vector(self.margin[f.name]) for f in funnels])
+        widest = self._margins.max(axis=0)
         # distances are counted in margins (in the feature's unit where it has none)
-        self._scale = np.where(self._margin > 0, self._margin, 1.0)
+        self._scale = np.where(widest > 0, widest, 1.0)
         if not (entry_band >= 0 and math.isfinite(entry_band)):
             raise ValueError(f"entry_band must be non-negative [-], got {entry_band!r}")
         if not (dwell >= 0 and math.isfinite(dwell)):
@@ -239,11 +261,11 @@ class FunnelSupervisor(SwitchingPolicy):
         """
         if samples < 1:
             raise ValueError(f"samples must be at least 1, got {samples!r}")
-        entry = (1.0 + self.entry_band) * self._margin
+        count = len(self.funnels)
         checks = [
-            ("prepares", source, destination, entry)
-            for source, destination in zip(self.funnels, self.funnels[1:], strict=False)
-        ] + [("keeps", funnel, funnel, self._margin) for funnel in self.funnels]
+            ("prepares", self.funnels[k], self.funnels[k + 1], self._entry(k, k + 1))
+            for k in range(count - 1)
+        ] + [("keeps", f, f, self._margins[k]) for k, f in enumerate(self.funnels)]
         relations = []
         for k, (kind, source, destination, margin) in enumerate(checks):
             exact = source.goal.within(destination.domain, margin, self._scale)
@@ -270,7 +292,27 @@ class FunnelSupervisor(SwitchingPolicy):
                     seed,
                 )
             )
-        return VerifyReport(tuple(relations), dict(self.margin))
+        return VerifyReport(tuple(relations), self.margin)
+
+    def _entry(self, source: int, destination: int) -> Array:
+        """The margin of a handover from funnel ``source`` into ``destination``.
+
+        The larger of ``(1 + entry_band)`` × the source's margin (the estimate
+        is formed while the source runs) and the destination's own (which it
+        must hold from its first sample).
+        """
+        return np.maximum(
+            (1.0 + self.entry_band) * self._margins[source], self._margins[destination]
+        )
+
+    def _margin_of(self, index: int, extra: float = 0.0) -> Array:
+        """The margin funnel ``index``'s domain is checked with while the active one runs."""
+        active = self._index
+        if active < 0:  # before the first controller: each funnel's own
+            return (1.0 + extra) * self._margins[index]
+        if index == active:
+            return self._margins[index]
+        return np.maximum((1.0 + extra) * self._margins[active], self._margins[index])
 
     # -- run time --------------------------------------------------------------
     @property
@@ -279,9 +321,14 @@ class FunnelSupervisor(SwitchingPolicy):
         return self._index
 
     def contains(self, index: int, estimate: Array, extra: float = 0.0) -> bool:
-        """Whether funnel ``index``'s domain contains ``estimate`` with ``(1 + extra) ×`` the margin."""
+        """Whether funnel ``index``'s domain contains ``estimate`` with its margin now.
+
+        The running funnel's own domain is checked with its own margin;
+        another's with the larger of ``(1 + extra)`` × the running one's and
+        its own (:meth:`_entry`'s rule).
+        """
         return bool(
-            self.funnels[index].domain.contains(estimate, (1.0 + extra) * self._margin)
+            self.funnels[index].domain.contains(estimate, self._margin_of(index, extra))
         )
 
     def _position(self, name: str) -> int:
@@ -317,9 +364,17 @@ class FunnelSupervisor(SwitchingPolicy):
         self._index = index
 
     def _needs_contact(self, index: int) -> bool:
-        """Whether funnel ``index``'s domain holds only states in contact."""
-        low = self.funnels[index].domain.bounds.get("force", (-math.inf, math.inf))[0]
-        return low > 0
+        """Whether funnel ``index``'s domain holds only states in contact.
+
+        A positive lower bound on the force, or a task past its approach (the
+        touch confirmed, the manipulation asked for).
+        """
+        bounds = self.funnels[index].domain.bounds
+        low = bounds.get("force", (-math.inf, math.inf))[0]
+        flags = (
+            bounds.get(f, (0.0, 1.0))[0] for f in ("touch_confirmed", "manipulating")
+        )
+        return low > 0 or any(flag >= 1.0 for flag in flags)
 
     def _choose(self, obs: Array, measurement: Measurement) -> tuple[str, str] | None:
         if self.active == "":
@@ -382,10 +437,11 @@ class FunnelSupervisor(SwitchingPolicy):
 
         Infinite where it violates a bound on a feature without a margin.
         """
-        slack = self.funnels[index].domain.slack(estimate, self._margin)
+        margin = self._margin_of(index)
+        slack = self.funnels[index].domain.slack(estimate, margin)
         # a bound without margin is a condition, not a distance (the task asking
         # for manipulation): a funnel that violates one is never near
-        if np.any((slack < 0) & (self._margin == 0) & np.isfinite(slack)):
+        if np.any((slack < 0) & (margin == 0) & np.isfinite(slack)):
             return math.inf
         return float(np.max(-slack / self._scale))
 
@@ -397,17 +453,47 @@ class FunnelSupervisor(SwitchingPolicy):
 
     def _left(self, index: int, estimate: Array) -> str:
         """Which feature put the estimate outside funnel ``index``'s domain."""
-        slack = self.funnels[index].domain.slack(estimate, self._margin)
+        slack = self.funnels[index].domain.slack(estimate, self._margin_of(index))
         j = int(np.argmin(slack))
         return f"{FEATURES[j]} = {estimate[j]:.3g} {FEATURE_UNITS[FEATURES[j]]}"
 
     def evidence(self) -> dict[str, Any]:
-        """The funnels' boxes and evidence, for the records."""
+        """The funnels' boxes, margins and evidence, for the records."""
         return {
             f.name: {
                 "domain": f.domain.as_dict(),
                 "goal": f.goal.as_dict(),
-                "evidence": f.evidence,
+                "margin": self.margin[f.name],
+                # the summary: the stored starts stay in the evidence file
+                "evidence": {k: v for k, v in f.evidence.items() if k != "starts"},
             }
             for f in self.funnels
         }
+
+
+def _funnel_margins(
+    funnels: Sequence[FunnelLike], margin: Mapping[str, float] | None
+) -> dict[str, dict[str, float]]:
+    """Each funnel's margins ``{name: {feature: value}}`` (see :class:`FunnelSupervisor`)."""
+    if margin is not None:
+        margin_vector(margin)  # checks the names and the values
+        return {f.name: dict(margin) for f in funnels}
+    measured = {
+        f.name: dict(f.evidence["margin"])
+        for f in funnels
+        if isinstance(f.evidence, Mapping) and "margin" in f.evidence
+    }
+    if not measured:
+        raise ValueError(
+            "margin must be given when no funnel carries measured margins "
+            "(evidence['margin']); the grasp's funnels carry them "
+            "(funnelgrasp.funnels.grasp_funnels), or pass e.g. "
+            "margin=PROPOSED_MARGIN and say so"
+        )
+    widest = np.max([margin_vector(m) for m in measured.values()], axis=0)
+    fallback = {
+        name: float(value)
+        for name, value in zip(FEATURES, widest, strict=True)
+        if value
+    }
+    return {f.name: measured.get(f.name, fallback) for f in funnels}

@@ -9,8 +9,8 @@ from scipy import stats
 from funnelgrasp.controllers import GraspApproachController
 from funnelgrasp.experiments.evaluate import make_env
 from funnelgrasp.experiments.funnels import PRESS_FORCE, measure_domain
+from funnelgrasp.funnels import Funnel, proposed_funnels
 from funnelgrasp.plant import FingerModel
-from funnelgrasp.supervisors import GraspFunnel, grasp_funnels
 from funnelgrasp.tasks import ObjectRanges
 
 
@@ -18,13 +18,16 @@ def test_starts_press_in_the_domain_and_the_grasp_funnel_reaches_its_goal() -> N
     """Replayed from their recorded seeds and options, the starts press the object with
     a force inside the stabilization's domain and move no faster than it allows."""
     measured = measure_domain("stabilize", samples=6, seed=3)
-    low, high = grasp_funnels()[2].domain.bounds["force"]
+    stabilize = proposed_funnels()[3]
+    low = max(stabilize.domain.bounds["force"][0], PRESS_FORCE[0])
+    high = stabilize.domain.bounds["force"][1]
+    fastest = stabilize.domain.bounds["speed"][1]
     env = make_env("stabilize", object_ranges=ObjectRanges(initial_force=PRESS_FORCE))
     for start in measured.starts:
         options = {k: np.asarray(v) for k, v in start["options"].items()}
         _, info = env.reset(seed=start["seed"], options=options)
         assert low <= info["contact_force"] <= high
-        assert np.linalg.norm(info["qdot"]) <= 4.0
+        assert np.linalg.norm(info["qdot"]) <= fastest
     assert measured.reached == sum(s["outcome"] == "reached" for s in measured.starts)
     assert measured.reached == 6
     assert measured.lower_bound == pytest.approx(stats.beta.ppf(0.05, 6, 1))
@@ -33,9 +36,9 @@ def test_starts_press_in_the_domain_and_the_grasp_funnel_reaches_its_goal() -> N
 
 def test_a_controller_that_cannot_reach_the_goal_is_measured_so() -> None:
     """The approach's domain with a controller that holds the rest pose: nothing touches."""
-    approach = grasp_funnels()[1]
+    approach = proposed_funnels()[1]
     rest = FingerModel().static_equilibrium(0.0)
-    idle = GraspFunnel(
+    idle = Funnel(
         "approach",
         approach.domain,
         approach.goal,

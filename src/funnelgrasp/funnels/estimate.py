@@ -19,11 +19,13 @@ feature            unit   estimate
 ``force_reference`` N     the task's ``F_ref`` (observed)
 ``target``         m      the task's ``s*`` (observed)
 ``manipulating``   −      1 when the task asks for manipulation (observed phase)
+``touch_confirmed`` −     1 when the task has moved past its approach (observed
+                          phase: the touch held, or a task that starts in contact)
 ``force_error``    N      ``force − force_reference``
 ``travel_error``   m      ``travel − target``
 =================  =====  ===========================================================
 
-The first eight are *base* features; the last two are derived from them.
+The first nine are *base* features; the last two are derived from them.
 A funnel's domain and goal are :class:`Box` es over the features: membership
 with a margin shrinks the box by the margin in every bounded direction, so a
 margin that covers the estimation error makes membership of the estimate
@@ -47,6 +49,7 @@ from funnelgrasp.tasks import (
     OBS_FORCE,
     OBS_FORCE_REFERENCE,
     OBS_MANIPULATING,
+    OBS_PHASE,
     OBS_Q,
     OBS_TARGET,
     SLIDE_DIRECTION,
@@ -58,6 +61,7 @@ __all__ = [
     "BASE_FEATURES",
     "FEATURES",
     "FEATURE_UNITS",
+    "FLAGS",
     "Box",
     "GraspEstimator",
     "complete",
@@ -74,11 +78,18 @@ BASE_FEATURES = (
     "force_reference",
     "target",
     "manipulating",
+    "touch_confirmed",
 )
 FEATURES = (*BASE_FEATURES, "force_error", "travel_error")
 FEATURE_UNITS = dict(
-    zip(FEATURES, ("N", "rad", "rad/s", "N", "m", "N", "m", "-", "N", "m"), strict=True)
+    zip(
+        FEATURES,
+        ("N", "rad", "rad/s", "N", "m", "N", "m", "-", "-", "N", "m"),
+        strict=True,
+    )
 )
+#: features that are flags (0 or 1), observed, never estimated
+FLAGS = ("manipulating", "touch_confirmed")
 _INDEX = {name: k for k, name in enumerate(FEATURES)}
 #: features that cannot be negative (norms): a lower bound at 0 is no boundary
 #: a state can cross, so a margin does not move it
@@ -92,6 +103,7 @@ WORLD = {
     "force_reference": ObjectRanges().force_reference,
     "target": ObjectRanges().target,
     "manipulating": (0.0, 1.0),
+    "touch_confirmed": (0.0, 1.0),
     "speed": (0.0, math.inf),
     "off_path": (0.0, math.inf),
 }
@@ -107,6 +119,7 @@ SAMPLING_RANGE = {
     "force_reference": WORLD["force_reference"],
     "target": WORLD["target"],
     "manipulating": WORLD["manipulating"],
+    "touch_confirmed": WORLD["touch_confirmed"],
 }
 #: the features as linear maps of the base features: features = base @ _LINEAR.T
 _LINEAR = np.vstack(
@@ -139,7 +152,7 @@ class Containment:
 
 
 def complete(base: npt.ArrayLike) -> Array:
-    """The full feature vectors ``(..., 10)`` of base features ``(..., 8)``."""
+    """The full feature vectors ``(..., 11)`` of base features ``(..., 9)``."""
     base = np.asarray(base, dtype=np.float64)
     if base.shape[-1] != len(BASE_FEATURES):
         raise ValueError(
@@ -195,11 +208,11 @@ class Box:
     def contains(
         self, features: npt.ArrayLike, margin: Mapping[str, float] | Array | None = None
     ) -> npt.NDArray[np.bool_]:
-        """Whether each feature vector ``(..., 10)`` lies in the box shrunk by ``margin``.
+        """Whether each feature vector ``(..., 11)`` lies in the box shrunk by ``margin``.
 
         Args:
             features: Feature vectors.
-            margin: Per-feature margins ``{feature: value}`` (or a ``(10,)``
+            margin: Per-feature margins ``{feature: value}`` (or a ``(11,)``
                 vector) in the features' units; the box shrinks by them.
         """
         features = np.asarray(features, dtype=np.float64)
@@ -225,7 +238,7 @@ class Box:
         """``n`` feature vectors drawn uniformly from the box (rejection on derived features).
 
         Base features are drawn in the box's bounds intersected with
-        :data:`SAMPLING_RANGE`; ``manipulating`` is 0 or 1.
+        :data:`SAMPLING_RANGE`; the :data:`FLAGS` are 0 or 1.
 
         Raises:
             ValueError: If ``n`` is not positive, or the box holds no sample
@@ -247,12 +260,13 @@ class Box:
         total = 0
         for _ in range(max_rounds):
             base = rng.uniform(low, high, size=(max(16 * n, 4096), len(BASE_FEATURES)))
-            flag = _INDEX["manipulating"]
-            base[:, flag] = np.where(
-                rng.random(base.shape[0]) < 0.5,
-                math.ceil(low[flag]),
-                math.floor(high[flag]),
-            )
+            for name in FLAGS:
+                flag = _INDEX[name]
+                base[:, flag] = np.where(
+                    rng.random(base.shape[0]) < 0.5,
+                    math.ceil(low[flag]),
+                    math.floor(high[flag]),
+                )
             features = complete(base)
             inside = features[self.contains(features)]
             kept.append(inside)
@@ -355,7 +369,7 @@ class Box:
 
 
 def margin_vector(margin: Mapping[str, float] | npt.ArrayLike | None) -> Array:
-    """A ``(10,)`` margin vector from a mapping, a vector or ``None`` (zero)."""
+    """A ``(11,)`` margin vector from a mapping, a vector or ``None`` (zero)."""
     if margin is None:
         return np.zeros(len(FEATURES))
     if isinstance(margin, Mapping):
@@ -478,7 +492,7 @@ class GraspEstimator:
     def update(
         self, t: float, obs: Array, estimator: VelocityEstimator | None
     ) -> Array:
-        """The estimate ``ξ̂`` ``(10,)`` at time ``t`` from observation ``obs``.
+        """The estimate ``ξ̂`` ``(11,)`` at time ``t`` from observation ``obs``.
 
         Args:
             t: Time [s].
@@ -514,6 +528,12 @@ class GraspEstimator:
         manipulating = (
             float(obs[OBS_MANIPULATING]) if obs.shape[0] > OBS_MANIPULATING else 0.0
         )
+        # the stabilize or the manipulate phase (the free task has no phase)
+        past_approach = (
+            float(max(obs[OBS_PHASE + 1], obs[OBS_PHASE + 2]) > 0.5)
+            if obs.shape[0] > OBS_MANIPULATING
+            else 0.0
+        )
         return complete(
             [
                 float(rest_tension),
@@ -524,5 +544,6 @@ class GraspEstimator:
                 float(obs[OBS_FORCE_REFERENCE]),
                 float(obs[OBS_TARGET]),
                 manipulating,
+                past_approach,
             ]
         )

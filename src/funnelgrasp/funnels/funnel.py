@@ -1,0 +1,89 @@
+"""A funnel: a controller, the domain it is known to work from, its goal, and the evidence.
+
+A :class:`Funnel` is what the supervisor composes and what a user writes: a
+controller factory, two :class:`~.estimate.Box` es over the supervisor's
+estimate (:data:`~.estimate.FEATURES`) — the *domain* (the estimates from
+which the controller reaches its goal) and the *goal* — and the *evidence*
+for them. The evidence is data: for the grasp's funnels it is a measurement
+stored with the package (:mod:`.evidence`: samples, seed, outcomes,
+Clopper–Pearson bounds, the sensors and objects it holds for, the code
+version); a box nobody has measured yet carries ``{"status": "proposal"}``.
+
+Anything with the same attributes (``name``, ``domain``, ``goal``,
+``evidence`` and ``controller(obs, estimator)``, :class:`FunnelLike`) composes
+too. :func:`~.grasp.grasp_funnels` builds the grasp's five.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import numpy.typing as npt
+
+from funnelgrasp.controllers.base import PIDController
+from funnelgrasp.funnels.estimate import Box, GraspEstimator
+
+__all__ = ["PROPOSAL", "Funnel", "FunnelLike"]
+
+Array = npt.NDArray[np.float64]
+ControllerFactory = Callable[[Array, GraspEstimator], PIDController]
+
+#: the evidence of a box written by hand and not measured (yet)
+PROPOSAL: dict[str, Any] = {"status": "proposal"}
+
+
+@runtime_checkable
+class FunnelLike(Protocol):
+    """What the supervisor needs of a funnel."""
+
+    name: str
+    domain: Box
+    goal: Box
+    evidence: dict[str, Any]
+
+    def controller(self, obs: Array, estimator: GraspEstimator) -> PIDController:
+        """A fresh controller for this funnel, built from the observation and the estimate."""
+        ...
+
+
+@dataclass
+class Funnel:
+    """A controller with its domain, its goal and their evidence.
+
+    Attributes:
+        name: Its name in the switch log.
+        domain: Estimates from which it reaches its goal.
+        goal: Where it takes them.
+        make: ``make(obs, estimator) -> controller`` (tendon mode, sampled).
+        evidence: How the domain and the goal were obtained (a copy of
+            :data:`PROPOSAL` for boxes written by hand, the stored measurement
+            for the grasp's funnels).
+    """
+
+    name: str
+    domain: Box
+    goal: Box
+    make: ControllerFactory
+    evidence: dict[str, Any] = field(default_factory=lambda: dict(PROPOSAL))
+
+    def __post_init__(self) -> None:
+        """Check the name and the boxes."""
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"name must be a non-empty string, got {self.name!r}")
+        for field_name in ("domain", "goal"):
+            if not isinstance(getattr(self, field_name), Box):
+                raise TypeError(
+                    f"{field_name} must be a Box, got {type(getattr(self, field_name)).__name__}"
+                )
+
+    @property
+    def measured(self) -> bool:
+        """Whether the evidence is a measurement (not a proposal)."""
+        return self.evidence.get("status") == "measured"
+
+    def controller(self, obs: Array, estimator: GraspEstimator) -> PIDController:
+        """``make(obs, estimator)``."""
+        return self.make(obs, estimator)
