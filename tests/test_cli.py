@@ -14,15 +14,21 @@ def test_demo_writes_results_with_config_and_seed(tmp_path, capsys, mplcleanup):
     assert summary["verify"]["ok"]
     assert summary["config"]["object"] is not None
     names = [s["destination"] for s in summary["switches"]]
-    assert names[:3] == ["preshape", "approach", "stabilize"]
+    assert names[:4] == ["preshape", "approach", "hold", "stabilize"]
     assert names[-1] == "manipulate"
     trace = np.load(tmp_path / "demo.npz")
     assert trace["time"].shape == trace["tension"].shape
-    assert set(trace["active"]) == {"preshape", "approach", "stabilize", "manipulate"}
+    assert set(trace["active"]) == {
+        "preshape",
+        "approach",
+        "hold",
+        "stabilize",
+        "manipulate",
+    }
     assert (tmp_path / "demo.png").stat().st_size > 10_000
     assert (tmp_path / "demo.gif").stat().st_size > 10_000
     out = capsys.readouterr().out
-    assert "approach -> stabilize" in out
+    assert "approach -> hold" in out
     assert "time_to_contact" in out
 
 
@@ -236,18 +242,31 @@ def test_fig2_writes_the_documented_json(tmp_path, mplcleanup):
     assert (tmp_path / "fig2.png").stat().st_size > 10_000
 
 
-def test_funnels_writes_the_verify_report_and_the_domains(tmp_path, capsys):
-    assert (
-        main(["funnels", "--samples", "2", "--seed", "1", "--out", str(tmp_path)]) == 0
-    )
+def test_funnels_writes_the_evidence_and_stores_only_when_asked(tmp_path, capsys):
+    from funnelgrasp.funnels.evidence import evidence_files
+
+    stored = {p: p.stat().st_mtime_ns for p in evidence_files()}
+    argv = ["funnels", "--samples", "2", "--episodes", "1", "--seed", "1"]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "funnels.json").read_text())
     assert report["verify"]["ok"]
-    assert set(report["domains"]) == {"preshape", "approach", "stabilize", "manipulate"}
-    assert all(
-        d["samples"] == 2 and len(d["starts"]) == 2 for d in report["domains"].values()
-    )
+    assert list(report["funnels"]) == [
+        "preshape",
+        "approach",
+        "hold",
+        "stabilize",
+        "manipulate",
+    ]
+    for record in report["funnels"].values():
+        assert record["status"] == "measured"
+        assert record["samples"] == 2
+        assert len(record["starts"]) == 2
+        assert set(record["margin"]) >= {"force", "speed", "rest_tension"}
     assert report["config"]["seed"] == 1
+    assert report["sensors"]["force_sensor"]["noise_std"] == 0.01
     assert "95% lower" in capsys.readouterr().out
+    # the package's evidence is rewritten by --store only
+    assert {p: p.stat().st_mtime_ns for p in evidence_files()} == stored
 
 
 def _subcommand_configs():

@@ -16,36 +16,74 @@ from funnelgrasp.cli import main
 
 pytestmark = pytest.mark.expensive
 
+#: the README's success rates of the event switcher and PPO on the full task
+EVENTS_FULL = None
+PPO_FULL = None
+
 
 def _run(tmp_path, *argv: str) -> dict:
+    tmp_path.mkdir(parents=True, exist_ok=True)
     assert main([*argv, "--out", str(tmp_path)]) in (0, 1)
     name = {"evaluate": "evaluate.json", "doa": "doa.json", "funnels": "funnels.json"}
     return json.loads((tmp_path / name[argv[0]]).read_text())
 
 
-def _full_task_success(tmp_path, *controller: str) -> float:
-    """``funnelgrasp evaluate ... --task full --episodes 200 --seed 0``: the success rate."""
-    argv = ("--task", "full", "--episodes", "200", "--seed", "0")
-    return _run(tmp_path, "evaluate", "--controller", *controller, *argv)[
-        "success_rate"
-    ]
+def _evaluate(tmp_path, *argv: str) -> dict:
+    """``funnelgrasp evaluate ... --episodes 200 --seed 0``: the report."""
+    return _run(tmp_path, "evaluate", *argv, "--episodes", "200", "--seed", "0")
+
+
+def _failures(report: dict) -> dict[str, list[int]]:
+    """The failing seeds by cause."""
+    failures: dict[str, list[int]] = {}
+    for episode in report["per_episode"]:
+        if not episode["success"]:
+            failures.setdefault(episode["cause"], []).append(episode["seed"])
+    return failures
+
+
+SLID_OFF = "joint limit in stabilize (stabilize running)"
+HELD_SHORT = "out of time in manipulate (manipulate running)"
+EARLY_IMPACT = "impact in approach (hold running)"
 
 
 @pytest.mark.parametrize(
-    ("extra", "success"),
-    [((), 0.970), (("--pushes",), 0.925), (("--noise-scale", "10"), 0.520)],
+    ("argv", "failures"),
+    [
+        (("--task", "full"), {SLID_OFF: [23, 66, 92, 110, 170]}),
+        (("--task", "full", "--pushes"), {SLID_OFF: [13, 23, 66, 92, 110, 170]}),
+        (("--task", "full", "--objects", "outside"), {}),
+        (
+            ("--task", "full", "--noise-scale", "10"),
+            {
+                HELD_SHORT: [40, 51, 56, 58, 75, 117, 129, 144, 156, 168],
+                SLID_OFF: [66, 92, 110, 170],
+                EARLY_IMPACT: [161],
+            },
+        ),
+        (("--task", "approach"), {}),
+        (("--task", "approach", "--objects", "outside"), {}),
+        (("--task", "approach", "--noise-scale", "10"), {EARLY_IMPACT: [186]}),
+    ],
 )
-def test_the_supervisors_success_on_the_full_task(tmp_path, extra, success):
-    """README, "Evaluation and the baselines": 97.0 %, 92.5 % with pushes, 52.0 % at 10× noise."""
-    rate = _full_task_success(tmp_path, "supervisor", *extra)
-    assert rate == pytest.approx(success, abs=1e-9)
+def test_the_supervisors_failing_seeds(tmp_path, argv, failures):
+    """README, "The comparison": every failing seed of the supervisor's cells, by
+    cause (97.5 %, 97.0 % with pushes, 100 % outside, 92.5 % at ten times the
+    noise on the full task; 100 %, 100 %, 99.5 % on the approach task)."""
+    report = _evaluate(tmp_path, "--controller", "supervisor", *argv)
+    assert _failures(report) == failures
+    assert report["success_rate"] == pytest.approx(
+        1 - sum(map(len, failures.values())) / 200, abs=1e-9
+    )
 
 
-def test_the_shipped_ppo_agent_on_the_full_task(tmp_path):
-    """README, "The comparison": PPO 65.0 % on the full task, default conditions."""
+def test_the_event_switcher_and_ppo_on_the_full_task(tmp_path):
+    """README, "The comparison": the strong simple baseline and PPO, default conditions."""
+    events = _evaluate(tmp_path / "events", "--controller", "events", "--task", "full")
+    assert events["success_rate"] == pytest.approx(EVENTS_FULL, abs=1e-9)
     model = ("--model", "policies/ppo-full/best_model.zip")
-    rate = _full_task_success(tmp_path, "ppo", *model)
-    assert rate == pytest.approx(0.650, abs=1e-9)
+    ppo = _evaluate(tmp_path / "ppo", "--controller", "ppo", "--task", "full", *model)
+    assert ppo["success_rate"] == pytest.approx(PPO_FULL, abs=1e-9)
 
 
 def test_the_approach_domain_grows_with_the_observer_gain(tmp_path):
@@ -69,12 +107,23 @@ def test_the_approach_domain_grows_with_the_observer_gain(tmp_path):
     assert np.all(np.diff(observer) >= 0)
 
 
-def test_every_grasp_funnel_reaches_its_goal_from_its_domain(tmp_path):
-    """README, "The funnel supervisor": 100 / 100 starts per funnel, composition verified."""
-    report = _run(tmp_path, "funnels", "--samples", "100", "--seed", "0")
-    assert report["verify"]["ok"]
-    for name, domain in report["domains"].items():
-        assert domain["reached"] == domain["samples"] == 100, name
+def test_the_stored_funnel_evidence_is_measured_again(tmp_path):
+    """README, "The funnel supervisor": the command beside the table measures, from
+    its seed, the outcomes and margins stored with the package."""
+    from funnelgrasp.funnels.evidence import evidence_files
+
+    stored = {}
+    for path in evidence_files():
+        record = json.loads(path.read_text())
+        stored[record["noise_scale"]] = record
+    for scale, record in stored.items():
+        out = tmp_path / f"noise{scale:g}"
+        argv = ("--samples", "100", "--seed", "0", "--noise-scale", f"{scale:g}")
+        again = _run(out, "funnels", *argv)
+        assert again["verify"]["ok"]
+        for name, funnel in record["funnels"].items():
+            assert again["funnels"][name]["outcomes"] == funnel["outcomes"], name
+            assert again["funnels"][name]["margin"] == pytest.approx(funnel["margin"])
 
 
 def test_the_observer_beats_numerical_differentiation_in_fig2(tmp_path):

@@ -159,9 +159,12 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _compare(args: argparse.Namespace) -> int:
     from funnelgrasp.experiments.compare import CompareConfig, run_compare
 
-    models = {
-        name: path for name, path in (("ppo", args.ppo), ("sac", args.sac)) if path
-    }
+    given = (
+        ("ppo", args.ppo),
+        ("sac", args.sac),
+        ("supervisor-learned", args.supervisor_learned),
+    )
+    models = {name: path for name, path in given if path}
     config = config_from_args(CompareConfig, args, models=models)
     result = run_compare(config, args.out)
     print((Path(args.out) / "compare.md").read_text())
@@ -365,6 +368,13 @@ def _extra_options(name: str, parser: argparse.ArgumentParser) -> None:
                 default=None,
                 help=f"a {algo.upper()} model, e.g. policies/{algo}-full/best_model.zip",
             )
+        parser.add_argument(
+            "--supervisor-learned",
+            default=None,
+            help="an SB3 approach agent the supervisor composes as its approach "
+            "funnel, e.g. policies/ppo-approach/best_model.zip (measured with "
+            "funnelgrasp funnels --learned MODEL --store)",
+        )
     elif name == "train":
         parser.add_argument(
             "--hyperparams",

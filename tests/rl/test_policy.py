@@ -197,9 +197,18 @@ def test_evaluate_and_compare_run_a_trained_agent(tmp_path, capsys, mplcleanup) 
     assert list(result["table"]["default"]) == [
         "supervisor",
         "ppo",
+        "events",
         "timed",
         "approach-only",
     ]
+    # every failing episode has its cause, and the table lists them
+    for row in result["table"]["default"].values():
+        failing = sum(len(seeds) for seeds in row["failures"].values())
+        assert failing == 2 - row["termination_reasons"].get("success", 0)
+    assert (
+        "| condition | controller | failures: cause (count) |"
+        in (tmp_path / "c" / "compare.md").read_text()
+    )
     # the compare's cell is the evaluation's: same seeds, same protocol
     ppo_outside = json.loads((tmp_path / "c/outside/ppo/evaluate.json").read_text())
     assert ppo_outside["per_episode"] == report["per_episode"]

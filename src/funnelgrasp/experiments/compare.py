@@ -31,15 +31,21 @@ from pathlib import Path
 from typing import Any
 
 from funnelgrasp.experiments.evaluate import (
-    LEARNED,
     METRIC_DISPLAY,
     METRICS,
+    NEEDS_MODEL,
     EvaluateConfig,
     run_evaluate,
 )
 from funnelgrasp.options import option
 
-__all__ = ["CONDITIONS", "CompareConfig", "format_compare", "run_compare"]
+__all__ = [
+    "CONDITIONS",
+    "CompareConfig",
+    "format_causes",
+    "format_compare",
+    "run_compare",
+]
 
 #: condition name → the evaluation settings it changes
 CONDITIONS: dict[str, dict[str, Any]] = {
@@ -51,7 +57,7 @@ CONDITIONS: dict[str, dict[str, Any]] = {
 #: the tasks the shipped agents were trained on
 COMPARED_TASKS = ("approach", "full")
 #: the simple baselines every comparison includes
-BASELINES = ("supervisor", "timed", "approach-only")
+BASELINES = ("supervisor", "events", "timed", "approach-only")
 
 
 @dataclass
@@ -95,8 +101,8 @@ class CompareConfig:
         if self.episodes < 1:
             raise ValueError(f"episodes must be at least 1, got {self.episodes!r}")
         for name in self.models:
-            if name not in LEARNED:
-                raise ValueError(f"models keys must be in {LEARNED}, got {name!r}")
+            if name not in NEEDS_MODEL:
+                raise ValueError(f"models keys must be in {NEEDS_MODEL}, got {name!r}")
         for name in self.conditions:
             if name not in CONDITIONS:
                 raise ValueError(
@@ -156,6 +162,11 @@ def run_compare(config: CompareConfig, out: str | Path) -> dict[str, Any]:
             "success_rate": report["success_rate"],
             "metrics": report["metrics"],
             "termination_reasons": report["termination_reasons"],
+            "failures": {
+                cause: [e["seed"] for e in report["per_episode"] if e["cause"] == cause]
+                for cause in report["causes"]
+                if cause != "success"
+            },
         }
     result = {
         "config": asdict(config),
@@ -246,4 +257,38 @@ def format_compare(result: dict[str, Any]) -> str:
             ]
             cells_ += [_cell(row["metrics"][m], m) for m in metrics]
             lines.append(f"| {controller} | " + " | ".join(cells_) + " |")
+    lines += ["", format_causes(result)]
+    return "\n".join(lines)
+
+
+def format_causes(
+    result: dict[str, Any], seeds_for: tuple[str, ...] = ("supervisor",)
+) -> str:
+    """Why episodes failed, per condition and controller: each cause and its count.
+
+    For the controllers in ``seeds_for`` the failing seeds are listed too.
+    """
+    lines = [
+        "| condition | controller | failures: cause (count) |",
+        "|---|---|---|",
+    ]
+    for condition, rows in result["table"].items():
+        for controller, row in rows.items():
+            failures = row.get("failures", {})
+            if not failures:
+                text = "none"
+            else:
+                text = "; ".join(
+                    f"{cause} ({len(seeds)}"
+                    + (
+                        f": seeds {', '.join(map(str, seeds))}"
+                        if controller in seeds_for
+                        else ""
+                    )
+                    + ")"
+                    for cause, seeds in sorted(
+                        failures.items(), key=lambda kv: -len(kv[1])
+                    )
+                )
+            lines.append(f"| {condition} | {controller} | {text} |")
     return "\n".join(lines)

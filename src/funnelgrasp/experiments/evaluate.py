@@ -40,6 +40,7 @@ from funnelgrasp.plant.sensors import default_sensors
 from funnelgrasp.tasks import (
     OBS_FORCE_REFERENCE,
     OBS_TARGET,
+    OUTSIDE_RANGES,
     TASKS,
     ObjectRanges,
     TaskLimits,
@@ -51,8 +52,10 @@ __all__ = [
     "METRICS",
     "METRIC_DISPLAY",
     "METRIC_UNITS",
+    "NEEDS_MODEL",
     "OBJECTS",
     "EvaluateConfig",
+    "episode_cause",
     "format_evaluate",
     "make_env",
     "run_episode",
@@ -61,27 +64,24 @@ __all__ = [
 
 #: the controllers ``funnelgrasp evaluate`` can build by name (``ppo`` and
 #: ``sac`` load a ``funnelgrasp train`` output given as ``model``)
-CONTROLLERS = ("supervisor", "timed", "approach-only", "ppo", "sac")
+CONTROLLERS = (
+    "supervisor",
+    "supervisor-learned",
+    "events",
+    "timed",
+    "approach-only",
+    "ppo",
+    "sac",
+)
 #: controllers that are a trained model
 LEARNED = ("ppo", "sac")
+#: controllers that need a model (``--model``)
+NEEDS_MODEL = (*LEARNED, "supervisor-learned")
 #: the tasks an evaluation can run (all but the finger alone)
 EVALUATED_TASKS = tuple(task for task in TASKS if task != "free")
 #: where the unknown objects come from: the ranges the agents were trained on,
-#: or every physical property of the object past them, on one side (stiffer,
-#: heavier, larger, more damped, more slippery, a stiffer slide); where the
-#: object sits and the task's references stay in the training ranges
-OBJECTS = {
-    "training": ObjectRanges(),
-    "outside": ObjectRanges(
-        radius=(0.03, 0.04),
-        contact_stiffness=(5e4, 1e5),
-        contact_damping=(2.0, 4.0),
-        friction=(0.2, 0.3),
-        mass=(0.1, 0.2),
-        slide_stiffness=(50.0, 80.0),
-        slide_damping=(5.0, 8.0),
-    ),
-}
+#: or every physical property of the object past them (:data:`OUTSIDE_RANGES`)
+OBJECTS = {"training": ObjectRanges(), "outside": OUTSIDE_RANGES}
 METRICS = (
     "time_to_contact",
     "force_overshoot",
@@ -123,7 +123,10 @@ class EvaluateConfig:
 
     controller: str = option(
         "supervisor",
-        help="supervisor: the funnel supervisor; timed: the grasp's controllers on a "
+        help="supervisor: the funnel supervisor; supervisor-learned: the same with an "
+        "SB3 approach agent (--model) as its approach funnel; events: the same "
+        "controllers switched "
+        "on the measured touch and the task's phase; timed: the grasp's controllers on a "
         "fixed timetable; approach-only: the approach controller alone; ppo, sac: a "
         "trained agent (--model)",
         choices=CONTROLLERS,
@@ -146,8 +149,8 @@ class EvaluateConfig:
     )
     model: str | None = option(
         None,
-        help="for ppo and sac: a `funnelgrasp train` output folder (its final agent) "
-        "or a model in one, e.g. policies/ppo-full/best_model.zip",
+        help="for ppo, sac and supervisor-learned: a `funnelgrasp train` output folder "
+        "(its final agent) or a model in one, e.g. policies/ppo-full/best_model.zip",
     )
 
     def __post_init__(self) -> None:
@@ -171,23 +174,41 @@ class EvaluateConfig:
             raise ValueError(
                 f"objects must be one of {tuple(OBJECTS)}, got {self.objects!r}"
             )
-        if (self.model is not None) != (self.controller in LEARNED):
+        if (self.model is not None) != (self.controller in NEEDS_MODEL):
             raise ValueError(
-                f"model must be given for the controllers {LEARNED} and only for them, "
+                f"model must be given for the controllers {NEEDS_MODEL} and only for them, "
                 f"got model={self.model!r} for controller {self.controller!r}"
             )
 
 
-def make_controller(name: str, model: str | None = None) -> Any:
-    """The controller ``name`` (one of :data:`CONTROLLERS`); ``ppo``/``sac`` load ``model``."""
+def make_controller(
+    name: str, model: str | None = None, noise_scale: float = 1.0
+) -> Any:
+    """The controller ``name`` (one of :data:`CONTROLLERS`); ``ppo``/``sac`` load ``model``.
+
+    The supervisor is built for the sensors ``default_sensors(noise_scale)``:
+    it loads the evidence (domains, margins) measured for them, or refuses
+    (:class:`~funnelgrasp.funnels.MissingEvidence`).
+    """
     if name in LEARNED:
         from funnelgrasp.rl import SB3Policy
 
         return SB3Policy.load(model, algo=name)
-    from funnelgrasp.supervisors import ApproachOnly, FunnelSupervisor, TimedSwitching
+    from funnelgrasp.supervisors import (
+        ApproachOnly,
+        EventSwitching,
+        FunnelSupervisor,
+        TimedSwitching,
+    )
 
+    if name == "supervisor":
+        return FunnelSupervisor(sensors=default_sensors(noise_scale))
+    if name == "supervisor-learned":
+        from funnelgrasp.experiments.funnels import load_learned_chain
+
+        return FunnelSupervisor(load_learned_chain(model, noise_scale))
     return {
-        "supervisor": FunnelSupervisor,
+        "events": EventSwitching,
         "timed": TimedSwitching,
         "approach-only": ApproachOnly,
     }[name]()
@@ -261,10 +282,14 @@ def run_episode(
             break
     window = max(1, round(STEADY_WINDOW / control_dt))
     manipulates = env.unwrapped.task in ("manipulate", "full")
+    reason = info["termination_reason"] or "truncated"
     return {
         "seed": seed,
-        "success": bool(info["termination_reason"] == "success"),
-        "termination_reason": info["termination_reason"] or "truncated",
+        "success": bool(reason == "success"),
+        "termination_reason": reason,
+        "cause": episode_cause(
+            reason, info.get("phase", "free"), getattr(policy, "active", "")
+        ),
         "duration": float(info["time"]),
         "time_to_contact": contact_at,
         "force_overshoot": peak - force_reference if peak > 0 else None,
@@ -278,6 +303,20 @@ def run_episode(
         "switches": policy.switch_log() if hasattr(policy, "switch_log") else [],
         "pushes": list(getattr(env, "pushes", [])),
     }
+
+
+def episode_cause(reason: str, phase: str, active: str = "") -> str:
+    """Why an episode ended, in words: the env's reason, the task's phase, the controller running.
+
+    ``"success"``; otherwise e.g. ``"impact in approach (approach running)"``
+    or ``"out of time in stabilize (preshape running)"``: the phase the task
+    was in and, for a switching controller, the controller that ran last.
+    """
+    if reason == "success":
+        return reason
+    what = "out of time" if reason == "truncated" else reason.replace("_", " ")
+    cause = f"{what} in {phase}"
+    return f"{cause} ({active} running)" if active else cause
 
 
 def _summary(values: list[float | None]) -> dict[str, float | int | None]:
@@ -310,7 +349,7 @@ def run_evaluate(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if policy is None:
-        policy = make_controller(config.controller, config.model)
+        policy = make_controller(config.controller, config.model, config.noise_scale)
     trained_on = getattr(policy, "task", config.task)
     if trained_on != config.task:
         raise ValueError(
@@ -338,7 +377,12 @@ def run_evaluate(
             reason: sum(e["termination_reason"] == reason for e in episodes)
             for reason in sorted({e["termination_reason"] for e in episodes})
         },
+        "causes": {
+            cause: sum(e["cause"] == cause for e in episodes)
+            for cause in sorted({e["cause"] for e in episodes})
+        },
         "per_episode": episodes,
+        "funnels": policy.evidence() if hasattr(policy, "evidence") else None,
         "config": {
             **asdict(config),
             "push_config": PushConfig().as_dict() if config.pushes else None,
@@ -360,6 +404,11 @@ def format_evaluate(report: dict[str, Any]) -> str:
         f"{', pushes' if report['config']['pushes'] else ''}): {report['episodes']} episodes from "
         f"seed {report['seed']}, success {100 * report['success_rate']:.1f} %",
         f"  ends: {report['termination_reasons']}",
+        *(
+            f"    {count:>4} {cause}"
+            for cause, count in report.get("causes", {}).items()
+            if cause != "success"
+        ),
         f"  {'metric':<20} {'mean':>10} {'std':>10} {'episodes':>9}",
     ]
     for name, summary in report["metrics"].items():
