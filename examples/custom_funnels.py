@@ -60,6 +60,6 @@ path = plot_grasp(
     trace.arrays(),
     episode["switches"],
     Path(args.out) / "custom_funnels.png",
-    title=f"preshape, creep (user-made), stabilize, manipulate; seed {args.seed}",
+    title=f"preshape, creep (user-made), hold, stabilize, manipulate; seed {args.seed}",
 )
 print(f"figure: {path}")

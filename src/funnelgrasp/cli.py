@@ -157,7 +157,17 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from funnelgrasp.experiments.compare import CompareConfig, run_compare
+    from funnelgrasp.experiments.compare import (
+        CompareConfig,
+        render_compare,
+        run_compare,
+    )
+
+    if args.render:  # the tables and plots again, from the folder's compare.json
+        render_compare(args.out)
+        print((Path(args.out) / "compare.md").read_text())
+        _written(Path(args.out))
+        return 0
 
     given = (
         ("ppo", args.ppo),
@@ -304,7 +314,8 @@ def subcommands() -> list[tuple[str, str, Callable[[argparse.Namespace], int], s
         ),
         (
             "funnels",
-            "verify the supervisor's composition and measure each grasp funnel's domain",
+            "measure the grasp funnels' evidence for a sensor setting: runtime "
+            "margins (the estimate's error), each domain (sampled starts), verify()",
             _funnels,
             "funnelgrasp.experiments.funnels:FunnelsConfig",
         ),
@@ -368,6 +379,12 @@ def _extra_options(name: str, parser: argparse.ArgumentParser) -> None:
                 default=None,
                 help=f"a {algo.upper()} model, e.g. policies/{algo}-full/best_model.zip",
             )
+        parser.add_argument(
+            "--render",
+            action="store_true",
+            help="write compare.md and the plots again from OUT/compare.json, "
+            "without running the evaluations",
+        )
         parser.add_argument(
             "--supervisor-learned",
             default=None,

@@ -9,13 +9,13 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from funnelgrasp.experiments.evaluate import make_env
-from funnelgrasp.experiments.funnels import (
+from funnelgrasp.funnels import MissingEvidence
+from funnelgrasp.rl.funnel import (
     LEARNED_NAME,
+    LearnedController,
     learned_evidence_path,
     load_learned_chain,
 )
-from funnelgrasp.funnels import MissingEvidence
-from funnelgrasp.rl.funnel import LearnedController
 from funnelgrasp.supervisors import FunnelSupervisor
 
 MODEL = "policies/ppo-approach/best_model.zip"

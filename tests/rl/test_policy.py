@@ -205,10 +205,13 @@ def test_evaluate_and_compare_run_a_trained_agent(tmp_path, capsys, mplcleanup) 
     for row in result["table"]["default"].values():
         failing = sum(len(seeds) for seeds in row["failures"].values())
         assert failing == 2 - row["termination_reasons"].get("success", 0)
-    assert (
-        "| condition | controller | failures: cause (count) |"
-        in (tmp_path / "c" / "compare.md").read_text()
-    )
+    table = (tmp_path / "c" / "compare.md").read_text()
+    assert "| condition | controller | failures: cause (count) |" in table
+    assert "| condition | seed | the supervisor's end |" in table
+    # the tables are rendered again from compare.json alone, the same
+    (tmp_path / "c" / "compare.md").unlink()
+    assert main(["compare", "--render", "--out", str(tmp_path / "c")]) == 0
+    assert (tmp_path / "c" / "compare.md").read_text() == table
     # the compare's cell is the evaluation's: same seeds, same protocol
     ppo_outside = json.loads((tmp_path / "c/outside/ppo/evaluate.json").read_text())
     assert ppo_outside["per_episode"] == report["per_episode"]

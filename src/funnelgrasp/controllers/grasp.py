@@ -111,15 +111,17 @@ class GraspControllers:
                 f"close_tension must exceed preshape_tension = {self.preshape_tension} N, "
                 f"got {self.close_tension!r}"
             )
-        for name in (
-            "preshape_time",
-            "manipulation_time",
-            "hold_force",
-            "impact_budget",
+        for name, unit in (
+            ("preshape_time", "s"),
+            ("manipulation_time", "s"),
+            ("hold_force", "N"),
+            ("impact_budget", "N"),
+            ("guard_time_constant", "s"),
+            ("guard_margin", "N"),
         ):
             if not (getattr(self, name) > 0):
                 raise ValueError(
-                    f"{name} must be positive [s], got {getattr(self, name)!r}"
+                    f"{name} must be positive [{unit}], got {getattr(self, name)!r}"
                 )
         self.model = FingerModel(self.params)
         if self.close_speed is None:

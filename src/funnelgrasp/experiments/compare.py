@@ -44,6 +44,8 @@ __all__ = [
     "CompareConfig",
     "format_causes",
     "format_compare",
+    "format_supervisor_failures",
+    "render_compare",
     "run_compare",
 ]
 
@@ -68,7 +70,8 @@ class CompareConfig:
         task: The task (the agents must have been trained on it).
         episodes: Episodes per controller and condition.
         seed: Episode ``k`` resets with ``seed + k``, for every controller.
-        models: Learned controller (``ppo``, ``sac``) → its ``funnelgrasp
+        models: Controller with a model (``ppo``, ``sac``, ``supervisor-learned``)
+            → its ``funnelgrasp
             train`` output folder.
         conditions: Names from :data:`CONDITIONS`.
         jobs: Evaluations run at once (processes).
@@ -82,7 +85,7 @@ class CompareConfig:
     episodes: int = option(100, help="episodes per controller and condition")
     seed: int = option(0, help="episode k resets with seed + k, for every controller")
     models: dict[str, str] = option(
-        help="learned controller (ppo, sac) -> its model",
+        help="controller with a model (ppo, sac, supervisor-learned) -> its model",
         default_factory=dict,
         command_line=False,
     )
@@ -179,13 +182,21 @@ def run_compare(config: CompareConfig, out: str | Path) -> dict[str, Any]:
         "machine": platform.platform(),
     }
     (out / "compare.json").write_text(json.dumps(result, indent=2, allow_nan=False))
+    render_compare(out)
+    return result
+
+
+def render_compare(out: str | Path) -> dict[str, Any]:
+    """Write ``compare.md`` and the plots from ``out/compare.json`` (no evaluation runs)."""
+    out = Path(out)
+    result = json.loads((out / "compare.json").read_text())
     (out / "compare.md").write_text(format_compare(result) + "\n")
     try:
         from funnelgrasp.experiments.plots import plot_compare, plot_learning_curves
     except ImportError:  # pragma: no cover - without the plot extra
         return result
     plot_compare(result, out / "compare.png")
-    if config.models:
+    if result["config"]["models"]:
         plot_learning_curves(result, out / "learning_curves.png")
     return result
 
@@ -257,7 +268,34 @@ def format_compare(result: dict[str, Any]) -> str:
             ]
             cells_ += [_cell(row["metrics"][m], m) for m in metrics]
             lines.append(f"| {controller} | " + " | ".join(cells_) + " |")
-    lines += ["", format_causes(result)]
+    lines += ["", format_causes(result), "", format_supervisor_failures(result)]
+    return "\n".join(lines)
+
+
+def format_supervisor_failures(result: dict[str, Any]) -> str:
+    """Each episode the supervisor failed: its cause, and which controllers succeeded on it."""
+    lines = [
+        "| condition | seed | the supervisor's end | controllers that succeeded on this seed |",
+        "|---|---:|---|---|",
+    ]
+    episodes = result["config"]["episodes"]
+    seed0 = result["config"]["seed"]
+    for condition, rows in result["table"].items():
+        failed = rows.get("supervisor", {}).get("failures", {})
+        by_seed = {seed: cause for cause, seeds in failed.items() for seed in seeds}
+        for seed in sorted(by_seed):
+            winners = [
+                name
+                for name, row in rows.items()
+                if name != "supervisor"
+                and seed0 <= seed < seed0 + episodes
+                and all(seed not in seeds for seeds in row.get("failures", {}).values())
+            ]
+            lines.append(
+                f"| {condition} | {seed} | {by_seed[seed]} | {', '.join(winners) or 'none'} |"
+            )
+    if len(lines) == 2:
+        lines.append("| – | – | none failed | – |")
     return "\n".join(lines)
 
 

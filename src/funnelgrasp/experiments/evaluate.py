@@ -57,6 +57,7 @@ __all__ = [
     "EvaluateConfig",
     "episode_cause",
     "format_evaluate",
+    "make_controller",
     "make_env",
     "run_episode",
     "run_evaluate",
@@ -204,7 +205,7 @@ def make_controller(
     if name == "supervisor":
         return FunnelSupervisor(sensors=default_sensors(noise_scale))
     if name == "supervisor-learned":
-        from funnelgrasp.experiments.funnels import load_learned_chain
+        from funnelgrasp.rl.funnel import load_learned_chain
 
         return FunnelSupervisor(load_learned_chain(model, noise_scale))
     return {

@@ -60,8 +60,6 @@ from funnelgrasp.funnels import (
     Funnel,
     FunnelLike,
     GraspEstimator,
-    MissingEvidence,
-    grasp_funnels,
     proposed_funnels,
 )
 from funnelgrasp.funnels.estimate import FEATURES, complete
@@ -74,6 +72,13 @@ from funnelgrasp.funnels.evidence import (
 )
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
+from funnelgrasp.rl.funnel import (
+    LEARNED_NAME,
+    LEARNED_ROLE,
+    file_hash,
+    learned_chain,
+    learned_evidence_path,
+)
 from funnelgrasp.sim.closed_loop import Measurement
 from funnelgrasp.supervisors import FunnelSupervisor
 from funnelgrasp.supervisors.supervisor import PROPOSED_MARGIN
@@ -89,13 +94,16 @@ from funnelgrasp.tasks import (
 )
 
 __all__ = [
+    "ERROR_QUANTILES",
+    "HORIZON",
+    "MARGIN_QUANTILE",
+    "MEASUREMENT_SEEDS",
+    "PRESS_FORCE",
+    "SETTLE",
     "DomainMeasurement",
     "FunnelsConfig",
     "estimate_errors",
     "format_funnels",
-    "learned_chain",
-    "learned_evidence_path",
-    "load_learned_chain",
     "margins_from_errors",
     "measure_domain",
     "measure_evidence",
@@ -119,6 +127,9 @@ START_TASK = {
     "stabilize": "stabilize",
     "manipulate": "manipulate",
 }
+#: the measurements' episodes and starts reset with seeds from here on, apart
+#: from the evaluations' (episode k of an evaluation from seed S uses S + k)
+MEASUREMENT_SEEDS = 1_000_000
 #: the quantile of the estimate's error the runtime margins are [%]
 MARGIN_QUANTILE = 99.0
 #: the features whose estimate has an error (the references and the phase
@@ -364,6 +375,9 @@ def _run_to_goal(
         t = step * control_dt
         measurement = _measurement(obs)
         estimator.update(t, obs, controller.estimator)
+        observe = getattr(controller, "observe", None)
+        if observe is not None:  # a learned controller reads the whole observation
+            observe(obs)
         action = np.asarray(controller.update(t, measurement), np.float32)
         obs, _, terminated, truncated, info = env.step(action.reshape(1))
         success = info["termination_reason"] == "success"
@@ -441,7 +455,13 @@ def measure_domain(
     for k in range(samples):
         estimator = GraspEstimator()
         start = _draw_domain_start(
-            env, name, funnel, rng, estimator, speed_max, (seed * 1_000 + k) * 100
+            env,
+            name,
+            funnel,
+            rng,
+            estimator,
+            speed_max,
+            MEASUREMENT_SEEDS + (seed * 1_000 + k) * 100,
         )
         controller, error = _enter_funnel(funnel, start, estimator, rng, observer_error)
         outcome, info = _run_to_goal(
@@ -631,7 +651,9 @@ def measure_evidence(config: FunnelsConfig) -> dict[str, Any]:
     """
     started = time.perf_counter()
     sensors = default_sensors(config.noise_scale)
-    errors = estimate_errors(config.episodes, config.seed, config.noise_scale)
+    errors = estimate_errors(
+        config.episodes, MEASUREMENT_SEEDS + config.seed, config.noise_scale
+    )
     margins = margins_from_errors(errors)
     funnels = _with_margins(proposed_funnels(), margins)
     supervisor = FunnelSupervisor(funnels)
@@ -682,68 +704,6 @@ def measure_evidence(config: FunnelsConfig) -> dict[str, Any]:
     return record
 
 
-#: the role a learned funnel takes in the grasp's chain, and its name there
-LEARNED_ROLE, LEARNED_NAME = "approach", "learned-approach"
-
-
-def learned_evidence_path(model: str | Path, noise_scale: float) -> Path:
-    """Where a learned funnel's evidence is stored: beside its model."""
-    model = Path(model)
-    folder = model if model.is_dir() else model.parent
-    stem = "model" if model.is_dir() else model.stem
-    return folder / f"funnel-{stem}-noise-{noise_scale:g}.json"
-
-
-def learned_chain(
-    model: str | Path, noise_scale: float = 1.0, evidence: dict[str, Any] | None = None
-) -> list[Funnel]:
-    """The grasp's stored chain with an SB3 approach agent in the approach's place.
-
-    The agent's funnel has the approach's domain and goal; its evidence is
-    ``evidence`` (a measurement) or, unmeasured, a proposal with the
-    approach's margins.
-    """
-    from funnelgrasp.rl import SB3Policy
-    from funnelgrasp.rl.funnel import learned_funnel
-
-    funnels = grasp_funnels(sensors=default_sensors(noise_scale))
-    index = GRASP_FUNNELS.index(LEARNED_ROLE)
-    designed = funnels[index]
-    policy = SB3Policy.load(model)
-    if evidence is None:
-        evidence = {**PROPOSAL, "margin": designed.evidence["margin"]}
-    funnels[index] = learned_funnel(
-        policy, LEARNED_NAME, designed.domain, designed.goal, evidence
-    )
-    return funnels
-
-
-def load_learned_chain(model: str | Path, noise_scale: float = 1.0) -> list[Funnel]:
-    """:func:`learned_chain` with the stored measurement of the agent's funnel.
-
-    Raises:
-        MissingEvidence: If the agent was not measured for these sensors, or
-            was measured on another chain (the message names the command).
-    """
-    path = learned_evidence_path(model, noise_scale)
-    command = (
-        f"funnelgrasp funnels --learned {model} --noise-scale {noise_scale:g} --store"
-    )
-    if not path.exists():
-        raise MissingEvidence(
-            f"the learned funnel {model} has no evidence for noise x{noise_scale:g} "
-            f"({path.name}); measure it with `{command}`"
-        )
-    record = json.loads(path.read_text())
-    designed = proposed_funnels()
-    if record.get("fingerprint") != fingerprint(designed):
-        raise MissingEvidence(
-            f"{path.name} was measured with other funnel boxes or controllers: "
-            f"measure it again with `{command}`"
-        )
-    return learned_chain(model, noise_scale, record["funnels"][LEARNED_NAME])
-
-
 def measure_learned(config: FunnelsConfig) -> dict[str, Any]:
     """Measure an SB3 agent as the approach funnel: its margins, its domain, the chain's verify.
 
@@ -756,7 +716,7 @@ def measure_learned(config: FunnelsConfig) -> dict[str, Any]:
     chain = learned_chain(config.learned, config.noise_scale)
     errors = estimate_errors(
         config.episodes,
-        config.seed,
+        MEASUREMENT_SEEDS + config.seed,
         config.noise_scale,
         supervisor=FunnelSupervisor(chain),
     )
@@ -781,6 +741,7 @@ def measure_learned(config: FunnelsConfig) -> dict[str, Any]:
     return {
         "format": EVIDENCE_FORMAT,
         "model": str(config.learned),
+        "model_sha256": file_hash(config.learned),
         "role": LEARNED_ROLE,
         "sensors": sensor_record(default_sensors(config.noise_scale)),
         "noise_scale": config.noise_scale,

@@ -62,9 +62,13 @@ __all__ = [
     "FEATURES",
     "FEATURE_UNITS",
     "FLAGS",
+    "SAMPLING_RANGE",
+    "WORLD",
     "Box",
+    "Containment",
     "GraspEstimator",
     "complete",
+    "margin_vector",
 ]
 
 Array = npt.NDArray[np.float64]

@@ -6,13 +6,18 @@ for a sensor setting and writes one JSON file into ``funnelgrasp/funnels/data/``
 - ``sensors``: the joint noise and the force sensor it holds for (plain data);
 - ``objects``, ``limits``, ``controllers``: the configuration it was measured in;
 - ``fingerprint``: a hash of the funnels' proposed boxes, the controllers and
-  the limits; :func:`load_evidence` refuses a file whose fingerprint is not
-  the code's (the boxes or the controllers changed since it was measured);
-- ``margins``: per funnel, the runtime margins, measured quantiles of the
-  estimate's error while that funnel runs, with their samples;
+  the limits (numbers to 9 significant digits); :func:`load_evidence` refuses
+  a file whose fingerprint is not the code's (the boxes or the controllers
+  changed since it was measured);
+- ``estimate_errors``, ``margin_quantile``, ``settle``: the estimate's error
+  while each funnel ran (quantiles per feature) and how the margins follow
+  from it;
+- ``verify``: the composition's relations with the measured margins;
 - ``funnels``: per funnel, ``{"status": "measured", "domain", "goal",
-  "samples", "reached", "lower_bound", "outcomes", "seed", "starts", ...}``;
-- ``command``, ``code_version``, ``seconds``: how and with what it was made.
+  "margin", "samples", "reached", "lower_bound", "outcomes", "seed", "starts",
+  ...}``;
+- ``command``, ``config``, ``code_version``, ``seconds``: how and with what it
+  was made.
 
 Nothing here measures: the measurement runs environments, which live above
 this layer (:mod:`funnelgrasp.experiments.funnels`). What this module does is
@@ -66,6 +71,20 @@ class MissingEvidence(ValueError):
     """No stored measurement holds for the funnels, their configuration or the sensors."""
 
 
+def _rounded(value: Any) -> Any:
+    """Plain data with every float to 9 significant digits.
+
+    A hash of it survives the last bits a platform's libm or LAPACK may differ in.
+    """
+    if isinstance(value, float):
+        return float(f"{value:.9g}")
+    if isinstance(value, dict):
+        return {k: _rounded(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_rounded(v) for v in value]
+    return value
+
+
 def _plain(value: Any) -> Any:
     """JSON-ready: dataclasses, arrays, tuples and numpy scalars as plain data."""
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
@@ -94,7 +113,7 @@ def default_scale(sensors: Sensors | None) -> float | None:
     if sensors is None:
         return 1.0
     force_sensor = sensors[1]
-    scale = force_sensor.noise_std / default_sensors()[1].noise_std
+    scale = round(force_sensor.noise_std / default_sensors()[1].noise_std, 6)
     if sensor_record(default_sensors(scale)) == sensor_record(sensors):
         return float(scale)
     return None
@@ -105,7 +124,8 @@ def measure_command(sensors: Sensors | None) -> str:
     scale = default_scale(sensors)
     if scale is None:
         return (
-            "funnelgrasp.experiments.funnels.measure_evidence(sensors=..., store=True)"
+            "no command: funnelgrasp funnels measures the default sensors with "
+            "their noise scaled (--noise-scale S), not other sensor models"
         )
     return f"funnelgrasp funnels --noise-scale {scale:g} --store"
 
@@ -124,7 +144,7 @@ def fingerprint(
         "controllers": _plain(controllers or GraspControllers()),
         "limits": (limits or TaskLimits()).to_dict(),
     }
-    text = json.dumps(content, sort_keys=True, allow_nan=False)
+    text = json.dumps(_rounded(_plain(content)), sort_keys=True, allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -161,7 +181,9 @@ def load_evidence(
         if record.get("fingerprint") != fingerprint(funnels, controllers, limits):
             raise MissingEvidence(
                 f"{path.name} was measured on other funnel boxes, controllers or "
-                f"limits than the code's: measure it again with `{command}`"
+                f"limits than these (the command measures the code's defaults, "
+                f"GraspControllers() and TaskLimits(): change those, then measure "
+                f"again with `{command}`)"
             )
         missing = [f.name for f in funnels if f.name not in record["funnels"]]
         if missing:

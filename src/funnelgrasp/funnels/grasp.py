@@ -229,6 +229,18 @@ def grasp_funnels(
     """
     funnels = proposed_funnels(controllers, limits)
     record = load_evidence(sensors, funnels, controllers, limits)
+    source = {key: record[key] for key in _SOURCE}
     for funnel in funnels:
-        funnel.evidence = record["funnels"][funnel.name]
+        funnel.evidence = {**record["funnels"][funnel.name], "source": source}
     return funnels
+
+
+#: what each funnel's evidence says of the measurement it comes from
+_SOURCE = (
+    "command",
+    "code_version",
+    "fingerprint",
+    "noise_scale",
+    "sensors",
+    "objects",
+)

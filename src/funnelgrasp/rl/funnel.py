@@ -13,6 +13,8 @@ measured like the designed funnels' (``funnelgrasp funnels --learned MODEL``).
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,10 +22,33 @@ import numpy.typing as npt
 
 from funnelgrasp.controllers.base import Feedback, PIDController
 from funnelgrasp.controllers.estimators import measured_contact_torque
-from funnelgrasp.funnels import PROPOSAL, Box, Funnel
+from funnelgrasp.funnels import (
+    GRASP_FUNNELS,
+    PROPOSAL,
+    Box,
+    Funnel,
+    MissingEvidence,
+    grasp_funnels,
+    proposed_funnels,
+)
+from funnelgrasp.funnels.evidence import (
+    EVIDENCE_FORMAT,
+    fingerprint,
+    sensor_record,
+)
+from funnelgrasp.plant.sensors import default_sensors
 from funnelgrasp.sim.closed_loop import Measurement
 
-__all__ = ["LearnedController", "learned_funnel"]
+__all__ = [
+    "LEARNED_NAME",
+    "LEARNED_ROLE",
+    "LearnedController",
+    "file_hash",
+    "learned_chain",
+    "learned_evidence_path",
+    "learned_funnel",
+    "load_learned_chain",
+]
 
 Array = npt.NDArray[np.float64]
 
@@ -35,14 +60,18 @@ class LearnedController(PIDController):
         policy: The agent (:class:`~funnelgrasp.rl.SB3Policy`), trained in
             tendon mode on the env's observation.
         observation: The observation at the handover (the first the agent sees).
+        params: The finger (the observer's model); the default finger if ``None``.
     """
 
-    def __init__(self, policy: Any, observation: npt.ArrayLike) -> None:
-        """Keep the agent; the observer is the default one."""
-        super().__init__(None, "observer", "tendon", None, 1.0)
+    def __init__(
+        self, policy: Any, observation: npt.ArrayLike, params: Any = None
+    ) -> None:
+        """Keep the agent; the observer is the default one for ``params``."""
+        super().__init__(params, "observer", "tendon", None, 1.0)
         self.policy = policy
         self.observation = np.asarray(observation, dtype=np.float32)
         self._first = True
+        self._handover_tension: float | None = None
 
     def _start(self, t: float, measurement: Measurement) -> None:
         self._first = True
@@ -72,15 +101,8 @@ class LearnedController(PIDController):
         self.contact_torque = measured_contact_torque(
             self.model, q, np.ravel(measurement.contact_force)
         )
-        start = self._first
-        if start:
-            self.policy.predict(self.observation, episode_start=True)
-            held = getattr(self, "_handover_tension", None)
-            if self.policy.rate is not None and held is not None:
-                self.policy.rate.tension[:] = np.clip(
-                    held, self.policy.rate.low, self.policy.rate.high
-                )
-            self.policy._held = None  # decide now, from the handover's tension
+        if self._first:  # decide now, from the handover's tension
+            self.policy.start(self._handover_tension)
             self._first = False
         action, _ = self.policy.predict(self.observation)
         tension = np.asarray(action, dtype=np.float64).reshape(1)
@@ -100,3 +122,85 @@ def learned_funnel(
         make=lambda obs, estimator: LearnedController(policy, obs),
         evidence=dict(PROPOSAL) if evidence is None else evidence,
     )
+
+
+#: the role a learned funnel takes in the grasp's chain, and its name there
+LEARNED_ROLE, LEARNED_NAME = "approach", "learned-approach"
+
+
+def learned_evidence_path(model: str | Path, noise_scale: float) -> Path:
+    """Where a learned funnel's evidence is stored: beside its model."""
+    model = Path(model)
+    folder = model if model.is_dir() else model.parent
+    stem = "model" if model.is_dir() else model.stem
+    return folder / f"funnel-{stem}-noise-{noise_scale:g}.json"
+
+
+def file_hash(model: str | Path) -> str:
+    """SHA-256 of the agent's model file (the folder's ``model.zip`` for a folder)."""
+    import hashlib
+
+    path = Path(model)
+    path = path / "model.zip" if path.is_dir() else path
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def learned_chain(
+    model: str | Path, noise_scale: float = 1.0, evidence: dict[str, Any] | None = None
+) -> list[Funnel]:
+    """The grasp's stored chain with an SB3 approach agent in the approach's place.
+
+    The agent's funnel has the approach's domain and goal; its evidence is
+    ``evidence`` (a measurement) or, unmeasured, a proposal with the
+    approach's margins.
+    """
+    from funnelgrasp.rl.policy import SB3Policy
+
+    funnels = grasp_funnels(sensors=default_sensors(noise_scale))
+    index = GRASP_FUNNELS.index(LEARNED_ROLE)
+    designed = funnels[index]
+    policy = SB3Policy.load(model)
+    if evidence is None:
+        evidence = {**PROPOSAL, "margin": designed.evidence["margin"]}
+    funnels[index] = learned_funnel(
+        policy, LEARNED_NAME, designed.domain, designed.goal, evidence
+    )
+    return funnels
+
+
+def load_learned_chain(model: str | Path, noise_scale: float = 1.0) -> list[Funnel]:
+    """:func:`learned_chain` with the stored measurement of the agent's funnel.
+
+    Raises:
+        MissingEvidence: If the agent was not measured for these sensors, or
+            was measured on another chain (the message names the command).
+    """
+    path = learned_evidence_path(model, noise_scale)
+    command = (
+        f"funnelgrasp funnels --learned {model} --noise-scale {noise_scale:g} --store"
+    )
+    if not path.exists():
+        raise MissingEvidence(
+            f"the learned funnel {model} has no evidence for noise x{noise_scale:g} "
+            f"({path.name}); measure it with `{command}`"
+        )
+    record = json.loads(path.read_text())
+    checks = {
+        "its layout": (record.get("format"), EVIDENCE_FORMAT),
+        "the sensors": (
+            record.get("sensors"),
+            sensor_record(default_sensors(noise_scale)),
+        ),
+        "the agent": (record.get("model_sha256"), file_hash(model)),
+        "the designed funnels and controllers": (
+            record.get("fingerprint"),
+            fingerprint(proposed_funnels()),
+        ),
+    }
+    for what, (stored, wanted) in checks.items():
+        if stored != wanted:
+            raise MissingEvidence(
+                f"{path.name} does not match the code in {what}: measure it again "
+                f"with `{command}`"
+            )
+    return learned_chain(model, noise_scale, record["funnels"][LEARNED_NAME])

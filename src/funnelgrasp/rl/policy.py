@@ -116,6 +116,19 @@ class SB3Policy:
             config.get("tension_rate"),
         )
 
+    def start(self, tension: float | None = None) -> None:
+        """Begin an episode mid-grasp: decide at the next call, from ``tension`` [N].
+
+        For an agent that commands tension rates, the rate integrates from
+        ``tension`` (a handover's held tension) instead of the episode's start
+        at the lowest; ``None`` starts as an episode does.
+        """
+        self._held, self._since = None, 0
+        if self.rate is not None:
+            self.rate.reset()
+            if tension is not None:
+                self.rate.tension[:] = np.clip(tension, self.rate.low, self.rate.high)
+
     @property
     def steps_since_decision(self) -> int:
         """Env steps the held action has acted, the current one included (0: none yet)."""

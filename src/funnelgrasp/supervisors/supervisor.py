@@ -46,6 +46,7 @@ from funnelgrasp.controllers.grasp import GraspControllers
 from funnelgrasp.funnels.estimate import (
     FEATURE_UNITS,
     FEATURES,
+    FLAGS,
     GraspEstimator,
     margin_vector,
 )
@@ -59,10 +60,10 @@ __all__ = ["PROPOSED_MARGIN", "FunnelSupervisor", "Relation", "VerifyReport"]
 
 Array = npt.NDArray[np.float64]
 
-#: Margins for funnels that carry no measured ones and a chain built without
-#: stored evidence (``evidence="proposal"``): a proposal, about the estimate's
-#: error under the default sensors, which ``funnelgrasp funnels`` replaces by
-#: measured quantiles; the supervisor labels a run on it in its records.
+#: Proposed margins, about the estimate's error under the default sensors, for
+#: a chain of funnels that carry no measured ones (pass ``margin=PROPOSED_MARGIN``:
+#: the records then show these margins for every funnel). ``funnelgrasp
+#: funnels`` runs its error episodes on them before it measures the margins.
 PROPOSED_MARGIN: dict[str, float] = {
     "rest_tension": 0.02,
     "off_path": 0.005,
@@ -92,7 +93,9 @@ class Relation:
         holds: Every point of the goal (within the world's bounds,
             :data:`~.estimate.WORLD`) lies in the shrunk domain, by linear
             programs (:meth:`~.estimate.Box.within`).
-        tightest: The feature with the least slack, in units of its margin.
+        tightest: The feature with the least slack, in units of the widest
+            margin any funnel has on it (a flag both boxes pin is left out
+            unless the relation fails on it).
         slack: That least slack [the feature's unit] (negative: outside).
         counterexample: The goal's point farthest out on that feature when the
             relation fails ``{feature: value}``, else ``None``.
@@ -253,9 +256,10 @@ class FunnelSupervisor(SwitchingPolicy):
         """Check every handover of the chain, and that each funnel keeps its goal.
 
         For each consecutive pair, the first funnel's goal must lie inside the
-        next one's domain shrunk by the entry margin (``(1 + entry_band) ×`` the
-        margin: what the handover asks); each goal must lie inside its own
-        domain shrunk by the margin. Both are decided exactly by linear
+        next one's domain shrunk by the handover's margin (the larger of
+        ``(1 + entry_band) ×`` the first one's margin and the next one's own,
+        :meth:`_entry`); each goal must lie inside its own domain shrunk by
+        its margin. Both are decided exactly by linear
         programs over the goal box (:meth:`~.estimate.Box.within`); ``samples``
         points drawn from each goal are counted beside as evidence.
         """
@@ -269,7 +273,16 @@ class FunnelSupervisor(SwitchingPolicy):
         relations = []
         for k, (kind, source, destination, margin) in enumerate(checks):
             exact = source.goal.within(destination.domain, margin, self._scale)
-            tightest = int(np.argmin(exact.slack / self._scale))
+            # a flag both boxes pin to one value has no slack worth reporting:
+            # report the least slack among the other bounds (all bounds count
+            # for the verdict)
+            judged = np.where(
+                _pinned(source.goal, destination.domain), np.inf, exact.slack
+            )
+            if exact.holds and np.any(np.isfinite(judged)):
+                tightest = int(np.argmin(judged / self._scale))
+            else:
+                tightest = int(np.argmin(exact.slack / self._scale))
             points = source.goal.sample(samples, np.random.default_rng([seed, k]))
             inside = destination.domain.contains(points, margin)
             example = None
@@ -469,6 +482,18 @@ class FunnelSupervisor(SwitchingPolicy):
             }
             for f in self.funnels
         }
+
+
+def _pinned(goal: Any, domain: Any) -> Array:
+    """Per feature, whether it is a flag both boxes bound to one and the same value."""
+    pinned = np.zeros(len(FEATURES), dtype=bool)
+    for k, name in enumerate(FEATURES):
+        if name not in FLAGS:
+            continue
+        a = goal.bounds.get(name)
+        b = domain.bounds.get(name)
+        pinned[k] = a is not None and b is not None and a[0] == a[1] == b[0] == b[1]
+    return pinned
 
 
 def _funnel_margins(
