@@ -17,8 +17,8 @@ from funnelgrasp.cli import main
 pytestmark = pytest.mark.expensive
 
 #: the README's success rates of the event switcher and PPO on the full task
-EVENTS_FULL = None
-PPO_FULL = None
+EVENTS_FULL = 0.975
+PPO_FULL = 0.650
 
 
 def _run(tmp_path, *argv: str) -> dict:
@@ -56,20 +56,20 @@ EARLY_IMPACT = "impact in approach (hold running)"
         (
             ("--task", "full", "--noise-scale", "10"),
             {
-                HELD_SHORT: [40, 51, 56, 58, 75, 117, 129, 144, 156, 168],
-                SLID_OFF: [66, 92, 110, 170],
-                EARLY_IMPACT: [161],
+                HELD_SHORT: [17, 19, 58, 62, 68, 75, 117, 120, 129, 144, 168, 185],
+                SLID_OFF: [23, 66, 92, 110, 170],
+                EARLY_IMPACT: [49],
             },
         ),
         (("--task", "approach"), {}),
         (("--task", "approach", "--objects", "outside"), {}),
-        (("--task", "approach", "--noise-scale", "10"), {EARLY_IMPACT: [186]}),
+        (("--task", "approach", "--noise-scale", "10"), {}),
     ],
 )
 def test_the_supervisors_failing_seeds(tmp_path, argv, failures):
     """README, "The comparison": every failing seed of the supervisor's cells, by
-    cause (97.5 %, 97.0 % with pushes, 100 % outside, 92.5 % at ten times the
-    noise on the full task; 100 %, 100 %, 99.5 % on the approach task)."""
+    cause (97.5 %, 97.0 % with pushes, 100 % outside, 91.0 % at ten times the
+    noise on the full task; 100 % in each of the approach task's cells)."""
     report = _evaluate(tmp_path, "--controller", "supervisor", *argv)
     assert _failures(report) == failures
     assert report["success_rate"] == pytest.approx(

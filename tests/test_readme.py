@@ -22,8 +22,20 @@ def _check_doa_block(namespace, printed):
     assert namespace["conditions"] is True
 
 
+def _check_supervisor_block(namespace, printed):
+    """The supervisor section: five funnels with measured evidence, verified, a grasp."""
+    names = [f.name for f in namespace["funnels"]]
+    assert names == ["preshape", "approach", "hold", "stabilize", "manipulate"]
+    assert all(f.evidence["status"] == "measured" for f in namespace["funnels"])
+    assert "sequential composition verified" in printed
+    assert namespace["info"]["termination_reason"] == "success"
+
+
 #: per block (found by a line it contains): what its text promises
-CHECKS = {"analysis = approach_analysis(K_od=500.0)": _check_doa_block}
+CHECKS = {
+    "analysis = approach_analysis(K_od=500.0)": _check_doa_block,
+    "funnels = grasp_funnels(sensors=default_sensors())": _check_supervisor_block,
+}
 
 
 @pytest.mark.parametrize("index", range(len(BLOCKS)))

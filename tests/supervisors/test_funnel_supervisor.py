@@ -244,8 +244,13 @@ def test_fixed_seeds_complete_the_full_task() -> None:
         info = _run(supervisor, env, seed)
         assert info["termination_reason"] == "success", (seed, supervisor.switch_log())
         names = [s.destination for s in supervisor.switches]
-        # the chain in order, a fall back or two allowed (a slipping contact)
-        assert names[:4] == ["preshape", "approach", "hold", "stabilize"], names
+        # the chain in order (the hold may be skipped: the task confirms a light
+        # touch the approach held), a fall back or two allowed (a slipping contact)
+        assert names[:2] == ["preshape", "approach"], names
+        chain = [f.name for f in supervisor.funnels]
+        firsts = [chain.index(n) for n in dict.fromkeys(names)]
+        assert firsts == sorted(firsts), names
+        assert {"stabilize", "manipulate"} <= set(names), names
         assert names[-1] == "manipulate"
         assert len(names) <= 8, names
         assert all(math.isfinite(s.time) and s.reason for s in supervisor.switches)
