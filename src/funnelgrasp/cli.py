@@ -388,8 +388,8 @@ def _extra_options(name: str, parser: argparse.ArgumentParser) -> None:
         parser.add_argument(
             "--supervisor-learned",
             default=None,
-            help="an SB3 approach agent the supervisor composes as its approach "
-            "funnel, e.g. policies/ppo-approach/best_model.zip (measured with "
+            help="an SB3 agent the supervisor composes as its approach funnel, "
+            "e.g. policies/ppo-full/best_model.zip (measured with "
             "funnelgrasp funnels --learned MODEL --store)",
         )
     elif name == "train":

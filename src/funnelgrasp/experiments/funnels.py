@@ -614,8 +614,8 @@ class FunnelsConfig:
     )
     learned: str | None = option(
         None,
-        help="measure an SB3 approach agent (a funnelgrasp train output, e.g. "
-        "policies/ppo-approach/best_model.zip) as the chain's approach funnel "
+        help="measure an SB3 agent (a funnelgrasp train output, e.g. "
+        "policies/ppo-full/best_model.zip) as the chain's approach funnel "
         "instead of the grasp's funnels",
     )
 

@@ -3,8 +3,9 @@
 ``FunnelSupervisor([f₀, f₁, …, fₙ])`` composes funnels in priority order: a
 later funnel is closer to the task's goal, and ``fᵢ`` *prepares* ``fᵢ₊₁`` when
 ``fᵢ``'s goal lies inside ``fᵢ₊₁``'s domain (Burridge, Rizzi and Koditschek,
-1999). :meth:`FunnelSupervisor.verify` checks every such relation on samples of
-the goal, with the runtime margin, and reports each one.
+1999). :meth:`FunnelSupervisor.verify` decides every such relation exactly (linear
+programs over the boxes), with the measured margins, counts goal samples
+beside, and reports each one.
 
 At run time, at every sample:
 
