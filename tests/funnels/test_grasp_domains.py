@@ -19,14 +19,15 @@ def test_starts_press_in_the_domain_and_the_grasp_funnel_reaches_its_goal() -> N
     a force inside the stabilization's domain and move no faster than it allows."""
     measured = measure_domain("stabilize", samples=6, seed=3)
     stabilize = proposed_funnels()[3]
-    low = max(stabilize.domain.bounds["force"][0], PRESS_FORCE[0])
+    # pressing (the domain has no lower force bound), under its upper one
+    low = max(stabilize.domain.bounds["force"][0], 0.0)
     high = stabilize.domain.bounds["force"][1]
     fastest = stabilize.domain.bounds["speed"][1]
     env = make_env("stabilize", object_ranges=ObjectRanges(initial_force=PRESS_FORCE))
     for start in measured.starts:
         options = {k: np.asarray(v) for k, v in start["options"].items()}
         _, info = env.reset(seed=start["seed"], options=options)
-        assert low <= info["contact_force"] <= high
+        assert low < info["contact_force"] <= high
         assert np.linalg.norm(info["qdot"]) <= fastest
     assert measured.reached == sum(s["outcome"] == "reached" for s in measured.starts)
     assert measured.reached == 6
