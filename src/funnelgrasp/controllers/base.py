@@ -207,6 +207,15 @@ class PIDController(abc.ABC):
             1.0, self.integrator_limit / np.maximum(peak, 1e-300)
         )
 
+    def observe(self, observation: npt.ArrayLike) -> None:
+        """The env's whole observation at this sample, before :meth:`update`.
+
+        The designed controllers act on the measurement alone and ignore it; a
+        controller that reads the rest of the observation (a learned agent's,
+        :class:`funnelgrasp.rl.funnel.LearnedController`) overrides it.
+        """
+        del observation  # unused here: the law reads the measurement
+
     def take_over(self, previous: PIDController, measurement: Measurement) -> None:
         """Continue from ``previous`` (call right after :meth:`reset`): bumpless transfer.
 

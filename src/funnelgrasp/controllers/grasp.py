@@ -157,20 +157,18 @@ class GraspControllers:
         )
 
     def stabilize_controller(self, obs: Array) -> PIDController:
-        """The contact-force controller on the observed ``F_ref``, ramped at ``force_rate``."""
-        return ContactForceController(
-            self.params,
-            force_reference=float(obs[OBS_FORCE_REFERENCE]),
-            action_mode="tendon",
-            force_time_constant=self.force_time_constant,
-            reference_rate=self.force_rate,
-        )
+        """The contact-force controller on the observed ``F_ref``."""
+        return self._force_controller(float(obs[OBS_FORCE_REFERENCE]))
 
     def hold_controller(self, obs: Array | None = None) -> PIDController:
-        """The contact-force controller on the light contact ``hold_force``, ramped at ``force_rate``."""
+        """The contact-force controller on the light contact ``hold_force``."""
+        return self._force_controller(self.hold_force)
+
+    def _force_controller(self, reference: float) -> PIDController:
+        """The grasp's contact-force controller on ``reference`` [N]: filtered, ramped."""
         return ContactForceController(
             self.params,
-            force_reference=self.hold_force,
+            force_reference=reference,
             action_mode="tendon",
             force_time_constant=self.force_time_constant,
             reference_rate=self.force_rate,

@@ -375,9 +375,7 @@ def _run_to_goal(
         t = step * control_dt
         measurement = _measurement(obs)
         estimator.update(t, obs, controller.estimator)
-        observe = getattr(controller, "observe", None)
-        if observe is not None:  # a learned controller reads the whole observation
-            observe(obs)
+        controller.observe(obs)
         action = np.asarray(controller.update(t, measurement), np.float32)
         obs, _, terminated, truncated, info = env.step(action.reshape(1))
         success = info["termination_reason"] == "success"

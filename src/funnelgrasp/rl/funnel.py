@@ -91,7 +91,12 @@ class LearnedController(PIDController):
         )
 
     def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
-        """Not used: the agent acts (:meth:`update`)."""
+        """Not used: :meth:`update` asks the agent instead of a feedback law.
+
+        The base class's update (spring compensation + feedback + integrator)
+        does not apply to an agent's tension; this keeps the abstract method
+        from being called by mistake.
+        """
         raise NotImplementedError("a learned controller has no feedback law")
 
     def update(self, t: float, measurement: Measurement) -> Array:

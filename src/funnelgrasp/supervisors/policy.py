@@ -159,9 +159,7 @@ class SwitchingPolicy(abc.ABC):
         assert self.controller is not None, (
             "_choose must pick a controller at the start"
         )
-        observe = getattr(self.controller, "observe", None)
-        if observe is not None:  # a learned controller reads the whole observation
-            observe(obs)
+        self.controller.observe(obs)
         action = np.asarray(self.controller.update(self.time, measurement), np.float32)
         return action.reshape(1), state
 
