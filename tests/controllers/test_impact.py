@@ -111,3 +111,22 @@ def test_the_force_reference_ramps_from_where_it_starts() -> None:
     assert ContactForceController(force_reference=0.4).reference(5.0) == 0.4
     with pytest.raises(ValueError, match=r"reference_rate.*\[N/s\]"):
         ContactForceController(reference_rate=0.0)
+
+
+def test_the_force_reference_can_step_up_and_ramp_down() -> None:
+    """``reference_rate=(None, rate)``: a raised force is a step, a lowered one a ramp."""
+    from funnelgrasp.controllers import ContactForceController
+    from funnelgrasp.sim.closed_loop import Measurement
+
+    q = FingerModel().static_equilibrium(1.5)[None]
+    for start, reference, at_0_1 in ((0.2, 0.6, 0.6), (0.5, 0.1, 0.4)):
+        controller = ContactForceController(
+            force_reference=reference, reference_rate=(None, 1.0)
+        )
+        controller.reset(0.0, Measurement(q, np.array([start])))
+        controller.update(0.0, Measurement(q, np.array([start])))
+        assert controller.reference(0.1) == pytest.approx(at_0_1)
+    with pytest.raises(ValueError, match=r"reference_rate.*\(raising, lowering\)"):
+        ContactForceController(reference_rate=(1.0, 2.0, 3.0))
+    with pytest.raises(ValueError, match=r"reference_rate.*\[N/s\]"):
+        ContactForceController(reference_rate=(None, -1.0))

@@ -63,9 +63,11 @@ class ContactForceController(PIDController):
             term otherwise turns the sensor's noise into tension noise.
         reference_rate: If given, the reference moves from the force
             measured at the first sample to ``force_reference`` at most this
-            fast [N/s] (the paper's step by default): a movable object is
-            then pushed along its slide slowly, so that it does not overshoot
-            the displacement its spring asks for.
+            fast [N/s] (the paper's step by default): one rate for both
+            directions, or ``(raising, lowering)``, either ``None`` for a step
+            that way. A hard press let off slowly does not lift the fingertip
+            off the object, and a movable object pushed slowly does not
+            overshoot the displacement its spring asks for.
     """
 
     def __init__(
@@ -81,7 +83,7 @@ class ContactForceController(PIDController):
         action_bound: float | None = None,
         integrator_limit: float = 1.0,
         force_time_constant: float = 0.0,
-        reference_rate: float | None = None,
+        reference_rate: float | tuple[float | None, float | None] | None = None,
     ) -> None:
         """Validate the gains and the reference."""
         super().__init__(
@@ -102,13 +104,8 @@ class ContactForceController(PIDController):
                 f"force_reference must be non-negative and finite [N], got {force_reference!r}"
             )
         self.force_reference = reference
-        if reference_rate is not None and not (
-            reference_rate > 0 and np.isfinite(reference_rate)
-        ):
-            raise ValueError(
-                f"reference_rate must be positive and finite [N/s], got {reference_rate!r}"
-            )
         self.reference_rate = reference_rate
+        self._rates = _raise_and_lower(reference_rate)
         self._ramp: tuple[float, Array] | None = None  # (t0, the force it starts from)
         self.force_error = np.zeros(1)
         self.hold_pose = np.zeros((1, 2))
@@ -120,13 +117,16 @@ class ContactForceController(PIDController):
 
     def reference(self, t: float) -> Array:
         """``F_ref`` at time ``t`` [N]: the ramp from the first sample's force, if any."""
-        if self.reference_rate is None:
+        if self._rates == (None, None):
             return self.force_reference
         if self._ramp is None:
             self._ramp = (t, self.force.copy())
         t0, start = self._ramp
-        step = self.reference_rate * max(t - t0, 0.0)
-        return start + np.clip(self.force_reference - start, -step, step)
+        elapsed = max(t - t0, 0.0)
+        raising, lowering = (
+            np.inf if rate is None else rate * elapsed for rate in self._rates
+        )
+        return start + np.clip(self.force_reference - start, -lowering, raising)
 
     def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
         """See :meth:`PIDController.feedback`."""
@@ -153,3 +153,20 @@ class ContactForceController(PIDController):
             **super().internals(),
             "force_error": np.array(self.force_error, copy=True),
         }
+
+
+def _raise_and_lower(
+    rate: float | tuple[float | None, float | None] | None,
+) -> tuple[float | None, float | None]:
+    """``reference_rate`` as ``(raising, lowering)`` [N/s], each checked (``None``: a step)."""
+    rates = rate if isinstance(rate, tuple) else (rate, rate)
+    if len(rates) != 2:
+        raise ValueError(
+            f"reference_rate must be a rate or (raising, lowering) [N/s], got {rate!r}"
+        )
+    for value in rates:
+        if value is not None and not (value > 0 and np.isfinite(value)):
+            raise ValueError(
+                f"reference_rate must be positive and finite [N/s] (or None), got {rate!r}"
+            )
+    return rates

@@ -79,10 +79,23 @@ class GraspControllers:
         guard_margin: How far inside the task's force band the guard acts
             [N]: the force controlled near the guard's floor wanders below it
             by the sensor's noise through the loop, and must not leave the band.
-        force_rate: How fast the force controllers' reference moves from the
-            force they start at to ``hold_force`` or ``F_ref`` [N/s] (``None``:
-            a step): a movable object is pushed along its slide slowly, and a
-            hard press is let off slowly.
+        force_rate: How fast the stabilization's reference moves from the
+            force it starts at to ``F_ref``, ``(raising, lowering)`` [N/s],
+            ``None`` for a step: a hard press is let off slowly (stepped down,
+            the tension drops to nothing, the fingertip leaves the object and
+            comes back fast: the hold's domain measurement hit 5 N that way),
+            and a force is raised by a step: on a soft slide a high ``F_ref``
+            carries the object towards where the fingertip slides off it (the
+            tip follows its arc, the object its slide), and the task's dwell
+            on ``F_ref`` is met sooner while the slide's damper still holds the
+            object back (the full task's comparison, 200 objects from seed 0:
+            195 succeeded with a 1 N/s ramp both ways, 197 with the step up).
+        hold_rate: The same for the hold's reference to ``hold_force``: a ramp
+            both ways, because the hold is entered where the approach's goal
+            says a touch began, and at ten times the noise that estimate can
+            be well under the true force (stepped up from there, the hold's
+            overshoot broke the approach task's 1 N impact bound in 3 of 200
+            episodes).
     """
 
     params: FingerParams = field(default_factory=FingerParams)
@@ -94,7 +107,8 @@ class GraspControllers:
     manipulation_time: float = 0.5
     force_time_constant: float = 0.1
     hold_force: float = 0.25
-    force_rate: float | None = 1.0
+    force_rate: tuple[float | None, float | None] = (None, 1.0)
+    hold_rate: tuple[float | None, float | None] = (1.0, 1.0)
     guard_time_constant: float = 0.02
     guard_margin: float = 0.07
 
@@ -158,20 +172,24 @@ class GraspControllers:
 
     def stabilize_controller(self, obs: Array) -> PIDController:
         """The contact-force controller on the observed ``F_ref``."""
-        return self._force_controller(float(obs[OBS_FORCE_REFERENCE]))
+        return self._force_controller(float(obs[OBS_FORCE_REFERENCE]), self.force_rate)
 
     def hold_controller(self, obs: Array | None = None) -> PIDController:
         """The contact-force controller on the light contact ``hold_force``."""
-        return self._force_controller(self.hold_force)
+        return self._force_controller(self.hold_force, self.hold_rate)
 
-    def _force_controller(self, reference: float) -> PIDController:
-        """The grasp's contact-force controller on ``reference`` [N]: filtered, ramped."""
+    def _force_controller(
+        self,
+        reference: float,
+        rate: tuple[float | None, float | None],
+    ) -> PIDController:
+        """The grasp's contact-force controller on ``reference`` [N], filtered, at ``rate``."""
         return ContactForceController(
             self.params,
             force_reference=reference,
             action_mode="tendon",
             force_time_constant=self.force_time_constant,
-            reference_rate=self.force_rate,
+            reference_rate=rate,
         )
 
     def manipulate_controller(

@@ -128,8 +128,8 @@ def _hold_funnel(plan: GraspControllers, limits: TaskLimits) -> Funnel:
 def _stabilize_funnel(plan: GraspControllers, limits: TaskLimits) -> Funnel:
     return Funnel(
         "stabilize",
-        # not pressing hard, not far over F_ref (the reference ramps from the
-        # force it starts at), not rushing (a loose bound: in contact the
+        # not pressing hard, not far over F_ref (the reference is let down from
+        # the force it starts at), not rushing (a loose bound: in contact the
         # observer's speed is biased by the contact torque it does not know, by
         # over a rad/s), and the touch confirmed; no lower force bound: a
         # contact the estimate cannot tell from the sensor's noise is pressed
