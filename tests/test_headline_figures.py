@@ -17,7 +17,7 @@ from funnelgrasp.cli import main
 pytestmark = pytest.mark.expensive
 
 #: the README's success rates of the event switcher and PPO on the full task
-EVENTS_FULL = 0.975
+EVENTS_FULL = 0.980
 PPO_FULL = 0.650
 
 
@@ -50,14 +50,17 @@ EARLY_IMPACT = "impact in approach (hold running)"
 @pytest.mark.parametrize(
     ("argv", "failures"),
     [
-        (("--task", "full"), {SLID_OFF: [23, 66, 92, 110, 170]}),
-        (("--task", "full", "--pushes"), {SLID_OFF: [13, 23, 66, 92, 110, 170]}),
+        (("--task", "full"), {SLID_OFF: [92, 110, 170]}),
+        (
+            ("--task", "full", "--pushes"),
+            {SLID_OFF: [7, 13, 23, 92, 98, 110, 147, 170], HELD_SHORT: [82]},
+        ),
         (("--task", "full", "--objects", "outside"), {}),
         (
             ("--task", "full", "--noise-scale", "10"),
             {
-                HELD_SHORT: [17, 19, 58, 62, 68, 75, 117, 120, 129, 144, 168, 185],
-                SLID_OFF: [23, 66, 92, 110, 170],
+                HELD_SHORT: [17, 19, 56, 58, 68, 75, 117, 129, 144, 168, 185],
+                SLID_OFF: [66, 92, 110, 170],
                 EARLY_IMPACT: [49],
             },
         ),
@@ -68,7 +71,7 @@ EARLY_IMPACT = "impact in approach (hold running)"
 )
 def test_the_supervisors_failing_seeds(tmp_path, argv, failures):
     """README, "The comparison": every failing seed of the supervisor's cells, by
-    cause (97.5 %, 97.0 % with pushes, 100 % outside, 91.0 % at ten times the
+    cause (98.5 %, 95.5 % with pushes, 100 % outside, 92.0 % at ten times the
     noise on the full task; 100 % in each of the approach task's cells)."""
     report = _evaluate(tmp_path, "--controller", "supervisor", *argv)
     assert _failures(report) == failures
