@@ -71,6 +71,62 @@ def test_vector_env_matches_single_envs_step_for_step(task, n, steps, rng):
     assert ends >= n, "the rollout must cross episode boundaries"
 
 
+def test_vector_env_same_step_autoreset_matches_single_envs(rng):
+    """SAME_STEP: an ended env restarts on the step it ends; its last step is in info."""
+    n, limit = 3, 40
+    venv = gym.make_vec(
+        "UnderactuatedFinger-v0",
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        autoreset_mode="same_step",
+        task="approach",
+        max_episode_steps=limit,
+    )
+    assert venv.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    singles = [
+        gym.make("UnderactuatedFinger-v0", task="approach", max_episode_steps=limit)
+        for _ in range(n)
+    ]
+    venv.reset(seed=3)
+    for i, env in enumerate(singles):
+        env.reset(seed=3 + i)
+    ends = 0
+    for action in _actions(rng, n, 100):
+        obs, reward, terminated, truncated, info = venv.step(action)
+        ended = terminated | truncated
+        for i, env in enumerate(singles):
+            o, r, te, tr, single_info = env.step(action[i])
+            assert (reward[i], terminated[i], truncated[i]) == (r, te, tr)
+            if te or tr:
+                np.testing.assert_array_equal(info["final_obs"][i], o)
+                assert info["final_info"]["time"][i] == single_info["time"]
+                o, _ = env.reset()
+                ends += 1
+            else:
+                assert info["final_obs"][i] is None if "final_obs" in info else True
+            np.testing.assert_array_equal(obs[i], o)
+        if ended.any():
+            np.testing.assert_array_equal(info["_final_obs"], ended)
+            np.testing.assert_array_equal(info["_final_info"], ended)
+    assert ends >= n
+
+
+def test_vector_env_disabled_autoreset_waits_for_a_masked_reset():
+    venv = UnderactuatedFingerVectorEnv(
+        num_envs=2, task="free", max_episode_steps=3, autoreset_mode="DISABLED"
+    )
+    venv.reset(seed=0)
+    for _ in range(3):
+        *_, truncated, _ = venv.step(np.ones((2, 1), dtype=np.float32))
+    assert truncated.all()
+    with pytest.raises(RuntimeError, match=r"DISABLED and the envs \[0, 1\] ended"):
+        venv.step(np.ones((2, 1), dtype=np.float32))
+    venv.reset(options={"reset_mask": np.array([True, True])})
+    venv.step(np.ones((2, 1), dtype=np.float32))
+    with pytest.raises(ValueError, match=r"autoreset_mode must be .*got 'sometimes'"):
+        UnderactuatedFingerVectorEnv(num_envs=1, autoreset_mode="sometimes")
+
+
 def test_vector_env_ignores_the_actions_of_resetting_envs():
     venv = UnderactuatedFingerVectorEnv(num_envs=2, task="free", max_episode_steps=3)
     venv.reset(seed=0)
@@ -167,6 +223,35 @@ def test_sb3_vec_env_autoresets_with_terminal_observation(rng):
     gym_venv = UnderactuatedFingerVectorEnv(num_envs=3, task="approach")
     venv.seed(5)
     np.testing.assert_array_equal(venv.reset(), gym_venv.reset(seed=5)[0])
+
+
+def test_sb3_vec_env_answers_per_env_calls_like_sb3s_own():
+    """get_attr, set_attr, env_method and env_is_wrapped, as DummyVecEnv answers them."""
+    from stable_baselines3.common.monitor import Monitor
+
+    venv = FingerSB3VecEnv(num_envs=3, task="approach", max_episode_steps=50, seed=2)
+    single = gym.make("UnderactuatedFinger-v0", task="approach", max_episode_steps=50)
+    specs = venv.get_attr("spec")
+    assert len(specs) == 3
+    assert specs[0].id == "UnderactuatedFinger-v0"
+    assert specs[0].kwargs["task"] == "approach"
+    assert specs[0].max_episode_steps == 50
+    assert gym.make(specs[0]).unwrapped.task == "approach"
+    assert venv.get_attr("render_mode", indices=[1]) == [None]
+    assert venv.get_attr("observation_space")[0] == single.observation_space
+    venv.reset()
+    ((obs, info),) = venv.env_method("reset", seed=11, indices=[1])
+    expected, expected_info = single.reset(seed=11)
+    np.testing.assert_array_equal(obs, expected)
+    np.testing.assert_array_equal(venv.batch.observation()[1], expected)
+    assert info["time"] == expected_info["time"]
+    assert venv.env_is_wrapped(Monitor) == [False, False, False]
+    venv.set_attr("note", 1.0)
+    assert venv.get_attr("note") == [1.0, 1.0, 1.0]  # the shared engine's
+    with pytest.raises(ValueError, match=r"indices must name all of them"):
+        venv.set_attr("note", 2.0, indices=[0])
+    with pytest.raises(AttributeError):
+        venv.get_attr("no_such_attribute")
 
 
 def test_ppo_trains_on_the_batched_env():

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from gymnasium.envs.registration import EnvSpec
+from gymnasium.vector import AutoresetMode
 
 from funnelgrasp.checks import (
     check_nonnegative,
@@ -310,4 +311,6 @@ def plain_kwargs(kwargs: Mapping[str, Any]) -> dict[str, Any]:
             plain[name] = noise_to_data(value)
         elif name in _DATACLASS_FIELDS and dataclasses.is_dataclass(value):
             plain[name] = dataclass_to_data(value)
+        elif name == "autoreset_mode" and isinstance(value, AutoresetMode):
+            plain[name] = value.name  # the vector env takes the name back
     return plain

@@ -6,18 +6,27 @@ observation of a finished episode in ``info["terminal_observation"]``, and
 ``info["TimeLimit.truncated"]``. To keep a step of 1024 fingers cheap, the
 ``info`` of an env whose episode goes on is empty; a finished episode's carries
 ``is_success`` and ``termination_reason`` too.
+
+SB3's per-env calls (``get_attr``, ``set_attr``, ``env_method``,
+``env_is_wrapped``) reach, for index ``i``, a view of finger ``i`` that acts
+as its single env would: ``spec``, the single spaces, ``render_mode``,
+``reset(seed=..., options=...)`` and ``render()``; what the view does not have
+is looked up on the shared engine (``FingerSB3VecEnv.batch``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
+from funnelgrasp.envs.config import plain_kwargs
 from funnelgrasp.envs.finger import make_batch
 from funnelgrasp.envs.vector import seeds_for
 from funnelgrasp.tasks import MAX_EPISODE_STEPS
@@ -62,6 +71,9 @@ class FingerSB3VecEnv(VecEnv):
             action_space = spaces.Box(-1.0, 1.0, low.shape, dtype=np.float32)
         else:
             action_space = spaces.Box(low, high, dtype=np.float32)
+        # SB3's VecEnv reads render_mode through get_attr while it initialises
+        self.num_envs = int(num_envs)
+        self._views = [_FingerView(self, i) for i in range(self.num_envs)]
         super().__init__(
             num_envs=int(num_envs),
             observation_space=spaces.Box(
@@ -74,6 +86,12 @@ class FingerSB3VecEnv(VecEnv):
         self._actions: np.ndarray | None = None
         if seed is not None:
             self.seed(seed)
+        self.spec = dataclasses.replace(
+            gym.spec("UnderactuatedFinger-v0"),
+            kwargs=plain_kwargs(kwargs),
+            max_episode_steps=max_episode_steps,
+        )
+        self.single_action_space = action_space
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Seeds for the next :meth:`reset` (``seed + i``)."""
@@ -132,16 +150,23 @@ class FingerSB3VecEnv(VecEnv):
         return list(indices)
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        """An attribute of this VecEnv or of the engine, once per index (shared)."""
-        owner = (
-            self if attr_name in ("render_mode", "normalize_actions") else self.batch
-        )
-        return [getattr(owner, attr_name) for _ in self._indices(indices)]
+        """``attr_name`` of each finger's view (or of the shared engine), per index."""
+        return [getattr(self._views[i], attr_name) for i in self._indices(indices)]
 
     def set_attr(
         self, attr_name: str, value: Any, indices: VecEnvIndices = None
     ) -> None:
-        """Set an attribute of the engine (shared by all fingers)."""
+        """Set an attribute of the engine, which all fingers share.
+
+        Raises:
+            ValueError: If ``indices`` names some fingers only (one engine
+                cannot hold a value for some of its fingers).
+        """
+        if len(self._indices(indices)) != self.num_envs:
+            raise ValueError(
+                f"set_attr({attr_name!r}) sets the engine all {self.num_envs} "
+                f"fingers share; indices must name all of them, got {indices!r}"
+            )
         setattr(self.batch, attr_name, value)
 
     def env_method(
@@ -151,12 +176,74 @@ class FingerSB3VecEnv(VecEnv):
         indices: VecEnvIndices = None,
         **method_kwargs: Any,
     ) -> list[Any]:
-        """Call a method of the engine, once per index."""
-        method = getattr(self.batch, method_name)
-        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
+        """Call ``method_name`` on each finger's view (or the shared engine), per index.
+
+        ``env_method("reset", seed=..., options=...)`` resets those fingers
+        alone and returns each one's ``(obs, info)``, as a single env does.
+        """
+        return [
+            getattr(self._views[i], method_name)(*method_args, **method_kwargs)
+            for i in self._indices(indices)
+        ]
 
     def env_is_wrapped(
         self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
     ) -> list[bool]:
         """No finger is wrapped."""
         return [False for _ in self._indices(indices)]
+
+
+class _FingerView:
+    """Finger ``index`` of a :class:`FingerSB3VecEnv`, as its single env looks to SB3.
+
+    What it does not have itself it reads from the shared engine.
+    """
+
+    def __init__(self, vec_env: FingerSB3VecEnv, index: int) -> None:
+        self._vec_env = vec_env
+        self._index = index
+
+    @property
+    def spec(self) -> EnvSpec:
+        """The single env's ``EnvSpec`` (the registered id, these kwargs)."""
+        return self._vec_env.spec
+
+    @property
+    def observation_space(self) -> spaces.Space:
+        """The single env's observation space."""
+        return self._vec_env.observation_space
+
+    @property
+    def action_space(self) -> spaces.Space:
+        """The single env's action space (``[-1, 1]`` with normalised actions)."""
+        return self._vec_env.action_space
+
+    @property
+    def render_mode(self) -> str | None:
+        """The render mode all fingers share."""
+        return self._vec_env.render_mode
+
+    @property
+    def normalize_actions(self) -> bool:
+        """Whether actions in ``[-1, 1]`` are mapped onto the bounds."""
+        return self._vec_env.normalize_actions
+
+    @property
+    def unwrapped(self) -> _FingerView:
+        """Itself: a finger of the batch is wrapped in nothing."""
+        return self
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset this finger alone: its first observation and ``info``."""
+        batch = self._vec_env.batch
+        batch.reset_seeded([self._index], [seed], options)
+        return batch.observation()[self._index].copy(), batch.info_of(self._index)
+
+    def render(self) -> np.ndarray | None:
+        """This finger's frame (``rgb_array``)."""
+        return self._vec_env.batch.frame(self._index, self._vec_env.render_size)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._vec_env.batch, name)

@@ -32,15 +32,27 @@ def seeds_for(seed: int | Sequence[int | None] | None, n: int) -> list[int | Non
 
 
 class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
-    """``N`` fingers stepped in one batched kernel, with Gymnasium's NEXT_STEP autoreset.
+    """``N`` fingers stepped in one batched kernel, with Gymnasium's autoreset modes.
 
     Built by ``gym.make_vec("UnderactuatedFinger-v0", num_envs=N,
     vectorization_mode="vector_entry_point", **env_kwargs)``; takes the single
-    env's keyword arguments (see :class:`UnderactuatedFingerEnv`) and
-    ``max_episode_steps`` (the registered 5000 by default). Env ``i`` seeded
-    with ``seed + i`` behaves exactly like a single env seeded so: on the step
-    after an episode ends it is reset (its action ignored, reward 0, flags
-    False). ``info`` holds the single env's keys as arrays, each with its
+    env's keyword arguments (see :class:`UnderactuatedFingerEnv`),
+    ``max_episode_steps`` (the registered 5000 by default) and
+    ``autoreset_mode`` (``gym.make_vec(..., autoreset_mode=...)``: a vector
+    entry point takes its arguments as keywords), as Gymnasium's own vector
+    envs do:
+
+    - ``NEXT_STEP`` (the default): on the step after an episode ends the env
+      is reset (its action ignored, reward 0, flags False);
+    - ``SAME_STEP``: the env is reset on the step its episode ends; the step
+      returns the new episode's first observation, and ``info["final_obs"]``
+      (an object array, ``None`` where no episode ended) and
+      ``info["final_info"]`` hold the ended episode's last ones;
+    - ``DISABLED``: never reset by ``step``; reset ended envs with
+      ``reset(options={"reset_mask": ...})`` (stepping one raises).
+
+    Env ``i`` seeded with ``seed + i`` behaves exactly like a single env
+    seeded so. ``info`` holds the single env's keys as arrays, each with its
     ``_key`` mask (after a masked reset, only the envs reset are marked).
     """
 
@@ -53,9 +65,11 @@ class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
         self,
         num_envs: int = 1,
         max_episode_steps: int | None = MAX_EPISODE_STEPS,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **kwargs: Any,
     ) -> None:
         """Build ``num_envs`` fingers; ``max_episode_steps`` truncates each episode."""
+        mode = _autoreset_mode(autoreset_mode)
         if (
             not isinstance(num_envs, int | np.integer)
             or isinstance(num_envs, bool)
@@ -66,8 +80,10 @@ class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
         self.num_envs = int(num_envs)
         self.render_mode = self.batch.config.render_mode
         self.render_size = self.batch.config.render_size
+        self.autoreset_mode = mode
         self.metadata = {
             **self.metadata,
+            "autoreset_mode": mode,
             "render_fps": round(1.0 / self.batch.control_dt),
         }
         self.single_observation_space = spaces.Box(
@@ -106,8 +122,16 @@ class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
     def step(
         self, actions: npt.ArrayLike
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """Step every env; those that ended on the previous step are reset instead."""
+        """Step every env; ended ones are reset as ``autoreset_mode`` says."""
+        if self.autoreset_mode == AutoresetMode.SAME_STEP:
+            return self._step_same_step(actions)
         resetting = self._autoreset.copy()
+        if resetting.any() and self.autoreset_mode == AutoresetMode.DISABLED:
+            raise RuntimeError(
+                "autoreset_mode is DISABLED and the envs "
+                f"{np.flatnonzero(resetting).tolist()} ended: reset them with "
+                "reset(options={'reset_mask': ...}) before the next step"
+            )
         if resetting.any():  # their actions are ignored, whatever they hold
             actions = np.array(actions, dtype=np.float64).reshape(self.num_envs, -1)
             actions[resetting] = 0.0
@@ -123,6 +147,30 @@ class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
             truncated[indices] = False
         self._autoreset = terminated | truncated
         return obs, reward, terminated, truncated, self._vector_info(self.batch.info())
+
+    def _step_same_step(
+        self, actions: npt.ArrayLike
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """SAME_STEP: the ended envs restart at once; their last step goes in ``info``."""
+        obs, reward, terminated, truncated = self.batch.step(actions)
+        info = self.batch.info()
+        ended = terminated | truncated
+        if not ended.any():
+            return obs, reward, terminated, truncated, self._vector_info(info)
+        final_obs = np.full(self.num_envs, None, dtype=object)
+        for i in np.flatnonzero(ended):
+            final_obs[i] = obs[i].copy()
+        final_info = self._vector_info(info, ended)
+        indices = np.flatnonzero(ended)
+        self.batch.reset_seeded(indices, [None] * len(indices))
+        vector_info = self._vector_info(self.batch.info())
+        vector_info.update(
+            final_obs=final_obs,
+            _final_obs=ended,
+            final_info=final_info,
+            _final_info=ended,
+        )
+        return self.batch.observation(), reward, terminated, truncated, vector_info
 
     def _vector_info(
         self, info: dict[str, np.ndarray], mask: np.ndarray | None = None
@@ -143,3 +191,18 @@ class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
         return tuple(
             self.batch.frame(i, self.render_size) for i in range(self.num_envs)
         )
+
+
+def _autoreset_mode(mode: AutoresetMode | str) -> AutoresetMode:
+    """``mode`` as an ``AutoresetMode``: the member, its value or its name, any case."""
+    if isinstance(mode, AutoresetMode):
+        return mode
+    key = str(mode).replace("_", "").lower()
+    for member in AutoresetMode:
+        if key in (member.value.lower(), member.name.replace("_", "").lower()):
+            return member
+    names = tuple(member.name for member in AutoresetMode)
+    raise ValueError(
+        f"autoreset_mode must be an AutoresetMode or one of {names} (any case), "
+        f"got {mode!r}"
+    )
