@@ -66,7 +66,14 @@ def test_a_short_run_saves_model_normalisation_config_and_curve(tmp_path) -> Non
         "progress.csv",
     ):
         assert (tmp_path / name).stat().st_size > 0, name
-    assert list((tmp_path / "checkpoints").glob("ppo_*_steps.zip"))
+    checkpoints = sorted((tmp_path / "checkpoints").glob("ppo_*_steps.zip"))
+    assert checkpoints
+    # a checkpoint loads like the run's model: its normalisation and config beside it
+    from funnelgrasp.rl import SB3Policy
+
+    policy = SB3Policy.load(checkpoints[0])
+    assert policy.task == "approach"
+    assert policy.normalization is not None
     config = yaml.safe_load((tmp_path / "config.yaml").read_text())
     assert config["run"]["seed"] == 3
     assert config["env_kwargs"]["task"] == "approach"
@@ -80,6 +87,16 @@ def test_a_short_run_saves_model_normalisation_config_and_curve(tmp_path) -> Non
     assert len(curve["mean_return"]) == len(curve["success_rate"]) == 2
     model = PPO.load(tmp_path / "model.zip")
     assert model.action_space.low.tolist() == [-1.0]  # actions rescaled to [-1, 1]
+
+
+def test_evaluations_scale_with_the_budget() -> None:
+    """Without --eval-freq a run evaluates about ten times, however short."""
+    from funnelgrasp.rl.train import EVAL_FREQ, evaluation_interval
+
+    assert evaluation_interval(None, 20_000) == 2_000
+    assert evaluation_interval(None, 10**7) == EVAL_FREQ
+    assert evaluation_interval(None, 5) == 1
+    assert evaluation_interval(700, 20_000) == 700
 
 
 def test_the_same_seed_trains_the_same_agent(tmp_path) -> None:

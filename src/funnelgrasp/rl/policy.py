@@ -14,6 +14,7 @@ runs the funnel supervisor.
 from __future__ import annotations
 
 import pickle
+import re
 from pathlib import Path
 from typing import Any
 
@@ -84,7 +85,8 @@ class SB3Policy:
         Args:
             path: The run's folder (its final ``model.zip``), or one of its
                 model files: ``model.zip`` or ``best_model.zip`` (the agent of
-                the best evaluation success). The normalisation saved with it
+                the best evaluation success), or a checkpoint
+                (``checkpoints/<algo>_<n>_steps.zip``). The normalisation saved with it
                 (``vecnormalize.pkl``, ``best_vecnormalize.pkl``) and the
                 run's ``config.yaml`` are read from beside it.
             algo: The algorithm expected; the run's ``config.yaml`` says which
@@ -183,9 +185,12 @@ def _run_files(path: Path) -> tuple[Path, Path, Path]:
     model_path = path / "model.zip" if path.is_dir() else path
     folder = model_path.parent
     config_path = folder / "config.yaml"
-    normalization_path = folder / (
-        model_path.stem.replace("model", "vecnormalize") + ".pkl"
-    )
+    checkpoint = re.fullmatch(r"(.+)_(\d+)_steps", model_path.stem)
+    if checkpoint:  # SB3's CheckpointCallback names: <prefix>_vecnormalize_<n>_steps
+        name = f"{checkpoint[1]}_vecnormalize_{checkpoint[2]}_steps.pkl"
+    else:
+        name = model_path.stem.replace("model", "vecnormalize") + ".pkl"
+    normalization_path = folder / name
     for needed in (model_path, config_path):
         if not needed.is_file():
             raise FileNotFoundError(

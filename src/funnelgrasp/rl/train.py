@@ -56,6 +56,8 @@ ALGOS = ("ppo", "sac")
 #: the tasks with an entry in every ``hyperparams/<algo>.yml`` (a test checks it)
 TRAINABLE_TASKS = ("approach", "full")
 ENV_ID = "UnderactuatedFinger-v0"
+#: [steps] the longest interval between evaluations by default
+EVAL_FREQ = 25_000
 #: seeds of the evaluation environments start this far from the training ones
 EVAL_SEED_OFFSET = 1_000_000
 
@@ -112,9 +114,15 @@ class TrainConfig:
         seed: Seed of the agent and of the training environments
             (environment ``i`` is seeded ``seed + i``).
         n_envs: Parallel environments; the YAML's if ``None``.
-        eval_freq: Evaluate every this many steps (all environments together).
+        eval_freq: Evaluate every this many steps (all environments together);
+            ``None``: a tenth of the budget, at most :data:`EVAL_FREQ` (so
+            that every run, however short, evaluates about ten times and
+            writes ``best_model.zip``).
         eval_episodes: Episodes per evaluation.
-        checkpoints: Save a checkpoint every this many steps (0: none).
+        checkpoints: Save a checkpoint every this many steps (0: none):
+            ``checkpoints/<algo>_<steps>_steps.zip`` with its normalisation
+            (``<algo>_vecnormalize_<steps>_steps.pkl``, SB3's names) and the
+            run's ``config.yaml`` beside it, so ``evaluate --model`` loads it.
         tensorboard: Folder for TensorBoard logs, or ``None``.
         progress: Show SB3's progress bar.
         hyperparams: Overrides of the YAML entry, RL Zoo's ``--hyperparams``:
@@ -134,7 +142,11 @@ class TrainConfig:
     n_envs: int | None = option(
         None, help="parallel environments; the YAML's if omitted"
     )
-    eval_freq: int = option(25_000, help="environment steps between evaluations")
+    eval_freq: int | None = option(
+        None,
+        help="environment steps between evaluations; a tenth of the budget, "
+        "at most 25000, if omitted",
+    )
     eval_episodes: int = option(32, help="episodes per evaluation")
     checkpoints: int = option(0, help="environment steps between checkpoints (0: none)")
     tensorboard: str | None = option(None, help="TensorBoard log folder")
@@ -153,7 +165,7 @@ class TrainConfig:
             raise ValueError(
                 f"task must be one of {TRAINABLE_TASKS}, got {self.task!r}"
             )
-        for name in ("timesteps", "eval_freq", "eval_episodes"):
+        for name in ("timesteps", "eval_freq", "eval_episodes"):  # None: defaults
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(
                     f"{name} must be at least 1 (steps or episodes), "
@@ -314,17 +326,28 @@ def _make_model(config: TrainConfig, setup: _TrainingSetup, venv: Any) -> Any:
         ) from error
 
 
+def evaluation_interval(eval_freq: int | None, timesteps: int) -> int:
+    """Steps between evaluations: ``eval_freq``, or a tenth of ``timesteps`` (≤ :data:`EVAL_FREQ`)."""
+    if eval_freq is not None:
+        return eval_freq
+    return max(1, min(EVAL_FREQ, timesteps // 10))
+
+
 def _callbacks(
-    config: TrainConfig, n_envs: int, eval_env: Any, best: Any, out: Path
+    config: TrainConfig, setup: _TrainingSetup, eval_env: Any, best: Any, out: Path
 ) -> list[Any]:
     """The evaluation callback (``best`` after each evaluation) and the checkpoints if asked."""
     from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+
+    n_envs = setup.n_envs
 
     callbacks: list[Any] = [
         EvalCallback(
             eval_env,
             n_eval_episodes=config.eval_episodes,
-            eval_freq=max(1, config.eval_freq // n_envs),
+            eval_freq=max(
+                1, evaluation_interval(config.eval_freq, setup.timesteps) // n_envs
+            ),
             log_path=str(out),
             deterministic=True,
             verbose=0,
@@ -337,6 +360,7 @@ def _callbacks(
                 max(1, config.checkpoints // n_envs),
                 str(out / "checkpoints"),
                 name_prefix=config.algo,
+                save_vecnormalize=True,
             )
         )
     return callbacks
@@ -378,10 +402,16 @@ def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
     model = _make_model(config, setup, venv)
     model.set_logger(_logger(out, config.tensorboard))
     best = _best_by_success(out)
-    callbacks = _callbacks(config, setup.n_envs, eval_env, best, out)
-    # written first: the best agent is usable while training goes on
+    callbacks = _callbacks(config, setup, eval_env, best, out)
+    # written first: the best agent and the checkpoints are usable while
+    # training goes on (a checkpoint's folder has the run's config too)
     resolved = _resolved_config(config, setup)
     (out / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
+    if config.checkpoints:
+        (out / "checkpoints").mkdir(exist_ok=True)
+        (out / "checkpoints" / "config.yaml").write_text(
+            yaml.safe_dump(resolved, sort_keys=False)
+        )
     timesteps = setup.timesteps
     started = time.perf_counter()
     model.learn(timesteps, callback=callbacks, progress_bar=config.progress)
