@@ -32,6 +32,13 @@ def test_demo_writes_results_with_config_and_seed(tmp_path, capsys, mplcleanup):
     assert "time_to_contact" in out
 
 
+def test_demo_without_a_seed_draws_one_and_says_which(tmp_path, capsys, mplcleanup):
+    assert main(["demo", "--out", str(tmp_path), "--no-animation"]) == 0
+    summary = json.loads((tmp_path / "demo.json").read_text())
+    assert summary["seed_drawn"] is True
+    assert f"funnelgrasp demo --seed {summary['seed']}" in capsys.readouterr().out
+
+
 def test_demo_is_reproducible(tmp_path, mplcleanup):
     main(["demo", "--out", str(tmp_path / "a"), "--seed", "5"])
     main(["demo", "--out", str(tmp_path / "b"), "--seed", "5"])

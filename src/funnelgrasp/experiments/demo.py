@@ -18,6 +18,7 @@ and writes to ``--out``:
 from __future__ import annotations
 
 import json
+import secrets
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -92,11 +93,16 @@ class DemoConfig:
     """What ``funnelgrasp demo`` runs.
 
     Attributes:
-        seed: The reset's seed (object, references, noise).
+        seed: The reset's seed (object, references, noise); drawn at random,
+            printed and stored if ``None``.
         animation: Also write ``demo.gif``.
     """
 
-    seed: int = option(0, help="seed of the object, the references and the noise")
+    seed: int | None = option(
+        None,
+        help="seed of the object, the references and the noise; drawn at random "
+        "(and printed) if omitted",
+    )
     animation: bool = option(True, help="write demo.gif")
 
 
@@ -160,7 +166,10 @@ def run_demo(
     Returns:
         What ``demo.json`` holds.
     """
-    seed, animate = config.seed, config.animation
+    animate = config.animation
+    seed = config.seed if config.seed is not None else secrets.randbelow(2**31)
+    if not quiet and config.seed is None:
+        print(f"seed {seed} (drawn; funnelgrasp demo --seed {seed} runs it again)")
     from funnelgrasp.supervisors import FunnelSupervisor
 
     out = Path(out)
@@ -174,6 +183,7 @@ def run_demo(
     obj = env.unwrapped.batch.plants[0].obj
     env.close()
     summary = _demo_summary(seed, episode, supervisor, obj)
+    summary["seed_drawn"] = config.seed is None
     (out / "demo.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
     np.savez_compressed(out / "demo.npz", **trace.arrays())
     _write_figures(trace, episode, seed, animate, out)
