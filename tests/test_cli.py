@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -350,3 +351,76 @@ def test_the_yaml_entries_are_the_trainable_tasks():
         text = resources.files("funnelgrasp.rl").joinpath(f"hyperparams/{algo}.yml")
         entries = yaml.safe_load(text.read_text())
         assert sorted(entries) == sorted(f"{ENV_ID}/{task}" for task in TRAINABLE_TASKS)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            [
+                "evaluate",
+                "--controller",
+                "ppo",
+                "--model",
+                "policies/ppo-full/best_model.zip",
+                "--task",
+                "approach",
+            ],
+            "task must be the one the policy was trained on ('full'), got 'approach'",
+        ),
+        (
+            [
+                "evaluate",
+                "--controller",
+                "sac",
+                "--model",
+                "policies/ppo-full/best_model.zip",
+            ],
+            "was trained with 'ppo', not 'sac'",
+        ),
+        (
+            ["evaluate", "--seed", "-1"],
+            "seed must be non-negative (a reset's seed), got -1",
+        ),
+        (["evaluate", "--noise-scale", "1e300"], "no stored funnel evidence holds"),
+    ],
+)
+def test_a_users_mistake_is_one_line_and_exit_status_2(argv, message, tmp_path, capsys):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exit_:
+        main([*argv, "--episodes", "1", "--out", str(out)])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err
+    assert "Traceback" not in err
+    assert len([line for line in err.splitlines() if "error:" in line]) == 1
+    assert not out.exists()  # refused before any output was written
+
+
+def test_out_naming_a_file_and_a_corrupt_model_are_refused(tmp_path, capsys):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    with pytest.raises(SystemExit) as exit_:
+        main(["evaluate", "--episodes", "1", "--out", str(a_file)])
+    assert exit_.value.code == 2
+    assert "--out must be a folder" in capsys.readouterr().err
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "best_model.zip").write_text("not a zip")
+    (run / "config.yaml").write_text(Path("policies/ppo-full/config.yaml").read_text())
+    with pytest.raises(SystemExit) as exit_:
+        main(
+            [
+                "evaluate",
+                "--controller",
+                "ppo",
+                "--model",
+                str(run / "best_model.zip"),
+                "--episodes",
+                "1",
+                "--out",
+                str(tmp_path / "out"),
+            ]
+        )
+    assert exit_.value.code == 2
+    assert "Traceback" not in capsys.readouterr().err

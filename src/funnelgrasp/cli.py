@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import types
 import typing
+import zipfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -423,10 +425,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: what a command raises on a user's mistake found while it runs (a model
+#: trained for another task or algorithm, a file that is not a model, sensors
+#: no evidence was measured for): one line and exit status 2, as argparse's own
+USER_ERRORS = (ValueError, FileNotFoundError, OverflowError, zipfile.BadZipFile)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``funnelgrasp`` console script."""
+    """Entry point of the ``funnelgrasp`` console script.
+
+    A user's mistake ends it with one line naming what was wrong and exit
+    status 2 (``FUNNELGRASP_TRACEBACK=1`` shows the traceback instead).
+    """
     args = build_parser().parse_args(argv)
-    return int(args.func(args))
+    out = Path(getattr(args, "out", "."))
+    if out.exists() and not out.is_dir():
+        args.parser.error(f"--out must be a folder, got {str(out)!r} (a file)")
+    if os.environ.get("FUNNELGRASP_TRACEBACK"):
+        return int(args.func(args))
+    try:
+        return int(args.func(args))
+    except USER_ERRORS as error:
+        args.parser.error(_one_line(error))
+    except MemoryError:
+        args.parser.error("out of memory: a smaller study (fewer episodes, samples)")
+    return 2  # parser.error exits; for the type checker
+
+
+def _one_line(error: BaseException) -> str:
+    """The error's message on one line."""
+    return " ".join(str(error).split()) or type(error).__name__
 
 
 if __name__ == "__main__":

@@ -49,6 +49,6 @@ def option(
 
 def option_help(field: dataclasses.Field) -> str:
     """The field's help with its unit: ``"control rate [Hz]"``."""
-    text = field.metadata.get("help", "")
+    text = field.metadata.get("help", "").replace("`", "")  # plain text, no markup
     unit = field.metadata.get("unit")
     return f"{text} [{unit}]" if unit else text

@@ -166,6 +166,10 @@ class EvaluateConfig:
             )
         if self.episodes < 1:
             raise ValueError(f"episodes must be at least 1, got {self.episodes!r}")
+        if self.seed < 0:
+            raise ValueError(
+                f"seed must be non-negative (a reset's seed), got {self.seed!r}"
+            )
         if not (self.noise_scale >= 0 and math.isfinite(self.noise_scale)):
             raise ValueError(
                 "noise_scale must be non-negative and finite (1: the default sensors), "
@@ -347,8 +351,7 @@ def run_evaluate(
             if ``None``.
         progress: Called with ``(done, total)`` after each episode.
     """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    # everything that can refuse the configuration comes before the folder
     if policy is None:
         policy = make_controller(config.controller, config.model, config.noise_scale)
     trained_on = getattr(policy, "task", config.task)
@@ -357,6 +360,8 @@ def run_evaluate(
             f"task must be the one the policy was trained on ({trained_on!r}), "
             f"got {config.task!r}"
         )
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     env = make_env(
         config.task, config.noise_scale, config.pushes, OBJECTS[config.objects]
     )
