@@ -428,7 +428,14 @@ def build_parser() -> argparse.ArgumentParser:
 #: what a command raises on a user's mistake found while it runs (a model
 #: trained for another task or algorithm, a file that is not a model, sensors
 #: no evidence was measured for): one line and exit status 2, as argparse's own
-USER_ERRORS = (ValueError, FileNotFoundError, OverflowError, zipfile.BadZipFile)
+USER_ERRORS = (
+    ValueError,
+    FileNotFoundError,
+    NotADirectoryError,
+    FileExistsError,
+    OverflowError,
+    zipfile.BadZipFile,
+)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -441,7 +448,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(getattr(args, "out", "."))
     if out.exists() and not out.is_dir():
         args.parser.error(f"--out must be a folder, got {str(out)!r} (a file)")
-    if os.environ.get("FUNNELGRASP_TRACEBACK"):
+    if os.environ.get("FUNNELGRASP_TRACEBACK", "0") not in ("", "0"):
         return int(args.func(args))
     try:
         return int(args.func(args))

@@ -159,7 +159,8 @@ def _raise_and_lower(
     rate: float | tuple[float | None, float | None] | None,
 ) -> tuple[float | None, float | None]:
     """``reference_rate`` as ``(raising, lowering)`` [N/s], each checked (``None``: a step)."""
-    rates = rate if isinstance(rate, tuple) else (rate, rate)
+    pair = isinstance(rate, tuple | list | np.ndarray)  # JSON and YAML give lists
+    rates = tuple(np.ravel(rate).tolist()) if pair else (rate, rate)
     if len(rates) != 2:
         raise ValueError(
             f"reference_rate must be a rate or (raising, lowering) [N/s], got {rate!r}"

@@ -137,6 +137,11 @@ class GraspControllers:
                 raise ValueError(
                     f"{name} must be positive [{unit}], got {getattr(self, name)!r}"
                 )
+        for name in ("force_rate", "hold_rate"):  # refused now, not mid-episode
+            try:
+                ContactForceController(reference_rate=getattr(self, name))
+            except ValueError as error:
+                raise ValueError(f"{name}: {error}") from None
         self.model = FingerModel(self.params)
         if self.close_speed is None:
             self.close_speed = close_speed(

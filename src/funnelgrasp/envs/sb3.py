@@ -162,7 +162,12 @@ class FingerSB3VecEnv(VecEnv):
             ValueError: If ``indices`` names some fingers only (one engine
                 cannot hold a value for some of its fingers).
         """
-        if len(self._indices(indices)) != self.num_envs:
+        if attr_name in vars(_FingerView):
+            raise ValueError(
+                f"set_attr({attr_name!r}): each finger reads it from this VecEnv, "
+                "which fixes it at construction"
+            )
+        if sorted(set(self._indices(indices))) != list(range(self.num_envs)):
             raise ValueError(
                 f"set_attr({attr_name!r}) sets the engine all {self.num_envs} "
                 f"fingers share; indices must name all of them, got {indices!r}"
@@ -246,4 +251,6 @@ class _FingerView:
         return self._vec_env.batch.frame(self._index, self._vec_env.render_size)
 
     def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):  # not the engine's: copies and pickles ask for these
+            raise AttributeError(name)
         return getattr(self._vec_env.batch, name)

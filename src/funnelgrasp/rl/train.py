@@ -378,6 +378,7 @@ def _resolved_config(config: TrainConfig, setup: _TrainingSetup) -> dict[str, An
         "action_repeat": setup.action_repeat,
         "hyperparams": setup.hyperparams,
         "timesteps": setup.timesteps,
+        "eval_interval": evaluation_interval(config.eval_freq, setup.timesteps),
         "run": asdict(config),
         "sensors": "plant.sensors.default_sensors(1.0)",
         "actions": "rescaled to [-1, 1]"
