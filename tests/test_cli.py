@@ -345,12 +345,16 @@ def test_the_yaml_entries_are_the_trainable_tasks():
 
     import yaml
 
-    from funnelgrasp.rl.train import ALGOS, ENV_ID, TRAINABLE_TASKS
+    from funnelgrasp import ENV_ID, TASK_IDS
+    from funnelgrasp.rl.train import ALGOS, TRAINABLE_TASKS
 
     for algo in ALGOS:
         text = resources.files("funnelgrasp.rl").joinpath(f"hyperparams/{algo}.yml")
         entries = yaml.safe_load(text.read_text())
-        assert sorted(entries) == sorted(f"{ENV_ID}/{task}" for task in TRAINABLE_TASKS)
+        ids = [TASK_IDS[task] for task in TRAINABLE_TASKS]
+        assert sorted(entries) == sorted([*ids, ENV_ID])
+        # the bare id's task is the full task's: the same entry
+        assert entries[ENV_ID] == entries[TASK_IDS["full"]]
 
 
 @pytest.mark.parametrize(

@@ -110,8 +110,7 @@ def test_the_policy_on_the_1_khz_env_does_what_its_training_env_did(tmp_path) ->
         1,
         seed=5,
         noise_scale=0.0,
-        tension_rate=20.0,
-        action_repeat=10,
+        vec_env_wrapper=config["vec_env_wrapper"],
     )
     finger = venv.venv.venv.venv  # VecMonitor > TensionRate > ActionRepeat > finger
     obs = venv.reset()

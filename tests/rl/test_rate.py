@@ -24,7 +24,7 @@ def test_the_integrator_ramps_saturates_and_restarts() -> None:
     np.testing.assert_allclose(rate.observe(np.zeros((2, 8)))[:, -1], [1.0, 0.0])
     rate.reset(np.array([True, False]))
     assert rate.tension.tolist() == [0.0, 0.0]
-    with pytest.raises(ValueError, match="tension_rate must be positive"):
+    with pytest.raises(ValueError, match=r"max_rate must be in \(0, inf\) \[N/s\]"):
         TensionRate(0.0, 0.01, 0.0, 10.0)
 
 
@@ -49,3 +49,15 @@ def test_the_vec_env_sends_the_integrated_tension_and_restarts_finished_episodes
     np.testing.assert_allclose(infos[0]["terminal_observation"][-1], 0.1, rtol=1e-6)
     assert np.all(obs[:, -1] == 0.0)
     env.close()
+
+
+def test_the_agent_step_is_the_env_step_times_the_repeat() -> None:
+    from funnelgrasp.rl.rate import ActionRepeatVecEnv, agent_step
+
+    inner = FingerSB3VecEnv(2, seed=0, task="approach", normalize_actions=False)
+    assert agent_step(inner) == pytest.approx(1e-3)
+    held = ActionRepeatVecEnv(inner, repeat=10)
+    assert held.rest_action.tolist() == [0.0]  # no tension
+    rate = TensionRateVecEnv(held, max_rate=20.0)
+    assert rate.dt == pytest.approx(0.01)
+    assert rate.rate.step_size == pytest.approx(0.2)  # N per agent step

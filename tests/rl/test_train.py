@@ -53,7 +53,7 @@ def test_a_short_run_saves_model_normalisation_config_and_curve(tmp_path) -> Non
         str(tmp_path),
         "--hyperparams",
         "n_epochs=2",
-        "action_repeat=5",
+        "vec_env_wrapper.ActionRepeatVecEnv.repeat=5",
     ]
     assert main(argv) == 0
     for name in (
@@ -120,7 +120,7 @@ def test_hyperparams_follow_rl_zoo_and_bad_names_are_refused() -> None:
                 "normalize",
                 "env_kwargs",
             } <= set(entry)
-            assert entry["env_kwargs"]["task"] == task
+            assert "task" not in entry["env_kwargs"]  # the id says which
     with pytest.raises(ValueError, match="algo must be one of"):
         load_hyperparams("dqn", "full")
     with pytest.raises(ValueError, match="task must be one of"):
@@ -130,5 +130,33 @@ def test_hyperparams_follow_rl_zoo_and_bad_names_are_refused() -> None:
     assert load_hyperparams("ppo", "full", {"policy_kwargs.net_arch": [8]})[
         "policy_kwargs"
     ]["net_arch"] == [8]
-    with pytest.raises(ValueError, match="must reach into mappings"):
+    with pytest.raises(ValueError, match="must reach into mappings or wrapper lists"):
         load_hyperparams("ppo", "full", {"gamma.x": 1})
+    # a dotted key reaches a wrapper's keywords by its class name; None removes it
+    entry = load_hyperparams(
+        "ppo",
+        "full",
+        {
+            "vec_env_wrapper.TensionRateVecEnv.max_rate": 5.0,
+            "vec_env_wrapper.ActionRepeatVecEnv": None,
+        },
+    )
+    assert entry["vec_env_wrapper"] == [
+        {"funnelgrasp.rl.rate.TensionRateVecEnv": {"max_rate": 5.0}}
+    ]
+    with pytest.raises(ValueError, match="must name a wrapper of the list"):
+        load_hyperparams("ppo", "full", {"vec_env_wrapper.FrameStack.n": 2})
+
+
+def test_only_the_wrappers_the_evaluation_reproduces_are_trained() -> None:
+    from funnelgrasp.rl.train import _vec_env_wrappers
+
+    with pytest.raises(ValueError, match="vec_env_wrapper must list some of"):
+        _vec_env_wrappers(["stable_baselines3.common.vec_env.VecFrameStack"])
+    with pytest.raises(ValueError, match="in that order"):
+        _vec_env_wrappers(
+            [
+                {"funnelgrasp.rl.rate.TensionRateVecEnv": {"max_rate": 20.0}},
+                {"funnelgrasp.rl.rate.ActionRepeatVecEnv": {"repeat": 10}},
+            ]
+        )

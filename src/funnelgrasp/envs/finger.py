@@ -239,6 +239,11 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
         """The batched engine underneath (a batch of one)."""
         return self._batch
 
+    @property
+    def dt(self) -> float:
+        """Seconds per env step, ``control_dt`` [s] (the name Gymnasium's MuJoCo envs use)."""
+        return self._batch.control_dt
+
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[npt.NDArray[np.float32], dict[str, Any]]:

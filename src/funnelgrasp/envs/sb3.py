@@ -234,6 +234,11 @@ class _FingerView:
         return self._vec_env.normalize_actions
 
     @property
+    def dt(self) -> float:
+        """Seconds per env step [s], as the single env's ``dt``."""
+        return self._vec_env.batch.control_dt
+
+    @property
     def unwrapped(self) -> _FingerView:
         """Itself: a finger of the batch is wrapped in nothing."""
         return self

@@ -22,10 +22,11 @@ import math
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvWrapper
 
-__all__ = ["ActionRepeatVecEnv", "TensionRate", "TensionRateVecEnv"]
+__all__ = ["ActionRepeatVecEnv", "TensionRate", "TensionRateVecEnv", "agent_step"]
 
 
 class TensionRate:
@@ -42,7 +43,7 @@ class TensionRate:
     def __init__(self, max_rate: float, dt: float, low: float, high: float, n: int = 1):
         """Start every agent at ``low``."""
         if not (max_rate > 0 and math.isfinite(max_rate)):
-            raise ValueError(f"tension_rate must be positive [N/s], got {max_rate!r}")
+            raise ValueError(f"max_rate must be in (0, inf) [N/s], got {max_rate!r}")
         self.step_size = float(max_rate) * float(dt)
         self.low, self.high = float(low), float(high)
         self.tension = np.full(n, self.low)
@@ -68,18 +69,39 @@ class TensionRate:
         return np.concatenate([obs, scaled[:, None]], axis=1)
 
 
+def agent_step(venv: VecEnv) -> float:
+    """How long an action of ``venv`` lasts [s]: the env's step times the action repeats.
+
+    The env's step is its ``dt`` (``UnderactuatedFingerEnv.dt``, 1 ms by
+    default), read through SB3's ``get_attr``; each :class:`ActionRepeatVecEnv`
+    in the wrapper chain multiplies it.
+    """
+    repeat, inner = 1, venv
+    while isinstance(inner, VecEnvWrapper):
+        if isinstance(inner, ActionRepeatVecEnv):
+            repeat *= inner.repeat
+        inner = inner.venv
+    return repeat * float(venv.get_attr("dt", [0])[0])
+
+
 class TensionRateVecEnv(VecEnvWrapper):
     """SB3 ``VecEnv`` whose actions in ``[-1, 1]`` are tension rates (see the module).
 
+    RL Zoo builds it from a hyperparameter file's ``vec_env_wrapper`` list
+    (``- funnelgrasp.rl.rate.TensionRateVecEnv: {max_rate: 20.0}``), after
+    :class:`ActionRepeatVecEnv`.
+
     Args:
-        venv: The batched finger taking physical tensions, tendon mode
-            (``FingerSB3VecEnv(normalize_actions=False)``, or that under
-            :class:`ActionRepeatVecEnv`).
+        venv: The finger taking physical tensions, tendon mode (the env
+            itself in SB3's ``DummyVecEnv``, or
+            ``FingerSB3VecEnv(normalize_actions=False)``), or that under
+            :class:`ActionRepeatVecEnv`.
         max_rate: The fastest change of tension [N/s].
-        dt: The agent's step [s] (the env's 1 ms times the action repeat).
+        dt: The agent's step [s]; ``None``: :func:`agent_step` (the env's
+            1 ms times the action repeat below this wrapper).
     """
 
-    def __init__(self, venv: VecEnv, max_rate: float, dt: float) -> None:
+    def __init__(self, venv: VecEnv, max_rate: float, dt: float | None = None) -> None:
         """Wrap ``venv``; observations gain the commanded tension in ``[0, 1]``."""
         low, high = venv.action_space.low, venv.action_space.high
         if low.shape != (1,):
@@ -87,6 +109,10 @@ class TensionRateVecEnv(VecEnvWrapper):
                 f"action_mode must be 'tendon' for a tension rate (one action, the "
                 f"tension), got {low.shape[0]} actions"
             )
+        if dt is None:
+            dt = agent_step(venv)
+        self.dt = float(dt)
+        self.max_rate = float(max_rate)
         self.rate = TensionRate(max_rate, dt, low[0], high[0], venv.num_envs)
         inner = venv.observation_space
         observation_space = spaces.Box(
@@ -130,19 +156,31 @@ class ActionRepeatVecEnv(VecEnvWrapper):
     ``rest_action`` until the others' transition is over, its reward there
     not counted. Rewards of a transition are summed.
 
+    RL Zoo builds it from a hyperparameter file's ``vec_env_wrapper`` list
+    (``- funnelgrasp.rl.rate.ActionRepeatVecEnv: {repeat: 10}``).
+
     Args:
-        venv: The batched finger at its 1 ms step.
+        venv: The finger at its 1 ms step (SB3's ``DummyVecEnv`` of the env, or
+            the batched ``FingerSB3VecEnv``).
         repeat: Env steps per action.
         rest_action: The action a restarted env is held at for the rest of a
-            transition (no tension).
+            transition; ``None``: the action space's lowest (no tension).
     """
 
-    def __init__(self, venv: VecEnv, repeat: int, rest_action: np.ndarray) -> None:
+    def __init__(
+        self, venv: VecEnv, repeat: int, rest_action: npt.ArrayLike | None = None
+    ) -> None:
         """Wrap ``venv``."""
+        if isinstance(repeat, bool) or not isinstance(repeat, int | np.integer):
+            raise ValueError(
+                f"repeat must be a whole number of env steps, at least 1, got {repeat!r}"
+            )
         if repeat < 1:
-            raise ValueError(f"action_repeat must be at least 1 step, got {repeat!r}")
+            raise ValueError(f"repeat must be at least 1 env step, got {repeat!r}")
         super().__init__(venv)
         self.repeat = int(repeat)
+        if rest_action is None:
+            rest_action = venv.action_space.low
         self.rest_action = np.asarray(rest_action, dtype=np.float32)
         self._actions: np.ndarray | None = None
 

@@ -1,12 +1,12 @@
 """Train an SB3 agent on the batched finger: hyperparameters from YAML, saved with everything.
 
 ``funnelgrasp train --algo ppo --task full --timesteps N --seed S --out DIR``
-reads ``hyperparams/<algo>.yml`` (RL Zoo's layout, one entry per
-``UnderactuatedFinger-v0/<task>``), trains on the batched SB3 ``VecEnv``
-(:class:`~funnelgrasp.envs.sb3.FingerSB3VecEnv`, actions rescaled to
-``[-1, 1]``, the default sensors) under ``VecNormalize``, evaluates every
-``eval_freq`` steps on environments seeded apart from the training ones,
-checkpoints, and writes to ``DIR``:
+reads ``hyperparams/<algo>.yml`` (RL Zoo's file, read as the zoo reads it: the
+entry of the task's id, ``UnderactuatedFinger<Task>-v0``), trains on the
+batched SB3 ``VecEnv`` (:class:`~funnelgrasp.envs.sb3.FingerSB3VecEnv`, the
+default sensors) under the entry's ``vec_env_wrapper`` list and
+``VecNormalize``, evaluates every ``eval_freq`` steps on environments seeded
+apart from the training ones, checkpoints, and writes to ``DIR``:
 
 - ``model.zip`` and ``vecnormalize.pkl`` (the observation statistics the
   policy needs at evaluation): the agent at the end of training;
@@ -19,9 +19,11 @@ checkpoints, and writes to ``DIR``:
 - ``progress.csv``: SB3's training log (losses, entropy, rollout returns);
 - ``checkpoints/``; TensorBoard logs if asked.
 
-The env always runs at its 1 ms step, as in the evaluation. ``action_repeat``
-trains an agent that acts every that many steps, ``tension_rate`` one that
-commands a rate of tension (:mod:`funnelgrasp.rl.rate`);
+The env always runs at its 1 ms step, as in the evaluation.
+:class:`~funnelgrasp.rl.rate.ActionRepeatVecEnv` trains an agent that acts
+every ``repeat`` steps, :class:`~funnelgrasp.rl.rate.TensionRateVecEnv` one
+that commands a rate of tension; ``config.yaml`` records them as
+``action_repeat`` and ``tension_rate``, and
 :class:`~funnelgrasp.rl.policy.SB3Policy` does the same in the evaluation.
 """
 
@@ -38,9 +40,9 @@ from typing import Any
 import numpy as np
 import yaml
 
+from funnelgrasp import TASK_IDS
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
-from funnelgrasp.tasks import CONTROL_DT
 
 __all__ = [
     "ALGOS",
@@ -55,51 +57,102 @@ __all__ = [
 ALGOS = ("ppo", "sac")
 #: the tasks with an entry in every ``hyperparams/<algo>.yml`` (a test checks it)
 TRAINABLE_TASKS = ("approach", "full")
-ENV_ID = "UnderactuatedFinger-v0"
+#: the VecEnv wrappers a hyperparameter file may list, in this order (the
+#: evaluation, :class:`~funnelgrasp.rl.policy.SB3Policy`, reproduces them)
+VEC_ENV_WRAPPERS = (
+    "funnelgrasp.rl.rate.ActionRepeatVecEnv",
+    "funnelgrasp.rl.rate.TensionRateVecEnv",
+)
 #: [steps] the longest interval between evaluations by default
 EVAL_FREQ = 25_000
 #: seeds of the evaluation environments start this far from the training ones
 EVAL_SEED_OFFSET = 1_000_000
 
 
+def _yaml_entries(algo: str) -> dict[str, Any]:
+    """The entries of ``hyperparams/<algo>.yml``, by env id."""
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    text = resources.files(__package__).joinpath(f"hyperparams/{algo}.yml").read_text()
+    return yaml.safe_load(text)
+
+
 def load_hyperparams(
     algo: str, task: str, overrides: dict[str, Any] | None = None
 ) -> dict[str, Any]:
-    """The YAML entry ``UnderactuatedFinger-v0/<task>`` of ``hyperparams/<algo>.yml``.
+    """The entry of ``hyperparams/<algo>.yml`` for the task's id (``TASK_IDS[task]``).
 
     Args:
         algo: ``"ppo"`` or ``"sac"``.
         task: The task.
-        overrides: Values that replace the entry's; a dotted key reaches into
-            a mapping (``{"env_kwargs.reward_weights.success": 10.0}``).
+        overrides: Values that replace the entry's, as RL Zoo's
+            ``--hyperparams``; a dotted key reaches into a mapping
+            (``{"env_kwargs.reward_weights.success": 10.0}``) or into the
+            wrapper of that class name in a wrapper list
+            (``{"vec_env_wrapper.TensionRateVecEnv.max_rate": 10.0}``; ``None``
+            for the wrapper itself removes it).
 
     Raises:
         ValueError: For an unknown algorithm, a task without an entry, or an
-            override whose path crosses a value that is not a mapping.
+            override whose path crosses a value that is neither a mapping nor
+            a wrapper list, or names no wrapper in the list.
     """
-    if algo not in ALGOS:
-        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    text = resources.files(__package__).joinpath(f"hyperparams/{algo}.yml").read_text()
-    entries = yaml.safe_load(text)
-    key = f"{ENV_ID}/{task}"
-    if key not in entries:
-        raise ValueError(
-            f"task must be one of {sorted(k.split('/')[1] for k in entries)} for {algo}, "
-            f"got {task!r}"
-        )
-    entry = copy.deepcopy(entries[key])
+    entries = _yaml_entries(algo)
+    trainable = tuple(task for task, key in TASK_IDS.items() if key in entries)
+    if task not in trainable:
+        raise ValueError(f"task must be one of {trainable} for {algo}, got {task!r}")
+    entry = copy.deepcopy(entries[TASK_IDS[task]])
     for dotted, value in (overrides or {}).items():
-        *parents, leaf = dotted.split(".")
-        node = entry
-        for name in parents:
-            node = node.setdefault(name, {})
-            if not isinstance(node, dict):
-                raise ValueError(
-                    f"hyperparams key {dotted!r} must reach into mappings, but "
-                    f"{name!r} is {node!r}"
-                )
-        node[leaf] = value
+        _override(entry, dotted, value)
     return entry
+
+
+def _override(entry: dict[str, Any], dotted: str, value: Any) -> None:
+    """Set ``entry``'s value at the dotted path (see :func:`load_hyperparams`)."""
+    *parents, leaf = dotted.split(".")
+    node: Any = entry
+    for depth, name in enumerate([*parents, leaf]):
+        last = depth == len(parents)
+        if isinstance(node, list):  # a wrapper list: [{class path: kwargs}, ...]
+            index = _wrapper_index(node, name, dotted)
+            if last:
+                if value is None:
+                    del node[index]
+                else:
+                    node[index] = {next(iter(node[index])): value}
+                return
+            path = next(iter(node[index]))
+            if node[index][path] is None:
+                node[index][path] = {}
+            node = node[index][path]
+        elif isinstance(node, dict):
+            if last:
+                node[name] = value
+                return
+            node = node.setdefault(name, {})
+        else:
+            raise ValueError(
+                f"hyperparams key {dotted!r} must reach into mappings or wrapper "
+                f"lists, but {parents[depth - 1]!r} is {node!r}"
+            )
+
+
+def _wrapper_index(wrappers: list[Any], name: str, dotted: str) -> int:
+    """The position in a zoo wrapper list of the wrapper whose class is ``name``."""
+    for index, item in enumerate(wrappers):
+        path = next(iter(item)) if isinstance(item, dict) else item
+        if isinstance(path, str) and path.rsplit(".", 1)[-1] == name:
+            if not isinstance(item, dict):  # a bare class path: no keywords yet
+                wrappers[index] = {path: {}}
+            return index
+    names = [
+        (next(iter(item)) if isinstance(item, dict) else str(item)).rsplit(".", 1)[-1]
+        for item in wrappers
+    ]
+    raise ValueError(
+        f"hyperparams key {dotted!r} must name a wrapper of the list, one of "
+        f"{names}, got {name!r}"
+    )
 
 
 @dataclass
@@ -196,7 +249,8 @@ def check_env_kwargs(env_kwargs: dict[str, Any]) -> None:
     if extra:
         raise ValueError(
             f"env_kwargs must hold only {TRAINING_ENV_KWARGS} (the evaluation runs "
-            f"the env's defaults otherwise; to act every k ms use action_repeat: k), "
+            "the env's defaults otherwise; to act every k ms, list "
+            "ActionRepeatVecEnv: {repeat: k} in vec_env_wrapper), "
             f"got {extra}"
         )
 
@@ -206,37 +260,81 @@ def make_vec_env(
     n_envs: int,
     seed: int,
     noise_scale: float = 1.0,
-    tension_rate: float | None = None,
-    action_repeat: int = 1,
+    vec_env_wrapper: list[Any] | None = None,
 ) -> Any:
-    """The batched SB3 VecEnv with the default sensors, actions in ``[-1, 1]``, monitored.
+    """The batched SB3 VecEnv with the default sensors, under the entry's wrappers, monitored.
 
-    The env runs at its 1 ms step. With ``action_repeat`` the agent's action
-    is held for that many steps (:class:`~funnelgrasp.rl.rate.ActionRepeatVecEnv`);
-    with ``tension_rate`` [N/s] its actions are rates of tension
-    (:class:`~funnelgrasp.rl.rate.TensionRateVecEnv`).
+    The env runs at its 1 ms step. ``vec_env_wrapper`` is a hyperparameter
+    file's list, RL Zoo's form (``[{"funnelgrasp.rl.rate.ActionRepeatVecEnv":
+    {"repeat": 10}}, ...]``), applied in order as the zoo does:
+    :class:`~funnelgrasp.rl.rate.ActionRepeatVecEnv` holds each action for
+    ``repeat`` steps, :class:`~funnelgrasp.rl.rate.TensionRateVecEnv` makes
+    the actions rates of tension. Without a tension rate the actions are
+    rescaled to ``[-1, 1]``.
     """
     from stable_baselines3.common.vec_env import VecMonitor
 
     from funnelgrasp.envs.sb3 import FingerSB3VecEnv
-    from funnelgrasp.rl.rate import ActionRepeatVecEnv, TensionRateVecEnv
 
     check_env_kwargs(env_kwargs)
+    wrappers = _vec_env_wrappers(vec_env_wrapper)
     joints, sensor = default_sensors(noise_scale)
     env = FingerSB3VecEnv(
         n_envs,
         seed=seed,
-        normalize_actions=tension_rate is None,
+        normalize_actions=_timing(wrappers)["tension_rate"] is None,
         observation_noise=joints,
         force_sensor=sensor,
         **env_kwargs,
     )
-    if action_repeat != 1:
-        rest = -1.0 if tension_rate is None else env.action_space.low  # no tension
-        env = ActionRepeatVecEnv(env, action_repeat, rest)
-    if tension_rate is not None:
-        env = TensionRateVecEnv(env, tension_rate, action_repeat * CONTROL_DT)
+    for wrapper, kwargs in wrappers:
+        env = wrapper(env, **kwargs)
     return VecMonitor(env, info_keywords=("is_success",))
+
+
+def _vec_env_wrappers(listed: list[Any] | None) -> list[tuple[type, dict[str, Any]]]:
+    """The classes and keywords of a ``vec_env_wrapper`` list (RL Zoo's form).
+
+    Raises:
+        ValueError: For a wrapper outside :data:`VEC_ENV_WRAPPERS` or out of
+            its order (the evaluation could not reproduce it).
+    """
+    import importlib
+
+    items = [] if listed is None else listed if isinstance(listed, list) else [listed]
+    named: list[tuple[str, dict[str, Any]]] = []
+    for item in items:
+        if isinstance(item, dict) and len(item) == 1:
+            path, kwargs = next(iter(item.items()))
+        else:
+            path, kwargs = item, {}
+        named.append((path, dict(kwargs or {})))
+    paths = [path for path, _ in named]
+    if (
+        any(path not in VEC_ENV_WRAPPERS for path in paths)
+        or paths != sorted(paths, key=VEC_ENV_WRAPPERS.index)
+        or len(set(paths)) != len(paths)
+    ):
+        raise ValueError(
+            f"vec_env_wrapper must list some of {list(VEC_ENV_WRAPPERS)}, once each "
+            f"and in that order (the evaluation reproduces only those), got {paths}"
+        )
+    classes = []
+    for path, kwargs in named:
+        module, name = path.rsplit(".", 1)
+        classes.append((getattr(importlib.import_module(module), name), kwargs))
+    return classes
+
+
+def _timing(wrappers: list[tuple[type, dict[str, Any]]]) -> dict[str, Any]:
+    """How often and what the agent commands: ``action_repeat`` [steps], ``tension_rate`` [N/s]."""
+    timing: dict[str, Any] = {"tension_rate": None, "action_repeat": 1}
+    for wrapper, kwargs in wrappers:
+        if wrapper.__name__ == "ActionRepeatVecEnv":
+            timing["action_repeat"] = int(kwargs.get("repeat", 1))
+        else:
+            timing["tension_rate"] = float(kwargs["max_rate"])
+    return timing
 
 
 @dataclass
@@ -249,9 +347,7 @@ class _TrainingSetup:
         timesteps: Environment steps (all environments together).
         normalize: ``VecNormalize``'s keywords.
         policy: SB3's policy name.
-        tension_rate: Fastest commanded tension rate [N/s]; ``None``: the
-            agent commands the tension.
-        action_repeat: Env steps (1 ms each) each action is held.
+        vec_env_wrapper: The entry's wrapper list, RL Zoo's form.
         hyperparams: The rest of the entry: the algorithm's keywords.
     """
 
@@ -260,29 +356,51 @@ class _TrainingSetup:
     timesteps: int
     normalize: dict[str, Any]
     policy: str
-    tension_rate: float | None
-    action_repeat: int
+    vec_env_wrapper: list[Any]
     hyperparams: dict[str, Any]
 
     @property
     def timing(self) -> dict[str, Any]:
-        """The :func:`make_vec_env` keywords of how often and what the agent commands."""
-        return {"tension_rate": self.tension_rate, "action_repeat": self.action_repeat}
+        """``tension_rate`` [N/s] (``None``: the agent commands the tension), ``action_repeat``."""
+        return _timing(_vec_env_wrappers(self.vec_env_wrapper))
 
 
 def _resolve_setup(config: TrainConfig) -> _TrainingSetup:
-    """Split the YAML entry (with the run's overrides) into its parts."""
+    """Split the YAML entry (with the run's overrides) into its parts, as RL Zoo does.
+
+    Raises:
+        ValueError: For an ``env_wrapper`` (the batched finger takes VecEnv
+            wrappers only) or a wrapper the evaluation does not reproduce.
+    """
     hyper = load_hyperparams(config.algo, config.task, config.hyperparams)
-    env_kwargs = hyper.pop("env_kwargs")
-    yaml_envs, yaml_timesteps = hyper.pop("n_envs"), hyper.pop("n_timesteps")
+    if hyper.get("env_wrapper") is not None:
+        raise ValueError(
+            f"env_wrapper must be absent: funnelgrasp train runs the batched finger, "
+            f"which takes vec_env_wrapper only, got {hyper['env_wrapper']!r}"
+        )
+    hyper.pop("env_wrapper", None)
+    env_kwargs = {"task": config.task, **(hyper.pop("env_kwargs", None) or {})}
+    yaml_envs, yaml_timesteps = hyper.pop("n_envs", 1), hyper.pop("n_timesteps")
+    wrappers = hyper.pop("vec_env_wrapper", None) or []
+    wrappers = wrappers if isinstance(wrappers, list) else [wrappers]
+    _vec_env_wrappers(wrappers)  # checked before anything is built
+    normalize = hyper.pop("normalize", None)
+    if normalize is True:
+        normalize = {}
+    if not isinstance(normalize, dict):  # the agents are saved with their statistics
+        raise ValueError(
+            f"normalize must be true or VecNormalize's keywords, got {normalize!r}"
+        )
+    normalize = dict(normalize)
+    if "gamma" in hyper:  # the zoo discounts the normalised reward as the agent does
+        normalize["gamma"] = hyper["gamma"]
     return _TrainingSetup(
         env_kwargs=env_kwargs,
         n_envs=int(config.n_envs or yaml_envs),
         timesteps=int(config.timesteps or yaml_timesteps),
-        normalize=hyper.pop("normalize"),
+        normalize=normalize,
         policy=hyper.pop("policy"),
-        tension_rate=hyper.pop("tension_rate", None),
-        action_repeat=int(hyper.pop("action_repeat", 1)),
+        vec_env_wrapper=wrappers,
         hyperparams=hyper,
     )
 
@@ -291,13 +409,14 @@ def _training_envs(config: TrainConfig, setup: _TrainingSetup) -> tuple[Any, Any
     """The normalised training VecEnv and the evaluation one (frozen statistics, seeded apart)."""
     from stable_baselines3.common.vec_env import VecNormalize
 
+    wrappers = {"vec_env_wrapper": setup.vec_env_wrapper}
     venv = VecNormalize(
-        make_vec_env(setup.env_kwargs, setup.n_envs, config.seed, **setup.timing),
+        make_vec_env(setup.env_kwargs, setup.n_envs, config.seed, **wrappers),
         **setup.normalize,
     )
     eval_seed = config.seed + EVAL_SEED_OFFSET
     eval_env = VecNormalize(
-        make_vec_env(setup.env_kwargs, config.eval_episodes, eval_seed, **setup.timing),
+        make_vec_env(setup.env_kwargs, config.eval_episodes, eval_seed, **wrappers),
         training=False,
         norm_obs=setup.normalize.get("norm_obs", True),
         norm_reward=False,
@@ -368,22 +487,24 @@ def _callbacks(
 
 def _resolved_config(config: TrainConfig, setup: _TrainingSetup) -> dict[str, Any]:
     """What ``config.yaml`` holds: the resolved hyperparameters, the run, the budget."""
+    timing = setup.timing
     return {
-        "env_id": ENV_ID,
+        "env_id": TASK_IDS[config.task],
         "env_kwargs": setup.env_kwargs,
         "n_envs": setup.n_envs,
         "policy": setup.policy,
         "normalize": setup.normalize,
-        "tension_rate": setup.tension_rate,
-        "action_repeat": setup.action_repeat,
+        "vec_env_wrapper": setup.vec_env_wrapper,
+        "tension_rate": timing["tension_rate"],
+        "action_repeat": timing["action_repeat"],
         "hyperparams": setup.hyperparams,
         "timesteps": setup.timesteps,
         "eval_interval": evaluation_interval(config.eval_freq, setup.timesteps),
         "run": asdict(config),
         "sensors": "plant.sensors.default_sensors(1.0)",
         "actions": "rescaled to [-1, 1]"
-        if setup.tension_rate is None
-        else f"tension rate in [-1, 1] x {setup.tension_rate} N/s",
+        if timing["tension_rate"] is None
+        else f"tension rate in [-1, 1] x {timing['tension_rate']} N/s",
     }
 
 

@@ -1,17 +1,22 @@
-# PPO on UnderactuatedFinger-v0, in RL Zoo's layout: one file per algorithm, one
-# entry per environment. The task is an environment keyword, so each task has its
-# own entry, named <env id>/<task>; env_kwargs holds what gym.make would get.
-# Observations are normalised (VecNormalize). Why the agent acts every 10 ms
-# (action_repeat, on the env's 1 ms step), commands a tension rate (tension_rate,
-# N/s) and is paid more for completing a phase (reward_weights): docs/rl.md,
-# with the runs that decided it.
-UnderactuatedFinger-v0/approach:
+# PPO on the finger, in RL Zoo's layout: one file per algorithm, one entry per
+# environment id (UnderactuatedFingerApproach-v0, UnderactuatedFingerFull-v0;
+# the bare UnderactuatedFinger-v0, whose task is "full", shares the full task's
+# entry). RL Zoo reads it unchanged:
+#   python -m rl_zoo3.train --algo ppo --env UnderactuatedFingerFull-v0 \
+#       --gym-packages funnelgrasp --conf-file src/funnelgrasp/rl/hyperparams/ppo.yml
+# and so does `funnelgrasp train --algo ppo --task full`. env_kwargs holds what
+# gym.make gets. The agent acts every 10 ms on the env's 1 ms step
+# (ActionRepeatVecEnv) and commands a tension rate in N/s (TensionRateVecEnv),
+# both SB3 VecEnv wrappers; observations are normalised (VecNormalize); it is
+# paid more for completing a phase (reward_weights). Why: docs/rl.md, with the
+# runs that decided it.
+UnderactuatedFingerApproach-v0:
   env_kwargs:
-    task: approach
     action_mode: tendon
     reward_weights: {success: 100.0, force: 20.0, position: 20.0}
-  tension_rate: 20.0
-  action_repeat: 10
+  vec_env_wrapper:
+    - funnelgrasp.rl.rate.ActionRepeatVecEnv: {repeat: 10}
+    - funnelgrasp.rl.rate.TensionRateVecEnv: {max_rate: 20.0}
   n_envs: 16
   n_timesteps: !!float 1e6
   policy: MlpPolicy
@@ -26,13 +31,13 @@ UnderactuatedFinger-v0/approach:
   ent_coef: 0.01
   policy_kwargs: {net_arch: [64, 64], log_std_init: -1.0}
 
-UnderactuatedFinger-v0/full:
+UnderactuatedFingerFull-v0: &full
   env_kwargs:
-    task: full
     action_mode: tendon
     reward_weights: {success: 100.0, force: 20.0, position: 20.0}
-  tension_rate: 20.0
-  action_repeat: 10
+  vec_env_wrapper:
+    - funnelgrasp.rl.rate.ActionRepeatVecEnv: {repeat: 10}
+    - funnelgrasp.rl.rate.TensionRateVecEnv: {max_rate: 20.0}
   n_envs: 16
   n_timesteps: !!float 3e6
   policy: MlpPolicy
@@ -46,3 +51,6 @@ UnderactuatedFinger-v0/full:
   clip_range: 0.2
   ent_coef: 0.01
   policy_kwargs: {net_arch: [64, 64], log_std_init: -1.0}
+
+# the bare id's task is "full": the same entry
+UnderactuatedFinger-v0: *full

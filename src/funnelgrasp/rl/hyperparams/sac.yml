@@ -1,11 +1,13 @@
-# SAC on UnderactuatedFinger-v0, in RL Zoo's layout (see ppo.yml and docs/rl.md).
-UnderactuatedFinger-v0/approach:
+# SAC on the finger, in RL Zoo's layout (see ppo.yml and docs/rl.md):
+#   python -m rl_zoo3.train --algo sac --env UnderactuatedFingerFull-v0 \
+#       --gym-packages funnelgrasp --conf-file src/funnelgrasp/rl/hyperparams/sac.yml
+UnderactuatedFingerApproach-v0:
   env_kwargs:
-    task: approach
     action_mode: tendon
     reward_weights: {success: 100.0, force: 20.0, position: 20.0}
-  tension_rate: 20.0
-  action_repeat: 10
+  vec_env_wrapper:
+    - funnelgrasp.rl.rate.ActionRepeatVecEnv: {repeat: 10}
+    - funnelgrasp.rl.rate.TensionRateVecEnv: {max_rate: 20.0}
   n_envs: 16
   n_timesteps: !!float 5e5
   policy: MlpPolicy
@@ -19,13 +21,13 @@ UnderactuatedFinger-v0/approach:
   learning_rate: !!float 3e-4
   policy_kwargs: {net_arch: [64, 64]}
 
-UnderactuatedFinger-v0/full:
+UnderactuatedFingerFull-v0: &full
   env_kwargs:
-    task: full
     action_mode: tendon
     reward_weights: {success: 100.0, force: 20.0, position: 20.0}
-  tension_rate: 20.0
-  action_repeat: 10
+  vec_env_wrapper:
+    - funnelgrasp.rl.rate.ActionRepeatVecEnv: {repeat: 10}
+    - funnelgrasp.rl.rate.TensionRateVecEnv: {max_rate: 20.0}
   n_envs: 16
   n_timesteps: !!float 1e6
   policy: MlpPolicy
@@ -38,3 +40,6 @@ UnderactuatedFinger-v0/full:
   gamma: 0.99
   learning_rate: !!float 3e-4
   policy_kwargs: {net_arch: [64, 64]}
+
+# the bare id's task is "full": the same entry
+UnderactuatedFinger-v0: *full
