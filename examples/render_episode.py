@@ -4,8 +4,10 @@
 
 The finger closes on an unknown object with a slow tendon ramp, then holds the
 reference force with a PI loop on the measured fingertip force (a scripted
-policy, not a funnel: those come with the controllers). Frames are taken 50 times
-per simulated second and written as a GIF, plus the last frame as a PNG.
+policy, not a funnel: those come with the controllers). The env takes a frame
+50 times per simulated second (``render_mode="rgb_array_list"``, ``render_fps``)
+and the frames are written as a GIF that plays in real time (20 ms a frame),
+plus the last frame as a PNG.
 """
 
 import argparse
@@ -22,13 +24,12 @@ parser.add_argument("--out", default="results/examples", help="output folder")
 parser.add_argument("--seed", type=int, default=0, help="seed of the object and noise")
 args = parser.parse_args()
 
-env = gym.make("UnderactuatedFinger-v0", task="full", render_mode="rgb_array")
+env = gym.make(
+    "UnderactuatedFinger-v0", task="full", render_mode="rgb_array_list", render_fps=50
+)
 obs, info = env.reset(seed=args.seed)
-FPS = 50  # frames per simulated second in the GIF (the env renders every step)
-every = round(env.metadata["render_fps"] / FPS)
-frames = [env.render()]
 tension = 0.5
-for step in range(3000):
+for _ in range(3000):  # 3 s of the 5 s episode
     error = obs[3] - obs[2]  # reference minus measured force [N]
     if obs[5]:  # approach phase: ramp the tension slowly
         tension += 1e-3
@@ -39,11 +40,9 @@ for step in range(3000):
     obs, reward, terminated, truncated, info = env.step(
         np.array([action], dtype=np.float32)
     )
-    if step % every == 0:
-        frames.append(env.render())
     if terminated or truncated:
         break
-frames.append(env.render())
+frames = env.render()  # every frame since the reset: 50 per simulated second
 
 out = Path(args.out)
 out.mkdir(parents=True, exist_ok=True)
@@ -52,7 +51,7 @@ images[0].save(
     out / "episode.gif",
     save_all=True,
     append_images=images[1:],
-    duration=1000 // env.metadata["render_fps"],
+    duration=round(1000 / env.metadata["render_fps"]),  # [ms] a frame: real time
     loop=0,
 )
 images[-1].save(out / "episode_last_frame.png")

@@ -26,6 +26,10 @@ def test_example_runs(script, tmp_path):
     done = _run(script, tmp_path)
     assert done.returncode == 0, done.stderr
     assert list(tmp_path.glob("*.png")), "each example writes a figure"
+    for gif in tmp_path.glob("*.gif"):  # an animation plays at a viewing rate
+        from PIL import Image
+
+        assert Image.open(gif).info["duration"] >= 20, gif  # [ms] a frame
     if script in VERIFYING:
         # the composition holds: the script says so (and would exit 1 otherwise)
         assert "sequential composition verified" in done.stdout, done.stdout

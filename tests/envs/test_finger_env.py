@@ -354,6 +354,54 @@ def test_render_returns_frames():
         gym.make("UnderactuatedFinger-v0").unwrapped.render()
 
 
+def test_rgb_array_list_takes_frames_at_the_viewing_rate():
+    env = gym.make(
+        "UnderactuatedFingerApproach-v0",
+        render_mode="rgb_array_list",
+        render_size=64,
+        render_fps=100.0,
+    )
+    env.reset(seed=0)
+    first = env.render()
+    assert len(first) == 1  # the reset's frame
+    assert first[0].shape == (64, 64, 3)
+    assert env.render() == []  # returned frames are not returned again
+    for _ in range(95):
+        env.step(np.array([3.0], dtype=np.float32))
+    assert len(env.render()) == 9  # a frame every 10 ms of simulated time
+    assert env.metadata["render_fps"] == 100
+
+
+def test_record_video_of_a_whole_episode_fits_in_memory(tmp_path):
+    """RecordVideo on rgb_array_list: 251 frames for 5 s, well under 300 MB."""
+    pytest.importorskip("moviepy", reason="RecordVideo needs moviepy")
+    import tracemalloc
+    import warnings
+
+    from gymnasium.wrappers import RecordVideo
+
+    env = RecordVideo(
+        gym.make("UnderactuatedFingerApproach-v0", render_mode="rgb_array_list"),
+        str(tmp_path),
+        episode_trigger=lambda episode: True,
+    )
+    tracemalloc.start()
+    env.reset(seed=0)
+    truncated = terminated = False
+    with warnings.catch_warnings():  # RecordVideo's note on the steps without a frame
+        warnings.simplefilter("ignore")
+        while not (terminated or truncated):
+            *_, terminated, truncated, _ = env.step(np.array([1.5], np.float32))
+    frames = len(env.recorded_frames)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    env.close()
+    assert truncated  # the whole 5 s: a light pull never touches
+    assert frames == 251  # the reset's and one per 20 ms, at 50 frames/s
+    assert peak < 300e6  # 400 x 400 x 3 bytes a frame
+    assert (tmp_path / "rl-video-episode-0.mp4").stat().st_size > 0
+
+
 def test_single_and_batched_info_agree():
     env = gym.make("UnderactuatedFinger-v0", task="full")
     env.reset(seed=0)

@@ -162,6 +162,13 @@ def test_fixed_object_errors_name_the_problem():
             ValueError,
             r"render_size must be an integer in \[16, 4096\] \[px\], got 0",
         ),
+        (
+            {"render_fps": 2000.0},
+            ValueError,
+            r"render_fps must be in \(0, 1000\] \[frames/s\] \(a frame per env "
+            r"step at most\), got 2000.0",
+        ),
+        ({"render_fps": 0.0}, ValueError, r"render_fps must be positive"),
     ],
 )
 def test_configuration_is_validated(kwargs, error, match):
@@ -183,3 +190,8 @@ def test_limits_and_weights_validate_themselves():
 def test_render_fps_is_the_control_rate():
     env = gym.make("UnderactuatedFinger-v0", control_dt=2e-3, render_mode="rgb_array")
     assert env.metadata["render_fps"] == 500
+    # the frame-taking modes run at a viewing rate, a whole number of steps
+    listed = gym.make(
+        "UnderactuatedFinger-v0", control_dt=2e-3, render_mode="rgb_array_list"
+    )
+    assert listed.metadata["render_fps"] == 50

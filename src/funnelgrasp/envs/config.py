@@ -50,6 +50,7 @@ from funnelgrasp.tasks import (
 __all__ = [
     "MAX_SUBSTEPS",
     "NOISE_PRESETS",
+    "RENDER_FPS",
     "RENDER_MODES",
     "FingerEnvConfig",
     "PlainDataSpec",
@@ -61,7 +62,10 @@ __all__ = [
 MAX_SUBSTEPS = 10_000
 #: named noise presets accepted by ``observation_noise``
 NOISE_PRESETS = ("default", "gaussian", "sinusoid", "quantised", "all")
-RENDER_MODES = ("human", "rgb_array")
+RENDER_MODES = ("human", "rgb_array", "rgb_array_list")
+#: [frames/s] the default frame rate of ``human`` and ``rgb_array_list``: a
+#: viewing rate (a video of a 5 s episode is 250 frames, not 5000)
+RENDER_FPS = 50.0
 #: [px] the range of ``render_size``
 RENDER_SIZES = (16, 4096)
 
@@ -158,8 +162,14 @@ class FingerEnvConfig:
         object_ranges: Where the unknown object is drawn from (or a mapping).
         limits: Bounds and thresholds of the tasks (or a mapping).
         reward_weights: Weights of the reward terms (or a mapping).
-        render_mode: ``None``, ``"human"`` or ``"rgb_array"``.
+        render_mode: ``None``, ``"human"``, ``"rgb_array"`` (a frame whenever
+            ``render()`` is called) or ``"rgb_array_list"`` (frames taken at
+            ``render_fps`` of simulated time; ``render()`` returns those since
+            its last call, what Gymnasium's ``RecordVideo`` records).
         render_size: Frame width and height, an integer in [16, 4096] [px].
+        render_fps: Frames per second of simulated time of ``human`` and
+            ``rgb_array_list``, in (0, 1 / control_dt] [frames/s]; rounded to
+            a whole number of env steps per frame.
 
     Raises:
         TypeError: On an unknown keyword (:meth:`from_kwargs`), an unknown
@@ -186,6 +196,7 @@ class FingerEnvConfig:
     reward_weights: RewardWeights = field(default_factory=RewardWeights)
     render_mode: str | None = None
     render_size: int = 400
+    render_fps: float = RENDER_FPS
 
     def __post_init__(self) -> None:
         """Check every field; turn mappings into their classes."""
@@ -223,6 +234,18 @@ class FingerEnvConfig:
                 f"render_size must be an integer in [{low}, {high}] [px], got {size!r}"
             )
         set_field(self, "render_size", int(size))
+        fps = check_positive("render_fps", self.render_fps, "frames/s")
+        if fps * control_dt > 1.0:
+            raise ValueError(
+                f"render_fps must be in (0, {1.0 / control_dt:g}] [frames/s] (a frame "
+                f"per env step at most), got {self.render_fps!r}"
+            )
+        set_field(self, "render_fps", fps)
+
+    @property
+    def steps_per_frame(self) -> int:
+        """Env steps between frames of ``human`` and ``rgb_array_list``."""
+        return max(1, round(1.0 / (self.render_fps * self.control_dt)))
 
     def _checked_noise(self) -> str | MeasurementNoise | None:
         noise = self.observation_noise

@@ -15,9 +15,6 @@ from funnelgrasp.envs.step_kernel import O_REASON, O_REWARD
 
 __all__ = ["UnderactuatedFingerEnv", "make_batch"]
 
-#: [Hz] how often ``human`` mode redraws its window
-HUMAN_FPS = 50
-
 
 def make_batch(
     num_envs: int, max_episode_steps: int | None = None, **kwargs: Any
@@ -170,8 +167,9 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
     | `object_ranges` | ObjectRanges or mapping | defaults | the unknown object's ranges |
     | `limits` | TaskLimits or mapping | defaults | bounds and thresholds |
     | `reward_weights` | RewardWeights or mapping | defaults | weights of the reward terms |
-    | `render_mode` | str or None | `None` | `"rgb_array"` or `"human"` |
+    | `render_mode` | str or None | `None` | `"rgb_array"`, `"rgb_array_list"` or `"human"` |
     | `render_size` | int | `400` | frame width and height, in [16, 4096] [px] |
+    | `render_fps` | float | `50` | frame rate of `human` and `rgb_array_list`, in (0, 1/control_dt] [frames/s] |
 
     The arguments form one ``FingerEnvConfig`` (``env.unwrapped.config``),
     which checks each with its unit and range; a mapping takes the fields of
@@ -186,10 +184,14 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
     >>> obs.shape
     (8,)
 
-    Rendering: ``rgb_array`` gives one frame per step (``render_fps`` is
-    ``1 / control_dt``, so recorded videos play in real time); ``human`` draws a
-    matplotlib window every few steps, at about 50 frames per second of
-    simulated time.
+    Rendering: ``rgb_array`` gives a frame whenever ``render()`` is called
+    (``metadata["render_fps"]`` is ``1 / control_dt``: a frame per step plays in
+    real time); ``rgb_array_list`` takes a frame every ``render_fps`` of
+    simulated time (50 frames/s by default, and the episode's last) and
+    ``render()`` returns those since its last call: Gymnasium's
+    ``RecordVideo`` on it records a 5 s episode as 250 frames, not 5000
+    (docs/environment.md); ``human`` draws a matplotlib window at
+    ``render_fps``, in real time.
 
     ## Version History
 
@@ -223,9 +225,16 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
         self.action_space = spaces.Box(
             batch.action_low, batch.action_high, dtype=np.float32
         )
-        # a frame per env step: videos recorded at render_fps play in real time
-        self.metadata = {**self.metadata, "render_fps": round(1.0 / batch.control_dt)}
-        self._human_every = max(1, round(self.metadata["render_fps"] / HUMAN_FPS))
+        # human and rgb_array_list take a frame every few steps (a viewing
+        # rate); rgb_array a frame whenever asked, so a recorder that asks
+        # every step plays in real time at the control rate
+        self._frame_every = config.steps_per_frame
+        every = 1 if self.render_mode == "rgb_array" else self._frame_every
+        self.metadata = {
+            **self.metadata,
+            "render_fps": 1.0 / (every * batch.control_dt),
+        }
+        self._frames: list[npt.NDArray[np.uint8]] = []
         self._window = None
         self._has_reset = False
 
@@ -253,6 +262,8 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
         self._has_reset = True
         if self.render_mode == "human":
             self.render()
+        elif self.render_mode == "rgb_array_list":
+            self._frames = [self._batch.frame(0, self.render_size)]
         return self._batch.observation_row(0), self._batch.info_of(0)
 
     def step(
@@ -262,9 +273,12 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
         assert self._has_reset, "Call reset before using step method."
         batch = self._batch
         batch.advance(np.asarray(action, dtype=np.float64).reshape(1, -1))
-        if self.render_mode == "human" and batch.steps_of(0) % self._human_every == 0:
-            self.render()
         out = batch.out[0]
+        on_frame = batch.steps_of(0) % self._frame_every == 0
+        if self.render_mode == "human" and on_frame:
+            self.render()
+        elif self.render_mode == "rgb_array_list" and (on_frame or out[O_REASON]):
+            self._frames.append(batch.frame(0, self.render_size))  # and the last
         # truncation is Gymnasium's TimeLimit's job for the single env
         return (
             batch.observation_row(0),
@@ -274,13 +288,18 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
             batch.info_of(0),
         )
 
-    def render(self) -> npt.NDArray[np.uint8] | None:
-        """An RGB frame (``rgb_array``) or a window (``human``, needs matplotlib)."""
+    def render(
+        self,
+    ) -> npt.NDArray[np.uint8] | list[npt.NDArray[np.uint8]] | None:
+        """An RGB frame (``rgb_array``), the frames since the last call (``rgb_array_list``), or a window (``human``, needs matplotlib)."""
         if self.render_mode is None:
             gym.logger.warn(
                 "render() called without a render_mode; pass render_mode to gym.make"
             )
             return None
+        if self.render_mode == "rgb_array_list":
+            frames, self._frames = self._frames, []
+            return frames
         frame = self._batch.frame(0, self.render_size)
         if self.render_mode == "rgb_array":
             return frame
@@ -297,9 +316,8 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
             self._window = axis.imshow(frame)
         else:
             self._window.set_data(frame)
-        plt.pause(
-            1.0 / HUMAN_FPS
-        )  # the window is redrawn every few steps, in real time
+        # the window is redrawn every few steps, in real time
+        plt.pause(self._frame_every * self._batch.control_dt)
         return None
 
     def close(self) -> None:
