@@ -24,7 +24,7 @@ import funnelgrasp
 
 PACKAGE = Path(funnelgrasp.__file__).parent
 LAYERS = (
-    ("checks", "options"),
+    ("checks", "options", "progress"),
     "plant",
     "sim",
     "tasks",

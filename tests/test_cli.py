@@ -101,7 +101,7 @@ def test_doa_writes_the_documented_json(tmp_path, capsys, mplcleanup):
     assert (tmp_path / "doa_slice.png").stat().st_size > 5_000
     out = capsys.readouterr()
     assert "r_observer" in out.out
-    assert "2/2" in out.err
+    assert "2/2" not in out.err  # no progress bar when stderr is not a terminal
 
 
 def test_doa_runs_the_stabilization_loop(tmp_path, capsys, mplcleanup):
@@ -384,21 +384,68 @@ def test_the_yaml_entries_are_the_trainable_tasks():
         ),
         (
             ["evaluate", "--seed", "-1"],
-            "seed must be non-negative (a reset's seed), got -1",
+            "seed must be a whole number in [0, 2**63) (a reset's seed), got -1",
         ),
         (["evaluate", "--noise-scale", "1e300"], "no stored funnel evidence holds"),
     ],
 )
 def test_a_users_mistake_is_one_line_and_exit_status_2(argv, message, tmp_path, capsys):
+    _refused([*argv, "--episodes", "1"], message, tmp_path, capsys)
+
+
+def _refused(argv: list[str], message: str, tmp_path, capsys) -> None:
+    """The command ends with one line naming the mistake, status 2, no output."""
     out = tmp_path / "out"
     with pytest.raises(SystemExit) as exit_:
-        main([*argv, "--episodes", "1", "--out", str(out)])
+        main([*argv, "--out", str(out)])
     assert exit_.value.code == 2
     err = capsys.readouterr().err
     assert message in err
     assert "Traceback" not in err
     assert len([line for line in err.splitlines() if "error:" in line]) == 1
     assert not out.exists()  # refused before any output was written
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["demo", "--seed", "-3"], "seed must be a whole number in [0, 2**63)"),
+        (["doa", "--seed", "-1"], "seed must be a whole number in [0, 2**63)"),
+        (["fig2", "--rate", "0"], "rate must be positive and finite, in (0, inf) [Hz]"),
+        (["train", "--seed", "-1"], "seed must be a whole number in [0, 2**63)"),
+        (
+            ["train", "--timesteps", "64", "--hyperparams", "n_stepz=64"],
+            "hyperparams must be keywords of PPO (YAML entry and --hyperparams), "
+            "got ['n_stepz']",
+        ),
+        (
+            ["train", "--timesteps", "64", "--hyperparams", "n_steps=abc"],
+            "hyperparams must hold values PPO accepts (--hyperparams n_steps='abc'",
+        ),
+        (
+            ["train", "--timesteps", "64", "--hyperparams", "n_steps=-4"],
+            "hyperparams must hold values PPO accepts (--hyperparams n_steps=-4",
+        ),
+        (
+            [
+                "compare",
+                "--task",
+                "approach",
+                "--ppo",
+                "policies/ppo-full/best_model.zip",
+            ],
+            "task must be the one the policy was trained on ('full'), got 'approach'",
+        ),
+        (
+            ["funnels", "--learned", "no/such/model.zip"],
+            "model must be a `funnelgrasp train` output folder",
+        ),
+    ],
+)
+def test_every_commands_mistakes_are_one_line_before_any_output(
+    argv, message, tmp_path, capsys
+):
+    _refused([*argv, "--no-progress"], message, tmp_path, capsys)
 
 
 def test_out_naming_a_file_and_a_corrupt_model_are_refused(tmp_path, capsys):

@@ -12,14 +12,9 @@ for you, in a worker process too.
 from gymnasium.envs.registration import register, registry
 
 from funnelgrasp.plant import FingerModel, FingerParams, FingerPlant
-from funnelgrasp.tasks import CONTROL_DT, MAX_EPISODE_STEPS, TASKS
+from funnelgrasp.tasks import CONTROL_DT, ENV_ID, MAX_EPISODE_STEPS, TASK_IDS
 
 __version__ = "0.1.0"
-
-#: the env's id, the task a keyword
-ENV_ID = "UnderactuatedFinger-v0"
-#: one id per task, the task preset (the other keywords as for :data:`ENV_ID`)
-TASK_IDS = {task: f"UnderactuatedFinger{task.capitalize()}-v0" for task in TASKS}
 
 for _id, _kwargs in ((ENV_ID, {}), *((i, {"task": t}) for t, i in TASK_IDS.items())):
     if _id not in registry:

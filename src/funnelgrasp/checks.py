@@ -20,6 +20,7 @@ __all__ = [
     "check_nonnegative",
     "check_positive",
     "check_range",
+    "check_seed",
     "dataclass_from_data",
     "dataclass_to_data",
 ]
@@ -75,6 +76,20 @@ def check_nonnegative(name: str, value: object, unit: str) -> float:
     return _check(
         name, value, unit, "non-negative and finite, in [0, inf)", lambda v: v >= 0
     )
+
+
+def check_seed(name: str, value: object) -> int:
+    """Return ``value`` as an int or raise ``ValueError`` unless it is a seed NumPy takes.
+
+    Raises:
+        ValueError: If ``value`` is not a whole number in ``[0, 2**63)``.
+    """
+    whole = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if not (whole and 0 <= int(value) < 2**63):
+        raise ValueError(
+            f"{name} must be a whole number in [0, 2**63) (a reset's seed), got {value!r}"
+        )
+    return int(value)
 
 
 def check_range(name: str, value: object, unit: str, low: float, high: float) -> float:

@@ -147,12 +147,11 @@ def _evaluate(args: argparse.Namespace) -> int:
     from funnelgrasp.experiments.evaluate import (
         EvaluateConfig,
         format_evaluate,
-        print_progress,
         run_evaluate,
     )
 
     config = config_from_args(EvaluateConfig, args)
-    report = run_evaluate(config, args.out, progress=print_progress)
+    report = run_evaluate(config, args.out)
     print(format_evaluate(report))
     _written(Path(args.out) / "evaluate.json")
     return 0
@@ -422,6 +421,14 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         add_config_options(sub, config)
         _extra_options(name, sub)
+        if "progress" not in {field.name for field in dataclasses.fields(config)}:
+            sub.add_argument(
+                "--no-progress",
+                dest="progress",
+                action="store_false",
+                help="no progress bar (there is none either when stderr is not "
+                "a terminal)",
+            )
     return parser
 
 
@@ -445,6 +452,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     status 2 (``FUNNELGRASP_TRACEBACK=1`` shows the traceback instead).
     """
     args = build_parser().parse_args(argv)
+    from funnelgrasp import progress
+
+    if not getattr(args, "progress", True):
+        progress.disable()
+    progress.announce_compiles()
     out = Path(getattr(args, "out", "."))
     if out.exists() and not out.is_dir():
         args.parser.error(f"--out must be a folder, got {str(out)!r} (a file)")

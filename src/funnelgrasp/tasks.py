@@ -30,6 +30,7 @@ from funnelgrasp.plant.system import contact_state
 
 __all__ = [
     "CONTROL_DT",
+    "ENV_ID",
     "MAX_EPISODE_STEPS",
     "OBSERVATION_NAMES",
     "OBS_FORCE",
@@ -45,6 +46,7 @@ __all__ = [
     "PHASES",
     "SLIDE_DIRECTION",
     "TASKS",
+    "TASK_IDS",
     "TASK_PHASE",
     "VELOCITY_NAMES",
     "ObjectRanges",
@@ -58,6 +60,11 @@ __all__ = [
 
 #: Task names, in the order of a grasp ("free" is the finger alone).
 TASKS = ("free", "approach", "stabilize", "manipulate", "full")
+#: the env's registered id, the task a keyword (``task="full"`` by default)
+ENV_ID = "UnderactuatedFinger-v0"
+#: one registered id per task, the task preset (the other keywords as for
+#: :data:`ENV_ID`): for tools that key their settings by id
+TASK_IDS = {task: f"UnderactuatedFinger{task.capitalize()}-v0" for task in TASKS}
 #: Phase names; the observation holds them one-hot.
 PHASES = ("approach", "stabilize", "manipulate")
 #: The phase each single-phase task runs (``None``: no phase).

@@ -149,14 +149,23 @@ def test_hyperparams_follow_rl_zoo_and_bad_names_are_refused() -> None:
 
 
 def test_only_the_wrappers_the_evaluation_reproduces_are_trained() -> None:
-    from funnelgrasp.rl.train import _vec_env_wrappers
+    from funnelgrasp.rl import make_vec_env
 
+    kwargs = {"task": "approach"}
     with pytest.raises(ValueError, match="vec_env_wrapper must list some of"):
-        _vec_env_wrappers(["stable_baselines3.common.vec_env.VecFrameStack"])
+        make_vec_env(
+            kwargs,
+            1,
+            0,
+            vec_env_wrapper=["stable_baselines3.common.vec_env.VecFrameStack"],
+        )
     with pytest.raises(ValueError, match="in that order"):
-        _vec_env_wrappers(
-            [
+        make_vec_env(
+            kwargs,
+            1,
+            0,
+            vec_env_wrapper=[
                 {"funnelgrasp.rl.rate.TensionRateVecEnv": {"max_rate": 20.0}},
                 {"funnelgrasp.rl.rate.ActionRepeatVecEnv": {"repeat": 10}},
-            ]
+            ],
         )

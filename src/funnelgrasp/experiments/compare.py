@@ -22,22 +22,31 @@ noise), ``pushes`` (:class:`~funnelgrasp.envs.pushes.Pushes`) and ``outside``
 
 from __future__ import annotations
 
+import contextlib
 import json
 import platform
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
+from multiprocessing import Manager
 from pathlib import Path
+from queue import Empty
 from typing import Any
 
+from funnelgrasp.checks import check_seed
 from funnelgrasp.experiments.evaluate import (
-    METRIC_DISPLAY,
     METRICS,
     NEEDS_MODEL,
     EvaluateConfig,
+    check_trained_task,
+    make_controller,
+    metric_label,
+    metric_shown,
     run_evaluate,
 )
 from funnelgrasp.options import option
+from funnelgrasp.progress import bar
 
 __all__ = [
     "CONDITIONS",
@@ -99,6 +108,7 @@ class CompareConfig:
 
     def __post_init__(self) -> None:
         """Validate."""
+        check_seed("seed", self.seed)
         if self.task not in COMPARED_TASKS:
             raise ValueError(f"task must be one of {COMPARED_TASKS}, got {self.task!r}")
         if self.episodes < 1:
@@ -136,29 +146,44 @@ class CompareConfig:
         return pairs
 
 
-def _evaluate_one(config: EvaluateConfig, out: str) -> dict[str, Any]:
-    """One evaluation in a worker process (one thread: the workers share the cores)."""
+def _evaluate_one(
+    config: EvaluateConfig, out: str, progress: Callable[[int], None]
+) -> dict[str, Any]:
+    """One evaluation in a worker process (one thread: the workers share the cores).
+
+    ``progress`` gets a ``1`` per episode (the parent's bar counts them).
+    """
     import torch
 
     torch.set_num_threads(1)
-    return run_evaluate(config, out)
+    return run_evaluate(config, out, progress=progress)
 
 
 def run_compare(config: CompareConfig, out: str | Path) -> dict[str, Any]:
-    """Run every evaluation, write the table, the JSON and the plots; return the report."""
+    """Run every evaluation, write the table, the JSON and the plots; return the report.
+
+    Each agent given is loaded once first, for every sensor setting it runs
+    with, so that a model that is not one (or is another task's) is refused
+    before any output is written.
+    """
     out = Path(out)
+    labelled = config.evaluations()
+    for controller, model, noise_scale in {
+        (e.controller, e.model, e.noise_scale) for _, e in labelled if e.model
+    }:
+        check_trained_task(make_controller(controller, model, noise_scale), config.task)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    labelled = config.evaluations()
     evaluations = [evaluation for _, evaluation in labelled]
     folders = [str(out / c / e.controller) for c, e in labelled]
-    if config.jobs == 1:
-        reports = [
-            _evaluate_one(e, f) for e, f in zip(evaluations, folders, strict=True)
-        ]
-    else:
-        with ProcessPoolExecutor(config.jobs) as pool:
-            reports = list(pool.map(_evaluate_one, evaluations, folders))
+    with bar(len(evaluations) * config.episodes, "compare", "episode") as shown:
+        if config.jobs == 1:
+            reports = [
+                _evaluate_one(e, f, shown.update)
+                for e, f in zip(evaluations, folders, strict=True)
+            ]
+        else:
+            reports = _evaluate_in_workers(config.jobs, evaluations, folders, shown)
     table: dict[str, dict[str, Any]] = {}
     for (condition, evaluation), report in zip(labelled, reports, strict=True):
         table.setdefault(condition, {})[evaluation.controller] = {
@@ -184,6 +209,22 @@ def run_compare(config: CompareConfig, out: str | Path) -> dict[str, Any]:
     (out / "compare.json").write_text(json.dumps(result, indent=2, allow_nan=False))
     render_compare(out)
     return result
+
+
+def _evaluate_in_workers(
+    jobs: int, evaluations: list[EvaluateConfig], folders: list[str], shown: Any
+) -> list[dict[str, Any]]:
+    """The evaluations on ``jobs`` processes, their episodes counted in ``shown`` as they end."""
+    with ProcessPoolExecutor(jobs) as pool, Manager() as manager:
+        done = manager.Queue()
+        futures = [
+            pool.submit(_evaluate_one, e, f, done.put)
+            for e, f in zip(evaluations, folders, strict=True)
+        ]
+        while not all(future.done() for future in futures) or not done.empty():
+            with contextlib.suppress(Empty):  # none ended in the last half second
+                shown.update(done.get(timeout=0.5))
+        return [future.result() for future in futures]
 
 
 def render_compare(out: str | Path) -> dict[str, Any]:
@@ -225,9 +266,9 @@ def _cell(summary: dict[str, Any], metric: str) -> str:
     """``mean ± std`` of a metric (millimetres for the manipulation error)."""
     if summary["mean"] is None:
         return "–"
-    _, scale = METRIC_DISPLAY[metric]
     spec = _FORMATS[metric]
-    return f"{scale * summary['mean']:{spec}} ± {scale * summary['std']:{spec}}"
+    mean, std = (metric_shown(metric, summary[k], spec) for k in ("mean", "std"))
+    return f"{mean} ± {std}"
 
 
 def format_compare(result: dict[str, Any]) -> str:
@@ -247,7 +288,7 @@ def format_compare(result: dict[str, Any]) -> str:
         "controller",
         "success",
         "ends (impact / out of time / other)",
-        *(f"{m} [{METRIC_DISPLAY[m][0]}]" for m in metrics),
+        *map(metric_label, metrics),
     ]
     lines = [
         f"Task `{config['task']}`, {config['episodes']} episodes per cell from seed "

@@ -26,9 +26,24 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from funnelgrasp.experiments.evaluate import METRICS, make_env, run_episode
+from funnelgrasp.checks import check_seed
+from funnelgrasp.experiments.evaluate import (
+    METRIC_UNITS,
+    METRICS,
+    make_env,
+    metric_label,
+    metric_shown,
+    run_episode,
+)
 from funnelgrasp.options import option
-from funnelgrasp.tasks import OBS_FORCE, OBS_FORCE_REFERENCE, OBS_Q_D, OBS_Q_P, PHASES
+from funnelgrasp.tasks import (
+    OBS_FORCE,
+    OBS_FORCE_REFERENCE,
+    OBS_Q_D,
+    OBS_Q_P,
+    OBS_TARGET,
+    PHASES,
+)
 
 if TYPE_CHECKING:
     from funnelgrasp.plant import DiskObject
@@ -54,6 +69,7 @@ class GraspTrace:
     phase: list[int] = field(default_factory=list)
     active: list[str] = field(default_factory=list)
     object_position: list[float] = field(default_factory=list)
+    target: list[float] = field(default_factory=list)
     frames: list[npt.NDArray[np.uint8]] = field(default_factory=list)
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -82,6 +98,7 @@ def record(env: Any, policy: Any, trace: GraspTrace, frames: bool) -> Any:
         )
         trace.active.append(str(getattr(policy, "active", "")))
         trace.object_position.append(float(info["object_position"]))
+        trace.target.append(float(obs[OBS_TARGET]))
         if frames and batch.steps_of(0) % FRAME_EVERY == 0:
             trace.frames.append(batch.frame(0, size=320))
 
@@ -105,6 +122,11 @@ class DemoConfig:
     )
     animation: bool = option(True, help="write demo.gif")
 
+    def __post_init__(self) -> None:
+        """Validate the seed (``None``: drawn at random)."""
+        if self.seed is not None:
+            check_seed("seed", self.seed)
+
 
 def _demo_summary(
     seed: int,
@@ -120,6 +142,7 @@ def _demo_summary(
         "success": episode["success"],
         "termination_reason": episode["termination_reason"],
         "metrics": {name: episode[name] for name in METRICS},
+        "metric_units": METRIC_UNITS,  # SI, as the values here
         "switches": episode["switches"],
         "verify": supervisor.verify().as_dict(),
         "config": {
@@ -202,6 +225,5 @@ def format_demo(summary: dict[str, Any]) -> str:
         )
     lines.append("metrics:")
     for name, value in summary["metrics"].items():
-        shown = "-" if value is None else f"{value:.4g}"
-        lines.append(f"  {name:<20} {shown}")
+        lines.append(f"  {metric_label(name):<26} {metric_shown(name, value)}")
     return "\n".join(lines)

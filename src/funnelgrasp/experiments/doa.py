@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from funnelgrasp.checks import check_positive
+from funnelgrasp.checks import check_positive, check_seed
 from funnelgrasp.controllers.approach import FIG2_TARGET
 from funnelgrasp.funnels.analysis import (
     DomainEstimate,
@@ -42,6 +42,7 @@ from funnelgrasp.funnels.lyapunov import paper_lyapunov, sampled_level
 from funnelgrasp.funnels.montecarlo import failing_points
 from funnelgrasp.funnels.theorem1 import KOD_LADDER, gain_conditions
 from funnelgrasp.options import option
+from funnelgrasp.progress import bar
 
 __all__ = ["LOOPS", "DoaConfig", "format_doa", "run_doa"]
 
@@ -98,6 +99,7 @@ class DoaConfig:
 
     def __post_init__(self) -> None:
         """Validate; ``dt`` ``None`` takes the loop's :data:`DEFAULT_LOOP_STEP`."""
+        check_seed("seed", self.seed)
         if self.loop not in LOOPS:
             raise ValueError(f"loop must be one of {LOOPS}, got {self.loop!r}")
         if self.dt is None:
@@ -108,30 +110,6 @@ class DoaConfig:
             raise ValueError(f"samples must be at least 1, got {self.samples!r}")
         check_positive("dt", self.dt, "s")
         check_positive("horizon", self.horizon, "s")
-
-
-class _Progress:
-    """A one-line progress bar on stderr."""
-
-    def __init__(self, total: int, width: int = 30) -> None:
-        self.total, self.width, self.done, self.start = (
-            total,
-            width,
-            0,
-            time.perf_counter(),
-        )
-
-    def step(self, label: str) -> None:
-        self.done += 1
-        filled = round(self.width * self.done / self.total)
-        elapsed = time.perf_counter() - self.start
-        sys.stderr.write(
-            f"\r[{'#' * filled}{'.' * (self.width - filled)}] {self.done}/{self.total} "
-            f"{label:<40} {elapsed:6.1f} s"
-        )
-        if self.done == self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
 
 
 def _make_analysis(config: DoaConfig, kod: float) -> LoopAnalysis:
@@ -289,7 +267,7 @@ def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
     """Run the sweep, write ``doa.json`` and the plots into ``out``; return the report."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    progress = _Progress(len(config.kod))
+    shown = bar(len(config.kod), "doa", "K_od")
     sweep: list[dict[str, Any]] = []
     slice_kod = config.slice_kod or config.kod[len(config.kod) // 2]
     slice_report: dict[str, Any] | None = None
@@ -300,9 +278,11 @@ def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
         sweep.append(row)
         if kod == slice_kod:
             slice_report = _slice(analysis.loop, analysis, observer, config)
-        progress.step(
+        shown.set_postfix_str(
             f"K_od={kod:g}: r_full={row['radius_full']:.3g} r_obs={observer.radius:.3g}"
         )
+        shown.update(1)
+    shown.close()
     report = {
         # the analysed loop, under the key earlier doa.json files have
         "funnel": config.loop,
@@ -336,11 +316,29 @@ def format_doa(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _scaled_units(scaling: dict[str, Any]) -> str:
+    """What one scaled unit is, for a figure's label (``Scaling.as_dict()``)."""
+    units = {
+        "angle_rad": "rad",
+        "rate_rad_per_s": "rad/s",
+        "torque_Nm": "N·m",
+        "tension_N": "N",
+        "displacement_m": "m",
+        "speed_m_per_s": "m/s",
+    }
+    shown = ", ".join(
+        f"{scaling[key]:g} {unit}" for key, unit in units.items() if key in scaling
+    )
+    return f"scaled units: one is {shown}"
+
+
 def _plot(report: dict[str, Any], out: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     sweep = report["sweep"]
     kod = [row["kod"] for row in sweep]
@@ -361,7 +359,8 @@ def _plot(report: dict[str, Any], out: Path) -> None:
         kod, [row["lyapunov_radius"] for row in sweep], "^--", label="linearisation's V"
     )
     ax.set_xlabel("observer gain K_od [1/s]")
-    ax.set_ylabel("radius (scaled units)")
+    ax.set_ylabel("radius [scaled units]")
+    fig.text(0.01, 0.005, _scaled_units(report["scaling"]), fontsize="x-small")
     ax.set_title(f"{report['funnel']} loop: domain of attraction against K_od")
     ax.legend(fontsize="small")
     fig.savefig(out / "doa_radius.png", dpi=120)
@@ -369,7 +368,7 @@ def _plot(report: dict[str, Any], out: Path) -> None:
     if report["slice"] is not None:
         data = report["slice"]
         values = np.asarray(data["values"])
-        fig, ax = plt.subplots(figsize=(5, 4.5), constrained_layout=True)
+        fig, ax = plt.subplots(figsize=(5.5, 5.5), constrained_layout=True)
         ax.pcolormesh(
             values,
             values,
@@ -383,10 +382,25 @@ def _plot(report: dict[str, Any], out: Path) -> None:
             (0, 0), data["radius_observer"], fill=False, color="k", ls="--"
         )
         ax.add_patch(circle)
-        ax.set_xlabel(data["axes"][0])
-        ax.set_ylabel(data["axes"][1])
+        scaled = _scaled_units(report["scaling"])
+        ax.set_xlabel(f"{data['axes'][0]}\n[{scaled}]", fontsize="small")
+        ax.set_ylabel(f"{data['axes'][1]}\n[{scaled}]", fontsize="small")
+        ax.set_aspect("equal")
         ax.set_title(
-            f"converged (green), K_od = {data['kod'][0]:g}; dashed: r_observer"
+            f"{report['funnel']} loop, K_od = {data['kod'][0]:g} 1/s:\n"
+            "a slice of the sampled domain",
+            fontsize="medium",
+        )
+        colours = plt.get_cmap("RdYlGn")
+        ax.legend(
+            handles=[
+                Patch(color=colours(1.0), label="converged"),
+                Patch(color=colours(0.0), label="did not converge"),
+                Line2D([], [], color="k", ls="--", label="r_observer (sampled)"),
+            ],
+            fontsize="x-small",
+            loc="upper right",
+            framealpha=0.9,
         )
         fig.savefig(out / "doa_slice.png", dpi=120)
         plt.close(fig)

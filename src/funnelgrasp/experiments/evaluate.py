@@ -24,7 +24,6 @@ from __future__ import annotations
 import json
 import math
 import platform
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -34,9 +33,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from funnelgrasp.checks import check_seed
 from funnelgrasp.envs.pushes import PushConfig, Pushes
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
+from funnelgrasp.progress import bar
 from funnelgrasp.tasks import (
     OBS_FORCE_REFERENCE,
     OBS_TARGET,
@@ -59,6 +60,8 @@ __all__ = [
     "format_evaluate",
     "make_controller",
     "make_env",
+    "metric_label",
+    "metric_shown",
     "run_episode",
     "run_evaluate",
 ]
@@ -103,6 +106,18 @@ METRIC_DISPLAY = {
     name: ("mm", 1e3) if unit == "m" else (unit, 1.0)
     for name, unit in METRIC_UNITS.items()
 }
+
+
+def metric_label(name: str) -> str:
+    """A metric's name with its display unit, as every printed table heads it."""
+    return f"{name} [{METRIC_DISPLAY[name][0]}]"
+
+
+def metric_shown(name: str, value: float | None, spec: str = ".4g") -> str:
+    """A metric's value (SI, as ``evaluate.json`` holds it) in its display unit."""
+    return "-" if value is None else f"{METRIC_DISPLAY[name][1] * value:{spec}}"
+
+
 #: [s] the window of the steady force error
 STEADY_WINDOW = 0.2
 
@@ -166,10 +181,7 @@ class EvaluateConfig:
             )
         if self.episodes < 1:
             raise ValueError(f"episodes must be at least 1, got {self.episodes!r}")
-        if self.seed < 0:
-            raise ValueError(
-                f"seed must be non-negative (a reset's seed), got {self.seed!r}"
-            )
+        check_seed("seed", self.seed)
         if not (self.noise_scale >= 0 and math.isfinite(self.noise_scale)):
             raise ValueError(
                 "noise_scale must be non-negative and finite (1: the default sensors), "
@@ -336,11 +348,25 @@ def _summary(values: list[float | None]) -> dict[str, float | int | None]:
     }
 
 
+def check_trained_task(policy: Any, task: str) -> None:
+    """Refuse an agent trained for another task than the evaluation's.
+
+    Raises:
+        ValueError: If ``policy.task`` (an agent's) is not ``task``.
+    """
+    trained_on = getattr(policy, "task", task)
+    if trained_on != task:
+        raise ValueError(
+            f"task must be the one the policy was trained on ({trained_on!r}), "
+            f"got {task!r}"
+        )
+
+
 def run_evaluate(
     config: EvaluateConfig,
     out: str | Path,
     policy: Any | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> dict[str, Any]:
     """Evaluate, write ``out/evaluate.json``, return the report.
 
@@ -349,17 +375,14 @@ def run_evaluate(
         out: Output folder.
         policy: Anything with SB3's ``predict``; ``make_controller(config.controller)``
             if ``None``.
-        progress: Called with ``(done, total)`` after each episode.
+        progress: Called with ``1`` after each episode (a caller's own
+            count); ``None``: a progress bar on a terminal
+            (:mod:`funnelgrasp.progress`).
     """
     # everything that can refuse the configuration comes before the folder
     if policy is None:
         policy = make_controller(config.controller, config.model, config.noise_scale)
-    trained_on = getattr(policy, "task", config.task)
-    if trained_on != config.task:
-        raise ValueError(
-            f"task must be the one the policy was trained on ({trained_on!r}), "
-            f"got {config.task!r}"
-        )
+    check_trained_task(policy, config.task)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     env = make_env(
@@ -367,10 +390,15 @@ def run_evaluate(
     )
     started = time.perf_counter()
     episodes = []
-    for k in range(config.episodes):
-        episodes.append(run_episode(env, policy, config.seed + k))
-        if progress is not None:
-            progress(k + 1, config.episodes)
+    with bar(
+        config.episodes,
+        f"evaluate {config.controller} on {config.task}",
+        "episode",
+        show=progress is None,
+    ) as own:
+        for k in range(config.episodes):
+            episodes.append(run_episode(env, policy, config.seed + k))
+            (own.update if progress is None else progress)(1)
     env.close()
     report = {
         "controller": config.controller,
@@ -379,6 +407,7 @@ def run_evaluate(
         "seed": config.seed,
         "success_rate": float(np.mean([e["success"] for e in episodes])),
         "metrics": {name: _summary([e[name] for e in episodes]) for name in METRICS},
+        "metric_units": METRIC_UNITS,  # SI, as every value here
         "termination_reasons": {
             reason: sum(e["termination_reason"] == reason for e in episodes)
             for reason in sorted({e["termination_reason"] for e in episodes})
@@ -415,21 +444,12 @@ def format_evaluate(report: dict[str, Any]) -> str:
             for cause, count in report.get("causes", {}).items()
             if cause != "success"
         ),
-        f"  {'metric':<20} {'mean':>10} {'std':>10} {'episodes':>9}",
+        f"  {'metric [unit]':<26} {'mean':>10} {'std':>10} {'episodes':>9}",
     ]
     for name, summary in report["metrics"].items():
-        mean, std = (
-            ("-", "-")
-            if summary["mean"] is None
-            else (f"{summary['mean']:.4g}", f"{summary['std']:.4g}")
+        mean = metric_shown(name, summary["mean"])
+        std = metric_shown(name, summary["std"])
+        lines.append(
+            f"  {metric_label(name):<26} {mean:>10} {std:>10} {summary['episodes']:>9}"
         )
-        lines.append(f"  {name:<20} {mean:>10} {std:>10} {summary['episodes']:>9}")
     return "\n".join(lines)
-
-
-def print_progress(done: int, total: int) -> None:
-    """A one-line progress counter on stderr."""
-    sys.stderr.write(f"\r{done}/{total} episodes")
-    if done == total:
-        sys.stderr.write("\n")
-    sys.stderr.flush()

@@ -13,6 +13,7 @@ reachable pose nearest to ``(π/4, π/2)``.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ from funnelgrasp.controllers import (
 )
 from funnelgrasp.options import option
 from funnelgrasp.plant import FingerParams, FingerPlant, SinusoidalNoise
+from funnelgrasp.progress import bar
 from funnelgrasp.sim import DEFAULT_PHYSICS_DT, SimulationResult, simulate
 
 __all__ = [
@@ -147,8 +149,19 @@ def fig2_metrics(
     return metrics
 
 
-def run_fig2(config: Fig2Config) -> tuple[dict[str, Any], dict[str, SimulationResult]]:
-    """Simulate both methods; return the JSON report and the two records."""
+def fig2_periods(config: Fig2Config) -> int:
+    """The control periods :func:`run_fig2` simulates: both methods' runs."""
+    return len(METHODS) * round(config.duration * config.rate)
+
+
+def run_fig2(
+    config: Fig2Config, progress: Callable[[int], None] | None = None
+) -> tuple[dict[str, Any], dict[str, SimulationResult]]:
+    """Simulate both methods; return the JSON report and the two records.
+
+    ``progress`` is called with the control periods simulated (both methods:
+    :func:`fig2_periods` in all); ``None``: a progress bar on a terminal.
+    """
     params = FingerParams(d_p=config.damping, d_d=config.damping)
     plant = FingerPlant(params)
     target = config.resolved_target(params)
@@ -157,6 +170,7 @@ def run_fig2(config: Fig2Config) -> tuple[dict[str, Any], dict[str, SimulationRe
     bound = UNBOUNDED_TORQUE if config.action_mode == "joint_torque" else None
     results: dict[str, SimulationResult] = {}
     methods: dict[str, Any] = {}
+    shown = bar(fig2_periods(config), "fig2", "step", show=progress is None)
     for method in METHODS:
         controller = GraspApproachController(
             params,
@@ -174,6 +188,7 @@ def run_fig2(config: Fig2Config) -> tuple[dict[str, Any], dict[str, SimulationRe
             control_dt=control_dt,
             dt=min(DEFAULT_PHYSICS_DT, control_dt),
             noise=SinusoidalNoise(config.amplitude, config.frequency),
+            progress=shown.update if progress is None else progress,
         )
         methods[method] = fig2_metrics(results[method], config.action_mode, tendon)
         if method == "observer":  # the gains the runs used, read back
@@ -185,6 +200,7 @@ def run_fig2(config: Fig2Config) -> tuple[dict[str, Any], dict[str, SimulationRe
                 "K_od": observer.K_od.tolist(),
                 "K_op": observer.K_op.tolist(),
             }
+    shown.close()
     reachable = bool(tendon.is_reachable(target, tolerance=1e-6))
     report = {
         "config": {
@@ -201,19 +217,44 @@ def run_fig2(config: Fig2Config) -> tuple[dict[str, Any], dict[str, SimulationRe
     return report, results
 
 
+def _block_means(
+    t: np.ndarray, x: np.ndarray, width: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``x`` averaged over consecutive windows of ``width`` seconds (and their mid times)."""
+    n = max(1, round(width / float(t[1] - t[0])))
+    blocks = len(t) // n
+    shape = (blocks, n, *x.shape[1:])
+    return t[: blocks * n].reshape(blocks, n).mean(axis=1), np.nanmean(
+        x[: blocks * n].reshape(shape), axis=1
+    )
+
+
+#: [s] the window the tracking error and the torque are averaged over: at the
+#: 100 kHz rate the noise makes both chatter in a band as wide as their range
+PLOT_WINDOW = 1e-3
+
+
 def plot_fig2(results: dict[str, SimulationResult], path: Path, title: str) -> Path:
-    """Reference and both responses per joint, and the tracking-error panel."""
+    """Per joint the angle and the velocity estimates against the truth; the tracking error and the torque.
+
+    The velocity panels have a symmetric-log axis (linear within ±1 rad/s), so
+    the observer's estimate over the truth and the differentiator's, tens of
+    rad/s off under the noise, are both in view; the truth is drawn as a wide
+    grey line beneath the estimates. The tracking error and the torque are
+    means over each :data:`PLOT_WINDOW` (the noise makes them chatter in a
+    band), the differentiator's drawn under the observer's.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(
-        4, 1, sharex=True, figsize=(7, 10), constrained_layout=True
+        6, 1, sharex=True, figsize=(7.5, 14), constrained_layout=True
     )
-    any_result = results["observer"]
-    t = any_result.time[:-1]
-    q_ref = any_result.internals["q_ref"][:-1]
+    observer = results["observer"]
+    t = observer.time[:-1]
+    q_ref = observer.internals["q_ref"][:-1]
     drawn = (("numdiff", "C3"), ("observer", "C0"))  # the observer on top
     for joint, name in enumerate(("q_p", "q_d")):
         axis = axes[joint]
@@ -223,23 +264,51 @@ def plot_fig2(results: dict[str, SimulationResult], path: Path, title: str) -> P
                 results[method].q[:-1, joint],
                 colour,
                 lw=0.9,
-                label=f"GAC + {method}",
+                label=f"GAC + {method}: {name}",
             )
         axis.plot(t, q_ref[:, joint], "k--", lw=1.2, label="reference")
         axis.set_ylabel(f"{name} [rad]")
         axis.legend(fontsize="small")
+        speed = axes[2 + joint]
+        for method, colour in drawn:
+            estimate = results[method].internals["qdot_hat"][:-1, joint]
+            error = estimate - results[method].qdot[:-1, joint]
+            rms = float(np.sqrt(np.nanmean(error**2)))
+            if method == "observer":  # the truth beneath the observer's estimate
+                speed.plot(
+                    t,
+                    results[method].qdot[:-1, joint],
+                    color="0.6",
+                    lw=3.0,
+                    label=f"true d{name}/dt (observer run)",
+                )
+            speed.plot(
+                t,
+                estimate,
+                colour,
+                lw=0.6,
+                alpha=1.0 if method == "observer" else 0.4,
+                label=f"{method} estimate (rms error {rms:.2g} rad/s)",
+            )
+        speed.set_yscale("symlog", linthresh=1.0)
+        speed.set_ylabel(f"d{name}/dt [rad/s]")
+        speed.legend(fontsize="small", loc="upper right")
     for method, colour in drawn:
-        error = results[method].q[:-1] - q_ref
-        axes[2].plot(t, error[:, 0], colour, lw=0.8, label=f"{method}: q_p")
-        axes[2].plot(t, error[:, 1], colour, lw=0.8, ls=":", label=f"{method}: q_d")
-        torque = results[method].internals["torque"][:-1]
-        axes[3].plot(t, torque[:, 0], colour, lw=0.8, label=f"{method}: τ_p")
-        axes[3].plot(t, torque[:, 1], colour, lw=0.8, ls=":", label=f"{method}: τ_d")
-    axes[2].set_ylabel("tracking error [rad]")
-    axes[2].legend(fontsize="small", ncol=2)
-    axes[3].set_ylabel("joint torque [N·m]")
-    axes[3].set_xlabel("time [s]")
-    axes[3].legend(fontsize="small", ncol=2)
+        style = {"lw": 1.0, "alpha": 1.0 if method == "observer" else 0.6}
+        mid, error = _block_means(t, results[method].q[:-1] - q_ref, PLOT_WINDOW)
+        axes[4].plot(mid, error[:, 0], colour, label=f"{method}: q_p", **style)
+        axes[4].plot(mid, error[:, 1], colour, ls=":", label=f"{method}: q_d", **style)
+        mid, torque = _block_means(
+            t, results[method].internals["torque"][:-1], PLOT_WINDOW
+        )
+        axes[5].plot(mid, torque[:, 0], colour, label=f"{method}: τ_p", **style)
+        axes[5].plot(mid, torque[:, 1], colour, ls=":", label=f"{method}: τ_d", **style)
+    window = f"mean over each {PLOT_WINDOW * 1e3:g} ms"
+    axes[4].set_ylabel(f"tracking error [rad]\n({window})")
+    axes[4].legend(fontsize="small", ncol=2)
+    axes[5].set_ylabel(f"joint torque [N·m]\n({window})")
+    axes[5].set_xlabel("time [s]")
+    axes[5].legend(fontsize="small", ncol=2)
     axes[0].set_title(title)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
@@ -272,12 +341,21 @@ def run_fig2_sweep(
 ) -> list[dict[str, Any]]:
     """The README table: every amplitude × rate, written to ``fig2_sweep.json``."""
     rows = []
-    for rate in rates:
-        for amplitude in amplitudes:
-            report, _ = run_fig2(
-                Fig2Config(amplitude=amplitude, rate=rate, action_mode=action_mode)
+    grid = [
+        Fig2Config(amplitude=amplitude, rate=rate, action_mode=action_mode)
+        for rate in rates
+        for amplitude in amplitudes
+    ]
+    with bar(sum(map(fig2_periods, grid)), "fig2 --sweep", "step") as shown:
+        for config in grid:
+            report, _ = run_fig2(config, progress=shown.update)
+            rows.append(
+                {
+                    "amplitude": config.amplitude,
+                    "rate": config.rate,
+                    **report["methods"],
+                }
             )
-            rows.append({"amplitude": amplitude, "rate": rate, **report["methods"]})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "fig2_sweep.json").write_text(

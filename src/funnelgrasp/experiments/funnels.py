@@ -43,6 +43,7 @@ import importlib.metadata
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -50,6 +51,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from funnelgrasp.checks import check_seed
 from funnelgrasp.controllers import GraspApproachController
 from funnelgrasp.controllers.base import PIDController
 from funnelgrasp.controllers.grasp import GraspControllers
@@ -62,7 +64,7 @@ from funnelgrasp.funnels import (
     GraspEstimator,
     proposed_funnels,
 )
-from funnelgrasp.funnels.estimate import FEATURES, complete
+from funnelgrasp.funnels.estimate import FEATURE_UNITS, FEATURES, complete
 from funnelgrasp.funnels.evidence import (
     EVIDENCE_FORMAT,
     fingerprint,
@@ -72,6 +74,7 @@ from funnelgrasp.funnels.evidence import (
 )
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
+from funnelgrasp.progress import bar
 from funnelgrasp.rl.funnel import (
     LEARNED_NAME,
     LEARNED_ROLE,
@@ -422,6 +425,7 @@ def measure_domain(
     noise_scale: float = 1.0,
     observer_error: float = 0.3,
     dwell: float = 0.005,
+    progress: Callable[[int], None] | None = None,
 ) -> DomainMeasurement:
     """Run funnel ``name``'s controller from ``samples`` starts in its domain.
 
@@ -436,6 +440,7 @@ def measure_domain(
             start [rad/s] (the measured margin on the speed: where a handover
             may leave it).
         dwell: How long the goal must hold (the supervisor's) [s].
+        progress: Called with ``1`` after each start.
     """
     if name not in HORIZON:
         raise ValueError(f"name must be one of {tuple(HORIZON)}, got {name!r}")
@@ -468,6 +473,8 @@ def measure_domain(
         reached += outcome == "reached"
         outcomes[outcome] = outcomes.get(outcome, 0) + 1
         starts.append(_start_record(start, error, outcome, info))
+        if progress is not None:
+            progress(1)
     env.close()
     return DomainMeasurement(
         name,
@@ -487,6 +494,7 @@ def estimate_errors(
     noise_scale: float = 1.0,
     settle: float = SETTLE,
     supervisor: FunnelSupervisor | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> dict[str, dict[str, dict[str, float]]]:
     """How far the supervisor's estimate is from the truth, per running funnel and feature.
 
@@ -503,6 +511,7 @@ def estimate_errors(
         settle: How long after a switch the errors are not counted [s].
         supervisor: The supervisor that runs; over the proposed funnels with
             :data:`~funnelgrasp.supervisors.supervisor.PROPOSED_MARGIN` if ``None``.
+        progress: Called with ``1`` after each episode.
 
     Returns:
         ``{funnel: {feature: {"std", "p50", ..., "max", "samples"}}}`` of
@@ -533,6 +542,8 @@ def estimate_errors(
         ]
         run_episode(env, supervisor, seed + k, on_step)
         truth.clear()
+        if progress is not None:
+            progress(1)
     env.close()
     report = {}
     for funnel, rows in errors.items():
@@ -619,6 +630,7 @@ class FunnelsConfig:
 
     def __post_init__(self) -> None:
         """Validate."""
+        check_seed("seed", self.seed)
         if self.samples < 1:
             raise ValueError(f"samples must be at least 1, got {self.samples!r}")
         if self.episodes < 1:
@@ -649,24 +661,30 @@ def measure_evidence(config: FunnelsConfig) -> dict[str, Any]:
     """
     started = time.perf_counter()
     sensors = default_sensors(config.noise_scale)
-    errors = estimate_errors(
-        config.episodes, MEASUREMENT_SEEDS + config.seed, config.noise_scale
-    )
-    margins = margins_from_errors(errors)
-    funnels = _with_margins(proposed_funnels(), margins)
-    supervisor = FunnelSupervisor(funnels)
-    domains = {
-        f.name: measure_domain(
-            f.name,
-            config.samples,
-            config.seed,
-            f,
+    runs = config.episodes + config.samples * len(proposed_funnels())
+    with bar(runs, "funnels (episodes, then starts)", "run") as shown:
+        errors = estimate_errors(
+            config.episodes,
+            MEASUREMENT_SEEDS + config.seed,
             config.noise_scale,
-            observer_error=margins[f.name]["speed"],
-            dwell=supervisor.dwell,
-        ).as_dict()
-        for f in funnels
-    }
+            progress=shown.update,
+        )
+        margins = margins_from_errors(errors)
+        funnels = _with_margins(proposed_funnels(), margins)
+        supervisor = FunnelSupervisor(funnels)
+        domains = {
+            f.name: measure_domain(
+                f.name,
+                config.samples,
+                config.seed,
+                f,
+                config.noise_scale,
+                observer_error=margins[f.name]["speed"],
+                dwell=supervisor.dwell,
+                progress=shown.update,
+            ).as_dict()
+            for f in funnels
+        }
     verify = supervisor.verify(seed=config.seed).as_dict()
     version = importlib.metadata.version("funnelgrasp")
     record = {
@@ -712,11 +730,13 @@ def measure_learned(config: FunnelsConfig) -> dict[str, Any]:
     assert config.learned is not None
     started = time.perf_counter()
     chain = learned_chain(config.learned, config.noise_scale)
+    shown = bar(config.episodes + config.samples, "funnels --learned", "run")
     errors = estimate_errors(
         config.episodes,
         MEASUREMENT_SEEDS + config.seed,
         config.noise_scale,
         supervisor=FunnelSupervisor(chain),
+        progress=shown.update,
     )
     margin = (
         margins_from_errors(errors)[LEARNED_NAME] if LEARNED_NAME in errors else None
@@ -734,7 +754,9 @@ def measure_learned(config: FunnelsConfig) -> dict[str, Any]:
         config.noise_scale,
         observer_error=margin["speed"],
         dwell=supervisor.dwell,
+        progress=shown.update,
     ).as_dict()
+    shown.close()
     learned = chain[index]
     return {
         "format": EVIDENCE_FORMAT,
@@ -766,9 +788,12 @@ def measure_learned(config: FunnelsConfig) -> dict[str, Any]:
 
 
 def run_funnels(config: FunnelsConfig, out: str | Path) -> dict[str, Any]:
-    """Measure the evidence, write ``out/funnels.json``, and with ``store`` the stored file."""
+    """Measure the evidence, write ``out/funnels.json``, and with ``store`` the stored file.
+
+    The folder is made once the measurement is done: a model that is not one
+    is refused before anything is written.
+    """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     if config.learned is not None:
         record = measure_learned(config)
         if config.store:
@@ -780,6 +805,7 @@ def run_funnels(config: FunnelsConfig, out: str | Path) -> dict[str, Any]:
     if config.store and config.learned is None:
         label = f"noise-{config.noise_scale:g}"
         record["stored_as"] = str(store_evidence(record, label).name)
+    out.mkdir(parents=True, exist_ok=True)
     (out / "funnels.json").write_text(json.dumps(record, indent=1, allow_nan=False))
     return record
 
@@ -804,13 +830,16 @@ def format_funnels(record: dict[str, Any]) -> str:
         f"margins (p{record['margin_quantile']:g} of the estimate's error while each "
         "funnel runs):"
     )
-    lines.append(f"  {'feature':<14} " + " ".join(f"{f:>10}" for f in funnels))
+    lines.append(f"  {'feature [unit]':<22} " + " ".join(f"{f:>10}" for f in funnels))
     for name in ESTIMATED:
         values = " ".join(
             f"{record['funnels'][f]['margin'][name]:>10.3g}" for f in funnels
         )
-        lines.append(f"  {name:<14} {values}")
-    lines.append(f"{'funnel':<12} {'reached':>9} {'95% lower':>10}  outcomes")
+        lines.append(f"  {f'{name} [{FEATURE_UNITS[name]}]':<22} {values}")
+    lines.append(
+        f"{'funnel':<12} {'reached':>9} {'95% lower':>10}  outcomes (starts reaching "
+        "the goal; Clopper–Pearson lower bound of the success rate)"
+    )
     for name, d in record["funnels"].items():
         lines.append(
             f"{name:<12} {d['reached']:>4}/{d['samples']:<4} {d['lower_bound']:>10.3f}  "

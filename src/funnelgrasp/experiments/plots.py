@@ -41,16 +41,28 @@ def plot_response(result: SimulationResult, path: str | Path, title: str = "") -
 
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7, 7), constrained_layout=True)
     t = result.time
-    axes[0].plot(t, result.q[:, 0], label="q_p (true)")
-    axes[0].plot(t, result.q[:, 1], label="q_d (true)")
-    axes[0].plot(t, result.measured_q[:, 0], lw=0.5, alpha=0.6, label="q_p (measured)")
-    axes[0].plot(t, result.measured_q[:, 1], lw=0.5, alpha=0.6, label="q_d (measured)")
+    # the measurement as a wide pale line under the truth: both show, even
+    # where a noise-free sensor makes them equal
+    measured = {"lw": 3.0, "alpha": 0.35}
+    for joint, name in enumerate(("q_p", "q_d")):
+        colour = f"C{joint}"
+        axes[0].plot(
+            t,
+            result.measured_q[:, joint],
+            colour,
+            label=f"{name} (measured)",
+            **measured,
+        )
+        axes[0].plot(t, result.q[:, joint], colour, lw=1.0, label=f"{name} (true)")
     axes[0].set_ylabel("joint angle [rad]")
     axes[0].legend(ncol=2, fontsize="small")
-    axes[1].plot(t, result.inputs[:, 0], color="C3")
+    axes[1].plot(t, result.inputs[:, 0], color="C3", label="tendon tension")
     axes[1].set_ylabel("tendon tension [N]")
-    axes[2].plot(t, result.contact_force, label="true (fingertip)")
-    axes[2].plot(t, result.measured_contact_force, lw=0.5, alpha=0.7, label="sensor")
+    axes[1].legend(fontsize="small")
+    axes[2].plot(
+        t, result.measured_contact_force, "C2", label="sensor (measured)", **measured
+    )
+    axes[2].plot(t, result.contact_force, "C2", lw=1.0, label="true (fingertip)")
     axes[2].set_ylabel("contact force [N]")
     axes[2].set_xlabel("time [s]")
     axes[2].legend(fontsize="small")
@@ -96,14 +108,16 @@ def _phase_changes(axes: Any, t: np.ndarray, phase: np.ndarray) -> None:
 
 
 def _grasp_signals(axes: Any, t: np.ndarray, trace: Mapping[str, np.ndarray]) -> None:
-    """Joint angles [rad], tendon tension [N] and contact force [N] on the three axes."""
+    """Joint angles [rad], tendon tension [N], contact force [N] and (a fourth axes) the object's travel [mm]."""
     q, measured = np.asarray(trace["q"]), np.asarray(trace["measured_q"])
-    axes[0].plot(t, q[:, 0], label="q_p")
-    axes[0].plot(t, q[:, 1], label="q_d")
-    axes[0].plot(t, measured[:, 0], lw=0.4, alpha=0.6, color="C0")
-    axes[0].plot(t, measured[:, 1], lw=0.4, alpha=0.6, color="C1")
+    for joint, name in enumerate(("q_p", "q_d")):  # measured: wide, pale, beneath
+        colour = f"C{joint}"
+        axes[0].plot(
+            t, measured[:, joint], colour, lw=3.0, alpha=0.35, label=f"{name} measured"
+        )
+        axes[0].plot(t, q[:, joint], colour, lw=1.0, label=f"{name} true")
     axes[0].set_ylabel("joint angle [rad]")
-    axes[1].plot(t, trace["tension"], color="C3")
+    axes[1].plot(t, trace["tension"], color="C3", label="tendon tension (command)")
     axes[1].set_ylabel("tendon tension [N]")
     axes[2].plot(
         t, trace["measured_force"], lw=0.4, alpha=0.6, color="C7", label="sensor"
@@ -111,7 +125,15 @@ def _grasp_signals(axes: Any, t: np.ndarray, trace: Mapping[str, np.ndarray]) ->
     axes[2].plot(t, trace["contact_force"], color="C2", label="true")
     axes[2].plot(t, trace["force_reference"], color="k", ls="--", lw=0.8, label="F_ref")
     axes[2].set_ylabel("contact force [N]")
-    axes[2].set_xlabel("time [s]  (dotted: the task's phase changes)")
+    if len(axes) > 3:  # the object's travel on its slide against the task's target
+        axes[3].plot(
+            t, 1e3 * np.asarray(trace["object_position"]), color="C4", label="object s"
+        )
+        axes[3].plot(
+            t, 1e3 * np.asarray(trace["target"]), "k--", lw=0.8, label="target s*"
+        )
+        axes[3].set_ylabel("object travel [mm]")
+    axes[-1].set_xlabel("time [s]  (dotted: the task's phase changes)")
 
 
 def _grasp_legends(axes: Any, colours: Mapping[str, Any]) -> None:
@@ -124,8 +146,11 @@ def _grasp_legends(axes: Any, colours: Mapping[str, Any]) -> None:
         ncol=3,
         fontsize="small",
         loc="upper left",
+        title="shading: the funnel running",
+        title_fontsize="small",
     )
-    axes[2].legend(fontsize="small", loc="upper left")
+    for ax in axes[2:]:
+        ax.legend(fontsize="small", loc="upper left")
 
 
 def plot_grasp(
@@ -134,7 +159,7 @@ def plot_grasp(
     path: str | Path,
     title: str = "",
 ) -> Path:
-    """Joint angles, tendon tension and contact force of a grasp, with its funnels as bands.
+    """Joint angles, tendon tension, contact force and the object's travel of a grasp, the funnels as bands.
 
     Args:
         trace: :meth:`~funnelgrasp.experiments.demo.GraspTrace.arrays`.
@@ -151,8 +176,9 @@ def plot_grasp(
     import matplotlib.pyplot as plt
 
     t = np.asarray(trace["time"])
+    rows = 4 if "target" in trace and "object_position" in trace else 3
     fig, axes = plt.subplots(
-        3, 1, sharex=True, figsize=(8, 7.5), constrained_layout=True
+        rows, 1, sharex=True, figsize=(8, 2.5 * rows), constrained_layout=True
     )
     end = float(t[-1]) if t.size else 0.0
     colours = _funnel_bands(axes, switches, end)
@@ -185,6 +211,12 @@ def save_animation(
     return path
 
 
+#: the metrics that are never negative (the overshoot is, when the force stays under F_ref)
+NONNEGATIVE_METRICS = frozenset(
+    {"time_to_contact", "steady_force_error", "manipulation_error", "control_effort"}
+)
+
+
 def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
     """Success per condition and controller; the metrics under default conditions.
 
@@ -208,13 +240,15 @@ def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
     width = 0.8 / len(controllers)
     for j, controller in enumerate(controllers):
         rates = [100 * table[c][controller]["success_rate"] for c in conditions]
-        top.bar(
+        bars = top.bar(
             np.arange(len(conditions)) + (j - (len(controllers) - 1) / 2) * width,
             rates,
             width,
             label=controller,
             color=f"C{j}",
         )
+        # each bar's value over it: a bar at 0 % is a number, not nothing
+        top.bar_label(bars, fmt="%.0f", fontsize=5, padding=1)
     top.set_xticks(np.arange(len(conditions)), conditions)
     top.set_ylabel("success [%]")
     top.set_ylim(0, 120)  # the legend sits above the 100 % line
@@ -226,18 +260,17 @@ def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
         unit, scale = METRIC_DISPLAY[metric]
         for j, controller in enumerate(controllers):
             summary = table[reference][controller]["metrics"][metric]
-            if summary["mean"] is not None:
-                axis.bar(
-                    j,
-                    scale * summary["mean"],
-                    yerr=scale * summary["std"],
-                    color=f"C{j}",
-                    capsize=2,
-                )
+            if summary["mean"] is None:  # no episode got there
+                axis.text(j, 0, "n/a", ha="center", va="bottom", fontsize="x-small")
+                continue
+            mean, std = scale * summary["mean"], scale * summary["std"]
+            # a metric that cannot be negative: its error bar stops at zero
+            below = min(std, mean) if metric in NONNEGATIVE_METRICS else std
+            axis.bar(j, mean, yerr=[[below], [std]], color=f"C{j}", capsize=2)
         axis.set_xticks(
             range(len(controllers)), controllers, rotation=60, fontsize="x-small"
         )
-        axis.set_title(f"{metric} [{unit}]", fontsize="small")
+        axis.set_title(f"{metric} [{unit}]\n(mean ± std)", fontsize="small")
     config = result["config"]
     title = (
         f"{config['task']} task, {config['episodes']} episodes from seed "

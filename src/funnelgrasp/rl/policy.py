@@ -21,11 +21,10 @@ from typing import Any
 import numpy as np
 import yaml
 
-from funnelgrasp import ENV_ID
 from funnelgrasp.envs.sb3 import rescale_action
 from funnelgrasp.rl.rate import TensionRate
 from funnelgrasp.rl.train import ALGOS, check_env_kwargs
-from funnelgrasp.tasks import CONTROL_DT
+from funnelgrasp.tasks import CONTROL_DT, ENV_ID
 
 __all__ = ["SB3Policy"]
 

@@ -40,9 +40,11 @@ from typing import Any
 import numpy as np
 import yaml
 
-from funnelgrasp import TASK_IDS
+from funnelgrasp.checks import check_seed
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
+from funnelgrasp.progress import enabled as progress_enabled
+from funnelgrasp.tasks import TASK_IDS
 
 __all__ = [
     "ALGOS",
@@ -212,6 +214,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         """Validate."""
+        check_seed("seed", self.seed)
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
         if self.task not in TRAINABLE_TASKS:
@@ -428,20 +431,31 @@ def _make_model(config: TrainConfig, setup: _TrainingSetup, venv: Any) -> Any:
     """The SB3 agent on ``venv``, seeded, on the CPU.
 
     Raises:
-        ValueError: If the hyperparameters are not the algorithm's keywords.
+        ValueError: If a hyperparameter is not one of the algorithm's keywords,
+            or the algorithm refuses a value (``n_steps=abc``, ``n_steps=-4``).
     """
+    import inspect
+
     from stable_baselines3 import PPO, SAC
 
     algo = {"ppo": PPO, "sac": SAC}[config.algo]
     hyper = setup.hyperparams
+    keywords = set(inspect.signature(algo.__init__).parameters) - {"self", "env"}
+    unknown = sorted(set(hyper) - keywords)
+    if unknown:  # a misspelt YAML entry or --hyperparams key
+        raise ValueError(
+            f"hyperparams must be keywords of {algo.__name__} (YAML entry and "
+            f"--hyperparams), got {unknown}"
+        )
     try:
         return algo(
             setup.policy, venv, seed=config.seed, device="cpu", verbose=0, **hyper
         )
-    except TypeError as error:  # a misspelt YAML entry or --hyperparams key
+    except (TypeError, ValueError, AssertionError) as error:  # SB3's own checks
+        given = ", ".join(f"{k}={v!r}" for k, v in config.hyperparams.items())
         raise ValueError(
-            f"hyperparams must be keywords of {algo.__name__} (YAML entry and "
-            f"--hyperparams), got {sorted(hyper)}: {error}"
+            f"hyperparams must hold values {algo.__name__} accepts (--hyperparams "
+            f"{given or 'none'}; the rest from the YAML entry), got: {error}"
         ) from error
 
 
@@ -517,11 +531,11 @@ def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
     import torch
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     setup = _resolve_setup(config)
     torch.set_num_threads(1)  # same numbers on any machine with the same seed
     venv, eval_env = _training_envs(config, setup)
-    model = _make_model(config, setup, venv)
+    model = _make_model(config, setup, venv)  # refuses bad values before any output
+    out.mkdir(parents=True, exist_ok=True)
     model.set_logger(_logger(out, config.tensorboard))
     best = _best_by_success(out)
     callbacks = _callbacks(config, setup, eval_env, best, out)
@@ -536,7 +550,8 @@ def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
         )
     timesteps = setup.timesteps
     started = time.perf_counter()
-    model.learn(timesteps, callback=callbacks, progress_bar=config.progress)
+    shown = config.progress and progress_enabled()  # a terminal, and not turned off
+    model.learn(timesteps, callback=callbacks, progress_bar=shown)
     seconds = time.perf_counter() - started
     model.save(out / "model.zip")
     venv.save(str(out / "vecnormalize.pkl"))

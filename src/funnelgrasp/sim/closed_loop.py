@@ -361,6 +361,7 @@ def _run(
     sensors: tuple[Array, npt.NDArray[np.uint64], Array],
     onsets: Array,
     dt: float,
+    progress: Callable[[int], None] | None = None,
 ) -> None:
     """The sampling loop: read the sensors, ask the controller, hold, integrate; record.
 
@@ -372,8 +373,12 @@ def _run(
         sensors: ``(compiled sensors, noise keys, noise phases)``.
         onsets: Disturbance onsets [s] the periods are split at.
         dt: Largest RK4 substep [s].
+        progress: Called with the periods done since its last call, every
+            hundredth of the run and at its end (a run that diverges stops
+            being counted where it stops).
     """
     n, mode = x.shape[0], controller.action_mode
+    every, reported = max(1, record.n_samples // 100), 0
     control_dt = record.control_dt
     sensor_config, keys, phases = sensors
     has_internals = callable(getattr(controller, "internals", None))
@@ -394,6 +399,9 @@ def _run(
             *measured,
         )
         record.sample(k, x, contact, measured)
+        if progress is not None and (k % every == 0 or k == record.n_samples):
+            progress(k - reported)
+            reported = k
         if k == record.n_samples:
             return
         measurement = Measurement(*measured)
@@ -421,6 +429,7 @@ def simulate(
     sensor: ForceSensor | None = None,
     seed: int | None = None,
     noise_streams: Sequence[NoiseStream] | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> SimulationResult:
     """Simulate a sampled controller on one plant or a batch.
 
@@ -444,6 +453,8 @@ def simulate(
             (:meth:`NoiseStream.draw`, run by run).
         noise_streams: One noise stream per run instead (to replay an env
             episode's readings: ``FingerBatch.noise_stream``).
+        progress: Called with the control periods done since its last call,
+            every hundredth of the run (a progress bar's ``update``).
 
     Returns:
         The record. A run that diverges is stopped and flagged, and the
@@ -467,7 +478,7 @@ def simulate(
     record = _Record(n_samples, n, control_dt)
     streams = _stream_arrays(noise_streams, seed, n)
     sensors = (compile_sensors(noise, sensor), *streams)
-    _run(controller, record, x, p, sensors, _onsets(plants), dt)
+    _run(controller, record, x, p, sensors, _onsets(plants), dt, progress)
     config = {
         "plants": _plant_list(plants),
         "x0": np.asarray(x0, dtype=np.float64).tolist(),
