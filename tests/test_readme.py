@@ -44,6 +44,7 @@ def test_readme_block_runs(index, tmp_path, monkeypatch, capsys):
     namespace = {}
     exec(compile(BLOCKS[index], f"README block {index}", "exec"), namespace)
     printed = capsys.readouterr().out
+    assert printed.strip(), "a snippet pasted as a script prints what it computes"
     for marker, check in CHECKS.items():
         if marker in BLOCKS[index]:
             check(namespace, printed)

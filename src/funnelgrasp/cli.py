@@ -399,8 +399,10 @@ def _extra_options(name: str, parser: argparse.ArgumentParser) -> None:
             nargs="+",
             default=[],
             metavar="KEY=VALUE",
-            help="override the YAML entry (values in YAML; dotted keys reach into "
-            "mappings), e.g. env_kwargs.reward_weights.success=50 n_epochs=5",
+            help="override the YAML entry, as RL Zoo's flag (values in YAML; dotted "
+            "keys reach into mappings or a listed wrapper by its class name), e.g. "
+            "env_kwargs.reward_weights.success=50 n_epochs=5 "
+            "vec_env_wrapper.TensionRateVecEnv.max_rate=10",
         )
 
 
@@ -426,6 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
                 "--no-progress",
                 dest="progress",
                 action="store_false",
+                default=argparse.SUPPRESS,  # a bar unless asked (no "default: True")
                 help="no progress bar (there is none either when stderr is not "
                 "a terminal)",
             )

@@ -303,14 +303,15 @@ def format_doa(report: dict[str, Any]) -> str:
     """The sweep as a plain-text table."""
     lines = [
         f"loop {report['funnel']}, seed {report['seed']}, "
-        f"{report['sweep'][0]['samples']} samples per shell, scaling {report['scaling']}",
-        f"{'K_od':>7} {'r_full':>8} {'r_observer':>10} {'lyap_rho':>9} {'lyap_r':>7} "
-        f"{'paper_rho':>9}",
+        f"{report['sweep'][0]['samples']} samples per shell; radii in scaled units "
+        f"({_scaled_units(report['scaling'])}); ρ, levels of V (dimensionless)",
+        f"{'K_od [1/s]':>10} {'r_full':>8} {'r_observer':>10} {'lyap_rho':>9} "
+        f"{'lyap_r':>7} {'paper_rho':>9}",
     ]
     for row in report["sweep"]:
         paper = "-" if row["paper_rho"] is None else f"{row['paper_rho']:.3g}"
         lines.append(
-            f"{row['kod']:>7g} {row['radius_full']:>8.3g} {row['radius_observer']:>10.3g} "
+            f"{row['kod']:>10g} {row['radius_full']:>8.3g} {row['radius_observer']:>10.3g} "
             f"{row['lyapunov_rho']:>9.3g} {row['lyapunov_radius']:>7.3g} {paper:>9}"
         )
     return "\n".join(lines)
