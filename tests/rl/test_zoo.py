@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 from importlib import resources
 
 import pytest
 
-pytest.importorskip(
-    "rl_zoo3", reason="RL Zoo is not installed: pip install 'funnelgrasp[zoo]'"
-)
+# found, not imported: importing rl_zoo3 patches Gymnasium's TimeLimit for the
+# whole process (an episode that terminates on its last step is then not also
+# truncated), which would change what every later test's single envs report;
+# the zoo runs in its own processes below
+if importlib.util.find_spec("rl_zoo3") is None:
+    pytest.skip(
+        "RL Zoo is not installed: pip install 'funnelgrasp[zoo]'",
+        allow_module_level=True,
+    )
 
 
 def _zoo(script: str, *args: str, cwd) -> str:
