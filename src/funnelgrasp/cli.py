@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from funnelgrasp.options import option_help
+from funnelgrasp.results import Interrupted
 
 __all__ = [
     "add_config_options",
@@ -151,7 +152,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     )
 
     config = config_from_args(EvaluateConfig, args)
-    report = run_evaluate(config, args.out)
+    report = run_evaluate(
+        config, args.out, overwrite=args.overwrite, resume=args.resume
+    )
     print(format_evaluate(report))
     _written(Path(args.out) / "evaluate.json")
     return 0
@@ -354,8 +357,27 @@ def _config_class(path: str) -> type:
     return getattr(importlib.import_module(module), name)
 
 
+#: the commands that refuse to replace their results unless told
+KEEPS_RESULTS = {
+    "evaluate": "finish an interrupted evaluation (the episodes OUT holds, the "
+    "same arguments; more --episodes extend a finished one)",
+    "compare": "finish an interrupted comparison (each evaluation's episodes OUT "
+    "holds, the same arguments)",
+    "train": "continue training from OUT's last checkpoint (its normalisation "
+    "and replay buffer too)",
+}
+
+
 def _extra_options(name: str, parser: argparse.ArgumentParser) -> None:
     """The options a subcommand has beside its configuration's fields."""
+    if name in KEEPS_RESULTS:
+        keep = parser.add_mutually_exclusive_group()
+        keep.add_argument("--resume", action="store_true", help=KEEPS_RESULTS[name])
+        keep.add_argument(
+            "--overwrite",
+            action="store_true",
+            help="replace the results OUT holds (refused without this or --resume)",
+        )
     if name == "fig2":
         parser.add_argument(
             "--sweep",
@@ -443,9 +465,14 @@ USER_ERRORS = (
     FileNotFoundError,
     NotADirectoryError,
     FileExistsError,
+    PermissionError,
     OverflowError,
     zipfile.BadZipFile,
 )
+
+
+#: the exit status after Ctrl-C (a shell's 128 + SIGINT)
+INTERRUPTED = 130
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -471,6 +498,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.parser.error(_one_line(error))
     except MemoryError:
         args.parser.error("out of memory: a smaller study (fewer episodes, samples)")
+    except Interrupted as stopped:  # what it finished is kept; it says where
+        print(f"{args.parser.prog}: {stopped}", file=sys.stderr)
+        return INTERRUPTED
+    except KeyboardInterrupt:
+        print(f"{args.parser.prog}: interrupted", file=sys.stderr)
+        return INTERRUPTED
     return 2  # parser.error exits; for the type checker
 
 

@@ -39,16 +39,20 @@ def disable() -> None:
     os.environ[ENV_VAR] = "0"
 
 
-def bar(total: float, desc: str, unit: str, show: bool = True) -> Any:
+def bar(
+    total: float, desc: str, unit: str, show: bool = True, initial: float = 0
+) -> Any:
     """A tqdm bar over ``total`` ``unit``s (a rate and the time left), silent unless :func:`enabled`.
 
     Use it as a context manager and call ``update(n)``; ``show=False`` for a
-    caller that counts the work in its own bar.
+    caller that counts the work in its own bar; ``initial``: the work already
+    done (a resumed run).
     """
     from tqdm import tqdm
 
     return tqdm(
         total=total,
+        initial=initial,
         desc=desc,
         unit=unit,
         disable=not (show and enabled()),

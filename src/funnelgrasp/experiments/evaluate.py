@@ -21,9 +21,7 @@ Metrics per episode (``null`` where the episode never got there):
 
 from __future__ import annotations
 
-import json
 import math
-import platform
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -38,6 +36,7 @@ from funnelgrasp.envs.pushes import PushConfig, Pushes
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
 from funnelgrasp.progress import bar
+from funnelgrasp.results import EpisodeLog, Interrupted, prepare_output, write_json
 from funnelgrasp.tasks import (
     OBS_FORCE_REFERENCE,
     OBS_TARGET,
@@ -362,13 +361,27 @@ def check_trained_task(policy: Any, task: str) -> None:
         )
 
 
+#: what an evaluation writes in its folder: every episode as it ends, then the summary
+EPISODES_FILE, REPORT_FILE = "episodes.jsonl", "evaluate.json"
+
+
 def run_evaluate(
     config: EvaluateConfig,
     out: str | Path,
     policy: Any | None = None,
     progress: Callable[[int], None] | None = None,
+    *,
+    overwrite: bool = False,
+    resume: bool = False,
+    stop: Callable[[], bool] | None = None,
 ) -> dict[str, Any]:
-    """Evaluate, write ``out/evaluate.json``, return the report.
+    """Evaluate, writing each episode as it ends; write ``out/evaluate.json``; return it.
+
+    Each finished episode is a line of ``out/episodes.jsonl`` (after a header
+    line with the configuration), so that an interrupted evaluation keeps what
+    it finished, and ``resume=True`` goes on from the next seed (the file's
+    configuration must be this one; ``episodes`` may differ, so a resumed run
+    can also extend a finished one). The summary is written at the end.
 
     Args:
         config: What to run.
@@ -378,29 +391,66 @@ def run_evaluate(
         progress: Called with ``1`` after each episode (a caller's own
             count); ``None``: a progress bar on a terminal
             (:mod:`funnelgrasp.progress`).
+        overwrite: Replace the results ``out`` holds.
+        resume: Go on from the episodes ``out`` holds.
+        stop: Asked before each episode; ``True`` stops the run as Ctrl-C
+            does (a parent process stopping its workers).
+
+    Raises:
+        FileExistsError: If ``out`` holds results and neither ``overwrite``
+            nor ``resume`` is asked (before any episode runs).
+        Interrupted: On Ctrl-C (or ``stop``), after keeping the finished
+            episodes; its message says how many and how to go on.
     """
     # everything that can refuse the configuration comes before the folder
     if policy is None:
         policy = make_controller(config.controller, config.model, config.noise_scale)
     check_trained_task(policy, config.task)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    env = make_env(
-        config.task, config.noise_scale, config.pushes, OBJECTS[config.objects]
+    out = prepare_output(
+        out, (EPISODES_FILE, REPORT_FILE), overwrite=overwrite, resume=resume
     )
+    identity = {k: v for k, v in asdict(config).items() if k != "episodes"}
     started = time.perf_counter()
-    episodes = []
-    with bar(
-        config.episodes,
-        f"evaluate {config.controller} on {config.task}",
-        "episode",
-        show=progress is None,
-    ) as own:
-        for k in range(config.episodes):
-            episodes.append(run_episode(env, policy, config.seed + k))
-            (own.update if progress is None else progress)(1)
-    env.close()
-    report = {
+    with EpisodeLog(out / EPISODES_FILE, identity, resume) as log:
+        kept = len(log.episodes)
+        done = min(kept, config.episodes)
+        env = make_env(
+            config.task, config.noise_scale, config.pushes, OBJECTS[config.objects]
+        )
+        try:
+            with bar(
+                config.episodes,
+                f"evaluate {config.controller} on {config.task}",
+                "episode",
+                show=progress is None,
+                initial=done,
+            ) as own:
+                for k in range(done, config.episodes):
+                    if stop is not None and stop():
+                        raise KeyboardInterrupt
+                    log.append(run_episode(env, policy, config.seed + k))
+                    (own.update if progress is None else progress)(1)
+        except KeyboardInterrupt:
+            raise Interrupted(
+                f"interrupted: {len(log.episodes)} of {config.episodes} episodes "
+                f"kept in {out / EPISODES_FILE}; the same command with --resume "
+                "goes on from the next seed"
+            ) from None
+        finally:
+            env.close()
+        episodes = log.episodes[: config.episodes]
+    report = summarize(config, episodes, policy)
+    report["seconds"] = time.perf_counter() - started
+    report["resumed_episodes"] = done
+    write_json(out / REPORT_FILE, report)
+    return report
+
+
+def summarize(
+    config: EvaluateConfig, episodes: list[dict[str, Any]], policy: Any = None
+) -> dict[str, Any]:
+    """The evaluation's report from its episodes (in seed order)."""
+    return {
         "controller": config.controller,
         "task": config.task,
         "episodes": config.episodes,
@@ -423,11 +473,7 @@ def run_evaluate(
             "push_config": PushConfig().as_dict() if config.pushes else None,
             "object_ranges": OBJECTS[config.objects].to_dict(),
         },
-        "seconds": time.perf_counter() - started,
-        "machine": platform.platform(),
     }
-    (out / "evaluate.json").write_text(json.dumps(report, indent=2, allow_nan=False))
-    return report
 
 
 def format_evaluate(report: dict[str, Any]) -> str:
