@@ -45,7 +45,8 @@ def test_demo_is_reproducible(tmp_path, mplcleanup):
     main(["demo", "--out", str(tmp_path / "b"), "--seed", "5"])
     a = json.loads((tmp_path / "a" / "demo.json").read_text())
     b = json.loads((tmp_path / "b" / "demo.json").read_text())
-    assert a == b
+    assert a.pop("provenance")["funnelgrasp"] == b.pop("provenance")["funnelgrasp"]
+    assert a == b  # all but when it ran
 
 
 def test_bench_quick_writes_json(tmp_path):

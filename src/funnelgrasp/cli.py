@@ -180,7 +180,7 @@ def _compare(args: argparse.Namespace) -> int:
     )
     models = {name: path for name, path in given if path}
     config = config_from_args(CompareConfig, args, models=models)
-    result = run_compare(config, args.out)
+    result = run_compare(config, args.out, overwrite=args.overwrite, resume=args.resume)
     print((Path(args.out) / "compare.md").read_text())
     print(f"{result['seconds']:.0f} s")
     _written(Path(args.out))

@@ -26,7 +26,7 @@ import platform
 import subprocess
 import sys
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from datetime import datetime, timezone
 from functools import cache
 from importlib import metadata
@@ -37,8 +37,10 @@ __all__ = [
     "DEPENDENCIES",
     "EpisodeLog",
     "Interrupted",
+    "check_writable",
     "prepare_output",
     "provenance",
+    "replacing",
     "write_json",
     "write_text",
 ]
@@ -101,10 +103,8 @@ def provenance() -> dict[str, Any]:
     installed wheel); ``dependencies`` lists the versions of those of
     :data:`DEPENDENCIES` that are installed.
     """
-    from funnelgrasp import __version__
-
     return {
-        "funnelgrasp": __version__,
+        "funnelgrasp": _version("funnelgrasp"),
         "git": _git_commit(Path(__file__).resolve().parent),
         "python": platform.python_version(),
         "dependencies": {
@@ -120,6 +120,29 @@ def provenance() -> dict[str, Any]:
             "cpus": os.cpu_count(),
         },
     }
+
+
+@contextlib.contextmanager
+def replacing(path: str | Path) -> Iterator[Path]:
+    """A temporary path beside ``path`` that replaces it when the block ends well.
+
+    For writers that take a path (``savefig``, ``np.savez``, a GIF): the
+    temporary file has ``path``'s suffix, so that they infer the same format.
+    If the block raises, the temporary file is removed and ``path`` is left
+    as it was.
+    """
+    path = Path(path)
+    handle, temporary = tempfile.mkstemp(
+        dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix
+    )
+    os.close(handle)
+    try:
+        yield Path(temporary)
+        os.replace(temporary, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(temporary)
+        raise
 
 
 def write_text(path: str | Path, text: str) -> Path:
@@ -161,6 +184,35 @@ def write_json(
     return write_text(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
 
 
+def check_writable(out: str | Path) -> Path:
+    """Check, making nothing, that ``out`` is or can be made a folder to write in.
+
+    For a command that must refuse its other arguments before it writes
+    anything; :func:`prepare_output` makes the folder.
+
+    Returns:
+        ``out`` as a path.
+
+    Raises:
+        FileExistsError: If ``out``, or a folder it would be made in, is a file.
+        PermissionError: If it cannot be written to or made.
+    """
+    out = Path(out)
+    existing = out
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise FileExistsError(
+            f"out must be a folder, got {str(out)!r} ({str(existing)!r} is a file)"
+        )
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise PermissionError(
+            f"out must be a folder that can be written to, got {str(out)!r} "
+            f"({str(existing)!r} is not writable)"
+        )
+    return out
+
+
 def prepare_output(
     out: str | Path,
     results: Iterable[str] = (),
@@ -190,9 +242,7 @@ def prepare_output(
     """
     if overwrite and resume:
         raise ValueError("overwrite and resume exclude each other: ask for one")
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"out must be a folder, got {str(out)!r} (a file)")
+    out = check_writable(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=out):

@@ -8,7 +8,6 @@ test: speed is reported, never asserted.
 
 from __future__ import annotations
 
-import json
 import platform
 import time
 from collections.abc import Callable
@@ -22,6 +21,7 @@ from scipy.integrate import solve_ivp
 
 from funnelgrasp.options import option
 from funnelgrasp.plant import DiskObject, FingerPlant, contact_state, kernel
+from funnelgrasp.results import prepare_output, write_json
 from funnelgrasp.sim.integrators import (
     DEFAULT_PHYSICS_DT,
     PiecewiseConstantInput,
@@ -482,8 +482,7 @@ class BenchConfig:
 
 def run_bench(config: BenchConfig, out: str | Path) -> dict[str, Any]:
     """Run the benchmarks asked for, print each table, write ``out/bench.json``."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)  # before the runs: a bad folder fails now
+    out = prepare_output(out)  # before the runs: a bad folder fails now
     runs = {
         "plant": (run_plant_benchmark, format_report),
         "env": (run_env_benchmark, format_env_report),
@@ -495,5 +494,5 @@ def run_bench(config: BenchConfig, out: str | Path) -> dict[str, Any]:
             key = name.replace("-", "_")
             report[key] = run(quick=config.quick)
             print(format_table(report[key]))
-    (out / "bench.json").write_text(json.dumps(report, indent=2))
+    write_json(out / "bench.json", report)
     return report

@@ -5,7 +5,9 @@ policies/sac-full/best_model.zip --out results/compare`` runs the one evaluation
 (:mod:`funnelgrasp.experiments.evaluate`) for every controller under every
 condition, on the same seeds, and writes:
 
-- ``<condition>/<controller>/evaluate.json``: each evaluation, whole;
+- ``<condition>/<controller>/episodes.jsonl`` and ``evaluate.json``: each
+  evaluation, its episodes written as they end (an interrupted comparison
+  keeps them; ``--resume`` goes on from them) and its report;
 - ``compare.json``: the configuration and, per condition and controller, the
   success rate and each metric's mean and spread;
 - ``compare.md``: the same as Markdown tables (what the README shows);
@@ -24,18 +26,19 @@ from __future__ import annotations
 
 import contextlib
 import json
-import platform
+import multiprocessing
+import signal
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass
-from multiprocessing import Manager
 from pathlib import Path
 from queue import Empty
 from typing import Any
 
 from funnelgrasp.checks import check_seed
 from funnelgrasp.experiments.evaluate import (
+    EPISODES_FILE,
     METRICS,
     NEEDS_MODEL,
     EvaluateConfig,
@@ -47,6 +50,7 @@ from funnelgrasp.experiments.evaluate import (
 )
 from funnelgrasp.options import option
 from funnelgrasp.progress import bar
+from funnelgrasp.results import Interrupted, prepare_output, write_json, write_text
 
 __all__ = [
     "CONDITIONS",
@@ -65,6 +69,8 @@ CONDITIONS: dict[str, dict[str, Any]] = {
     "pushes": {"pushes": True},
     "outside": {"objects": "outside"},
 }
+#: the comparison's summary, beside a folder per condition
+RESULT_FILE = "compare.json"
 #: the tasks the shipped agents were trained on
 COMPARED_TASKS = ("approach", "full")
 #: the simple baselines every comparison includes
@@ -147,43 +153,105 @@ class CompareConfig:
 
 
 def _evaluate_one(
-    config: EvaluateConfig, out: str, progress: Callable[[int], None]
+    config: EvaluateConfig,
+    out: str,
+    progress: Callable[[int], None],
+    keep: dict[str, bool],
+    stop: Callable[[], bool] | None = None,
 ) -> dict[str, Any]:
     """One evaluation in a worker process (one thread: the workers share the cores).
 
-    ``progress`` gets a ``1`` per episode (the parent's bar counts them).
+    ``progress`` gets a ``1`` per episode (the parent's bar counts them);
+    ``keep`` is ``run_evaluate``'s ``overwrite`` and ``resume``; ``stop`` is
+    asked before each episode (the parent's Ctrl-C).
     """
     import torch
 
     torch.set_num_threads(1)
-    return run_evaluate(config, out, progress=progress)
+    return run_evaluate(config, out, progress=progress, stop=stop, **keep)
 
 
-def run_compare(config: CompareConfig, out: str | Path) -> dict[str, Any]:
+#: a worker process's channels to its parent: episodes done, and "stop"
+_worker_done: Any = None
+_worker_stop: Any = None
+
+
+def _start_worker(done: Any, stop: Any) -> None:
+    """A worker's start: keep the parent's channels; Ctrl-C goes to the parent only.
+
+    A worker interrupted by the terminal's SIGINT itself could stop in the
+    middle of an episode's line or of the pool's own bookkeeping; told by the
+    parent (``stop``), it stops between episodes.
+    """
+    global _worker_done, _worker_stop
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _worker_done, _worker_stop = done, stop
+
+
+def _evaluate_in_worker(
+    config: EvaluateConfig, out: str, keep: dict[str, bool]
+) -> dict[str, Any]:
+    """:func:`_evaluate_one` in a worker, on its parent's channels."""
+    return _evaluate_one(config, out, _worker_done.put, keep, _worker_stop.is_set)
+
+
+def run_compare(
+    config: CompareConfig,
+    out: str | Path,
+    *,
+    overwrite: bool = False,
+    resume: bool = False,
+) -> dict[str, Any]:
     """Run every evaluation, write the table, the JSON and the plots; return the report.
 
     Each agent given is loaded once first, for every sensor setting it runs
     with, so that a model that is not one (or is another task's) is refused
-    before any output is written.
+    before any output is written. Each evaluation writes its episodes as they
+    end (``<condition>/<controller>/episodes.jsonl``): on Ctrl-C every
+    finished episode is kept, and ``resume=True`` goes on from them.
+
+    Raises:
+        FileExistsError: If ``out`` holds a comparison and neither
+            ``overwrite`` nor ``resume`` is asked (before any episode runs).
+        Interrupted: On Ctrl-C, after keeping the finished episodes.
     """
-    out = Path(out)
     labelled = config.evaluations()
     for controller, model, noise_scale in {
         (e.controller, e.model, e.noise_scale) for _, e in labelled if e.model
     }:
         check_trained_task(make_controller(controller, model, noise_scale), config.task)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_output(
+        out,
+        (RESULT_FILE, *config.conditions),
+        overwrite=overwrite,
+        resume=resume,
+    )
     started = time.perf_counter()
     evaluations = [evaluation for _, evaluation in labelled]
     folders = [str(out / c / e.controller) for c, e in labelled]
-    with bar(len(evaluations) * config.episodes, "compare", "episode") as shown:
-        if config.jobs == 1:
-            reports = [
-                _evaluate_one(e, f, shown.update)
-                for e, f in zip(evaluations, folders, strict=True)
-            ]
-        else:
-            reports = _evaluate_in_workers(config.jobs, evaluations, folders, shown)
+    keep = {"overwrite": False, "resume": resume}  # the folder is checked above
+    try:
+        with bar(len(evaluations) * config.episodes, "compare", "episode") as shown:
+            if config.jobs == 1:
+                reports = [
+                    _evaluate_one(e, f, shown.update, keep)
+                    for e, f in zip(evaluations, folders, strict=True)
+                ]
+            else:
+                reports = _evaluate_in_workers(
+                    config.jobs, evaluations, folders, shown, keep
+                )
+    except Interrupted:
+        kept = sum(
+            max(0, len((Path(f) / EPISODES_FILE).read_text().splitlines()) - 1)
+            for f in folders
+            if (Path(f) / EPISODES_FILE).exists()
+        )
+        raise Interrupted(
+            f"interrupted: {kept} of {len(evaluations) * config.episodes} episodes "
+            f"kept in {out}/<condition>/<controller>/{EPISODES_FILE}; the same "
+            "command with --resume goes on from them"
+        ) from None
     table: dict[str, dict[str, Any]] = {}
     for (condition, evaluation), report in zip(labelled, reports, strict=True):
         table.setdefault(condition, {})[evaluation.controller] = {
@@ -204,34 +272,52 @@ def run_compare(config: CompareConfig, out: str | Path) -> dict[str, Any]:
             name: _read_curve(Path(model)) for name, model in config.models.items()
         },
         "seconds": time.perf_counter() - started,
-        "machine": platform.platform(),
     }
-    (out / "compare.json").write_text(json.dumps(result, indent=2, allow_nan=False))
+    write_json(out / RESULT_FILE, result)
     render_compare(out)
     return result
 
 
 def _evaluate_in_workers(
-    jobs: int, evaluations: list[EvaluateConfig], folders: list[str], shown: Any
+    jobs: int,
+    evaluations: list[EvaluateConfig],
+    folders: list[str],
+    shown: Any,
+    keep: dict[str, bool],
 ) -> list[dict[str, Any]]:
-    """The evaluations on ``jobs`` processes, their episodes counted in ``shown`` as they end."""
-    with ProcessPoolExecutor(jobs) as pool, Manager() as manager:
-        done = manager.Queue()
+    """The evaluations on ``jobs`` processes, their episodes counted in ``shown`` as they end.
+
+    On Ctrl-C the workers are told to stop after their current episode, and
+    this waits for them (each keeps its finished episodes) before raising
+    :class:`~funnelgrasp.results.Interrupted`.
+    """
+    context = multiprocessing.get_context()
+    done, stop = context.Queue(), context.Event()
+    with ProcessPoolExecutor(
+        jobs, mp_context=context, initializer=_start_worker, initargs=(done, stop)
+    ) as pool:
         futures = [
-            pool.submit(_evaluate_one, e, f, done.put)
+            pool.submit(_evaluate_in_worker, e, f, keep)
             for e, f in zip(evaluations, folders, strict=True)
         ]
-        while not all(future.done() for future in futures) or not done.empty():
-            with contextlib.suppress(Empty):  # none ended in the last half second
-                shown.update(done.get(timeout=0.5))
+        try:
+            while not all(future.done() for future in futures) or not done.empty():
+                with contextlib.suppress(Empty):  # none ended in the last half second
+                    shown.update(done.get(timeout=0.5))
+        except KeyboardInterrupt:
+            stop.set()  # each running worker ends its episode, keeps it, and stops
+            for future in futures:
+                future.cancel()  # those not started yet
+            wait(futures)
+            raise Interrupted("interrupted") from None
         return [future.result() for future in futures]
 
 
 def render_compare(out: str | Path) -> dict[str, Any]:
     """Write ``compare.md`` and the plots from ``out/compare.json`` (no evaluation runs)."""
     out = Path(out)
-    result = json.loads((out / "compare.json").read_text())
-    (out / "compare.md").write_text(format_compare(result) + "\n")
+    result = json.loads((out / RESULT_FILE).read_text())
+    write_text(out / "compare.md", format_compare(result) + "\n")
     try:
         from funnelgrasp.experiments.plots import plot_compare, plot_learning_curves
     except ImportError:  # pragma: no cover - without the plot extra

@@ -17,7 +17,6 @@ and writes to ``--out``:
 
 from __future__ import annotations
 
-import json
 import secrets
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +35,7 @@ from funnelgrasp.experiments.evaluate import (
     run_episode,
 )
 from funnelgrasp.options import option
+from funnelgrasp.results import prepare_output, replacing, write_json
 from funnelgrasp.tasks import (
     OBS_FORCE,
     OBS_FORCE_REFERENCE,
@@ -195,8 +195,7 @@ def run_demo(
         print(f"seed {seed} (drawn; funnelgrasp demo --seed {seed} runs it again)")
     from funnelgrasp.supervisors import FunnelSupervisor
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_output(out)
     env = make_env("full")
     supervisor = FunnelSupervisor(control_dt=float(env.unwrapped.batch.control_dt))
     trace = GraspTrace()
@@ -207,8 +206,9 @@ def run_demo(
     env.close()
     summary = _demo_summary(seed, episode, supervisor, obj)
     summary["seed_drawn"] = config.seed is None
-    (out / "demo.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
-    np.savez_compressed(out / "demo.npz", **trace.arrays())
+    write_json(out / "demo.json", summary)
+    with replacing(out / "demo.npz") as temporary:
+        np.savez_compressed(temporary, **trace.arrays())
     _write_figures(trace, episode, seed, animate, out)
     if not quiet:
         print(format_demo(summary))

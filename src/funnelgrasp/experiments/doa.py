@@ -17,9 +17,7 @@ Writes ``doa.json``, ``doa_radius.png`` (radius against ``K_od``) and
 
 from __future__ import annotations
 
-import json
 import math
-import platform
 import sys
 import time
 from collections.abc import Sequence
@@ -43,6 +41,7 @@ from funnelgrasp.funnels.montecarlo import failing_points
 from funnelgrasp.funnels.theorem1 import KOD_LADDER, gain_conditions
 from funnelgrasp.options import option
 from funnelgrasp.progress import bar
+from funnelgrasp.results import prepare_output, replacing, write_json
 
 __all__ = ["LOOPS", "DoaConfig", "format_doa", "run_doa"]
 
@@ -254,7 +253,7 @@ def _sweep_row(
 
 def _write_outputs(report: dict[str, Any], out: Path) -> None:
     """``doa.json`` and, with matplotlib, the plots."""
-    (out / "doa.json").write_text(json.dumps(report, indent=2))
+    write_json(out / "doa.json", report)
     try:
         _plot(report, out)
     except ImportError:
@@ -265,8 +264,7 @@ def _write_outputs(report: dict[str, Any], out: Path) -> None:
 
 def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
     """Run the sweep, write ``doa.json`` and the plots into ``out``; return the report."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_output(out)
     shown = bar(len(config.kod), "doa", "K_od")
     sweep: list[dict[str, Any]] = []
     slice_kod = config.slice_kod or config.kod[len(config.kod) // 2]
@@ -293,7 +291,6 @@ def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
         "config": asdict(config) | {"kod": list(config.kod)},
         "loop": analysis.loop.config(),
         "seconds": time.perf_counter() - started,
-        "machine": platform.platform(),
     }
     _write_outputs(report, out)
     return report
@@ -364,7 +361,8 @@ def _plot(report: dict[str, Any], out: Path) -> None:
     fig.text(0.01, 0.005, _scaled_units(report["scaling"]), fontsize="x-small")
     ax.set_title(f"{report['funnel']} loop: domain of attraction against K_od")
     ax.legend(fontsize="small")
-    fig.savefig(out / "doa_radius.png", dpi=120)
+    with replacing(out / "doa_radius.png") as temporary:
+        fig.savefig(temporary, dpi=120)
     plt.close(fig)
     if report["slice"] is not None:
         data = report["slice"]
@@ -403,5 +401,6 @@ def _plot(report: dict[str, Any], out: Path) -> None:
             loc="upper right",
             framealpha=0.9,
         )
-        fig.savefig(out / "doa_slice.png", dpi=120)
+        with replacing(out / "doa_slice.png") as temporary:
+            fig.savefig(temporary, dpi=120)
         plt.close(fig)

@@ -12,7 +12,6 @@ reachable pose nearest to ``(π/4, π/2)``.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -29,6 +28,7 @@ from funnelgrasp.controllers import (
 from funnelgrasp.options import option
 from funnelgrasp.plant import FingerParams, FingerPlant, SinusoidalNoise
 from funnelgrasp.progress import bar
+from funnelgrasp.results import prepare_output, replacing, write_json
 from funnelgrasp.sim import DEFAULT_PHYSICS_DT, SimulationResult, simulate
 
 __all__ = [
@@ -311,17 +311,17 @@ def plot_fig2(results: dict[str, SimulationResult], path: Path, title: str) -> P
     axes[5].legend(fontsize="small", ncol=2)
     axes[0].set_title(title)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    with replacing(path) as temporary:
+        fig.savefig(temporary, dpi=120)
     plt.close(fig)
     return path
 
 
 def write_fig2(config: Fig2Config, out: str | Path) -> dict[str, Any]:
     """Run, write ``fig2.json`` and ``fig2.png`` (with the ``plot`` extra) into ``out``."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_output(out)
     report, results = run_fig2(config)
-    (out / "fig2.json").write_text(json.dumps(report, indent=2))
+    write_json(out / "fig2.json", report)
     try:
         title = (
             f"{config.action_mode}, a = {config.amplitude:g} rad, "
@@ -340,6 +340,7 @@ def run_fig2_sweep(
     rates: tuple[float, ...] = SWEEP_RATES,
 ) -> list[dict[str, Any]]:
     """The README table: every amplitude × rate, written to ``fig2_sweep.json``."""
+    out = prepare_output(out)
     rows = []
     grid = [
         Fig2Config(amplitude=amplitude, rate=rate, action_mode=action_mode)
@@ -356,18 +357,14 @@ def run_fig2_sweep(
                     **report["methods"],
                 }
             )
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "fig2_sweep.json").write_text(
-        json.dumps(
-            {
-                "action_mode": action_mode,
-                "amplitudes": list(amplitudes),
-                "rates": list(rates),
-                "rows": rows,
-            },
-            indent=2,
-        )
+    write_json(
+        out / "fig2_sweep.json",
+        {
+            "action_mode": action_mode,
+            "amplitudes": list(amplitudes),
+            "rates": list(rates),
+            "rows": rows,
+        },
     )
     return rows
 

@@ -75,6 +75,13 @@ from funnelgrasp.funnels.evidence import (
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
 from funnelgrasp.progress import bar
+from funnelgrasp.results import (
+    check_writable,
+    prepare_output,
+    provenance,
+    write_json,
+    write_text,
+)
 from funnelgrasp.rl.funnel import (
     LEARNED_NAME,
     LEARNED_ROLE,
@@ -790,23 +797,25 @@ def measure_learned(config: FunnelsConfig) -> dict[str, Any]:
 def run_funnels(config: FunnelsConfig, out: str | Path) -> dict[str, Any]:
     """Measure the evidence, write ``out/funnels.json``, and with ``store`` the stored file.
 
-    The folder is made once the measurement is done: a model that is not one
-    is refused before anything is written.
+    The folder is checked first and made once the measurement is done: a
+    model that is not one is refused before anything is written.
     """
-    out = Path(out)
+    out = check_writable(out)
     if config.learned is not None:
         record = measure_learned(config)
+        record["provenance"] = provenance()
         if config.store:
             path = learned_evidence_path(config.learned, config.noise_scale)
-            path.write_text(json.dumps(record, indent=1, allow_nan=False) + "\n")
+            write_text(path, json.dumps(record, indent=1, allow_nan=False) + "\n")
             record["stored_as"] = str(path)
     else:
         record = measure_evidence(config)
+        record["provenance"] = provenance()
     if config.store and config.learned is None:
         label = f"noise-{config.noise_scale:g}"
         record["stored_as"] = str(store_evidence(record, label).name)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "funnels.json").write_text(json.dumps(record, indent=1, allow_nan=False))
+    out = prepare_output(out)
+    write_json(out / "funnels.json", record, with_provenance=False)  # it has its own
     return record
 
 

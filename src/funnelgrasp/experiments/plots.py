@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from funnelgrasp.results import replacing
 from funnelgrasp.sim.result import SimulationResult
 
 __all__ = [
@@ -77,7 +78,8 @@ def _finish(fig: Any, axes: Any, path: str | Path, title: str) -> Path:
         axes[0].set_title(title)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    with replacing(path) as temporary:
+        fig.savefig(temporary, dpi=120)
     plt.close(fig)
     return path
 
@@ -201,13 +203,14 @@ def save_animation(
     images = [Image.fromarray(np.asarray(frame, dtype=np.uint8)) for frame in frames]
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    images[0].save(
-        path,
-        save_all=True,
-        append_images=images[1:],
-        duration=round(1000 / fps),
-        loop=0,
-    )
+    with replacing(path) as temporary:
+        images[0].save(
+            temporary,
+            save_all=True,
+            append_images=images[1:],
+            duration=round(1000 / fps),
+            loop=0,
+        )
     return path
 
 

@@ -870,7 +870,10 @@ class ClosedLoop(BatchedLoop):
             "K_od": self.K_od.tolist(),
             "K_op": self.K_op.tolist(),
             "disturbance": list(self.disturbance),
-            "torque_bound": self.torque_bound,
+            # JSON has no infinity: null is "unbounded" (Theorem 1's loop)
+            "torque_bound": None
+            if math.isinf(self.torque_bound)
+            else self.torque_bound,
         }
 
 

@@ -43,6 +43,7 @@ from funnelgrasp.plant.sensors import (
     default_sensors,
     noise_to_data,
 )
+from funnelgrasp.results import write_text
 from funnelgrasp.tasks import TaskLimits
 
 __all__ = [
@@ -205,5 +206,5 @@ def store_evidence(
     folder = folder or DATA_FOLDER
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"grasp-{label}.json"
-    path.write_text(json.dumps(_plain(record), indent=1, allow_nan=False) + "\n")
+    write_text(path, json.dumps(_plain(record), indent=1, allow_nan=False) + "\n")
     return path

@@ -10,6 +10,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from funnelgrasp.results import replacing
+
 __all__ = ["SimulationResult"]
 
 Array = npt.NDArray[np.float64]
@@ -106,7 +108,10 @@ class SimulationResult:
             "message": self.message,
             "config": self.config,
         }
-        np.savez_compressed(path, metadata=np.array(json.dumps(metadata)), **arrays)
+        with replacing(path) as temporary:
+            np.savez_compressed(
+                temporary, metadata=np.array(json.dumps(metadata)), **arrays
+            )
         return path
 
     @classmethod
