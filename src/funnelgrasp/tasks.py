@@ -26,6 +26,7 @@ from funnelgrasp.checks import (
     dataclass_to_data,
 )
 from funnelgrasp.plant import DiskObject, FingerModel, FingerParams, FingerPlant
+from funnelgrasp.plant.stability import ContactBounds, FastestMode, check_physics_dt
 from funnelgrasp.plant.system import contact_state
 
 __all__ = [
@@ -51,6 +52,7 @@ __all__ = [
     "VELOCITY_NAMES",
     "ObjectRanges",
     "TaskLimits",
+    "check_task_physics_dt",
     "closing_direction",
     "nominal_object",
     "object_material",
@@ -322,6 +324,43 @@ def object_material(
             slide_damping=pick(ranges.slide_damping),
         )
     return material
+
+
+def check_task_physics_dt(
+    physics_dt: float,
+    task: str,
+    params: FingerParams,
+    ranges: ObjectRanges,
+    limits: TaskLimits,
+) -> FastestMode:
+    """Refuse a ``physics_dt`` that cannot resolve the task's fastest mode.
+
+    The mode of the finger and of the stiffest contact the task's objects can
+    make: the largest stiffness and contact damping of ``ranges``, pressed to
+    the safety force (which ends the episode), against the lightest object on
+    the stiffest, most damped slide where the task may draw a movable one;
+    over the distal joint's range (:func:`~funnelgrasp.plant.stability.fastest_mode`).
+
+    Returns:
+        The limiting mode.
+
+    Raises:
+        ValueError: If ``physics_dt`` [s] is longer than the mode allows.
+    """
+    contact = None
+    if task != "free":
+        movable = task in ("manipulate", "full") or ranges.movable_probability > 0.0
+        contact = ContactBounds(
+            stiffness=ranges.contact_stiffness[1],
+            damping=ranges.contact_damping[1],
+            # the drawn objects keep DiskObject's exponent (object_material)
+            exponent=DiskObject.contact_exponent,
+            force=limits.safety_force,
+            mass=ranges.mass[0] if movable else math.inf,
+            slide_stiffness=ranges.slide_stiffness[1] if movable else 0.0,
+            slide_damping=ranges.slide_damping[1] if movable else 0.0,
+        )
+    return check_physics_dt(physics_dt, params, contact, limits.joint_limits[1])
 
 
 def _middle(bounds: tuple[float, float]) -> float:

@@ -1,6 +1,7 @@
 """What each task rewards, how its episodes end, and fixed objects."""
 
 import math
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -85,15 +86,17 @@ def test_episode_ends_when_contact_is_lost():
     assert info["time"] == pytest.approx(0.1, abs=0.02)
 
 
-def test_a_diverging_simulation_ends_with_a_flag_not_nan():
-    """Feather-light links stepped at 1 ms: RK4 is unstable, and the env says so."""
+def test_a_step_too_long_for_the_finger_is_refused_with_the_largest_that_would_do():
+    """Feather-light links stepped at 1 ms: RK4 would be unstable, so the env refuses."""
     params = FingerParams(m_p=1e-6, m_d=1e-6)
-    _, end, info = _episode(
-        "free", lambda k, o, i: 1.0, 0, params=params, physics_dt=1e-3
-    )
-    assert end == "diverged"
-    assert info["diverged"]
-    assert np.all(np.isfinite(info["q"]))
+    with pytest.raises(ValueError, match=r"physics_dt = 0.001 s is too long") as error:
+        gym.make("UnderactuatedFinger-v0", task="free", params=params, physics_dt=1e-3)
+    limit = float(re.search(r"needs physics_dt <= ([0-9.e+-]+) s", str(error.value))[1])
+    assert limit < 1e-3
+    # the step it names is accepted
+    gym.make(
+        "UnderactuatedFinger-v0", task="free", params=params, physics_dt=limit * 0.99
+    ).close()
 
 
 @pytest.mark.parametrize("task", ["stabilize", "manipulate"])

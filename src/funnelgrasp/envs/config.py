@@ -45,6 +45,7 @@ from funnelgrasp.tasks import (
     TASKS,
     ObjectRanges,
     TaskLimits,
+    check_task_physics_dt,
 )
 
 __all__ = [
@@ -149,7 +150,10 @@ class FingerEnvConfig:
         params: The finger; Table II by default. A mapping of
             :class:`~funnelgrasp.plant.FingerParams` fields is accepted.
         control_dt: Seconds per env step, in (0, inf) [s].
-        physics_dt: Largest RK4 substep, in [control_dt / 10 000, inf) [s].
+        physics_dt: Largest RK4 substep, in [control_dt / 10 000, max_dt] [s],
+            where ``max_dt`` is what the fastest mode of the finger and the
+            stiffest object of ``object_ranges`` allows
+            (:func:`~funnelgrasp.tasks.check_task_physics_dt`).
         observation_noise: Joint-angle noise: a preset name
             (:data:`NOISE_PRESETS`), a noise model, its mapping
             (``{"kind": "gaussian", "std": 5e-4}``, see
@@ -220,6 +224,9 @@ class FingerEnvConfig:
             )
         set_field(self, "control_dt", control_dt)
         set_field(self, "physics_dt", physics_dt)
+        check_task_physics_dt(
+            physics_dt, self.task, self.params, self.object_ranges, self.limits
+        )
         if not isinstance(self.observe_velocity, bool):
             raise TypeError(
                 f"observe_velocity must be a bool, got {self.observe_velocity!r}"
