@@ -29,6 +29,7 @@ from funnelgrasp.plant import (
     contact_state,
     kernel,
 )
+from funnelgrasp.plant.energy import action_energy
 from funnelgrasp.plant.sensors import NoiseStream, compile_sensors
 from funnelgrasp.tasks import (
     OBSERVATION_NAMES,
@@ -134,6 +135,7 @@ def _pack_config(config: FingerEnvConfig, substep: float, n_substeps: int) -> Ar
                 float(config.action_mode == "tendon"),
                 substep,
                 float(n_substeps),
+                _energy_floor(config),
             ],
         ]
     )
@@ -143,6 +145,16 @@ def _pack_config(config: FingerEnvConfig, substep: float, n_substeps: int) -> Ar
             f"reads {step_kernel.N_CONFIG}"
         )
     return packed
+
+
+def _energy_floor(config: FingerEnvConfig) -> float:
+    """The floor of the energy balance's scale [J]: the largest action's spring energy."""
+    tendon = config.action_mode == "tendon"
+    return action_energy(
+        config.params,
+        config.limits.tension_max if tendon else 0.0,
+        0.0 if tendon else config.limits.joint_torque_max,
+    )
 
 
 def _observation_bounds(config: FingerEnvConfig) -> tuple[Array, Array]:
@@ -368,6 +380,14 @@ class FingerBatch:
             self.applied_action[i] = 0.0
         step_kernel.measure(
             self.x, self.p, self.task_state, self.keys, self.packed_config, self.out
+        )
+        step_kernel.begin_balance(
+            self.x,
+            self.p,
+            self.task_state,
+            self.out,
+            self.packed_config,
+            np.asarray(indices, dtype=np.int64),
         )
         self._assemble_observation()
 

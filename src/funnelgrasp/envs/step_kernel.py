@@ -13,6 +13,7 @@ import numba
 import numpy as np
 
 from funnelgrasp.plant import kernel
+from funnelgrasp.plant.energy import ENERGY_TOLERANCE, input_work, stored_energy
 from funnelgrasp.plant.sensors import N_SENSOR_CONFIG, read_one
 from funnelgrasp.tasks import (
     OBS_FORCE,
@@ -30,6 +31,7 @@ __all__ = [
     "B_OBS_HIGH",
     "B_OBS_LOW",
     "C_DT",
+    "C_ENERGY_FLOOR",
     "C_LAST_PHASE",
     "C_LIMITS",
     "C_NOISE",
@@ -72,11 +74,17 @@ __all__ = [
     "R_LOST_CONTACT",
     "R_NONE",
     "R_SUCCESS",
+    "S_CREATED",
+    "S_CREATED_LOW",
     "S_DWELL",
+    "S_ENERGY",
+    "S_ENERGY_SCALE",
     "S_FORCE_REFERENCE",
     "S_LOST",
     "S_PEAK_FORCE",
     "S_PHASE",
+    "S_Q_D_START",
+    "S_Q_P_START",
     "S_SINE_PHASE",
     "S_STEPS",
     "S_TARGET",
@@ -89,6 +97,7 @@ __all__ = [
     "W_POSITION",
     "W_SUCCESS",
     "assemble_observation",
+    "begin_balance",
     "finish_one",
     "finish_step",
     "measure",
@@ -110,8 +119,14 @@ __all__ = [
     S_LOST,
     S_SINE_PHASE,
     S_STEPS,
-) = range(8)
-N_TASK_STATE = 8
+    S_ENERGY,
+    S_CREATED,
+    S_CREATED_LOW,
+    S_ENERGY_SCALE,
+    S_Q_P_START,
+    S_Q_D_START,
+) = range(14)
+N_TASK_STATE = 14
 # output columns: the kernel's contact outputs first, then these
 (O_Q_P, O_Q_D, O_FORCE, O_REWARD, O_REASON) = range(
     kernel.N_CONTACT_OUTPUTS, kernel.N_CONTACT_OUTPUTS + 5
@@ -140,10 +155,16 @@ C_LIMITS = N_SENSOR_CONFIG
     range(8)
 )
 C_WEIGHTS = C_LIMITS + 14
-(C_DT, C_LAST_PHASE, C_OBSERVE_VELOCITY, C_TENDON, C_SUBSTEP, C_N_SUBSTEPS) = range(
-    C_WEIGHTS + 8, C_WEIGHTS + 14
-)
-N_CONFIG = C_WEIGHTS + 14
+(
+    C_DT,
+    C_LAST_PHASE,
+    C_OBSERVE_VELOCITY,
+    C_TENDON,
+    C_SUBSTEP,
+    C_N_SUBSTEPS,
+    C_ENERGY_FLOOR,
+) = range(C_WEIGHTS + 8, C_WEIGHTS + 15)
+N_CONFIG = C_WEIGHTS + 15
 # rows of the bounds array: action low/high, observation low/high (zero-padded)
 (B_ACTION_LOW, B_ACTION_HIGH, B_OBS_LOW, B_OBS_HIGH) = range(4)
 # termination codes, in the order of TERMINATION_REASONS
@@ -193,6 +214,65 @@ def measure(x, p, task, keys, config, out):
     """:func:`measure_one` for every env."""
     for i in range(x.shape[0]):
         measure_one(x, p, task, keys, config, out, i)
+
+
+@numba.njit(cache=True, inline="always")
+def _record_balance(x, p, task, out, energy, i):
+    """Store env ``i``'s energy and joint angles: the next step's balance starts here."""
+    task[i, S_ENERGY] = energy
+    task[i, S_Q_P_START] = x[i, 0]
+    task[i, S_Q_D_START] = x[i, 1]
+
+
+@numba.njit(cache=True)
+def begin_balance(x, p, task, out, config, indices):
+    """Start the energy balance of the envs ``indices`` (after their reset's :func:`measure`)."""
+    for k in range(indices.shape[0]):
+        i = indices[k]
+        energy = stored_energy(x, p, out, i)
+        task[i, S_CREATED] = 0.0
+        task[i, S_CREATED_LOW] = 0.0
+        task[i, S_ENERGY_SCALE] = max(config[C_ENERGY_FLOOR], energy)
+        _record_balance(x, p, task, out, energy, i)
+
+
+@numba.njit(cache=True, inline="always")
+def _check_balance(x, p, status, applied, task, config, out, i):
+    """Flag env ``i`` as diverged if its step created energy (plant.energy).
+
+    ``S_CREATED`` accumulates the energy gained beyond the inputs' work since
+    the reset; ``S_CREATED_LOW`` is its lowest value before this step, so
+    their difference is the most gained over any stretch that ends now
+    (dissipation earlier in the episode cannot hide a gain later). It may not
+    exceed ``ENERGY_TOLERANCE`` of the episode's energy scale. A plant with
+    nothing to dissipate (no joint damping, no object) must also not lose
+    more than that: its balance is an equality.
+    """
+    if status[i] != kernel.STATUS_OK:
+        return
+    energy = stored_energy(x, p, out, i)
+    q_p0, q_d0 = task[i, S_Q_P_START], task[i, S_Q_D_START]
+    if config[C_TENDON] != 0.0:
+        work = input_work(q_p0, q_d0, x, applied[i, 0], 0.0, 0.0, p, i)
+    else:
+        work = input_work(q_p0, q_d0, x, 0.0, applied[i, 0], applied[i, 1], p, i)
+    created = task[i, S_CREATED] + (energy - task[i, S_ENERGY]) - work
+    low = task[i, S_CREATED_LOW]
+    scale = max(task[i, S_ENERGY_SCALE], energy)
+    row = i if p.shape[0] > 1 else 0
+    conservative = (
+        p[row, kernel.P_D_P] == 0.0
+        and p[row, kernel.P_D_D] == 0.0
+        and p[row, kernel.P_HAS_OBJECT] == 0.0
+    )
+    allowed = ENERGY_TOLERANCE * scale
+    # not (a <= b): a NaN energy fails too
+    if not (created - low <= allowed) or (conservative and not -created <= allowed):
+        status[i] = kernel.STATUS_DIVERGED
+    task[i, S_CREATED] = created
+    task[i, S_CREATED_LOW] = min(low, created)
+    task[i, S_ENERGY_SCALE] = scale
+    _record_balance(x, p, task, out, energy, i)
 
 
 @numba.njit(cache=True, inline="always")
@@ -341,6 +421,7 @@ def finish_one(x, p, status, applied, task, keys, config, bounds, out, terms, ob
     """After the physics, env ``i``: count the step, measure, score, observe."""
     task[i, S_STEPS] += 1.0
     measure_one(x, p, task, keys, config, out, i)
+    _check_balance(x, p, status, applied, task, config, out, i)
     effort = 0.0
     for k in range(applied.shape[1]):
         effort += (applied[i, k] / bounds[B_ACTION_HIGH, k]) ** 2
