@@ -44,10 +44,12 @@ __all__ = [
 
 #: Energy an episode may gain beyond its inputs' work over any stretch of it,
 #: as a fraction of its energy scale (the larger of the energy its largest
-#: action stores in the springs and the most it has held). RK4 at the default
-#: step keeps the balance to about 1e-8 of the scale per second and the contact
-#: events to about 1e-6 (tests/envs/test_divergence.py measures it); a
-#: step past its stability limit gains this in a few steps.
+#: action stores in the springs and the most it has held). At the default step
+#: an undamped finger keeps its balance to about 1e-8 of that per second
+#: (tests/sim/test_accuracy.py), and with the default damping no normal episode
+#: gains anything at all (tests/envs/test_divergence.py); a mode past RK4's
+#: stability limit gains this within a few of its e-folding times, before the
+#: state is far from the truth.
 ENERGY_TOLERANCE = 1e-3
 
 _inline = numba.njit(cache=True, fastmath=False, nogil=True, inline="always")
