@@ -38,7 +38,7 @@ def _balance(env, actions):
     ``gains``: the most energy gained beyond the inputs' work over any stretch,
     ``losses``: the most lost, both over the episode's energy scale.
     """
-    batch = env.unwrapped._batch
+    batch = env.unwrapped.batch
     config = env.unwrapped.config
     plant = FingerPlant(config.params)
     radii = config.params.tendon_jacobian
@@ -102,7 +102,7 @@ def test_the_spinning_finger_passes_the_step_check_and_diverges_as_diverged():
     reason, steps, gains, losses = _balance(env, actions)
     assert reason == "diverged"
     assert max(gains, losses) > ENERGY_TOLERANCE
-    assert np.all(np.isfinite(env.unwrapped._batch.x))
+    assert np.all(np.isfinite(env.unwrapped.batch.x))
     # a ten times shorter step follows the same actions without breaking the balance
     fine = gym.make(
         ENV_ID,
@@ -213,7 +213,7 @@ def test_the_physics_is_the_plain_kernels_bit_for_bit():
     env = gym.make(ENV_ID, task="full")
     env.action_space.seed(0)
     env.reset(seed=0)
-    batch = env.unwrapped._batch
+    batch = env.unwrapped.batch
     x = batch.x.copy()
     p = batch.p.copy()
     for _ in range(300):
