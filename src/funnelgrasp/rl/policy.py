@@ -13,7 +13,6 @@ runs the funnel supervisor.
 
 from __future__ import annotations
 
-import pickle
 import re
 from pathlib import Path
 from typing import Any
@@ -34,8 +33,10 @@ class SB3Policy:
 
     Args:
         model: The SB3 model (its action space is ``[-1, 1]``).
-        normalization: The training run's ``VecNormalize`` (statistics only;
-            ``None`` if the run did not normalise observations).
+        normalization: The training run's observation statistics
+            (:class:`~funnelgrasp.rl.normalization.NormalizationStats`, or
+            anything with ``VecNormalize``'s ``normalize_obs``; ``None`` if the
+            run did not normalise observations).
         action_low: Physical lower action bound (the env's ``action_space.low``).
         action_high: Physical upper action bound.
         task: The task the model was trained on.
@@ -87,15 +88,21 @@ class SB3Policy:
                 model files: ``model.zip`` or ``best_model.zip`` (the agent of
                 the best evaluation success), or a checkpoint
                 (``checkpoints/<algo>_<n>_steps.zip``). The normalisation saved with it
-                (``vecnormalize.pkl``, ``best_vecnormalize.pkl``) and the
-                run's ``config.yaml`` are read from beside it.
+                (``vecnormalize.json``, ``best_vecnormalize.json``,
+                ``checkpoints/<algo>_vecnormalize_<n>_steps.json``; plain data)
+                and the run's ``config.yaml`` are read from beside it. An
+                older run's ``.pkl`` statistics load with a
+                :class:`~funnelgrasp.rl.normalization.PickleWarning`.
+                The model zip is SB3's, which holds pickled objects: load
+                only agents from a source you trust.
             algo: The algorithm expected; the run's ``config.yaml`` says which
                 it is, and a mismatch is an error.
 
         Raises:
             FileNotFoundError: If the model, its normalisation or the run's
                 configuration is missing.
-            ValueError: If ``algo`` is not the run's algorithm.
+            ValueError: If ``algo`` is not the run's algorithm, or the
+                normalisation is of another number of observed values.
         """
         from stable_baselines3 import PPO, SAC
 
@@ -104,6 +111,14 @@ class SB3Policy:
         trained = _trained_algo(config, model_path, algo)
         model = {"ppo": PPO, "sac": SAC}[trained].load(model_path, device="cpu")
         normalization = _load_normalization(config, model_path, normalization_path)
+        if normalization is not None and normalization.shape != tuple(
+            model.observation_space.shape
+        ):
+            raise ValueError(
+                f"normalisation {normalization_path} must hold statistics of the "
+                f"model's {model.observation_space.shape} observations, got "
+                f"{normalization.shape}"
+            )
         env_kwargs = config["env_kwargs"]
         space = _checked_action_space(config, model, model_path)
         hold = int(config.get("action_repeat", 1))
@@ -175,6 +190,9 @@ class SB3Policy:
 def _run_files(path: Path) -> tuple[Path, Path, Path]:
     """The model, the run's ``config.yaml`` and the normalisation saved with the model.
 
+    The normalisation is the ``.json`` if there is one, else an older run's
+    ``.pkl`` (the ``.json``'s path if neither exists).
+
     Args:
         path: A ``funnelgrasp train`` output folder (its ``model.zip``) or a
             model file in one.
@@ -187,10 +205,12 @@ def _run_files(path: Path) -> tuple[Path, Path, Path]:
     config_path = folder / "config.yaml"
     checkpoint = re.fullmatch(r"(.+)_(\d+)_steps", model_path.stem)
     if checkpoint:  # SB3's CheckpointCallback names: <prefix>_vecnormalize_<n>_steps
-        name = f"{checkpoint[1]}_vecnormalize_{checkpoint[2]}_steps.pkl"
+        name = f"{checkpoint[1]}_vecnormalize_{checkpoint[2]}_steps"
     else:
-        name = model_path.stem.replace("model", "vecnormalize") + ".pkl"
-    normalization_path = folder / name
+        name = model_path.stem.replace("model", "vecnormalize")
+    normalization_path = folder / f"{name}.json"
+    if not normalization_path.is_file() and (folder / f"{name}.pkl").is_file():
+        normalization_path = folder / f"{name}.pkl"
     for needed in (model_path, config_path):
         if not needed.is_file():
             raise FileNotFoundError(
@@ -219,11 +239,13 @@ def _trained_algo(config: dict[str, Any], model_path: Path, algo: str | None) ->
 def _load_normalization(
     config: dict[str, Any], model_path: Path, normalization_path: Path
 ) -> Any | None:
-    """The run's ``VecNormalize`` statistics, or ``None`` if it did not normalise observations.
+    """The run's observation statistics, or ``None`` if it did not normalise observations.
 
     Raises:
         FileNotFoundError: If the run normalised but the statistics are missing.
     """
+    from funnelgrasp.rl.normalization import load_normalization
+
     if not config["normalize"].get("norm_obs", False):
         return None
     if not normalization_path.is_file():
@@ -231,9 +253,8 @@ def _load_normalization(
             f"model {model_path} needs the observation statistics saved with "
             f"it; {normalization_path} does not exist"
         )
-    # statistics only: VecNormalize unpickles without an env (load() needs one)
-    with open(normalization_path, "rb") as file:
-        return pickle.load(file)
+    # plain data; a .pkl (an older run's) loads with a PickleWarning
+    return load_normalization(normalization_path)
 
 
 def _checked_action_space(config: dict[str, Any], model: Any, model_path: Path) -> Any:
