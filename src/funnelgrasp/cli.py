@@ -226,7 +226,7 @@ def _train(args: argparse.Namespace) -> int:
     except ValueError as error:  # not KEY=VALUE, or a value YAML cannot read
         args.parser.error(str(error))
     config = config_from_args(TrainConfig, args, hyperparams=overrides)
-    record = train(config, args.out)
+    record = train(config, args.out, overwrite=args.overwrite, resume=args.resume)
     last = record["mean_return"][-1] if record["mean_return"] else None
     success = record["success_rate"][-1] if record["success_rate"] else None
     print(

@@ -58,11 +58,11 @@ def test_a_short_run_saves_model_normalisation_config_and_curve(tmp_path) -> Non
     assert main(argv) == 0
     for name in (
         "model.zip",
-        "vecnormalize.pkl",
+        "vecnormalize.json",
         "config.yaml",
         "evaluations.npz",
         "best_model.zip",
-        "best_vecnormalize.pkl",
+        "best_vecnormalize.json",
         "progress.csv",
     ):
         assert (tmp_path / name).stat().st_size > 0, name

@@ -8,16 +8,27 @@ default sensors) under the entry's ``vec_env_wrapper`` list and
 ``VecNormalize``, evaluates every ``eval_freq`` steps on environments seeded
 apart from the training ones, checkpoints, and writes to ``DIR``:
 
-- ``model.zip`` and ``vecnormalize.pkl`` (the observation statistics the
-  policy needs at evaluation): the agent at the end of training;
-- ``best_model.zip`` and ``best_vecnormalize.pkl``: the agent of the highest
+- ``model.zip`` and ``vecnormalize.json`` (the observation statistics the
+  policy needs at evaluation, plain data): the agent at the end of training;
+- ``best_model.zip`` and ``best_vecnormalize.json``: the agent of the highest
   evaluation success rate (the evaluation's seeds are not the training's nor
   those ``funnelgrasp evaluate`` uses by default);
 - ``config.yaml``: the resolved hyperparameters, the seed and the budget;
 - ``evaluations.npz`` (SB3's) and ``learning_curve.json``: timesteps, mean and
-  spread of the evaluation return, success rate, the best agent's step;
+  spread of the evaluation return, success rate, the best agent's step,
+  rewritten after each evaluation (``finished`` once training ends);
 - ``progress.csv``: SB3's training log (losses, entropy, rollout returns);
-- ``checkpoints/``; TensorBoard logs if asked.
+- ``checkpoints/`` (every ``checkpoints`` steps, and on Ctrl-C): each a
+  complete agent, ``<algo>_<steps>_steps.zip`` with its
+  ``<algo>_vecnormalize_<steps>_steps.json`` and the run's ``config.yaml``,
+  the newest with SAC's replay buffer; TensorBoard logs if asked.
+
+``DIR`` must be new or empty unless ``overwrite`` (it holds a training run and
+nothing else) or ``resume`` (its run goes on from its newest checkpoint, with
+the same configuration). Each file is written to a temporary name and renamed,
+so it is the old one or the whole new one. Ctrl-C stops training at the next
+step, saves the agent as a checkpoint and raises
+:class:`~funnelgrasp.results.Interrupted`, whose line says what was kept.
 
 The env always runs at its 1 ms step, as in the evaluation.
 :class:`~funnelgrasp.rl.rate.ActionRepeatVecEnv` trains an agent that acts
@@ -29,9 +40,17 @@ that commands a rate of tension; ``config.yaml`` records them as
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import csv
 import json
+import os
+import re
+import signal
+import tempfile
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
@@ -44,13 +63,17 @@ from funnelgrasp.checks import check_seed
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
 from funnelgrasp.progress import enabled as progress_enabled
+from funnelgrasp.results import Interrupted, prepare_output, write_json, write_text
 from funnelgrasp.tasks import TASK_IDS
 
 __all__ = [
     "ALGOS",
+    "RUN_FILES",
     "TRAINABLE_TASKS",
+    "Checkpoint",
     "TrainConfig",
     "check_env_kwargs",
+    "last_checkpoint",
     "load_hyperparams",
     "make_vec_env",
     "train",
@@ -174,10 +197,13 @@ class TrainConfig:
             that every run, however short, evaluates about ten times and
             writes ``best_model.zip``).
         eval_episodes: Episodes per evaluation.
-        checkpoints: Save a checkpoint every this many steps (0: none):
+        checkpoints: Save a checkpoint every this many steps (0: none; one
+            is saved on Ctrl-C whatever this is):
             ``checkpoints/<algo>_<steps>_steps.zip`` with its normalisation
-            (``<algo>_vecnormalize_<steps>_steps.pkl``, SB3's names) and the
-            run's ``config.yaml`` beside it, so ``evaluate --model`` loads it.
+            (``<algo>_vecnormalize_<steps>_steps.json``, SB3's names but
+            plain data) and the run's ``config.yaml`` beside it, so
+            ``evaluate --model`` loads it; the newest also keeps SAC's replay
+            buffer (``<algo>_replay_buffer_<steps>_steps.pkl``) to resume.
         tensorboard: Folder for TensorBoard logs, or ``None``.
         progress: Show SB3's progress bar.
         hyperparams: Overrides of the YAML entry, RL Zoo's ``--hyperparams``:
@@ -408,15 +434,27 @@ def _resolve_setup(config: TrainConfig) -> _TrainingSetup:
     )
 
 
-def _training_envs(config: TrainConfig, setup: _TrainingSetup) -> tuple[Any, Any]:
-    """The normalised training VecEnv and the evaluation one (frozen statistics, seeded apart)."""
+def _training_envs(
+    config: TrainConfig, setup: _TrainingSetup, start: Checkpoint | None = None
+) -> tuple[Any, Any]:
+    """The normalised training VecEnv and the evaluation one (frozen statistics, seeded apart).
+
+    A resumed run's training environments normalise with the checkpoint's
+    statistics (still updated) and start new episodes: environment ``i`` is
+    seeded ``seed + steps + i``, ``steps`` the checkpoint's.
+    """
     from stable_baselines3.common.vec_env import VecNormalize
 
+    from funnelgrasp.rl.normalization import load_normalization, to_vec_normalize
+
     wrappers = {"vec_env_wrapper": setup.vec_env_wrapper}
-    venv = VecNormalize(
-        make_vec_env(setup.env_kwargs, setup.n_envs, config.seed, **wrappers),
-        **setup.normalize,
-    )
+    seed = config.seed + (0 if start is None else start.timesteps)
+    base = make_vec_env(setup.env_kwargs, setup.n_envs, seed, **wrappers)
+    if start is None:
+        venv = VecNormalize(base, **setup.normalize)
+    else:
+        stats = load_normalization(start.normalization)
+        venv = to_vec_normalize(stats, base, training=True)
     eval_seed = config.seed + EVAL_SEED_OFFSET
     eval_env = VecNormalize(
         make_vec_env(setup.env_kwargs, config.eval_episodes, eval_seed, **wrappers),
@@ -448,8 +486,15 @@ def _make_model(config: TrainConfig, setup: _TrainingSetup, venv: Any) -> Any:
             f"--hyperparams), got {unknown}"
         )
     try:
+        # a copy: SB3 adds to the mappings it is given (policy_kwargs.use_sde),
+        # and config.yaml is to hold the entry as resolved
         return algo(
-            setup.policy, venv, seed=config.seed, device="cpu", verbose=0, **hyper
+            setup.policy,
+            venv,
+            seed=config.seed,
+            device="cpu",
+            verbose=0,
+            **copy.deepcopy(hyper),
         )
     except (TypeError, ValueError, AssertionError) as error:  # SB3's own checks
         given = ", ".join(f"{k}={v!r}" for k, v in config.hyperparams.items())
@@ -459,6 +504,28 @@ def _make_model(config: TrainConfig, setup: _TrainingSetup, venv: Any) -> Any:
         ) from error
 
 
+def _resumed_model(config: TrainConfig, venv: Any, start: Checkpoint) -> Any:
+    """The checkpoint's agent on ``venv``, its replay buffer loaded, reseeded for the rest.
+
+    Raises:
+        ValueError: If the checkpoint's step count is not its name's.
+    """
+    from stable_baselines3 import PPO, SAC
+
+    algo = {"ppo": PPO, "sac": SAC}[config.algo]
+    model = algo.load(start.model, env=venv, device="cpu")
+    if model.num_timesteps != start.timesteps:
+        raise ValueError(
+            f"checkpoint {start.model} must hold the agent at {start.timesteps} "
+            f"steps (its name), got {model.num_timesteps}"
+        )
+    if start.replay_buffer is not None:
+        model.load_replay_buffer(start.replay_buffer)
+    # new random streams from here on, the same for every resume of this checkpoint
+    model.set_random_seed(config.seed + start.timesteps)
+    return model
+
+
 def evaluation_interval(eval_freq: int | None, timesteps: int) -> int:
     """Steps between evaluations: ``eval_freq``, or a tenth of ``timesteps`` (≤ :data:`EVAL_FREQ`)."""
     if eval_freq is not None:
@@ -466,37 +533,465 @@ def evaluation_interval(eval_freq: int | None, timesteps: int) -> int:
     return max(1, min(EVAL_FREQ, timesteps // 10))
 
 
+#: what a training run writes in its folder (an earlier run's, refused without
+#: ``overwrite`` or ``resume``); the ``.pkl`` statistics are an older run's
+RUN_FILES = (
+    "config.yaml",
+    "model.zip",
+    "vecnormalize.json",
+    "best_model.zip",
+    "best_vecnormalize.json",
+    "evaluations.npz",
+    "learning_curve.json",
+    "progress.csv",
+    "checkpoints",
+    "vecnormalize.pkl",
+    "best_vecnormalize.pkl",
+)
+#: the algorithms whose checkpoints keep a replay buffer (to resume off-policy)
+REPLAY_BUFFER_ALGOS = ("sac",)
+#: ``config.yaml``'s entries a resumed run may change: they change no number of
+#: the run, only what it shows and where its TensorBoard logs go
+RESUME_MAY_CHANGE = ("run.progress", "run.tensorboard")
+#: SB3's evaluation log, written under this name and then renamed (SB3's
+#: ``np.savez`` adds the ``.npz``): a reader never sees half of it
+_EVALUATIONS_WRITING = ".evaluations.tmp"
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A checkpoint's files: a complete agent, and what a resumed run needs.
+
+    Attributes:
+        timesteps: The agent's steps (all environments together).
+        model: ``checkpoints/<algo>_<steps>_steps.zip``.
+        normalization: ``checkpoints/<algo>_vecnormalize_<steps>_steps.json``.
+        replay_buffer: ``checkpoints/<algo>_replay_buffer_<steps>_steps.pkl``
+            for an off-policy algorithm (SAC), else ``None``.
+    """
+
+    timesteps: int
+    model: Path
+    normalization: Path
+    replay_buffer: Path | None
+
+    @classmethod
+    def at(cls, folder: Path, algo: str, timesteps: int) -> Checkpoint:
+        """The files of the checkpoint at ``timesteps`` in ``folder`` (SB3's names)."""
+        replay = folder / f"{algo}_replay_buffer_{timesteps}_steps.pkl"
+        return cls(
+            timesteps,
+            folder / f"{algo}_{timesteps}_steps.zip",
+            folder / f"{algo}_vecnormalize_{timesteps}_steps.json",
+            replay if algo in REPLAY_BUFFER_ALGOS else None,
+        )
+
+    @property
+    def complete(self) -> bool:
+        """Whether every file is there (the model is written last)."""
+        needed = [self.model, self.normalization, self.replay_buffer]
+        return all(path.is_file() for path in needed if path is not None)
+
+
+def last_checkpoint(out: str | Path, algo: str) -> Checkpoint | None:
+    """The complete checkpoint of the most steps in ``out/checkpoints``, or ``None``."""
+    folder = Path(out) / "checkpoints"
+    steps = []
+    for path in folder.glob(f"{algo}_*_steps.zip"):
+        match = re.fullmatch(rf"{re.escape(algo)}_(\d+)_steps", path.stem)
+        if match:
+            steps.append(int(match[1]))
+    for timesteps in sorted(steps, reverse=True):
+        checkpoint = Checkpoint.at(folder, algo, timesteps)
+        if checkpoint.complete:
+            return checkpoint
+    return None
+
+
+def _writing(name: str) -> bool:
+    """Whether ``name`` is a file a run was writing when it was stopped (a temporary)."""
+    return name.startswith(".") and ".tmp" in name
+
+
+def _listed(names: list[str], most: int = 4) -> str:
+    shown = ", ".join(names[:most])
+    return shown + (f" and {len(names) - most} more" if len(names) > most else "")
+
+
+def _differences(stored: Any, current: Any, prefix: str = "") -> list[str]:
+    """The dotted keys whose values differ, each with both values."""
+    if isinstance(stored, dict) and isinstance(current, dict):
+        found = []
+        for key in [*stored, *(k for k in current if k not in stored)]:
+            dotted = f"{prefix}{key}"
+            if dotted in RESUME_MAY_CHANGE:
+                continue
+            found += _differences(
+                stored.get(key), current.get(key), prefix=f"{dotted}."
+            )
+        return found
+    if stored != current:
+        return [f"{prefix[:-1]} ({stored!r} in the run, {current!r} now)"]
+    return []
+
+
+def _check_out(
+    out: Path,
+    config: TrainConfig,
+    resolved: dict[str, Any],
+    overwrite: bool,
+    resume: bool,
+) -> Checkpoint | None:
+    """Check ``out`` before any work: the checkpoint to resume from, or ``None`` to start.
+
+    ``out`` must be missing or empty, unless ``overwrite`` (it holds a training
+    run's files and nothing else; they are removed later) or ``resume`` (it
+    holds a run of the same configuration, unfinished, with a checkpoint).
+    Nothing is written or removed here.
+
+    Raises:
+        ValueError: If both are asked, or the run to resume has another
+            configuration (the message names each difference).
+        FileExistsError: If ``out`` is a file, is not empty and neither is
+            asked, holds files a training run does not write, or holds a
+            finished run to resume.
+        FileNotFoundError: If the run to resume has no configuration or no
+            complete checkpoint.
+    """
+    if overwrite and resume:
+        raise ValueError("overwrite and resume exclude each other: ask for one")
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"out must be a folder, got {str(out)!r} (a file)")
+    names = sorted(path.name for path in out.iterdir()) if out.is_dir() else []
+    if not names:
+        return None
+    if not (overwrite or resume):
+        raise FileExistsError(
+            f"out must be a new or empty folder, got {str(out)!r}, which holds "
+            f"{_listed(names)}: --resume to continue the training run it holds, "
+            "--overwrite to replace it, or another --out"
+        )
+    foreign = [name for name in names if name not in RUN_FILES and not _writing(name)]
+    if foreign:  # the shipped agents' funnel evidence, another run's folders
+        raise FileExistsError(
+            f"out must hold a training run and nothing else to be "
+            f"{'resumed' if resume else 'overwritten'}, got {str(out)!r}, which "
+            f"also holds {_listed(foreign)}: move them, or another --out"
+        )
+    if overwrite:
+        return None
+    stored_path = out / "config.yaml"
+    if not stored_path.is_file():
+        raise FileNotFoundError(
+            f"--resume needs the run's config.yaml in {str(out)!r}; it has none "
+            "(--overwrite to start again)"
+        )
+    stored = yaml.safe_load(stored_path.read_text())
+    current = yaml.safe_load(yaml.safe_dump(resolved, sort_keys=False))  # as read back
+    different = _differences(stored, current)
+    if different:
+        raise ValueError(
+            f"--resume must continue the same training, but {stored_path} differs "
+            f"in {'; '.join(different)}: the run's arguments, or --overwrite to "
+            "start again"
+        )
+    curve = _read_curve(out)
+    if (out / "model.zip").is_file() and curve.get("finished", True):
+        raise FileExistsError(
+            f"{str(out)!r} holds a finished run ({stored['timesteps']} steps): "
+            "nothing to resume; --overwrite to train again, or another --out"
+        )
+    checkpoint = last_checkpoint(out, config.algo)
+    if checkpoint is None:
+        raise FileNotFoundError(
+            f"--resume needs a complete checkpoint in {str(out / 'checkpoints')!r} "
+            "(saved every --checkpoints N steps and on Ctrl-C), found none: "
+            "--overwrite to start again"
+        )
+    return checkpoint
+
+
+def _read_curve(out: Path) -> dict[str, Any]:
+    """``learning_curve.json``'s record, or an empty one."""
+    path = out / "learning_curve.json"
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError:  # written atomically: not ours, or damaged
+        return {}
+
+
+def _save_atomic(save: Callable[[Path], Any], path: Path) -> Path:
+    """Have ``save`` write a temporary file beside ``path``, then rename it to ``path``.
+
+    The temporary keeps ``path``'s suffix: SB3 adds its own otherwise.
+    """
+    handle, name = tempfile.mkstemp(
+        dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}"
+    )
+    os.close(handle)
+    temporary = Path(name)
+    try:
+        save(temporary)
+        os.replace(temporary, path)
+    except BaseException:  # Ctrl-C included: leave no temporary behind
+        with contextlib.suppress(OSError):
+            temporary.unlink()
+        raise
+    return path
+
+
+def _save_agent(model: Any, model_path: Path, normalization_path: Path) -> None:
+    """The model and its observation statistics (JSON), each written atomically."""
+    from funnelgrasp.rl.normalization import save_normalization
+
+    # the statistics first: a model is never on disk without its own beside it
+    # but for the instant between the two renames
+    save_normalization(normalization_path, model.get_vec_normalize_env())
+    _save_atomic(model.save, model_path)
+
+
+class _Interrupt:
+    """Ctrl-C during training asks it to stop at the next step; a second one stops at once.
+
+    Training stopped so keeps a consistent agent (not one halfway through a
+    gradient step) and its statistics, which are then saved as a checkpoint.
+    Installed in the main thread only (Python delivers signals there).
+    """
+
+    def __init__(self) -> None:
+        """Not asked yet."""
+        self.asked = False
+        self._previous: Any = None
+        self._installed = False
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.asked:
+            raise KeyboardInterrupt
+        self.asked = True
+
+    def __enter__(self) -> _Interrupt:
+        """Catch Ctrl-C."""
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+            self._installed = True
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """Let Ctrl-C interrupt again."""
+        if self._installed:
+            previous = self._previous
+            signal.signal(
+                signal.SIGINT,
+                signal.default_int_handler if previous is None else previous,
+            )
+
+
+class _Run:
+    """One training's folder: its checkpoints, its best agent, its learning curve.
+
+    Args:
+        out: The folder.
+        config: The run's options.
+        resolved: What ``config.yaml`` holds.
+        start: The checkpoint it resumes from, or ``None``.
+    """
+
+    def __init__(
+        self,
+        out: Path,
+        config: TrainConfig,
+        resolved: dict[str, Any],
+        start: Checkpoint | None,
+    ) -> None:
+        """Read what a resumed run keeps: the best agent's record and the earlier sessions."""
+        self.out = out
+        self.config = config
+        self.resolved = resolved
+        self.budget = int(resolved["timesteps"])
+        self.begin = 0 if start is None else start.timesteps
+        self.started = time.perf_counter()
+        stored = _read_curve(out) if start is not None else {}
+        # the time and steps of the sessions before the checkpoint (a session
+        # stopped after it, by a kill, counts up to the checkpoint only)
+        self.sessions = [
+            {**session, "to": min(session["to"], self.begin)}
+            for session in stored.get("sessions", [])
+            if session["from"] < self.begin
+        ]
+        self.best_record: dict[str, Any] = dict(stored.get("best") or {})
+        self.best: tuple[float, float] | None = (
+            None
+            if not self.best_record
+            else (self.best_record["success_rate"], self.best_record["mean_return"])
+        )
+
+    @property
+    def checkpoints(self) -> Path:
+        """``out/checkpoints``."""
+        return self.out / "checkpoints"
+
+    def save_checkpoint(self, model: Any) -> Checkpoint:
+        """The agent as it is, complete: model, statistics, config, replay buffer (SAC).
+
+        Only the newest checkpoint keeps a replay buffer (it may be large, and
+        only a resume reads it); every checkpoint stays a loadable agent.
+        """
+        self.checkpoints.mkdir(exist_ok=True)
+        config_path = self.checkpoints / "config.yaml"
+        if not config_path.is_file():
+            write_text(config_path, yaml.safe_dump(self.resolved, sort_keys=False))
+        checkpoint = Checkpoint.at(
+            self.checkpoints, self.config.algo, int(model.num_timesteps)
+        )
+        if checkpoint.replay_buffer is not None:
+            _save_atomic(model.save_replay_buffer, checkpoint.replay_buffer)
+        _save_agent(model, checkpoint.model, checkpoint.normalization)  # the model last
+        for older in self.checkpoints.glob(f"{self.config.algo}_replay_buffer_*.pkl"):
+            if older != checkpoint.replay_buffer:
+                older.unlink()
+        return checkpoint
+
+    def drop_replay_buffers(self) -> None:
+        """Remove the checkpoints' replay buffers: a finished run is not resumed."""
+        for path in self.checkpoints.glob(f"{self.config.algo}_replay_buffer_*.pkl"):
+            path.unlink()
+
+    def after_evaluation(self, model: Any, evaluation: Any) -> None:
+        """Publish SB3's evaluation log, keep the best agent, write the curve so far."""
+        written = self.out / f"{_EVALUATIONS_WRITING}.npz"
+        if written.is_file():
+            os.replace(written, self.out / "evaluations.npz")
+        successes = evaluation.evaluations_successes
+        score = (
+            float(np.mean(successes[-1])) if successes else 0.0,
+            float(evaluation.last_mean_reward),
+        )
+        if self.best is None or score > self.best:
+            self.best = score
+            self.best_record = {
+                "timesteps": int(model.num_timesteps),
+                "success_rate": score[0],
+                "mean_return": score[1],
+            }
+            _save_agent(
+                model, self.out / "best_model.zip", self.out / "best_vecnormalize.json"
+            )
+        self.write_curve(evaluation, int(model.num_timesteps), finished=False)
+
+    def write_curve(
+        self, evaluation: Any, trained: int, finished: bool
+    ) -> dict[str, Any]:
+        """``learning_curve.json``: the evaluations, the best agent, the time; what it holds."""
+        sessions = [
+            *self.sessions,
+            {
+                "from": self.begin,
+                "to": trained,
+                "seconds": time.perf_counter() - self.started,
+            },
+        ]
+        seconds = sum(session["seconds"] for session in sessions)
+        steps = sum(session["to"] - session["from"] for session in sessions)
+        record = {
+            **_learning_curve(evaluation),
+            "best": self.best_record,
+            "seconds": seconds,
+            "timesteps": self.budget,
+            "trained_timesteps": trained,
+            "steps_per_second": steps / seconds if seconds > 0 else 0.0,
+            "finished": finished,
+            "sessions": sessions,
+            "config": self.resolved,
+        }
+        write_json(self.out / "learning_curve.json", record)
+        return record
+
+
+def _learning_curve(evaluation: Any) -> dict[str, list[float]]:
+    """The evaluations so far: timesteps, mean and spread of the return, success rate."""
+    results = [np.asarray(r, dtype=np.float64) for r in evaluation.evaluations_results]
+    return {
+        "eval_timesteps": [int(t) for t in evaluation.evaluations_timesteps],
+        "mean_return": [float(r.mean()) for r in results],
+        "std_return": [float(r.std()) for r in results],
+        "success_rate": [float(np.mean(s)) for s in evaluation.evaluations_successes],
+    }
+
+
 def _callbacks(
-    config: TrainConfig, setup: _TrainingSetup, eval_env: Any, best: Any, out: Path
-) -> list[Any]:
-    """The evaluation callback (``best`` after each evaluation) and the checkpoints if asked."""
-    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+    config: TrainConfig,
+    setup: _TrainingSetup,
+    eval_env: Any,
+    run: _Run,
+    interrupt: _Interrupt,
+) -> tuple[list[Any], Any]:
+    """The evaluation callback, the checkpoints if asked, the stop on Ctrl-C; and the evaluation.
+
+    A resumed run's callbacks count from its checkpoint (evaluations and
+    checkpoints fall on the steps they would have) and its evaluation
+    callback holds the earlier evaluations up to the checkpoint.
+    """
+    from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
     n_envs = setup.n_envs
+    calls_before = run.begin // n_envs
 
-    callbacks: list[Any] = [
-        EvalCallback(
-            eval_env,
-            n_eval_episodes=config.eval_episodes,
-            eval_freq=max(
-                1, evaluation_interval(config.eval_freq, setup.timesteps) // n_envs
-            ),
-            log_path=str(out),
-            deterministic=True,
-            verbose=0,
-            callback_after_eval=best,
-        )
-    ]
+    class AfterEvaluation(BaseCallback):
+        def _on_step(self) -> bool:
+            run.after_evaluation(self.model, self.parent)
+            return True
+
+    class Checkpoints(BaseCallback):
+        def __init__(self, every: int) -> None:
+            super().__init__()
+            self.every = every
+
+        def _on_step(self) -> bool:
+            if self.n_calls % self.every == 0:
+                run.save_checkpoint(self.model)
+            return True
+
+    class StopWhenAsked(BaseCallback):
+        def _on_step(self) -> bool:
+            return not interrupt.asked
+
+    evaluation = EvalCallback(
+        eval_env,
+        n_eval_episodes=config.eval_episodes,
+        eval_freq=max(
+            1, evaluation_interval(config.eval_freq, setup.timesteps) // n_envs
+        ),
+        log_path=str(run.out),
+        deterministic=True,
+        verbose=0,
+        callback_after_eval=AfterEvaluation(),
+    )
+    evaluation.log_path = str(run.out / _EVALUATIONS_WRITING)  # renamed once written
+    _restore_evaluations(evaluation, run.out / "evaluations.npz", run.begin)
+    callbacks: list[Any] = [evaluation]
     if config.checkpoints:
-        callbacks.append(
-            CheckpointCallback(
-                max(1, config.checkpoints // n_envs),
-                str(out / "checkpoints"),
-                name_prefix=config.algo,
-                save_vecnormalize=True,
-            )
-        )
-    return callbacks
+        callbacks.append(Checkpoints(max(1, config.checkpoints // n_envs)))
+    callbacks.append(
+        StopWhenAsked()
+    )  # last: this step's evaluation and checkpoint first
+    for callback in callbacks:
+        callback.n_calls = calls_before
+    return callbacks, evaluation
+
+
+def _restore_evaluations(evaluation: Any, path: Path, until: int) -> None:
+    """Give SB3's evaluation callback the evaluations in ``path`` up to step ``until``."""
+    if until == 0 or not path.is_file():
+        return
+    with np.load(path) as data:
+        keep = data["timesteps"] <= until
+        evaluation.evaluations_timesteps = data["timesteps"][keep].tolist()
+        evaluation.evaluations_results = data["results"][keep].tolist()
+        evaluation.evaluations_length = data["ep_lengths"][keep].tolist()
+        if "successes" in data.files and data["successes"].size:
+            evaluation.evaluations_successes = data["successes"][keep].tolist()
 
 
 def _resolved_config(config: TrainConfig, setup: _TrainingSetup) -> dict[str, Any]:
@@ -522,122 +1017,155 @@ def _resolved_config(config: TrainConfig, setup: _TrainingSetup) -> dict[str, An
     }
 
 
-def train(config: TrainConfig, out: str | Path) -> dict[str, Any]:
+def train(
+    config: TrainConfig,
+    out: str | Path,
+    *,
+    overwrite: bool = False,
+    resume: bool = False,
+) -> dict[str, Any]:
     """Train, save the model, its normalisation, the resolved config and the learning curve.
+
+    Args:
+        config: The run.
+        out: Its folder: missing or empty, unless ``overwrite`` or ``resume``.
+        overwrite: Replace the training run ``out`` holds (only a run's files:
+            a folder that holds others is refused).
+        resume: Continue the unfinished run ``out`` holds, of the same
+            configuration, from its newest complete checkpoint: its agent,
+            statistics and replay buffer (SAC), the step count going on, the
+            best agent and the learning curve kept. Its environments start
+            new episodes, so it is reproducible from the checkpoint, not
+            equal to the run uninterrupted. An empty ``out`` starts a run.
 
     Returns:
         The learning curve and the run's record (what ``learning_curve.json`` holds).
+
+    Raises:
+        FileExistsError, FileNotFoundError, ValueError: If ``out`` is refused
+            (see the arguments), before any work.
+        funnelgrasp.results.Interrupted: On Ctrl-C, once the agent as it was
+            is saved as a checkpoint; the message says what was kept and how
+            to go on.
     """
     import torch
 
     out = Path(out)
     setup = _resolve_setup(config)
+    resolved = _resolved_config(config, setup)
+    start = _check_out(out, config, resolved, overwrite, resume)
     torch.set_num_threads(1)  # same numbers on any machine with the same seed
-    venv, eval_env = _training_envs(config, setup)
-    model = _make_model(config, setup, venv)  # refuses bad values before any output
-    out.mkdir(parents=True, exist_ok=True)
-    model.set_logger(_logger(out, config.tensorboard))
-    best = _best_by_success(out)
-    callbacks = _callbacks(config, setup, eval_env, best, out)
+    venv, eval_env = _training_envs(config, setup, start)
+    if start is None:  # refuses bad values before any output
+        model = _make_model(config, setup, venv)
+    else:
+        model = _resumed_model(config, venv, start)
+    prepare_output(out, RUN_FILES, overwrite=overwrite, resume=resume)
+    for name in os.listdir(out):  # a stopped run's temporaries
+        if _writing(name):
+            (out / name).unlink()
+    model.set_logger(_logger(out, config.tensorboard, start))
+    run = _Run(out, config, resolved, start)
     # written first: the best agent and the checkpoints are usable while
     # training goes on (a checkpoint's folder has the run's config too)
-    resolved = _resolved_config(config, setup)
-    (out / "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
+    write_text(out / "config.yaml", yaml.safe_dump(resolved, sort_keys=False))
     if config.checkpoints:
-        (out / "checkpoints").mkdir(exist_ok=True)
-        (out / "checkpoints" / "config.yaml").write_text(
-            yaml.safe_dump(resolved, sort_keys=False)
+        run.checkpoints.mkdir(exist_ok=True)
+        write_text(
+            run.checkpoints / "config.yaml", yaml.safe_dump(resolved, sort_keys=False)
         )
-    timesteps = setup.timesteps
-    started = time.perf_counter()
     shown = config.progress and progress_enabled()  # a terminal, and not turned off
-    model.learn(timesteps, callback=callbacks, progress_bar=shown)
-    seconds = time.perf_counter() - started
-    model.save(out / "model.zip")
-    venv.save(str(out / "vecnormalize.pkl"))
-    curve = _learning_curve(out / "evaluations.npz")
-    record = {
-        **curve,
-        "best": best.record,
-        "seconds": seconds,
-        "timesteps": timesteps,
-        "steps_per_second": timesteps / seconds,
-        "config": resolved,
-    }
-    (out / "learning_curve.json").write_text(
-        json.dumps(record, indent=2, allow_nan=False)
+    remaining = max(0, setup.timesteps - int(model.num_timesteps))
+    try:
+        with _Interrupt() as interrupt:
+            callbacks, evaluation = _callbacks(config, setup, eval_env, run, interrupt)
+            model.learn(
+                remaining,
+                callback=callbacks,
+                progress_bar=shown,
+                reset_num_timesteps=start is None,
+            )
+        if interrupt.asked:
+            raise _stopped(run, model, evaluation)
+        _save_agent(model, out / "model.zip", out / "vecnormalize.json")
+        run.drop_replay_buffers()
+        return run.write_curve(evaluation, int(model.num_timesteps), finished=True)
+    except KeyboardInterrupt:  # a second Ctrl-C: stopped at once, saving nothing more
+        kept = last_checkpoint(out, config.algo)
+        raise Interrupted(
+            f"stopped at once at {model.num_timesteps} of {setup.timesteps} steps, "
+            "nothing more saved; "
+            + (
+                f"the newest checkpoint is {kept.model} ({kept.timesteps} steps): "
+                "the same command with --resume goes on from it"
+                if kept is not None
+                else "no checkpoint to resume from: the same command with "
+                "--overwrite starts again"
+            )
+        ) from None
+    finally:
+        venv.close()
+        eval_env.close()
+
+
+def _stopped(run: _Run, model: Any, evaluation: Any) -> Interrupted:
+    """Save the agent of a run stopped by Ctrl-C as a checkpoint; the line saying so."""
+    checkpoint = run.save_checkpoint(model)
+    record = run.write_curve(evaluation, checkpoint.timesteps, finished=False)
+    beside = "statistics, replay buffer" if checkpoint.replay_buffer else "statistics"
+    best = record["best"]
+    best_text = (
+        f", the best agent so far ({best['success_rate']:.0%} success at "
+        f"{best['timesteps']} steps) in {run.out / 'best_model.zip'}"
+        if best
+        else ""
     )
-    venv.close()
-    eval_env.close()
-    return record
+    return Interrupted(
+        f"stopped by Ctrl-C at {checkpoint.timesteps} of {run.budget} steps: kept "
+        f"the agent as {checkpoint.model} (its {beside} and config beside it; "
+        f"evaluate --model loads it){best_text} and the learning curve in "
+        f"{run.out / 'learning_curve.json'}; the same command with --resume goes on "
+        "from there"
+    )
 
 
-def _logger(out: Path, tensorboard: str | None) -> Any:
-    """SB3's training log: ``progress.csv`` in ``out``, TensorBoard if asked."""
+def _logger(out: Path, tensorboard: str | None, start: Checkpoint | None) -> Any:
+    """SB3's training log: ``progress.csv`` in ``out``, TensorBoard if asked.
+
+    A resumed run's ``progress.csv`` keeps the rows up to its checkpoint and
+    goes on after them.
+    """
     from stable_baselines3.common.logger import Logger, make_output_format
 
-    formats = [make_output_format("csv", str(out))]
+    path = out / "progress.csv"
+    earlier = (
+        path.read_text().splitlines(keepends=True)
+        if start is not None and path.is_file()
+        else []
+    )
+    csv_format = make_output_format("csv", str(out))  # opens progress.csv anew
+    if earlier:
+        keys = next(csv.reader([earlier[0]]))
+        rows = [
+            line
+            for line in earlier[1:]
+            if line.endswith("\n") and _row_step(keys, line) <= start.timesteps
+        ]
+        csv_format.file.write(earlier[0] + "".join(rows))
+        csv_format.file.flush()
+        csv_format.keys = keys  # SB3 adds a key it meets later to every row
+    formats = [csv_format]
     if tensorboard is not None:
         formats.append(make_output_format("tensorboard", tensorboard))
     return Logger(str(out), formats)
 
 
-def _best_by_success(out: Path) -> Any:
-    """A callback for after each evaluation: keep the agent with the best evaluation success.
-
-    SB3's own best model is the best mean return; with a failure penalty ten
-    times a phase's bonus, the best return can be an agent that never tries.
-    This keeps ``best_model.zip`` and ``best_vecnormalize.pkl`` (the
-    statistics at that moment) of the highest success rate, the higher
-    return breaking ties.
-    """
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class BestBySuccess(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.best: tuple[float, float] | None = None
-            self.record: dict[str, float] = {}
-
-        def _on_step(self) -> bool:
-            evaluation = self.parent
-            successes = evaluation.evaluations_successes
-            score = (
-                float(np.mean(successes[-1])) if successes else 0.0,
-                float(evaluation.last_mean_reward),
-            )
-            if self.best is None or score > self.best:
-                self.best = score
-                self.record = {
-                    "timesteps": int(self.num_timesteps),
-                    "success_rate": score[0],
-                    "mean_return": score[1],
-                }
-                self.model.save(out / "best_model.zip")
-                normalization = self.model.get_vec_normalize_env()
-                if normalization is not None:
-                    normalization.save(str(out / "best_vecnormalize.pkl"))
-            return True
-
-    return BestBySuccess()
-
-
-def _learning_curve(path: Path) -> dict[str, list[float]]:
-    """SB3's ``evaluations.npz`` as lists: timesteps, mean and spread of the return, success."""
-    if not path.exists():
-        return {
-            "eval_timesteps": [],
-            "mean_return": [],
-            "std_return": [],
-            "success_rate": [],
-        }
-    data = np.load(path)
-    successes = data["successes"] if "successes" in data.files else None
-    return {
-        "eval_timesteps": data["timesteps"].astype(int).tolist(),
-        "mean_return": data["results"].mean(axis=1).tolist(),
-        "std_return": data["results"].std(axis=1).tolist(),
-        "success_rate": []
-        if successes is None or successes.size == 0
-        else successes.mean(axis=1).tolist(),
-    }
+def _row_step(keys: list[str], line: str) -> float:
+    """The ``time/total_timesteps`` of a ``progress.csv`` row (0 if it has none)."""
+    if "time/total_timesteps" not in keys:
+        return 0.0
+    values = next(csv.reader([line]))
+    try:
+        return float(values[keys.index("time/total_timesteps")])
+    except (IndexError, ValueError):
+        return 0.0
