@@ -1061,9 +1061,10 @@ def train(
     else:
         model = _resumed_model(config, venv, start)
     prepare_output(out, RUN_FILES, overwrite=overwrite, resume=resume)
-    for name in os.listdir(out):  # a stopped run's temporaries
-        if _writing(name):
-            (out / name).unlink()
+    for folder in (out, out / "checkpoints"):  # a killed run's temporaries
+        for path in folder.glob(".*") if folder.is_dir() else []:
+            if path.is_file() and _writing(path.name):
+                path.unlink()
     model.set_logger(_logger(out, config.tensorboard, start))
     run = _Run(out, config, resolved, start)
     # written first: the best agent and the checkpoints are usable while
