@@ -1,8 +1,9 @@
 """Write ``data/shipped_actions.json``: the shipped agents' actions on fixed observations.
 
-Run once, with the shipped agents' SB3 pickles (``*vecnormalize.pkl``) still in
-``policies/``: each agent normalises the same fixed observations with its
-pickled ``VecNormalize`` and acts deterministically. ``test_normalization.py``
+It was run once, before the shipped agents' SB3 pickles (``*vecnormalize.pkl``)
+were converted to JSON and removed from ``policies/`` (they are in the git
+history): each agent normalised the same fixed observations with its pickled
+``VecNormalize`` and acted deterministically. ``test_normalization.py``
 checks that the converted JSON statistics give the same normalised
 observations, bit for bit, and the same actions.
 

@@ -7,6 +7,8 @@
   env's 1 ms step and a tension-rate integrator, as VecEnv wrappers.
 - :mod:`.policy`: :class:`SB3Policy`, a trained agent acting on the single env in
   physical units, with the same repeat and integrator (what the evaluation runs).
+- :mod:`.normalization`: the observation statistics as plain JSON, to and from
+  SB3's ``VecNormalize`` (no pickle is loaded but an older run's, with a warning).
 
 :class:`SB3Policy` is imported on first use, so that reading a configuration
 (:class:`TrainConfig`) does not import Stable-Baselines3 and torch.
