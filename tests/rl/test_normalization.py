@@ -145,3 +145,25 @@ def test_a_shipped_agent_acts_as_it_did_with_its_pickle(agent) -> None:
     np.testing.assert_array_equal(normalized, np.float32(recorded["normalized"]))
     actions, _ = policy.model.predict(normalized, deterministic=True)
     np.testing.assert_allclose(actions, recorded["actions"], rtol=0, atol=1e-6)
+
+
+def test_an_older_run_with_pickled_statistics_loads_with_a_warning(tmp_path) -> None:
+    """A run saved before the JSON statistics: its .pkl is read, and the user told."""
+    import shutil
+
+    shipped = POLICIES / "ppo-approach"
+    for name in ("best_model.zip", "config.yaml"):
+        shutil.copy(shipped / name, tmp_path / name)
+    stats = load_normalization(shipped / "best_vecnormalize.json")
+    to_vec_normalize(stats, _venv()).save(str(tmp_path / "best_vecnormalize.pkl"))
+    with pytest.warns(PickleWarning, match="best_vecnormalize.pkl is a pickle"):
+        policy = SB3Policy.load(tmp_path / "best_model.zip")
+    obs = _fixed_observations(stats.shape)
+    np.testing.assert_array_equal(
+        policy.normalization.normalize_obs(obs), stats.normalize_obs(obs)
+    )
+    # the JSON, once beside it, is read instead: no pickle is loaded
+    save_normalization(tmp_path / "best_vecnormalize.json", stats)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PickleWarning)
+        SB3Policy.load(tmp_path / "best_model.zip")
