@@ -13,9 +13,14 @@ from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = [
+    "check_array",
+    "check_bool",
     "check_finite",
+    "check_finite_rows",
+    "check_integer",
     "check_interval",
     "check_nonnegative",
     "check_positive",
@@ -109,6 +114,7 @@ def check_interval(
     unit: str,
     floor: float = -math.inf,
     strict: bool = False,
+    ceiling: float = math.inf,
 ) -> tuple[float, float]:
     """Return ``(low, high)`` as floats or raise ``ValueError`` unless it is an interval.
 
@@ -118,23 +124,147 @@ def check_interval(
         unit: Its unit.
         floor: The smallest value ``low`` may take.
         strict: Require ``low < high`` (else ``low <= high``).
+        ceiling: The largest value ``high`` may take.
 
     Raises:
         ValueError: Unless ``value`` is two finite real numbers, ordered, with
-            ``low >= floor``.
+            ``low >= floor`` and ``high <= ceiling``.
     """
     order = "<" if strict else "<="
     bound = "" if math.isinf(floor) else f" and low >= {floor:g}"
+    if not math.isinf(ceiling):
+        bound += f" and high <= {ceiling:g}"
     expected = f"a finite (low, high) with low {order} high{bound}"
     try:
         low, high = value  # type: ignore[misc]
         low = _check(name, low, unit, expected, lambda v: v >= floor)
-        high = _check(name, high, unit, expected, lambda v: True)
+        high = _check(name, high, unit, expected, lambda v: v <= ceiling)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be {expected} [{unit}], got {value!r}") from None
     if not (low < high if strict else low <= high):
         raise ValueError(f"{name} must be {expected} [{unit}], got {value!r}")
     return low, high
+
+
+def check_bool(name: str, value: object) -> bool:
+    """Return ``value`` as a ``bool`` or raise ``TypeError`` unless it is one.
+
+    NumPy's ``np.bool_`` counts; ``0``, ``1``, ``"no"`` and ``None`` do not
+    (``bool("no")`` is ``True``: a flag given as text would mean its opposite).
+
+    Raises:
+        TypeError: If ``value`` is not a ``bool`` or ``np.bool_``.
+    """
+    if not isinstance(value, bool | np.bool_):
+        raise TypeError(f"{name} must be a bool (True or False), got {value!r}")
+    return bool(value)
+
+
+def check_integer(
+    name: str, value: object, unit: str, low: int = 1, high: int | None = None
+) -> int:
+    """Return ``value`` as an int or raise ``ValueError`` unless it is a whole number in range.
+
+    NumPy integers count; booleans and whole floats (``3.0``) do not.
+
+    Args:
+        name: Name of the argument, used in the message.
+        value: The value received.
+        unit: Its unit (``"steps"``, ``"px"``, ...).
+        low: The smallest value allowed.
+        high: The largest value allowed (``None``: no bound).
+
+    Raises:
+        ValueError: If ``value`` is not an integer in ``[low, high]``.
+    """
+    whole = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if not (whole and low <= int(value) and (high is None or int(value) <= high)):
+        span = f"[{low}, inf)" if high is None else f"[{low}, {high}]"
+        raise ValueError(f"{name} must be an integer in {span} [{unit}], got {value!r}")
+    return int(value)
+
+
+def check_array(
+    name: str, value: object, shape: tuple[int, ...], unit: str
+) -> npt.NDArray[np.float64]:
+    """Return ``value`` as a float64 array of exactly ``shape``, or raise.
+
+    The shape must match, not merely the size: a transposed batch of actions
+    holds as many numbers as the right one and would give them to the wrong
+    envs. Finiteness is left to the caller (:func:`check_finite_rows` says
+    which rows fail).
+
+    Args:
+        name: Name of the argument, used in the message.
+        value: An array or nested sequence of real numbers.
+        shape: The shape it must have.
+        unit: Its unit.
+
+    Raises:
+        TypeError: If ``value`` is not numbers (strings, booleans, complex or
+            arbitrary objects, ragged sequences).
+        ValueError: If its shape is not ``shape``; the message gives both shapes.
+    """
+    if isinstance(value, np.ndarray) and value.dtype == np.float64:
+        array = value  # the hot path: the envs' own batches
+    else:
+        try:
+            array = np.asarray(value)
+        except (TypeError, ValueError):  # ragged sequences
+            array = None
+        if array is not None and array.dtype.kind == "O":
+            # numbers as Python objects (Decimal, Fraction): each must be one, or
+            # None would pass as NaN
+            real = all(
+                isinstance(v, numbers.Real) and not isinstance(v, bool | np.bool_)
+                for v in array.flat
+            )
+            array = array.astype(np.float64) if real else None
+        if array is None or array.dtype.kind not in "iuf":
+            raise TypeError(
+                f"{name} must be an array of real numbers [{unit}] of shape {shape}, "
+                f"got {_describe(value)}"
+            )
+        array = array.astype(np.float64, copy=False)
+    if array.shape != shape:
+        raise ValueError(
+            f"{name} must have shape {shape} [{unit}], got shape {array.shape}"
+        )
+    return array
+
+
+def check_finite_rows(
+    name: str, array: npt.NDArray[np.float64], unit: str, rows: str = "envs"
+) -> None:
+    """Raise ``ValueError`` naming the rows of ``array`` that hold a NaN or infinity.
+
+    Args:
+        name: Name of the argument, used in the message.
+        array: A 2-D array, one row per env (or per whatever ``rows`` says).
+        unit: Its unit.
+        rows: What a row is, for the message.
+
+    Raises:
+        ValueError: If any entry is not finite; the message lists the rows'
+            indices (the first ten) and the first rows' values, not the whole
+            batch.
+    """
+    bad = np.flatnonzero(~np.isfinite(array).reshape(len(array), -1).all(axis=1))
+    if bad.size == 0:
+        return
+    shown = bad[:10].tolist()
+    more = f" and {bad.size - 10} more" if bad.size > 10 else ""
+    values = array[bad[:3]].tolist()
+    raise ValueError(
+        f"{name} must be finite [{unit}]; the rows of {rows} {shown}{more} are not "
+        f"({bad.size} of {len(array)}): {values}{' ...' if bad.size > 3 else ''}"
+    )
+
+
+def _describe(value: object) -> str:
+    """A short account of a value for a message: its repr, or its type if long."""
+    text = repr(value)
+    return text if len(text) <= 80 else f"a {type(value).__name__}"
 
 
 def _tuples(value: Any) -> Any:

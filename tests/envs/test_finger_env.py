@@ -168,7 +168,8 @@ def test_noise_is_what_was_asked_for():
     [
         ([np.nan], r"action must be finite \[N\]"),
         ([np.inf], "action must be finite"),
-        ([1.0, 2.0], r"action must have shape \(1, 1\)"),
+        ([1.0, 2.0], r"action must have shape \(1,\) \[N\], got shape \(2,\)"),
+        ([[1.0]], r"action must have shape \(1,\) \[N\], got shape \(1, 1\)"),
     ],
 )
 def test_bad_actions_raise(action, match):
@@ -223,7 +224,7 @@ def test_bad_keywords_raise(kwargs, error, match):
         (
             {"q": [3.0, 0.0]},
             ValueError,
-            r"reset option 'q'\[0\] must be in \[-0.6, 2.6\] rad",
+            r"reset option 'q'\[0\] must be in \[-0.6, 2.6\] \[rad\], got 3.0",
         ),
         (
             {"qdot": [np.nan, 0]},
@@ -235,7 +236,7 @@ def test_bad_keywords_raise(kwargs, error, match):
         (
             {"force_reference": -1},
             ValueError,
-            r"'force_reference' must be in \[0.0, 5.0\] N",
+            r"reset option 'force_reference' must be in \[0, 5\] \[N\], got -1",
         ),
     ],
 )
@@ -344,7 +345,9 @@ def test_render_returns_frames():
     assert first.dtype == np.uint8
     assert first.shape == (400, 400, 3)
     for _ in range(300):
-        env.step(np.array([3.0], dtype=np.float32))
+        *_, terminated, _, _ = env.step(np.array([3.0], dtype=np.float32))
+        if terminated:  # stepping on would need a reset first
+            break
     later = env.render()
     assert (
         np.abs(later.astype(int) - first.astype(int)).sum() > 1000
@@ -412,3 +415,55 @@ def test_single_and_batched_info_agree():
     assert tuple(k for k in single if k.startswith("reward_")) == REWARD_TERMS
     for key, value in single.items():
         np.testing.assert_array_equal(np.asarray(value), np.asarray(batched[key][0]))
+
+
+def test_stepping_a_terminated_episode_needs_a_reset():
+    from gymnasium.error import ResetNeeded
+
+    from funnelgrasp.envs import UnderactuatedFingerEnv
+
+    env = UnderactuatedFingerEnv(task="approach")  # no OrderEnforcing wrapper
+    with pytest.raises(ResetNeeded, match=r"before calling reset\(\)"):
+        env.step(np.array([1.0]))
+    env.reset(seed=0)
+    for _ in range(2000):  # full tension slams the fingertip into the object
+        *_, terminated, _, info = env.step(np.array([10.0]))
+        if terminated:
+            break
+    assert terminated
+    reason = info["termination_reason"]
+    with pytest.raises(
+        ResetNeeded, match=rf"after the episode terminated \({reason}\)"
+    ):
+        env.step(np.array([0.0]))
+    env.reset()
+    env.step(np.array([0.0]))  # a new episode steps again
+
+
+@pytest.mark.parametrize(
+    ("call", "error", "match"),
+    [
+        (
+            lambda env: env.step(object()),
+            TypeError,
+            r"^action must be an array of real",
+        ),
+        (lambda env: env.step("2.0"), TypeError, r"^action must be an array of real"),
+        (lambda env: env.step(2.0), ValueError, r"^action must have shape \(1,\)"),
+        (lambda env: env.reset(seed=-1), ValueError, r"^seed must be a whole number"),
+        (lambda env: env.reset(seed=1.5), ValueError, r"^seed must be a whole number"),
+        (lambda env: env.reset(options=5), TypeError, r"^reset's options must be None"),
+        (
+            lambda env: env.reset(options={"qdot": [60.0, 0.0]}),
+            ValueError,
+            r"^reset option 'qdot'\[0\] must be in \[-50, 50\] \[rad/s\]",
+        ),
+    ],
+)
+def test_bad_calls_raise_named_errors(call, error, match):
+    from funnelgrasp.envs import UnderactuatedFingerEnv
+
+    env = UnderactuatedFingerEnv(task="approach")
+    env.reset(seed=0)
+    with pytest.raises(error, match=match):
+        call(env)

@@ -1,8 +1,11 @@
 """The native vector env against N single envs, and the SB3 VecEnv over the same engine."""
 
+import re
+
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.error import ResetNeeded
 from gymnasium.vector import AutoresetMode
 
 import funnelgrasp  # noqa: F401  (registers the ids)
@@ -119,7 +122,7 @@ def test_vector_env_disabled_autoreset_waits_for_a_masked_reset():
     for _ in range(3):
         *_, truncated, _ = venv.step(np.ones((2, 1), dtype=np.float32))
     assert truncated.all()
-    with pytest.raises(RuntimeError, match=r"DISABLED and the envs \[0, 1\] ended"):
+    with pytest.raises(ResetNeeded, match=r"DISABLED and the envs \[0, 1\] ended"):
         venv.step(np.ones((2, 1), dtype=np.float32))
     venv.reset(options={"reset_mask": np.array([True, True])})
     venv.step(np.ones((2, 1), dtype=np.float32))
@@ -144,7 +147,7 @@ def test_vector_env_reset_mask_and_seeds():
     np.testing.assert_array_equal(first, again)
     obs, _ = venv.reset(options={"reset_mask": np.array([False, True, False])})
     np.testing.assert_array_equal(obs[0], first[0])
-    with pytest.raises(ValueError, match="num_envs must be a positive integer"):
+    with pytest.raises(ValueError, match=r"num_envs must be an integer in \[1, inf\)"):
         UnderactuatedFingerVectorEnv(num_envs=0)
     with pytest.raises(
         ValueError, match=r"reset_mask must be a bool array of shape \(3,\)"
@@ -262,3 +265,95 @@ def test_ppo_trains_on_the_batched_env():
     model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1, seed=0)
     model.learn(64)
     assert model.num_timesteps >= 64
+
+
+def _vector_env_in(mode: str, waiting: bool) -> UnderactuatedFingerVectorEnv:
+    """3 joint-torque fingers; with ``waiting``, env 1 has ended and awaits its reset."""
+    venv = UnderactuatedFingerVectorEnv(
+        num_envs=3,
+        task="free",
+        action_mode="joint_torque",
+        max_episode_steps=2,
+        autoreset_mode=mode,
+    )
+    venv.reset(seed=0)
+    if waiting:
+        venv.step(np.zeros((3, 2)))
+        venv.reset(options={"reset_mask": np.array([True, False, True])})
+        venv.step(np.zeros((3, 2)))  # env 1's second step: it is truncated
+        if mode == "DISABLED":  # the others must not wait too
+            venv.reset(options={"reset_mask": np.array([True, False, True])})
+    return venv
+
+
+@pytest.mark.parametrize(
+    ("mode", "waiting"),
+    [
+        ("NEXT_STEP", False),
+        ("NEXT_STEP", True),
+        ("SAME_STEP", False),
+        ("DISABLED", False),
+        ("DISABLED", True),  # the shape is checked before the missing reset
+    ],
+)
+@pytest.mark.parametrize("shape", [(2, 3), (6,), (1, 6), (3, 2, 1), (8, 1), (1, 1), ()])
+def test_vector_env_refuses_actions_of_another_shape(mode, waiting, shape):
+    venv = _vector_env_in(mode, waiting)
+    before = venv.batch.x.copy()
+    with pytest.raises(
+        ValueError,
+        match=rf"^actions must have shape \(3, 2\) \[N·m\], got shape {re.escape(str(shape))}$",
+    ):
+        venv.step(np.zeros(shape))
+    np.testing.assert_array_equal(venv.batch.x, before)  # nothing stepped
+
+
+def test_a_transposed_batch_is_not_given_to_the_wrong_envs():
+    venv = _vector_env_in("NEXT_STEP", False)
+    torques = np.array([[0.1, -0.1], [0.0, 0.2], [-0.2, 0.05]])
+    with pytest.raises(ValueError, match=r"got shape \(2, 3\)"):
+        venv.step(torques.T)
+    *_, info = venv.step(torques)
+    np.testing.assert_array_equal(info["action"], torques)
+
+
+@pytest.mark.parametrize("mode", ["NEXT_STEP", "SAME_STEP", "DISABLED"])
+def test_a_non_finite_action_names_its_envs(mode):
+    venv = _vector_env_in(mode, False)
+    actions = np.zeros((3, 2))
+    actions[1, 0], actions[2, 1] = np.nan, -np.inf
+    with pytest.raises(
+        ValueError, match=r"^actions must be finite \[N·m\]; the rows of envs \[1, 2\] "
+    ) as error:
+        venv.step(actions)
+    assert "0.0, 0.0" not in str(error.value)  # env 0's row is not printed
+
+
+@pytest.mark.parametrize("bad", [object(), "1.0", [[True, False]] * 3, None])
+def test_vector_env_refuses_actions_that_are_not_numbers(bad):
+    venv = _vector_env_in("NEXT_STEP", False)
+    with pytest.raises(TypeError, match=r"^actions must be an array of real numbers"):
+        venv.step(bad)
+
+
+@pytest.mark.parametrize("normalize", [False, True])
+def test_sb3_vec_env_refuses_actions_of_another_shape(normalize):
+    venv = FingerSB3VecEnv(
+        num_envs=3, task="free", action_mode="joint_torque", normalize_actions=normalize
+    )
+    venv.reset()
+    unit = "-" if normalize else "N·m"
+    for shape in [(2, 3), (6,), (3, 2, 1)]:
+        with pytest.raises(
+            ValueError,
+            match=rf"^actions must have shape \(3, 2\) \[{unit}\], got shape "
+            + re.escape(str(shape)),
+        ):
+            venv.step_async(np.zeros(shape))
+    actions = np.zeros((3, 2))
+    actions[0, 1] = np.nan
+    venv.step_async(actions)
+    with pytest.raises(ValueError, match=r"^actions must be finite .*envs \[0\]"):
+        venv.step_wait()
+    with pytest.raises(TypeError, match="normalize_actions must be a bool"):
+        FingerSB3VecEnv(num_envs=1, normalize_actions="no")

@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 from gymnasium.utils import seeding
 
+from funnelgrasp.checks import check_array, check_finite_rows, check_range
 from funnelgrasp.envs import step_kernel
 from funnelgrasp.envs.config import FingerEnvConfig
 from funnelgrasp.envs.episodes import Episode, sample_episode
@@ -87,6 +88,21 @@ _TASK_OPTIONS = {
     "manipulate": ("q", "qdot", "object", "force_reference", "target"),
     "full": _RESET_OPTIONS,
 }
+
+
+def reset_options(options: object) -> dict[str, Any]:
+    """``reset``'s ``options`` as a fresh ``dict`` (``None``: no options).
+
+    Raises:
+        TypeError: If ``options`` is neither ``None`` nor a mapping.
+    """
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise TypeError(
+            f"reset's options must be None or a mapping of option names, got {options!r}"
+        )
+    return dict(options)
 
 
 def _joint_option(name: str, value: Any) -> Array:
@@ -234,6 +250,8 @@ class FingerBatch:
         self.action_low = self._action_low.astype(np.float32)
         self.action_high = self._action_high.astype(np.float32)
         self.applied_action = np.zeros((n, self.action_low.shape[0]))
+        #: the actions' unit, for messages
+        self.action_unit = "N" if self.action_mode == "tendon" else "N·m"
         self._bounds = np.zeros((4, max(self.observation_low.size, 2)))
         for row, values in (
             (step_kernel.B_ACTION_LOW, self._action_low),
@@ -247,7 +265,7 @@ class FingerBatch:
 
     # ------------------------------------------------------------------ reset
     def _parse_options(self, options: Mapping[str, Any] | None) -> dict[str, Any]:
-        options = dict(options or {})
+        options = reset_options(options)
         allowed = _TASK_OPTIONS[self.task]
         for key in options:
             if key not in _RESET_OPTIONS:
@@ -263,34 +281,31 @@ class FingerBatch:
         if "q" in options:
             q = _joint_option("q", options["q"])
             for j, (lo, hi) in enumerate(self.limits.joint_limits):
-                if not lo <= q[j] <= hi:
-                    raise ValueError(
-                        f"reset option 'q'[{j}] must be in [{lo}, {hi}] rad, got {q[j]!r}"
-                    )
+                check_range(f"reset option 'q'[{j}]", float(q[j]), "rad", lo, hi)
             parsed["q"] = q
         if "qdot" in options:
-            parsed["qdot"] = _joint_option("qdot", options["qdot"])
+            qdot = _joint_option("qdot", options["qdot"])
+            for j in range(2):  # the observation's bound (observe_velocity)
+                check_range(
+                    f"reset option 'qdot'[{j}]",
+                    float(qdot[j]),
+                    "rad/s",
+                    -VELOCITY_BOUND,
+                    VELOCITY_BOUND,
+                )
+            parsed["qdot"] = qdot
         if "object" in options:
             parsed["object"] = self._object_option(options["object"])
+        # the observation's bounds on the references: what is set is what is seen
         bounds = {
             "force_reference": ("N", 0.0, self.limits.safety_force),
             "target": ("m", -TARGET_BOUND, TARGET_BOUND),
         }
         for key, (unit, lo, hi) in bounds.items():
             if key in options:
-                value = options[key]
-                number = (
-                    float(value)
-                    if isinstance(value, int | float | np.number)
-                    else math.nan
+                parsed[key] = check_range(
+                    f"reset option {key!r}", options[key], unit, lo, hi
                 )
-                if isinstance(value, bool) or not (
-                    math.isfinite(number) and lo <= number <= hi
-                ):
-                    raise ValueError(
-                        f"reset option {key!r} must be in [{lo}, {hi}] {unit}, got {value!r}"
-                    )
-                parsed[key] = number
         return parsed
 
     def _object_option(self, obj: Any) -> DiskObject:
@@ -386,20 +401,21 @@ class FingerBatch:
             )
 
     # ------------------------------------------------------------------- step
-    def advance(self, action: npt.ArrayLike) -> None:
+    def advance(self, action: npt.ArrayLike, name: str = "action") -> None:
         """Advance every env one control period (results in :attr:`out` and friends).
 
+        Args:
+            action: One row per env, of shape ``(num_envs, action size)``
+                exactly (an array of the right size but another shape is
+                refused: reshaped, its numbers would go to the wrong envs).
+            name: The argument's name in the caller, for the messages.
+
         Raises:
-            ValueError: On an action of the wrong shape or a NaN or infinite value.
+            TypeError: On an action that is not an array of real numbers.
+            ValueError: On an action of the wrong shape, or a NaN or infinite
+                value (the message names the envs whose rows hold one).
         """
-        if not (isinstance(action, np.ndarray) and action.dtype == np.float64):
-            action = np.asarray(action, dtype=np.float64)
-        if action.shape != self.applied_action.shape:
-            if action.size != self.applied_action.size:
-                raise ValueError(
-                    f"action must have shape {self.applied_action.shape}, got {action.shape!r}"
-                )
-            action = action.reshape(self.applied_action.shape)
+        action = check_array(name, action, self.applied_action.shape, self.action_unit)
         step = step_kernel.step_parallel if self._threaded else step_kernel.step_serial
         ok = step(
             action,
@@ -416,23 +432,23 @@ class FingerBatch:
             self.terms,
             self._obs,
         )
-        if not ok:
-            unit = "N" if self.action_mode == "tendon" else "N·m"
-            raise ValueError(f"action must be finite [{unit}], got {action!r}")
+        if not ok:  # the kernel found a NaN or infinity and changed nothing
+            check_finite_rows(name, action, self.action_unit)
 
     def step(
-        self, action: npt.ArrayLike
+        self, action: npt.ArrayLike, name: str = "action"
     ) -> tuple[npt.NDArray[np.float32], Array, np.ndarray, np.ndarray]:
-        """Advance every env one control period.
+        """Advance every env one control period (``name``: the action's, for messages).
 
         Returns:
             ``(obs, reward, terminated, truncated)``, batched; :meth:`info`
             gives the matching ``info`` arrays.
 
         Raises:
+            TypeError: On an action that is not an array of real numbers.
             ValueError: On an action of the wrong shape or a NaN or infinite value.
         """
-        self.advance(action)
+        self.advance(action, name)
         reward = self.out[:, step_kernel.O_REWARD].copy()
         terminated = self.out[:, step_kernel.O_REASON] != 0.0
         if self.max_episode_steps is None:

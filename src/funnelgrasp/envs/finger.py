@@ -8,7 +8,9 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 
+from funnelgrasp.checks import check_array, check_integer, check_seed
 from funnelgrasp.envs.config import RENDER_MODES, FingerEnvConfig, PlainDataSpec
 from funnelgrasp.envs.core import FingerBatch
 from funnelgrasp.envs.step_kernel import O_REASON, O_REWARD
@@ -21,10 +23,21 @@ def make_batch(
 ) -> FingerBatch:
     """Check the env keyword arguments (:class:`FingerEnvConfig`) and build the batched engine.
 
+    Args:
+        num_envs: Batch size, a positive integer.
+        max_episode_steps: Truncate after this many steps, a positive integer,
+            or ``None`` (never).
+        **kwargs: The env's keyword arguments.
+
     Raises:
         TypeError: On an unknown keyword or an argument of the wrong type.
         ValueError: On an argument out of range.
     """
+    num_envs = check_integer("num_envs", num_envs, "envs")
+    if max_episode_steps is not None:
+        max_episode_steps = check_integer(
+            "max_episode_steps", max_episode_steps, "steps"
+        )
     return FingerBatch(
         num_envs, FingerEnvConfig.from_kwargs(**kwargs), max_episode_steps
     )
@@ -236,7 +249,9 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
         }
         self._frames: list[npt.NDArray[np.uint8]] = []
         self._window = None
-        self._has_reset = False
+        # None while an episode runs; "" before the first reset, else why the
+        # last episode terminated
+        self._ended: str | None = ""
 
     @property
     def config(self) -> FingerEnvConfig:
@@ -256,10 +271,20 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[npt.NDArray[np.float32], dict[str, Any]]:
-        """Start an episode: draw the object and start state from ``np_random``."""
+        """Start an episode: draw the object and start state from ``np_random``.
+
+        Raises:
+            ValueError: On a seed that is not a whole number in ``[0, 2**63)``
+                or a bad option (named, with its range and unit).
+            TypeError: On ``options`` that are not a mapping, or an option of
+                the wrong type.
+        """
+        if seed is not None:
+            check_seed("seed", seed)
         super().reset(seed=seed)
+        self._ended = ""  # until the new episode is set up: a failed reset ends the old
         self._batch.reset([0], [self.np_random], options)
-        self._has_reset = True
+        self._ended = None
         if self.render_mode == "human":
             self.render()
         elif self.render_mode == "rgb_array_list":
@@ -269,24 +294,45 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
     def step(
         self, action: npt.ArrayLike
     ) -> tuple[npt.NDArray[np.float32], float, bool, bool, dict[str, Any]]:
-        """Hold ``action`` for ``control_dt`` seconds."""
-        assert self._has_reset, "Call reset before using step method."
+        """Hold ``action`` for ``control_dt`` seconds.
+
+        Args:
+            action: An array of the action space's shape exactly, ``(1,)`` or
+                ``(2,)`` (as ``action_space.contains`` asks; a bare number is
+                not one).
+
+        Raises:
+            gymnasium.error.ResetNeeded: Before the first :meth:`reset`, or
+                after a step that terminated the episode (Gymnasium leaves
+                such a step undefined; here it is refused, rather than repeat
+                the last step's reward forever).
+            TypeError: On an action that is not an array of real numbers.
+            ValueError: On an action of another shape, or a NaN or infinite one.
+        """
+        if self._ended is not None:
+            raise ResetNeeded(
+                f"Cannot call step() after the episode terminated ({self._ended}): "
+                "call reset() first"
+                if self._ended
+                else "Cannot call step() before calling reset()"
+            )
         batch = self._batch
-        batch.advance(np.asarray(action, dtype=np.float64).reshape(1, -1))
+        action = check_array(
+            "action", action, self.action_space.shape, batch.action_unit
+        )
+        batch.advance(action.reshape(1, -1))
         out = batch.out[0]
         on_frame = batch.steps_of(0) % self._frame_every == 0
         if self.render_mode == "human" and on_frame:
             self.render()
         elif self.render_mode == "rgb_array_list" and (on_frame or out[O_REASON]):
             self._frames.append(batch.frame(0, self.render_size))  # and the last
+        info = batch.info_of(0)
+        terminated = bool(out[O_REASON] != 0.0)
+        if terminated:
+            self._ended = info["termination_reason"]
         # truncation is Gymnasium's TimeLimit's job for the single env
-        return (
-            batch.observation_row(0),
-            float(out[O_REWARD]),
-            bool(out[O_REASON] != 0.0),
-            False,
-            batch.info_of(0),
-        )
+        return batch.observation_row(0), float(out[O_REWARD]), terminated, False, info
 
     def render(
         self,

@@ -26,6 +26,7 @@ from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
+from funnelgrasp.checks import check_array, check_bool, check_integer
 from funnelgrasp.envs.config import plain_kwargs
 from funnelgrasp.envs.finger import make_batch
 from funnelgrasp.envs.vector import seeds_for
@@ -61,21 +62,28 @@ class FingerSB3VecEnv(VecEnv):
         normalize_actions: bool = False,
         **kwargs: Any,
     ) -> None:
-        """Build the batch."""
-        self.batch = make_batch(int(num_envs), max_episode_steps, **kwargs)
+        """Build the batch.
+
+        Raises:
+            TypeError: On an unknown keyword or an argument of the wrong type
+                (``normalize_actions`` must be a bool).
+            ValueError: On an argument out of range (named, with its range).
+        """
+        num_envs = check_integer("num_envs", num_envs, "envs")
+        self.normalize_actions = check_bool("normalize_actions", normalize_actions)
+        self.batch = make_batch(num_envs, max_episode_steps, **kwargs)
         self.render_mode = self.batch.config.render_mode
         self.render_size = self.batch.config.render_size
-        self.normalize_actions = bool(normalize_actions)
         low, high = self.batch.action_low, self.batch.action_high
         if self.normalize_actions:
             action_space = spaces.Box(-1.0, 1.0, low.shape, dtype=np.float32)
         else:
             action_space = spaces.Box(low, high, dtype=np.float32)
         # SB3's VecEnv reads render_mode through get_attr while it initialises
-        self.num_envs = int(num_envs)
+        self.num_envs = num_envs
         self._views = [_FingerView(self, i) for i in range(self.num_envs)]
         super().__init__(
-            num_envs=int(num_envs),
+            num_envs=num_envs,
             observation_space=spaces.Box(
                 self.batch.observation_low,
                 self.batch.observation_high,
@@ -105,8 +113,17 @@ class FingerSB3VecEnv(VecEnv):
         return self.batch.observation()
 
     def step_async(self, actions: np.ndarray) -> None:
-        """Store the actions for :meth:`step_wait`."""
-        actions = np.asarray(actions, dtype=np.float64)
+        """Store the actions for :meth:`step_wait`.
+
+        Raises:
+            TypeError: On actions that are not an array of real numbers.
+            ValueError: On actions whose shape is not ``(num_envs, action size)``
+                exactly (a NaN or infinity is refused by :meth:`step_wait`,
+                naming the envs whose rows hold one).
+        """
+        unit = "-" if self.normalize_actions else self.batch.action_unit
+        shape = (self.num_envs, *self.action_space.shape)
+        actions = check_array("actions", actions, shape, unit)
         if self.normalize_actions:
             actions = rescale_action(
                 actions, self.batch.action_low, self.batch.action_high
@@ -117,7 +134,7 @@ class FingerSB3VecEnv(VecEnv):
         self,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
         """Step all fingers; finished episodes restart at once (SB3's convention)."""
-        obs, reward, terminated, truncated = self.batch.step(self._actions)
+        obs, reward, terminated, truncated = self.batch.step(self._actions, "actions")
         done = terminated | truncated
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if done.any():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Sequence
 from typing import Any
 
@@ -9,10 +10,13 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from funnelgrasp.checks import check_array, check_integer, check_seed
 from funnelgrasp.envs.config import PlainDataSpec
+from funnelgrasp.envs.core import reset_options
 from funnelgrasp.envs.finger import UnderactuatedFingerEnv, make_batch
 from funnelgrasp.tasks import MAX_EPISODE_STEPS
 
@@ -20,15 +24,28 @@ __all__ = ["UnderactuatedFingerVectorEnv", "seeds_for"]
 
 
 def seeds_for(seed: int | Sequence[int | None] | None, n: int) -> list[int | None]:
-    """Per-env seeds the way Gymnasium's ``SyncVectorEnv`` spreads them (``seed + i``)."""
+    """Per-env seeds the way Gymnasium's ``SyncVectorEnv`` spreads them (``seed + i``).
+
+    Raises:
+        ValueError: Unless ``seed`` is ``None``, a whole number with ``seed + n - 1``
+            in ``[0, 2**63)``, or ``n`` such numbers or ``None``.
+        TypeError: If ``seed`` is neither a number nor a sequence.
+    """
     if seed is None:
         return [None] * n
-    if isinstance(seed, int | np.integer):
-        return [int(seed) + i for i in range(n)]
+    if isinstance(seed, numbers.Integral) and not isinstance(seed, bool):
+        check_seed("seed", seed)
+        return [check_seed(f"seed + {i}", int(seed) + i) for i in range(n)]
+    if not isinstance(seed, Sequence | np.ndarray) or isinstance(seed, str):
+        raise TypeError(
+            f"seed must be None, a whole number or a sequence of {n} seeds, got {seed!r}"
+        )
     seeds = list(seed)
     if len(seeds) != n:
         raise ValueError(f"seed must be an int or {n} seeds, got {len(seeds)}")
-    return seeds
+    return [
+        None if s is None else check_seed(f"seed[{i}]", s) for i, s in enumerate(seeds)
+    ]
 
 
 class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
@@ -70,14 +87,9 @@ class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
     ) -> None:
         """Build ``num_envs`` fingers; ``max_episode_steps`` truncates each episode."""
         mode = _autoreset_mode(autoreset_mode)
-        if (
-            not isinstance(num_envs, int | np.integer)
-            or isinstance(num_envs, bool)
-            or num_envs < 1
-        ):
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        self.batch = make_batch(int(num_envs), max_episode_steps, **kwargs)
-        self.num_envs = int(num_envs)
+        num_envs = check_integer("num_envs", num_envs, "envs")
+        self.batch = make_batch(num_envs, max_episode_steps, **kwargs)
+        self.num_envs = num_envs
         self.render_mode = self.batch.config.render_mode
         self.render_size = self.batch.config.render_size
         self.autoreset_mode = mode
@@ -105,7 +117,7 @@ class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
         options: dict[str, Any] | None = None,
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset every env (or those in ``options["reset_mask"]``)."""
-        options = dict(options or {})
+        options = reset_options(options)
         mask = np.asarray(options.pop("reset_mask", np.ones(self.num_envs, dtype=bool)))
         if mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
             raise ValueError(
@@ -122,20 +134,39 @@ class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
     def step(
         self, actions: npt.ArrayLike
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """Step every env; ended ones are reset as ``autoreset_mode`` says."""
+        """Step every env; ended ones are reset as ``autoreset_mode`` says.
+
+        Args:
+            actions: An array of ``action_space``'s shape exactly,
+                ``(num_envs, action size)``, in every autoreset mode and
+                whether or not some envs are about to be reset (an array of
+                the right size but another shape, a transposed one say, is
+                refused, not reshaped).
+
+        Raises:
+            TypeError: On actions that are not an array of real numbers.
+            ValueError: On actions of another shape, or a NaN or infinite
+                value in the row of an env that steps (the message names
+                those envs; the rows of envs being reset are ignored).
+            gymnasium.error.ResetNeeded: With ``DISABLED``, when an env whose
+                episode ended has not been reset.
+        """
+        actions = check_array(
+            "actions", actions, self.action_space.shape, self.batch.action_unit
+        )
         if self.autoreset_mode == AutoresetMode.SAME_STEP:
             return self._step_same_step(actions)
         resetting = self._autoreset.copy()
         if resetting.any() and self.autoreset_mode == AutoresetMode.DISABLED:
-            raise RuntimeError(
+            raise ResetNeeded(
                 "autoreset_mode is DISABLED and the envs "
                 f"{np.flatnonzero(resetting).tolist()} ended: reset them with "
                 "reset(options={'reset_mask': ...}) before the next step"
             )
         if resetting.any():  # their actions are ignored, whatever they hold
-            actions = np.array(actions, dtype=np.float64).reshape(self.num_envs, -1)
+            actions = actions.copy()
             actions[resetting] = 0.0
-        obs, reward, terminated, truncated = self.batch.step(actions)
+        obs, reward, terminated, truncated = self.batch.step(actions, "actions")
         if resetting.any():
             indices = np.flatnonzero(resetting)
             self.batch.reset_seeded(
@@ -149,10 +180,10 @@ class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
         return obs, reward, terminated, truncated, self._vector_info(self.batch.info())
 
     def _step_same_step(
-        self, actions: npt.ArrayLike
+        self, actions: npt.NDArray[np.float64]
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """SAME_STEP: the ended envs restart at once; their last step goes in ``info``."""
-        obs, reward, terminated, truncated = self.batch.step(actions)
+        obs, reward, terminated, truncated = self.batch.step(actions, "actions")
         info = self.batch.info()
         ended = terminated | truncated
         if not ended.any():
