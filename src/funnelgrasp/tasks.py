@@ -45,6 +45,7 @@ __all__ = [
     "OUTSIDE_RANGES",
     "PHASES",
     "SLIDE_DIRECTION",
+    "TARGET_BOUND",
     "TASKS",
     "TASK_IDS",
     "TASK_PHASE",
@@ -104,6 +105,9 @@ OBS_VELOCITY = len(OBSERVATION_NAMES)
 CONTROL_DT = 1e-3
 #: [steps] the default episode length: 5 s at the default control rate
 MAX_EPISODE_STEPS = 5000
+#: [m] the observation's bound on the manipulation target ``|s*|`` (the
+#: targets drawn and those set at reset must lie within it)
+TARGET_BOUND = 0.05
 
 
 #: the scalar limits and their units (each must be positive)
@@ -119,20 +123,24 @@ _LIMIT_UNITS = {
     "lost_contact_time": "s",
     "approach_dwell": "s",
 }
-#: each range's unit and the smallest value its low end may take
+#: each range's unit, the smallest value its low end and the largest its high
+#: end may take (the env checks the references against its observation's
+#: bounds too, which depend on its limits)
 _RANGE_UNITS = {
-    "touch_tension": ("N", 0.0),
-    "approach_angle": ("rad", -math.inf),
-    "radius": ("m", 1e-6),
-    "contact_stiffness": ("N/m^1.5", 1e-6),
-    "contact_damping": ("s/m", 0.0),
-    "friction": ("-", 0.0),
-    "mass": ("kg", 1e-9),
-    "slide_stiffness": ("N/m", 0.0),
-    "slide_damping": ("N·s/m", 0.0),
-    "initial_force": ("N", 0.0),
-    "force_reference": ("N", 0.0),
-    "target": ("m", -math.inf),
+    "touch_tension": ("N", 0.0, math.inf),
+    # turned by a right angle or more, the disk would sit beside or behind the
+    # closing fingertip, which could never reach it
+    "approach_angle": ("rad", -0.5 * math.pi, 0.5 * math.pi),
+    "radius": ("m", 1e-6, math.inf),
+    "contact_stiffness": ("N/m^1.5", 1e-6, math.inf),
+    "contact_damping": ("s/m", 0.0, math.inf),
+    "friction": ("-", 0.0, math.inf),
+    "mass": ("kg", 1e-9, math.inf),
+    "slide_stiffness": ("N/m", 0.0, math.inf),
+    "slide_damping": ("N·s/m", 0.0, math.inf),
+    "initial_force": ("N", 0.0, math.inf),
+    "force_reference": ("N", 0.0, math.inf),
+    "target": ("m", -TARGET_BOUND, TARGET_BOUND),
 }
 
 
@@ -173,30 +181,48 @@ class TaskLimits:
     approach_dwell: float = 0.05
 
     def __post_init__(self) -> None:
-        """Check every bound is finite and ordered and every threshold positive."""
+        """Check every bound is finite and ordered, every threshold positive, and that they agree.
+
+        Raises:
+            ValueError: Naming the field (``TaskLimits.dwell``), its range with
+                its unit, and the value.
+        """
         for name, unit in _LIMIT_UNITS.items():
-            object.__setattr__(
-                self, name, check_positive(name, getattr(self, name), unit)
-            )
+            value = check_positive(f"TaskLimits.{name}", getattr(self, name), unit)
+            object.__setattr__(self, name, value)
         joints = self.joint_limits
-        if not (isinstance(joints, tuple | list) and len(joints) == 2):
+        try:
+            pairs = tuple(joints)  # type: ignore[arg-type]
+        except TypeError:
+            pairs = ()
+        if len(pairs) != 2:
             raise ValueError(
-                "joint_limits must be ((q_p_min, q_p_max), (q_d_min, q_d_max)) [rad], "
-                f"got {joints!r}"
+                "TaskLimits.joint_limits must be ((q_p_min, q_p_max), (q_d_min, "
+                f"q_d_max)) [rad], got {joints!r}"
             )
         object.__setattr__(
             self,
             "joint_limits",
             tuple(
-                check_interval(f"joint_limits[{k}]", pair, "rad", strict=True)
-                for k, pair in enumerate(joints)
+                check_interval(
+                    f"TaskLimits.joint_limits[{k}]", pair, "rad", strict=True
+                )
+                for k, pair in enumerate(pairs)
             ),
         )
-        object.__setattr__(
-            self,
-            "force_band",
-            check_interval("force_band", self.force_band, "N", floor=0.0, strict=True),
+        band = check_interval(
+            "TaskLimits.force_band", self.force_band, "N", floor=0.0, strict=True
         )
+        object.__setattr__(self, "force_band", band)
+        # a touch that counts only above the impact bound (or the safety
+        # limit) always fails the approach it completes
+        for other in ("impact_bound", "safety_force"):
+            if not self.touch_force < getattr(self, other):
+                raise ValueError(
+                    f"TaskLimits.touch_force must be below TaskLimits.{other} = "
+                    f"{getattr(self, other):g} N (a touch would always fail), got "
+                    f"{self.touch_force!r}"
+                )
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TaskLimits:
@@ -255,15 +281,25 @@ class ObjectRanges:
     target: tuple[float, float] = (0.003, 0.012)
 
     def __post_init__(self) -> None:
-        """Check every range is finite, ordered and physical (named with its unit)."""
-        for name, (unit, floor) in _RANGE_UNITS.items():
-            pair = check_interval(name, getattr(self, name), unit, floor=floor)
+        """Check every range is finite, ordered and physical (named with its unit).
+
+        Raises:
+            ValueError: Naming the field (``ObjectRanges.radius``), its range
+                with its unit, and the value.
+        """
+        for name, (unit, floor, ceiling) in _RANGE_UNITS.items():
+            pair = check_interval(
+                f"ObjectRanges.{name}",
+                getattr(self, name),
+                unit,
+                floor=floor,
+                ceiling=ceiling,
+            )
             object.__setattr__(self, name, pair)
-        object.__setattr__(
-            self,
-            "movable_probability",
-            check_range("movable_probability", self.movable_probability, "-", 0.0, 1.0),
+        probability = check_range(
+            "ObjectRanges.movable_probability", self.movable_probability, "-", 0.0, 1.0
         )
+        object.__setattr__(self, "movable_probability", probability)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ObjectRanges:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import gymnasium as gym
@@ -114,3 +115,145 @@ def test_a_wrong_field_is_named_with_its_unit(kwargs, error, match):
         return
     with pytest.raises(error, match=match):
         FingerEnvConfig(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        # the pairs: type, sign and order, each named with its class and unit
+        (
+            {"object_ranges": {"touch_tension": (-1.0, 2.0)}},
+            ValueError,
+            r"ObjectRanges.touch_tension must be .* low >= 0 \[N\], got \(-1.0, 2.0\)",
+        ),
+        (
+            {"object_ranges": {"radius": ("a", "b")}},
+            ValueError,
+            r"ObjectRanges.radius must be .* \[m\], got \('a', 'b'\)",
+        ),
+        (
+            {"object_ranges": {"radius": (0.02,)}},
+            ValueError,
+            r"ObjectRanges.radius must be .* \[m\], got \(0.02,\)",
+        ),
+        (
+            {"object_ranges": {"contact_stiffness": (-1e4, 5e4)}},
+            ValueError,
+            r"ObjectRanges.contact_stiffness must be .* \[N/m\^1.5\]",
+        ),
+        (
+            {"object_ranges": {"friction": (-0.1, 0.5)}},
+            ValueError,
+            r"ObjectRanges.friction must be .* low >= 0 \[-\]",
+        ),
+        (
+            {"object_ranges": {"approach_angle": (-0.3, 2.0)}},
+            ValueError,
+            r"ObjectRanges.approach_angle must be .* high <= 1.5708 \[rad\]",
+        ),
+        (
+            {"object_ranges": {"movable_probability": True}},
+            ValueError,
+            r"ObjectRanges.movable_probability must be in \[0, 1\] \[-\], got True",
+        ),
+        # references the observation could not show are refused, not clipped
+        (
+            {"object_ranges": {"target": (1.0, 1.27)}},
+            ValueError,
+            r"ObjectRanges.target must be .* low >= -0.05 and high <= 0.05 \[m\], "
+            r"got \(1.0, 1.27\)",
+        ),
+        (
+            {"object_ranges": {"force_reference": (0.1, 6.0)}},
+            ValueError,
+            r"object_ranges.force_reference must lie in \[0, limits.safety_force\] = "
+            r"\[0, 5\] \[N\]",
+        ),
+        (
+            {"limits": {"safety_force": 0.5}},
+            ValueError,
+            r"object_ranges.force_reference must lie in .* \[0, 0.5\] \[N\]",
+        ),
+        (
+            {"task": "stabilize", "object_ranges": {"initial_force": (0.1, 6.0)}},
+            ValueError,
+            r"object_ranges.initial_force must lie in \[0, limits.safety_force\]",
+        ),
+        (
+            {"object_ranges": {"touch_tension": (1.0, 12.0)}},
+            ValueError,
+            r"object_ranges.touch_tension must lie in \[0, limits.tension_max\] = "
+            r"\[0, 10\] \[N\]",
+        ),
+        (
+            {"task": "stabilize", "object_ranges": {"touch_tension": (1.0, 5.0)}},
+            ValueError,
+            r"the pose touching the object at 5 N of tension must lie within "
+            r"limits.joint_limits\[0\] = \(-0.6, 2.6\) \[rad\], got q_p = 2.64",
+        ),
+        (
+            {"task": "free", "params": {"q_p0": 2.5}},
+            ValueError,
+            r"params' rest pose q_rest ± 0.2 rad \(the start's spread\) must lie "
+            r"within limits.joint_limits\[0\]",
+        ),
+        (
+            {"limits": {"touch_force": 2.0}},
+            ValueError,
+            r"TaskLimits.touch_force must be below TaskLimits.impact_bound = 1 N",
+        ),
+        (
+            {"limits": {"joint_limits": (0.0, 1.0)}},
+            ValueError,
+            r"TaskLimits.joint_limits\[0\] must be a finite \(low, high\)",
+        ),
+        (
+            {"limits": {"joint_limits": 3}},
+            ValueError,
+            r"TaskLimits.joint_limits must be \(\(q_p_min, q_p_max\)",
+        ),
+        # booleans are booleans, names are names, counts are whole numbers
+        (
+            {"observe_velocity": "no"},
+            TypeError,
+            r"^observe_velocity must be a bool \(True or False\), got 'no'$",
+        ),
+        ({"observe_velocity": 1}, TypeError, r"^observe_velocity must be a bool"),
+        ({"task": np.array(["free", "full"])}, TypeError, r"^task must be one of"),
+        ({"action_mode": 0}, TypeError, r"^action_mode must be one of"),
+        (
+            {"render_size": 64.0},
+            ValueError,
+            r"^render_size must be an integer in \[16, 4096\] \[px\], got 64.0$",
+        ),
+    ],
+)
+def test_each_field_is_checked_when_built(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        FingerEnvConfig(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"control_dt": np.float32(1e-3), "physics_dt": np.float64(1e-4)},
+        {"render_size": np.int64(64), "render_fps": np.float32(25.0)},
+        {"observe_velocity": np.bool_(True)},
+        {"task": np.str_("approach"), "action_mode": np.str_("joint_torque")},
+        {"object_ranges": {"radius": np.array([0.02, 0.025])}},
+        {"object_ranges": {"radius": (np.float32(0.02), np.float32(0.025))}},
+        {
+            "limits": {
+                "dwell": np.float32(0.1),
+                "joint_limits": [[-0.5, 2.5], [-0.5, 2.5]],
+            }
+        },
+        {"reward_weights": {"success": np.int64(20)}},
+    ],
+)
+def test_numpy_scalars_are_taken_as_python_numbers(kwargs):
+    config = FingerEnvConfig(**kwargs)
+    for name in kwargs:
+        value = getattr(config, name)
+        assert type(value) in (float, int, bool, str) or dataclasses.is_dataclass(value)
+    json.dumps(config.to_kwargs())  # stored as plain Python values

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import funnelgrasp  # noqa: F401  (registers the ids)
-from funnelgrasp.envs import TaskLimits
+from funnelgrasp.envs import ObjectRanges, TaskLimits
 from funnelgrasp.plant import DiskObject, FingerParams
 
 
@@ -74,7 +74,12 @@ def test_full_task_can_be_completed(seed):
 
 def test_episode_ends_on_the_force_limit():
     limits = TaskLimits(safety_force=0.2)
-    _, end, info = _episode("stabilize", lambda k, o, i: 10.0, 0, limits=limits)
+    # references and starts the low limit allows (the observation shows F_ref
+    # in [0, safety_force]; the start must not end the episode at once)
+    ranges = ObjectRanges(initial_force=(0.05, 0.1), force_reference=(0.1, 0.15))
+    _, end, info = _episode(
+        "stabilize", lambda k, o, i: 10.0, 0, limits=limits, object_ranges=ranges
+    )
     assert end == "force_limit"
     assert info["reward_failure"] == -100.0
 
@@ -139,7 +144,8 @@ def test_fixed_object_errors_name_the_problem():
         (
             {"limits": TaskLimits(dwell=0.1), "reward_weights": {"ctrl": -1}},
             ValueError,
-            r"reward_weights.ctrl must be non-negative and finite, in \[0, inf\) \[-\], got -1",
+            r"reward_weights: RewardWeights.ctrl must be non-negative and finite, in "
+            r"\[0, inf\) \[-\], got -1",
         ),
         (
             {"reward_weights": {"speed": 1.0}},

@@ -100,7 +100,8 @@ class GraspApproachController(PIDController):
 
     def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
         """See :meth:`PIDController.feedback`."""
-        assert self.reference is not None, "Call reset before update."
+        if self.reference is None:  # not an assert: it must hold under python -O too
+            raise RuntimeError("Call reset before update.")
         q_ref, _, _ = self.reference(t)
         error = np.atleast_2d(measurement.q) - q_ref  # x̃₁
         self.tracking_error = error

@@ -12,21 +12,25 @@ Zoo's and Hydra's ``env_kwargs``) and ``env.spec.to_json()`` round-trips:
 from __future__ import annotations
 
 import dataclasses
-import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
 from gymnasium.envs.registration import EnvSpec
 from gymnasium.vector import AutoresetMode
 
 from funnelgrasp.checks import (
+    check_bool,
+    check_integer,
     check_nonnegative,
     check_positive,
     dataclass_from_data,
     dataclass_to_data,
 )
-from funnelgrasp.plant import FingerParams
+from funnelgrasp.envs.episodes import START_SPREAD
+from funnelgrasp.plant import FingerModel, FingerParams
 from funnelgrasp.plant.sensors import (
     NOISE_MODELS,
     CompositeNoise,
@@ -104,7 +108,7 @@ class RewardWeights:
         """Every weight is finite and non-negative."""
         for f in dataclasses.fields(self):
             value = check_nonnegative(
-                f"reward_weights.{f.name}", getattr(self, f.name), "-"
+                f"RewardWeights.{f.name}", getattr(self, f.name), "-"
             )
             object.__setattr__(self, f.name, value)
 
@@ -134,9 +138,13 @@ def _noise_preset(name: str) -> MeasurementNoise:
 
 
 def _choice(name: str, value: Any, choices: tuple[Any, ...]) -> Any:
+    """``value`` if it is one of ``choices`` (strings, or ``None``), as a plain ``str``."""
+    if value is not None and not isinstance(value, str):
+        # not a name at all (an array would not even compare)
+        raise TypeError(f"{name} must be one of {choices}, got {value!r}")
     if value not in choices:
         raise ValueError(f"{name} must be one of {choices}, got {value!r}")
-    return value
+    return None if value is None else str(value)
 
 
 @dataclass(frozen=True)
@@ -200,10 +208,16 @@ class FingerEnvConfig:
 
     def __post_init__(self) -> None:
         """Check every field; turn mappings into their classes."""
-        _choice("task", self.task, TASKS)
-        _choice("action_mode", self.action_mode, ACTION_MODES)
-        _choice("render_mode", self.render_mode, (None, *RENDER_MODES))
         set_field = object.__setattr__
+        set_field(self, "task", _choice("task", self.task, TASKS))
+        set_field(
+            self, "action_mode", _choice("action_mode", self.action_mode, ACTION_MODES)
+        )
+        set_field(
+            self,
+            "render_mode",
+            _choice("render_mode", self.render_mode, (None, *RENDER_MODES)),
+        )
         for name, cls in _DATACLASS_FIELDS.items():
             value = getattr(self, name)
             if value is None and name != "force_sensor":  # None: the defaults
@@ -220,20 +234,13 @@ class FingerEnvConfig:
             )
         set_field(self, "control_dt", control_dt)
         set_field(self, "physics_dt", physics_dt)
-        if not isinstance(self.observe_velocity, bool):
-            raise TypeError(
-                f"observe_velocity must be a bool, got {self.observe_velocity!r}"
-            )
-        size, (low, high) = self.render_size, RENDER_SIZES
-        if (
-            not isinstance(size, numbers.Integral)
-            or isinstance(size, bool)
-            or not low <= size <= high
-        ):
-            raise ValueError(
-                f"render_size must be an integer in [{low}, {high}] [px], got {size!r}"
-            )
-        set_field(self, "render_size", int(size))
+        set_field(
+            self,
+            "observe_velocity",
+            check_bool("observe_velocity", self.observe_velocity),
+        )
+        size = check_integer("render_size", self.render_size, "px", *RENDER_SIZES)
+        set_field(self, "render_size", size)
         fps = check_positive("render_fps", self.render_fps, "frames/s")
         if fps * control_dt > 1.0:
             raise ValueError(
@@ -241,6 +248,59 @@ class FingerEnvConfig:
                 f"per env step at most), got {self.render_fps!r}"
             )
         set_field(self, "render_fps", fps)
+        self._check_consistency()
+
+    def _check_consistency(self) -> None:
+        """Refuse ranges and limits that disagree, or that the observation cannot show.
+
+        The observation's bounds are fixed by the limits (``F_ref`` in
+        ``[0, safety_force]``) and by :data:`~funnelgrasp.tasks.TARGET_BOUND`
+        (which :class:`ObjectRanges` checks itself): a reference drawn outside
+        them would be clipped in what the agent sees, so such ranges are
+        refused rather than the bounds widened (the observation space stays
+        that of every trained agent).
+        """
+        ranges, limits, params = self.object_ranges, self.limits, self.params
+        high = ranges.force_reference[1]
+        if high > limits.safety_force:
+            raise ValueError(
+                "object_ranges.force_reference must lie in [0, limits.safety_force] = "
+                f"[0, {limits.safety_force:g}] [N] (the observation's bounds on F_ref), "
+                f"got {ranges.force_reference!r}"
+            )
+        if ranges.initial_force[1] > limits.safety_force:
+            raise ValueError(
+                "object_ranges.initial_force must lie in [0, limits.safety_force] = "
+                f"[0, {limits.safety_force:g}] [N] (a start above it would end at "
+                f"once), got {ranges.initial_force!r}"
+            )
+        if self.task != "free" and ranges.touch_tension[1] > limits.tension_max:
+            raise ValueError(
+                "object_ranges.touch_tension must lie in [0, limits.tension_max] = "
+                f"[0, {limits.tension_max:g}] [N] (the tendon must reach the object), "
+                f"got {ranges.touch_tension!r}"
+            )
+        # every start the task draws, and the pose that touches its object, must
+        # lie within the joint limits, or the episode fails whatever the agent does
+        poses: list[tuple[str, npt.NDArray[np.float64], float]] = []
+        if self.task in START_SPREAD:  # starts drawn around the rest pose
+            spread = START_SPREAD[self.task]
+            poses.append(("params' rest pose q_rest", params.q_rest, spread))
+        if self.task != "free":
+            model = FingerModel(params)
+            for tension in ranges.touch_tension:
+                what = f"the pose touching the object at {tension:g} N of tension"
+                poses.append((what, model.static_equilibrium(tension), 0.0))
+        for what, q, spread in poses:
+            for j, (lo, hi) in enumerate(limits.joint_limits):
+                if not (lo <= q[j] - spread and q[j] + spread <= hi):
+                    plus = f" ± {spread:g} rad (the start's spread)" if spread else ""
+                    raise ValueError(
+                        f"{what}{plus} must lie within limits.joint_limits[{j}] = "
+                        f"({lo:g}, {hi:g}) [rad], got {('q_p', 'q_d')[j]} = "
+                        f"{q[j]:.4g} rad (task={self.task!r}; change params, "
+                        "object_ranges.touch_tension or limits.joint_limits)"
+                    )
 
     @property
     def steps_per_frame(self) -> int:

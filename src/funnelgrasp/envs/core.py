@@ -34,6 +34,7 @@ from funnelgrasp.plant.sensors import NoiseStream, compile_sensors
 from funnelgrasp.tasks import (
     OBSERVATION_NAMES,
     PHASES,
+    TARGET_BOUND,
     TASK_PHASE,
     VELOCITY_NAMES,
     pose_pressing,
@@ -52,8 +53,6 @@ Array = npt.NDArray[np.float64]
 VELOCITY_BOUND = 50.0
 #: [rad] how far past the joint limits the observed angles' Box reaches (noise)
 ANGLE_OBSERVATION_SLACK = 0.5
-#: [m] the observation's bound on the manipulation target
-TARGET_BOUND = 0.05
 
 #: The named reward terms, each in ``info`` every step (zero where inactive).
 REWARD_TERMS = (
@@ -367,7 +366,7 @@ class FingerBatch:
             )
             self.x[i, 2:4] = parsed.get("qdot", episode.qdot)
             if obj is not None:
-                self._check_start(i, plant)
+                self._check_start(i, plant, parsed)
             self.status[i] = kernel.STATUS_OK
             state = self.task_state[i]
             state[:] = 0.0
@@ -386,18 +385,39 @@ class FingerBatch:
         )
         self._assemble_observation()
 
-    def _check_start(self, i: int, plant: FingerPlant) -> None:
-        """Refuse a start the episode could not survive or that breaks the task's premise."""
+    def _check_start(
+        self, i: int, plant: FingerPlant, parsed: Mapping[str, Any]
+    ) -> None:
+        """Refuse a start the episode could not survive or that breaks the task's premise.
+
+        The message says what to change: the reset options given, or the
+        ranges the start and the object were drawn from.
+        """
         contact = contact_state(plant, self.x[i])
+        given = [f"{key!r}" for key in ("q", "object") if key in parsed]
+        if given:
+            drawn = " and the drawn " + ("object" if "q" in parsed else "start")
+            change = f"change the reset option {' or '.join(given)}"
+            if len(given) == 2:
+                drawn, change = "", "move one of them"
+            what = " and ".join(given) + drawn
+        else:
+            # neither given: the ranges placed the object where the start is
+            what = "the drawn start and object"
+            change = (
+                "raise object_ranges.touch_tension (it places the object, "
+                f"now {self.object_ranges.touch_tension!r} N) or give 'q' or 'object'"
+            )
         if self.task in ("approach", "full") and contact.penetration.max() >= 0.0:
             raise ValueError(
-                f"task={self.task!r} starts apart from the object, but 'q' and 'object' "
-                "overlap; move one of them"
+                f"task={self.task!r} starts apart from the object, but {what} "
+                f"overlap; {change}"
             )
         if contact.normal_force.max() > self.limits.safety_force:
             raise ValueError(
-                f"the start presses the object with {contact.normal_force.max():.3g} N, above "
-                f"the safety limit {self.limits.safety_force} N; move 'q' or the 'object'"
+                f"the start presses the object with {contact.normal_force.max():.3g} N, "
+                f"above limits.safety_force = {self.limits.safety_force:g} N ({what}); "
+                f"{change}"
             )
 
     # ------------------------------------------------------------------- step

@@ -18,7 +18,11 @@ from funnelgrasp.plant.sensors import NoiseStream
 from funnelgrasp.plant.system import contact_state
 from funnelgrasp.tasks import ObjectRanges, object_material, place_touching
 
-__all__ = ["Episode", "sample_episode"]
+__all__ = ["START_SPREAD", "Episode", "sample_episode"]
+
+#: [rad] how far each joint's start is drawn from the rest pose, uniformly,
+#: in the tasks that start at rest (the others start in a grasp pose)
+START_SPREAD = {"free": 0.2, "approach": 0.1, "full": 0.1}
 
 
 @dataclass
@@ -70,10 +74,10 @@ def sample_episode(
     target = _uniform(rng, ranges.target)
     force = _uniform(rng, ranges.initial_force)
     if task == "free":
-        q = params.q_rest + rng.uniform(-0.2, 0.2, 2)
+        q = params.q_rest + rng.uniform(-START_SPREAD[task], START_SPREAD[task], 2)
         obj = None
     elif task in ("approach", "full"):
-        q = params.q_rest + rng.uniform(-0.1, 0.1, 2)
+        q = params.q_rest + rng.uniform(-START_SPREAD[task], START_SPREAD[task], 2)
         for _ in range(20):  # redraw the rare object that overlaps the open finger
             obj = place_touching(
                 model,

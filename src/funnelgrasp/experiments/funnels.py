@@ -727,7 +727,8 @@ def measure_learned(config: FunnelsConfig) -> dict[str, Any]:
     errors while it runs in the supervisor's chain (full-task episodes), its
     domain from starts in the approach's domain, then ``verify()``.
     """
-    assert config.learned is not None
+    if config.learned is None:
+        raise ValueError("measure_learned needs config.learned (an agent), got None")
     started = time.perf_counter()
     chain = learned_chain(config.learned, config.noise_scale)
     shown = bar(config.episodes + config.samples, "funnels --learned", "run")

@@ -156,9 +156,10 @@ class SwitchingPolicy(abc.ABC):
         choice = self._choose(obs, measurement)
         if choice is not None:
             self.switch(*choice, obs, measurement)
-        assert self.controller is not None, (
-            "_choose must pick a controller at the start"
-        )
+        if (
+            self.controller is None
+        ):  # a bug here, not the caller's: still checked under -O
+            raise RuntimeError("_choose must pick a controller at the start")
         self.controller.observe(obs)
         action = np.asarray(self.controller.update(self.time, measurement), np.float32)
         return action.reshape(1), state
