@@ -351,9 +351,8 @@ def test_sb3_vec_env_refuses_actions_of_another_shape(normalize):
         ):
             venv.step_async(np.zeros(shape))
     actions = np.zeros((3, 2))
-    actions[0, 1] = np.nan
-    venv.step_async(actions)
+    actions[0, 1] = np.inf if normalize else np.nan
     with pytest.raises(ValueError, match=r"^actions must be finite .*envs \[0\]"):
-        venv.step_wait()
+        venv.step_async(actions)  # normalised too: the clip would hide an inf
     with pytest.raises(TypeError, match="normalize_actions must be a bool"):
         FingerSB3VecEnv(num_envs=1, normalize_actions="no")

@@ -315,6 +315,8 @@ class FingerBatch:
                 raise ValueError(
                     f"reset option 'object' is not a DiskObject's dict: {err}"
                 ) from None
+            except ValueError as err:  # a field out of range: say whose
+                raise ValueError(f"reset option 'object': {err}") from None
         if not isinstance(obj, DiskObject):
             raise TypeError(
                 f"reset option 'object' must be a DiskObject or its dict, got {type(obj).__name__}"
@@ -339,11 +341,19 @@ class FingerBatch:
         if "object" in parsed and self.task in ("stabilize", "manipulate"):
             tension_max = self.limits.tension_max
             try:
-                return pose_pressing(self.params, obj, initial_force, tension_max)
+                q = pose_pressing(self.params, obj, initial_force, tension_max)
             except ValueError as error:
                 raise ValueError(
                     f"reset option 'object': {error}; give 'q' too"
                 ) from None
+            for j, (lo, hi) in enumerate(self.limits.joint_limits):
+                if not lo <= q[j] <= hi:  # the episode would fail at once
+                    raise ValueError(
+                        f"reset option 'object': the finger presses on it only at "
+                        f"q = ({q[0]:.4g}, {q[1]:.4g}) rad, outside limits.joint_limits"
+                        f"[{j}] = ({lo:g}, {hi:g}) [rad]; move it or give 'q' too"
+                    )
+            return q
         return episode.q
 
     def reset(

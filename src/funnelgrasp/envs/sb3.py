@@ -26,7 +26,12 @@ from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
-from funnelgrasp.checks import check_array, check_bool, check_integer
+from funnelgrasp.checks import (
+    check_array,
+    check_bool,
+    check_finite_rows,
+    check_integer,
+)
 from funnelgrasp.envs.config import plain_kwargs
 from funnelgrasp.envs.finger import make_batch
 from funnelgrasp.envs.vector import seeds_for
@@ -118,12 +123,16 @@ class FingerSB3VecEnv(VecEnv):
         Raises:
             TypeError: On actions that are not an array of real numbers.
             ValueError: On actions whose shape is not ``(num_envs, action size)``
-                exactly (a NaN or infinity is refused by :meth:`step_wait`,
-                naming the envs whose rows hold one).
+                exactly, or a NaN or infinity (the message names the envs
+                whose rows hold one).
         """
         unit = "-" if self.normalize_actions else self.batch.action_unit
         shape = (self.num_envs, *self.action_space.shape)
         actions = check_array("actions", actions, shape, unit)
+        # here, before the rescaling, whose clip would turn an infinity into a
+        # bound (and so that step_async, which SB3 calls, is the one to raise)
+        if not np.isfinite(actions).all():
+            check_finite_rows("actions", actions, unit)
         if self.normalize_actions:
             actions = rescale_action(
                 actions, self.batch.action_low, self.batch.action_high
