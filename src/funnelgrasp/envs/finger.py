@@ -73,14 +73,18 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
     | 1   | distal torque   | -0.2 | 0.2 | N·m  |
 
     Out-of-range actions are clipped to the bounds (a negative tension becomes
-    0: a tendon cannot push); the clipped action is ``info["action"]``. NaN or
-    infinite actions raise ``ValueError``. SB3 users wrap the env with
-    ``gymnasium.wrappers.RescaleAction`` to [-1, 1].
+    0: a tendon cannot push); the clipped action is ``info["action"]``. An
+    action must have the space's shape exactly (``(1,)`` or ``(2,)``; a bare
+    number or a ``(1, 1)`` array raises ``ValueError``, as does a NaN or
+    infinite action; text or other objects raise ``TypeError``). SB3 users
+    wrap the env with ``gymnasium.wrappers.RescaleAction`` to [-1, 1].
 
     ## Observation Space
 
     ``Box(low, high, (8,), float32)``, or ``(10,)`` with ``observe_velocity``;
-    values are clipped into the box:
+    values are clipped into the box (only measurements can reach its bounds:
+    reference ranges, limits and reset options it could not show are refused
+    when given, so ``F_ref`` and ``s*`` are always observed as they are):
 
     | Num | Observation                   | Min   | Max  | Unit |
     |-----|-------------------------------|-------|------|------|
@@ -164,6 +168,10 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
     phase coincide, the failure wins. Bounds, thresholds and timings are the
     fields of ``TaskLimits``. Truncation: Gymnasium's
     ``max_episode_steps`` (registered: 5000 steps, 5 s at the default rate).
+    Once an episode has terminated, ``step()`` raises Gymnasium's
+    ``ResetNeeded`` until ``reset()`` (Gymnasium leaves such a step undefined;
+    ``step()`` before the first ``reset()`` raises it too, also without
+    ``gym.make``'s ``OrderEnforcing``).
 
     ## Arguments
 
@@ -185,7 +193,9 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
     | `render_fps` | float | `50` | frame rate of `human` and `rgb_array_list`, in (0, 1/control_dt] [frames/s] |
 
     The arguments form one ``FingerEnvConfig`` (``env.unwrapped.config``),
-    which checks each with its unit and range; a mapping takes the fields of
+    which checks each with its unit and range, and that they agree (reference
+    ranges within the observation's bounds, starts within the joint limits;
+    docs/environment.md lists the rules); a mapping takes the fields of
     its class (JSON and YAML give lists for the pairs). ``env.spec`` keeps them
     as plain data, so ``EnvSpec.from_json(env.spec.to_json())`` makes the same
     env.

@@ -66,7 +66,7 @@ class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
       (an object array, ``None`` where no episode ended) and
       ``info["final_info"]`` hold the ended episode's last ones;
     - ``DISABLED``: never reset by ``step``; reset ended envs with
-      ``reset(options={"reset_mask": ...})`` (stepping one raises).
+      ``reset(options={"reset_mask": ...})`` (stepping one raises ``gymnasium.error.ResetNeeded``).
 
     Env ``i`` seeded with ``seed + i`` behaves exactly like a single env
     seeded so. ``info`` holds the single env's keys as arrays, each with its
