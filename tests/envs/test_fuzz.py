@@ -163,17 +163,20 @@ def _any_action_steps_or_is_refused_by_name(mode, data):
         return
     obs, reward, _, _, info = stepped
     assert _is_valid(action, space.shape)  # nothing else is taken
+    limits = env.config.limits  # the exact bounds (the Box holds float32 images)
+    bound = limits.tension_max if mode == "tendon" else limits.joint_torque_max
+    low = 0.0 if mode == "tendon" else -bound
     np.testing.assert_array_equal(
-        info["action"],
-        np.clip(
-            action.astype(np.float64), env.batch._action_low, env.batch._action_high
-        ),
+        info["action"], np.clip(action.astype(np.float64), low, bound)
     )
     assert math.isfinite(reward)
     _check_observation(env, obs, info)
 
 
 _VECTOR_ENVS: dict[str, UnderactuatedFingerVectorEnv] = {}
+#: each vector env's envs whose episode ended on its last step (NEXT_STEP
+#: resets them on the next)
+_ENDED: dict[str, np.ndarray] = {}
 
 
 def _any_vector_action_steps_or_is_refused_by_name(autoreset, data):
@@ -186,11 +189,13 @@ def _any_vector_action_steps_or_is_refused_by_name(autoreset, data):
             autoreset_mode=autoreset,
         )
         _VECTOR_ENVS[autoreset].reset(seed=0)
+        _ENDED[autoreset] = np.zeros(3, bool)
     venv = _VECTOR_ENVS[autoreset]
     if autoreset == "DISABLED":  # never waits for a masked reset here
         venv.reset(seed=0)
+        _ENDED[autoreset][:] = False
     # NEXT_STEP ignores the actions of the envs it resets, whatever they hold
-    stepping = ~venv._autoreset if autoreset == "NEXT_STEP" else np.ones(3, bool)
+    stepping = ~_ENDED[autoreset] if autoreset == "NEXT_STEP" else np.ones(3, bool)
     shape = venv.action_space.shape
     actions = data.draw(actions_for(shape))
     stepped, error = _attempt(lambda: venv.step(actions), TypeError, ValueError)
@@ -202,7 +207,8 @@ def _any_vector_action_steps_or_is_refused_by_name(autoreset, data):
             bad = np.flatnonzero(~np.isfinite(actions).all(axis=1) & stepping)
             assert f"the rows of envs {bad.tolist()} " in str(error), error
         return
-    obs, reward, *_ = stepped
+    obs, reward, terminated, truncated, _ = stepped
+    _ENDED[autoreset] = terminated | truncated
     assert _is_valid(actions, shape, stepping)
     assert np.isfinite(reward).all()
     assert venv.observation_space.contains(obs)
