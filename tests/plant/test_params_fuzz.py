@@ -27,6 +27,13 @@ FIELDS = [f.name for f in dataclasses.fields(FingerParams)]
 #: the damping zero)
 FINITE = {"q_p0", "q_d0"}
 NONNEGATIVE = {"d_p", "d_d"}
+#: the documented scale of each field (FingerParams' Raises section)
+SCALES = {
+    **dict.fromkeys(("l_p", "l_d", "r_p", "r_d"), (1e-4, 10.0)),
+    **dict.fromkeys(("m_p", "m_d"), (1e-9, 1e3)),
+    **dict.fromkeys(("k_p", "k_d"), (1e-6, 1e4)),
+    **dict.fromkeys(("d_p", "d_d"), (0.0, 1e4)),
+}
 FUZZ = settings(
     max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow]
 )
@@ -45,17 +52,20 @@ def _attempt(call: Callable[[], Any]) -> tuple[Any, ValueError | None]:
 
 
 @FUZZ
-@given(name=st.sampled_from(FIELDS), value=anything)
+@given(
+    name=st.sampled_from(FIELDS),
+    value=st.one_of(anything, st.floats(1e-40, 1e40), st.floats(-1e-3, 1e5)),
+)
 def test_a_field_is_a_finite_float_or_a_named_error(name, value):
     params, error = _attempt(lambda: FingerParams(**{name: value}))
     refused = error is not None
     real = _is_real(value) and math.isfinite(float(value))
-    if real and name in FINITE:
-        allowed = True
-    elif real and name in NONNEGATIVE:
-        allowed = float(value) >= 0.0
-    else:
-        allowed = real and float(value) > 0.0
+    number = float(value) if real else math.nan
+    if name in FINITE:
+        allowed = real
+    else:  # within a finger's scale (which excludes zero but for damping)
+        allowed = SCALES[name][0] <= number <= SCALES[name][1]
+        allowed = allowed and (name in NONNEGATIVE or number > 0.0)
     assert refused != allowed
     if refused:
         message = str(error)

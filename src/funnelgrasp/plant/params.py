@@ -32,6 +32,16 @@ _FIELD_RULES: dict[str, tuple[str, str]] = {
     "d_d": ("nonnegative", "N·m·s/rad"),
 }
 
+#: [unit] the scale of a finger: positive fields and damping must lie within
+#: it. Far outside, the model's terms underflow to zero or overflow (a
+#: 1e-36 m link divides by zero in the kernel), which no check of sign catches.
+_SCALE: dict[str, tuple[float, float]] = {
+    "m": (1e-4, 10.0),
+    "kg": (1e-9, 1e3),
+    "N·m/rad": (1e-6, 1e4),
+    "N·m·s/rad": (0.0, 1e4),
+}
+
 _CHECKS = {
     "positive": check_positive,
     "nonnegative": check_nonnegative,
@@ -64,6 +74,9 @@ class FingerParams:
     Raises:
         ValueError: On construction, if a field is out of its range; the message
             names the field, the range with its unit, and the value received.
+            Lengths must lie in [1e-4, 10] m, masses in [1e-9, 1e3] kg,
+            stiffnesses in [1e-6, 1e4] N·m/rad and damping in [0, 1e4]
+            N·m·s/rad (beyond, the model's terms underflow or overflow).
 
     Example:
         >>> from dataclasses import replace
@@ -89,6 +102,12 @@ class FingerParams:
         """Validate every field and store it as a plain float."""
         for name, (kind, unit) in _FIELD_RULES.items():
             value = _CHECKS[kind](name, getattr(self, name), unit)
+            low, high = _SCALE.get(unit, (-math.inf, math.inf))
+            if not low <= value <= high:
+                raise ValueError(
+                    f"{name} must be in [{low:g}, {high:g}] [{unit}] (the scale of a "
+                    f"finger), got {getattr(self, name)!r}"
+                )
             object.__setattr__(self, name, value)
 
     @property
