@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 from gymnasium.utils import seeding
 
+from funnelgrasp.checks import check_array, check_finite_rows, check_range
 from funnelgrasp.envs import step_kernel
 from funnelgrasp.envs.config import FingerEnvConfig
 from funnelgrasp.envs.episodes import Episode, sample_episode
@@ -34,6 +35,7 @@ from funnelgrasp.plant.sensors import NoiseStream, compile_sensors
 from funnelgrasp.tasks import (
     OBSERVATION_NAMES,
     PHASES,
+    TARGET_BOUND,
     TASK_PHASE,
     VELOCITY_NAMES,
     pose_pressing,
@@ -52,8 +54,6 @@ Array = npt.NDArray[np.float64]
 VELOCITY_BOUND = 50.0
 #: [rad] how far past the joint limits the observed angles' Box reaches (noise)
 ANGLE_OBSERVATION_SLACK = 0.5
-#: [m] the observation's bound on the manipulation target
-TARGET_BOUND = 0.05
 
 #: The named reward terms, each in ``info`` every step (zero where inactive).
 REWARD_TERMS = (
@@ -88,6 +88,21 @@ _TASK_OPTIONS = {
     "manipulate": ("q", "qdot", "object", "force_reference", "target"),
     "full": _RESET_OPTIONS,
 }
+
+
+def reset_options(options: object) -> dict[str, Any]:
+    """``reset``'s ``options`` as a fresh ``dict`` (``None``: no options).
+
+    Raises:
+        TypeError: If ``options`` is neither ``None`` nor a mapping.
+    """
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise TypeError(
+            f"reset's options must be None or a mapping of option names, got {options!r}"
+        )
+    return dict(options)
 
 
 def _joint_option(name: str, value: Any) -> Array:
@@ -246,6 +261,8 @@ class FingerBatch:
         self.action_low = self._action_low.astype(np.float32)
         self.action_high = self._action_high.astype(np.float32)
         self.applied_action = np.zeros((n, self.action_low.shape[0]))
+        #: the actions' unit, for messages
+        self.action_unit = "N" if self.action_mode == "tendon" else "N·m"
         self._bounds = np.zeros((4, max(self.observation_low.size, 2)))
         for row, values in (
             (step_kernel.B_ACTION_LOW, self._action_low),
@@ -259,7 +276,7 @@ class FingerBatch:
 
     # ------------------------------------------------------------------ reset
     def _parse_options(self, options: Mapping[str, Any] | None) -> dict[str, Any]:
-        options = dict(options or {})
+        options = reset_options(options)
         allowed = _TASK_OPTIONS[self.task]
         for key in options:
             if key not in _RESET_OPTIONS:
@@ -275,34 +292,31 @@ class FingerBatch:
         if "q" in options:
             q = _joint_option("q", options["q"])
             for j, (lo, hi) in enumerate(self.limits.joint_limits):
-                if not lo <= q[j] <= hi:
-                    raise ValueError(
-                        f"reset option 'q'[{j}] must be in [{lo}, {hi}] rad, got {q[j]!r}"
-                    )
+                check_range(f"reset option 'q'[{j}]", float(q[j]), "rad", lo, hi)
             parsed["q"] = q
         if "qdot" in options:
-            parsed["qdot"] = _joint_option("qdot", options["qdot"])
+            qdot = _joint_option("qdot", options["qdot"])
+            for j in range(2):  # the observation's bound (observe_velocity)
+                check_range(
+                    f"reset option 'qdot'[{j}]",
+                    float(qdot[j]),
+                    "rad/s",
+                    -VELOCITY_BOUND,
+                    VELOCITY_BOUND,
+                )
+            parsed["qdot"] = qdot
         if "object" in options:
             parsed["object"] = self._object_option(options["object"])
+        # the observation's bounds on the references: what is set is what is seen
         bounds = {
             "force_reference": ("N", 0.0, self.limits.safety_force),
             "target": ("m", -TARGET_BOUND, TARGET_BOUND),
         }
         for key, (unit, lo, hi) in bounds.items():
             if key in options:
-                value = options[key]
-                number = (
-                    float(value)
-                    if isinstance(value, int | float | np.number)
-                    else math.nan
+                parsed[key] = check_range(
+                    f"reset option {key!r}", options[key], unit, lo, hi
                 )
-                if isinstance(value, bool) or not (
-                    math.isfinite(number) and lo <= number <= hi
-                ):
-                    raise ValueError(
-                        f"reset option {key!r} must be in [{lo}, {hi}] {unit}, got {value!r}"
-                    )
-                parsed[key] = number
         return parsed
 
     def _object_option(self, obj: Any) -> DiskObject:
@@ -313,6 +327,8 @@ class FingerBatch:
                 raise ValueError(
                     f"reset option 'object' is not a DiskObject's dict: {err}"
                 ) from None
+            except ValueError as err:  # a field out of range: say whose
+                raise ValueError(f"reset option 'object': {err}") from None
         if not isinstance(obj, DiskObject):
             raise TypeError(
                 f"reset option 'object' must be a DiskObject or its dict, got {type(obj).__name__}"
@@ -337,11 +353,19 @@ class FingerBatch:
         if "object" in parsed and self.task in ("stabilize", "manipulate"):
             tension_max = self.limits.tension_max
             try:
-                return pose_pressing(self.params, obj, initial_force, tension_max)
+                q = pose_pressing(self.params, obj, initial_force, tension_max)
             except ValueError as error:
                 raise ValueError(
                     f"reset option 'object': {error}; give 'q' too"
                 ) from None
+            for j, (lo, hi) in enumerate(self.limits.joint_limits):
+                if not lo <= q[j] <= hi:  # the episode would fail at once
+                    raise ValueError(
+                        f"reset option 'object': the finger presses on it only at "
+                        f"q = ({q[0]:.4g}, {q[1]:.4g}) rad, outside limits.joint_limits"
+                        f"[{j}] = ({lo:g}, {hi:g}) [rad]; move it or give 'q' too"
+                    )
+            return q
         return episode.q
 
     def reset(
@@ -364,7 +388,7 @@ class FingerBatch:
             )
             self.x[i, 2:4] = parsed.get("qdot", episode.qdot)
             if obj is not None:
-                self._check_start(i, plant)
+                self._check_start(i, plant, parsed)
             self.status[i] = kernel.STATUS_OK
             state = self.task_state[i]
             state[:] = 0.0
@@ -391,35 +415,57 @@ class FingerBatch:
         )
         self._assemble_observation()
 
-    def _check_start(self, i: int, plant: FingerPlant) -> None:
-        """Refuse a start the episode could not survive or that breaks the task's premise."""
+    def _check_start(
+        self, i: int, plant: FingerPlant, parsed: Mapping[str, Any]
+    ) -> None:
+        """Refuse a start the episode could not survive or that breaks the task's premise.
+
+        The message says what to change: the reset options given, or the
+        ranges the start and the object were drawn from.
+        """
         contact = contact_state(plant, self.x[i])
+        given = [f"{key!r}" for key in ("q", "object") if key in parsed]
+        if given:
+            drawn = " and the drawn " + ("object" if "q" in parsed else "start")
+            change = f"change the reset option {' or '.join(given)}"
+            if len(given) == 2:
+                drawn, change = "", "move one of them"
+            what = " and ".join(given) + drawn
+        else:
+            # neither given: the ranges placed the object where the start is
+            what = "the drawn start and object"
+            change = (
+                "raise object_ranges.touch_tension (it places the object, "
+                f"now {self.object_ranges.touch_tension!r} N) or give 'q' or 'object'"
+            )
         if self.task in ("approach", "full") and contact.penetration.max() >= 0.0:
             raise ValueError(
-                f"task={self.task!r} starts apart from the object, but 'q' and 'object' "
-                "overlap; move one of them"
+                f"task={self.task!r} starts apart from the object, but {what} "
+                f"overlap; {change}"
             )
         if contact.normal_force.max() > self.limits.safety_force:
             raise ValueError(
-                f"the start presses the object with {contact.normal_force.max():.3g} N, above "
-                f"the safety limit {self.limits.safety_force} N; move 'q' or the 'object'"
+                f"the start presses the object with {contact.normal_force.max():.3g} N, "
+                f"above limits.safety_force = {self.limits.safety_force:g} N ({what}); "
+                f"{change}"
             )
 
     # ------------------------------------------------------------------- step
-    def advance(self, action: npt.ArrayLike) -> None:
+    def advance(self, action: npt.ArrayLike, name: str = "action") -> None:
         """Advance every env one control period (results in :attr:`out` and friends).
 
+        Args:
+            action: One row per env, of shape ``(num_envs, action size)``
+                exactly (an array of the right size but another shape is
+                refused: reshaped, its numbers would go to the wrong envs).
+            name: The argument's name in the caller, for the messages.
+
         Raises:
-            ValueError: On an action of the wrong shape or a NaN or infinite value.
+            TypeError: On an action that is not an array of real numbers.
+            ValueError: On an action of the wrong shape, or a NaN or infinite
+                value (the message names the envs whose rows hold one).
         """
-        if not (isinstance(action, np.ndarray) and action.dtype == np.float64):
-            action = np.asarray(action, dtype=np.float64)
-        if action.shape != self.applied_action.shape:
-            if action.size != self.applied_action.size:
-                raise ValueError(
-                    f"action must have shape {self.applied_action.shape}, got {action.shape!r}"
-                )
-            action = action.reshape(self.applied_action.shape)
+        action = check_array(name, action, self.applied_action.shape, self.action_unit)
         step = step_kernel.step_parallel if self._threaded else step_kernel.step_serial
         ok = step(
             action,
@@ -436,23 +482,23 @@ class FingerBatch:
             self.terms,
             self._obs,
         )
-        if not ok:
-            unit = "N" if self.action_mode == "tendon" else "N·m"
-            raise ValueError(f"action must be finite [{unit}], got {action!r}")
+        if not ok:  # the kernel found a NaN or infinity and changed nothing
+            check_finite_rows(name, action, self.action_unit)
 
     def step(
-        self, action: npt.ArrayLike
+        self, action: npt.ArrayLike, name: str = "action"
     ) -> tuple[npt.NDArray[np.float32], Array, np.ndarray, np.ndarray]:
-        """Advance every env one control period.
+        """Advance every env one control period (``name``: the action's, for messages).
 
         Returns:
             ``(obs, reward, terminated, truncated)``, batched; :meth:`info`
             gives the matching ``info`` arrays.
 
         Raises:
+            TypeError: On an action that is not an array of real numbers.
             ValueError: On an action of the wrong shape or a NaN or infinite value.
         """
-        self.advance(action)
+        self.advance(action, name)
         reward = self.out[:, step_kernel.O_REWARD].copy()
         terminated = self.out[:, step_kernel.O_REASON] != 0.0
         if self.max_episode_steps is None:
