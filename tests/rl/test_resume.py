@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import csv
-import importlib
+import functools
 import json
 import signal
 import warnings
@@ -20,10 +20,7 @@ from funnelgrasp.cli import main
 from funnelgrasp.results import Interrupted
 from funnelgrasp.rl import SB3Policy, TrainConfig, train
 from funnelgrasp.rl.normalization import PickleWarning
-from funnelgrasp.rl.train import last_checkpoint
-
-# the module (``funnelgrasp.rl.train`` as an attribute is the function)
-training = importlib.import_module("funnelgrasp.rl.train")
+from funnelgrasp.rl.train import last_checkpoint, resolved_config
 
 
 def _ppo(seed: int = 0, **changes) -> TrainConfig:
@@ -59,29 +56,18 @@ def _sac() -> TrainConfig:
     )
 
 
-@pytest.fixture
-def ctrl_c_at(monkeypatch):
-    """Press Ctrl-C (a real SIGINT) once training reaches the given step."""
+def ctrl_c_at(steps: int) -> list:
+    """An SB3 callback that presses Ctrl-C (a real SIGINT) once training reaches ``steps``."""
+    from stable_baselines3.common.callbacks import BaseCallback
 
-    def arm(steps: int) -> None:
-        from stable_baselines3.common.callbacks import BaseCallback
+    class Press(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= steps and not getattr(self, "done", False):
+                self.done = True
+                signal.raise_signal(signal.SIGINT)
+            return True
 
-        made = training._callbacks
-
-        class Press(BaseCallback):
-            def _on_step(self) -> bool:
-                if self.num_timesteps >= steps and not getattr(self, "done", False):
-                    self.done = True
-                    signal.raise_signal(signal.SIGINT)
-                return True
-
-        def with_press(*args, **kwargs):
-            callbacks, evaluation = made(*args, **kwargs)
-            return [Press(), *callbacks], evaluation
-
-        monkeypatch.setattr(training, "_callbacks", with_press)
-
-    return arm
+    return [Press()]
 
 
 def _curve(out) -> dict:
@@ -93,13 +79,10 @@ def _progress_steps(out) -> list[float]:
         return [float(row["time/total_timesteps"]) for row in csv.DictReader(file)]
 
 
-def test_ctrl_c_keeps_a_loadable_agent_and_resume_goes_on_from_it(
-    tmp_path, ctrl_c_at, monkeypatch
-) -> None:
+def test_ctrl_c_keeps_a_loadable_agent_and_resume_goes_on_from_it(tmp_path) -> None:
     out = tmp_path / "run"
-    ctrl_c_at(1500)
     with pytest.raises(Interrupted, match="--resume") as stopped:
-        train(_ppo(), out)
+        train(_ppo(), out, callbacks=ctrl_c_at(1500))
     checkpoint = last_checkpoint(out, "ppo")
     # stopped at the step it was pressed in (after the step), as a whole agent
     assert checkpoint.timesteps == 1500
@@ -118,8 +101,7 @@ def test_ctrl_c_keeps_a_loadable_agent_and_resume_goes_on_from_it(
     assert max(_progress_steps(out)) <= 1500
     assert not [p for p in out.rglob(".*") if p.is_file()]  # no temporaries left
 
-    monkeypatch.undo()  # no more Ctrl-C
-    record = train(_ppo(), out, resume=True)
+    record = train(_ppo(), out, resume=True)  # no Ctrl-C this time
     assert record["finished"] is True
     assert record["trained_timesteps"] >= 3072
     # the curve goes on: the earlier evaluation kept, the later ones on schedule
@@ -142,11 +124,10 @@ def test_ctrl_c_keeps_a_loadable_agent_and_resume_goes_on_from_it(
         train(_ppo(), out, resume=True)
 
 
-def test_sac_resumes_with_its_replay_buffer(tmp_path, ctrl_c_at, monkeypatch) -> None:
+def test_sac_resumes_with_its_replay_buffer(tmp_path, monkeypatch) -> None:
     out = tmp_path / "run"
-    ctrl_c_at(250)
     with pytest.raises(Interrupted, match="replay buffer"):
-        train(_sac(), out)
+        train(_sac(), out, callbacks=ctrl_c_at(250))
     checkpoint = last_checkpoint(out, "sac")
     assert checkpoint.timesteps == 250
     assert checkpoint.replay_buffer.is_file()
@@ -155,7 +136,6 @@ def test_sac_resumes_with_its_replay_buffer(tmp_path, ctrl_c_at, monkeypatch) ->
     # every transition of both envs but the last: SB3 stops before storing the
     # step in which a callback stopped it
     assert stored.replay_buffer.size() == 250 // 2 - 1
-    monkeypatch.undo()
     seen = {}
     load = SAC.load_replay_buffer
 
@@ -235,11 +215,7 @@ def test_a_folder_with_results_is_refused_unless_resumed_or_overwritten(
 def test_resume_needs_a_checkpoint_and_starts_an_empty_folder(tmp_path) -> None:
     out = tmp_path / "run"
     out.mkdir()
-    (out / "config.yaml").write_text(
-        yaml.safe_dump(
-            training._resolved_config(_ppo(), training._resolve_setup(_ppo()))
-        )
-    )
+    (out / "config.yaml").write_text(yaml.safe_dump(resolved_config(_ppo())))
     with pytest.raises(FileNotFoundError, match="needs a complete checkpoint"):
         train(_ppo(), out, resume=True)
     with pytest.raises(ValueError, match=r"run.seed \(0 in the run, 1 now\)"):
@@ -263,9 +239,13 @@ def test_resume_needs_a_checkpoint_and_starts_an_empty_folder(tmp_path) -> None:
 
 
 def test_ctrl_c_on_the_command_line_is_one_line_and_status_130(
-    tmp_path, ctrl_c_at, capsys
+    tmp_path, capsys, monkeypatch
 ) -> None:
-    ctrl_c_at(600)
+    import funnelgrasp.rl
+
+    # the command calls funnelgrasp.rl.train: this one presses Ctrl-C at step 600
+    pressed = functools.partial(train, callbacks=ctrl_c_at(600))
+    monkeypatch.setattr(funnelgrasp.rl, "train", pressed)
     out = tmp_path / "run"
     argv = [
         "train",

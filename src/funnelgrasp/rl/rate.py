@@ -196,7 +196,10 @@ class ActionRepeatVecEnv(VecEnvWrapper):
         self,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
         """Step ``repeat`` times, or until every env's episode has ended."""
-        assert self._actions is not None
+        if self._actions is None:
+            raise RuntimeError(
+                "step_wait() needs actions: call step_async(actions) first"
+            )
         actions = self._actions
         total = np.zeros(self.num_envs, dtype=np.float32)
         done = np.zeros(self.num_envs, dtype=bool)

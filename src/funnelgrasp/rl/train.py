@@ -50,7 +50,7 @@ import signal
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
@@ -76,6 +76,7 @@ __all__ = [
     "last_checkpoint",
     "load_hyperparams",
     "make_vec_env",
+    "resolved_config",
     "train",
 ]
 
@@ -994,6 +995,15 @@ def _restore_evaluations(evaluation: Any, path: Path, until: int) -> None:
             evaluation.evaluations_successes = data["successes"][keep].tolist()
 
 
+def resolved_config(config: TrainConfig) -> dict[str, Any]:
+    """What a run of ``config`` records in ``config.yaml`` (nothing is trained).
+
+    The hyperparameters as the YAML file and the overrides resolve them,
+    the run's settings and its budget.
+    """
+    return _resolved_config(config, _resolve_setup(config))
+
+
 def _resolved_config(config: TrainConfig, setup: _TrainingSetup) -> dict[str, Any]:
     """What ``config.yaml`` holds: the resolved hyperparameters, the run, the budget."""
     timing = setup.timing
@@ -1023,6 +1033,7 @@ def train(
     *,
     overwrite: bool = False,
     resume: bool = False,
+    callbacks: Sequence[Any] = (),
 ) -> dict[str, Any]:
     """Train, save the model, its normalisation, the resolved config and the learning curve.
 
@@ -1037,6 +1048,8 @@ def train(
             best agent and the learning curve kept. Its environments start
             new episodes, so it is reproducible from the checkpoint, not
             equal to the run uninterrupted. An empty ``out`` starts a run.
+        callbacks: SB3 callbacks of the caller's, called at each step before
+            the run's own (evaluation, checkpoints, Ctrl-C).
 
     Returns:
         The learning curve and the run's record (what ``learning_curve.json`` holds).
@@ -1079,10 +1092,10 @@ def train(
     remaining = max(0, setup.timesteps - int(model.num_timesteps))
     try:
         with _Interrupt() as interrupt:
-            callbacks, evaluation = _callbacks(config, setup, eval_env, run, interrupt)
+            own, evaluation = _callbacks(config, setup, eval_env, run, interrupt)
             model.learn(
                 remaining,
-                callback=callbacks,
+                callback=[*callbacks, *own],
                 progress_bar=shown,
                 reset_num_timesteps=start is None,
             )
