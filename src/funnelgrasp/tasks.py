@@ -396,7 +396,21 @@ def check_task_physics_dt(
             slide_stiffness=ranges.slide_stiffness[1] if movable else 0.0,
             slide_damping=ranges.slide_damping[1] if movable else 0.0,
         )
-    return check_physics_dt(physics_dt, params, contact, limits.joint_limits[1])
+    try:
+        return check_physics_dt(physics_dt, params, contact, limits.joint_limits[1])
+    except ValueError as error:  # say which arguments set the mode
+        inputs = (
+            "params"
+            if contact is None
+            else (
+                "params, object_ranges (its stiffest contact, lightest object) and "
+                "limits.safety_force (the force the contact is linearised at)"
+            )
+        )
+        raise ValueError(
+            f"{error}; the mode follows from {inputs}: a shorter physics_dt, or "
+            "change those"
+        ) from None
 
 
 def _middle(bounds: tuple[float, float]) -> float:

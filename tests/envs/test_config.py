@@ -257,3 +257,12 @@ def test_numpy_scalars_are_taken_as_python_numbers(kwargs):
         value = getattr(config, name)
         assert type(value) in (float, int, bool, str) or dataclasses.is_dataclass(value)
     json.dumps(config.to_kwargs())  # stored as plain Python values
+
+
+def test_the_default_frame_rate_follows_a_long_control_step():
+    # 50 frames/s by default, but never more than a frame per env step: a
+    # 1 s control step is not refused for a frame rate the user never set
+    assert FingerEnvConfig().render_fps == 50.0
+    assert (
+        FingerEnvConfig(task="free", control_dt=1.0, physics_dt=1e-3).render_fps == 1.0
+    )

@@ -174,7 +174,8 @@ def test_fixed_object_errors_name_the_problem():
         (
             {"render_fps": 2000.0},
             ValueError,
-            r"render_fps must be in \(0, 1000\] \[frames/s\] \(a frame per env "
+            r"render_fps must be in \(0, 1 / control_dt = 1000\] \[frames/s\] "
+            r"\(a frame per env "
             r"step at most\), got 2000.0",
         ),
         ({"render_fps": 0.0}, ValueError, r"render_fps must be positive"),

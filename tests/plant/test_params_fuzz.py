@@ -102,7 +102,13 @@ def test_any_valid_finger_runs_in_the_env_or_is_refused_by_name(params, task, se
         lambda: UnderactuatedFingerEnv(task=task, params=params, observation_noise=None)
     )
     if error is not None:
-        # the only check a valid finger can fail: its starts within the joint limits
+        # the two checks a valid finger can fail: its starts within the joint
+        # limits, and a step its fastest mode allows (named, with the step
+        # that would do)
+        if "physics_dt" in str(error):
+            assert "fastest mode" in str(error), error
+            assert "needs physics_dt <=" in str(error), error
+            return
         assert "limits.joint_limits" in str(error), error
         assert "params" in str(error), error
         return

@@ -181,7 +181,8 @@ class FingerEnvConfig:
         render_size: Frame width and height, an integer in [16, 4096] [px].
         render_fps: Frames per second of simulated time of ``human`` and
             ``rgb_array_list``, in (0, 1 / control_dt] [frames/s]; rounded to
-            a whole number of env steps per frame.
+            a whole number of env steps per frame. ``None``: :data:`RENDER_FPS`
+            (50), or a frame per env step where steps are longer than 20 ms.
 
     Raises:
         TypeError: On an unknown keyword (:meth:`from_kwargs`), an unknown
@@ -208,7 +209,7 @@ class FingerEnvConfig:
     reward_weights: RewardWeights = field(default_factory=RewardWeights)
     render_mode: str | None = None
     render_size: int = 400
-    render_fps: float = RENDER_FPS
+    render_fps: float | None = None
 
     def __post_init__(self) -> None:
         """Check every field; turn mappings into their classes."""
@@ -248,11 +249,14 @@ class FingerEnvConfig:
         )
         size = check_integer("render_size", self.render_size, "px", *RENDER_SIZES)
         set_field(self, "render_size", size)
-        fps = check_positive("render_fps", self.render_fps, "frames/s")
+        if self.render_fps is None:  # the default never refuses a long control_dt
+            fps = min(RENDER_FPS, 1.0 / control_dt)
+        else:
+            fps = check_positive("render_fps", self.render_fps, "frames/s")
         if fps * control_dt > 1.0:
             raise ValueError(
-                f"render_fps must be in (0, {1.0 / control_dt:g}] [frames/s] (a frame "
-                f"per env step at most), got {self.render_fps!r}"
+                f"render_fps must be in (0, 1 / control_dt = {1.0 / control_dt:g}] "
+                f"[frames/s] (a frame per env step at most), got {self.render_fps!r}"
             )
         set_field(self, "render_fps", fps)
         self._check_consistency()

@@ -190,7 +190,7 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
     | `reward_weights` | RewardWeights or mapping | defaults | weights of the reward terms |
     | `render_mode` | str or None | `None` | `"rgb_array"`, `"rgb_array_list"` or `"human"` |
     | `render_size` | int | `400` | frame width and height, in [16, 4096] [px] |
-    | `render_fps` | float | `50` | frame rate of `human` and `rgb_array_list`, in (0, 1/control_dt] [frames/s] |
+    | `render_fps` | float or None | `None` | frame rate of `human` and `rgb_array_list`, in (0, 1/control_dt] [frames/s]; `None`: 50, or a frame per step where steps exceed 20 ms |
 
     The arguments form one ``FingerEnvConfig`` (``env.unwrapped.config``),
     which checks each with its unit and range, and that they agree (reference
