@@ -176,9 +176,12 @@ def test_a_folder_with_results_is_refused_unless_resumed_or_overwritten(
     err = capsys.readouterr().err
     assert "out must be a new or empty folder" in err
     assert "notes.txt" in err
-    assert "--resume" in err
-    assert "--overwrite" in err
-    # overwriting is refused too: the file is not a training run's
+    # neither flag offered: the file is not a training run's
+    message = err.strip().splitlines()[-1]  # after argparse's usage lines
+    assert "--resume" not in message
+    assert "--overwrite" not in message
+    assert "another --out" in message
+    # and overwriting is refused
     with pytest.raises(SystemExit):
         main([*argv, "--overwrite"])
     assert "also holds notes.txt" in capsys.readouterr().err
@@ -190,6 +193,9 @@ def test_a_folder_with_results_is_refused_unless_resumed_or_overwritten(
     first = (out / "model.zip").read_bytes()
     with pytest.raises(SystemExit):
         main(argv)  # the run is kept
+    err = capsys.readouterr().err
+    assert "--resume" in err
+    assert "--overwrite" in err
     assert (out / "model.zip").read_bytes() == first
     # a resume of another configuration names what differs
     with pytest.raises(SystemExit):

@@ -666,13 +666,19 @@ def _check_out(
     names = sorted(path.name for path in out.iterdir()) if out.is_dir() else []
     if not names:
         return None
+    foreign = [name for name in names if name not in RUN_FILES and not _writing(name)]
     if not (overwrite or resume):
+        # --resume and --overwrite are offered only where they would be taken
+        remedy = (
+            "another --out (it holds files no training run writes)"
+            if foreign
+            else "--resume to continue the training run it holds, --overwrite "
+            "to replace it, or another --out"
+        )
         raise FileExistsError(
             f"out must be a new or empty folder, got {str(out)!r}, which holds "
-            f"{_listed(names)}: --resume to continue the training run it holds, "
-            "--overwrite to replace it, or another --out"
+            f"{_listed(names)}: {remedy}"
         )
-    foreign = [name for name in names if name not in RUN_FILES and not _writing(name)]
     if foreign:  # the shipped agents' funnel evidence, another run's folders
         raise FileExistsError(
             f"out must hold a training run and nothing else to be "
