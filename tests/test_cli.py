@@ -56,7 +56,15 @@ def test_bench_quick_writes_json(tmp_path):
     assert {row["batch"] for row in plant["rk4"]} == {1, 100, 10_000, 100_000}
     assert all(row["steps_per_second"] > 0 for row in plant["rk4"])
     assert plant["in_contact"] == {"free": False, "object": True}
-    assert {row["task"] for row in env["single"]} == {"free", "approach", "full"}
+    tasks = {"free", "approach", "full"}
+    # both workloads, each task under each, every figure with its spread
+    assert {(r["task"], r["workload"]) for r in env["single"]} == {
+        (task, workload) for task in tasks for workload in ("constant", "random")
+    }
+    for row in env["single"]:
+        spread = row["ratio_to_acrobot_spread"]
+        assert 0 < spread["min"] <= row["ratio_to_acrobot"] <= spread["max"]
+    assert {r["workload"] for r in env["vector"]} == {"constant", "random"}
     assert all(row["env_steps_per_second"] > 0 for row in env["vector"])
     closed_loop = report["closed_loop"]
     assert closed_loop["sample_steps_per_second"] > 0

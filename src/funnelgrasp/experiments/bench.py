@@ -256,22 +256,70 @@ def format_report(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _env_rate(env: Any, action: Any, steps: int, repeats: int) -> float:
-    """Steps per second of a Gymnasium env under a fixed action (resetting as needed)."""
+#: the env benchmark's workloads: what the actions are
+WORKLOADS = {
+    "constant": "half the tension's bound at every step (a gentle, smooth load)",
+    "random": "uniformly random actions in the action space, resetting whenever "
+    "an episode ends (what an exploring RL agent produces)",
+}
+
+
+def _actions(space: Any, workload: str, count: int, shape: tuple[int, ...] = ()) -> Any:
+    """``count`` actions of ``workload`` for ``space``, drawn beforehand (seed 0).
+
+    Drawn before the timing, so that the rate is the env's, not the sampler's.
+    """
+    import gymnasium as gym
+
+    rng = np.random.default_rng(0)
+    if isinstance(space, gym.spaces.Discrete):  # Acrobot-v1: torque -1, 0 or +1
+        if workload == "constant":
+            return np.full((count, *shape), 1, dtype=np.int64)
+        return rng.integers(space.n, size=(count, *shape))
+    low, high = space.low, space.high
+    if workload == "constant":
+        middle = np.full(low.shape, TENSION / 2, dtype=np.float32)
+        return np.broadcast_to(middle, (count, *shape, *low.shape))
+    return rng.uniform(low, high, size=(count, *shape, *low.shape)).astype(np.float32)
+
+
+def _timings(func: Callable[[], object], repeats: int) -> list[float]:
+    """Wall times of ``repeats`` calls [s]."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        func()
+        times.append(time.perf_counter() - start)
+    return times
+
+
+def _stepping(env: Any, actions: Any) -> Callable[[], None]:
+    """A run of ``len(actions)`` steps of a single env, resetting whenever an episode ends."""
     env.reset(seed=0)
 
     def run() -> None:
-        for _ in range(steps):
+        for action in actions:
             *_, terminated, truncated, _ = env.step(action)
             if terminated or truncated:
                 env.reset()
 
-    run()
-    return steps / _best_time(run, repeats)
+    run()  # warm up (and compile)
+    return run
 
 
-def _vector_rate(num_envs: int, steps: int, repeats: int, **kwargs: Any) -> float:
-    """Env-steps per second of the native vector env (NEXT_STEP autoreset)."""
+def _spread(values: list[float]) -> dict[str, float]:
+    """Median, min and max."""
+    return {
+        "median": float(np.median(values)),
+        "min": float(np.min(values)),
+        "max": float(np.max(values)),
+    }
+
+
+def _vector_rates(
+    num_envs: int, steps: int, repeats: int, workload: str, **kwargs: Any
+) -> list[float]:
+    """Env-steps per second of the native vector env (NEXT_STEP autoreset), per repeat."""
     import gymnasium as gym  # the ids are registered: funnelgrasp is imported
 
     venv = gym.make_vec(
@@ -281,53 +329,82 @@ def _vector_rate(num_envs: int, steps: int, repeats: int, **kwargs: Any) -> floa
         **kwargs,
     )
     venv.reset(seed=0)
-    action = np.full((num_envs, 1), TENSION / 2, dtype=np.float32)
+    actions = _actions(venv.single_action_space, workload, steps, (num_envs,))
 
     def run() -> None:
-        for _ in range(steps):
+        for action in actions:
             venv.step(action)
 
     run()
-    return num_envs * steps / _best_time(run, repeats)
+    return [num_envs * steps / seconds for seconds in _timings(run, repeats)]
 
 
 def run_env_benchmark(quick: bool = False) -> dict[str, Any]:
     """Single-env steps/s against ``Acrobot-v1`` and the vector env at 1024 envs.
 
+    Under each of :data:`WORKLOADS`. The single envs and Acrobot-v1 are timed
+    in turn within each repeat, so each repeat gives a ratio against a peer
+    timed beside it; every figure is reported as its median, min and max over
+    the repeats.
+
     Returns:
-        ``{"config", "acrobot_steps_per_second", "single", "vector"}``.
+        ``{"config", "workloads", "acrobot_steps_per_second", "single", "vector"}``;
+        ``acrobot_steps_per_second`` is the constant workload's median.
     """
     import gymnasium as gym  # the ids are registered: funnelgrasp is imported
 
     steps, repeats = (2_000, 2) if quick else (20_000, 5)
     vector_steps = 20 if quick else 200
-    acrobot = _env_rate(gym.make("Acrobot-v1"), 1, steps, repeats)
-    action = np.array([TENSION / 2], dtype=np.float32)
-    single = []
-    for task in ("free", "approach", "full"):
-        rate = _env_rate(
-            gym.make("UnderactuatedFinger-v0", task=task), action, steps, repeats
-        )
-        single.append(
-            {"task": task, "steps_per_second": rate, "ratio_to_acrobot": rate / acrobot}
-        )
+    tasks = ("free", "approach", "full")
+    single: list[dict[str, Any]] = []
+    acrobot_rates: dict[str, list[float]] = {}
+    for workload in WORKLOADS:
+        acrobot = gym.make("Acrobot-v1")
+        runs = {
+            "acrobot": _stepping(
+                acrobot, _actions(acrobot.action_space, workload, steps)
+            )
+        }
+        for task in tasks:
+            env = gym.make("UnderactuatedFinger-v0", task=task)
+            runs[task] = _stepping(env, _actions(env.action_space, workload, steps))
+        rates: dict[str, list[float]] = {name: [] for name in runs}
+        for _ in range(repeats):  # in turn: each repeat's ratios compare neighbours
+            for name, run in runs.items():
+                rates[name].append(steps / _timings(run, 1)[0])
+        acrobot_rates[workload] = rates["acrobot"]
+        for task in tasks:
+            ratios = [f / a for f, a in zip(rates[task], rates["acrobot"], strict=True)]
+            single.append(
+                {
+                    "task": task,
+                    "workload": workload,
+                    "steps_per_second": float(np.median(rates[task])),
+                    "ratio_to_acrobot": float(np.median(ratios)),
+                    "steps_per_second_spread": _spread(rates[task]),
+                    "ratio_to_acrobot_spread": _spread(ratios),
+                }
+            )
     vector = []
-    for task, physics_dt in (
-        ("free", DEFAULT_PHYSICS_DT),
-        ("full", DEFAULT_PHYSICS_DT),
-        ("full", 2.5e-4),
-    ):
-        rate = _vector_rate(
-            1024, vector_steps, repeats, task=task, physics_dt=physics_dt
-        )
-        vector.append(
-            {
-                "task": task,
-                "num_envs": 1024,
-                "physics_dt": physics_dt,
-                "env_steps_per_second": rate,
-            }
-        )
+    for workload in WORKLOADS:
+        for task, physics_dt in (
+            ("free", DEFAULT_PHYSICS_DT),
+            ("full", DEFAULT_PHYSICS_DT),
+            ("full", 2.5e-4),
+        ):
+            rates_v = _vector_rates(
+                1024, vector_steps, repeats, workload, task=task, physics_dt=physics_dt
+            )
+            vector.append(
+                {
+                    "task": task,
+                    "workload": workload,
+                    "num_envs": 1024,
+                    "physics_dt": physics_dt,
+                    "env_steps_per_second": float(np.median(rates_v)),
+                    "env_steps_per_second_spread": _spread(rates_v),
+                }
+            )
     return {
         "config": {
             "quick": quick,
@@ -337,26 +414,39 @@ def run_env_benchmark(quick: bool = False) -> dict[str, Any]:
             "action_tension": TENSION / 2,
             "control_dt": 1e-3,
         },
-        "acrobot_steps_per_second": acrobot,
+        "workloads": WORKLOADS,
+        "acrobot_steps_per_second": float(np.median(acrobot_rates["constant"])),
+        "acrobot_steps_per_second_spread": {
+            w: _spread(r) for w, r in acrobot_rates.items()
+        },
         "single": single,
         "vector": vector,
     }
 
 
 def format_env_report(report: dict[str, Any]) -> str:
-    """A plain-text table of :func:`run_env_benchmark`'s report."""
-    lines = [
-        f"Acrobot-v1 through gym.make: {report['acrobot_steps_per_second']:.3g} steps/s"
-    ]
-    for row in report["single"]:
+    """A plain-text table of :func:`run_env_benchmark`'s report (median [min, max])."""
+    repeats = report["config"]["repeats"]
+    lines = [f"median [min, max] over {repeats} repeats; workloads:"]
+    lines += [f"  {name}: {text}" for name, text in report["workloads"].items()]
+    for workload, spread in report["acrobot_steps_per_second_spread"].items():
         lines.append(
-            f"UnderactuatedFinger-v0 task={row['task']:9} {row['steps_per_second']:>9.3g}"
-            f" steps/s  x{row['ratio_to_acrobot']:.2f} Acrobot"
+            f"Acrobot-v1 through gym.make, {workload:8}: {spread['median']:.3g} "
+            f"[{spread['min']:.3g}, {spread['max']:.3g}] steps/s"
+        )
+    for row in report["single"]:
+        rate, ratio = row["steps_per_second_spread"], row["ratio_to_acrobot_spread"]
+        lines.append(
+            f"UnderactuatedFinger-v0 task={row['task']:8} {row['workload']:8} "
+            f"{rate['median']:>9.3g} steps/s  x{ratio['median']:.2f} "
+            f"[{ratio['min']:.2f}, {ratio['max']:.2f}] Acrobot"
         )
     for row in report["vector"]:
+        rate = row["env_steps_per_second_spread"]
         lines.append(
-            f"vector env x{row['num_envs']} task={row['task']:5} physics_dt="
-            f"{row['physics_dt']:.1e} s: {row['env_steps_per_second']:.3g} env-steps/s"
+            f"vector env x{row['num_envs']} task={row['task']:4} {row['workload']:8} "
+            f"physics_dt={row['physics_dt']:.1e} s: {rate['median']:.3g} "
+            f"[{rate['min']:.3g}, {rate['max']:.3g}] env-steps/s"
         )
     return "\n".join(lines)
 
