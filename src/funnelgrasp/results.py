@@ -298,22 +298,19 @@ class EpisodeLog:
         self.episodes: list[dict[str, Any]] = []
         header = json.loads(json.dumps({"config": config}))  # as it reads back
         if resume and self.path.exists():
-            self.episodes = self._read(header)
-            with self.path.open("r+", encoding="utf-8") as file:  # drop a cut line
-                kept = self._kept_length(file.read())
-                file.truncate(kept)
+            data = self.path.read_bytes()
+            whole = data[: data.rfind(b"\n") + 1]  # a line cut mid-write is dropped
+            self.episodes = self._read(whole.decode("utf-8"), header)
+            if len(whole) < len(data):
+                with self.path.open("r+b") as file:
+                    file.truncate(len(whole))
         else:
             write_text(self.path, json.dumps(header, allow_nan=False) + "\n")
         self._file = self.path.open("a", encoding="utf-8")
 
-    @staticmethod
-    def _kept_length(text: str) -> int:
-        """Characters up to the end of the last whole line."""
-        return text.rfind("\n") + 1
-
-    def _read(self, header: dict[str, Any]) -> list[dict[str, Any]]:
-        text = self.path.read_text(encoding="utf-8")
-        lines = text[: self._kept_length(text)].splitlines()
+    def _read(self, text: str, header: dict[str, Any]) -> list[dict[str, Any]]:
+        """The episodes of the log's whole lines ``text``, once its header matches."""
+        lines = text.splitlines()
         try:
             stored = json.loads(lines[0]) if lines else None
         except json.JSONDecodeError:

@@ -217,7 +217,7 @@ def measure(x, p, task, keys, config, out):
 
 
 @numba.njit(cache=True, inline="always")
-def _record_balance(x, p, task, out, energy, i):
+def _record_balance(x, task, energy, i):
     """Store env ``i``'s energy and joint angles: the next step's balance starts here."""
     task[i, S_ENERGY] = energy
     task[i, S_Q_P_START] = x[i, 0]
@@ -233,7 +233,7 @@ def begin_balance(x, p, task, out, config, indices):
         task[i, S_CREATED] = 0.0
         task[i, S_CREATED_LOW] = 0.0
         task[i, S_ENERGY_SCALE] = max(config[C_ENERGY_FLOOR], energy)
-        _record_balance(x, p, task, out, energy, i)
+        _record_balance(x, task, energy, i)
 
 
 @numba.njit(cache=True, inline="always")
@@ -272,7 +272,7 @@ def _check_balance(x, p, status, applied, task, config, out, i):
     task[i, S_CREATED] = created
     task[i, S_CREATED_LOW] = min(low, created)
     task[i, S_ENERGY_SCALE] = scale
-    _record_balance(x, p, task, out, energy, i)
+    _record_balance(x, task, energy, i)
 
 
 @numba.njit(cache=True, inline="always")

@@ -49,12 +49,7 @@ TENSION = 2.5
 
 def _best_time(func: Callable[[], object], repeats: int) -> float:
     """Smallest wall time of ``repeats`` calls [s] (the least disturbed one)."""
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        func()
-        best = min(best, time.perf_counter() - start)
-    return best
+    return min(_timings(func, repeats))
 
 
 def _pressing_state(plant: FingerPlant) -> npt.NDArray[np.float64]:
