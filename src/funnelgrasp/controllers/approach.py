@@ -14,12 +14,19 @@ from funnelgrasp.controllers.reference import MinimumJerkReference, RampReferenc
 from funnelgrasp.plant import FingerParams
 from funnelgrasp.sim.closed_loop import Measurement
 
-__all__ = ["FIG2_TARGET", "GraspApproachController"]
+__all__ = ["FIG2_TARGET", "GraspApproachController", "approach_law"]
 
 Array = npt.NDArray[np.float64]
 
 #: [rad] the paper's Fig. 2 target pose
 FIG2_TARGET = (math.pi / 4, math.pi / 2)
+
+
+def approach_law(
+    error: Array, velocity: Array, K_cp: Array, K_cd: Array, K_ci: Array
+) -> Feedback:
+    """The GAC's feedback ``−K_cp x̃₁ − K_cd x̂₂`` and its integrator's rate ``−K_ci x̃₁``."""
+    return Feedback(-K_cp * error - K_cd * velocity, -K_ci * error)
 
 
 class GraspApproachController(PIDController):
@@ -105,7 +112,7 @@ class GraspApproachController(PIDController):
         q_ref, _, _ = self.reference(t)
         error = np.atleast_2d(measurement.q) - q_ref  # x̃₁
         self.tracking_error = error
-        return Feedback(-self.K_cp * error - self.K_cd * velocity, -self.K_ci * error)
+        return approach_law(error, velocity, self.K_cp, self.K_cd, self.K_ci)
 
     def integrator_equilibrium(self, unknown_torque: npt.ArrayLike) -> Array:
         """``ε₁*`` at rest on the target under a constant unmodelled torque ``τ_u`` [N·m].

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import abc
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -25,7 +25,7 @@ from funnelgrasp.controllers.gains import scalar_gain
 from funnelgrasp.plant import FingerModel, FingerParams
 from funnelgrasp.sim.closed_loop import ACTION_MODES, Measurement
 
-__all__ = ["Feedback", "PIDController", "make_estimator"]
+__all__ = ["Feedback", "PIDController", "low_pass", "make_estimator"]
 
 Array = npt.NDArray[np.float64]
 
@@ -41,6 +41,16 @@ class Feedback(NamedTuple):
 
     torque: Array
     integrator_rate: Array
+
+
+def low_pass(previous: Any, measured: Any, span: float, time_constant: float) -> Any:
+    """A first-order low-pass filter over ``span`` [s], exact for an input held that long.
+
+    ``previous + (1 − e^{−span/τ}) (measured − previous)``: the gain is formed
+    once, in Python's arithmetic, for a span every row shares (the batched
+    runner groups its rows by span so that each gets the same rounding).
+    """
+    return previous + (1.0 - math.exp(-span / time_constant)) * (measured - previous)
 
 
 def make_estimator(
@@ -190,9 +200,10 @@ class PIDController(abc.ABC):
         also leaves the result in :attr:`force`.
         """
         measured = np.ravel(measurement.contact_force)
-        if self.force_time_constant > 0:  # exact first-order filter of a held input
-            gain = 1.0 - math.exp(-(t - self._t) / self.force_time_constant)
-            self.force = self.force + gain * (measured - self.force)
+        if self.force_time_constant > 0:
+            self.force = low_pass(
+                self.force, measured, t - self._t, self.force_time_constant
+            )
         else:
             self.force = measured
         return self.force

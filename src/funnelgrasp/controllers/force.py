@@ -8,10 +8,12 @@ import numpy.typing as npt
 from funnelgrasp.controllers.base import Feedback, PIDController
 from funnelgrasp.controllers.estimators import VelocityEstimator
 from funnelgrasp.controllers.gains import FORCE_GAINS, diagonal_gain
-from funnelgrasp.plant import FingerParams
+from funnelgrasp.plant import FingerModel, FingerParams
 from funnelgrasp.sim.closed_loop import Measurement
 
-__all__ = ["ContactForceController"]
+__all__ = ["ContactForceController", "contact_normal", "force_law", "ramp_toward"]
+
+Array = npt.NDArray[np.float64]
 
 Array = npt.NDArray[np.float64]
 
@@ -122,23 +124,16 @@ class ContactForceController(PIDController):
         if self._ramp is None:
             self._ramp = (t, self.force.copy())
         t0, start = self._ramp
-        elapsed = max(t - t0, 0.0)
-        raising, lowering = (
-            np.inf if rate is None else rate * elapsed for rate in self._rates
-        )
-        return start + np.clip(self.force_reference - start, -lowering, raising)
+        return ramp_toward(start, self.force_reference, max(t - t0, 0.0), self._rates)
 
     def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
         """See :meth:`PIDController.feedback`."""
         q = np.atleast_2d(measurement.q)
         reference = self.reference(t)
         self.force_error = self._filtered_force(t, measurement) - reference  # F̃
-        direction = self.model.contact_jacobian(q)[..., 1, :]  # J_cᵀ [0, 1]
-        direction = direction / np.linalg.norm(direction, axis=-1, keepdims=True)
-        error = self.force_error[..., None] * direction  # along n only
-        feedback = -self.K_fp * error - self.K_fd * velocity
-        rate = -self.K_fi * error
-        rate = np.sum(rate * direction, axis=-1, keepdims=True) * direction
+        (feedback, rate), direction = force_law(
+            self.model, q, self.force_error, velocity, self.K_fp, self.K_fd, self.K_fi
+        )
         if self.tendon is None:
             drift = q - self.hold_pose
             across = (
@@ -153,6 +148,54 @@ class ContactForceController(PIDController):
             **super().internals(),
             "force_error": np.array(self.force_error, copy=True),
         }
+
+
+def ramp_toward(
+    start: Array,
+    reference: Array,
+    elapsed: float | Array,
+    rates: tuple[float | None, float | None],
+) -> Array:
+    """A reference moving from ``start`` to ``reference`` [N] at ``(raising, lowering)`` [N/s].
+
+    Where it is ``elapsed`` [s] after it started (``None`` rates: a step that way).
+    """
+    raising, lowering = (np.inf if rate is None else rate * elapsed for rate in rates)
+    return start + np.clip(reference - start, -lowering, raising)
+
+
+def contact_normal(model: FingerModel, q: Array) -> Array:
+    """``n = J_cᵀ [0, 1] / |J_cᵀ [0, 1]|`` ``(N, 2)``: the joint direction of the fingertip's force."""
+    direction = model.contact_jacobian(q)[..., 1, :]
+    return direction / np.linalg.norm(direction, axis=-1, keepdims=True)
+
+
+def force_law(
+    model: FingerModel,
+    q: Array,
+    force_error: Array,
+    velocity: Array,
+    K_fp: Array,
+    K_fd: Array,
+    K_fi: Array,
+) -> tuple[Feedback, Array]:
+    """The force law's feedback along ``n`` (tendon mode's whole law), and ``n``.
+
+    Args:
+        model: The finger.
+        q: Measured angles ``(N, 2)`` [rad].
+        force_error: ``F̃ = F − F_ref`` ``(N,)`` [N].
+        velocity: The velocity estimate ``(N, 2)`` [rad/s].
+        K_fp: Proportional gain [-].
+        K_fd: Damping gain [N·m·s/rad].
+        K_fi: Integral gain [1/s].
+    """
+    direction = contact_normal(model, q)
+    error = force_error[..., None] * direction  # along n only
+    feedback = -K_fp * error - K_fd * velocity
+    rate = -K_fi * error
+    rate = np.sum(rate * direction, axis=-1, keepdims=True) * direction
+    return Feedback(feedback, rate), direction
 
 
 def _raise_and_lower(

@@ -152,6 +152,34 @@ class GraspControllers:
                 f"close_speed must be positive [rad/s], got {self.close_speed!r}"
             )
 
+    #: the controllers :meth:`build` builds, by name
+    NAMES = ("preshape", "close", "hold", "stabilize", "manipulate")
+
+    def build(
+        self, name: str, obs: Array, touch_point: Array | None = None
+    ) -> PIDController:
+        """A fresh controller ``name`` (one of :attr:`NAMES`) for observation ``obs``.
+
+        Args:
+            name: Which controller.
+            obs: The observation it starts at (``F_ref``, ``s*``).
+            touch_point: For ``manipulate``: where the fingertip touched [m].
+
+        Raises:
+            ValueError: For another name.
+        """
+        if name == "preshape":
+            return self.preshape_controller()
+        if name == "close":
+            return self.close_controller(obs)
+        if name == "stabilize":
+            return self.stabilize_controller(obs)
+        if name == "hold":
+            return self.hold_controller(obs)
+        if name == "manipulate":
+            return self.manipulate_controller(obs, touch_point)
+        raise ValueError(f"controller name must be one of {self.NAMES}, got {name!r}")
+
     def preshape_controller(self) -> PIDController:
         """GAC to the preshape pose."""
         return GraspApproachController(

@@ -6,18 +6,21 @@ its limits are in docs/manipulation.md.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 
 from funnelgrasp.controllers.base import Feedback, PIDController
 from funnelgrasp.controllers.estimators import VelocityEstimator
+from funnelgrasp.controllers.force import contact_normal
 from funnelgrasp.controllers.gains import diagonal_gain, scalar_gain
 from funnelgrasp.controllers.reference import MinimumJerkReference
-from funnelgrasp.plant import FingerParams
+from funnelgrasp.plant import FingerModel, FingerParams
 from funnelgrasp.sim.closed_loop import Measurement
 from funnelgrasp.tasks import SLIDE_DIRECTION, TaskLimits
 
-__all__ = ["ManipulationController"]
+__all__ = ["ManipulationController", "manipulation_law", "slide_travel"]
 
 Array = npt.NDArray[np.float64]
 
@@ -43,6 +46,43 @@ def _guard_band(force_band: tuple[float, float], margin: float) -> tuple[float, 
             f"non-negative forces [N], got {force_band!r} with margin {margin!r}"
         )
     return low + inset, high - inset
+
+
+def slide_travel(model: FingerModel, q: Array, anchor: Array, slide: Array) -> Array:
+    """``ŝ = dᵀ (p(q) − p_touch)`` [m]: the fingertip's travel along the slide since ``anchor``."""
+    return (model.fingertip_position(q) - anchor) @ slide
+
+
+def manipulation_law(
+    gains: Any, q: Array, error: Array, force: Array, velocity: Array
+) -> Feedback:
+    """The manipulation's feedback for a travel error ``e`` [m] and the guard's force [N].
+
+    Args:
+        gains: What holds the law's settings (``model``, ``slide_direction``,
+            ``K_sp``, ``K_sd``, ``K_si``, ``K_band``, ``K_band_i``,
+            ``guard_band``): a :class:`ManipulationController` or the batched
+            runner's copy of one.
+        q: Measured angles ``(N, 2)`` [rad].
+        error: ``ŝ − s_ref`` ``(N,)`` [m].
+        force: The force the guard reads ``(N,)`` [N].
+        velocity: The velocity estimate ``(N, 2)`` [rad/s].
+    """
+    model = gains.model
+    error = error[..., None]
+    # g = Jᵀ d: joint torque of a unit fingertip force along the slide
+    push = np.einsum(
+        "...ij,i->...j", model.fingertip_jacobian(q), gains.slide_direction
+    )
+    outside = (force - np.clip(force, *gains.guard_band))[..., None]
+    normal = contact_normal(model, q)
+    feedback = (
+        -gains.K_sp * error * push
+        - gains.K_sd * velocity
+        - gains.K_band * outside * normal
+    )
+    rate = -gains.K_si * error * push - gains.K_band_i * outside * normal
+    return Feedback(feedback, rate)
 
 
 class ManipulationController(PIDController):
@@ -177,29 +217,15 @@ class ManipulationController(PIDController):
         )
 
     def _displacement(self, q: Array) -> Array:
-        return (self.model.fingertip_position(q) - self.anchor) @ self.slide_direction
+        return slide_travel(self.model, q, self.anchor, self.slide_direction)
 
     def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
         """See :meth:`PIDController.feedback`."""
         q = np.atleast_2d(measurement.q)
         self.displacement = self._displacement(q)  # ŝ
         reference = self.target if self.reference is None else self.reference(t)[0]
-        error = (self.displacement - reference)[..., None]  # e [m]
-        # g = Jᵀ d: joint torque of a unit fingertip force along the slide
-        push = np.einsum(
-            "...ij,i->...j", self.model.fingertip_jacobian(q), self.slide_direction
-        )
         force = self._filtered_force(t, measurement)
-        outside = (force - np.clip(force, *self.guard_band))[..., None]
-        normal = self.model.contact_jacobian(q)[..., 1, :]
-        normal = normal / np.linalg.norm(normal, axis=-1, keepdims=True)
-        feedback = (
-            -self.K_sp * error * push
-            - self.K_sd * velocity
-            - self.K_band * outside * normal
-        )
-        rate = -self.K_si * error * push - self.K_band_i * outside * normal
-        return Feedback(feedback, rate)
+        return manipulation_law(self, q, self.displacement - reference, force, velocity)
 
     def internals(self) -> dict[str, Array]:
         """The PID's internals plus the displacement estimate ``ŝ`` [m]."""

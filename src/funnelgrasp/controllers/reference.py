@@ -68,13 +68,13 @@ class RampReference:
         start: Start pose ``(..., 2)`` [rad].
         goal: Goal pose ``(..., 2)`` [rad].
         speed: Speed along the path [rad/s].
-        t0: When the move starts [s].
+        t0: When the move starts [s] (or one per row of a batch, ``(N, 1)``).
     """
 
     start: Array
     goal: Array
     speed: float
-    t0: float = 0.0
+    t0: float | Array = 0.0
 
     def __post_init__(self) -> None:
         """Validate the speed."""
@@ -93,7 +93,8 @@ class RampReference:
         """Position [rad], velocity [rad/s] and acceleration [rad/s²] at time ``t`` [s]."""
         delta = np.asarray(self.goal) - np.asarray(self.start)
         length = np.linalg.norm(delta, axis=-1, keepdims=True)
-        travelled = self.speed * max(t - self.t0, 0.0)
+        # a start time per row of a batch works too (the batched runner's)
+        travelled = self.speed * np.maximum(t - self.t0, 0.0)
         share = np.minimum(1.0, travelled / np.maximum(length, 1e-300))
         moving = (share < 1.0) & (t > self.t0)
         velocity = np.where(

@@ -32,12 +32,15 @@ import gymnasium as gym
 import numpy as np
 
 from funnelgrasp.checks import check_seed
+from funnelgrasp.envs.core import FingerBatch
+from funnelgrasp.envs.finger import make_batch
 from funnelgrasp.envs.pushes import PushConfig, Pushes
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
 from funnelgrasp.progress import bar
 from funnelgrasp.results import EpisodeLog, Interrupted, prepare_output, write_json
 from funnelgrasp.tasks import (
+    MAX_EPISODE_STEPS,
     OBS_FORCE_REFERENCE,
     OBS_TARGET,
     OUTSIDE_RANGES,
@@ -59,9 +62,11 @@ __all__ = [
     "format_evaluate",
     "make_controller",
     "make_env",
+    "make_env_batch",
     "metric_label",
     "metric_shown",
     "run_episode",
+    "run_episodes",
     "run_evaluate",
 ]
 
@@ -245,15 +250,105 @@ def make_env(
         object_ranges: Where the unknown objects are drawn from; the
             environment's defaults if ``None``.
     """
-    joints, sensor = default_sensors(noise_scale)
     env = gym.make(
-        "UnderactuatedFinger-v0",
-        task=task,
-        observation_noise=joints,
-        force_sensor=sensor,
-        object_ranges=object_ranges,
+        "UnderactuatedFinger-v0", **_env_kwargs(task, noise_scale, object_ranges)
     )
     return Pushes(env, PushConfig()) if pushes else env
+
+
+def _env_kwargs(
+    task: str, noise_scale: float, object_ranges: ObjectRanges | None
+) -> dict[str, Any]:
+    """The evaluations' env arguments (the single env's and the batch's)."""
+    joints, sensor = default_sensors(noise_scale)
+    return {
+        "task": task,
+        "observation_noise": joints,
+        "force_sensor": sensor,
+        "object_ranges": object_ranges,
+    }
+
+
+def make_env_batch(
+    task: str,
+    num_envs: int,
+    noise_scale: float = 1.0,
+    object_ranges: ObjectRanges | None = None,
+) -> FingerBatch:
+    """:func:`make_env`'s env as ``num_envs`` fingers in one batch (its time limit too).
+
+    Finger ``i`` reset with seed ``s`` meets what :func:`make_env`'s env reset
+    with ``s`` meets (the pushes are the batched runner's, :func:`run_episodes`).
+    """
+    return make_batch(
+        num_envs, MAX_EPISODE_STEPS, **_env_kwargs(task, noise_scale, object_ranges)
+    )
+
+
+#: episodes a batched evaluation runs at once (each holds a few kB of state)
+BATCH_SIZE = 256
+
+
+def run_episodes(
+    config: EvaluateConfig,
+    policy: Any,
+    seeds: list[int],
+    keep: Callable[[dict[str, Any]], None],
+    stop: Callable[[], bool] | None = None,
+    batch_size: int = BATCH_SIZE,
+) -> None:
+    """Run ``config``'s episodes for ``seeds``, handing each record to ``keep`` in seed order.
+
+    A switching policy over the grasp's controllers runs ``batch_size``
+    episodes at once (:func:`~funnelgrasp.supervisors.batch.run_batch`: the
+    same records as one at a time); any other policy, one episode at a time
+    on :func:`make_env`'s env (:func:`run_episode`).
+
+    Raises:
+        KeyboardInterrupt: When ``stop()`` says so (after the episodes kept).
+    """
+    from funnelgrasp.supervisors.batch import batchable, run_batch
+
+    if batchable(policy):
+        for first in range(0, len(seeds), batch_size):
+            chunk = seeds[first : first + batch_size]
+            batch = make_env_batch(
+                config.task, len(chunk), config.noise_scale, OBJECTS[config.objects]
+            )
+            run_batch(
+                policy,
+                batch,
+                chunk,
+                pushes=PushConfig() if config.pushes else None,
+                on_episode=_InOrder(keep),
+                stop=stop,
+            )
+        return
+    env = make_env(
+        config.task, config.noise_scale, config.pushes, OBJECTS[config.objects]
+    )
+    try:
+        for seed in seeds:
+            if stop is not None and stop():
+                raise KeyboardInterrupt
+            keep(run_episode(env, policy, seed))
+    finally:
+        env.close()
+
+
+class _InOrder:
+    """Hands ``(k, record)`` pairs that arrive in any order on to ``keep`` in ``k``'s order."""
+
+    def __init__(self, keep: Callable[[dict[str, Any]], None]) -> None:
+        self.keep = keep
+        self.waiting: dict[int, dict[str, Any]] = {}
+        self.next = 0
+
+    def __call__(self, k: int, record: dict[str, Any]) -> None:
+        self.waiting[k] = record
+        while self.next in self.waiting:
+            self.keep(self.waiting.pop(self.next))
+            self.next += 1
 
 
 def run_episode(
@@ -414,9 +509,6 @@ def run_evaluate(
     with EpisodeLog(out / EPISODES_FILE, identity, resume) as log:
         kept = len(log.episodes)
         done = min(kept, config.episodes)
-        env = make_env(
-            config.task, config.noise_scale, config.pushes, OBJECTS[config.objects]
-        )
         try:
             with bar(
                 config.episodes,
@@ -425,19 +517,19 @@ def run_evaluate(
                 show=progress is None,
                 initial=done,
             ) as own:
-                for k in range(done, config.episodes):
-                    if stop is not None and stop():
-                        raise KeyboardInterrupt
-                    log.append(run_episode(env, policy, config.seed + k))
+
+                def keep(record: dict[str, Any]) -> None:
+                    log.append(record)
                     (own.update if progress is None else progress)(1)
+
+                seeds = [config.seed + k for k in range(done, config.episodes)]
+                run_episodes(config, policy, seeds, keep, stop)
         except KeyboardInterrupt:
             raise Interrupted(
                 f"interrupted: {len(log.episodes)} of {config.episodes} episodes "
                 f"kept in {out / EPISODES_FILE}; the same command with --resume "
                 "goes on from the next seed"
             ) from None
-        finally:
-            env.close()
         episodes = log.episodes[: config.episodes]
     report = summarize(config, episodes, policy)
     report["seconds"] = time.perf_counter() - started

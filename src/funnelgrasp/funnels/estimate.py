@@ -43,6 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from funnelgrasp.controllers.actuation import TendonActuation
+from funnelgrasp.controllers.base import low_pass
 from funnelgrasp.controllers.estimators import VelocityEstimator
 from funnelgrasp.plant import FingerModel, FingerParams
 from funnelgrasp.tasks import (
@@ -510,14 +511,10 @@ class GraspEstimator:
         speed = 0.0 if estimator is None else float(np.linalg.norm(estimator.velocity))
         if self._t is None:
             self.force, self.speed = measured, speed
-        else:  # first-order low-pass filters, exact for a held input
+        else:
             span = t - self._t
-            self.force += (1.0 - math.exp(-span / self.force_time_constant)) * (
-                measured - self.force
-            )
-            self.speed += (1.0 - math.exp(-span / self.speed_time_constant)) * (
-                speed - self.speed
-            )
+            self.force = low_pass(self.force, measured, span, self.force_time_constant)
+            self.speed = low_pass(self.speed, speed, span, self.speed_time_constant)
         self._t = t
         self._history.append((self.force, q))
         rest_tension, off_path = self.pose_features(q)

@@ -32,8 +32,8 @@ _FORCE, _CONFIRMED, _MANIPULATING = (
 class ApproachOnly(SwitchingPolicy):
     """Preshape, then close; nothing else."""
 
-    def _choose(
-        self, obs: np.ndarray, measurement: Measurement
+    def _decide(
+        self, estimate: np.ndarray | None, measurement: Measurement
     ) -> tuple[str, str] | None:
         if self.active == "":
             return "preshape", "start"
@@ -88,10 +88,10 @@ class TimedSwitching(ApproachOnly):
         self.stabilize_at = float(stabilize_at)
         self.manipulate_at = float(manipulate_at)
 
-    def _choose(
-        self, obs: np.ndarray, measurement: Measurement
+    def _decide(
+        self, estimate: np.ndarray | None, measurement: Measurement
     ) -> tuple[str, str] | None:
-        approach = super()._choose(obs, measurement)  # preshape, then close
+        approach = super()._decide(estimate, measurement)  # preshape, then close
         if approach is not None:
             return approach
         if self.active == "close" and self.time >= self.stabilize_at:
@@ -138,14 +138,18 @@ class EventSwitching(ApproachOnly):
         self.touch_threshold = float(touch_threshold)
         self.estimator = GraspEstimator(self.controllers.params)
 
-    def _choose(
-        self, obs: np.ndarray, measurement: Measurement
-    ) -> tuple[str, str] | None:
+    def _estimate(self, obs: np.ndarray) -> np.ndarray:
         if self.active == "":
             self.estimator.reset()
         estimator = None if self.controller is None else self.controller.estimator
-        estimate = self.estimator.update(self.time, obs, estimator)
-        approach = super()._choose(obs, measurement)  # preshape, then close
+        return self.estimator.update(self.time, obs, estimator)
+
+    def _decide(
+        self, estimate: np.ndarray | None, measurement: Measurement
+    ) -> tuple[str, str] | None:
+        if estimate is None:  # a bug here, not the caller's
+            raise RuntimeError("the event rule reads the estimate")
+        approach = super()._decide(estimate, measurement)  # preshape, then close
         if approach is not None:
             return approach
         if (

@@ -65,9 +65,25 @@ class SwitchingPolicy(abc.ABC):
         self._steps = 0  # time is steps × control_dt: no drift from summing
 
     # -- hooks ------------------------------------------------------------------
-    @abc.abstractmethod
     def _choose(self, obs: Array, measurement: Measurement) -> tuple[str, str] | None:
-        """``(controller name, reason)`` to switch to now, or ``None`` to keep the active one."""
+        """``(controller name, reason)`` to switch to now, or ``None`` to keep the active one.
+
+        The estimate first (:meth:`_estimate`), then the rule (:meth:`_decide`):
+        the batched runner (:mod:`.batch`) forms the estimates of many episodes
+        at once and asks :meth:`_decide` only of the episodes where a rule may fire.
+        """
+        return self._decide(self._estimate(obs), measurement)
+
+    def _estimate(self, obs: Array) -> Array | None:
+        """The estimate the rule reads at this sample (``None``: the rule reads none)."""
+        del obs  # a timetable reads the clock only
+        return None
+
+    @abc.abstractmethod
+    def _decide(
+        self, estimate: Array | None, measurement: Measurement
+    ) -> tuple[str, str] | None:
+        """The switching rule: ``(controller name, reason)`` now, or ``None``."""
 
     def build(self, name: str, obs: Array) -> PIDController:
         """A fresh controller ``name`` (preshape, close, stabilize, hold, manipulate) for ``obs``.
@@ -75,22 +91,7 @@ class SwitchingPolicy(abc.ABC):
         Raises:
             ValueError: For another name.
         """
-        plan = self.controllers
-        if name == "preshape":
-            return plan.preshape_controller()
-        if name == "close":
-            return plan.close_controller(obs)
-        if name == "stabilize":
-            return plan.stabilize_controller(obs)
-        if name == "hold":
-            return plan.hold_controller(obs)
-        if name == "manipulate":
-            return plan.manipulate_controller(obs, self.touch_point)
-        raise ValueError(
-            "controller name must be 'preshape', 'close', 'stabilize', 'hold' or "
-            "'manipulate', "
-            f"got {name!r}"
-        )
+        return self.controllers.build(name, obs, self.touch_point)
 
     # -- the policy -------------------------------------------------------------
     def reset(self) -> None:

@@ -390,13 +390,20 @@ class FunnelSupervisor(SwitchingPolicy):
         )
         return low > 0 or any(flag >= 1.0 for flag in flags)
 
-    def _choose(self, obs: Array, measurement: Measurement) -> tuple[str, str] | None:
+    def _estimate(self, obs: Array) -> Array:
         if self.active == "":
             self.estimator.reset()
             self._index = -1
             self._candidate = -1
         estimator = None if self.controller is None else self.controller.estimator
-        self.estimate = estimate = self.estimator.update(self.time, obs, estimator)
+        self.estimate = self.estimator.update(self.time, obs, estimator)
+        return self.estimate
+
+    def _decide(
+        self, estimate: Array | None, measurement: Measurement
+    ) -> tuple[str, str] | None:
+        if estimate is None:  # a bug here, not the caller's
+            raise RuntimeError("the funnels' rule reads the estimate")
         containing = [k for k in range(len(self.funnels)) if self.contains(k, estimate)]
         if self._index < 0:  # the episode starts
             if containing:

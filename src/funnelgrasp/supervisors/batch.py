@@ -1,0 +1,1007 @@
+"""Many episodes of a switching controller at once, over the batched env.
+
+:func:`run_batch` runs ``N`` episodes of the funnel supervisor or a switching
+baseline side by side: one :class:`~funnelgrasp.envs.core.FingerBatch` of
+``N`` fingers, one :class:`BatchEstimator` forming every episode's estimate
+``ξ̂``, one :class:`ControllerBank` holding every episode's controller state
+(the grasp's five controllers as array operations over the episodes that run
+each), and the switching rules decided where they may fire. The episodes run
+in lockstep from time 0 (episode ``k`` reset with ``seeds[k]``); an episode
+that ends stops counting and its row waits for the others.
+
+The rules are the policies' own: the domains' containment of every estimate
+is computed as arrays, and for the few episodes where a rule may fire (a
+domain left, a higher one entered, a dwell counting, a timetable or an event
+due) the policy's own :meth:`~.policy.SwitchingPolicy._decide` is asked, with
+that episode's state lent to it. What the batch does not share with the
+one-at-a-time path is the arithmetic's path through numpy: a product of a
+one-row array and of an ``N``-row one can round differently in the last bit
+(numpy's matrix product takes other kernels), so the two agree to rounding,
+not bit for bit (``tests/supervisors/test_batch.py`` holds them to it,
+episode by episode).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from funnelgrasp.controllers.approach import GraspApproachController, approach_law
+from funnelgrasp.controllers.base import Feedback, low_pass
+from funnelgrasp.controllers.estimators import (
+    OBSERVER_DT,
+    NonlinearObserver,
+    _observer_rk4,
+    measured_contact_torque,
+)
+from funnelgrasp.controllers.force import (
+    ContactForceController,
+    force_law,
+    ramp_toward,
+)
+from funnelgrasp.controllers.grasp import GraspControllers
+from funnelgrasp.controllers.manipulation import (
+    ManipulationController,
+    manipulation_law,
+    slide_travel,
+)
+from funnelgrasp.controllers.reference import MinimumJerkReference, RampReference
+from funnelgrasp.envs.core import FingerBatch
+from funnelgrasp.envs.pushes import PushConfig, PushSchedule
+from funnelgrasp.funnels.estimate import FEATURES, GraspEstimator, complete
+from funnelgrasp.sim.closed_loop import Measurement
+from funnelgrasp.supervisors.baselines import (
+    ApproachOnly,
+    EventSwitching,
+    TimedSwitching,
+)
+from funnelgrasp.supervisors.policy import Switch, SwitchingPolicy
+from funnelgrasp.supervisors.supervisor import FunnelSupervisor
+from funnelgrasp.tasks import (
+    OBS_FORCE,
+    OBS_FORCE_REFERENCE,
+    OBS_MANIPULATING,
+    OBS_PHASE,
+    OBS_Q,
+    OBS_TARGET,
+    PHASES,
+)
+
+__all__ = ["KINDS", "BatchEstimator", "ControllerBank", "batchable", "run_batch"]
+
+Array = npt.NDArray[np.float64]
+
+#: the grasp's controllers, by :meth:`GraspControllers.build`'s names
+KINDS = GraspControllers.NAMES
+#: the grasp funnels' controllers (:func:`~funnelgrasp.funnels.grasp_funnels`)
+FUNNEL_KINDS = {
+    "preshape": "preshape",
+    "approach": "close",
+    "hold": "hold",
+    "stabilize": "stabilize",
+    "manipulate": "manipulate",
+}
+_FORCE, _CONFIRMED, _MANIPULATING = (
+    FEATURES.index(name) for name in ("force", "touch_confirmed", "manipulating")
+)
+
+
+class BatchEstimator:
+    """:class:`~funnelgrasp.funnels.estimate.GraspEstimator` for ``N`` episodes at once.
+
+    The same filters and features; the look-back of ``confirm_touch`` keeps,
+    per episode, the newest free sample and its age instead of the history
+    (the newest sample at most ``history − 1`` samples old whose filtered
+    force is free is what the history's reverse search finds).
+
+    Args:
+        single: The estimator whose settings it shares.
+        n: Episodes.
+    """
+
+    def __init__(self, single: GraspEstimator, n: int) -> None:
+        """Allocate; :meth:`reset` starts the episodes."""
+        self.single = single
+        self.n = n
+        self.force = np.zeros(n)
+        self.speed = np.zeros(n)
+        self.touch_point = np.full((n, 2), np.nan)
+        self._free_q = np.zeros((n, 2))
+        self._free_age = np.full(n, np.inf)
+        self._t: float | None = None
+        self.estimate = np.zeros((n, len(FEATURES)))
+
+    def reset(self) -> None:
+        """Forget every episode."""
+        self.force[:] = 0.0
+        self.speed[:] = 0.0
+        self.touch_point[:] = np.nan
+        self._free_age[:] = np.inf
+        self._t = None
+
+    def update(self, t: float, obs: Array, velocity: Array | None) -> Array:
+        """Every episode's estimate ``(N, 11)`` at time ``t`` (see ``GraspEstimator.update``)."""
+        single = self.single
+        q = obs[:, OBS_Q]
+        measured = obs[:, OBS_FORCE]
+        speed = (
+            np.zeros(self.n) if velocity is None else np.linalg.norm(velocity, axis=-1)
+        )
+        if self._t is None:
+            self.force[:], self.speed[:] = measured, speed
+        else:
+            span = t - self._t  # the episodes run in lockstep: one span
+            self.force = low_pass(
+                self.force, measured, span, single.force_time_constant
+            )
+            self.speed = low_pass(self.speed, speed, span, single.speed_time_constant)
+        self._t = t
+        free = self.force <= single.touch_force
+        self._free_q[free] = q[free]
+        self._free_age = np.where(free, 0.0, self._free_age + 1.0)
+        rest_tension, off_path = single.pose_features(q)
+        touched = ~np.isnan(self.touch_point[:, 0])
+        travel = np.zeros(self.n)
+        if touched.any():
+            travel[touched] = slide_travel(
+                single.model,
+                q[touched],
+                self.touch_point[touched],
+                single.slide_direction,
+            )
+        if obs.shape[1] > OBS_MANIPULATING:
+            manipulating = obs[:, OBS_MANIPULATING]
+            past_approach = (
+                np.maximum(obs[:, OBS_PHASE + 1], obs[:, OBS_PHASE + 2]) > 0.5
+            ).astype(np.float64)
+        else:
+            manipulating = past_approach = np.zeros(self.n)
+        self.estimate = complete(
+            np.stack(
+                [
+                    rest_tension,
+                    off_path,
+                    self.speed,
+                    self.force,
+                    travel,
+                    obs[:, OBS_FORCE_REFERENCE],
+                    obs[:, OBS_TARGET],
+                    manipulating,
+                    past_approach,
+                ],
+                axis=-1,
+            )
+        )
+        return self.estimate
+
+    def confirm_touch(self, i: int) -> None:
+        """Episode ``i``'s touch is confirmed now (``GraspEstimator.confirm_touch``)."""
+        if not np.isnan(self.touch_point[i, 0]):
+            return
+        if self._free_age[i] < self.single._history.maxlen:
+            self.touch_point[i] = self.single.model.fingertip_position(self._free_q[i])
+
+    def touch_point_of(self, i: int) -> Array | None:
+        """Episode ``i``'s touch point [m], ``None`` before one is confirmed."""
+        point = self.touch_point[i]
+        return None if np.isnan(point[0]) else point.copy()
+
+
+class _EstimatorRow:
+    """Episode ``i`` of a :class:`BatchEstimator` as the rules see an estimator."""
+
+    def __init__(self, batch: BatchEstimator, i: int) -> None:
+        self.batch, self.i = batch, i
+
+    def confirm_touch(self) -> None:
+        self.batch.confirm_touch(self.i)
+
+    @property
+    def touch_point(self) -> Array | None:
+        return self.batch.touch_point_of(self.i)
+
+    def reset(self) -> None:  # the batch resets all episodes at once
+        pass
+
+
+@dataclass
+class _Gains:
+    """What one controller kind's law needs, read off a controller it builds."""
+
+    kind: str
+    integrator_limit: float
+    force_time_constant: float
+    K_p: Array  # K_cp, K_fp or unused
+    K_d: Array  # K_cd, K_fd or K_sd
+    K_i: Array  # K_ci, K_fi or unused
+    rates: tuple[float | None, float | None] = (None, None)
+    target: Array | None = None  # the approach's goal pose
+    duration: float = 0.0  # minimum jerk: its length; manipulation: move_time
+    speed: float | None = None  # the close's ramp
+    K_sp: float = 0.0
+    K_si: float = 0.0
+    K_band: float = 0.0
+    K_band_i: float = 0.0
+    guard_band: tuple[float, float] = (0.0, 0.0)
+    slide_direction: Array | None = None
+    template: Any = None  # the controller itself (the manipulation's law reads it)
+
+
+def _gains_of(controller: Any, kind: str) -> _Gains:
+    """The settings of one of the grasp's controllers (tendon mode, the observer)."""
+    if controller.tendon is None or not isinstance(
+        controller.estimator, NonlinearObserver
+    ):
+        raise ValueError(
+            f"the batched runner needs the grasp's tendon-mode controllers with the "
+            f"observer, got {type(controller).__name__} for {kind!r}"
+        )
+    common = {
+        "kind": kind,
+        "integrator_limit": controller.integrator_limit,
+        "force_time_constant": controller.force_time_constant,
+    }
+    if isinstance(controller, GraspApproachController):
+        return _Gains(
+            K_p=controller.K_cp,
+            K_d=controller.K_cd,
+            K_i=controller.K_ci,
+            target=np.broadcast_to(controller.target, (2,)).copy(),
+            duration=controller.duration,
+            speed=controller.speed,
+            **common,
+        )
+    if isinstance(controller, ContactForceController):
+        return _Gains(
+            K_p=controller.K_fp,
+            K_d=controller.K_fd,
+            K_i=controller.K_fi,
+            rates=controller._rates,
+            **common,
+        )
+    if isinstance(controller, ManipulationController):
+        return _Gains(
+            K_p=np.zeros(2),
+            K_d=controller.K_sd,
+            K_i=np.zeros(2),
+            duration=controller.move_time,
+            K_sp=controller.K_sp,
+            K_si=controller.K_si,
+            K_band=controller.K_band,
+            K_band_i=controller.K_band_i,
+            guard_band=controller.guard_band,
+            slide_direction=controller.slide_direction,
+            template=controller,
+            **common,
+        )
+    raise ValueError(f"no batched law for {type(controller).__name__}")
+
+
+class ControllerBank:
+    """The grasp's controllers for ``N`` episodes: every episode's state as arrays.
+
+    Each episode runs one of :data:`KINDS` (``mode``); :meth:`start` starts a
+    kind for some episodes exactly as :meth:`SwitchingPolicy.switch` starts a
+    controller (reset at the measurement, then the bumpless take-over from the
+    one that ran), and :meth:`update` is :meth:`PIDController.update` for
+    every running episode, each with its kind's law.
+
+    Args:
+        plan: The grasp's controllers.
+        n: Episodes.
+    """
+
+    def __init__(self, plan: GraspControllers, n: int) -> None:
+        """Read each kind's settings and allocate the state."""
+        self.plan = plan
+        self.model = plan.model
+        built = {kind: _build(plan, kind) for kind in KINDS}
+        self.gains = [_gains_of(built[kind], kind) for kind in KINDS]
+        observer = built["preshape"].estimator
+        self._observer_p = observer._p
+        self._kod, self._kop = observer.K_od, observer.K_op
+        self.tendon = built["preshape"].tendon
+        self.n = n
+        self.mode = np.full(n, -1)
+        self.observer = np.zeros((n, 4))  # x̂₁, x̂₂
+        self.last_q = np.zeros((n, 2))
+        self.integrator = np.zeros((n, 2))
+        self.torque = np.zeros((n, 2))
+        self.contact_torque = np.zeros((n, 2))
+        self.force = np.zeros(n)  # the force each law reads (filtered or raw) [N]
+        self.started_at = np.zeros(n)  # when each episode's controller started [s]
+        self.last_t = np.zeros(n)
+        # the approach's reference: from start to goal
+        self.q_start = np.zeros((n, 2))
+        # the force laws': F_ref, and the ramp's start
+        self.force_reference = np.zeros(n)
+        self.force_start = np.zeros(n)
+        # the manipulation's: s*, the anchor, ŝ at the start
+        self.target = np.zeros(n)
+        self.anchor = np.zeros((n, 2))
+        self.displacement_start = np.zeros(n)
+
+    def start(
+        self,
+        rows: npt.NDArray[np.intp],
+        kind: int,
+        t: float,
+        q: Array,
+        measured_force: Array,
+        obs: Array,
+        touch_point: Array | None,
+    ) -> None:
+        """Start ``KINDS[kind]`` for episodes ``rows`` at time ``t`` (reset, then take-over).
+
+        Args:
+            rows: The episodes.
+            kind: Index into :data:`KINDS`.
+            t: Time [s].
+            q: Their measured angles ``(len(rows), 2)``.
+            measured_force: Their measured force ``(len(rows),)``.
+            obs: Their observations (``F_ref``, ``s*``).
+            touch_point: For the manipulation: where each touched ``(len(rows), 2)``
+                (``NaN`` rows: the fingertip now).
+        """
+        gains = self.gains[kind]
+        previous = self.mode[rows]
+        carried = previous >= 0
+        # reset: the integrator, the torque, the estimator at the measurement
+        self.integrator[rows] = 0.0
+        held_torque = self.torque[rows]
+        self.torque[rows] = 0.0
+        self.contact_torque[rows] = measured_contact_torque(
+            self.model, q, measured_force
+        )
+        observer = np.zeros((rows.size, 4))
+        observer[:, 0:2] = q
+        # take-over: the velocity estimate carries over
+        observer[carried, 2:4] = self.observer[rows[carried], 2:4]
+        self.observer[rows] = observer
+        self.last_q[rows] = q
+        self.last_t[rows] = t
+        self.started_at[rows] = t
+        force = measured_force.astype(np.float64)
+        filtered = np.array(
+            [
+                p >= 0 and self.gains[p].force_time_constant > 0
+                for p in previous.tolist()
+            ],
+            dtype=bool,
+        )
+        force[filtered] = self.force[rows[filtered]]  # the filtered force carries over
+        self.force[rows] = force
+        # the tendon's integrator carries the tension held
+        if carried.any():
+            held = self.tendon.unclipped_tension(held_torque[carried])
+            spring = self.tendon.unclipped_tension(self.model.spring_torque(q[carried]))
+            self.integrator[rows[carried]] = self._clamp(
+                self.tendon.torque(held - spring), gains.integrator_limit
+            )
+        self.mode[rows] = kind
+        name = gains.kind
+        if name in ("preshape", "close"):
+            self.q_start[rows] = q
+        elif name in ("hold", "stabilize"):
+            self.force_reference[rows] = (
+                self.plan.hold_force
+                if name == "hold"
+                else obs[:, OBS_FORCE_REFERENCE].astype(np.float64)
+            )
+            self.force_start[rows] = self.force[rows]
+        else:
+            tip = self.model.fingertip_position(q)
+            anchor = (
+                tip
+                if touch_point is None
+                else np.where(np.isnan(touch_point), tip, touch_point)
+            )
+            self.anchor[rows] = anchor
+            self.target[rows] = obs[:, OBS_TARGET].astype(np.float64)
+            self.displacement_start[rows] = slide_travel(
+                self.model, q, anchor, gains.slide_direction
+            )
+
+    @staticmethod
+    def _clamp(integrator: Array, limit: float) -> Array:
+        peak = np.abs(integrator).max(axis=-1, keepdims=True)
+        return integrator * np.minimum(1.0, limit / np.maximum(peak, 1e-300))
+
+    def update(
+        self, rows: npt.NDArray[np.intp], t: float, q: Array, measured_force: Array
+    ) -> Array:
+        """The tension ``(len(rows),)`` [N] for episodes ``rows`` at time ``t``."""
+        model = self.model
+        span = t - self.last_t[rows]
+        # the observer, over the last period, with what acted then
+        moving = span > 0.0
+        if moving.any():
+            moved = rows[moving]
+            spans = span[moving]
+            if not np.all(spans == spans[0]):  # lockstep: one period for all
+                raise RuntimeError("the batched episodes must run in lockstep")
+            n_steps = max(1, math.ceil(spans[0] / OBSERVER_DT - 1e-9))
+            state = self.observer[moved]
+            _observer_rk4(
+                state,
+                np.ascontiguousarray(self.last_q[moved]),
+                np.ascontiguousarray(q[moving]),
+                np.ascontiguousarray(self.torque[moved] + self.contact_torque[moved]),
+                self._observer_p,
+                self._kod,
+                self._kop,
+                spans[0] / n_steps,
+                n_steps,
+            )
+            self.observer[moved] = state
+        self.last_q[rows] = q
+        velocity = self.observer[rows, 2:4]
+        self.contact_torque[rows] = measured_contact_torque(model, q, measured_force)
+        feedback = np.zeros((rows.size, 2))
+        rate = np.zeros((rows.size, 2))
+        modes = self.mode[rows]
+        for kind, gains in enumerate(self.gains):
+            mine = np.flatnonzero(modes == kind)
+            if mine.size == 0:
+                continue
+            force = measured_force[mine]
+            if gains.kind in _READS_FORCE:  # through its filter (``_filtered_force``)
+                force = self._filtered(gains, rows[mine], span[mine], force)
+            feedback[mine], rate[mine] = _LAWS[gains.kind](
+                self, gains, rows[mine], t, q[mine], force, velocity[mine]
+            )
+        design = model.spring_torque(q) + feedback + self.integrator[rows]
+        self.last_t[rows] = t
+        unclipped = self.tendon.unclipped_tension(design)
+        tension = self.tendon.tension(design)
+        increment = self.tendon.guard_increment(span[:, None] * rate, unclipped)
+        self.torque[rows] = self.tendon.torque(tension)
+        limits = np.array([self.gains[k].integrator_limit for k in modes.tolist()])
+        self.integrator[rows] = self._clamp(
+            self.integrator[rows] + increment, limits[:, None]
+        )
+        return tension
+
+    def _filtered(
+        self, gains: _Gains, rows: npt.NDArray[np.intp], span: Array, measured: Array
+    ) -> Array:
+        """The force filtered over each row's ``span`` (the rows that share one at once)."""
+        if gains.force_time_constant > 0:
+            force = self.force[rows]
+            for value in np.unique(span).tolist():
+                same = span == value
+                force[same] = low_pass(
+                    force[same], measured[same], value, gains.force_time_constant
+                )
+        else:
+            force = measured
+        self.force[rows] = force
+        return force
+
+
+def _approach_law(
+    bank: ControllerBank,
+    gains: _Gains,
+    rows: npt.NDArray[np.intp],
+    t: float,
+    q: Array,
+    force: Array,
+    velocity: Array,
+) -> Feedback:
+    """:class:`GraspApproachController`'s feedback."""
+    start = bank.q_start[rows]
+    t0 = bank.started_at[rows][:, None]
+    if gains.speed is not None:
+        q_ref = RampReference(start, gains.target, gains.speed, t0)(t)[0]
+    else:
+        q_ref = _minimum_jerk(start, gains.target, gains.duration, t0, t)
+    return approach_law(q - q_ref, velocity, gains.K_p, gains.K_d, gains.K_i)
+
+
+def _minimum_jerk(
+    start: Array, goal: Array, duration: float, t0: Array, t: float
+) -> Array:
+    """:class:`MinimumJerkReference`'s position with a start time per row.
+
+    The path's share ``s`` is the class's own scalar arithmetic, once per
+    distinct start time among the rows still moving (numpy's power of an array
+    rounds differently from Python's of a float in the last bit).
+    """
+    share = np.where(t - t0 >= duration, 1.0, 0.0)
+    moving = (t - t0 > 0.0) & (t - t0 < duration)
+    if moving.any():
+        flat_t0 = np.broadcast_to(t0, share.shape)
+        for start_time in np.unique(flat_t0[moving]).tolist():
+            reference = MinimumJerkReference(goal, goal, duration, t0=start_time)
+            share[moving & (flat_t0 == start_time)] = reference._phase(t)[0]
+    return start + share * (np.asarray(goal) - start)
+
+
+def _force_law(
+    bank: ControllerBank,
+    gains: _Gains,
+    rows: npt.NDArray[np.intp],
+    t: float,
+    q: Array,
+    force: Array,
+    velocity: Array,
+) -> Feedback:
+    """:class:`ContactForceController`'s feedback (tendon mode)."""
+    reference = bank.force_reference[rows]
+    if gains.rates != (None, None):
+        elapsed = np.maximum(t - bank.started_at[rows], 0.0)
+        reference = ramp_toward(bank.force_start[rows], reference, elapsed, gains.rates)
+    feedback, _ = force_law(
+        bank.model, q, force - reference, velocity, gains.K_p, gains.K_d, gains.K_i
+    )
+    return feedback
+
+
+def _manipulation_law(
+    bank: ControllerBank,
+    gains: _Gains,
+    rows: npt.NDArray[np.intp],
+    t: float,
+    q: Array,
+    force: Array,
+    velocity: Array,
+) -> Feedback:
+    """:class:`ManipulationController`'s feedback."""
+    displacement = slide_travel(bank.model, q, bank.anchor[rows], gains.slide_direction)
+    target = bank.target[rows]
+    if gains.duration > 0:
+        reference = _minimum_jerk(
+            bank.displacement_start[rows],
+            target,
+            gains.duration,
+            bank.started_at[rows],
+            t,
+        )
+    else:
+        reference = target
+    return manipulation_law(
+        gains.template, q, displacement - reference, force, velocity
+    )
+
+
+#: the kinds whose law reads the measured force (through a filter of their own)
+_READS_FORCE = ("hold", "stabilize", "manipulate")
+_LAWS: dict[str, Callable[..., Feedback]] = {
+    "preshape": _approach_law,
+    "close": _approach_law,
+    "hold": _force_law,
+    "stabilize": _force_law,
+    "manipulate": _manipulation_law,
+}
+
+
+def batchable(policy: Any) -> bool:
+    """Whether :func:`run_batch` runs ``policy``: a switching policy over the grasp's controllers.
+
+    The funnel supervisor over funnels whose controllers are the grasp's
+    (built and compared: the same laws, gains and references), the event
+    switcher, the timetable and the approach alone; not a policy with a
+    learned funnel or a controller of its own.
+    """
+    if not isinstance(policy, SwitchingPolicy):
+        return False
+    if type(policy.controllers) is not GraspControllers:
+        return False
+    if isinstance(policy, FunnelSupervisor):
+        if type(policy) is not FunnelSupervisor or type(policy.estimator) is not (
+            GraspEstimator
+        ):
+            return False
+        return all(_grasp_funnel(policy, funnel) for funnel in policy.funnels)
+    return type(policy) in (EventSwitching, TimedSwitching, ApproachOnly)
+
+
+#: an observation to build controllers from: ``F_ref`` and ``s*`` set apart
+_PROBE = np.zeros(16)
+_PROBE[OBS_FORCE_REFERENCE], _PROBE[OBS_TARGET] = 0.7, 0.004
+
+
+def _grasp_funnel(policy: FunnelSupervisor, funnel: Any) -> bool:
+    """Whether ``funnel`` builds the grasp's controller of its name."""
+    kind = FUNNEL_KINDS.get(getattr(funnel, "name", None))
+    if kind is None:
+        return False
+    plan = policy.controllers
+    try:
+        built = funnel.controller(_PROBE, GraspEstimator(plan.params))
+        expected = _build(plan, kind)
+        same = _same(_gains_of(built, kind), _gains_of(expected, kind))
+    except (TypeError, ValueError, AttributeError):
+        return False
+    if kind in ("hold", "stabilize"):
+        reference = plan.hold_force if kind == "hold" else _PROBE[OBS_FORCE_REFERENCE]
+        same = same and np.array_equal(built.force_reference, reference)
+    if kind == "manipulate":
+        same = same and np.array_equal(built.target, _PROBE[OBS_TARGET])
+    return same and type(built) is type(expected)
+
+
+def _build(plan: GraspControllers, kind: str) -> Any:
+    """The grasp's controller ``kind`` for :data:`_PROBE`."""
+    return plan.build(kind, _PROBE)
+
+
+def _same(a: _Gains, b: _Gains) -> bool:
+    """Two controllers' settings are the same (arrays by value)."""
+    for name in vars(a):
+        if name == "template":  # its settings are the fields
+            continue
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            if x is None or y is None or not np.array_equal(x, y):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+class _Episodes:
+    """What :func:`run_batch` records of each episode (``run_episode``'s metrics)."""
+
+    def __init__(self, batch: FingerBatch, obs: Array, window: int) -> None:
+        n = batch.num_envs
+        self.force_reference = obs[:, OBS_FORCE_REFERENCE].astype(np.float64)
+        self.target = obs[:, OBS_TARGET].astype(np.float64)
+        self.contact_at = np.full(n, np.nan)
+        self.peak = np.zeros(n)
+        self.effort = np.zeros(n)
+        self.window = window
+        self.stabilize_errors = np.zeros((n, window))  # a ring of the newest
+        self.stabilize_count = np.zeros(n, dtype=np.int64)
+
+    def record(
+        self, batch: FingerBatch, running: npt.NDArray[np.bool_], bound: float
+    ) -> None:
+        """After a step: the metrics of the episodes still ``running``."""
+        force = batch.contact_force
+        time = batch.time
+        touched = (
+            running & np.isnan(self.contact_at) & (force > batch.limits.touch_force)
+        )
+        self.contact_at[touched] = time[touched]
+        self.peak = np.where(running, np.maximum(self.peak, force), self.peak)
+        effort = np.sum((batch.applied_action / bound) ** 2, axis=-1) * batch.control_dt
+        self.effort = np.where(running, self.effort + effort, self.effort)
+        if batch.task != "free":
+            stabilizing = running & (batch.phase == _STABILIZE)
+            rows = np.flatnonzero(stabilizing)
+            slot = self.stabilize_count[rows] % self.window
+            self.stabilize_errors[rows, slot] = np.abs(
+                force[rows] - self.force_reference[rows]
+            )
+            self.stabilize_count[rows] += 1
+
+    def steady_error(self, i: int) -> float | None:
+        count = int(self.stabilize_count[i])
+        if count == 0:
+            return None
+        kept = min(count, self.window)
+        order = (np.arange(count - kept, count)) % self.window  # oldest first
+        return float(np.mean(self.stabilize_errors[i, order]))
+
+
+_STABILIZE = PHASES.index("stabilize")
+#: steps between two questions to ``run_batch``'s ``stop``
+STOP_EVERY = 50
+
+
+def run_batch(
+    policy: SwitchingPolicy,
+    batch: FingerBatch,
+    seeds: Sequence[int],
+    *,
+    pushes: PushConfig | None = None,
+    on_episode: Callable[[int, dict[str, Any]], None] | None = None,
+    stop: Callable[[], bool] | None = None,
+) -> list[dict[str, Any]]:
+    """``len(seeds)`` episodes of ``policy`` at once: each episode's record, in order.
+
+    Each record is the one :func:`~funnelgrasp.experiments.evaluate.run_episode`
+    gives for the same seed on the single env.
+
+    Args:
+        policy: A policy :func:`batchable` accepts (its settings are read; it
+            is lent each episode's state while a rule is decided, and left as
+            it was).
+        batch: ``len(seeds)`` fingers in tendon mode (``make_batch``,
+            truncating as the single env's time limit does).
+        seeds: Episode ``k`` resets with ``seeds[k]``.
+        pushes: Push each episode as :class:`~funnelgrasp.envs.pushes.Pushes`
+            with this configuration does.
+        on_episode: Called with ``(k, record)`` as each episode ends.
+        stop: Asked every :data:`STOP_EVERY` steps; ``True`` stops the run as
+            Ctrl-C does (the episodes ended so far have been handed on).
+
+    Raises:
+        KeyboardInterrupt: When ``stop()`` says so.
+        ValueError: If the policy is not batchable or the batch does not fit.
+    """
+    if not batchable(policy):
+        raise ValueError(
+            "policy must be the funnel supervisor over the grasp's funnels or a "
+            f"switching baseline, got {type(policy).__name__}"
+        )
+    if batch.num_envs != len(seeds):
+        raise ValueError(
+            f"batch must hold {len(seeds)} fingers (one per seed), got {batch.num_envs}"
+        )
+    if batch.action_mode != "tendon":
+        raise ValueError(f"batch must be in tendon mode, got {batch.action_mode!r}")
+    run = _BatchRun(policy, batch, [int(s) for s in seeds], pushes)
+    saved = dict(vars(policy))  # what lending episodes' state to it overwrites
+    try:
+        while run.running.any():
+            if stop is not None and run.step % STOP_EVERY == 0 and stop():
+                raise KeyboardInterrupt
+            for k, record in run.advance():
+                if on_episode is not None:
+                    on_episode(k, record)
+    finally:
+        vars(policy).clear()
+        vars(policy).update(saved)
+    return [r for r in run.records if r is not None]
+
+
+class _BatchRun:
+    """The state of :func:`run_batch`'s episodes, and one step of them all."""
+
+    def __init__(
+        self,
+        policy: SwitchingPolicy,
+        batch: FingerBatch,
+        seeds: list[int],
+        pushes: PushConfig | None,
+    ) -> None:
+        from funnelgrasp.experiments.evaluate import STEADY_WINDOW
+
+        n = len(seeds)
+        self.policy, self.batch, self.seeds = policy, batch, seeds
+        batch.reset_seeded(list(range(n)), seeds)
+        self.obs = batch.observation().astype(np.float64)
+        self.schedules: list[PushSchedule] | None = None
+        if pushes is not None:
+            phases = batch.info()["phase"]
+            self.schedules = [PushSchedule(pushes, batch.control_dt) for _ in seeds]
+            for schedule, seed, phase in zip(
+                self.schedules, seeds, phases, strict=True
+            ):
+                schedule.reset(seed, str(phase))
+        self.bound = float(batch.action_high.max())
+        self.metrics = _Episodes(
+            batch, self.obs, max(1, round(STEADY_WINDOW / batch.control_dt))
+        )
+        self.supervisor = policy if isinstance(policy, FunnelSupervisor) else None
+        if self.supervisor is not None:
+            self.names = [f.name for f in self.supervisor.funnels]
+            self.kinds = [KINDS.index(FUNNEL_KINDS[name]) for name in self.names]
+            self.shrunk = _shrunk_domains(self.supervisor)
+        else:
+            self.names, self.kinds, self.shrunk = (
+                list(KINDS),
+                list(range(len(KINDS))),
+                [],
+            )
+        source = getattr(policy, "estimator", None)
+        self.estimator = None if source is None else BatchEstimator(source, n)
+        self.bank = ControllerBank(policy.controllers, n)
+        self.active = np.full(n, -1)  # index into names
+        self.candidate = np.full(n, -1)
+        self.candidate_since = np.zeros(n)
+        self.touch_points: list[Array | None] = [None] * n
+        self.switches: list[list[Switch]] = [[] for _ in seeds]
+        self.running = np.ones(n, dtype=bool)
+        self.records: list[dict[str, Any] | None] = [None] * n
+        self.step = 0
+
+    def advance(self) -> list[tuple[int, dict[str, Any]]]:
+        """One control period of every running episode: the ``(k, record)`` of those that end."""
+        t = self.step * self.policy.control_dt
+        q, measured = self.obs[:, OBS_Q], self.obs[:, OBS_FORCE]
+        estimate = None
+        if self.estimator is not None:
+            velocity = None if self.step == 0 else self.bank.observer[:, 2:4]
+            estimate = self.estimator.update(t, self.obs, velocity)
+        self._switch(t, estimate)
+        live = np.flatnonzero(self.running)
+        action = np.zeros((self.batch.num_envs, 1), dtype=np.float32)
+        tension = self.bank.update(live, t, q[live], measured[live])
+        action[live, 0] = tension.astype(np.float32)
+        if self.schedules is not None:
+            self._push(live)
+        obs, _, terminated, truncated = self.batch.step(action)
+        self.metrics.record(self.batch, self.running, self.bound)
+        ended = self.running & (terminated | truncated)
+        info = None
+        if self.schedules is not None or ended.any():
+            info = self.batch.info()
+        if self.schedules is not None:
+            times = self.batch.time
+            for i in live.tolist():
+                self.schedules[i].after_step(str(info["phase"][i]), float(times[i]))
+        finished = []
+        for i in np.flatnonzero(ended).tolist():
+            self.records[i] = self._record(info, i)
+            finished.append((i, self.records[i]))
+        self.running &= ~ended
+        self.obs = obs.astype(np.float64)
+        self.step += 1
+        return finished
+
+    def _switch(self, t: float, estimate: Array | None) -> None:
+        """Ask the rule where it may fire; start the chosen controllers, grouped by kind."""
+        starts: dict[int, list[int]] = {}
+        for i in np.flatnonzero(self._wake(t, estimate)).tolist():
+            choice = self._decide(i, t, estimate)
+            if choice is None:
+                continue
+            name, reason = choice
+            to = self.names.index(name)
+            before = int(self.active[i])
+            supervisor = self.supervisor
+            if supervisor is not None:  # FunnelSupervisor.switch's touch
+                if supervisor._needs_contact(to) and not (
+                    before >= 0 and supervisor._needs_contact(before)
+                ):
+                    self.estimator.confirm_touch(i)
+                self.touch_points[i] = self.estimator.touch_point_of(i)
+            source = self.names[before] if before >= 0 else ""
+            self.switches[i].append(Switch(t, source, name, reason))
+            self.active[i] = to
+            starts.setdefault(self.kinds[to], []).append(i)
+        for kind, started in starts.items():
+            rows = np.asarray(started, dtype=np.intp)
+            touch = np.array(
+                [
+                    np.full(2, np.nan)
+                    if self.touch_points[i] is None
+                    else self.touch_points[i]
+                    for i in started
+                ]
+            )
+            self.bank.start(
+                rows,
+                kind,
+                t,
+                self.obs[rows][:, OBS_Q],
+                self.obs[rows, OBS_FORCE],
+                self.obs[rows],
+                touch,
+            )
+
+    def _wake(self, t: float, estimate: Array | None) -> npt.NDArray[np.bool_]:
+        """The running episodes where the rule may switch now; the others keep on.
+
+        A superset (:meth:`_decide` asks the rule itself): for the funnels,
+        wherever the active domain does not hold the estimate, a higher one
+        holds it with the entry band, or a dwell counts; for the baselines,
+        wherever a timetable's time or an event's threshold is passed.
+        """
+        running, active = self.running, self.active
+        if self.step == 0:
+            return running.copy()
+        policy = self.policy
+        if self.supervisor is not None:
+            stays = np.zeros(active.size, dtype=bool)
+            higher = np.zeros(active.size, dtype=bool)
+            for k, (own_low, own_high, entry_low, entry_high) in enumerate(self.shrunk):
+                own = np.all(
+                    (estimate >= own_low[active]) & (estimate <= own_high[active]),
+                    axis=-1,
+                )
+                entering = own & np.all(
+                    (estimate >= entry_low[active]) & (estimate <= entry_high[active]),
+                    axis=-1,
+                )
+                stays |= (active == k) & own
+                higher |= (k > active) & entering
+            return running & (~stays | higher | (self.candidate >= 0))
+        mode = np.array([*self.names, ""])[active]  # -1: the last, ""
+        wake = (mode == "preshape") & (t >= policy.controllers.preshape_time)
+        if isinstance(policy, TimedSwitching):
+            wake |= (mode == "close") & (t >= policy.stabilize_at)
+            wake |= (mode == "stabilize") & (t >= policy.manipulate_at)
+        if isinstance(policy, EventSwitching):
+            touch = estimate[:, _FORCE] > policy.touch_threshold
+            wake |= np.isin(mode, ("preshape", "close")) & touch
+            wake |= (mode == "hold") & (estimate[:, _CONFIRMED] > 0.5)
+            wake |= np.isin(mode, ("hold", "stabilize")) & (
+                estimate[:, _MANIPULATING] > 0.5
+            )
+        return running & wake
+
+    def _decide(
+        self, i: int, t: float, estimate: Array | None
+    ) -> tuple[str, str] | None:
+        """The policy's own rule for episode ``i``, with that episode's state lent to it."""
+        policy = self.policy
+        policy.active = self.names[self.active[i]] if self.active[i] >= 0 else ""
+        policy.time = t
+        policy.touch_point = self.touch_points[i]
+        if self.supervisor is not None:
+            policy._index = int(self.active[i])
+            policy._candidate = int(self.candidate[i])
+            policy._candidate_since = float(self.candidate_since[i])
+        elif self.estimator is not None:
+            policy.estimator = _EstimatorRow(self.estimator, i)
+        obs = self.obs[i]
+        measurement = Measurement(obs[None, OBS_Q].copy(), np.array([obs[OBS_FORCE]]))
+        choice = policy._decide(None if estimate is None else estimate[i], measurement)
+        self.touch_points[i] = policy.touch_point
+        if self.supervisor is not None:
+            self.candidate[i] = policy._candidate
+            self.candidate_since[i] = policy._candidate_since
+        return choice
+
+    def _push(self, live: npt.NDArray[np.intp]) -> None:
+        """The pushes that act during this step (``Pushes.step``)."""
+        for i in live.tolist():
+            schedule = self.schedules[i]
+            force = schedule.force_at(self.batch.steps_of(i))
+            if force != schedule.applied:
+                self.batch.push(i, (0.0, force))
+                schedule.applied = force
+
+    def _record(self, info: dict[str, np.ndarray], i: int) -> dict[str, Any]:
+        """Episode ``i``'s record, as ``run_episode`` writes it."""
+        from funnelgrasp.experiments.evaluate import episode_cause
+
+        metrics = self.metrics
+        reason = str(info["termination_reason"][i]) or "truncated"
+        phase = str(info["phase"][i]) if "phase" in info else "free"
+        active = self.names[self.active[i]] if self.active[i] >= 0 else ""
+        force_reference = float(metrics.force_reference[i])
+        contact_at = float(metrics.contact_at[i])
+        peak = float(metrics.peak[i])
+        position = float(info["object_position"][i])
+        return {
+            "seed": self.seeds[i],
+            "success": bool(reason == "success"),
+            "termination_reason": reason,
+            "cause": episode_cause(reason, phase, active),
+            "duration": float(info["time"][i]),
+            "time_to_contact": None if math.isnan(contact_at) else contact_at,
+            "force_overshoot": peak - force_reference if peak > 0 else None,
+            "steady_force_error": metrics.steady_error(i),
+            "manipulation_error": abs(position - float(metrics.target[i]))
+            if self.batch.task in ("manipulate", "full")
+            else None,
+            "control_effort": float(metrics.effort[i]),
+            "switches": [vars(s).copy() for s in self.switches[i]],
+            "pushes": [] if self.schedules is None else list(self.schedules[i].pushes),
+        }
+
+
+def _shrunk_domains(
+    policy: FunnelSupervisor,
+) -> list[tuple[Array, Array, Array, Array]]:
+    """Per funnel ``k``: its domain's bounds shrunk by ``_margin_of(k, extra)`` for each active funnel.
+
+    ``(low, high)`` with no extra and with the entry band, each ``(funnels, 11)``
+    (row ``a``: while funnel ``a`` runs): the margins depend on the pair alone.
+    """
+    margins = policy._margins
+    tables = []
+    for k, funnel in enumerate(policy.funnels):
+        bounds = []
+        for extra in (0.0, policy.entry_band):
+            rows = [
+                funnel.domain._shrunk(
+                    margins[k]
+                    if a == k
+                    else np.maximum((1.0 + extra) * margins[a], margins[k])
+                )
+                for a in range(len(policy.funnels))
+            ]
+            bounds += [np.array([r[0] for r in rows]), np.array([r[1] for r in rows])]
+        tables.append(tuple(bounds))
+    return tables
