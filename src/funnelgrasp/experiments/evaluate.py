@@ -21,22 +21,30 @@ Metrics per episode (``null`` where the episode never got there):
 
 from __future__ import annotations
 
+import json
 import math
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from funnelgrasp.backends import Backend, LocalBackend, Work, chunks
 from funnelgrasp.checks import check_seed
 from funnelgrasp.envs.pushes import PushConfig, Pushes
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
 from funnelgrasp.progress import bar
-from funnelgrasp.results import EpisodeLog, Interrupted, prepare_output, write_json
+from funnelgrasp.results import (
+    EpisodeLog,
+    Interrupted,
+    prepare_output,
+    write_json,
+    write_text,
+)
 from funnelgrasp.tasks import (
     OBS_FORCE_REFERENCE,
     OBS_TARGET,
@@ -55,7 +63,9 @@ __all__ = [
     "NEEDS_MODEL",
     "OBJECTS",
     "EvaluateConfig",
+    "EvaluationLog",
     "episode_cause",
+    "evaluate_episodes",
     "format_evaluate",
     "make_controller",
     "make_env",
@@ -365,6 +375,128 @@ def check_trained_task(policy: Any, task: str) -> None:
 EPISODES_FILE, REPORT_FILE = "episodes.jsonl", "evaluate.json"
 
 
+def evaluate_episodes(
+    config: EvaluateConfig,
+    seeds: Sequence[int],
+    policy: Any | None = None,
+    env: gym.Env | None = None,
+) -> list[dict[str, Any]]:
+    """The episodes of ``config`` reset with ``seeds``, in that order: one piece of work.
+
+    A backend runs it anywhere (:mod:`funnelgrasp.backends`): without
+    ``policy`` and ``env`` it builds the controller and the env of ``config``
+    once per process and keeps them for the next piece of the same
+    evaluation. Episode ``seed``'s record does not depend on the episodes run
+    before it, so any split of the seeds gives the same records.
+
+    Args:
+        config: The evaluation.
+        seeds: The resets' seeds.
+        policy: The controller (a caller's own); ``config``'s if ``None``.
+        env: The env; ``config``'s if ``None``.
+    """
+    if policy is None or env is None:
+        built_policy, built_env = _process_setup(config)
+        policy = built_policy if policy is None else policy
+        env = built_env if env is None else env
+    return [run_episode(env, policy, seed) for seed in seeds]
+
+
+#: this process's controllers and envs, by the evaluation they are for
+_SETUPS: dict[tuple[Any, ...], tuple[Any, gym.Env]] = {}
+#: evaluations whose controller and env a process keeps at once
+_SETUPS_KEPT = 4
+
+
+def _process_setup(config: EvaluateConfig) -> tuple[Any, gym.Env]:
+    """The controller and env of ``config`` in this process, built at its first piece."""
+    key = tuple(v for k, v in asdict(config).items() if k not in ("episodes", "seed"))
+    if key not in _SETUPS:
+        if config.controller in LEARNED:  # as every worker: same numbers anywhere
+            import torch
+
+            torch.set_num_threads(1)
+        policy = make_controller(config.controller, config.model, config.noise_scale)
+        env = make_env(
+            config.task, config.noise_scale, config.pushes, OBJECTS[config.objects]
+        )
+        while len(_SETUPS) >= _SETUPS_KEPT:
+            _SETUPS.pop(next(iter(_SETUPS)))[1].close()
+        _SETUPS[key] = (policy, env)
+    return _SETUPS[key]
+
+
+class EvaluationLog:
+    """An evaluation's episode log in the process that writes it: kept, missing, merged.
+
+    Pieces of an evaluation may end in any order (on a process pool or Ray):
+    each finished episode is appended to ``episodes.jsonl`` as it arrives, so
+    an interruption keeps it; :attr:`missing` is what a resumed run still has
+    to run, and :meth:`report` puts the episodes in seed order (and rewrites
+    the log in that order) before summarizing.
+
+    Args:
+        config: The evaluation.
+        out: Its folder (checked by :func:`~funnelgrasp.results.prepare_output`).
+        resume: Go on from the episodes the folder's log holds.
+    """
+
+    def __init__(self, config: EvaluateConfig, out: Path, resume: bool) -> None:
+        """Open (or start) the log; the backend is not part of what must match."""
+        self.config = config
+        self.path = out / EPISODES_FILE
+        self.report_path = out / REPORT_FILE
+        identity = {k: v for k, v in asdict(config).items() if k != "episodes"}
+        self.log = EpisodeLog(self.path, identity, resume)
+        wanted = range(config.seed, config.seed + config.episodes)
+        kept = {e["seed"] for e in self.log.episodes}
+        self.resumed = sum(seed in kept for seed in wanted)
+        #: the seeds still to run, in order
+        self.missing = [seed for seed in wanted if seed not in kept]
+
+    def add(self, episodes: list[dict[str, Any]]) -> None:
+        """Write finished episodes (flushed: they survive the process)."""
+        for episode in episodes:
+            self.log.append(episode)
+
+    def kept(self) -> int:
+        """How many of the evaluation's episodes the log holds."""
+        wanted = range(self.config.seed, self.config.seed + self.config.episodes)
+        return len({e["seed"] for e in self.log.episodes if e["seed"] in wanted})
+
+    def close(self) -> None:
+        """Close the file."""
+        self.log.close()
+
+    def report(
+        self, policy: Any, started: float, backend: dict[str, Any]
+    ) -> dict[str, Any]:
+        """Close the log in seed order; write and return ``evaluate.json``."""
+        self.log.close()
+        seeds = [e["seed"] for e in self.log.episodes]
+        if seeds != sorted(seeds):  # pieces that ended out of order
+            header = self.path.read_text(encoding="utf-8").partition("\n")[0]
+            ordered = sorted(self.log.episodes, key=lambda e: e["seed"])
+            write_text(
+                self.path,
+                "".join(
+                    line + "\n"
+                    for line in [
+                        header,
+                        *(json.dumps(e, allow_nan=False) for e in ordered),
+                    ]
+                ),
+            )
+        wanted = range(self.config.seed, self.config.seed + self.config.episodes)
+        by_seed = {e["seed"]: e for e in self.log.episodes}
+        report = summarize(self.config, [by_seed[seed] for seed in wanted], policy)
+        report["seconds"] = time.perf_counter() - started
+        report["resumed_episodes"] = self.resumed
+        report["backend"] = backend  # how it ran, not what: resumable on another
+        write_json(self.report_path, report)
+        return report
+
+
 def run_evaluate(
     config: EvaluateConfig,
     out: str | Path,
@@ -374,34 +506,48 @@ def run_evaluate(
     overwrite: bool = False,
     resume: bool = False,
     stop: Callable[[], bool] | None = None,
+    backend: Backend | None = None,
 ) -> dict[str, Any]:
     """Evaluate, writing each episode as it ends; write ``out/evaluate.json``; return it.
 
     Each finished episode is a line of ``out/episodes.jsonl`` (after a header
     line with the configuration), so that an interrupted evaluation keeps what
-    it finished, and ``resume=True`` goes on from the next seed (the file's
-    configuration must be this one; ``episodes`` may differ, so a resumed run
-    can also extend a finished one). The summary is written at the end.
+    it finished, and ``resume=True`` runs the seeds it does not hold yet (the
+    file's configuration must be this one; ``episodes`` may differ, so a
+    resumed run can also extend a finished one; the backend may differ). The
+    summary is written at the end, the episodes in seed order.
 
     Args:
         config: What to run.
         out: Output folder.
         policy: Anything with SB3's ``predict``; ``make_controller(config.controller)``
-            if ``None``.
-        progress: Called with ``1`` after each episode (a caller's own
-            count); ``None``: a progress bar on a terminal
+            if ``None``. A policy of the caller's runs in this process only.
+        progress: Called with the number of episodes that just ended (a
+            caller's own count); ``None``: a progress bar on a terminal
             (:mod:`funnelgrasp.progress`).
         overwrite: Replace the results ``out`` holds.
         resume: Go on from the episodes ``out`` holds.
-        stop: Asked before each episode; ``True`` stops the run as Ctrl-C
-            does (a parent process stopping its workers).
+        stop: Asked before each piece of work; ``True`` stops the run as
+            Ctrl-C does (a parent process stopping its workers).
+        backend: Where the episodes run (:mod:`funnelgrasp.backends`); this
+            process, one episode after another, if ``None``. The records are
+            the same on every backend.
 
     Raises:
         FileExistsError: If ``out`` holds results and neither ``overwrite``
             nor ``resume`` is asked (before any episode runs).
+        ValueError: If ``policy`` is given with a backend that runs the
+            episodes in other processes.
         Interrupted: On Ctrl-C (or ``stop``), after keeping the finished
             episodes; its message says how many and how to go on.
     """
+    if backend is None:
+        backend = LocalBackend()
+    if policy is not None and not backend.in_process:
+        raise ValueError(
+            "policy must be None with a backend of other processes (each builds "
+            f"the controller of the configuration), got a policy and {backend.name!r}"
+        )
     # everything that can refuse the configuration comes before the folder
     if policy is None:
         policy = make_controller(config.controller, config.model, config.noise_scale)
@@ -409,41 +555,56 @@ def run_evaluate(
     out = prepare_output(
         out, (EPISODES_FILE, REPORT_FILE), overwrite=overwrite, resume=resume
     )
-    identity = {k: v for k, v in asdict(config).items() if k != "episodes"}
     started = time.perf_counter()
-    with EpisodeLog(out / EPISODES_FILE, identity, resume) as log:
-        kept = len(log.episodes)
-        done = min(kept, config.episodes)
-        env = make_env(
-            config.task, config.noise_scale, config.pushes, OBJECTS[config.objects]
-        )
-        try:
-            with bar(
-                config.episodes,
-                f"evaluate {config.controller} on {config.task}",
-                "episode",
-                show=progress is None,
-                initial=done,
-            ) as own:
-                for k in range(done, config.episodes):
-                    if stop is not None and stop():
-                        raise KeyboardInterrupt
-                    log.append(run_episode(env, policy, config.seed + k))
-                    (own.update if progress is None else progress)(1)
-        except KeyboardInterrupt:
-            raise Interrupted(
-                f"interrupted: {len(log.episodes)} of {config.episodes} episodes "
-                f"kept in {out / EPISODES_FILE}; the same command with --resume "
-                "goes on from the next seed"
-            ) from None
-        finally:
+    log = EvaluationLog(config, out, resume)
+    env = None
+    try:
+        if backend.in_process:
+            env = make_env(
+                config.task, config.noise_scale, config.pushes, OBJECTS[config.objects]
+            )
+        remote = remote_config(config)
+        work = [
+            Work(evaluate_episodes, (config, seeds, policy, env), len(seeds))
+            if backend.in_process
+            else Work(evaluate_episodes, (remote, seeds), len(seeds))
+            for seeds in chunks(log.missing, backend)
+        ]
+        with bar(
+            config.episodes,
+            f"evaluate {config.controller} on {config.task}",
+            "episode",
+            show=progress is None,
+            initial=log.resumed,
+        ) as own:
+            count = own.update if progress is None else progress
+
+            def done(index: int, episodes: list[dict[str, Any]]) -> None:
+                log.add(episodes)
+                count(len(episodes))
+
+            backend.run(work, done, stop)
+    except KeyboardInterrupt:
+        log.close()
+        raise Interrupted(
+            f"interrupted: {log.kept()} of {config.episodes} episodes "
+            f"kept in {out / EPISODES_FILE}; the same command with --resume "
+            "runs the rest"
+        ) from None
+    except BaseException:
+        log.close()
+        raise
+    finally:
+        if env is not None:
             env.close()
-        episodes = log.episodes[: config.episodes]
-    report = summarize(config, episodes, policy)
-    report["seconds"] = time.perf_counter() - started
-    report["resumed_episodes"] = done
-    write_json(out / REPORT_FILE, report)
-    return report
+    return log.report(policy, started, backend.describe())
+
+
+def remote_config(config: EvaluateConfig) -> EvaluateConfig:
+    """``config`` as another process or machine runs it: its model path made absolute."""
+    if config.model is None:
+        return config
+    return replace(config, model=str(Path(config.model).resolve()))
 
 
 def summarize(
