@@ -311,15 +311,16 @@ def chunks(items: Sequence[Any], backend: Backend, most: int = 20) -> list[list[
 def run_in_order(
     backend: Backend,
     work: Sequence[Work],
-    progress: Callable[[int], None] | None = None,
+    each: Done | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> list[Any]:
-    """Every piece's result, in the order of ``work``; ``progress(size)`` as each ends."""
+    """Every piece's result, in the order of ``work``; ``each(index, result)`` as each ends."""
     results: list[Any] = [None] * len(work)
 
     def done(index: int, result: Any) -> None:
         results[index] = result
-        if progress is not None:
-            progress(work[index].size)
+        if each is not None:
+            each(index, result)
 
-    backend.run(work, done)
+    backend.run(work, done, stop)
     return results

@@ -8,13 +8,14 @@ choices and help, with units, are typed once, in the configuration.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import os
 import sys
 import types
 import typing
 import zipfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -132,6 +133,41 @@ def config_from_args(config: type, args: argparse.Namespace, **values: Any) -> A
         args.parser.error(str(error))
 
 
+#: the fields a command takes several values of (a sweep of runs)
+SWEPT = {"train": ("algo", "task")}
+#: the commands whose work can run on another backend (``--backend``, ``--address``)
+DISTRIBUTED = ("evaluate", "compare", "doa", "funnels", "train")
+
+
+@contextlib.contextmanager
+def _backend(args: argparse.Namespace, jobs: int = 1) -> Iterator[Any]:
+    """The backend ``--backend`` and ``--address`` ask for, closed after the command.
+
+    ``--address`` without ``--backend ray``, or ``--backend ray`` without Ray
+    installed, end the command with one line and exit status 2.
+    """
+    from funnelgrasp.backends import RAY_EXTRA, make_backend
+
+    if args.address is not None and args.backend != "ray":
+        args.parser.error(
+            f"--address is a Ray cluster's: it needs --backend ray, got --address "
+            f"{args.address!r} with --backend {args.backend}"
+        )
+    if args.backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            args.parser.error(RAY_EXTRA)
+    try:
+        backend = make_backend(args.backend, args.address, jobs)
+    except ConnectionError as error:  # no cluster at --address
+        args.parser.error(f"--address {args.address!r}: {_one_line(error)}")
+    try:
+        yield backend
+    finally:
+        backend.close()
+
+
 def _written(path: Path) -> None:
     print(f"written to {path.resolve()}")
 
@@ -152,9 +188,14 @@ def _evaluate(args: argparse.Namespace) -> int:
     )
 
     config = config_from_args(EvaluateConfig, args)
-    report = run_evaluate(
-        config, args.out, overwrite=args.overwrite, resume=args.resume
-    )
+    with _backend(args) as backend:
+        report = run_evaluate(
+            config,
+            args.out,
+            overwrite=args.overwrite,
+            resume=args.resume,
+            backend=backend,
+        )
     print(format_evaluate(report))
     _written(Path(args.out) / "evaluate.json")
     return 0
@@ -180,7 +221,14 @@ def _compare(args: argparse.Namespace) -> int:
     )
     models = {name: path for name, path in given if path}
     config = config_from_args(CompareConfig, args, models=models)
-    result = run_compare(config, args.out, overwrite=args.overwrite, resume=args.resume)
+    with _backend(args, config.jobs) as backend:
+        result = run_compare(
+            config,
+            args.out,
+            overwrite=args.overwrite,
+            resume=args.resume,
+            backend=backend,
+        )
     print((Path(args.out) / "compare.md").read_text())
     print(f"{result['seconds']:.0f} s")
     _written(Path(args.out))
@@ -194,7 +242,9 @@ def _funnels(args: argparse.Namespace) -> int:
         run_funnels,
     )
 
-    report = run_funnels(config_from_args(FunnelsConfig, args), args.out)
+    config = config_from_args(FunnelsConfig, args)
+    with _backend(args) as backend:
+        report = run_funnels(config, args.out, backend=backend)
     print(format_funnels(report))
     _written(Path(args.out) / "funnels.json")
     return 0
@@ -225,8 +275,31 @@ def _train(args: argparse.Namespace) -> int:
         overrides = _key_values(args.hyperparams)
     except ValueError as error:  # not KEY=VALUE, or a value YAML cannot read
         args.parser.error(str(error))
-    config = config_from_args(TrainConfig, args, hyperparams=overrides)
-    record = train(config, args.out, overwrite=args.overwrite, resume=args.resume)
+    runs = [
+        config_from_args(
+            TrainConfig,
+            args,
+            algo=algo,
+            task=task,
+            seed=args.seed if seed is None else seed,
+            hyperparams=overrides,
+        )
+        for algo in dict.fromkeys(args.algos)
+        for task in dict.fromkeys(args.tasks)
+        for seed in (dict.fromkeys(args.seeds) if args.seeds else [None])
+    ]
+    if len(runs) > 1 or args.seeds:
+        return _train_sweep(args, runs)
+    config = runs[0]
+    if args.backend == "local" and args.address is None:
+        record = train(config, args.out, overwrite=args.overwrite, resume=args.resume)
+    else:  # one task on Ray
+        from funnelgrasp.backends import Work, run_in_order
+
+        folder = str(Path(args.out).resolve())
+        with _backend(args) as backend:
+            work = Work(_train_task, (config, folder, args.overwrite, args.resume))
+            (record,) = run_in_order(backend, [work])
     last = record["mean_return"][-1] if record["mean_return"] else None
     success = record["success_rate"][-1] if record["success_rate"] else None
     print(
@@ -234,6 +307,34 @@ def _train(args: argparse.Namespace) -> int:
         f"{record['seconds']:.0f} s ({record['steps_per_second']:.0f}/s); last "
         f"evaluation: return {last}, success {success}; best: {record['best']}"
     )
+    _written(Path(args.out))
+    return 0
+
+
+def _train_task(config: Any, out: str, overwrite: bool, resume: bool) -> Any:
+    """One training run as a piece of work (``--backend ray`` without a sweep)."""
+    from funnelgrasp.rl import train
+
+    return train(config, out, overwrite=overwrite, resume=resume)
+
+
+def _train_sweep(args: argparse.Namespace, runs: list[Any]) -> int:
+    from funnelgrasp.rl.train import train_sweep
+
+    with _backend(args) as backend:
+        records = train_sweep(
+            runs,
+            args.out,
+            backend=backend,
+            overwrite=args.overwrite,
+            resume=args.resume,
+        )
+    for name, record in records.items():
+        success = record["success_rate"][-1] if record.get("success_rate") else None
+        print(
+            f"{name}: {record['timesteps']} steps in {record['seconds']:.0f} s; last "
+            f"evaluation success {success}; best: {record.get('best')}"
+        )
     _written(Path(args.out))
     return 0
 
@@ -249,7 +350,9 @@ def _bench(args: argparse.Namespace) -> int:
 def _doa(args: argparse.Namespace) -> int:
     from funnelgrasp.experiments.doa import DoaConfig, format_doa, run_doa
 
-    report = run_doa(config_from_args(DoaConfig, args), args.out)
+    config = config_from_args(DoaConfig, args)
+    with _backend(args) as backend:
+        report = run_doa(config, args.out, backend=backend)
     print(format_doa(report))
     _written(Path(args.out) / "doa.json")
     return 0
@@ -378,6 +481,25 @@ def _extra_options(name: str, parser: argparse.ArgumentParser) -> None:
             action="store_true",
             help="replace the results OUT holds (refused without this or --resume)",
         )
+    if name in DISTRIBUTED:
+        from funnelgrasp.backends import BACKENDS
+
+        parser.add_argument(
+            "--backend",
+            choices=BACKENDS,
+            default="local",
+            help="where the work runs: local, this machine"
+            + (" (--jobs processes)" if name == "compare" else "")
+            + "; ray, a Ray cluster (--address) or a Ray started here for the "
+            "command (the ray extra); the results are the same",
+        )
+        parser.add_argument(
+            "--address",
+            default=None,
+            help="with --backend ray: the cluster's address, e.g. auto (the one "
+            "`ray start` runs on this machine) or ray://HOST:10001; a Ray "
+            "started here if omitted",
+        )
     if name == "fig2":
         parser.add_argument(
             "--sweep",
@@ -416,6 +538,31 @@ def _extra_options(name: str, parser: argparse.ArgumentParser) -> None:
             "funnelgrasp funnels --learned MODEL --store)",
         )
     elif name == "train":
+        from funnelgrasp.rl.train import ALGOS, TRAINABLE_TASKS
+
+        for field, choices, default in (
+            ("algo", ALGOS, "ppo"),
+            ("task", TRAINABLE_TASKS, "approach"),
+        ):
+            parser.add_argument(
+                f"--{field}",
+                dest=f"{field}s",  # lists: the configuration takes one of each
+                nargs="+",
+                choices=choices,
+                default=[default],
+                help=f"the {'algorithm' if field == 'algo' else 'task'}; several: "
+                "a sweep, a run of each (see --seeds)",
+            )
+        parser.add_argument(
+            "--seeds",
+            nargs="+",
+            type=int,
+            default=None,
+            metavar="SEED",
+            help="a sweep: a run per seed × --algo × --task, each in "
+            "OUT/<algo>-<task>-seed<k> (exactly the run `train --seed k` writes); "
+            "instead of --seed",
+        )
         parser.add_argument(
             "--hyperparams",
             nargs="+",
@@ -443,7 +590,7 @@ def build_parser() -> argparse.ArgumentParser:
         except ImportError as error:  # an optional extra is missing
             sub.set_defaults(func=_missing_extra(name, error))
             continue
-        add_config_options(sub, config)
+        add_config_options(sub, config, skip=SWEPT.get(name, ()))
         _extra_options(name, sub)
         if "progress" not in {field.name for field in dataclasses.fields(config)}:
             sub.add_argument(

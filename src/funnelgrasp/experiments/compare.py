@@ -24,29 +24,28 @@ noise), ``pushes`` (:class:`~funnelgrasp.envs.pushes.Pushes`) and ``outside``
 
 from __future__ import annotations
 
-import contextlib
 import json
-import multiprocessing
-import signal
 import time
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from queue import Empty
 from typing import Any
 
+from funnelgrasp.backends import Backend, LocalBackend, Work, chunks
 from funnelgrasp.checks import check_seed
 from funnelgrasp.experiments.evaluate import (
     EPISODES_FILE,
     METRICS,
     NEEDS_MODEL,
+    REPORT_FILE,
     EvaluateConfig,
+    EvaluationLog,
     check_trained_task,
+    evaluate_episodes,
     make_controller,
     metric_label,
     metric_shown,
-    run_evaluate,
+    release_setups,
+    remote_config,
 )
 from funnelgrasp.options import option
 from funnelgrasp.progress import bar
@@ -89,7 +88,7 @@ class CompareConfig:
             → its ``funnelgrasp
             train`` output folder.
         conditions: Names from :data:`CONDITIONS`.
-        jobs: Evaluations run at once (processes).
+        jobs: Episodes run at once (processes of the local backend).
     """
 
     task: str = option(
@@ -110,7 +109,7 @@ class CompareConfig:
         "outside the training ranges)",
         choices=tuple(CONDITIONS),
     )
-    jobs: int = option(2, help="evaluations run at once (processes)")
+    jobs: int = option(2, help="episodes run at once (processes; --backend local only)")
 
     def __post_init__(self) -> None:
         """Validate."""
@@ -152,63 +151,23 @@ class CompareConfig:
         return pairs
 
 
-def _evaluate_one(
-    config: EvaluateConfig,
-    out: str,
-    progress: Callable[[int], None],
-    keep: dict[str, bool],
-    stop: Callable[[], bool] | None = None,
-) -> dict[str, Any]:
-    """One evaluation in a worker process (one thread: the workers share the cores).
-
-    ``progress`` gets a ``1`` per episode (the parent's bar counts them);
-    ``keep`` is ``run_evaluate``'s ``overwrite`` and ``resume``; ``stop`` is
-    asked before each episode (the parent's Ctrl-C).
-    """
-    import torch
-
-    torch.set_num_threads(1)
-    return run_evaluate(config, out, progress=progress, stop=stop, **keep)
-
-
-#: a worker process's channels to its parent: episodes done, and "stop"
-_worker_done: Any = None
-_worker_stop: Any = None
-
-
-def _start_worker(done: Any, stop: Any) -> None:
-    """A worker's start: keep the parent's channels; Ctrl-C goes to the parent only.
-
-    A worker interrupted by the terminal's SIGINT itself could stop in the
-    middle of an episode's line or of the pool's own bookkeeping; told by the
-    parent (``stop``), it stops between episodes.
-    """
-    global _worker_done, _worker_stop
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _worker_done, _worker_stop = done, stop
-
-
-def _evaluate_in_worker(
-    config: EvaluateConfig, out: str, keep: dict[str, bool]
-) -> dict[str, Any]:
-    """:func:`_evaluate_one` in a worker, on its parent's channels."""
-    return _evaluate_one(config, out, _worker_done.put, keep, _worker_stop.is_set)
-
-
 def run_compare(
     config: CompareConfig,
     out: str | Path,
     *,
     overwrite: bool = False,
     resume: bool = False,
+    backend: Backend | None = None,
 ) -> dict[str, Any]:
     """Run every evaluation, write the table, the JSON and the plots; return the report.
 
     Each agent given is loaded once first, for every sensor setting it runs
     with, so that a model that is not one (or is another task's) is refused
-    before any output is written. Each evaluation writes its episodes as they
-    end (``<condition>/<controller>/episodes.jsonl``): on Ctrl-C every
-    finished episode is kept, and ``resume=True`` goes on from them.
+    before any output is written. The evaluations' episodes are pieces of
+    work for ``backend`` (a pool of ``config.jobs`` processes here if
+    ``None``), all at once; each is written as it ends
+    (``<condition>/<controller>/episodes.jsonl``): on Ctrl-C every finished
+    episode is kept, and ``resume=True`` runs the rest, on any backend.
 
     Raises:
         FileExistsError: If ``out`` holds a comparison and neither
@@ -216,42 +175,71 @@ def run_compare(
         Interrupted: On Ctrl-C, after keeping the finished episodes.
     """
     labelled = config.evaluations()
-    for controller, model, noise_scale in {
-        (e.controller, e.model, e.noise_scale) for _, e in labelled if e.model
-    }:
-        check_trained_task(make_controller(controller, model, noise_scale), config.task)
+    policies = {
+        key: make_controller(*key)
+        for key in {(e.controller, e.model, e.noise_scale) for _, e in labelled}
+    }
+    for (_, model, _), policy in policies.items():
+        if model:
+            check_trained_task(policy, config.task)
     out = prepare_output(
         out,
         (RESULT_FILE, *config.conditions),
         overwrite=overwrite,
         resume=resume,
     )
+    if backend is None:
+        backend = LocalBackend(config.jobs)
     started = time.perf_counter()
-    evaluations = [evaluation for _, evaluation in labelled]
-    folders = [str(out / c / e.controller) for c, e in labelled]
-    keep = {"overwrite": False, "resume": resume}  # the folder is checked above
+    logs: list[EvaluationLog] = []
+    work: list[Work] = []
+    owner: list[int] = []  # the evaluation each piece is of
     try:
-        with bar(len(evaluations) * config.episodes, "compare", "episode") as shown:
-            if config.jobs == 1:
-                reports = [
-                    _evaluate_one(e, f, shown.update, keep)
-                    for e, f in zip(evaluations, folders, strict=True)
-                ]
-            else:
-                reports = _evaluate_in_workers(
-                    config.jobs, evaluations, folders, shown, keep
+        for condition, evaluation in labelled:
+            folder = prepare_output(
+                out / condition / evaluation.controller,
+                (EPISODES_FILE, REPORT_FILE),
+                resume=resume,  # the comparison's folder is checked above
+            )
+            logs.append(EvaluationLog(evaluation, folder, resume))
+            for seeds in chunks(logs[-1].missing, backend):
+                work.append(
+                    Work(
+                        evaluate_episodes,
+                        (remote_config(evaluation), seeds),
+                        len(seeds),
+                    )
                 )
-    except Interrupted:
-        kept = sum(
-            max(0, len((Path(f) / EPISODES_FILE).read_text().splitlines()) - 1)
-            for f in folders
-            if (Path(f) / EPISODES_FILE).exists()
-        )
+                owner.append(len(logs) - 1)
+
+        def done(index: int, episodes: list[dict[str, Any]]) -> None:
+            logs[owner[index]].add(episodes)
+            shown.update(len(episodes))
+
+        resumed = sum(log.resumed for log in logs)
+        total = len(labelled) * config.episodes
+        with bar(total, "compare", "episode", initial=resumed) as shown:
+            backend.run(work, done)
+    except KeyboardInterrupt:
+        for log in logs:
+            log.close()
         raise Interrupted(
-            f"interrupted: {kept} of {len(evaluations) * config.episodes} episodes "
+            f"interrupted: {sum(log.kept() for log in logs)} of "
+            f"{len(labelled) * config.episodes} episodes "
             f"kept in {out}/<condition>/<controller>/{EPISODES_FILE}; the same "
             "command with --resume goes on from them"
         ) from None
+    except BaseException:
+        for log in logs:
+            log.close()
+        raise
+    finally:
+        release_setups()
+    where = backend.describe()
+    reports = [
+        log.report(policies[e.controller, e.model, e.noise_scale], started, where)
+        for log, (_, e) in zip(logs, labelled, strict=True)
+    ]
     table: dict[str, dict[str, Any]] = {}
     for (condition, evaluation), report in zip(labelled, reports, strict=True):
         table.setdefault(condition, {})[evaluation.controller] = {
@@ -272,45 +260,11 @@ def run_compare(
             name: _read_curve(Path(model)) for name, model in config.models.items()
         },
         "seconds": time.perf_counter() - started,
+        "backend": where,  # how it ran, not what: resumable on another
     }
     write_json(out / RESULT_FILE, result)
     render_compare(out)
     return result
-
-
-def _evaluate_in_workers(
-    jobs: int,
-    evaluations: list[EvaluateConfig],
-    folders: list[str],
-    shown: Any,
-    keep: dict[str, bool],
-) -> list[dict[str, Any]]:
-    """The evaluations on ``jobs`` processes, their episodes counted in ``shown`` as they end.
-
-    On Ctrl-C the workers are told to stop after their current episode, and
-    this waits for them (each keeps its finished episodes) before raising
-    :class:`~funnelgrasp.results.Interrupted`.
-    """
-    context = multiprocessing.get_context()
-    done, stop = context.Queue(), context.Event()
-    with ProcessPoolExecutor(
-        jobs, mp_context=context, initializer=_start_worker, initargs=(done, stop)
-    ) as pool:
-        futures = [
-            pool.submit(_evaluate_in_worker, e, f, keep)
-            for e, f in zip(evaluations, folders, strict=True)
-        ]
-        try:
-            while not all(future.done() for future in futures) or not done.empty():
-                with contextlib.suppress(Empty):  # none ended in the last half second
-                    shown.update(done.get(timeout=0.5))
-        except KeyboardInterrupt:
-            stop.set()  # each running worker ends its episode, keeps it, and stops
-            for future in futures:
-                future.cancel()  # those not started yet
-            wait(futures)
-            raise Interrupted("interrupted") from None
-        return [future.result() for future in futures]
 
 
 def render_compare(out: str | Path) -> dict[str, Any]:

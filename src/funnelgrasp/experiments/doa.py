@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from funnelgrasp.backends import Backend, LocalBackend, Work, run_in_order
 from funnelgrasp.checks import check_positive, check_seed
 from funnelgrasp.controllers.approach import FIG2_TARGET
 from funnelgrasp.funnels.analysis import (
@@ -43,7 +44,7 @@ from funnelgrasp.options import option
 from funnelgrasp.progress import bar
 from funnelgrasp.results import prepare_output, replacing, write_json
 
-__all__ = ["LOOPS", "DoaConfig", "format_doa", "run_doa"]
+__all__ = ["LOOPS", "DoaConfig", "doa_row", "format_doa", "run_doa"]
 
 #: the loops a sweep can analyse: Theorem 1's and the stabilization loop
 LOOPS = ("approach", "stabilize")
@@ -262,35 +263,64 @@ def _write_outputs(report: dict[str, Any], out: Path) -> None:
         )
 
 
-def run_doa(config: DoaConfig, out: str | Path) -> dict[str, Any]:
-    """Run the sweep, write ``doa.json`` and the plots into ``out``; return the report."""
+def doa_row(config: DoaConfig, kod: float, with_slice: bool) -> dict[str, Any]:
+    """One ``K_od``'s part of the sweep: a piece of work a backend runs anywhere.
+
+    Returns:
+        ``{"row", "slice" (``None`` unless ``with_slice``), "scaling", "loop"}``:
+        the sweep's row, the 2-D slice, and the analysis' scaling and loop
+        record.
+    """
+    analysis = _make_analysis(config, kod)
+    row, observer = _sweep_row(analysis, config, kod)
+    return {
+        "row": row,
+        "slice": _slice(analysis.loop, analysis, observer, config)
+        if with_slice
+        else None,
+        "scaling": analysis.scaling.as_dict(),
+        "loop": analysis.loop.config(),
+    }
+
+
+def run_doa(
+    config: DoaConfig, out: str | Path, backend: Backend | None = None
+) -> dict[str, Any]:
+    """Run the sweep, write ``doa.json`` and the plots into ``out``; return the report.
+
+    Each ``K_od`` is a piece of work for ``backend`` (this process if
+    ``None``); the rows are in ``config.kod``'s order on every backend.
+    """
     out = prepare_output(out)
-    shown = bar(len(config.kod), "doa", "K_od")
-    sweep: list[dict[str, Any]] = []
+    if backend is None:
+        backend = LocalBackend()
     slice_kod = config.slice_kod or config.kod[len(config.kod) // 2]
-    slice_report: dict[str, Any] | None = None
     started = time.perf_counter()
-    for kod in config.kod:
-        analysis = _make_analysis(config, kod)
-        row, observer = _sweep_row(analysis, config, kod)
-        sweep.append(row)
-        if kod == slice_kod:
-            slice_report = _slice(analysis.loop, analysis, observer, config)
-        shown.set_postfix_str(
-            f"K_od={kod:g}: r_full={row['radius_full']:.3g} r_obs={observer.radius:.3g}"
-        )
-        shown.update(1)
-    shown.close()
+    work = [Work(doa_row, (config, kod, kod == slice_kod)) for kod in config.kod]
+    with bar(len(config.kod), "doa", "K_od") as shown:
+
+        def done(index: int, part: dict[str, Any]) -> None:
+            row = part["row"]
+            shown.set_postfix_str(
+                f"K_od={row['kod']:g}: r_full={row['radius_full']:.3g} "
+                f"r_obs={row['radius_observer']:.3g}"
+            )
+            shown.update(1)
+
+        parts = run_in_order(backend, work, done)
+    sweep = [part["row"] for part in parts]
+    slice_report = next((p["slice"] for p in parts if p["slice"] is not None), None)
     report = {
         # the analysed loop, under the key earlier doa.json files have
         "funnel": config.loop,
-        "scaling": analysis.scaling.as_dict(),
+        "scaling": parts[-1]["scaling"],
         "seed": config.seed,
         "sweep": sweep,
         "slice": slice_report,
         "config": asdict(config) | {"kod": list(config.kod)},
-        "loop": analysis.loop.config(),
+        "loop": parts[-1]["loop"],
         "seconds": time.perf_counter() - started,
+        "backend": backend.describe(),
     }
     _write_outputs(report, out)
     return report

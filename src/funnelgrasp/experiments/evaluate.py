@@ -71,6 +71,8 @@ __all__ = [
     "make_env",
     "metric_label",
     "metric_shown",
+    "release_setups",
+    "remote_config",
     "run_episode",
     "run_evaluate",
 ]
@@ -406,6 +408,12 @@ def evaluate_episodes(
 _SETUPS: dict[tuple[Any, ...], tuple[Any, gym.Env]] = {}
 #: evaluations whose controller and env a process keeps at once
 _SETUPS_KEPT = 4
+
+
+def release_setups() -> None:
+    """Close the envs :func:`evaluate_episodes` kept in this process."""
+    while _SETUPS:
+        _SETUPS.popitem()[1][1].close()
 
 
 def _process_setup(config: EvaluateConfig) -> tuple[Any, gym.Env]:

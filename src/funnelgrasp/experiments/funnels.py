@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from funnelgrasp.backends import Backend, LocalBackend, Work, run_in_order
 from funnelgrasp.checks import check_seed
 from funnelgrasp.controllers import GraspApproachController
 from funnelgrasp.controllers.base import PIDController
@@ -649,7 +650,32 @@ class FunnelsConfig:
             )
 
 
-def measure_evidence(config: FunnelsConfig) -> dict[str, Any]:
+def _domain_record(
+    name: str,
+    samples: int,
+    seed: int,
+    funnel: FunnelLike,
+    noise_scale: float,
+    observer_error: float,
+    dwell: float,
+    progress: Callable[[int], None] | None,
+) -> dict[str, Any]:
+    """:func:`measure_domain`'s record: one funnel's domain as a piece of work."""
+    return measure_domain(
+        name,
+        samples,
+        seed,
+        funnel,
+        noise_scale,
+        observer_error=observer_error,
+        dwell=dwell,
+        progress=progress,
+    ).as_dict()
+
+
+def measure_evidence(
+    config: FunnelsConfig, backend: Backend | None = None
+) -> dict[str, Any]:
     """Measure the grasp funnels' margins, domains and composition for one sensor setting.
 
     1. Margins: the estimate's errors while each funnel runs
@@ -663,9 +689,16 @@ def measure_evidence(config: FunnelsConfig) -> dict[str, Any]:
        proposed domain, the observer off by up to the measured speed margin.
     3. ``verify()`` of the chain with the measured margins.
 
+    Args:
+        config: What to measure.
+        backend: Where the funnels' domains are measured, one piece of work
+            each (this process if ``None``); the same record on every backend.
+
     Returns:
         The evidence record (:mod:`funnelgrasp.funnels.evidence` describes it).
     """
+    if backend is None:
+        backend = LocalBackend()
     started = time.perf_counter()
     sensors = default_sensors(config.noise_scale)
     runs = config.episodes + config.samples * len(proposed_funnels())
@@ -679,19 +712,29 @@ def measure_evidence(config: FunnelsConfig) -> dict[str, Any]:
         margins = margins_from_errors(errors)
         funnels = _with_margins(proposed_funnels(), margins)
         supervisor = FunnelSupervisor(funnels)
-        domains = {
-            f.name: measure_domain(
-                f.name,
+        # each funnel's domain is a piece of work (its starts seeded by its name)
+        here = backend.in_process
+        work = [
+            Work(
+                _domain_record,
+                (
+                    f.name,
+                    config.samples,
+                    config.seed,
+                    f,
+                    config.noise_scale,
+                    margins[f.name]["speed"],
+                    supervisor.dwell,
+                    shown.update if here else None,
+                ),
                 config.samples,
-                config.seed,
-                f,
-                config.noise_scale,
-                observer_error=margins[f.name]["speed"],
-                dwell=supervisor.dwell,
-                progress=shown.update,
-            ).as_dict()
+            )
             for f in funnels
-        }
+        ]
+        records = run_in_order(
+            backend, work, None if here else lambda i, _: shown.update(work[i].size)
+        )
+        domains = {f.name: record for f, record in zip(funnels, records, strict=True)}
     verify = supervisor.verify(seed=config.seed).as_dict()
     version = importlib.metadata.version("funnelgrasp")
     record = {
@@ -795,11 +838,15 @@ def measure_learned(config: FunnelsConfig) -> dict[str, Any]:
     }
 
 
-def run_funnels(config: FunnelsConfig, out: str | Path) -> dict[str, Any]:
+def run_funnels(
+    config: FunnelsConfig, out: str | Path, backend: Backend | None = None
+) -> dict[str, Any]:
     """Measure the evidence, write ``out/funnels.json``, and with ``store`` the stored file.
 
     The folder is checked first and made once the measurement is done: a
-    model that is not one is refused before anything is written.
+    model that is not one is refused before anything is written. ``backend``
+    measures the grasp funnels' domains (:func:`measure_evidence`); a learned
+    funnel's single domain runs here.
     """
     out = check_writable(out)
     if config.learned is not None:
@@ -810,7 +857,7 @@ def run_funnels(config: FunnelsConfig, out: str | Path) -> dict[str, Any]:
             write_text(path, json.dumps(record, indent=1, allow_nan=False) + "\n")
             record["stored_as"] = str(path)
     else:
-        record = measure_evidence(config)
+        record = measure_evidence(config, backend)
         record["provenance"] = provenance()
     if config.store and config.learned is None:
         label = f"noise-{config.noise_scale:g}"

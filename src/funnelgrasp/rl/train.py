@@ -77,7 +77,9 @@ __all__ = [
     "load_hyperparams",
     "make_vec_env",
     "resolved_config",
+    "sweep_folder",
     "train",
+    "train_sweep",
 ]
 
 ALGOS = ("ppo", "sac")
@@ -1126,6 +1128,91 @@ def train(
     finally:
         venv.close()
         eval_env.close()
+
+
+def sweep_folder(config: TrainConfig) -> str:
+    """The folder of one run of a sweep inside the sweep's: ``<algo>-<task>-seed<k>``."""
+    return f"{config.algo}-{config.task}-seed{config.seed}"
+
+
+def _sweep_run(
+    config: TrainConfig, out: str, overwrite: bool, resume: bool
+) -> dict[str, Any]:
+    """One run of a sweep, as a piece of work: :func:`train` in ``out``.
+
+    Resumed, a finished run is kept as it is (its record read back), an
+    unstarted one starts, an unfinished one goes on from its checkpoint.
+    """
+    folder = Path(out)
+    if resume:
+        curve = _read_curve(folder) if folder.is_dir() else {}
+        if (folder / "model.zip").is_file() and curve.get("finished", False):
+            return curve
+        started = folder.is_dir() and any(folder.iterdir())
+        resume = bool(started)
+    return train(config, folder, overwrite=overwrite, resume=resume)
+
+
+def train_sweep(
+    configs: Sequence[TrainConfig],
+    out: str | Path,
+    *,
+    backend: Any = None,
+    overwrite: bool = False,
+    resume: bool = False,
+) -> dict[str, dict[str, Any]]:
+    """Several training runs (seeds × algorithms × tasks), each a run of its own folder.
+
+    Run ``config`` trains in ``out/<algo>-<task>-seed<k>`` (:func:`sweep_folder`)
+    exactly what ``train(config, that folder)`` trains; the runs are pieces of
+    work for ``backend`` (:mod:`funnelgrasp.backends`; one after another in
+    this process if ``None``). On Ray, each run writes its folder on the node
+    that trains it: ``out`` must be a folder every node sees (a shared file
+    system) for the folders to end up together.
+
+    Args:
+        configs: The runs (distinct folders).
+        out: The sweep's folder.
+        backend: Where the runs train.
+        overwrite: Replace each run's folder.
+        resume: Keep the finished runs, go on with the unfinished ones from
+            their checkpoints, start the others.
+
+    Returns:
+        Each run's record (:func:`train`'s), by its folder's name.
+
+    Raises:
+        ValueError: If two runs would share a folder.
+        funnelgrasp.results.Interrupted: On Ctrl-C: the finished runs are
+            kept, the one training here keeps its checkpoint.
+    """
+    from funnelgrasp.backends import LocalBackend, Work, run_in_order
+
+    names = [sweep_folder(config) for config in configs]
+    if len(set(names)) != len(names):
+        raise ValueError(f"configs must be distinct runs, got the folders {names}")
+    if overwrite and resume:
+        raise ValueError("overwrite and resume exclude each other: ask for one")
+    if backend is None:
+        backend = LocalBackend()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    # an absolute folder: a worker of another process or node starts elsewhere
+    work = [
+        Work(_sweep_run, (config, str((out / name).resolve()), overwrite, resume))
+        for config, name in zip(configs, names, strict=True)
+    ]
+    finished: list[str] = []
+    try:
+        records = run_in_order(backend, work, lambda i, _: finished.append(names[i]))
+    except (KeyboardInterrupt, Interrupted) as stopped:
+        run = f" ({stopped})" if isinstance(stopped, Interrupted) else ""
+        raise Interrupted(
+            f"interrupted{run}: {len(finished)} of {len(names)} runs finished in "
+            f"{out}; the same command with --resume keeps them and goes on with "
+            "the others"
+        ) from None
+    return dict(zip(names, records, strict=True))
 
 
 def _stopped(run: _Run, model: Any, evaluation: Any) -> Interrupted:
