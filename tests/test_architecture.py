@@ -2,7 +2,7 @@
 
 The layers, from the bottom (docs/design.md draws them)::
 
-    checks, options, progress, results → plant → sim → tasks → controllers → funnels
+    checks, options, progress, results, backends → plant → sim → tasks → controllers → funnels
         → supervisors → envs → rl → experiments → cli → funnelgrasp/__init__
 
 A module may import its own layer and the layers below it. Every import
@@ -24,7 +24,7 @@ import funnelgrasp
 
 PACKAGE = Path(funnelgrasp.__file__).parent
 LAYERS = (
-    ("checks", "options", "progress", "results"),
+    ("checks", "options", "progress", "results", "backends"),
     "plant",
     "sim",
     "tasks",

@@ -6,6 +6,7 @@ those tests are skipped.
 
 import json
 import os
+import signal
 import sys
 
 import pytest
@@ -144,7 +145,7 @@ def test_a_lost_worker_is_retried_and_the_results_complete(tmp_path, ray_backend
     def dies_once(x: int) -> int:  # pickled by value: a local function
         if x == 1 and not marker.exists():
             marker.write_text(str(os.getpid()))
-            os._exit(1)  # the worker process is lost mid-task
+            os.kill(os.getpid(), signal.SIGKILL)  # the worker is lost mid-task
         return x * x
 
     work = [Work(dies_once, (k,)) for k in range(4)]
