@@ -186,3 +186,54 @@ def test_doa_on_ray_gives_the_same_sweep(tmp_path, ray_backend, mplcleanup):
     there = run_doa(config, tmp_path / "ray", backend=ray_backend)
     for key in ("sweep", "slice", "scaling", "loop"):
         assert there[key] == here[key], key
+
+
+def test_a_training_sweep_writes_the_runs_train_writes(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    import yaml
+
+    from funnelgrasp.rl import TrainConfig, train
+
+    budget = ["--timesteps", "512", "--n-envs", "4", "--eval-freq", "512"]
+    argv = ["train", "--algo", "ppo", "--task", "approach", "--seeds", "5", *budget]
+    argv += ["--eval-episodes", "1", "--no-progress", "--out", str(tmp_path / "sweep")]
+    assert main(argv) == 0
+    single = TrainConfig(
+        "ppo", "approach", timesteps=512, seed=5, n_envs=4, eval_freq=512,
+        eval_episodes=1, progress=False,
+    )  # fmt: skip
+    alone = train(single, tmp_path / "alone")
+    run = tmp_path / "sweep" / "ppo-approach-seed5"
+    curve = json.loads((run / "learning_curve.json").read_text())
+    assert curve["mean_return"] == alone["mean_return"]
+    assert yaml.safe_load((run / "config.yaml").read_text()) == yaml.safe_load(
+        (tmp_path / "alone" / "config.yaml").read_text()
+    )
+    mtime = (run / "model.zip").stat().st_mtime_ns
+    assert main([*argv, "--resume"]) == 0  # a finished run is kept as it is
+    assert (run / "model.zip").stat().st_mtime_ns == mtime
+
+
+def test_a_training_sweep_on_ray_trains_the_same_agents(tmp_path, ray_backend):
+    pytest.importorskip("stable_baselines3")
+    from funnelgrasp.rl import TrainConfig, train
+    from funnelgrasp.rl.train import train_sweep
+
+    runs = [
+        TrainConfig(
+            algo,
+            "approach",
+            timesteps=512,
+            seed=5,
+            n_envs=4,
+            eval_freq=512,
+            eval_episodes=1,
+            progress=False,
+        )
+        for algo in ("ppo", "sac")
+    ]
+    records = train_sweep(runs, tmp_path / "sweep", backend=ray_backend)
+    assert list(records) == ["ppo-approach-seed5", "sac-approach-seed5"]
+    alone = train(runs[1], tmp_path / "alone")
+    assert records["sac-approach-seed5"]["mean_return"] == alone["mean_return"]
+    assert (tmp_path / "sweep" / "ppo-approach-seed5" / "model.zip").is_file()
