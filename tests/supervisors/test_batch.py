@@ -17,11 +17,11 @@ from funnelgrasp.envs.pushes import PushConfig
 from funnelgrasp.experiments.evaluate import (
     OBJECTS,
     EvaluateConfig,
+    evaluate_episodes,
     make_controller,
     make_env,
     make_env_batch,
     run_episode,
-    run_episodes,
 )
 from funnelgrasp.supervisors import FunnelSupervisor
 from funnelgrasp.supervisors.batch import batchable, run_batch
@@ -81,21 +81,25 @@ def test_a_batch_gives_each_episode_its_one_at_a_time_record(
         assert not all(r["success"] for r in single)
 
 
-def test_run_episodes_hands_records_on_in_seed_order_across_chunks() -> None:
+def test_evaluate_episodes_batches_and_keeps_seed_order_across_chunks() -> None:
     config = EvaluateConfig(controller="events", task="stabilize", episodes=5)
-    policy = make_controller("events")
-    kept: list[dict] = []
-    run_episodes(config, policy, [5, 6, 7, 8, 9], kept.append, batch_size=2)
-    assert [r["seed"] for r in kept] == [5, 6, 7, 8, 9]
-    assert kept == _one_at_a_time("events", "stabilize", [5, 6, 7, 8, 9])
+    seeds = [5, 6, 7, 8, 9]
+    kept = evaluate_episodes(config, seeds, make_controller("events"), batch_size=2)
+    assert [r["seed"] for r in kept] == seeds
+    assert kept == _one_at_a_time("events", "stabilize", seeds)
 
 
-def test_run_episodes_stops_when_asked() -> None:
-    config = EvaluateConfig(controller="timed", task="full", episodes=3)
+def test_a_batch_stops_when_asked() -> None:
+    ended: list[int] = []
     with pytest.raises(KeyboardInterrupt):
-        run_episodes(
-            config, make_controller("timed"), [0, 1, 2], lambda r: None, lambda: True
+        run_batch(
+            make_controller("timed"),
+            make_env_batch("full", 3),
+            [0, 1, 2],
+            on_episode=lambda k, record: ended.append(k),
+            stop=lambda: True,
         )
+    assert ended == []
 
 
 def test_what_the_batch_runs() -> None:
