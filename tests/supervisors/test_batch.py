@@ -39,10 +39,19 @@ def _one_at_a_time(controller: str, task: str, seeds: list[int], **condition):
     return [run_episode(env, policy, seed) for seed in seeds]
 
 
-def _batched(controller: str, task: str, seeds: list[int], **condition):
+def _batched(
+    controller: str,
+    task: str,
+    seeds: list[int],
+    fingers: int | None = None,
+    **condition,
+):
     noise = condition.get("noise_scale", 1.0)
     batch = make_env_batch(
-        task, len(seeds), noise, OBJECTS[condition.get("objects", "training")]
+        task,
+        fingers or len(seeds),
+        noise,
+        OBJECTS[condition.get("objects", "training")],
     )
     policy = make_controller(controller, None, noise)
     pushes = PushConfig() if condition.get("pushes", False) else None
@@ -69,10 +78,12 @@ def test_a_batch_gives_each_episode_its_one_at_a_time_record(
     controller: str, task: str, condition: dict, seeds: list[int]
 ) -> None:
     single = _one_at_a_time(controller, task, seeds, **condition)
-    batched = _batched(controller, task, seeds, **condition)
-    assert [r["seed"] for r in batched] == seeds
-    for expected, got in zip(single, batched, strict=True):
-        assert got == expected, f"seed {expected['seed']}"
+    # every episode at once, and two fingers taking the seeds in turn
+    for fingers in (len(seeds), 2):
+        batched = _batched(controller, task, seeds, fingers, **condition)
+        assert [r["seed"] for r in batched] == seeds
+        for expected, got in zip(single, batched, strict=True):
+            assert got == expected, f"seed {expected['seed']} with {fingers} fingers"
     # the cases are not trivial: they switch, and the pushed one falls back and fails
     assert any(r["switches"] for r in single)
     if condition.get("pushes") and controller == "supervisor":
@@ -116,8 +127,8 @@ def test_a_batch_refuses_a_policy_it_cannot_run() -> None:
     batch = make_env_batch("full", 2)
     with pytest.raises(ValueError, match="policy must be"):
         run_batch(object(), batch, [0, 1])  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="batch must hold 3"):
-        run_batch(make_controller("timed"), batch, [0, 1, 2])
+    with pytest.raises(ValueError, match="batch must hold 1 to 1 fingers"):
+        run_batch(make_controller("timed"), batch, [0])
 
 
 def test_the_lent_policy_is_left_as_it_was() -> None:

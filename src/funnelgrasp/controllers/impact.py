@@ -20,6 +20,7 @@ pushes) and for that controller's overshoot, and is measured, not designed
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -104,6 +105,7 @@ def effective_mass(
     return float(1.0 / (n @ mobility @ n))
 
 
+@functools.lru_cache(maxsize=1024)  # a pure function of numbers, and costly
 def closing_speed_limit(
     budget: float,
     stiffness: float,
@@ -114,7 +116,8 @@ def closing_speed_limit(
     """The largest normal closing speed whose impact peak stays under ``budget`` [m/s].
 
     The peak grows with the speed (:func:`impact_peak_force`); bisection to
-    0.1 % of the speed.
+    0.1 % of the speed. Remembered: every :class:`GraspControllers` of a
+    process asks it the same questions (hundreds of impact simulations each).
     """
     budget = check_positive("budget", budget, "N")
     low, high = 0.0, 1.0

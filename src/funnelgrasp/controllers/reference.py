@@ -7,9 +7,19 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["MinimumJerkReference", "RampReference"]
+__all__ = ["MinimumJerkReference", "RampReference", "minimum_jerk_share"]
 
 Array = npt.NDArray[np.float64]
+
+
+def minimum_jerk_share(elapsed: float, duration: float) -> float:
+    """``s(τ) = 10τ³ − 15τ⁴ + 6τ⁵`` at ``τ = elapsed / duration`` clipped to [0, 1].
+
+    In Python's arithmetic on a float (numpy's power of an array rounds
+    otherwise in the last bit): the batched runner calls it row by row.
+    """
+    tau = min(max(elapsed / duration, 0.0), 1.0)
+    return tau**3 * (10 - 15 * tau + 6 * tau**2)
 
 
 @dataclass(frozen=True)
@@ -42,7 +52,7 @@ class MinimumJerkReference:
     def _phase(self, t: float) -> tuple[float, float, float]:
         tau = min(max((t - self.t0) / self.duration, 0.0), 1.0)
         inside = 0.0 < (t - self.t0) < self.duration
-        s = tau**3 * (10 - 15 * tau + 6 * tau**2)
+        s = minimum_jerk_share(t - self.t0, self.duration)
         ds = 30 * tau**2 * (1 - tau) ** 2 / self.duration if inside else 0.0
         dds = 60 * tau * (1 - tau) * (1 - 2 * tau) / self.duration**2 if inside else 0.0
         return s, ds, dds

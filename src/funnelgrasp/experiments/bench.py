@@ -544,7 +544,113 @@ def format_closed_loop_report(report: dict[str, Any]) -> str:
 
 
 #: what ``funnelgrasp bench`` can measure
-BENCHMARKS = ("plant", "env", "closed-loop", "all")
+def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
+    """Supervised episodes' env-steps per second, batched and one at a time, against Acrobot-v1.
+
+    The workload is an evaluation's: ``full``-task episodes with the default
+    sensors from seeds 0, 1, …, each run to its end; an env-step is a step of
+    an episode (the rows of ended episodes that wait for the batch's others
+    are not counted). Per repeat, in turn: Acrobot-v1 through ``gym.make``
+    (uniformly random actions, resets whenever an episode ends), each
+    controller batched (:func:`~funnelgrasp.supervisors.batch.run_batch`, the
+    evaluation's 256 episodes at once) and the supervisor one episode at a
+    time (:func:`~funnelgrasp.experiments.evaluate.run_episode`).
+
+    Returns:
+        ``{"config", "acrobot_steps_per_second", "rows"}``, each row a
+        controller and a mode with its rate and ratio, median [min, max].
+    """
+    import gymnasium as gym  # the ids are registered: funnelgrasp is imported
+
+    from funnelgrasp.experiments.evaluate import (
+        BATCH_SIZE,
+        make_controller,
+        make_env,
+        make_env_batch,
+        run_episode,
+    )
+    from funnelgrasp.supervisors.batch import run_batch
+
+    episodes, single_episodes, repeats = (16, 1, 2) if quick else (BATCH_SIZE, 4, 3)
+    controllers = ("supervisor", "events", "timed", "approach-only")
+    acrobot = gym.make("Acrobot-v1")
+    acrobot_steps = 2_000 if quick else 20_000
+    acrobot_run = _stepping(
+        acrobot, _actions(acrobot.action_space, "random", acrobot_steps)
+    )
+
+    def batched(name: str) -> Callable[[], int]:
+        def run() -> int:
+            records = run_batch(
+                make_controller(name),
+                make_env_batch("full", episodes),
+                list(range(episodes)),
+            )
+            return sum(round(r["duration"] / 1e-3) for r in records)
+
+        return run
+
+    def one_at_a_time() -> int:
+        env, policy = make_env("full"), make_controller("supervisor")
+        records = [run_episode(env, policy, seed) for seed in range(single_episodes)]
+        return sum(round(r["duration"] / 1e-3) for r in records)
+
+    runs = {f"{name} batched": batched(name) for name in controllers}
+    runs["supervisor one at a time"] = one_at_a_time
+    for run in runs.values():  # warm up (and compile)
+        run()
+    rates: dict[str, list[float]] = {name: [] for name in ["acrobot", *runs]}
+    for _ in range(repeats):
+        rates["acrobot"].append(acrobot_steps / _timings(acrobot_run, 1)[0])
+        for name, run in runs.items():
+            start = time.perf_counter()
+            steps = run()
+            rates[name].append(steps / (time.perf_counter() - start))
+    rows = []
+    for name in runs:
+        ratios = [r / a for r, a in zip(rates[name], rates["acrobot"], strict=True)]
+        rows.append(
+            {
+                "controller": name,
+                "env_steps_per_second": _spread(rates[name]),
+                "ratio_to_acrobot": _spread(ratios),
+            }
+        )
+    return {
+        "config": {
+            "quick": quick,
+            "task": "full",
+            "episodes_batched": episodes,
+            "episodes_one_at_a_time": single_episodes,
+            "repeats": repeats,
+            "acrobot_steps": acrobot_steps,
+            "acrobot_workload": "random",
+        },
+        "acrobot_steps_per_second": _spread(rates["acrobot"]),
+        "rows": rows,
+    }
+
+
+def format_supervision_report(report: dict[str, Any]) -> str:
+    """A plain-text table of :func:`run_supervision_benchmark`'s report."""
+    config = report["config"]
+    acrobot = report["acrobot_steps_per_second"]
+    lines = [
+        f"median [min, max] over {config['repeats']} repeats; full task, "
+        f"{config['episodes_batched']} episodes batched",
+        f"Acrobot-v1 (random actions): {acrobot['median']:.3g} "
+        f"[{acrobot['min']:.3g}, {acrobot['max']:.3g}] steps/s",
+    ]
+    for row in report["rows"]:
+        rate, ratio = row["env_steps_per_second"], row["ratio_to_acrobot"]
+        lines.append(
+            f"{row['controller']:26} {rate['median']:>9.3g} env-steps/s  "
+            f"x{ratio['median']:.2f} [{ratio['min']:.2f}, {ratio['max']:.2f}] Acrobot"
+        )
+    return "\n".join(lines)
+
+
+BENCHMARKS = ("plant", "env", "closed-loop", "supervision", "all")
 
 
 @dataclass(frozen=True)
@@ -572,6 +678,7 @@ def run_bench(config: BenchConfig, out: str | Path) -> dict[str, Any]:
         "plant": (run_plant_benchmark, format_report),
         "env": (run_env_benchmark, format_env_report),
         "closed-loop": (run_closed_loop_benchmark, format_closed_loop_report),
+        "supervision": (run_supervision_benchmark, format_supervision_report),
     }
     report: dict[str, Any] = {}
     for name, (run, format_table) in runs.items():

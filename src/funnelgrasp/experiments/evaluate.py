@@ -303,21 +303,6 @@ BATCH_SIZE = 256
 BATCHED = ("supervisor", "events", "timed", "approach-only")
 
 
-class _InOrder:
-    """Hands ``(k, record)`` pairs that arrive in any order on to ``keep`` in ``k``'s order."""
-
-    def __init__(self, keep: Callable[[dict[str, Any]], None]) -> None:
-        self.keep = keep
-        self.waiting: dict[int, dict[str, Any]] = {}
-        self.next = 0
-
-    def __call__(self, k: int, record: dict[str, Any]) -> None:
-        self.waiting[k] = record
-        while self.next in self.waiting:
-            self.keep(self.waiting.pop(self.next))
-            self.next += 1
-
-
 def run_episode(
     env: gym.Env,
     policy: Any,
@@ -448,7 +433,8 @@ def evaluate_episodes(
         policy: The controller (a caller's own); ``config``'s if ``None``.
         env: The env; ``config``'s if ``None``.
         batch_size: A switching policy over the grasp's controllers runs this
-            many episodes at once (:func:`~funnelgrasp.supervisors.batch.run_batch`,
+            many episodes at once, each finger starting the next seed when its
+            episode ends (:func:`~funnelgrasp.supervisors.batch.run_batch`,
             the same records as one at a time); :data:`BATCH_SIZE` if ``None``.
             Any other policy runs one episode at a time on ``env``.
     """
@@ -466,21 +452,18 @@ def evaluate_episodes(
 def _batched_episodes(
     config: EvaluateConfig, policy: Any, seeds: list[int], batch_size: int
 ) -> list[dict[str, Any]]:
-    """:func:`evaluate_episodes` of a batchable policy: ``batch_size`` episodes at once."""
-    records: list[dict[str, Any]] = []
-    for first in range(0, len(seeds), batch_size):
-        chunk = seeds[first : first + batch_size]
-        batch = make_env_batch(
-            config.task, len(chunk), config.noise_scale, OBJECTS[config.objects]
-        )
-        run_batch(
-            policy,
-            batch,
-            chunk,
-            pushes=PushConfig() if config.pushes else None,
-            on_episode=_InOrder(records.append),
-        )
-    return records
+    """:func:`evaluate_episodes` of a batchable policy: ``batch_size`` fingers at a time."""
+    if not seeds:
+        return []
+    batch = make_env_batch(
+        config.task,
+        min(batch_size, len(seeds)),
+        config.noise_scale,
+        OBJECTS[config.objects],
+    )
+    return run_batch(
+        policy, batch, seeds, pushes=PushConfig() if config.pushes else None
+    )
 
 
 #: this process's controllers and envs, by the evaluation they are for

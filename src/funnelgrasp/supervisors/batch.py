@@ -50,7 +50,7 @@ from funnelgrasp.controllers.manipulation import (
     manipulation_law,
     slide_travel,
 )
-from funnelgrasp.controllers.reference import MinimumJerkReference, RampReference
+from funnelgrasp.controllers.reference import RampReference, minimum_jerk_share
 from funnelgrasp.envs.core import FingerBatch
 from funnelgrasp.envs.pushes import PushConfig, PushSchedule
 from funnelgrasp.funnels.estimate import FEATURES, GraspEstimator, complete
@@ -94,10 +94,11 @@ _FORCE, _CONFIRMED, _MANIPULATING = (
 class BatchEstimator:
     """:class:`~funnelgrasp.funnels.estimate.GraspEstimator` for ``N`` episodes at once.
 
-    The same filters and features; the look-back of ``confirm_touch`` keeps,
-    per episode, the newest free sample and its age instead of the history
-    (the newest sample at most ``history − 1`` samples old whose filtered
-    force is free is what the history's reverse search finds).
+    The same filters and features, each episode on its own clock; the
+    look-back of ``confirm_touch`` keeps, per episode, the newest free sample
+    and its age instead of the history (the newest sample at most
+    ``history − 1`` samples old whose filtered force is free is what the
+    history's reverse search finds).
 
     Args:
         single: The estimator whose settings it shares.
@@ -105,7 +106,7 @@ class BatchEstimator:
     """
 
     def __init__(self, single: GraspEstimator, n: int) -> None:
-        """Allocate; :meth:`reset` starts the episodes."""
+        """Allocate; every episode starts fresh."""
         self.single = single
         self.n = n
         self.force = np.zeros(n)
@@ -113,34 +114,39 @@ class BatchEstimator:
         self.touch_point = np.full((n, 2), np.nan)
         self._free_q = np.zeros((n, 2))
         self._free_age = np.full(n, np.inf)
-        self._t: float | None = None
+        self._t = np.full(n, np.nan)  # NaN: the episode's first sample is next
         self.estimate = np.zeros((n, len(FEATURES)))
 
-    def reset(self) -> None:
-        """Forget every episode."""
-        self.force[:] = 0.0
-        self.speed[:] = 0.0
-        self.touch_point[:] = np.nan
-        self._free_age[:] = np.inf
-        self._t = None
+    def reset(self, rows: npt.NDArray[np.intp]) -> None:
+        """Forget the episodes of ``rows`` (``GraspEstimator.reset``)."""
+        self.force[rows] = 0.0
+        self.speed[rows] = 0.0
+        self.touch_point[rows] = np.nan
+        self._free_age[rows] = np.inf
+        self._t[rows] = np.nan
 
-    def update(self, t: float, obs: Array, velocity: Array | None) -> Array:
-        """Every episode's estimate ``(N, 11)`` at time ``t`` (see ``GraspEstimator.update``)."""
+    def update(self, t: Array, obs: Array, velocity: Array) -> Array:
+        """Every episode's estimate ``(N, 11)`` at its time ``t`` (``GraspEstimator.update``).
+
+        ``velocity``: the running controllers' velocity estimates ``(N, 2)``
+        (an episode's first sample reads speed 0: no controller runs yet).
+        """
         single = self.single
         q = obs[:, OBS_Q]
         measured = obs[:, OBS_FORCE]
-        speed = (
-            np.zeros(self.n) if velocity is None else np.linalg.norm(velocity, axis=-1)
-        )
-        if self._t is None:
-            self.force[:], self.speed[:] = measured, speed
-        else:
-            span = t - self._t  # the episodes run in lockstep: one span
-            self.force = low_pass(
-                self.force, measured, span, single.force_time_constant
+        first = np.isnan(self._t)
+        speed = np.where(first, 0.0, np.linalg.norm(velocity, axis=-1))
+        self.force[first], self.speed[first] = measured[first], speed[first]
+        span = t - self._t
+        for value in np.unique(span[~first]).tolist():  # the rows sharing a span
+            rows = ~first & (span == value)
+            self.force[rows] = low_pass(
+                self.force[rows], measured[rows], value, single.force_time_constant
             )
-            self.speed = low_pass(self.speed, speed, span, single.speed_time_constant)
-        self._t = t
+            self.speed[rows] = low_pass(
+                self.speed[rows], speed[rows], value, single.speed_time_constant
+            )
+        self._t = t.copy()
         free = self.force <= single.touch_force
         self._free_q[free] = q[free]
         self._free_age = np.where(free, 0.0, self._free_age + 1.0)
@@ -330,18 +336,18 @@ class ControllerBank:
         self,
         rows: npt.NDArray[np.intp],
         kind: int,
-        t: float,
+        t: Array,
         q: Array,
         measured_force: Array,
         obs: Array,
         touch_point: Array | None,
     ) -> None:
-        """Start ``KINDS[kind]`` for episodes ``rows`` at time ``t`` (reset, then take-over).
+        """Start ``KINDS[kind]`` for episodes ``rows`` at their times ``t`` (reset, then take-over).
 
         Args:
             rows: The episodes.
             kind: Index into :data:`KINDS`.
-            t: Time [s].
+            t: Their times [s] ``(len(rows),)``.
             q: Their measured angles ``(len(rows), 2)``.
             measured_force: Their measured force ``(len(rows),)``.
             obs: Their observations (``F_ref``, ``s*``).
@@ -413,29 +419,27 @@ class ControllerBank:
         return integrator * np.minimum(1.0, limit / np.maximum(peak, 1e-300))
 
     def update(
-        self, rows: npt.NDArray[np.intp], t: float, q: Array, measured_force: Array
+        self, rows: npt.NDArray[np.intp], t: Array, q: Array, measured_force: Array
     ) -> Array:
-        """The tension ``(len(rows),)`` [N] for episodes ``rows`` at time ``t``."""
+        """The tension ``(len(rows),)`` [N] for episodes ``rows`` at their times ``t``."""
         model = self.model
         span = t - self.last_t[rows]
-        # the observer, over the last period, with what acted then
-        moving = span > 0.0
-        if moving.any():
-            moved = rows[moving]
-            spans = span[moving]
-            if not np.all(spans == spans[0]):  # lockstep: one period for all
-                raise RuntimeError("the batched episodes must run in lockstep")
-            n_steps = max(1, math.ceil(spans[0] / OBSERVER_DT - 1e-9))
+        # the observer, over each episode's last period, with what acted then
+        # (the episodes that share a span at once: one step size for them)
+        for value in np.unique(span[span > 0.0]).tolist():
+            same = span == value
+            moved = rows[same]
+            n_steps = max(1, math.ceil(value / OBSERVER_DT - 1e-9))
             state = self.observer[moved]
             _observer_rk4(
                 state,
                 np.ascontiguousarray(self.last_q[moved]),
-                np.ascontiguousarray(q[moving]),
+                np.ascontiguousarray(q[same]),
                 np.ascontiguousarray(self.torque[moved] + self.contact_torque[moved]),
                 self._observer_p,
                 self._kod,
                 self._kop,
-                spans[0] / n_steps,
+                value / n_steps,
                 n_steps,
             )
             self.observer[moved] = state
@@ -453,7 +457,7 @@ class ControllerBank:
             if gains.kind in _READS_FORCE:  # through its filter (``_filtered_force``)
                 force = self._filtered(gains, rows[mine], span[mine], force)
             feedback[mine], rate[mine] = _LAWS[gains.kind](
-                self, gains, rows[mine], t, q[mine], force, velocity[mine]
+                self, gains, rows[mine], t[mine], q[mine], force, velocity[mine]
             )
         design = model.spring_torque(q) + feedback + self.integrator[rows]
         self.last_t[rows] = t
@@ -488,37 +492,32 @@ def _approach_law(
     bank: ControllerBank,
     gains: _Gains,
     rows: npt.NDArray[np.intp],
-    t: float,
+    t: Array,
     q: Array,
     force: Array,
     velocity: Array,
 ) -> Feedback:
     """:class:`GraspApproachController`'s feedback."""
     start = bank.q_start[rows]
-    t0 = bank.started_at[rows][:, None]
+    t0 = bank.started_at[rows]
     if gains.speed is not None:
-        q_ref = RampReference(start, gains.target, gains.speed, t0)(t)[0]
+        q_ref = RampReference(start, gains.target, gains.speed, t0[:, None])(
+            t[:, None]
+        )[0]
     else:
-        q_ref = _minimum_jerk(start, gains.target, gains.duration, t0, t)
+        q_ref = _minimum_jerk(start, gains.target, gains.duration, t - t0)
     return approach_law(q - q_ref, velocity, gains.K_p, gains.K_d, gains.K_i)
 
 
-def _minimum_jerk(
-    start: Array, goal: Array, duration: float, t0: Array, t: float
-) -> Array:
-    """:class:`MinimumJerkReference`'s position with a start time per row.
+def _minimum_jerk(start: Array, goal: Array, duration: float, elapsed: Array) -> Array:
+    """:class:`MinimumJerkReference`'s position ``elapsed`` [s] into each row's move.
 
-    The path's share ``s`` is the class's own scalar arithmetic, once per
-    distinct start time among the rows still moving (numpy's power of an array
-    rounds differently from Python's of a float in the last bit).
+    The share of the path is the class's own scalar arithmetic, row by row
+    (:func:`~funnelgrasp.controllers.reference.minimum_jerk_share`).
     """
-    share = np.where(t - t0 >= duration, 1.0, 0.0)
-    moving = (t - t0 > 0.0) & (t - t0 < duration)
-    if moving.any():
-        flat_t0 = np.broadcast_to(t0, share.shape)
-        for start_time in np.unique(flat_t0[moving]).tolist():
-            reference = MinimumJerkReference(goal, goal, duration, t0=start_time)
-            share[moving & (flat_t0 == start_time)] = reference._phase(t)[0]
+    share = np.array([minimum_jerk_share(e, duration) for e in elapsed.tolist()])
+    if start.ndim > 1:
+        share = share[:, None]
     return start + share * (np.asarray(goal) - start)
 
 
@@ -526,7 +525,7 @@ def _force_law(
     bank: ControllerBank,
     gains: _Gains,
     rows: npt.NDArray[np.intp],
-    t: float,
+    t: Array,
     q: Array,
     force: Array,
     velocity: Array,
@@ -546,7 +545,7 @@ def _manipulation_law(
     bank: ControllerBank,
     gains: _Gains,
     rows: npt.NDArray[np.intp],
-    t: float,
+    t: Array,
     q: Array,
     force: Array,
     velocity: Array,
@@ -559,8 +558,7 @@ def _manipulation_law(
             bank.displacement_start[rows],
             target,
             gains.duration,
-            bank.started_at[rows],
-            t,
+            t - bank.started_at[rows],
         )
     else:
         reference = target
@@ -648,16 +646,24 @@ def _same(a: _Gains, b: _Gains) -> bool:
 class _Episodes:
     """What :func:`run_batch` records of each episode (``run_episode``'s metrics)."""
 
-    def __init__(self, batch: FingerBatch, obs: Array, window: int) -> None:
-        n = batch.num_envs
-        self.force_reference = obs[:, OBS_FORCE_REFERENCE].astype(np.float64)
-        self.target = obs[:, OBS_TARGET].astype(np.float64)
+    def __init__(self, n: int, window: int) -> None:
+        self.force_reference = np.zeros(n)
+        self.target = np.zeros(n)
         self.contact_at = np.full(n, np.nan)
         self.peak = np.zeros(n)
         self.effort = np.zeros(n)
         self.window = window
         self.stabilize_errors = np.zeros((n, window))  # a ring of the newest
         self.stabilize_count = np.zeros(n, dtype=np.int64)
+
+    def reset(self, rows: npt.NDArray[np.intp], obs: Array) -> None:
+        """New episodes in ``rows``, whose first observations are ``obs``."""
+        self.force_reference[rows] = obs[:, OBS_FORCE_REFERENCE]
+        self.target[rows] = obs[:, OBS_TARGET]
+        self.contact_at[rows] = np.nan
+        self.peak[rows] = 0.0
+        self.effort[rows] = 0.0
+        self.stabilize_count[rows] = 0
 
     def record(
         self, batch: FingerBatch, running: npt.NDArray[np.bool_], bound: float
@@ -673,8 +679,7 @@ class _Episodes:
         effort = np.sum((batch.applied_action / bound) ** 2, axis=-1) * batch.control_dt
         self.effort = np.where(running, self.effort + effort, self.effort)
         if batch.task != "free":
-            stabilizing = running & (batch.phase == _STABILIZE)
-            rows = np.flatnonzero(stabilizing)
+            rows = np.flatnonzero(running & (batch.phase == _STABILIZE))
             slot = self.stabilize_count[rows] % self.window
             self.stabilize_errors[rows, slot] = np.abs(
                 force[rows] - self.force_reference[rows]
@@ -682,6 +687,7 @@ class _Episodes:
             self.stabilize_count[rows] += 1
 
     def steady_error(self, i: int) -> float | None:
+        """The mean ``|F − F_ref|`` over row ``i``'s last window in stabilize."""
         count = int(self.stabilize_count[i])
         if count == 0:
             return None
@@ -704,23 +710,30 @@ def run_batch(
     on_episode: Callable[[int, dict[str, Any]], None] | None = None,
     stop: Callable[[], bool] | None = None,
 ) -> list[dict[str, Any]]:
-    """``len(seeds)`` episodes of ``policy`` at once: each episode's record, in order.
+    """The episodes of ``policy`` reset with ``seeds``, ``batch.num_envs`` at a time.
 
-    Each record is the one :func:`~funnelgrasp.experiments.evaluate.run_episode`
-    gives for the same seed on the single env.
+    Each finger runs one episode after another: when an episode ends, its
+    finger is reset with the next seed not yet begun, so the batch stays full
+    until the seeds run out. Each record is the one
+    :func:`~funnelgrasp.experiments.evaluate.run_episode` gives for the same
+    seed on the single env.
 
     Args:
         policy: A policy :func:`batchable` accepts (its settings are read; it
             is lent each episode's state while a rule is decided, and left as
             it was).
-        batch: ``len(seeds)`` fingers in tendon mode (``make_batch``,
+        batch: At most ``len(seeds)`` fingers in tendon mode (``make_batch``,
             truncating as the single env's time limit does).
         seeds: Episode ``k`` resets with ``seeds[k]``.
         pushes: Push each episode as :class:`~funnelgrasp.envs.pushes.Pushes`
             with this configuration does.
-        on_episode: Called with ``(k, record)`` as each episode ends.
+        on_episode: Called with ``(k, record)`` as each episode ends (in the
+            order they end).
         stop: Asked every :data:`STOP_EVERY` steps; ``True`` stops the run as
             Ctrl-C does (the episodes ended so far have been handed on).
+
+    Returns:
+        The records in the order of ``seeds``.
 
     Raises:
         KeyboardInterrupt: When ``stop()`` says so.
@@ -731,29 +744,33 @@ def run_batch(
             "policy must be the funnel supervisor over the grasp's funnels or a "
             f"switching baseline, got {type(policy).__name__}"
         )
-    if batch.num_envs != len(seeds):
+    if not 1 <= batch.num_envs <= max(1, len(seeds)):
         raise ValueError(
-            f"batch must hold {len(seeds)} fingers (one per seed), got {batch.num_envs}"
+            f"batch must hold 1 to {len(seeds)} fingers (the seeds), got {batch.num_envs}"
         )
     if batch.action_mode != "tendon":
         raise ValueError(f"batch must be in tendon mode, got {batch.action_mode!r}")
+    records: list[dict[str, Any] | None] = [None] * len(seeds)
+    if not seeds:
+        return []
     run = _BatchRun(policy, batch, [int(s) for s in seeds], pushes)
     saved = dict(vars(policy))  # what lending episodes' state to it overwrites
     try:
         while run.running.any():
-            if stop is not None and run.step % STOP_EVERY == 0 and stop():
+            if stop is not None and run.steps_taken % STOP_EVERY == 0 and stop():
                 raise KeyboardInterrupt
             for k, record in run.advance():
+                records[k] = record
                 if on_episode is not None:
                     on_episode(k, record)
     finally:
         vars(policy).clear()
         vars(policy).update(saved)
-    return [r for r in run.records if r is not None]
+    return [r for r in records if r is not None]
 
 
 class _BatchRun:
-    """The state of :func:`run_batch`'s episodes, and one step of them all."""
+    """The state of :func:`run_batch`'s fingers, and one step of them all."""
 
     def __init__(
         self,
@@ -764,57 +781,76 @@ class _BatchRun:
     ) -> None:
         from funnelgrasp.experiments.evaluate import STEADY_WINDOW
 
-        n = len(seeds)
+        n = batch.num_envs
         self.policy, self.batch, self.seeds = policy, batch, seeds
-        batch.reset_seeded(list(range(n)), seeds)
-        self.obs = batch.observation().astype(np.float64)
-        self.schedules: list[PushSchedule] | None = None
-        if pushes is not None:
-            phases = batch.info()["phase"]
-            self.schedules = [PushSchedule(pushes, batch.control_dt) for _ in seeds]
-            for schedule, seed, phase in zip(
-                self.schedules, seeds, phases, strict=True
-            ):
-                schedule.reset(seed, str(phase))
         self.bound = float(batch.action_high.max())
-        self.metrics = _Episodes(
-            batch, self.obs, max(1, round(STEADY_WINDOW / batch.control_dt))
+        self.metrics = _Episodes(n, max(1, round(STEADY_WINDOW / batch.control_dt)))
+        self.pushes = pushes
+        self.schedules = (
+            None
+            if pushes is None
+            else [PushSchedule(pushes, batch.control_dt) for _ in range(n)]
         )
         self.supervisor = policy if isinstance(policy, FunnelSupervisor) else None
         if self.supervisor is not None:
             self.names = [f.name for f in self.supervisor.funnels]
             self.kinds = [KINDS.index(FUNNEL_KINDS[name]) for name in self.names]
             self.shrunk = _shrunk_domains(self.supervisor)
+            self._funnel_index = np.arange(len(self.names))
         else:
-            self.names, self.kinds, self.shrunk = (
-                list(KINDS),
-                list(range(len(KINDS))),
-                [],
-            )
+            self.names = list(KINDS)
+            self.kinds = list(range(len(KINDS)))
         source = getattr(policy, "estimator", None)
         self.estimator = None if source is None else BatchEstimator(source, n)
         self.bank = ControllerBank(policy.controllers, n)
+        self.episode = np.zeros(n, dtype=np.int64)  # the index into seeds each runs
+        self.steps = np.zeros(n, dtype=np.int64)  # each episode's steps so far
         self.active = np.full(n, -1)  # index into names
         self.candidate = np.full(n, -1)
         self.candidate_since = np.zeros(n)
         self.touch_points: list[Array | None] = [None] * n
-        self.switches: list[list[Switch]] = [[] for _ in seeds]
+        self.switches: list[list[Switch]] = [[] for _ in range(n)]
         self.running = np.ones(n, dtype=bool)
-        self.records: list[dict[str, Any] | None] = [None] * n
-        self.step = 0
+        self.next_episode = 0
+        self.steps_taken = 0
+        self.obs = np.zeros((n, batch.observation_low.size))
+        self._begin(np.arange(n))
+
+    def _begin(self, rows: npt.NDArray[np.intp]) -> None:
+        """Reset the fingers ``rows`` with the next seeds: new episodes there."""
+        take = self.next_episode
+        self.next_episode += rows.size
+        self.episode[rows] = np.arange(take, take + rows.size)
+        seeds = [self.seeds[k] for k in self.episode[rows].tolist()]
+        batch = self.batch
+        batch.reset_seeded(rows.tolist(), seeds)
+        self.obs[rows] = batch.observation()[rows]
+        self.metrics.reset(rows, self.obs[rows])
+        if self.schedules is not None:
+            phases = batch.info()["phase"]
+            for i, seed in zip(rows.tolist(), seeds, strict=True):
+                self.schedules[i].reset(seed, str(phases[i]))
+        if self.estimator is not None:
+            self.estimator.reset(rows)
+        self.bank.mode[rows] = -1  # nothing carries over from the last episode
+        self.steps[rows] = 0
+        self.active[rows] = -1
+        self.candidate[rows] = -1
+        for i in rows.tolist():
+            self.touch_points[i] = None
+            self.switches[i] = []
 
     def advance(self) -> list[tuple[int, dict[str, Any]]]:
-        """One control period of every running episode: the ``(k, record)`` of those that end."""
-        t = self.step * self.policy.control_dt
+        """One control period of every running finger: the ``(k, record)`` of episodes that end."""
+        t = self.steps * self.policy.control_dt  # each episode's clock, as the policy's
         q, measured = self.obs[:, OBS_Q], self.obs[:, OBS_FORCE]
         estimate = None
         if self.estimator is not None:
-            velocity = None if self.step == 0 else self.bank.observer[:, 2:4]
-            estimate = self.estimator.update(t, self.obs, velocity)
+            estimate = self.estimator.update(t, self.obs, self.bank.observer[:, 2:4])
         self._switch(t, estimate)
         live = np.flatnonzero(self.running)
         action = np.zeros((self.batch.num_envs, 1), dtype=np.float32)
-        tension = self.bank.update(live, t, q[live], measured[live])
+        tension = self.bank.update(live, t[live], q[live], measured[live])
         action[live, 0] = tension.astype(np.float32)
         if self.schedules is not None:
             self._push(live)
@@ -828,20 +864,25 @@ class _BatchRun:
             times = self.batch.time
             for i in live.tolist():
                 self.schedules[i].after_step(str(info["phase"][i]), float(times[i]))
-        finished = []
-        for i in np.flatnonzero(ended).tolist():
-            self.records[i] = self._record(info, i)
-            finished.append((i, self.records[i]))
-        self.running &= ~ended
         self.obs = obs.astype(np.float64)
-        self.step += 1
+        self.steps += 1
+        self.steps_taken += 1
+        finished = [
+            (int(self.episode[i]), self._record(info, i))
+            for i in np.flatnonzero(ended).tolist()
+        ]
+        rows = np.flatnonzero(ended)
+        fresh = rows[: max(0, len(self.seeds) - self.next_episode)]
+        if fresh.size:
+            self._begin(fresh)
+        self.running[rows[fresh.size :]] = False  # no seed left for them
         return finished
 
-    def _switch(self, t: float, estimate: Array | None) -> None:
+    def _switch(self, t: Array, estimate: Array | None) -> None:
         """Ask the rule where it may fire; start the chosen controllers, grouped by kind."""
         starts: dict[int, list[int]] = {}
         for i in np.flatnonzero(self._wake(t, estimate)).tolist():
-            choice = self._decide(i, t, estimate)
+            choice = self._decide(i, float(t[i]), estimate)
             if choice is None:
                 continue
             name, reason = choice
@@ -855,7 +896,7 @@ class _BatchRun:
                     self.estimator.confirm_touch(i)
                 self.touch_points[i] = self.estimator.touch_point_of(i)
             source = self.names[before] if before >= 0 else ""
-            self.switches[i].append(Switch(t, source, name, reason))
+            self.switches[i].append(Switch(float(t[i]), source, name, reason))
             self.active[i] = to
             starts.setdefault(self.kinds[to], []).append(i)
         for kind, started in starts.items():
@@ -868,45 +909,38 @@ class _BatchRun:
                     for i in started
                 ]
             )
+            obs = self.obs[rows]
             self.bank.start(
-                rows,
-                kind,
-                t,
-                self.obs[rows][:, OBS_Q],
-                self.obs[rows, OBS_FORCE],
-                self.obs[rows],
-                touch,
+                rows, kind, t[rows], obs[:, OBS_Q], obs[:, OBS_FORCE], obs, touch
             )
 
-    def _wake(self, t: float, estimate: Array | None) -> npt.NDArray[np.bool_]:
-        """The running episodes where the rule may switch now; the others keep on.
+    def _wake(self, t: Array, estimate: Array | None) -> npt.NDArray[np.bool_]:
+        """The running fingers where the rule may switch now; the others keep on.
 
-        A superset (:meth:`_decide` asks the rule itself): for the funnels,
-        wherever the active domain does not hold the estimate, a higher one
-        holds it with the entry band, or a dwell counts; for the baselines,
-        wherever a timetable's time or an event's threshold is passed.
+        A superset (:meth:`_decide` asks the rule itself): an episode's first
+        sample; for the funnels, wherever the active domain does not hold the
+        estimate, a higher one holds it with the entry band, or a dwell counts;
+        for the baselines, wherever a timetable's time or an event's threshold
+        is passed.
         """
         running, active = self.running, self.active
-        if self.step == 0:
-            return running.copy()
+        wake = self.steps == 0
         policy = self.policy
         if self.supervisor is not None:
-            stays = np.zeros(active.size, dtype=bool)
-            higher = np.zeros(active.size, dtype=bool)
-            for k, (own_low, own_high, entry_low, entry_high) in enumerate(self.shrunk):
-                own = np.all(
-                    (estimate >= own_low[active]) & (estimate <= own_high[active]),
-                    axis=-1,
-                )
-                entering = own & np.all(
-                    (estimate >= entry_low[active]) & (estimate <= entry_high[active]),
-                    axis=-1,
-                )
-                stays |= (active == k) & own
-                higher |= (k > active) & entering
-            return running & (~stays | higher | (self.candidate >= 0))
+            own_low, own_high, entry_low, entry_high = self.shrunk
+            estimate = estimate[:, None, :]
+            own = np.all(
+                (estimate >= own_low[active]) & (estimate <= own_high[active]), -1
+            )
+            entering = own & np.all(
+                (estimate >= entry_low[active]) & (estimate <= entry_high[active]), -1
+            )
+            rows = np.arange(active.size)
+            stays = own[rows, active]
+            higher = np.any(entering & (self._funnel_index > active[:, None]), axis=-1)
+            return running & (wake | ~stays | higher | (self.candidate >= 0))
         mode = np.array([*self.names, ""])[active]  # -1: the last, ""
-        wake = (mode == "preshape") & (t >= policy.controllers.preshape_time)
+        wake |= (mode == "preshape") & (t >= policy.controllers.preshape_time)
         if isinstance(policy, TimedSwitching):
             wake |= (mode == "close") & (t >= policy.stabilize_at)
             wake |= (mode == "stabilize") & (t >= policy.manipulate_at)
@@ -922,7 +956,7 @@ class _BatchRun:
     def _decide(
         self, i: int, t: float, estimate: Array | None
     ) -> tuple[str, str] | None:
-        """The policy's own rule for episode ``i``, with that episode's state lent to it."""
+        """The policy's own rule for finger ``i``, with its episode's state lent to it."""
         policy = self.policy
         policy.active = self.names[self.active[i]] if self.active[i] >= 0 else ""
         policy.time = t
@@ -946,13 +980,13 @@ class _BatchRun:
         """The pushes that act during this step (``Pushes.step``)."""
         for i in live.tolist():
             schedule = self.schedules[i]
-            force = schedule.force_at(self.batch.steps_of(i))
+            force = schedule.force_at(int(self.steps[i]))
             if force != schedule.applied:
                 self.batch.push(i, (0.0, force))
                 schedule.applied = force
 
     def _record(self, info: dict[str, np.ndarray], i: int) -> dict[str, Any]:
-        """Episode ``i``'s record, as ``run_episode`` writes it."""
+        """Finger ``i``'s episode's record, as ``run_episode`` writes it."""
         from funnelgrasp.experiments.evaluate import episode_cause
 
         metrics = self.metrics
@@ -964,7 +998,7 @@ class _BatchRun:
         peak = float(metrics.peak[i])
         position = float(info["object_position"][i])
         return {
-            "seed": self.seeds[i],
+            "seed": self.seeds[int(self.episode[i])],
             "success": bool(reason == "success"),
             "termination_reason": reason,
             "cause": episode_cause(reason, phase, active),
@@ -981,27 +1015,23 @@ class _BatchRun:
         }
 
 
-def _shrunk_domains(
-    policy: FunnelSupervisor,
-) -> list[tuple[Array, Array, Array, Array]]:
-    """Per funnel ``k``: its domain's bounds shrunk by ``_margin_of(k, extra)`` for each active funnel.
+def _shrunk_domains(policy: FunnelSupervisor) -> tuple[Array, Array, Array, Array]:
+    """Every funnel's domain shrunk by its margin, for each funnel that may run.
 
-    ``(low, high)`` with no extra and with the entry band, each ``(funnels, 11)``
-    (row ``a``: while funnel ``a`` runs): the margins depend on the pair alone.
+    ``(own_low, own_high, entry_low, entry_high)``, each ``(funnels, funnels,
+    11)``: row ``a``, column ``k`` is funnel ``k``'s bounds while funnel ``a``
+    runs (:meth:`FunnelSupervisor.shrunk_domain`), with no extra margin and
+    with the entry band.
     """
-    margins = policy._margins
+    count = len(policy.funnels)
     tables = []
-    for k, funnel in enumerate(policy.funnels):
-        bounds = []
-        for extra in (0.0, policy.entry_band):
-            rows = [
-                funnel.domain._shrunk(
-                    margins[k]
-                    if a == k
-                    else np.maximum((1.0 + extra) * margins[a], margins[k])
-                )
-                for a in range(len(policy.funnels))
-            ]
-            bounds += [np.array([r[0] for r in rows]), np.array([r[1] for r in rows])]
-        tables.append(tuple(bounds))
-    return tables
+    for extra in (0.0, policy.entry_band):
+        pairs = [
+            [policy.shrunk_domain(k, a, extra) for k in range(count)]
+            for a in range(count)
+        ]
+        tables += [
+            np.array([[low for low, _ in row] for row in pairs]),
+            np.array([[high for _, high in row] for row in pairs]),
+        ]
+    return tuple(tables)

@@ -248,6 +248,7 @@ class FunnelSupervisor(SwitchingPolicy):
         self.dwell = float(dwell)
         self.estimator = estimator or GraspEstimator(self.controllers.params)
         self.estimate = np.zeros(len(FEATURES))
+        self._shrunk: dict[tuple[int, int, float], tuple[Array, Array]] = {}
         self._index = -1
         self._candidate = -1
         self._candidate_since = 0.0
@@ -341,9 +342,29 @@ class FunnelSupervisor(SwitchingPolicy):
         another's with the larger of ``(1 + extra)`` × the running one's and
         its own (:meth:`_entry`'s rule).
         """
-        return bool(
-            self.funnels[index].domain.contains(estimate, self._margin_of(index, extra))
-        )
+        low, high = self.shrunk_domain(index, self._index, extra)
+        return bool(np.all((estimate >= low) & (estimate <= high)))
+
+    def shrunk_domain(
+        self, index: int, active: int, extra: float
+    ) -> tuple[Array, Array]:
+        """Funnel ``index``'s domain shrunk by its margin while ``active`` runs ``(low, high)``.
+
+        :meth:`contains`'s bounds (the margin is :meth:`_margin_of`'s for
+        that pair; ``active`` −1 before the first controller), remembered: they
+        depend on the pair and ``extra`` alone, and the rule asks for them at
+        every sample.
+        """
+        key = (index, active, extra)
+        bounds = self._shrunk.get(key)
+        if bounds is None:
+            running, self._index = self._index, active
+            try:
+                margin = margin_vector(self._margin_of(index, extra))
+            finally:
+                self._index = running
+            bounds = self._shrunk[key] = self.funnels[index].domain._shrunk(margin)
+        return bounds
 
     def _position(self, name: str) -> int:
         for k, funnel in enumerate(self.funnels):
