@@ -109,16 +109,19 @@ def test_an_interrupted_evaluation_keeps_its_episodes_and_resumes_to_the_same_re
     tmp_path,
 ):
     whole = run_evaluate(SHORT, tmp_path / "whole")
-    asked = iter([False, False, True])  # Ctrl-C before the third episode
-    with pytest.raises(Interrupted, match=r"2 of 3 episodes kept.*--resume"):
-        run_evaluate(SHORT, tmp_path / "cut", stop=lambda: next(asked))
-    lines = (tmp_path / "cut" / EPISODES_FILE).read_text().splitlines()
-    assert len(lines) == 1 + 2
+    cut = tmp_path / "cut" / EPISODES_FILE
+    # Ctrl-C once an episode is kept (the three run at once, batched: the
+    # question comes as they run, and the ones that ended stay)
+    with pytest.raises(Interrupted, match=r"of 3 episodes kept.*--resume") as error:
+        run_evaluate(SHORT, tmp_path / "cut", stop=lambda: _lines(cut) >= 1 + 1)
+    kept = _lines(cut) - 1
+    assert 1 <= kept < 3
+    assert f"{kept} of 3 episodes kept" in str(error.value)
     assert not (tmp_path / "cut" / REPORT_FILE).exists()
     with pytest.raises(FileExistsError, match="--resume"):
         run_evaluate(SHORT, tmp_path / "cut")
     resumed = run_evaluate(SHORT, tmp_path / "cut", resume=True)
-    assert resumed["resumed_episodes"] == 2
+    assert resumed["resumed_episodes"] == kept
     assert resumed["per_episode"] == whole["per_episode"]
     assert resumed["success_rate"] == whole["success_rate"]
     other = EvaluateConfig(task="approach", episodes=3, seed=6)

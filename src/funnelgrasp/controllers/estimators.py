@@ -299,24 +299,30 @@ class NonlinearObserver:
         )
         span = t - self._t
         if span > 0.0:
-            n_steps = max(1, math.ceil(span / OBSERVER_DT - 1e-9))
             torque = np.ascontiguousarray(
                 np.broadcast_to(torque, q.shape), dtype=np.float64
             )
-            _observer_rk4(
-                self._state,
-                self._last_q,
-                q,
-                torque,
-                self._p,
-                self.K_od,
-                self.K_op,
-                span / n_steps,
-                n_steps,
-            )
+            self.integrate(self._state, self._last_q, q, torque, span)
         self._last_q = q.copy()
         self._t = t
         return self.velocity
+
+    def integrate(
+        self, state: Array, q_start: Array, q_end: Array, torque: Array, span: float
+    ) -> None:
+        """Advance observer states ``state`` ``(N, 4)`` in place over ``span`` [s].
+
+        The law :meth:`update` integrates (RK4 in steps of at most
+        :data:`OBSERVER_DT`, the measurement moving linearly from ``q_start``
+        to ``q_end``, ``torque`` held), for states this observer does not hold
+        (the batched runner keeps every episode's). All arrays C-contiguous
+        float64, ``(N, 2)``.
+        """
+        n_steps = max(1, math.ceil(span / OBSERVER_DT - 1e-9))
+        _observer_rk4(
+            state, q_start, q_end, torque, self._p, self.K_od, self.K_op,
+            span / n_steps, n_steps,
+        )  # fmt: skip
 
     def rates(self, q: npt.ArrayLike, torque: npt.ArrayLike) -> Array:
         """``d/dt [x̂₁, x̂₂]`` ``(N, 4)`` at the current estimate, for a measurement and a torque.

@@ -552,7 +552,7 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
     an episode (the rows of ended episodes that wait for the batch's others
     are not counted). Per repeat, in turn: Acrobot-v1 through ``gym.make``
     (uniformly random actions, resets whenever an episode ends), each
-    controller batched (:func:`~funnelgrasp.supervisors.batch.run_batch`, the
+    controller batched (:func:`~funnelgrasp.experiments.batch.run_batch`, the
     evaluation's 256 episodes at once) and the supervisor one episode at a
     time (:func:`~funnelgrasp.experiments.evaluate.run_episode`).
 
@@ -562,6 +562,7 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
     """
     import gymnasium as gym  # the ids are registered: funnelgrasp is imported
 
+    from funnelgrasp.experiments.batch import run_batch
     from funnelgrasp.experiments.evaluate import (
         BATCH_SIZE,
         make_controller,
@@ -569,7 +570,6 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
         make_env_batch,
         run_episode,
     )
-    from funnelgrasp.supervisors.batch import run_batch
 
     episodes, single_episodes, repeats = (16, 1, 2) if quick else (BATCH_SIZE, 4, 3)
     controllers = ("supervisor", "events", "timed", "approach-only")

@@ -37,6 +37,8 @@ from funnelgrasp.checks import check_seed
 from funnelgrasp.envs.core import FingerBatch
 from funnelgrasp.envs.finger import make_batch
 from funnelgrasp.envs.pushes import PushConfig, Pushes
+from funnelgrasp.experiments.batch import batchable, run_batch
+from funnelgrasp.experiments.episode import STEADY_WINDOW, episode_cause, episode_record
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
 from funnelgrasp.progress import bar
@@ -47,7 +49,6 @@ from funnelgrasp.results import (
     write_json,
     write_text,
 )
-from funnelgrasp.supervisors.batch import batchable, run_batch
 from funnelgrasp.tasks import (
     MAX_EPISODE_STEPS,
     OBS_FORCE_REFERENCE,
@@ -132,10 +133,6 @@ def metric_label(name: str) -> str:
 def metric_shown(name: str, value: float | None, spec: str = ".4g") -> str:
     """A metric's value (SI, as ``evaluate.json`` holds it) in its display unit."""
     return "-" if value is None else f"{METRIC_DISPLAY[name][1] * value:{spec}}"
-
-
-#: [s] the window of the steady force error
-STEADY_WINDOW = 0.2
 
 
 @dataclass
@@ -345,41 +342,25 @@ def run_episode(
             break
     window = max(1, round(STEADY_WINDOW / control_dt))
     manipulates = env.unwrapped.task in ("manipulate", "full")
-    reason = info["termination_reason"] or "truncated"
-    return {
-        "seed": seed,
-        "success": bool(reason == "success"),
-        "termination_reason": reason,
-        "cause": episode_cause(
-            reason, info.get("phase", "free"), getattr(policy, "active", "")
-        ),
-        "duration": float(info["time"]),
-        "time_to_contact": contact_at,
-        "force_overshoot": peak - force_reference if peak > 0 else None,
-        "steady_force_error": float(np.mean(stabilize_errors[-window:]))
+    return episode_record(
+        seed=seed,
+        termination_reason=info["termination_reason"],
+        phase=info.get("phase", "free"),
+        active=getattr(policy, "active", ""),
+        duration=float(info["time"]),
+        time_to_contact=contact_at,
+        peak_force=peak,
+        force_reference=force_reference,
+        steady_force_error=float(np.mean(stabilize_errors[-window:]))
         if stabilize_errors
         else None,
-        "manipulation_error": abs(float(info["object_position"]) - target)
+        manipulation_error=abs(float(info["object_position"]) - target)
         if manipulates
         else None,
-        "control_effort": effort,
-        "switches": policy.switch_log() if hasattr(policy, "switch_log") else [],
-        "pushes": list(getattr(env, "pushes", [])),
-    }
-
-
-def episode_cause(reason: str, phase: str, active: str = "") -> str:
-    """Why an episode ended, in words: the env's reason, the task's phase, the controller running.
-
-    ``"success"``; otherwise e.g. ``"impact in approach (approach running)"``
-    or ``"out of time in stabilize (preshape running)"``: the phase the task
-    was in and, for a switching controller, the controller that ran last.
-    """
-    if reason == "success":
-        return reason
-    what = "out of time" if reason == "truncated" else reason.replace("_", " ")
-    cause = f"{what} in {phase}"
-    return f"{cause} ({active} running)" if active else cause
+        control_effort=effort,
+        switches=policy.switch_log() if hasattr(policy, "switch_log") else [],
+        pushes=list(getattr(env, "pushes", [])),
+    )
 
 
 def _summary(values: list[float | None]) -> dict[str, float | int | None]:
@@ -418,6 +399,8 @@ def evaluate_episodes(
     policy: Any | None = None,
     env: gym.Env | None = None,
     batch_size: int | None = None,
+    each: Callable[[dict[str, Any]], None] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> list[dict[str, Any]]:
     """The episodes of ``config`` reset with ``seeds``, in that order: one piece of work.
 
@@ -434,9 +417,17 @@ def evaluate_episodes(
         env: The env; ``config``'s if ``None``.
         batch_size: A switching policy over the grasp's controllers runs this
             many episodes at once, each finger starting the next seed when its
-            episode ends (:func:`~funnelgrasp.supervisors.batch.run_batch`,
+            episode ends (:func:`~funnelgrasp.experiments.batch.run_batch`,
             the same records as one at a time); :data:`BATCH_SIZE` if ``None``.
             Any other policy runs one episode at a time on ``env``.
+        each: In this process: called with each record as its episode ends
+            (in the order they end), and the piece returns none (an
+            interruption then keeps every episode that ended).
+        stop: In this process: asked as the episodes run; ``True`` stops
+            the piece as Ctrl-C does.
+
+    Raises:
+        KeyboardInterrupt: When ``stop()`` says so.
     """
     if batch_size is None:
         batch_size = BATCH_SIZE
@@ -445,12 +436,25 @@ def evaluate_episodes(
         policy = built_policy if policy is None else policy
         env = built_env if env is None else env
     if batchable(policy):
-        return _batched_episodes(config, policy, list(seeds), batch_size)
-    return [run_episode(env, policy, seed) for seed in seeds]
+        records = _batched_episodes(config, policy, list(seeds), batch_size, each, stop)
+    else:
+        records = []
+        for seed in seeds:
+            if stop is not None and stop():
+                raise KeyboardInterrupt
+            records.append(run_episode(env, policy, seed))
+            if each is not None:
+                each(records[-1])
+    return [] if each is not None else records
 
 
 def _batched_episodes(
-    config: EvaluateConfig, policy: Any, seeds: list[int], batch_size: int
+    config: EvaluateConfig,
+    policy: Any,
+    seeds: list[int],
+    batch_size: int,
+    each: Callable[[dict[str, Any]], None] | None,
+    stop: Callable[[], bool] | None,
 ) -> list[dict[str, Any]]:
     """:func:`evaluate_episodes` of a batchable policy: ``batch_size`` fingers at a time."""
     if not seeds:
@@ -462,7 +466,12 @@ def _batched_episodes(
         OBJECTS[config.objects],
     )
     return run_batch(
-        policy, batch, seeds, pushes=PushConfig() if config.pushes else None
+        policy,
+        batch,
+        seeds,
+        pushes=PushConfig() if config.pushes else None,
+        on_episode=None if each is None else lambda _, record: each(record),
+        stop=stop,
     )
 
 
@@ -634,12 +643,6 @@ def run_evaluate(
                 config.task, config.noise_scale, config.pushes, OBJECTS[config.objects]
             )
         remote = remote_config(config)
-        work = [
-            Work(evaluate_episodes, (config, seeds, policy, env), len(seeds))
-            if backend.in_process
-            else Work(evaluate_episodes, (remote, seeds), len(seeds))
-            for seeds in chunks(log.missing, backend, batch=batch_of(config))
-        ]
         with bar(
             config.episodes,
             f"evaluate {config.controller} on {config.task}",
@@ -653,6 +656,19 @@ def run_evaluate(
                 log.add(episodes)
                 count(len(episodes))
 
+            def ended(episode: dict[str, Any]) -> None:  # here: as each one ends
+                done(-1, [episode])
+
+            work = [
+                Work(
+                    evaluate_episodes,
+                    (config, seeds, policy, env, None, ended, stop),
+                    len(seeds),
+                )
+                if backend.in_process
+                else Work(evaluate_episodes, (remote, seeds), len(seeds))
+                for seeds in chunks(log.missing, backend, batch=batch_of(config))
+            ]
             backend.run(work, done, stop)
     except KeyboardInterrupt:
         log.close()

@@ -1,24 +1,29 @@
 """Many episodes of a switching controller at once, over the batched env.
 
-:func:`run_batch` runs ``N`` episodes of the funnel supervisor or a switching
-baseline side by side: one :class:`~funnelgrasp.envs.core.FingerBatch` of
+:func:`run_batch` runs the episodes of the funnel supervisor or a switching
+baseline ``N`` at a time: one :class:`~funnelgrasp.envs.core.FingerBatch` of
 ``N`` fingers, one :class:`BatchEstimator` forming every episode's estimate
 ``ξ̂``, one :class:`ControllerBank` holding every episode's controller state
-(the grasp's five controllers as array operations over the episodes that run
-each), and the switching rules decided where they may fire. The episodes run
-in lockstep from time 0 (episode ``k`` reset with ``seeds[k]``); an episode
-that ends stops counting and its row waits for the others.
+(the grasp's five control laws, the functions the controller classes call,
+as array operations over the episodes that run each), and the switching
+rules decided where they may fire. Each finger runs one episode after
+another on its own clock: when an episode ends, its finger is reset with the
+next seed, so the batch stays full until the seeds run out.
 
 The rules are the policies' own: the domains' containment of every estimate
 is computed as arrays, and for the few episodes where a rule may fire (a
 domain left, a higher one entered, a dwell counting, a timetable or an event
 due) the policy's own :meth:`~.policy.SwitchingPolicy._decide` is asked, with
-that episode's state lent to it. What the batch does not share with the
-one-at-a-time path is the arithmetic's path through numpy: a product of a
-one-row array and of an ``N``-row one can round differently in the last bit
-(numpy's matrix product takes other kernels), so the two agree to rounding,
-not bit for bit (``tests/supervisors/test_batch.py`` holds them to it,
-episode by episode).
+that episode's state lent to it.
+
+Every episode's record is the one it gets alone
+(``tests/supervisors/test_batch.py``, episode by episode, bit for bit). Where
+the single path computes in Python's arithmetic on a float (the minimum-jerk
+share, the filters' gains) the batch does too, row by row or per group of
+rows that share a value: numpy's power and exponential of an array round
+otherwise in the last bit. Its matrix products of one row and of ``N`` rows
+may also round apart in the last bit (numpy takes other kernels); on every
+case tested that stays inside the float32 action.
 """
 
 from __future__ import annotations
@@ -34,9 +39,7 @@ import numpy.typing as npt
 from funnelgrasp.controllers.approach import GraspApproachController, approach_law
 from funnelgrasp.controllers.base import Feedback, low_pass
 from funnelgrasp.controllers.estimators import (
-    OBSERVER_DT,
     NonlinearObserver,
-    _observer_rk4,
     measured_contact_torque,
 )
 from funnelgrasp.controllers.force import (
@@ -53,6 +56,7 @@ from funnelgrasp.controllers.manipulation import (
 from funnelgrasp.controllers.reference import RampReference, minimum_jerk_share
 from funnelgrasp.envs.core import FingerBatch
 from funnelgrasp.envs.pushes import PushConfig, PushSchedule
+from funnelgrasp.experiments.episode import STEADY_WINDOW, episode_record
 from funnelgrasp.funnels.estimate import FEATURES, GraspEstimator, complete
 from funnelgrasp.sim.closed_loop import Measurement
 from funnelgrasp.supervisors.baselines import (
@@ -308,9 +312,7 @@ class ControllerBank:
         self.model = plan.model
         built = {kind: _build(plan, kind) for kind in KINDS}
         self.gains = [_gains_of(built[kind], kind) for kind in KINDS]
-        observer = built["preshape"].estimator
-        self._observer_p = observer._p
-        self._kod, self._kop = observer.K_od, observer.K_op
+        self._observer = built["preshape"].estimator
         self.tendon = built["preshape"].tendon
         self.n = n
         self.mode = np.full(n, -1)
@@ -429,18 +431,13 @@ class ControllerBank:
         for value in np.unique(span[span > 0.0]).tolist():
             same = span == value
             moved = rows[same]
-            n_steps = max(1, math.ceil(value / OBSERVER_DT - 1e-9))
             state = self.observer[moved]
-            _observer_rk4(
+            self._observer.integrate(
                 state,
                 np.ascontiguousarray(self.last_q[moved]),
                 np.ascontiguousarray(q[same]),
                 np.ascontiguousarray(self.torque[moved] + self.contact_torque[moved]),
-                self._observer_p,
-                self._kod,
-                self._kop,
-                value / n_steps,
-                n_steps,
+                value,
             )
             self.observer[moved] = state
         self.last_q[rows] = q
@@ -779,8 +776,6 @@ class _BatchRun:
         seeds: list[int],
         pushes: PushConfig | None,
     ) -> None:
-        from funnelgrasp.experiments.evaluate import STEADY_WINDOW
-
         n = batch.num_envs
         self.policy, self.batch, self.seeds = policy, batch, seeds
         self.bound = float(batch.action_high.max())
@@ -987,32 +982,26 @@ class _BatchRun:
 
     def _record(self, info: dict[str, np.ndarray], i: int) -> dict[str, Any]:
         """Finger ``i``'s episode's record, as ``run_episode`` writes it."""
-        from funnelgrasp.experiments.evaluate import episode_cause
-
         metrics = self.metrics
-        reason = str(info["termination_reason"][i]) or "truncated"
-        phase = str(info["phase"][i]) if "phase" in info else "free"
-        active = self.names[self.active[i]] if self.active[i] >= 0 else ""
-        force_reference = float(metrics.force_reference[i])
         contact_at = float(metrics.contact_at[i])
-        peak = float(metrics.peak[i])
         position = float(info["object_position"][i])
-        return {
-            "seed": self.seeds[int(self.episode[i])],
-            "success": bool(reason == "success"),
-            "termination_reason": reason,
-            "cause": episode_cause(reason, phase, active),
-            "duration": float(info["time"][i]),
-            "time_to_contact": None if math.isnan(contact_at) else contact_at,
-            "force_overshoot": peak - force_reference if peak > 0 else None,
-            "steady_force_error": metrics.steady_error(i),
-            "manipulation_error": abs(position - float(metrics.target[i]))
+        return episode_record(
+            seed=self.seeds[int(self.episode[i])],
+            termination_reason=str(info["termination_reason"][i]),
+            phase=str(info["phase"][i]) if "phase" in info else "free",
+            active=self.names[self.active[i]] if self.active[i] >= 0 else "",
+            duration=float(info["time"][i]),
+            time_to_contact=None if math.isnan(contact_at) else contact_at,
+            peak_force=float(metrics.peak[i]),
+            force_reference=float(metrics.force_reference[i]),
+            steady_force_error=metrics.steady_error(i),
+            manipulation_error=abs(position - float(metrics.target[i]))
             if self.batch.task in ("manipulate", "full")
             else None,
-            "control_effort": float(metrics.effort[i]),
-            "switches": [vars(s).copy() for s in self.switches[i]],
-            "pushes": [] if self.schedules is None else list(self.schedules[i].pushes),
-        }
+            control_effort=float(metrics.effort[i]),
+            switches=[vars(s).copy() for s in self.switches[i]],
+            pushes=[] if self.schedules is None else list(self.schedules[i].pushes),
+        )
 
 
 def _shrunk_domains(policy: FunnelSupervisor) -> tuple[Array, Array, Array, Array]:

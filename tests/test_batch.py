@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from funnelgrasp.envs.pushes import PushConfig
+from funnelgrasp.experiments.batch import batchable, run_batch
 from funnelgrasp.experiments.evaluate import (
     OBJECTS,
     EvaluateConfig,
@@ -24,7 +25,6 @@ from funnelgrasp.experiments.evaluate import (
     run_episode,
 )
 from funnelgrasp.supervisors import FunnelSupervisor
-from funnelgrasp.supervisors.batch import batchable, run_batch
 
 
 def _one_at_a_time(controller: str, task: str, seeds: list[int], **condition):
