@@ -68,6 +68,15 @@ def test_bench_quick_writes_json(tmp_path):
     assert all(row["env_steps_per_second"] > 0 for row in env["vector"])
     closed_loop = report["closed_loop"]
     assert closed_loop["sample_steps_per_second"] > 0
+    supervision = report["supervision"]
+    assert {row["controller"] for row in supervision["rows"]} == {
+        "supervisor batched",
+        "events batched",
+        "supervisor one at a time",
+    }
+    for row in supervision["rows"]:
+        spread = row["ratio_to_acrobot"]
+        assert 0 < spread["min"] <= spread["median"] <= spread["max"]
     assert closed_loop["ratio_to_solve_ivp"] > 0
 
 

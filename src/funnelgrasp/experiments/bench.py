@@ -547,6 +547,9 @@ def format_closed_loop_report(report: dict[str, Any]) -> str:
 def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
     """Supervised episodes' env-steps per second, batched and one at a time, against Acrobot-v1.
 
+    The funnel supervisor and the event switcher batched, the supervisor one
+    episode at a time.
+
     The workload is an evaluation's: ``full``-task episodes with the default
     sensors from seeds 0, 1, …, each run to its end; an env-step is a step of
     an episode (the rows of ended episodes that wait for the batch's others
@@ -571,20 +574,18 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
         run_episode,
     )
 
-    episodes, single_episodes, repeats = (16, 1, 2) if quick else (BATCH_SIZE, 4, 3)
-    controllers = ("supervisor", "events", "timed", "approach-only")
+    episodes, single_episodes, repeats = (8, 1, 2) if quick else (BATCH_SIZE, 4, 3)
+    controllers = ("supervisor", "events")
     acrobot = gym.make("Acrobot-v1")
     acrobot_steps = 2_000 if quick else 20_000
     acrobot_run = _stepping(
         acrobot, _actions(acrobot.action_space, "random", acrobot_steps)
     )
 
-    def batched(name: str) -> Callable[[], int]:
+    def batched(name: str, count: int = episodes) -> Callable[[], int]:
         def run() -> int:
             records = run_batch(
-                make_controller(name),
-                make_env_batch("full", episodes),
-                list(range(episodes)),
+                make_controller(name), make_env_batch("full", count), list(range(count))
             )
             return sum(round(r["duration"] / 1e-3) for r in records)
 
@@ -597,8 +598,8 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
 
     runs = {f"{name} batched": batched(name) for name in controllers}
     runs["supervisor one at a time"] = one_at_a_time
-    for run in runs.values():  # warm up (and compile)
-        run()
+    for name in controllers:  # warm up (compile, build the controllers)
+        batched(name, 2)()
     rates: dict[str, list[float]] = {name: [] for name in ["acrobot", *runs]}
     for _ in range(repeats):
         rates["acrobot"].append(acrobot_steps / _timings(acrobot_run, 1)[0])
