@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -21,15 +20,14 @@ from gymnasium.utils import seeding
 from funnelgrasp.checks import check_array, check_finite_rows, check_range
 from funnelgrasp.envs import step_kernel
 from funnelgrasp.envs.config import FingerEnvConfig
-from funnelgrasp.envs.episodes import Episode, sample_episode
-from funnelgrasp.envs.rendering import render_frame
-from funnelgrasp.plant import (
-    DiskObject,
-    Disturbance,
-    FingerPlant,
-    contact_state,
-    kernel,
+from funnelgrasp.envs.episodes import (
+    MATERIAL_FIELDS,
+    EpisodeBatch,
+    EpisodeSampler,
+    object_from_row,
 )
+from funnelgrasp.envs.rendering import render_frame
+from funnelgrasp.plant import DiskObject, FingerPlant, kernel
 from funnelgrasp.plant.energy import action_energy
 from funnelgrasp.plant.sensors import NoiseStream, compile_sensors
 from funnelgrasp.tasks import (
@@ -201,6 +199,21 @@ def _action_bounds(config: FingerEnvConfig) -> tuple[Array, Array]:
     return np.full(2, -bound), np.full(2, bound)
 
 
+class _Plants(Sequence[FingerPlant]):
+    """A batch's plants, each built when asked for (:attr:`FingerBatch.plants`)."""
+
+    def __init__(self, batch: FingerBatch) -> None:
+        self._batch = batch
+
+    def __len__(self) -> int:
+        return self._batch.num_envs
+
+    def __getitem__(self, i: int) -> FingerPlant:  # type: ignore[override]
+        if not isinstance(i, int | np.integer):
+            raise TypeError(f"plants are indexed by env, got {i!r}")
+        return self._batch.plant_of(int(i))
+
+
 class FingerBatch:
     """N independent fingers and their episodes, stepped together.
 
@@ -242,7 +255,11 @@ class FingerBatch:
         phase = TASK_PHASE[self.task]
         self._start_phase = -1.0 if phase is None else float(phase)
         self._plain = FingerPlant(self.params)
-        self.plants: list[FingerPlant] = [self._plain] * n
+        # each env's plant, None where it is built from the drawn object's rows
+        self._plants: list[FingerPlant | None] = [self._plain] * n
+        self._sampler = EpisodeSampler(self.task, self.params, self.object_ranges)
+        self._object_center = np.zeros((n, 2))
+        self._object_material = np.zeros((n, len(MATERIAL_FIELDS)))
         self.p = np.tile(self._plain.pack(), (n, 1))
         self.x = np.zeros((n, kernel.N_STATES))
         self.status = kernel.empty_status(n)
@@ -340,33 +357,37 @@ class FingerBatch:
             )
         return obj
 
-    def _start_pose(
+    def _start_poses(
         self,
         parsed: dict[str, Any],
-        episode: Episode,
+        episodes: EpisodeBatch,
         obj: DiskObject | None,
-        initial_force: float,
-    ) -> npt.NDArray[np.float64]:
-        """The episode's start pose, placed against a given object where the task needs it."""
+    ) -> Array:
+        """The episodes' start poses, placed against a given object where the task needs it."""
         if "q" in parsed:
             return parsed["q"]
-        if "object" in parsed and self.task in ("stabilize", "manipulate"):
-            tension_max = self.limits.tension_max
-            try:
-                q = pose_pressing(self.params, obj, initial_force, tension_max)
-            except ValueError as error:
+        if obj is None or self.task not in ("stabilize", "manipulate"):
+            return episodes.q
+        # a given object: each env presses on it with its own drawn initial force
+        return np.array(
+            [self._pose_pressing(obj, force) for force in episodes.initial_force]
+        )
+
+    def _pose_pressing(self, obj: DiskObject, initial_force: float) -> Array:
+        """The rest pose that presses on a given object with ``initial_force`` [N]."""
+        tension_max = self.limits.tension_max
+        try:
+            q = pose_pressing(self.params, obj, initial_force, tension_max)
+        except ValueError as error:
+            raise ValueError(f"reset option 'object': {error}; give 'q' too") from None
+        for j, (lo, hi) in enumerate(self.limits.joint_limits):
+            if not lo <= q[j] <= hi:  # the episode would fail at once
                 raise ValueError(
-                    f"reset option 'object': {error}; give 'q' too"
-                ) from None
-            for j, (lo, hi) in enumerate(self.limits.joint_limits):
-                if not lo <= q[j] <= hi:  # the episode would fail at once
-                    raise ValueError(
-                        f"reset option 'object': the finger presses on it only at "
-                        f"q = ({q[0]:.4g}, {q[1]:.4g}) rad, outside limits.joint_limits"
-                        f"[{j}] = ({lo:g}, {hi:g}) [rad]; move it or give 'q' too"
-                    )
-            return q
-        return episode.q
+                    f"reset option 'object': the finger presses on it only at "
+                    f"q = ({q[0]:.4g}, {q[1]:.4g}) rad, outside limits.joint_limits"
+                    f"[{j}] = ({lo:g}, {hi:g}) [rad]; move it or give 'q' too"
+                )
+        return q
 
     def reset(
         self,
@@ -374,56 +395,88 @@ class FingerBatch:
         rngs: Sequence[np.random.Generator],
         options: Mapping[str, Any] | None = None,
     ) -> None:
-        """Start new episodes for ``indices``, drawing from ``rngs`` (one each)."""
+        """Start new episodes for ``indices``, drawing from ``rngs`` (one each).
+
+        The episodes are drawn together (:class:`~.episodes.EpisodeSampler`):
+        env ``i`` draws from its generator what it would draw alone.
+        """
         parsed = self._parse_options(options)
-        for i, rng in zip(indices, rngs, strict=True):
-            episode = sample_episode(self.task, self.params, self.object_ranges, rng)
-            obj = parsed.get("object", episode.obj)
-            plant = self._plain if obj is None else FingerPlant(self.params, obj)
-            self.plants[i] = plant
-            self.p[i] = plant.pack()
-            self.x[i] = 0.0
-            self.x[i, 0:2] = self._start_pose(
-                parsed, episode, obj, episode.initial_force
+        envs = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if envs.size != len(rngs):
+            raise ValueError(
+                f"reset needs one generator per env, got {len(rngs)} for {envs.size} envs"
             )
-            self.x[i, 2:4] = parsed.get("qdot", episode.qdot)
-            if obj is not None:
-                self._check_start(i, plant, parsed)
-            self.status[i] = kernel.STATUS_OK
-            state = self.task_state[i]
-            state[:] = 0.0
-            state[step_kernel.S_PHASE] = self._start_phase
-            state[step_kernel.S_FORCE_REFERENCE] = parsed.get(
-                "force_reference", episode.force_reference
-            )
-            state[step_kernel.S_TARGET] = parsed.get("target", episode.target)
-            state[step_kernel.S_SINE_PHASE] = episode.noise.phase
-            self.keys[i] = np.uint64(episode.noise.key)
-            self.terms[i] = 0.0
-            self.out[i] = 0.0
-            self.applied_action[i] = 0.0
-        step_kernel.measure(
-            self.x, self.p, self.task_state, self.keys, self.packed_config, self.out
+        if envs.size == 0:
+            return
+        episodes = self._sampler.draw(rngs)
+        given = parsed.get("object")
+        if given is not None:
+            plant = FingerPlant(self.params, given)
+            self.p[envs] = plant.pack()
+        else:
+            self.p[envs] = episodes.plant_rows
+            plant = None if episodes.has_object else self._plain
+        self._object_center[envs] = episodes.center
+        self._object_material[envs] = episodes.material
+        for i in envs.tolist():  # None: built from the drawn rows when asked for
+            self._plants[i] = plant
+        self.x[envs] = 0.0
+        self.x[envs, 0:2] = self._start_poses(parsed, episodes, given)
+        self.x[envs, 2:4] = parsed.get("qdot", episodes.qdot)
+        if self.task != "free":
+            self._check_starts(envs, parsed)
+        self.status[envs] = kernel.STATUS_OK
+        self.task_state[envs] = 0.0
+        self.task_state[envs, step_kernel.S_PHASE] = self._start_phase
+        self.task_state[envs, step_kernel.S_FORCE_REFERENCE] = parsed.get(
+            "force_reference", episodes.force_reference
         )
-        step_kernel.begin_balance(
+        self.task_state[envs, step_kernel.S_TARGET] = parsed.get(
+            "target", episodes.target
+        )
+        self.task_state[envs, step_kernel.S_SINE_PHASE] = episodes.noise_phase
+        self.keys[envs] = episodes.noise_key
+        self.terms[envs] = 0.0
+        self.out[envs] = 0.0
+        self.applied_action[envs] = 0.0
+        step_kernel.measure_rows(
             self.x,
             self.p,
             self.task_state,
-            self.out,
+            self.keys,
             self.packed_config,
-            np.asarray(indices, dtype=np.int64),
+            self.out,
+            envs,
+        )
+        step_kernel.begin_balance(
+            self.x, self.p, self.task_state, self.out, self.packed_config, envs
         )
         self._assemble_observation()
 
-    def _check_start(
-        self, i: int, plant: FingerPlant, parsed: Mapping[str, Any]
+    def _check_starts(
+        self, envs: npt.NDArray[np.int64], parsed: Mapping[str, Any]
     ) -> None:
         """Refuse a start the episode could not survive or that breaks the task's premise.
 
-        The message says what to change: the reset options given, or the
-        ranges the start and the object were drawn from.
+        Checks the envs ``envs`` together; the first in their order that fails
+        is named. The message says what to change: the reset options given, or
+        the ranges the start and the object were drawn from.
         """
-        contact = contact_state(plant, self.x[i])
+        out = np.empty((envs.size, kernel.N_CONTACT_OUTPUTS))
+        kernel.contact_batch(self.x[envs], self.p[envs], out)
+        per_link = out.reshape(-1, 2, kernel.CONTACT_PER_LINK)
+        penetration = per_link[..., kernel.C_PENETRATION].max(axis=1)
+        normal_force = per_link[..., kernel.C_NORMAL].max(axis=1)
+        overlap = (
+            penetration >= 0.0
+            if self.task in ("approach", "full")
+            else np.zeros(envs.size, dtype=bool)
+        )
+        pressing = normal_force > self.limits.safety_force
+        failed = np.flatnonzero(overlap | pressing)
+        if failed.size == 0:
+            return
+        first = failed[0]
         given = [f"{key!r}" for key in ("q", "object") if key in parsed]
         if given:
             drawn = " and the drawn " + ("object" if "q" in parsed else "start")
@@ -438,17 +491,34 @@ class FingerBatch:
                 "raise object_ranges.touch_tension (it places the object, "
                 f"now {self.object_ranges.touch_tension!r} N) or give 'q' or 'object'"
             )
-        if self.task in ("approach", "full") and contact.penetration.max() >= 0.0:
+        if overlap[first]:
             raise ValueError(
                 f"task={self.task!r} starts apart from the object, but {what} "
                 f"overlap; {change}"
             )
-        if contact.normal_force.max() > self.limits.safety_force:
-            raise ValueError(
-                f"the start presses the object with {contact.normal_force.max():.3g} N, "
-                f"above limits.safety_force = {self.limits.safety_force:g} N ({what}); "
-                f"{change}"
-            )
+        raise ValueError(
+            f"the start presses the object with {normal_force[first]:.3g} N, "
+            f"above limits.safety_force = {self.limits.safety_force:g} N ({what}); "
+            f"{change}"
+        )
+
+    @property
+    def plants(self) -> Sequence[FingerPlant]:
+        """Each env's plant this episode: the finger and its object (as drawn or given).
+
+        Built when asked for (resets store the drawn objects as rows); a push
+        (:meth:`push`) is not part of it.
+        """
+        return _Plants(self)
+
+    def plant_of(self, i: int) -> FingerPlant:
+        """Env ``i``'s plant this episode (see :attr:`plants`)."""
+        i = range(self.num_envs)[i]  # a negative index counts from the end
+        plant = self._plants[i]
+        if plant is None:
+            obj = object_from_row(self._object_center[i], self._object_material[i])
+            plant = self._plants[i] = FingerPlant(self.params, obj)
+        return plant
 
     # ------------------------------------------------------------------- step
     def advance(self, action: npt.ArrayLike, name: str = "action") -> None:
@@ -524,9 +594,9 @@ class FingerBatch:
         force = np.asarray(force, dtype=np.float64)
         if force.shape != (2,) or not np.all(np.isfinite(force)):
             raise ValueError(f"force must be two finite link forces [N], got {force!r}")
-        plant = self.plants[i]
-        pushed = replace(plant, disturbance=Disturbance(offset=tuple(force)))
-        self.p[i] = pushed.pack()
+        # the episode's row holds the default disturbance: only its offset changes
+        self.p[i, kernel.P_DIST_OFFSET_P] = force[0]
+        self.p[i, kernel.P_DIST_OFFSET_D] = force[1]
 
     # ---------------------------------------------------------------- outputs
     @property
@@ -584,7 +654,7 @@ class FingerBatch:
             f"F = {self.contact_force[i]:.2f} N"
         )
         return render_frame(
-            self.plants[i],
+            self.plant_of(i),
             self.x[i],
             contact[:, kernel.C_FORCE_X : kernel.C_FORCE_Y + 1],
             contact[:, kernel.C_DISTANCE],

@@ -1,28 +1,64 @@
-"""Drawing an episode: the unknown object, the start state and the references.
+"""Drawing episodes: the unknown object, the start state and the references.
 
-Everything an episode draws comes from the env's ``np_random`` through
-:func:`sample_episode`, from the ranges that :mod:`funnelgrasp.tasks` defines.
-The order of the draws is part of the env's behaviour (the same seed gives the
-same episode): change it only with a new env version.
+Everything an episode draws comes from its env's ``np_random``, from the
+ranges that :mod:`funnelgrasp.tasks` defines. The order of the draws is part
+of the env's behaviour (the same seed gives the same episode): change it only
+with a new env version.
+
+The envs that reset at one step are drawn together (:class:`EpisodeSampler`):
+each env's generator gives its raw numbers in the order above (a few calls,
+each drawing a run of them), and the geometry (where the object touches the
+finger, whether it overlaps the open finger) is then computed for all of them
+at once. Nothing is built per env: the objects are rows of arrays, and the
+ranges were checked once, when the configuration was made.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-from funnelgrasp.plant import DiskObject, FingerModel, FingerParams, FingerPlant
+from funnelgrasp.plant import DiskObject, FingerModel, FingerParams, kernel
+from funnelgrasp.plant.objects import pack_plant_params
 from funnelgrasp.plant.sensors import NoiseStream
-from funnelgrasp.plant.system import contact_state
-from funnelgrasp.tasks import ObjectRanges, object_material, place_touching
+from funnelgrasp.tasks import SLIDE_DIRECTION, ObjectRanges
 
-__all__ = ["START_SPREAD", "Episode", "sample_episode"]
+__all__ = [
+    "MATERIAL_FIELDS",
+    "START_SPREAD",
+    "Episode",
+    "EpisodeBatch",
+    "EpisodeSampler",
+    "sample_episode",
+]
+
+Array = npt.NDArray[np.float64]
 
 #: [rad] how far each joint's start is drawn from the rest pose, uniformly,
 #: in the tasks that start at rest (the others start in a grasp pose)
 START_SPREAD = {"free": 0.2, "approach": 0.1, "full": 0.1}
+#: the drawn object's material, in the order of :func:`~funnelgrasp.tasks.object_material`'s
+#: draws (a fixed object draws the first four only)
+MATERIAL_FIELDS = (
+    "radius",
+    "contact_stiffness",
+    "contact_damping",
+    "friction",
+    "mass",
+    "slide_stiffness",
+    "slide_damping",
+)
+_FIXED_MATERIAL = 4
+#: how many objects an approach draws before it keeps one that overlaps the open finger
+_OBJECT_TRIES = 20
+#: [m] an approach's object must stay this far from the open finger
+_CLEARANCE = 2e-3
+_DISK_DEFAULTS = {field.name: field.default for field in dataclasses.fields(DiskObject)}
 
 
 @dataclass
@@ -49,14 +85,316 @@ class Episode:
     initial_force: float = 0.0
 
 
-def _uniform(rng: np.random.Generator, bounds: tuple[float, float]) -> float:
-    return float(rng.uniform(bounds[0], bounds[1]))
+@dataclass
+class EpisodeBatch:
+    """The starts of ``n`` episodes, drawn together (one row per env).
+
+    Attributes:
+        q: Start poses ``(n, 2)`` [rad].
+        qdot: Start velocities ``(n, 2)`` [rad/s].
+        has_object: Whether the task has an object (all or none of the rows).
+        center: The objects' centres ``(n, 2)`` [m] (0 without object).
+        material: The objects' :data:`MATERIAL_FIELDS` ``(n, 7)`` (a fixed
+            object: infinite mass and :class:`~funnelgrasp.plant.DiskObject`'s
+            default slide).
+        plant_rows: The kernel's parameter rows ``(n, N_PARAMS)``.
+        force_reference: ``F_ref`` ``(n,)`` [N] (0 where the task has none).
+        target: ``s*`` ``(n,)`` [m] (0 where the task has none).
+        initial_force: The contact force of the start pose ``(n,)`` [N].
+        noise_key: The noise streams' keys ``(n,)`` (uint64).
+        noise_phase: The noise streams' sinusoid phases ``(n,)`` [rad].
+    """
+
+    q: Array
+    qdot: Array
+    has_object: bool
+    center: Array
+    material: Array
+    plant_rows: Array
+    force_reference: Array
+    target: Array
+    initial_force: Array
+    noise_key: npt.NDArray[np.uint64]
+    noise_phase: Array
+
+    def object_of(self, k: int) -> DiskObject | None:
+        """Row ``k``'s object as a :class:`~funnelgrasp.plant.DiskObject` (``None`` without)."""
+        return (
+            object_from_row(self.center[k], self.material[k])
+            if self.has_object
+            else None
+        )
+
+    def episode(self, k: int) -> Episode:
+        """Row ``k`` as an :class:`Episode`."""
+        return Episode(
+            q=self.q[k].copy(),
+            qdot=self.qdot[k].copy(),
+            obj=self.object_of(k),
+            noise=NoiseStream(int(self.noise_key[k]), float(self.noise_phase[k])),
+            force_reference=float(self.force_reference[k]),
+            target=float(self.target[k]),
+            initial_force=float(self.initial_force[k]),
+        )
 
 
-def _draw_material(
-    rng: np.random.Generator, ranges: ObjectRanges, movable: bool
-) -> dict:
-    return object_material(lambda bounds: _uniform(rng, bounds), ranges, movable)
+def object_from_row(center: Array, material: Array) -> DiskObject:
+    """The drawn object of centre ``center`` and :data:`MATERIAL_FIELDS` ``material``.
+
+    Built as the object was drawn (a fixed one without mass or slide), so that
+    it equals field for field the one a per-env draw made.
+    """
+    fields = dict(zip(MATERIAL_FIELDS, material.tolist(), strict=True))
+    if not math.isfinite(fields["mass"]):
+        fields = {name: fields[name] for name in MATERIAL_FIELDS[:_FIXED_MATERIAL]}
+    return DiskObject(
+        center=(float(center[0]), float(center[1])),
+        slide_direction=SLIDE_DIRECTION,
+        **fields,
+    )
+
+
+class EpisodeSampler:
+    """Draws the episodes of one configuration (task, finger, ranges) for many envs at once.
+
+    Everything that depends only on the configuration (the finger's closing
+    path, the ranges as bounds of the draws, the parameter row of the finger
+    alone) is made here, once; :meth:`draw` then only draws and computes.
+
+    Args:
+        task: The task's name.
+        params: The finger.
+        ranges: The ranges the objects and references are drawn from (checked
+            by :class:`~funnelgrasp.tasks.ObjectRanges`: every drawn object is
+            a valid :class:`~funnelgrasp.plant.DiskObject`).
+    """
+
+    def __init__(self, task: str, params: FingerParams, ranges: ObjectRanges) -> None:
+        """Precompute the configuration's bounds and constants."""
+        self.task, self.params, self.ranges = task, params, ranges
+        self.model = FingerModel(params)
+        #: the movable-or-not draw (a number in [0, 1)) comes first where the task allows both
+        self._draws_movable = task not in ("manipulate", "full")
+        self._starts_at_rest = task in START_SPREAD
+        head = [ranges.force_reference, ranges.target, ranges.initial_force]
+        if self._draws_movable:
+            head.insert(0, (0.0, 1.0))
+        if self._starts_at_rest:
+            spread = START_SPREAD[task]
+            head += [(-spread, spread), (-spread, spread)]
+        self._head_low, self._head_high = _sides(head)
+        material = [getattr(ranges, name) for name in MATERIAL_FIELDS]
+        # the object's draws: approach, full: tension, angle, material;
+        # stabilize, manipulate: tension, material, angle
+        if task in ("approach", "full"):
+            order = [ranges.touch_tension, ranges.approach_angle]
+            self._bounds = {
+                movable: _sides(order + material[: _material_count(movable)])
+                for movable in (False, True)
+            }
+        else:
+            self._bounds = {
+                movable: _sides(
+                    [
+                        ranges.touch_tension,
+                        *material[: _material_count(movable)],
+                        ranges.approach_angle,
+                    ]
+                )
+                for movable in (False, True)
+            }
+        self._plain_row = pack_plant_params(params)
+        # tension -> pose is affine: dq*/dF_a is the same at every tension
+        self._pose_per_tension = self.model.tendon_jacobian() / params.stiffness
+        self._fixed_slide = [
+            math.inf,
+            _DISK_DEFAULTS["slide_stiffness"],
+            _DISK_DEFAULTS["slide_damping"],
+        ]
+        # the drawn objects take DiskObject's defaults for what is not drawn;
+        # built once, this checks those defaults and the slide direction
+        disk = DiskObject(slide_direction=SLIDE_DIRECTION)
+        self._pad_radius = disk.pad_radius
+        self._object_constants = {
+            kernel.P_HAS_OBJECT: 1.0,
+            kernel.P_PAD_RADIUS: disk.pad_radius,
+            kernel.P_CONTACT_EXPONENT: disk.contact_exponent,
+            kernel.P_FRICTION_VELOCITY: disk.friction_velocity,
+            kernel.P_SLIDE_X: disk.slide_direction[0],
+            kernel.P_SLIDE_Y: disk.slide_direction[1],
+        }
+
+    def draw(self, rngs: Sequence[np.random.Generator]) -> EpisodeBatch:
+        """One episode per generator, each drawn from its own as a lone env's would be."""
+        n = len(rngs)
+        heads = np.empty((n, self._head_low.size))
+        movable = np.full(n, not self._draws_movable)
+        draws = np.empty((n, 2 + len(MATERIAL_FIELDS)))
+        for k, rng in enumerate(rngs):
+            heads[k] = rng.uniform(self._head_low, self._head_high)
+            if self._draws_movable:
+                movable[k] = heads[k, 0] < self.ranges.movable_probability
+            if self.task != "free":
+                self._draw_object(rng, movable[k], draws, k)
+        references = heads[:, int(self._draws_movable) :]
+        force_reference, target, initial_force = references[:, :3].T
+        q = np.zeros((n, 2))
+        if self._starts_at_rest:
+            q = self.params.q_rest + references[:, 3:5]
+        center = np.zeros((n, 2))
+        material = np.zeros((n, len(MATERIAL_FIELDS)))
+        rows = np.tile(self._plain_row, (n, 1))
+        if self.task != "free":
+            q, center, material, rows = self._place_objects(
+                rngs, q, movable, initial_force, draws
+            )
+        noise = [NoiseStream.draw(rng) for rng in rngs]  # last: after any redraw
+        task = self.task
+        return EpisodeBatch(
+            q=q,
+            qdot=np.zeros((n, 2)),
+            has_object=task != "free",
+            center=center,
+            material=material,
+            plant_rows=rows,
+            force_reference=force_reference
+            if task in ("stabilize", "manipulate", "full")
+            else np.zeros(n),
+            target=target if task in ("manipulate", "full") else np.zeros(n),
+            initial_force=initial_force,
+            noise_key=np.array([stream.key for stream in noise], dtype=np.uint64),
+            noise_phase=np.array([stream.phase for stream in noise]),
+        )
+
+    def _draw_object(
+        self, rng: np.random.Generator, movable: bool, draws: Array, k: int
+    ) -> None:
+        """Row ``k`` of ``draws``: tension, angle, then :data:`MATERIAL_FIELDS`."""
+        low, high = self._bounds[bool(movable)]
+        values = rng.uniform(low, high)
+        count = _material_count(movable)
+        if self.task in ("approach", "full"):
+            draws[k, : 2 + count] = values
+        else:  # tension, material, angle
+            draws[k, 0] = values[0]
+            draws[k, 1] = values[-1]
+            draws[k, 2 : 2 + count] = values[1:-1]
+        if not movable:
+            draws[k, 2 + count :] = self._fixed_slide
+
+    def _place_objects(
+        self,
+        rngs: Sequence[np.random.Generator],
+        q: Array,
+        movable: npt.NDArray[np.bool_],
+        initial_force: Array,
+        draws: Array,
+    ) -> tuple[Array, Array, Array, Array]:
+        """Place every env's object; redraw those that overlap the open finger (approach, full).
+
+        Returns:
+            ``(q, center, material, plant_rows)``.
+        """
+        tension = draws[:, 0]
+        if self.task in ("approach", "full"):
+            penetration = np.zeros(len(rngs))
+        else:  # start in the grasp pose the tension holds, pressing with the force
+            q = self.model.static_equilibrium(tension)
+            # Python's power, not numpy's: the SIMD power rounds differently
+            penetration = np.array(
+                [
+                    (force / stiffness) ** (1 / 1.5)
+                    for force, stiffness in zip(
+                        initial_force.tolist(), draws[:, 3].tolist(), strict=True
+                    )
+                ]
+            )
+        center = self._touching_centers(tension, draws[:, 1], draws[:, 2], penetration)
+        rows = self._object_rows(center, draws[:, 2:])
+        if self.task in ("approach", "full"):
+            pending = np.arange(len(rngs))
+            for _ in range(_OBJECT_TRIES - 1):
+                pending = pending[~self._clear_of_finger(q[pending], rows[pending])]
+                if pending.size == 0:
+                    break
+                for k in pending.tolist():
+                    self._draw_object(rngs[k], movable[k], draws, k)
+                center[pending] = self._touching_centers(
+                    draws[pending, 0],
+                    draws[pending, 1],
+                    draws[pending, 2],
+                    penetration[pending],
+                )
+                rows[pending] = self._object_rows(center[pending], draws[pending, 2:])
+        return q, center, draws[:, 2:].copy(), rows
+
+    def _touching_centers(
+        self, tension: Array, angle: Array, radius: Array, penetration: Array
+    ) -> Array:
+        """Where each disk touches the fingertip at the rest pose under its tension [m].
+
+        The batched :func:`~funnelgrasp.tasks.place_touching`: the contact
+        normal is the closing direction turned by ``angle`` [rad], the disk
+        pressed in by ``penetration`` [m]. Each row is computed with the same
+        floating-point operations as the lone call, so the objects are the
+        same to the last bit.
+        """
+        model = self.model
+        pose = model.static_equilibrium(tension)
+        velocity = model.fingertip_jacobian(pose) @ self._pose_per_tension
+        # a stacked matmul of the row with itself is the lone call's dot
+        # product (the norm of np.linalg.norm); a sum of squares rounds otherwise
+        norm = np.sqrt((velocity[:, None, :] @ velocity[:, :, None])[:, 0, 0])
+        direction = velocity / norm[:, None]
+        cos = np.array([math.cos(turn) for turn in angle.tolist()])
+        sin = np.array([math.sin(turn) for turn in angle.tolist()])
+        normal = np.stack(
+            [
+                cos * direction[:, 0] - sin * direction[:, 1],
+                sin * direction[:, 0] + cos * direction[:, 1],
+            ],
+            axis=-1,
+        )
+        distance = radius + self._pad_radius - penetration
+        return model.fingertip_position(pose) + distance[:, None] * normal
+
+    def _object_rows(self, center: Array, material: Array) -> Array:
+        """The kernel's parameter rows of the finger with these objects (``pack_plant_params``)."""
+        rows = np.tile(self._plain_row, (center.shape[0], 1))
+        for column, value in self._object_constants.items():
+            rows[:, column] = value
+        rows[:, kernel.P_CENTER_X] = center[:, 0]
+        rows[:, kernel.P_CENTER_Y] = center[:, 1]
+        (
+            rows[:, kernel.P_RADIUS],
+            rows[:, kernel.P_CONTACT_STIFFNESS],
+            rows[:, kernel.P_CONTACT_DAMPING],
+            rows[:, kernel.P_FRICTION],
+            mass,
+            rows[:, kernel.P_SLIDE_STIFFNESS],
+            rows[:, kernel.P_SLIDE_DAMPING],
+        ) = material.T
+        rows[:, kernel.P_INVERSE_MASS] = 1.0 / mass  # 0 for a fixed object
+        return rows
+
+    def _clear_of_finger(self, q: Array, rows: Array) -> npt.NDArray[np.bool_]:
+        """Whether each object lies clear of the finger at rest in pose ``q``."""
+        x = np.zeros((q.shape[0], kernel.N_STATES))
+        x[:, 0:2] = q
+        out = np.empty((q.shape[0], kernel.N_CONTACT_OUTPUTS))
+        kernel.contact_batch(x, rows, out)
+        per_link = out.reshape(-1, 2, kernel.CONTACT_PER_LINK)
+        return per_link[..., kernel.C_PENETRATION].max(axis=1) < -_CLEARANCE
+
+
+def _material_count(movable: bool) -> int:
+    """How many of :data:`MATERIAL_FIELDS` an object draws."""
+    return len(MATERIAL_FIELDS) if movable else _FIXED_MATERIAL
+
+
+def _sides(bounds: list[tuple[float, float]]) -> tuple[Array, Array]:
+    """The low ends and the high ends of ``bounds``."""
+    return np.array([low for low, _ in bounds]), np.array([high for _, high in bounds])
 
 
 def sample_episode(
@@ -65,50 +403,5 @@ def sample_episode(
     ranges: ObjectRanges,
     rng: np.random.Generator,
 ) -> Episode:
-    """Draw the starting state, the unknown object and the task's references."""
-    model = FingerModel(params)
-    movable = (
-        task in ("manipulate", "full") or rng.uniform() < ranges.movable_probability
-    )
-    episode_force_ref = _uniform(rng, ranges.force_reference)
-    target = _uniform(rng, ranges.target)
-    force = _uniform(rng, ranges.initial_force)
-    if task == "free":
-        q = params.q_rest + rng.uniform(-START_SPREAD[task], START_SPREAD[task], 2)
-        obj = None
-    elif task in ("approach", "full"):
-        q = params.q_rest + rng.uniform(-START_SPREAD[task], START_SPREAD[task], 2)
-        for _ in range(20):  # redraw the rare object that overlaps the open finger
-            obj = place_touching(
-                model,
-                _uniform(rng, ranges.touch_tension),
-                _uniform(rng, ranges.approach_angle),
-                _draw_material(rng, ranges, movable),
-                penetration=0.0,
-            )
-            if (
-                contact_state(
-                    FingerPlant(params, obj), np.r_[q, 0, 0, 0, 0]
-                ).penetration.max()
-                < -2e-3
-            ):
-                break
-    else:  # stabilize, manipulate: start in contact, in a grasp pose
-        tension = _uniform(rng, ranges.touch_tension)
-        q = model.static_equilibrium(tension)
-        material = _draw_material(rng, ranges, movable)
-        penetration = (force / material["contact_stiffness"]) ** (1 / 1.5)
-        obj = place_touching(
-            model, tension, _uniform(rng, ranges.approach_angle), material, penetration
-        )
-    return Episode(
-        q=np.asarray(q, dtype=np.float64),
-        qdot=np.zeros(2),
-        obj=obj,
-        force_reference=episode_force_ref
-        if task in ("stabilize", "manipulate", "full")
-        else 0.0,
-        target=target if task in ("manipulate", "full") else 0.0,
-        initial_force=force,
-        noise=NoiseStream.draw(rng),
-    )
+    """Draw the starting state, the unknown object and the task's references of one env."""
+    return EpisodeSampler(task, params, ranges).draw([rng]).episode(0)

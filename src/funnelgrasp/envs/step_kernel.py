@@ -102,6 +102,7 @@ __all__ = [
     "finish_step",
     "measure",
     "measure_one",
+    "measure_rows",
     "observe_row",
     "prepare_inputs",
     "step_parallel",
@@ -214,6 +215,13 @@ def measure(x, p, task, keys, config, out):
     """:func:`measure_one` for every env."""
     for i in range(x.shape[0]):
         measure_one(x, p, task, keys, config, out, i)
+
+
+@numba.njit(cache=True)
+def measure_rows(x, p, task, keys, config, out, indices):
+    """:func:`measure_one` for the envs ``indices`` (those just reset)."""
+    for k in range(indices.shape[0]):
+        measure_one(x, p, task, keys, config, out, indices[k])
 
 
 @numba.njit(cache=True, inline="always")
