@@ -182,27 +182,21 @@ class EpisodeSampler:
         if self._starts_at_rest:
             spread = START_SPREAD[task]
             head += [(-spread, spread), (-spread, spread)]
-        self._head_low, self._head_high = _sides(head)
+        self._head = _Draws(head, list(range(len(head))))
         material = [getattr(ranges, name) for name in MATERIAL_FIELDS]
-        # the object's draws: approach, full: tension, angle, material;
-        # stabilize, manipulate: tension, material, angle
-        if task in ("approach", "full"):
-            order = [ranges.touch_tension, ranges.approach_angle]
-            self._bounds = {
-                movable: _sides(order + material[: _material_count(movable)])
-                for movable in (False, True)
-            }
-        else:
-            self._bounds = {
-                movable: _sides(
-                    [
-                        ranges.touch_tension,
-                        *material[: _material_count(movable)],
-                        ranges.approach_angle,
-                    ]
-                )
-                for movable in (False, True)
-            }
+        # the object's draws, as columns of (tension, angle, material...):
+        # approach, full: tension, angle, material; stabilize, manipulate:
+        # tension, material, angle
+        self._object_draws = {}
+        for movable in (False, True):
+            drawn = material[: _material_count(movable)]
+            columns = list(range(2 + len(drawn)))
+            if task in ("approach", "full"):
+                bounds = [ranges.touch_tension, ranges.approach_angle, *drawn]
+            else:
+                bounds = [ranges.touch_tension, *drawn, ranges.approach_angle]
+                columns = [0, *columns[2:], 1]
+            self._object_draws[movable] = _Draws(bounds, columns)
         self._plain_row = pack_plant_params(params)
         # tension -> pose is affine: dq*/dF_a is the same at every tension
         self._pose_per_tension = self.model.tendon_jacobian() / params.stiffness
@@ -227,15 +221,23 @@ class EpisodeSampler:
     def draw(self, rngs: Sequence[np.random.Generator]) -> EpisodeBatch:
         """One episode per generator, each drawn from its own as a lone env's would be."""
         n = len(rngs)
-        heads = np.empty((n, self._head_low.size))
-        movable = np.full(n, not self._draws_movable)
+        head = self._head.size
+        uniforms = np.empty((n, head))
         draws = np.empty((n, 2 + len(MATERIAL_FIELDS)))
-        for k, rng in enumerate(rngs):
-            heads[k] = rng.uniform(self._head_low, self._head_high)
-            if self._draws_movable:
-                movable[k] = heads[k, 0] < self.ranges.movable_probability
+        if self._draws_movable:  # the first number says how many the object takes
+            for k, rng in enumerate(rngs):
+                uniforms[k] = rng.random(head)
+            # the Generator's uniform(0, 1) is 0 + 1 * random(): the number itself
+            movable = uniforms[:, 0] < self.ranges.movable_probability
             if self.task != "free":
-                self._draw_object(rng, movable[k], draws, k)
+                self._draw_objects(rngs, np.arange(n), movable, draws)
+        else:  # always movable: the reset's first numbers in one call per env
+            movable = np.ones(n, dtype=bool)
+            layout = self._object_draws[True]
+            together = np.array([rng.random(head + layout.size) for rng in rngs])
+            uniforms = together[:, :head]
+            draws[:, layout.columns] = layout.values(together[:, head:])
+        heads = self._head.values(uniforms)
         references = heads[:, int(self._draws_movable) :]
         force_reference, target, initial_force = references[:, :3].T
         q = np.zeros((n, 2))
@@ -266,21 +268,23 @@ class EpisodeSampler:
             noise_phase=np.array([stream.phase for stream in noise]),
         )
 
-    def _draw_object(
-        self, rng: np.random.Generator, movable: bool, draws: Array, k: int
+    def _draw_objects(
+        self,
+        rngs: Sequence[np.random.Generator],
+        envs: npt.NDArray[np.int64],
+        movable: npt.NDArray[np.bool_],
+        draws: Array,
     ) -> None:
-        """Row ``k`` of ``draws``: tension, angle, then :data:`MATERIAL_FIELDS`."""
-        low, high = self._bounds[bool(movable)]
-        values = rng.uniform(low, high)
-        count = _material_count(movable)
-        if self.task in ("approach", "full"):
-            draws[k, : 2 + count] = values
-        else:  # tension, material, angle
-            draws[k, 0] = values[0]
-            draws[k, 1] = values[-1]
-            draws[k, 2 : 2 + count] = values[1:-1]
-        if not movable:
-            draws[k, 2 + count :] = self._fixed_slide
+        """Rows ``envs`` of ``draws`` (tension, angle, material), each from its env's generator."""
+        for kind in (False, True):
+            members = envs[movable[envs] == kind]
+            if members.size == 0:
+                continue
+            layout = self._object_draws[kind]
+            uniforms = np.array([rngs[k].random(layout.size) for k in members])
+            draws[np.ix_(members, layout.columns)] = layout.values(uniforms)
+            if not kind:
+                draws[members, 2 + _FIXED_MATERIAL :] = self._fixed_slide
 
     def _place_objects(
         self,
@@ -317,8 +321,7 @@ class EpisodeSampler:
                 pending = pending[~self._clear_of_finger(q[pending], rows[pending])]
                 if pending.size == 0:
                     break
-                for k in pending.tolist():
-                    self._draw_object(rngs[k], movable[k], draws, k)
+                self._draw_objects(rngs, pending, movable, draws)
                 center[pending] = self._touching_centers(
                     draws[pending, 0],
                     draws[pending, 1],
@@ -392,9 +395,24 @@ def _material_count(movable: bool) -> int:
     return len(MATERIAL_FIELDS) if movable else _FIXED_MATERIAL
 
 
-def _sides(bounds: list[tuple[float, float]]) -> tuple[Array, Array]:
-    """The low ends and the high ends of ``bounds``."""
-    return np.array([low for low, _ in bounds]), np.array([high for _, high in bounds])
+class _Draws:
+    """A run of uniform draws: their bounds, and the columns they fill.
+
+    A Generator's ``uniform(low, high)`` is ``low + (high - low) * random()``
+    in double precision; :meth:`values` computes it so from the generator's
+    ``random`` numbers, for many envs at once (the generator's own array
+    path checks its bounds on every call, which costs more than the draw).
+    """
+
+    def __init__(self, bounds: list[tuple[float, float]], columns: list[int]) -> None:
+        self.low = np.array([low for low, _ in bounds])
+        self.span = np.array([high for _, high in bounds]) - self.low
+        self.columns = np.array(columns)
+        self.size = len(bounds)
+
+    def values(self, uniforms: Array) -> Array:
+        """The uniform draws of ``random`` numbers ``uniforms`` ``(n, size)``."""
+        return self.low + self.span * uniforms
 
 
 def sample_episode(
