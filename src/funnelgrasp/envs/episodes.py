@@ -199,7 +199,8 @@ class EpisodeSampler:
             self._object_draws[movable] = _Draws(bounds, columns)
         self._plain_row = pack_plant_params(params)
         # tension -> pose is affine: dq*/dF_a is the same at every tension
-        self._pose_per_tension = self.model.tendon_jacobian() / params.stiffness
+        self._tendon, self._stiffness = params.tendon_jacobian, params.stiffness
+        self._pose_per_tension = self._tendon / self._stiffness
         self._fixed_slide = [
             math.inf,
             _DISK_DEFAULTS["slide_stiffness"],
@@ -342,24 +343,35 @@ class EpisodeSampler:
         floating-point operations as the lone call, so the objects are the
         same to the last bit.
         """
-        model = self.model
-        pose = model.static_equilibrium(tension)
-        velocity = model.fingertip_jacobian(pose) @ self._pose_per_tension
+        params = self.params
+        # FingerModel's static_equilibrium, fingertip_jacobian and
+        # fingertip_position, written out with the same operations (theirs
+        # stack arrays, which costs more than the arithmetic at a reset)
+        pose = params.q_rest + tension[:, None] * self._tendon / self._stiffness
+        proximal, angle_d = pose[:, 0], pose[:, 0] + pose[:, 1]
+        cos_p, sin_p = np.cos(proximal), np.sin(proximal)
+        cos_d, sin_d = np.cos(angle_d), np.sin(angle_d)
+        jacobian = np.empty((tension.size, 2, 2))
+        jacobian[:, 0, 1] = params.l_d * -sin_d
+        jacobian[:, 1, 1] = params.l_d * cos_d
+        jacobian[:, 0, 0] = params.l_p * -sin_p + jacobian[:, 0, 1]
+        jacobian[:, 1, 0] = params.l_p * cos_p + jacobian[:, 1, 1]
+        velocity = jacobian @ self._pose_per_tension
         # a stacked matmul of the row with itself is the lone call's dot
         # product (the norm of np.linalg.norm); a sum of squares rounds otherwise
         norm = np.sqrt((velocity[:, None, :] @ velocity[:, :, None])[:, 0, 0])
-        direction = velocity / norm[:, None]
+        direction_x, direction_y = (velocity / norm[:, None]).T
         cos = np.array([math.cos(turn) for turn in angle.tolist()])
         sin = np.array([math.sin(turn) for turn in angle.tolist()])
-        normal = np.stack(
-            [
-                cos * direction[:, 0] - sin * direction[:, 1],
-                sin * direction[:, 0] + cos * direction[:, 1],
-            ],
-            axis=-1,
-        )
         distance = radius + self._pad_radius - penetration
-        return model.fingertip_position(pose) + distance[:, None] * normal
+        center = np.empty((tension.size, 2))
+        center[:, 0] = (params.l_p * cos_p + params.l_d * cos_d) + distance * (
+            cos * direction_x - sin * direction_y
+        )
+        center[:, 1] = (params.l_p * sin_p + params.l_d * sin_d) + distance * (
+            sin * direction_x + cos * direction_y
+        )
+        return center
 
     def _object_rows(self, center: Array, material: Array) -> Array:
         """The kernel's parameter rows of the finger with these objects (``pack_plant_params``)."""
