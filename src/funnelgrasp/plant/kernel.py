@@ -22,9 +22,19 @@ the whole batch); build rows with :func:`funnelgrasp.plant.objects.pack_plant_pa
 from __future__ import annotations
 
 import math
+import os
 
 import numba
 import numpy as np
+
+# The threaded kernels' OpenMP workers go to sleep when a loop ends instead of
+# spinning for the next one: between two env steps they would spin through the
+# Python side (resets, info), and on a machine shared with other work the
+# spinning took the cores the next step needed (1024 envs then ran 2-3x slower
+# than the serial kernel; asleep, at least as fast). A value set before the
+# program starts wins (OMP_WAIT_POLICY=active spins, as OpenMP does by default);
+# it must be set before the first threaded call starts the workers.
+os.environ.setdefault("OMP_WAIT_POLICY", "passive")
 
 __all__ = [
     "BROAD_PHASE_ACCELERATION",
