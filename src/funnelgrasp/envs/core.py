@@ -439,19 +439,17 @@ class FingerBatch:
         self.terms[envs] = 0.0
         self.out[envs] = 0.0
         self.applied_action[envs] = 0.0
-        step_kernel.measure_rows(
+        step_kernel.begin_episodes(
             self.x,
             self.p,
             self.task_state,
             self.keys,
             self.packed_config,
+            self._bounds,
             self.out,
+            self._obs,
             envs,
         )
-        step_kernel.begin_balance(
-            self.x, self.p, self.task_state, self.out, self.packed_config, envs
-        )
-        self._assemble_observation()
 
     def _check_starts(
         self, envs: npt.NDArray[np.int64], parsed: Mapping[str, Any]
@@ -637,6 +635,14 @@ class FingerBatch:
     def observation(self) -> npt.NDArray[np.float32]:
         """The observation of every env, clipped into its Box (a fresh array)."""
         self._assemble_observation()
+        return self._obs.copy()
+
+    def last_observation(self) -> npt.NDArray[np.float32]:
+        """:meth:`observation` as the last step or reset left it, not assembled again.
+
+        Each step and each reset observes the envs it moves, so after either
+        this is :meth:`observation`, for a copy's cost (the autoresets' path).
+        """
         return self._obs.copy()
 
     def steps_of(self, i: int) -> int:

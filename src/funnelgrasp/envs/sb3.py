@@ -158,7 +158,7 @@ class FingerSB3VecEnv(VecEnv):
                     infos[i]["is_success"] = bool(info["is_success"][i])
                 infos[i]["termination_reason"] = info["termination_reason"][i]
             self.batch.reset_seeded(finished, [None] * len(finished))
-            obs = self.batch.observation()
+            obs = self.batch.last_observation()
         return obs, reward.astype(np.float32), done, infos
 
     def close(self) -> None:

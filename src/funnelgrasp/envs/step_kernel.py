@@ -98,11 +98,11 @@ __all__ = [
     "W_SUCCESS",
     "assemble_observation",
     "begin_balance",
+    "begin_episodes",
     "finish_one",
     "finish_step",
     "measure",
     "measure_one",
-    "measure_rows",
     "observe_row",
     "prepare_inputs",
     "step_parallel",
@@ -217,13 +217,6 @@ def measure(x, p, task, keys, config, out):
         measure_one(x, p, task, keys, config, out, i)
 
 
-@numba.njit(cache=True)
-def measure_rows(x, p, task, keys, config, out, indices):
-    """:func:`measure_one` for the envs ``indices`` (those just reset)."""
-    for k in range(indices.shape[0]):
-        measure_one(x, p, task, keys, config, out, indices[k])
-
-
 @numba.njit(cache=True, inline="always")
 def _record_balance(x, task, energy, i):
     """Store env ``i``'s energy and joint angles: the next step's balance starts here."""
@@ -232,16 +225,21 @@ def _record_balance(x, task, energy, i):
     task[i, S_Q_D_START] = x[i, 1]
 
 
+@numba.njit(cache=True, inline="always")
+def _begin_balance_one(x, p, task, out, config, i):
+    """Start env ``i``'s energy balance (after its reset's :func:`measure_one`)."""
+    energy = stored_energy(x, p, out, i)
+    task[i, S_CREATED] = 0.0
+    task[i, S_CREATED_LOW] = 0.0
+    task[i, S_ENERGY_SCALE] = max(config[C_ENERGY_FLOOR], energy)
+    _record_balance(x, task, energy, i)
+
+
 @numba.njit(cache=True)
 def begin_balance(x, p, task, out, config, indices):
     """Start the energy balance of the envs ``indices`` (after their reset's :func:`measure`)."""
     for k in range(indices.shape[0]):
-        i = indices[k]
-        energy = stored_energy(x, p, out, i)
-        task[i, S_CREATED] = 0.0
-        task[i, S_CREATED_LOW] = 0.0
-        task[i, S_ENERGY_SCALE] = max(config[C_ENERGY_FLOOR], energy)
-        _record_balance(x, task, energy, i)
+        _begin_balance_one(x, p, task, out, config, indices[k])
 
 
 @numba.njit(cache=True, inline="always")
@@ -415,6 +413,20 @@ def observe_row(x, task, out, config, bounds, obs, i):
         obs[i, OBS_VELOCITY + 1] = x[i, 3]
     for k in range(obs.shape[1]):
         obs[i, k] = min(max(obs[i, k], bounds[B_OBS_LOW, k]), bounds[B_OBS_HIGH, k])
+
+
+@numba.njit(cache=True)
+def begin_episodes(x, p, task, keys, config, bounds, out, obs, indices):
+    """The envs ``indices`` just reset: measure them, start their energy balance, observe them.
+
+    One call for all the envs a reset starts (their states, references and
+    noise streams already written).
+    """
+    for k in range(indices.shape[0]):
+        i = indices[k]
+        measure_one(x, p, task, keys, config, out, i)
+        _begin_balance_one(x, p, task, out, config, i)
+        observe_row(x, task, out, config, bounds, obs, i)
 
 
 @numba.njit(cache=True)

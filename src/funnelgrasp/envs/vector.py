@@ -172,7 +172,7 @@ class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
             self.batch.reset_seeded(
                 indices, [None] * len(indices)
             )  # zeroes their terms
-            obs = self.batch.observation()
+            obs = self.batch.last_observation()
             reward[indices] = 0.0
             terminated[indices] = False
             truncated[indices] = False
@@ -201,7 +201,7 @@ class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
             final_info=final_info,
             _final_info=ended,
         )
-        return self.batch.observation(), reward, terminated, truncated, vector_info
+        return self.batch.last_observation(), reward, terminated, truncated, vector_info
 
     def _vector_info(
         self, info: dict[str, np.ndarray], mask: np.ndarray | None = None
