@@ -365,12 +365,15 @@ class FingerBatch:
     ) -> Array:
         """The episodes' start poses, placed against a given object where the task needs it."""
         if "q" in parsed:
-            return parsed["q"]
+            return np.tile(parsed["q"], (episodes.q.shape[0], 1))
         if obj is None or self.task not in ("stabilize", "manipulate"):
             return episodes.q
         # a given object: each env presses on it with its own drawn initial force
         return np.array(
-            [self._pose_pressing(obj, force) for force in episodes.initial_force]
+            [
+                self._pose_pressing(obj, force)
+                for force in episodes.initial_force.tolist()
+            ]
         )
 
     def _pose_pressing(self, obj: DiskObject, initial_force: float) -> Array:
@@ -420,36 +423,41 @@ class FingerBatch:
         self._object_material[envs] = episodes.material
         for i in envs.tolist():  # None: built from the drawn rows when asked for
             self._plants[i] = plant
-        self.x[envs] = 0.0
-        self.x[envs, 0:2] = self._start_poses(parsed, episodes, given)
-        self.x[envs, 2:4] = parsed.get("qdot", episodes.qdot)
-        if self.task != "free":
-            self._check_starts(envs, parsed)
-        self.status[envs] = kernel.STATUS_OK
-        self.task_state[envs] = 0.0
-        self.task_state[envs, step_kernel.S_PHASE] = self._start_phase
-        self.task_state[envs, step_kernel.S_FORCE_REFERENCE] = parsed.get(
-            "force_reference", episodes.force_reference
+        count = envs.size
+        q = self._start_poses(parsed, episodes, given)
+        qdot = episodes.qdot
+        if "qdot" in parsed:
+            qdot = np.tile(parsed["qdot"], (count, 1))
+        force_reference, target = (
+            np.full(count, parsed[key]) if key in parsed else drawn
+            for key, drawn in (
+                ("force_reference", episodes.force_reference),
+                ("target", episodes.target),
+            )
         )
-        self.task_state[envs, step_kernel.S_TARGET] = parsed.get(
-            "target", episodes.target
-        )
-        self.task_state[envs, step_kernel.S_SINE_PHASE] = episodes.noise_phase
-        self.keys[envs] = episodes.noise_key
-        self.terms[envs] = 0.0
-        self.out[envs] = 0.0
-        self.applied_action[envs] = 0.0
         step_kernel.begin_episodes(
+            envs,
+            q,
+            qdot,
+            force_reference,
+            target,
+            episodes.noise_key,
+            episodes.noise_phase,
+            self._start_phase,
             self.x,
             self.p,
+            self.status,
             self.task_state,
             self.keys,
             self.packed_config,
             self._bounds,
+            self.applied_action,
             self.out,
+            self.terms,
             self._obs,
-            envs,
         )
+        if self.task != "free":  # the starts are written: check them
+            self._check_starts(envs, parsed)
 
     def _check_starts(
         self, envs: npt.NDArray[np.int64], parsed: Mapping[str, Any]

@@ -210,14 +210,17 @@ class EpisodeSampler:
         # built once, this checks those defaults and the slide direction
         disk = DiskObject(slide_direction=SLIDE_DIRECTION)
         self._pad_radius = disk.pad_radius
-        self._object_constants = {
+        # the finger's row with what every drawn object shares; a draw fills in the rest
+        self._object_row = self._plain_row.copy()
+        for column, value in {
             kernel.P_HAS_OBJECT: 1.0,
             kernel.P_PAD_RADIUS: disk.pad_radius,
             kernel.P_CONTACT_EXPONENT: disk.contact_exponent,
             kernel.P_FRICTION_VELOCITY: disk.friction_velocity,
             kernel.P_SLIDE_X: disk.slide_direction[0],
             kernel.P_SLIDE_Y: disk.slide_direction[1],
-        }
+        }.items():
+            self._object_row[column] = value
 
     def draw(self, rngs: Sequence[np.random.Generator]) -> EpisodeBatch:
         """One episode per generator, each drawn from its own as a lone env's would be."""
@@ -244,10 +247,11 @@ class EpisodeSampler:
         q = np.zeros((n, 2))
         if self._starts_at_rest:
             q = self.params.q_rest + references[:, 3:5]
-        center = np.zeros((n, 2))
-        material = np.zeros((n, len(MATERIAL_FIELDS)))
-        rows = np.tile(self._plain_row, (n, 1))
-        if self.task != "free":
+        if self.task == "free":
+            center = np.zeros((n, 2))
+            material = np.zeros((n, len(MATERIAL_FIELDS)))
+            rows = np.tile(self._plain_row, (n, 1))
+        else:
             q, center, material, rows = self._place_objects(
                 rngs, q, movable, initial_force, draws
             )
@@ -371,13 +375,18 @@ class EpisodeSampler:
         center[:, 1] = (params.l_p * sin_p + params.l_d * sin_d) + distance * (
             sin * direction_x + cos * direction_y
         )
+        if not np.isfinite(center).all():  # as DiskObject refuses a centre
+            raise ValueError(
+                "the finger's closing path gives no place for the object at the "
+                f"drawn touch tensions {tension[~np.isfinite(center).all(axis=1)].tolist()} N "
+                "(its fingertip does not move with the tension there); change params "
+                "or object_ranges.touch_tension"
+            )
         return center
 
     def _object_rows(self, center: Array, material: Array) -> Array:
         """The kernel's parameter rows of the finger with these objects (``pack_plant_params``)."""
-        rows = np.tile(self._plain_row, (center.shape[0], 1))
-        for column, value in self._object_constants.items():
-            rows[:, column] = value
+        rows = np.tile(self._object_row, (center.shape[0], 1))
         rows[:, kernel.P_CENTER_X] = center[:, 0]
         rows[:, kernel.P_CENTER_Y] = center[:, 1]
         (

@@ -416,14 +416,54 @@ def observe_row(x, task, out, config, bounds, obs, i):
 
 
 @numba.njit(cache=True)
-def begin_episodes(x, p, task, keys, config, bounds, out, obs, indices):
-    """The envs ``indices`` just reset: measure them, start their energy balance, observe them.
+def begin_episodes(
+    indices,
+    q,
+    qdot,
+    force_reference,
+    target,
+    noise_key,
+    noise_phase,
+    start_phase,
+    x,
+    p,
+    status,
+    task,
+    keys,
+    config,
+    bounds,
+    applied,
+    out,
+    terms,
+    obs,
+):
+    """Start the episodes of the envs ``indices`` (row ``k`` of the starts for env ``indices[k]``).
 
-    One call for all the envs a reset starts (their states, references and
-    noise streams already written).
+    Writes each env's start state, references and noise stream, clears its
+    clock, flags, terms and action, then measures it, starts its energy
+    balance and observes it: one call for all the envs a reset starts (their
+    parameter rows ``p`` already written).
     """
     for k in range(indices.shape[0]):
         i = indices[k]
+        for j in range(x.shape[1]):
+            x[i, j] = 0.0
+        x[i, 0], x[i, 1] = q[k, 0], q[k, 1]
+        x[i, 2], x[i, 3] = qdot[k, 0], qdot[k, 1]
+        status[i] = kernel.STATUS_OK
+        for j in range(task.shape[1]):
+            task[i, j] = 0.0
+        task[i, S_PHASE] = start_phase
+        task[i, S_FORCE_REFERENCE] = force_reference[k]
+        task[i, S_TARGET] = target[k]
+        task[i, S_SINE_PHASE] = noise_phase[k]
+        keys[i] = noise_key[k]
+        for j in range(terms.shape[1]):
+            terms[i, j] = 0.0
+        for j in range(out.shape[1]):
+            out[i, j] = 0.0
+        for j in range(applied.shape[1]):
+            applied[i, j] = 0.0
         measure_one(x, p, task, keys, config, out, i)
         _begin_balance_one(x, p, task, out, config, i)
         observe_row(x, task, out, config, bounds, obs, i)
