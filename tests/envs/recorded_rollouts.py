@@ -7,10 +7,13 @@ machine: for each task, a vector env of :data:`NUM_ENVS` fingers seeded with
 tensions (short episodes, many resets) and slow ramps with jitter (touching,
 pressing, sliding). ``test_recorded_rollouts.py`` checks that today's code
 gives the same observations, rewards and ends, and joint angles within 1e-8
-rad. To record again (only with a deliberate change of behaviour):
+rad. The recording was made with
 
-    git -C . archive 687cf6a src | tar -x -C /tmp/base
+    mkdir -p /tmp/base && git archive 687cf6a src | tar -x -C /tmp/base
     PYTHONPATH=/tmp/base/src python tests/envs/recorded_rollouts.py
+
+(from the repository's root); only a deliberate change of behaviour records
+again, from the new code (``PYTHONPATH=src``).
 """
 
 from __future__ import annotations
