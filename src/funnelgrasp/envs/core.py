@@ -75,6 +75,12 @@ TERMINATION_REASONS = (
     "diverged",
 )
 _REASON = {name: code for code, name in enumerate(TERMINATION_REASONS)}
+# the columns and codes info_of reads on every single-env step, as plain names
+# (module attribute and dict lookups cost a tenth of the call there)
+_O_REASON, _O_FORCE = step_kernel.O_REASON, step_kernel.O_FORCE
+_S_STEPS, _S_PHASE = step_kernel.S_STEPS, step_kernel.S_PHASE
+_C_FINGERTIP_FORCE = kernel.C_FINGERTIP_FORCE
+_DIVERGED, _SUCCESS = _REASON["diverged"], _REASON["success"]
 _REASON_NAMES = np.array(TERMINATION_REASONS)  # fixed-width strings index fast
 _PHASE_NAMES = np.array(PHASES)
 _RESET_OPTIONS = ("q", "qdot", "object", "force_reference", "target")
@@ -527,7 +533,9 @@ class FingerBatch:
         return plant
 
     # ------------------------------------------------------------------- step
-    def advance(self, action: npt.ArrayLike, name: str = "action") -> None:
+    def advance(
+        self, action: npt.ArrayLike, name: str = "action", checked: bool = False
+    ) -> None:
         """Advance every env one control period (results in :attr:`out` and friends).
 
         Args:
@@ -535,13 +543,19 @@ class FingerBatch:
                 exactly (an array of the right size but another shape is
                 refused: reshaped, its numbers would go to the wrong envs).
             name: The argument's name in the caller, for the messages.
+            checked: Whether ``action`` is already a float64 array of that
+                shape (the single env's, checked against its own space: the
+                check is not made twice on every step).
 
         Raises:
             TypeError: On an action that is not an array of real numbers.
             ValueError: On an action of the wrong shape, or a NaN or infinite
                 value (the message names the envs whose rows hold one).
         """
-        action = check_array(name, action, self.applied_action.shape, self.action_unit)
+        if not checked:
+            action = check_array(
+                name, action, self.applied_action.shape, self.action_unit
+            )
         step = step_kernel.step_parallel if self._threaded else step_kernel.step_serial
         ok = step(
             action,
@@ -737,19 +751,19 @@ class FingerBatch:
         x = self.x[i].copy()
         out = self.out[i].tolist()
         state = self.task_state[i].tolist()
-        reason = int(out[step_kernel.O_REASON])
+        reason = int(out[_O_REASON])
         distance, impact, force, position, band, ctrl, success, failure = self.terms[
             i
         ].tolist()
         info: dict[str, Any] = {
             "q": x[0:2],
             "qdot": x[2:4],
-            "contact_force": out[kernel.C_FINGERTIP_FORCE],
-            "measured_contact_force": out[step_kernel.O_FORCE],
+            "contact_force": out[_C_FINGERTIP_FORCE],
+            "measured_contact_force": out[_O_FORCE],
             "object_position": float(x[4]),
-            "time": state[step_kernel.S_STEPS] * self.control_dt,
+            "time": state[_S_STEPS] * self.control_dt,
             "termination_reason": TERMINATION_REASONS[reason],
-            "diverged": reason == _REASON["diverged"],
+            "diverged": reason == _DIVERGED,
             "action": self.applied_action[i].copy(),
             "reward_distance": distance,
             "reward_impact": impact,
@@ -761,6 +775,6 @@ class FingerBatch:
             "reward_failure": failure,
         }
         if self.task != "free":
-            info["phase"] = PHASES[int(state[step_kernel.S_PHASE])]
-            info["is_success"] = reason == _REASON["success"]
+            info["phase"] = PHASES[int(state[_S_PHASE])]
+            info["is_success"] = reason == _SUCCESS
         return info

@@ -330,7 +330,7 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
         action = check_array(
             "action", action, self.action_space.shape, batch.action_unit
         )
-        batch.advance(action.reshape(1, -1))
+        batch.advance(action.reshape(1, -1), checked=True)
         out = batch.out[0]
         on_frame = batch.steps_of(0) % self._frame_every == 0
         if self.render_mode == "human" and on_frame:
