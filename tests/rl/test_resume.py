@@ -56,6 +56,24 @@ def _sac() -> TrainConfig:
     )
 
 
+def _train_argv(out, timesteps: int) -> list[str]:
+    """``funnelgrasp train`` of a short PPO run into ``out``; ``--hyperparams n_epochs=1`` last."""
+    return [
+        "train",
+        "--timesteps",
+        str(timesteps),
+        "--n-envs",
+        "4",
+        "--eval-episodes",
+        "2",
+        "--no-progress",
+        "--out",
+        str(out),
+        "--hyperparams",
+        "n_epochs=1",
+    ]
+
+
 def ctrl_c_at(steps: int) -> list:
     """An SB3 callback that presses Ctrl-C (a real SIGINT) once training reaches ``steps``."""
     from stable_baselines3.common.callbacks import BaseCallback
@@ -156,20 +174,7 @@ def test_a_folder_with_results_is_refused_unless_resumed_or_overwritten(
     out = tmp_path / "run"
     out.mkdir()
     (out / "notes.txt").write_text("mine")
-    argv = [
-        "train",
-        "--timesteps",
-        "1024",
-        "--n-envs",
-        "4",
-        "--eval-episodes",
-        "2",
-        "--no-progress",
-        "--out",
-        str(out),
-        "--hyperparams",
-        "n_epochs=1",
-    ]
+    argv = _train_argv(out, 1024)
     with pytest.raises(SystemExit) as exit_:
         main(argv)
     assert exit_.value.code == 2
@@ -253,20 +258,7 @@ def test_ctrl_c_on_the_command_line_is_one_line_and_status_130(
     pressed = functools.partial(train, callbacks=ctrl_c_at(600))
     monkeypatch.setattr(funnelgrasp.rl, "train", pressed)
     out = tmp_path / "run"
-    argv = [
-        "train",
-        "--timesteps",
-        "2048",
-        "--n-envs",
-        "4",
-        "--eval-episodes",
-        "2",
-        "--no-progress",
-        "--out",
-        str(out),
-        "--hyperparams",
-        "n_epochs=1",
-    ]
+    argv = _train_argv(out, 2048)
     assert main(argv) == 130
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
