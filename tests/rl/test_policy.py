@@ -59,7 +59,10 @@ def test_a_shipped_policy_loads_and_evaluates_deterministically(name, tmp_path) 
     assert policy.algo == algo
 
 
-def _short_run(tmp_path) -> Path:
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory) -> Path:
+    """One short PPO run, trained once for the module's tests (they only read it)."""
+    out = tmp_path_factory.mktemp("short_run")
     train(
         TrainConfig(
             "ppo",
@@ -71,19 +74,19 @@ def _short_run(tmp_path) -> Path:
             eval_episodes=2,
             progress=False,
         ),
-        tmp_path,
+        out,
     )
-    return tmp_path
+    return out
 
 
 def test_the_policy_maps_its_unit_action_onto_the_tension_bounds_and_holds_it(
-    tmp_path,
+    short_run,
 ) -> None:
     np.testing.assert_array_equal(
         rescale_action(np.array([-1.0, 0.0, 1.0, 3.0]), 0.0, 10.0), [0, 5, 10, 10]
     )
-    policy = SB3Policy.load(_short_run(tmp_path))
-    config = yaml.safe_load((tmp_path / "config.yaml").read_text())
+    policy = SB3Policy.load(short_run)
+    config = yaml.safe_load((short_run / "config.yaml").read_text())
     assert policy.hold == config["action_repeat"]
     rng = np.random.default_rng(0)
     actions = []
@@ -100,10 +103,10 @@ def test_the_policy_maps_its_unit_action_onto_the_tension_bounds_and_holds_it(
     assert first.shape == (1,)
 
 
-def test_the_policy_on_the_1_khz_env_does_what_its_training_env_did(tmp_path) -> None:
+def test_the_policy_on_the_1_khz_env_does_what_its_training_env_did(short_run) -> None:
     """Noise-free, the same seed: the same tension every 10 ms, the same observations."""
-    policy = SB3Policy.load(_short_run(tmp_path))
-    config = yaml.safe_load((tmp_path / "config.yaml").read_text())
+    policy = SB3Policy.load(short_run)
+    config = yaml.safe_load((short_run / "config.yaml").read_text())
     assert (policy.hold, config["tension_rate"]) == (10, 20.0)
     venv = make_vec_env(
         config["env_kwargs"],
@@ -137,8 +140,8 @@ def test_the_policy_on_the_1_khz_env_does_what_its_training_env_did(tmp_path) ->
     assert np.any(steps != 0)
 
 
-def test_a_model_of_the_wrong_algorithm_or_task_is_refused(tmp_path) -> None:
-    run = _short_run(tmp_path)
+def test_a_model_of_the_wrong_algorithm_or_task_is_refused(short_run, tmp_path) -> None:
+    run = short_run
     with pytest.raises(ValueError, match="trained with 'ppo', not 'sac'"):
         SB3Policy.load(run, algo="sac")
     with pytest.raises(ValueError, match="task must be the one the policy was trained"):
@@ -152,8 +155,10 @@ def test_a_model_of_the_wrong_algorithm_or_task_is_refused(tmp_path) -> None:
         SB3Policy.load(tmp_path / "nowhere")
 
 
-def test_evaluate_and_compare_run_a_trained_agent(tmp_path, capsys, mplcleanup) -> None:
-    run = str(_short_run(tmp_path / "run"))
+def test_evaluate_and_compare_run_a_trained_agent(
+    short_run, tmp_path, capsys, mplcleanup
+) -> None:
+    run = str(short_run)
     argv = [
         "evaluate",
         "--controller",
