@@ -20,6 +20,7 @@ pushes) and for that controller's overshoot, and is measured, not designed
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -114,8 +115,23 @@ def closing_speed_limit(
     """The largest normal closing speed whose impact peak stays under ``budget`` [m/s].
 
     The peak grows with the speed (:func:`impact_peak_force`); bisection to
-    0.1 % of the speed.
+    0.1 % of the speed. A pure function of its numbers, each limit is
+    computed once per process (every grasp controller asks for the same ones).
     """
+    arguments = (budget, stiffness, damping, effective_mass, exponent)
+    if all(isinstance(value, (int, float)) for value in arguments):
+        return _cached_speed_limit(*arguments)
+    return _speed_limit(*arguments)
+
+
+def _speed_limit(
+    budget: float,
+    stiffness: float,
+    damping: float,
+    effective_mass: float,
+    exponent: float,
+) -> float:
+    """:func:`closing_speed_limit`, computed."""
     budget = check_positive("budget", budget, "N")
     low, high = 0.0, 1.0
     while (
@@ -127,6 +143,9 @@ def closing_speed_limit(
         peak = impact_peak_force(middle, stiffness, damping, effective_mass, exponent)
         low, high = (middle, high) if peak < budget else (low, middle)
     return low
+
+
+_cached_speed_limit = functools.lru_cache(maxsize=4096)(_speed_limit)
 
 
 def close_speed(
