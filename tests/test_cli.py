@@ -34,8 +34,10 @@ def test_demo_writes_results_with_config_and_seed(tmp_path, capsys, mplcleanup):
 
 
 def test_demo_without_a_seed_draws_one_and_says_which(tmp_path, capsys, mplcleanup):
-    assert main(["demo", "--out", str(tmp_path), "--no-animation"]) == 0
+    status = main(["demo", "--out", str(tmp_path), "--no-animation"])
     summary = json.loads((tmp_path / "demo.json").read_text())
+    # the drawn object may be one the grasp fails on (about 1 in 50): exit 1 then
+    assert status == (0 if summary["success"] else 1)
     assert summary["seed_drawn"] is True
     assert f"funnelgrasp demo --seed {summary['seed']}" in capsys.readouterr().out
 
