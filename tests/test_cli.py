@@ -74,6 +74,7 @@ def test_bench_quick_writes_json(tmp_path):
     assert {row["controller"] for row in supervision["rows"]} == {
         "supervisor batched",
         "events batched",
+        "supervisor batched, 16 episodes",
         "supervisor one at a time",
     }
     for row in supervision["rows"]:

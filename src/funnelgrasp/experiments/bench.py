@@ -547,8 +547,9 @@ def format_closed_loop_report(report: dict[str, Any]) -> str:
 def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
     """Supervised episodes' env-steps per second, batched and one at a time, against Acrobot-v1.
 
-    The funnel supervisor and the event switcher batched, the supervisor one
-    episode at a time.
+    The funnel supervisor and the event switcher batched (an evaluation's
+    256 episodes at once, and a study's 2048 through the same 256 fingers),
+    the supervisor one episode at a time.
 
     The workload is an evaluation's: ``full``-task episodes with the default
     sensors from seeds 0, 1, …, each run to its end; an env-step is a step of
@@ -575,6 +576,7 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
     )
 
     episodes, single_episodes, repeats = (8, 1, 2) if quick else (BATCH_SIZE, 4, 3)
+    study = 2 * episodes if quick else 8 * BATCH_SIZE  # through `episodes` fingers
     controllers = ("supervisor", "events")
     acrobot = gym.make("Acrobot-v1")
     acrobot_steps = 2_000 if quick else 20_000
@@ -582,10 +584,14 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
         acrobot, _actions(acrobot.action_space, "random", acrobot_steps)
     )
 
-    def batched(name: str, count: int = episodes) -> Callable[[], int]:
+    def batched(
+        name: str, count: int = episodes, fingers: int | None = None
+    ) -> Callable[[], int]:
         def run() -> int:
             records = run_batch(
-                make_controller(name), make_env_batch("full", count), list(range(count))
+                make_controller(name),
+                make_env_batch("full", fingers or count),
+                list(range(count)),
             )
             return sum(round(r["duration"] / 1e-3) for r in records)
 
@@ -597,6 +603,11 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
         return sum(round(r["duration"] / 1e-3) for r in records)
 
     runs = {f"{name} batched": batched(name) for name in controllers}
+    # a study: many episodes through the same fingers (the last round's wait
+    # for its longest episode shared by more of them)
+    runs[f"supervisor batched, {study} episodes"] = batched(
+        "supervisor", study, episodes
+    )
     runs["supervisor one at a time"] = one_at_a_time
     for name in controllers:  # warm up (compile, build the controllers)
         batched(name, 2)()
@@ -622,6 +633,7 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
             "quick": quick,
             "task": "full",
             "episodes_batched": episodes,
+            "episodes_study": study,
             "episodes_one_at_a_time": single_episodes,
             "repeats": repeats,
             "acrobot_steps": acrobot_steps,
