@@ -25,7 +25,13 @@ from funnelgrasp.controllers.gains import scalar_gain
 from funnelgrasp.plant import FingerModel, FingerParams
 from funnelgrasp.sim.closed_loop import ACTION_MODES, Measurement
 
-__all__ = ["Feedback", "PIDController", "low_pass", "make_estimator"]
+__all__ = [
+    "Feedback",
+    "PIDController",
+    "clamp_integrator",
+    "low_pass",
+    "make_estimator",
+]
 
 Array = npt.NDArray[np.float64]
 
@@ -51,6 +57,15 @@ def low_pass(previous: Any, measured: Any, span: float, time_constant: float) ->
     runner groups its rows by span so that each gets the same rounding).
     """
     return previous + (1.0 - math.exp(-span / time_constant)) * (measured - previous)
+
+
+def clamp_integrator(integrator: Array, limit: float | Array) -> Array:
+    """``integrator`` ``(N, 2)`` scaled so that no entry exceeds ``limit`` [N·m] (its direction kept).
+
+    ``limit`` a number or one per row ``(N, 1)``.
+    """
+    peak = np.abs(integrator).max(axis=-1, keepdims=True)
+    return integrator * np.minimum(1.0, limit / np.maximum(peak, 1e-300))
 
 
 def make_estimator(
@@ -213,10 +228,7 @@ class PIDController(abc.ABC):
 
         In tendon mode it must stay along ``J_aᵀ``.
         """
-        peak = np.abs(integrator).max(axis=-1, keepdims=True)
-        return integrator * np.minimum(
-            1.0, self.integrator_limit / np.maximum(peak, 1e-300)
-        )
+        return clamp_integrator(integrator, self.integrator_limit)
 
     def observe(self, observation: npt.ArrayLike) -> None:
         """The env's whole observation at this sample, before :meth:`update`.

@@ -37,7 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 from funnelgrasp.controllers.approach import GraspApproachController, approach_law
-from funnelgrasp.controllers.base import Feedback, low_pass
+from funnelgrasp.controllers.base import Feedback, clamp_integrator, low_pass
 from funnelgrasp.controllers.estimators import (
     NonlinearObserver,
     measured_contact_torque,
@@ -215,9 +215,6 @@ class _EstimatorRow:
     def touch_point(self) -> Array | None:
         return self.batch.touch_point_of(self.i)
 
-    def reset(self) -> None:  # the batch resets all episodes at once
-        pass
-
 
 @dataclass
 class _Gains:
@@ -312,6 +309,9 @@ class ControllerBank:
         self.model = plan.model
         built = {kind: _build(plan, kind) for kind in KINDS}
         self.gains = [_gains_of(built[kind], kind) for kind in KINDS]
+        # per kind: its integrator's clamp [N·m], and whether it filters the force
+        self._integrator_limit = np.array([g.integrator_limit for g in self.gains])
+        self._filters = np.array([g.force_time_constant > 0 for g in self.gains])
         self._observer = built["preshape"].estimator
         self.tendon = built["preshape"].tendon
         self.n = n
@@ -375,20 +375,14 @@ class ControllerBank:
         self.last_t[rows] = t
         self.started_at[rows] = t
         force = measured_force.astype(np.float64)
-        filtered = np.array(
-            [
-                p >= 0 and self.gains[p].force_time_constant > 0
-                for p in previous.tolist()
-            ],
-            dtype=bool,
-        )
+        filtered = carried & self._filters[previous]
         force[filtered] = self.force[rows[filtered]]  # the filtered force carries over
         self.force[rows] = force
         # the tendon's integrator carries the tension held
         if carried.any():
             held = self.tendon.unclipped_tension(held_torque[carried])
             spring = self.tendon.unclipped_tension(self.model.spring_torque(q[carried]))
-            self.integrator[rows[carried]] = self._clamp(
+            self.integrator[rows[carried]] = clamp_integrator(
                 self.tendon.torque(held - spring), gains.integrator_limit
             )
         self.mode[rows] = kind
@@ -414,11 +408,6 @@ class ControllerBank:
             self.displacement_start[rows] = slide_travel(
                 self.model, q, anchor, gains.slide_direction
             )
-
-    @staticmethod
-    def _clamp(integrator: Array, limit: float) -> Array:
-        peak = np.abs(integrator).max(axis=-1, keepdims=True)
-        return integrator * np.minimum(1.0, limit / np.maximum(peak, 1e-300))
 
     def update(
         self, rows: npt.NDArray[np.intp], t: Array, q: Array, measured_force: Array
@@ -462,9 +451,8 @@ class ControllerBank:
         tension = self.tendon.tension(design)
         increment = self.tendon.guard_increment(span[:, None] * rate, unclipped)
         self.torque[rows] = self.tendon.torque(tension)
-        limits = np.array([self.gains[k].integrator_limit for k in modes.tolist()])
-        self.integrator[rows] = self._clamp(
-            self.integrator[rows] + increment, limits[:, None]
+        self.integrator[rows] = clamp_integrator(
+            self.integrator[rows] + increment, self._integrator_limit[modes, None]
         )
         return tension
 
@@ -801,6 +789,7 @@ class _BatchRun:
         self.episode = np.zeros(n, dtype=np.int64)  # the index into seeds each runs
         self.steps = np.zeros(n, dtype=np.int64)  # each episode's steps so far
         self.active = np.full(n, -1)  # index into names
+        self._mode_names = np.array([*self.names, ""])
         self.candidate = np.full(n, -1)
         self.candidate_since = np.zeros(n)
         self.touch_points: list[Array | None] = [None] * n
@@ -934,7 +923,7 @@ class _BatchRun:
             stays = own[rows, active]
             higher = np.any(entering & (self._funnel_index > active[:, None]), axis=-1)
             return running & (wake | ~stays | higher | (self.candidate >= 0))
-        mode = np.array([*self.names, ""])[active]  # -1: the last, ""
+        mode = self._mode_names[active]  # -1: the last, ""
         wake |= (mode == "preshape") & (t >= policy.controllers.preshape_time)
         if isinstance(policy, TimedSwitching):
             wake |= (mode == "close") & (t >= policy.stabilize_at)
