@@ -4,26 +4,21 @@
 baseline ``N`` at a time: one :class:`~funnelgrasp.envs.core.FingerBatch` of
 ``N`` fingers, one :class:`BatchEstimator` forming every episode's estimate
 ``ξ̂``, one :class:`ControllerBank` holding every episode's controller state
-(the grasp's five control laws, the functions the controller classes call,
-as array operations over the episodes that run each), and the switching
-rules decided where they may fire. Each finger runs one episode after
-another on its own clock: when an episode ends, its finger is reset with the
-next seed, so the batch stays full until the seeds run out.
+(the grasp's five control laws), and the switching rules decided where they
+may fire. Each finger runs one episode after another on its own clock: when
+an episode ends, its finger is reset with the next seed, so the batch stays
+full until the seeds run out.
 
-The rules are the policies' own: the domains' containment of every estimate
-is computed as arrays, and for the few episodes where a rule may fire (a
-domain left, a higher one entered, a dwell counting, a timetable or an event
-due) the policy's own :meth:`~.policy.SwitchingPolicy._decide` is asked, with
-that episode's state lent to it.
+The per-step work is compiled (:mod:`.batch_kernel`): the controllers' laws
+and the estimate row by row, each with the arithmetic the single path
+gives its episode alone, and the funnel rule's containment tests and dwell.
+The rules are the policies' own: for the few episodes where a rule may
+switch (a domain left, a dwell over, a timetable or an event due) the
+policy's own :meth:`~.policy.SwitchingPolicy._decide` is asked, with that
+episode's state lent to it.
 
-Every episode's record is the one it gets alone
-(``tests/supervisors/test_batch.py``, episode by episode, bit for bit). Where
-the single path computes in Python's arithmetic on a float (the minimum-jerk
-share, the filters' gains) the batch does too, row by row or per group of
-rows that share a value: numpy's power and exponential of an array round
-otherwise in the last bit. Its matrix products of one row and of ``N`` rows
-may also round apart in the last bit (numpy takes other kernels); on every
-case tested that stays inside the float32 action.
+Every episode's record is the one it gets alone (``tests/test_batch.py``,
+episode by episode, bit for bit).
 """
 
 from __future__ import annotations
@@ -36,28 +31,28 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from funnelgrasp.controllers.approach import GraspApproachController, approach_law
-from funnelgrasp.controllers.base import Feedback, clamp_integrator, low_pass
+from funnelgrasp.controllers.actuation import TendonActuation
+from funnelgrasp.controllers.approach import GraspApproachController
+from funnelgrasp.controllers.base import clamp_integrator
 from funnelgrasp.controllers.estimators import (
+    OBSERVER_DT,
     NonlinearObserver,
     measured_contact_torque,
 )
 from funnelgrasp.controllers.force import (
     ContactForceController,
-    force_law,
-    ramp_toward,
 )
 from funnelgrasp.controllers.grasp import GraspControllers
 from funnelgrasp.controllers.manipulation import (
     ManipulationController,
-    manipulation_law,
     slide_travel,
 )
-from funnelgrasp.controllers.reference import RampReference, minimum_jerk_share
 from funnelgrasp.envs.core import FingerBatch
 from funnelgrasp.envs.pushes import PushConfig, PushSchedule
+from funnelgrasp.experiments import batch_kernel
 from funnelgrasp.experiments.episode import STEADY_WINDOW, episode_record
-from funnelgrasp.funnels.estimate import FEATURES, GraspEstimator, complete
+from funnelgrasp.funnels.estimate import FEATURES, GraspEstimator
+from funnelgrasp.plant import FingerModel
 from funnelgrasp.sim.closed_loop import Measurement
 from funnelgrasp.supervisors.baselines import (
     ApproachOnly,
@@ -98,7 +93,8 @@ _FORCE, _CONFIRMED, _MANIPULATING = (
 class BatchEstimator:
     """:class:`~funnelgrasp.funnels.estimate.GraspEstimator` for ``N`` episodes at once.
 
-    The same filters and features, each episode on its own clock; the
+    The same filters and features, each episode on its own clock
+    (:func:`.batch_kernel.estimate_step`); the
     look-back of ``confirm_touch`` keeps, per episode, the newest free sample
     and its age instead of the history (the newest sample at most
     ``history − 1`` samples old whose filtered force is free is what the
@@ -120,6 +116,7 @@ class BatchEstimator:
         self._free_age = np.full(n, np.inf)
         self._t = np.full(n, np.nan)  # NaN: the episode's first sample is next
         self.estimate = np.zeros((n, len(FEATURES)))
+        self._model = pack_model(single.model, single.tendon)
 
     def reset(self, rows: npt.NDArray[np.intp]) -> None:
         """Forget the episodes of ``rows`` (``GraspEstimator.reset``)."""
@@ -136,56 +133,38 @@ class BatchEstimator:
         (an episode's first sample reads speed 0: no controller runs yet).
         """
         single = self.single
-        q = obs[:, OBS_Q]
-        measured = obs[:, OBS_FORCE]
-        first = np.isnan(self._t)
-        speed = np.where(first, 0.0, np.linalg.norm(velocity, axis=-1))
-        self.force[first], self.speed[first] = measured[first], speed[first]
-        span = t - self._t
-        for value in np.unique(span[~first]).tolist():  # the rows sharing a span
-            rows = ~first & (span == value)
-            self.force[rows] = low_pass(
-                self.force[rows], measured[rows], value, single.force_time_constant
-            )
-            self.speed[rows] = low_pass(
-                self.speed[rows], speed[rows], value, single.speed_time_constant
-            )
-        self._t = t.copy()
-        free = self.force <= single.touch_force
-        self._free_q[free] = q[free]
-        self._free_age = np.where(free, 0.0, self._free_age + 1.0)
-        rest_tension, off_path = single.pose_features(q)
-        touched = ~np.isnan(self.touch_point[:, 0])
-        travel = np.zeros(self.n)
-        if touched.any():
-            travel[touched] = slide_travel(
-                single.model,
-                q[touched],
-                self.touch_point[touched],
-                single.slide_direction,
-            )
         if obs.shape[1] > OBS_MANIPULATING:
-            manipulating = obs[:, OBS_MANIPULATING]
-            past_approach = (
-                np.maximum(obs[:, OBS_PHASE + 1], obs[:, OBS_PHASE + 2]) > 0.5
-            ).astype(np.float64)
-        else:
-            manipulating = past_approach = np.zeros(self.n)
-        self.estimate = complete(
-            np.stack(
+            flags = np.stack(
                 [
-                    rest_tension,
-                    off_path,
-                    self.speed,
-                    self.force,
-                    travel,
-                    obs[:, OBS_FORCE_REFERENCE],
-                    obs[:, OBS_TARGET],
-                    manipulating,
-                    past_approach,
+                    obs[:, OBS_MANIPULATING],
+                    np.maximum(obs[:, OBS_PHASE + 1], obs[:, OBS_PHASE + 2]) > 0.5,
                 ],
                 axis=-1,
-            )
+            ).astype(np.float64)
+        else:
+            flags = np.zeros((self.n, 2))
+        self.estimate = np.empty((self.n, len(FEATURES)))  # the rules may keep the last
+        batch_kernel.estimate_step(
+            np.ascontiguousarray(t, dtype=np.float64),
+            np.ascontiguousarray(obs[:, OBS_Q], dtype=np.float64),
+            np.ascontiguousarray(obs[:, OBS_FORCE], dtype=np.float64),
+            np.ascontiguousarray(velocity, dtype=np.float64),
+            flags,
+            np.ascontiguousarray(
+                obs[:, [OBS_FORCE_REFERENCE, OBS_TARGET]], dtype=np.float64
+            ),
+            self._t,
+            self.force,
+            self.speed,
+            self.touch_point,
+            self._free_q,
+            self._free_age,
+            self._model,
+            single.slide_direction,
+            single.force_time_constant,
+            single.speed_time_constant,
+            single.touch_force,
+            self.estimate,
         )
         return self.estimate
 
@@ -236,7 +215,6 @@ class _Gains:
     K_band_i: float = 0.0
     guard_band: tuple[float, float] = (0.0, 0.0)
     slide_direction: Array | None = None
-    template: Any = None  # the controller itself (the manipulation's law reads it)
 
 
 def _gains_of(controller: Any, kind: str) -> _Gains:
@@ -283,10 +261,62 @@ def _gains_of(controller: Any, kind: str) -> _Gains:
             K_band_i=controller.K_band_i,
             guard_band=controller.guard_band,
             slide_direction=controller.slide_direction,
-            template=controller,
             **common,
         )
     raise ValueError(f"no batched law for {type(controller).__name__}")
+
+
+def _pack_gains(gains: _Gains) -> Array:
+    """One kind's settings as :mod:`.batch_kernel`'s gains row (NaN: a setting that is ``None``)."""
+    row = np.zeros(batch_kernel.N_GAINS)
+    row[batch_kernel.G_K_P : batch_kernel.G_K_P + 2] = gains.K_p
+    row[batch_kernel.G_K_D : batch_kernel.G_K_D + 2] = gains.K_d
+    row[batch_kernel.G_K_I : batch_kernel.G_K_I + 2] = gains.K_i
+    if gains.target is not None:
+        row[batch_kernel.G_TARGET : batch_kernel.G_TARGET + 2] = gains.target
+    if gains.slide_direction is not None:
+        row[batch_kernel.G_SLIDE : batch_kernel.G_SLIDE + 2] = gains.slide_direction
+    raising, lowering = gains.rates
+    row[batch_kernel.G_INTEGRATOR_LIMIT] = gains.integrator_limit
+    row[batch_kernel.G_FORCE_TIME_CONSTANT] = gains.force_time_constant
+    row[batch_kernel.G_DURATION] = gains.duration
+    row[batch_kernel.G_SPEED] = np.nan if gains.speed is None else gains.speed
+    row[batch_kernel.G_RAISING] = np.nan if raising is None else raising
+    row[batch_kernel.G_LOWERING] = np.nan if lowering is None else lowering
+    row[batch_kernel.G_K_SP] = gains.K_sp
+    row[batch_kernel.G_K_SI] = gains.K_si
+    row[batch_kernel.G_K_BAND] = gains.K_band
+    row[batch_kernel.G_K_BAND_I] = gains.K_band_i
+    row[batch_kernel.G_GUARD_LOW], row[batch_kernel.G_GUARD_HIGH] = gains.guard_band
+    row[batch_kernel.G_LAW] = _LAW_OF[gains.kind]
+    return row
+
+
+#: each kind's law in :func:`.batch_kernel.controllers_step`
+_LAW_OF = {
+    "preshape": batch_kernel.LAW_APPROACH,
+    "close": batch_kernel.LAW_APPROACH,
+    "hold": batch_kernel.LAW_FORCE,
+    "stabilize": batch_kernel.LAW_FORCE,
+    "manipulate": batch_kernel.LAW_MANIPULATE,
+}
+
+
+def pack_model(model: FingerModel, tendon: TendonActuation) -> Array:
+    """The finger's constants :mod:`.batch_kernel`'s laws read."""
+    p = model.params
+    row = np.zeros(batch_kernel.N_MODEL)
+    row[batch_kernel.M_L_P], row[batch_kernel.M_L_D] = p.l_p, p.l_d
+    row[batch_kernel.M_K_P : batch_kernel.M_K_P + 2] = p.stiffness
+    row[batch_kernel.M_REST_P : batch_kernel.M_REST_P + 2] = p.q_rest
+    row[batch_kernel.M_TENDON_P : batch_kernel.M_TENDON_P + 2] = tendon.jacobian
+    row[batch_kernel.M_DIRECTION_P : batch_kernel.M_DIRECTION_P + 2] = tendon._direction
+    row[batch_kernel.M_TENSION_MAX] = tendon.tension_max
+    row[batch_kernel.M_CONTACT_FAR] = p.l_d  # the paper's a_d: the fingertip
+    path = tendon.rest_path
+    row[batch_kernel.M_PATH_P : batch_kernel.M_PATH_P + 2] = path
+    row[batch_kernel.M_PATH_SQUARED] = float(path @ path)
+    return row
 
 
 class ControllerBank:
@@ -296,7 +326,8 @@ class ControllerBank:
     kind for some episodes exactly as :meth:`SwitchingPolicy.switch` starts a
     controller (reset at the measurement, then the bumpless take-over from the
     one that ran), and :meth:`update` is :meth:`PIDController.update` for
-    every running episode, each with its kind's law.
+    every running episode, each with its kind's law
+    (:func:`.batch_kernel.controllers_step`).
 
     Args:
         plan: The grasp's controllers.
@@ -314,6 +345,8 @@ class ControllerBank:
         self._filters = np.array([g.force_time_constant > 0 for g in self.gains])
         self._observer = built["preshape"].estimator
         self.tendon = built["preshape"].tendon
+        self._packed_gains = np.array([_pack_gains(g) for g in self.gains])
+        self._packed_model = pack_model(self.model, self.tendon)
         self.n = n
         self.mode = np.full(n, -1)
         self.observer = np.zeros((n, 4))  # x̂₁, x̂₂
@@ -413,154 +446,39 @@ class ControllerBank:
         self, rows: npt.NDArray[np.intp], t: Array, q: Array, measured_force: Array
     ) -> Array:
         """The tension ``(len(rows),)`` [N] for episodes ``rows`` at their times ``t``."""
-        model = self.model
-        span = t - self.last_t[rows]
-        # the observer, over each episode's last period, with what acted then
-        # (the episodes that share a span at once: one step size for them)
-        for value in np.unique(span[span > 0.0]).tolist():
-            same = span == value
-            moved = rows[same]
-            state = self.observer[moved]
-            self._observer.integrate(
-                state,
-                np.ascontiguousarray(self.last_q[moved]),
-                np.ascontiguousarray(q[same]),
-                np.ascontiguousarray(self.torque[moved] + self.contact_torque[moved]),
-                value,
-            )
-            self.observer[moved] = state
-        self.last_q[rows] = q
-        velocity = self.observer[rows, 2:4]
-        self.contact_torque[rows] = measured_contact_torque(model, q, measured_force)
-        feedback = np.zeros((rows.size, 2))
-        rate = np.zeros((rows.size, 2))
-        modes = self.mode[rows]
-        for kind, gains in enumerate(self.gains):
-            mine = np.flatnonzero(modes == kind)
-            if mine.size == 0:
-                continue
-            force = measured_force[mine]
-            if gains.kind in _READS_FORCE:  # through its filter (``_filtered_force``)
-                force = self._filtered(gains, rows[mine], span[mine], force)
-            feedback[mine], rate[mine] = _LAWS[gains.kind](
-                self, gains, rows[mine], t[mine], q[mine], force, velocity[mine]
-            )
-        design = model.spring_torque(q) + feedback + self.integrator[rows]
-        self.last_t[rows] = t
-        unclipped = self.tendon.unclipped_tension(design)
-        tension = self.tendon.tension(design)
-        increment = self.tendon.guard_increment(span[:, None] * rate, unclipped)
-        self.torque[rows] = self.tendon.torque(tension)
-        self.integrator[rows] = clamp_integrator(
-            self.integrator[rows] + increment, self._integrator_limit[modes, None]
+        tension = np.empty(rows.size)
+        observer = self._observer
+        batch_kernel.controllers_step(
+            np.ascontiguousarray(rows, dtype=np.intp),
+            np.ascontiguousarray(t, dtype=np.float64),
+            np.ascontiguousarray(q, dtype=np.float64),
+            np.ascontiguousarray(measured_force, dtype=np.float64),
+            self.mode,
+            self.observer,
+            self.last_q,
+            self.last_t,
+            self.torque,
+            self.contact_torque,
+            self.force,
+            self.integrator,
+            self.started_at,
+            self.q_start,
+            self.force_reference,
+            self.force_start,
+            self.target,
+            self.anchor,
+            self.displacement_start,
+            self._packed_gains,
+            self._packed_model,
+            observer._p,
+            observer.K_od,
+            observer.K_op,
+            OBSERVER_DT,
+            3.0,  # the minimum-jerk share's powers, unseen by the compiler
+            2.0,
+            tension,
         )
         return tension
-
-    def _filtered(
-        self, gains: _Gains, rows: npt.NDArray[np.intp], span: Array, measured: Array
-    ) -> Array:
-        """The force filtered over each row's ``span`` (the rows that share one at once)."""
-        if gains.force_time_constant > 0:
-            force = self.force[rows]
-            for value in np.unique(span).tolist():
-                same = span == value
-                force[same] = low_pass(
-                    force[same], measured[same], value, gains.force_time_constant
-                )
-        else:
-            force = measured
-        self.force[rows] = force
-        return force
-
-
-def _approach_law(
-    bank: ControllerBank,
-    gains: _Gains,
-    rows: npt.NDArray[np.intp],
-    t: Array,
-    q: Array,
-    force: Array,
-    velocity: Array,
-) -> Feedback:
-    """:class:`GraspApproachController`'s feedback."""
-    start = bank.q_start[rows]
-    t0 = bank.started_at[rows]
-    if gains.speed is not None:
-        q_ref = RampReference(start, gains.target, gains.speed, t0[:, None])(
-            t[:, None]
-        )[0]
-    else:
-        q_ref = _minimum_jerk(start, gains.target, gains.duration, t - t0)
-    return approach_law(q - q_ref, velocity, gains.K_p, gains.K_d, gains.K_i)
-
-
-def _minimum_jerk(start: Array, goal: Array, duration: float, elapsed: Array) -> Array:
-    """:class:`MinimumJerkReference`'s position ``elapsed`` [s] into each row's move.
-
-    The share of the path is the class's own scalar arithmetic, row by row
-    (:func:`~funnelgrasp.controllers.reference.minimum_jerk_share`).
-    """
-    share = np.array([minimum_jerk_share(e, duration) for e in elapsed.tolist()])
-    if start.ndim > 1:
-        share = share[:, None]
-    return start + share * (np.asarray(goal) - start)
-
-
-def _force_law(
-    bank: ControllerBank,
-    gains: _Gains,
-    rows: npt.NDArray[np.intp],
-    t: Array,
-    q: Array,
-    force: Array,
-    velocity: Array,
-) -> Feedback:
-    """:class:`ContactForceController`'s feedback (tendon mode)."""
-    reference = bank.force_reference[rows]
-    if gains.rates != (None, None):
-        elapsed = np.maximum(t - bank.started_at[rows], 0.0)
-        reference = ramp_toward(bank.force_start[rows], reference, elapsed, gains.rates)
-    feedback, _ = force_law(
-        bank.model, q, force - reference, velocity, gains.K_p, gains.K_d, gains.K_i
-    )
-    return feedback
-
-
-def _manipulation_law(
-    bank: ControllerBank,
-    gains: _Gains,
-    rows: npt.NDArray[np.intp],
-    t: Array,
-    q: Array,
-    force: Array,
-    velocity: Array,
-) -> Feedback:
-    """:class:`ManipulationController`'s feedback."""
-    displacement = slide_travel(bank.model, q, bank.anchor[rows], gains.slide_direction)
-    target = bank.target[rows]
-    if gains.duration > 0:
-        reference = _minimum_jerk(
-            bank.displacement_start[rows],
-            target,
-            gains.duration,
-            t - bank.started_at[rows],
-        )
-    else:
-        reference = target
-    return manipulation_law(
-        gains.template, q, displacement - reference, force, velocity
-    )
-
-
-#: the kinds whose law reads the measured force (through a filter of their own)
-_READS_FORCE = ("hold", "stabilize", "manipulate")
-_LAWS: dict[str, Callable[..., Feedback]] = {
-    "preshape": _approach_law,
-    "close": _approach_law,
-    "hold": _force_law,
-    "stabilize": _force_law,
-    "manipulate": _manipulation_law,
-}
 
 
 def batchable(policy: Any) -> bool:
@@ -617,8 +535,6 @@ def _build(plan: GraspControllers, kind: str) -> Any:
 def _same(a: _Gains, b: _Gains) -> bool:
     """Two controllers' settings are the same (arrays by value)."""
     for name in vars(a):
-        if name == "template":  # its settings are the fields
-            continue
         x, y = getattr(a, name), getattr(b, name)
         if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
             if x is None or y is None or not np.array_equal(x, y):
@@ -779,6 +695,7 @@ class _BatchRun:
             self.names = [f.name for f in self.supervisor.funnels]
             self.kinds = [KINDS.index(FUNNEL_KINDS[name]) for name in self.names]
             self.shrunk = _shrunk_domains(self.supervisor)
+            self.margins = _margins(self.supervisor)
             self._funnel_index = np.arange(len(self.names))
         else:
             self.names = list(KINDS)
@@ -792,6 +709,7 @@ class _BatchRun:
         self._mode_names = np.array([*self.names, ""])
         self.candidate = np.full(n, -1)
         self.candidate_since = np.zeros(n)
+        self._wake_rows = np.zeros(n, dtype=bool)
         self.touch_points: list[Array | None] = [None] * n
         self.switches: list[list[Switch]] = [[] for _ in range(n)]
         self.running = np.ones(n, dtype=bool)
@@ -903,26 +821,35 @@ class _BatchRun:
 
         A superset (:meth:`_decide` asks the rule itself): an episode's first
         sample; for the funnels, wherever the active domain does not hold the
-        estimate, a higher one holds it with the entry band, or a dwell counts;
-        for the baselines, wherever a timetable's time or an event's threshold
-        is passed.
+        estimate or a higher one has held it for the dwell
+        (:func:`.batch_kernel.funnel_wake`, which counts the dwell as the rule
+        does); for the baselines, wherever a timetable's time or an event's
+        threshold is passed.
         """
         running, active = self.running, self.active
         wake = self.steps == 0
         policy = self.policy
         if self.supervisor is not None:
             own_low, own_high, entry_low, entry_high = self.shrunk
-            estimate = estimate[:, None, :]
-            own = np.all(
-                (estimate >= own_low[active]) & (estimate <= own_high[active]), -1
+            batch_kernel.funnel_wake(
+                estimate,
+                active,
+                running,
+                wake,
+                t,
+                own_low,
+                own_high,
+                entry_low,
+                entry_high,
+                self.margins,
+                self.supervisor._scale,
+                float(self.supervisor.entry_band),
+                float(self.supervisor.dwell),
+                self.candidate,
+                self.candidate_since,
+                self._wake_rows,
             )
-            entering = own & np.all(
-                (estimate >= entry_low[active]) & (estimate <= entry_high[active]), -1
-            )
-            rows = np.arange(active.size)
-            stays = own[rows, active]
-            higher = np.any(entering & (self._funnel_index > active[:, None]), axis=-1)
-            return running & (wake | ~stays | higher | (self.candidate >= 0))
+            return self._wake_rows
         mode = self._mode_names[active]  # -1: the last, ""
         wake |= (mode == "preshape") & (t >= policy.controllers.preshape_time)
         if isinstance(policy, TimedSwitching):
@@ -1013,3 +940,17 @@ def _shrunk_domains(policy: FunnelSupervisor) -> tuple[Array, Array, Array, Arra
             np.array([[high for _, high in row] for row in pairs]),
         ]
     return tuple(tables)
+
+
+def _margins(policy: FunnelSupervisor) -> Array:
+    """``(funnels, funnels, 11)``: funnel ``k``'s margin while ``a`` runs (``violation``'s)."""
+    count = len(policy.funnels)
+    running = policy._index
+    try:
+        table = []
+        for active in range(count):
+            policy._index = active
+            table.append([policy._margin_of(k) for k in range(count)])
+    finally:
+        policy._index = running
+    return np.array(table, dtype=np.float64)
