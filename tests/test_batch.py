@@ -9,6 +9,7 @@ and every metric equal, bit for bit.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,7 +28,9 @@ from funnelgrasp.experiments.evaluate import (
 from funnelgrasp.supervisors import FunnelSupervisor
 
 
-def _one_at_a_time(controller: str, task: str, seeds: list[int], **condition):
+def _one_at_a_time(
+    controller: str, task: str, seeds: list[int], model: str | None = None, **condition
+):
     noise = condition.get("noise_scale", 1.0)
     env = make_env(
         task,
@@ -35,7 +38,7 @@ def _one_at_a_time(controller: str, task: str, seeds: list[int], **condition):
         condition.get("pushes", False),
         OBJECTS[condition.get("objects", "training")],
     )
-    policy = make_controller(controller, None, noise)
+    policy = make_controller(controller, model, noise)
     return [run_episode(env, policy, seed) for seed in seeds]
 
 
@@ -44,6 +47,7 @@ def _batched(
     task: str,
     seeds: list[int],
     fingers: int | None = None,
+    model: str | None = None,
     **condition,
 ):
     noise = condition.get("noise_scale", 1.0)
@@ -53,7 +57,7 @@ def _batched(
         noise,
         OBJECTS[condition.get("objects", "training")],
     )
-    policy = make_controller(controller, None, noise)
+    policy = make_controller(controller, model, noise)
     pushes = PushConfig() if condition.get("pushes", False) else None
     return run_batch(policy, batch, seeds, pushes=pushes)
 
@@ -90,6 +94,32 @@ def test_a_batch_gives_each_episode_its_one_at_a_time_record(
         reasons = [s["reason"] for r in single for s in r["switches"]]
         assert any(reason.startswith("left") for reason in reasons), reasons
         assert not all(r["success"] for r in single)
+
+
+POLICIES = Path(__file__).resolve().parents[1] / "policies"
+AGENT_CASES = [
+    ("ppo", "full", {}),
+    ("sac", "full", {"pushes": True}),
+    ("ppo", "approach", {"noise_scale": 10.0}),
+    ("sac", "approach", {"objects": "outside"}),
+]
+
+
+@pytest.mark.parametrize(("controller", "task", "condition"), AGENT_CASES)
+def test_a_batch_gives_each_agent_episode_its_one_at_a_time_record(
+    controller: str, task: str, condition: dict
+) -> None:
+    """The shipped agents (rate agents acting every 10 steps) batched: the same records."""
+    pytest.importorskip("stable_baselines3")
+    model = str(POLICIES / f"{controller}-{task}" / "best_model.zip")
+    seeds = SEEDS[:4]
+    single = _one_at_a_time(controller, task, seeds, model, **condition)
+    for fingers in (len(seeds), 3):
+        batched = _batched(controller, task, seeds, fingers, model, **condition)
+        for expected, got in zip(single, batched, strict=True):
+            assert got == expected, f"seed {expected['seed']} with {fingers} fingers"
+    # not trivial: the agents act (the episodes differ in length and outcome)
+    assert len({r["duration"] for r in single}) > 1
 
 
 def test_evaluate_episodes_batches_and_keeps_seed_order_across_chunks() -> None:

@@ -222,3 +222,20 @@ def test_evaluate_and_compare_run_a_trained_agent(
     for name in ("compare.md", "compare.png", "learning_curves.png"):
         assert (tmp_path / "c" / name).stat().st_size > 0
     assert "| supervisor |" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("agent", ["ppo-full/best_model", "sac-full/best_model"])
+def test_the_agents_rows_act_as_sb3s_predict_of_one_observation(agent) -> None:
+    """``unit_actions`` asks each row alone: SB3's ``predict`` of that observation, bit for bit.
+
+    (A batch through ``predict`` rounds apart in the last float32 bit on some
+    rows: the reason each row is asked alone.)
+    """
+    policy = SB3Policy.load(POLICIES / f"{agent}.zip")
+    rng = np.random.default_rng(5)
+    rows = rng.normal(size=(64, policy.model.observation_space.shape[0]))
+    rows = rows.astype(np.float32) * 2.0
+    one_by_one = np.array(
+        [policy.model.predict(row, deterministic=True)[0] for row in rows]
+    )
+    np.testing.assert_array_equal(policy.unit_actions(rows), one_by_one)

@@ -23,7 +23,9 @@ episode by episode, bit for bit).
 
 from __future__ import annotations
 
+import copy
 import math
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -481,14 +483,82 @@ class ControllerBank:
         return tension
 
 
+def _is_agent(policy: Any) -> bool:
+    """Whether ``policy`` is a trained agent (:class:`~funnelgrasp.rl.policy.SB3Policy`).
+
+    Asked without importing the agents' module (and SB3 and torch with it):
+    an agent exists only once it is imported.
+    """
+    module = sys.modules.get("funnelgrasp.rl.policy")
+    return module is not None and type(policy) is module.SB3Policy
+
+
+class AgentBank:
+    """A trained agent for ``N`` episodes: each one's held action and commanded tension.
+
+    :meth:`act` is :meth:`SB3Policy.predict` of every running episode: the
+    action held for ``hold`` steps, then a new one from the observation (the
+    commanded tension appended for a rate agent, normalised), each row asked
+    of the model on its own (:meth:`SB3Policy.unit_actions`: the numbers
+    SB3's ``predict`` gives one observation).
+
+    Args:
+        policy: The agent (its model, statistics and bounds are read).
+        n: Episodes.
+    """
+
+    def __init__(self, policy: Any, n: int) -> None:
+        """Allocate; every episode starts without an action."""
+        self.policy = policy
+        self.held = np.zeros(n, dtype=np.float32)  # the action held [N]
+        self.since = np.zeros(n, dtype=np.int64)  # steps it acted (0: none yet)
+        self.rate = None
+        if policy.rate is not None:  # each episode's integrator, the agent's settings
+            self.rate = copy.copy(policy.rate)
+            self.rate.tension = np.full(n, policy.rate.low)
+
+    def reset(self, rows: npt.NDArray[np.intp]) -> None:
+        """New episodes in ``rows`` (``predict``'s ``episode_start``)."""
+        self.since[rows] = 0
+        if self.rate is not None:
+            self.rate.reset(rows)
+
+    def act(self, rows: npt.NDArray[np.intp], obs: Array) -> npt.NDArray[np.float32]:
+        """The tensions ``(len(rows),)`` [N] of episodes ``rows`` for their observations ``obs``."""
+        from funnelgrasp.envs.sb3 import rescale_action  # SB3's: loaded with the agent
+
+        policy = self.policy
+        since = self.since[rows]
+        holds = (since > 0) & (since < policy.hold)
+        self.since[rows[holds]] += 1
+        deciding = rows[~holds]
+        if deciding.size:
+            seen = obs[~holds].astype(np.float32)
+            if self.rate is not None:
+                seen = self.rate.observe(seen, deciding)
+            if policy.normalization is not None:
+                seen = policy.normalization.normalize_obs(seen)
+            unit = policy.unit_actions(seen)
+            if self.rate is not None:
+                action = self.rate.step(unit, deciding)
+            else:
+                action = rescale_action(unit, policy.action_low, policy.action_high)
+            self.held[deciding] = action[:, 0].astype(np.float32)
+            self.since[deciding] = 1
+        return self.held[rows]
+
+
 def batchable(policy: Any) -> bool:
-    """Whether :func:`run_batch` runs ``policy``: a switching policy over the grasp's controllers.
+    """Whether :func:`run_batch` runs ``policy``: a switching policy over the grasp's controllers or an agent.
 
     The funnel supervisor over funnels whose controllers are the grasp's
     (built and compared: the same laws, gains and references), the event
-    switcher, the timetable and the approach alone; not a policy with a
-    learned funnel or a controller of its own.
+    switcher, the timetable and the approach alone, and a trained agent
+    (:class:`~funnelgrasp.rl.policy.SB3Policy`, in tendon mode); not a policy
+    with a learned funnel or a controller of its own.
     """
+    if _is_agent(policy):
+        return policy.action_low.shape == (1,)  # the tendon's tension
     if not isinstance(policy, SwitchingPolicy):
         return False
     if type(policy.controllers) is not GraspControllers:
@@ -642,8 +712,8 @@ def run_batch(
     """
     if not batchable(policy):
         raise ValueError(
-            "policy must be the funnel supervisor over the grasp's funnels or a "
-            f"switching baseline, got {type(policy).__name__}"
+            "policy must be the funnel supervisor over the grasp's funnels, a "
+            f"switching baseline or a trained agent, got {type(policy).__name__}"
         )
     if not 1 <= batch.num_envs <= max(1, len(seeds)):
         raise ValueError(
@@ -690,8 +760,11 @@ class _BatchRun:
             if pushes is None
             else [PushSchedule(pushes, batch.control_dt) for _ in range(n)]
         )
+        self.agent = AgentBank(policy, n) if _is_agent(policy) else None
         self.supervisor = policy if isinstance(policy, FunnelSupervisor) else None
-        if self.supervisor is not None:
+        if self.agent is not None:
+            self.names, self.kinds = [], []
+        elif self.supervisor is not None:
             self.names = [f.name for f in self.supervisor.funnels]
             self.kinds = [KINDS.index(FUNNEL_KINDS[name]) for name in self.names]
             self.shrunk = _shrunk_domains(self.supervisor)
@@ -702,7 +775,7 @@ class _BatchRun:
             self.kinds = list(range(len(KINDS)))
         source = getattr(policy, "estimator", None)
         self.estimator = None if source is None else BatchEstimator(source, n)
-        self.bank = ControllerBank(policy.controllers, n)
+        self.bank = None if self.agent else ControllerBank(policy.controllers, n)
         self.episode = np.zeros(n, dtype=np.int64)  # the index into seeds each runs
         self.steps = np.zeros(n, dtype=np.int64)  # each episode's steps so far
         self.active = np.full(n, -1)  # index into names
@@ -734,7 +807,10 @@ class _BatchRun:
                 self.schedules[i].reset(seed, str(phases[i]))
         if self.estimator is not None:
             self.estimator.reset(rows)
-        self.bank.mode[rows] = -1  # nothing carries over from the last episode
+        if self.agent is not None:
+            self.agent.reset(rows)
+        else:
+            self.bank.mode[rows] = -1  # nothing carries over from the last episode
         self.steps[rows] = 0
         self.active[rows] = -1
         self.candidate[rows] = -1
@@ -744,16 +820,24 @@ class _BatchRun:
 
     def advance(self) -> list[tuple[int, dict[str, Any]]]:
         """One control period of every running finger: the ``(k, record)`` of episodes that end."""
-        t = self.steps * self.policy.control_dt  # each episode's clock, as the policy's
-        q, measured = self.obs[:, OBS_Q], self.obs[:, OBS_FORCE]
-        estimate = None
-        if self.estimator is not None:
-            estimate = self.estimator.update(t, self.obs, self.bank.observer[:, 2:4])
-        self._switch(t, estimate)
-        live = np.flatnonzero(self.running)
         action = np.zeros((self.batch.num_envs, 1), dtype=np.float32)
-        tension = self.bank.update(live, t[live], q[live], measured[live])
-        action[live, 0] = tension.astype(np.float32)
+        if self.agent is not None:
+            live = np.flatnonzero(self.running)
+            action[live, 0] = self.agent.act(live, self.obs[live])
+        else:
+            t = (
+                self.steps * self.policy.control_dt
+            )  # each episode's clock, the policy's
+            q, measured = self.obs[:, OBS_Q], self.obs[:, OBS_FORCE]
+            estimate = None
+            if self.estimator is not None:
+                estimate = self.estimator.update(
+                    t, self.obs, self.bank.observer[:, 2:4]
+                )
+            self._switch(t, estimate)
+            live = np.flatnonzero(self.running)
+            tension = self.bank.update(live, t[live], q[live], measured[live])
+            action[live, 0] = tension.astype(np.float32)
         if self.schedules is not None:
             self._push(live)
         obs, _, terminated, truncated = self.batch.step(action)

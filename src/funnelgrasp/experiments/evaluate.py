@@ -297,7 +297,7 @@ def make_env_batch(
 #: episodes a batched evaluation runs at once (each holds a few kB of state)
 BATCH_SIZE = 256
 #: the controllers :func:`evaluate_episodes` runs many episodes of at once
-BATCHED = ("supervisor", "events", "timed", "approach-only")
+BATCHED = ("supervisor", "events", "timed", "approach-only", "ppo", "sac")
 
 
 def run_episode(
@@ -415,8 +415,9 @@ def evaluate_episodes(
         seeds: The resets' seeds.
         policy: The controller (a caller's own); ``config``'s if ``None``.
         env: The env; ``config``'s if ``None``.
-        batch_size: A switching policy over the grasp's controllers runs this
-            many episodes at once, each finger starting the next seed when its
+        batch_size: A switching policy over the grasp's controllers or a
+            trained agent (:func:`~funnelgrasp.experiments.batch.batchable`)
+            runs this many episodes at once, each finger starting the next seed when its
             episode ends (:func:`~funnelgrasp.experiments.batch.run_batch`,
             the same records as one at a time); :data:`BATCH_SIZE` if ``None``.
             Any other policy runs one episode at a time on ``env``.

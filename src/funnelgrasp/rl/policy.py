@@ -178,13 +178,80 @@ class SB3Policy:
             obs = self.rate.observe(obs)
         if self.normalization is not None:
             obs = self.normalization.normalize_obs(obs)
-        unit, _ = self.model.predict(obs, deterministic=deterministic)
+        if deterministic:
+            unit = self.unit_actions(np.asarray(obs)[None])[0]
+        else:
+            unit, _ = self.model.predict(obs, deterministic=False)
         if self.rate is not None:
             action = self.rate.step(unit)[0]
         else:
             action = rescale_action(unit, self.action_low, self.action_high)
         self._held, self._since = action.astype(np.float32), 1
         return self._held, None
+
+    def unit_actions(self, observations: np.ndarray) -> np.ndarray:
+        """The model's deterministic actions ``(k, 1)`` in ``[-1, 1]`` for observations ``(k, m)``.
+
+        The observations as the model sees them (normalised, the commanded
+        tension appended). Each row is asked on its own, as SB3's
+        ``predict`` of one observation asks it (the same numbers, bit for
+        bit): a batch of rows goes through other matrix kernels and rounds
+        apart in the last bit of ``float32``, and an episode's actions then
+        would depend on how many episodes ran beside it.
+        """
+        import torch as th
+
+        policy = self.model.policy
+        rows = np.asarray(observations, dtype=np.float32)
+        units = np.empty((rows.shape[0], *self.model.action_space.shape), np.float32)
+        forward = _deterministic_actor(policy)
+        with th.no_grad():
+            for k in range(rows.shape[0]):
+                action = forward(th.as_tensor(rows[k : k + 1]))
+                units[k] = action.numpy().reshape(units.shape[1:])
+        # SB3's predict: a squashed policy's actions unscaled, the others clipped
+        if policy.squash_output:
+            return policy.unscale_action(units)
+        space = self.model.action_space
+        return np.clip(units, space.low, space.high)
+
+
+def _deterministic_actor(policy: Any) -> Any:
+    """The policy's deterministic action of an observation tensor, as its ``_predict`` forms it.
+
+    For SB3's Gaussian policies (PPO's ``ActorCriticPolicy``, SAC's actor)
+    the distribution's mode is the actor's mean (squashed by ``tanh`` for
+    SAC): the network's layers are called directly, without building the
+    distribution (the same operations, a fifth of the time). Any other
+    policy: its own ``_predict``.
+    """
+    from stable_baselines3.common.distributions import (
+        DiagGaussianDistribution,
+        SquashedDiagGaussianDistribution,
+    )
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.sac.policies import SACPolicy
+
+    if type(policy) is ActorCriticPolicy and (
+        type(policy.action_dist) is DiagGaussianDistribution
+    ):
+
+        def mean(obs: Any) -> Any:
+            features = policy.extract_features(obs, policy.pi_features_extractor)
+            return policy.action_net(policy.mlp_extractor.forward_actor(features))
+
+        return mean
+    if type(policy) is SACPolicy and (
+        type(policy.actor.action_dist) is SquashedDiagGaussianDistribution
+    ):
+        actor = policy.actor
+
+        def squashed_mean(obs: Any) -> Any:
+            features = actor.extract_features(obs, actor.features_extractor)
+            return actor.mu(actor.latent_pi(features)).tanh()
+
+        return squashed_mean
+    return lambda obs: policy._predict(obs, deterministic=True)
 
 
 def _run_files(path: Path) -> tuple[Path, Path, Path]:

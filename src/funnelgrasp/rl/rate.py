@@ -52,18 +52,26 @@ class TensionRate:
         """Episodes start without tension (at ``low``)."""
         self.tension[indices] = self.low
 
-    def step(self, unit_action: np.ndarray) -> np.ndarray:
-        """Move the tensions by ``a · max_rate · dt``; the new tensions ``(n, 1)`` [N]."""
-        rate = np.clip(np.asarray(unit_action, dtype=np.float64).reshape(-1), -1.0, 1.0)
-        self.tension = np.clip(
-            self.tension + rate * self.step_size, self.low, self.high
-        )
-        return self.tension[:, None].copy()
+    def step(self, unit_action: np.ndarray, indices: Any = slice(None)) -> np.ndarray:
+        """Move the tensions by ``a · max_rate · dt``; the new tensions ``(n, 1)`` [N].
 
-    def observe(self, observation: np.ndarray) -> np.ndarray:
-        """The env's observation with the commanded tension (over ``high``) appended."""
+        ``indices``: the agents that act (one action each; all by default).
+        """
+        rate = np.clip(np.asarray(unit_action, dtype=np.float64).reshape(-1), -1.0, 1.0)
+        self.tension[indices] = np.clip(
+            self.tension[indices] + rate * self.step_size, self.low, self.high
+        )
+        return self.tension[indices][:, None].copy()
+
+    def observe(
+        self, observation: np.ndarray, indices: Any = slice(None)
+    ) -> np.ndarray:
+        """The env's observation with the commanded tension (over ``high``) appended.
+
+        ``indices``: whose observations they are (a row each; all by default).
+        """
         obs = np.asarray(observation, dtype=np.float32)
-        scaled = (self.tension / self.high).astype(np.float32)
+        scaled = (self.tension[indices] / self.high).astype(np.float32)
         if obs.ndim == 1:
             return np.concatenate([obs, scaled[:1]])
         return np.concatenate([obs, scaled[:, None]], axis=1)
