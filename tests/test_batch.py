@@ -9,6 +9,7 @@ and every metric equal, bit for bit.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -102,6 +103,9 @@ AGENT_CASES = [
     ("sac", "full", {"pushes": True}),
     ("ppo", "approach", {"noise_scale": 10.0}),
     ("sac", "approach", {"objects": "outside"}),
+    # the supervisor with the PPO agent in the approach's place: handovers both ways
+    ("supervisor-learned", "full", {}),
+    ("supervisor-learned", "full", {"pushes": True}),
 ]
 
 
@@ -111,15 +115,20 @@ def test_a_batch_gives_each_agent_episode_its_one_at_a_time_record(
 ) -> None:
     """The shipped agents (rate agents acting every 10 steps) batched: the same records."""
     pytest.importorskip("stable_baselines3")
-    model = str(POLICIES / f"{controller}-{task}" / "best_model.zip")
+    agent = "ppo" if controller == "supervisor-learned" else controller
+    model = str(POLICIES / f"{agent}-{task}" / "best_model.zip")
     seeds = SEEDS[:4]
     single = _one_at_a_time(controller, task, seeds, model, **condition)
     for fingers in (len(seeds), 3):
         batched = _batched(controller, task, seeds, fingers, model, **condition)
         for expected, got in zip(single, batched, strict=True):
             assert got == expected, f"seed {expected['seed']} with {fingers} fingers"
-    # not trivial: the agents act (the episodes differ in length and outcome)
+    # not trivial: the agents act (the episodes differ in length), and hand over
     assert len({r["duration"] for r in single}) > 1
+    if controller == "supervisor-learned":
+        destinations = [s["destination"] for r in single for s in r["switches"]]
+        assert "learned-approach" in destinations
+        assert "hold" in destinations
 
 
 def test_evaluate_episodes_batches_and_keeps_seed_order_across_chunks() -> None:
@@ -146,6 +155,10 @@ def test_a_batch_stops_when_asked() -> None:
 def test_what_the_batch_runs() -> None:
     assert batchable(make_controller("supervisor"))
     assert batchable(make_controller("approach-only"))
+    if importlib.util.find_spec("stable_baselines3") is not None:
+        model = str(POLICIES / "ppo-full" / "best_model.zip")
+        assert batchable(make_controller("ppo", model))
+        assert batchable(make_controller("supervisor-learned", model))
     assert not batchable(object())
     # a chain without the grasp's funnels runs one episode at a time
     funnels = make_controller("supervisor").funnels[:2]

@@ -47,7 +47,6 @@ from funnelgrasp.controllers.force import (
 from funnelgrasp.controllers.grasp import GraspControllers
 from funnelgrasp.controllers.manipulation import (
     ManipulationController,
-    slide_travel,
 )
 from funnelgrasp.envs.core import FingerBatch
 from funnelgrasp.envs.pushes import PushConfig, PushSchedule
@@ -79,6 +78,8 @@ Array = npt.NDArray[np.float64]
 
 #: the grasp's controllers, by :meth:`GraspControllers.build`'s names
 KINDS = GraspControllers.NAMES
+#: the kind of a funnel whose controller is a trained agent
+LEARNED = "learned"
 #: the grasp funnels' controllers (:func:`~funnelgrasp.funnels.grasp_funnels`)
 FUNNEL_KINDS = {
     "preshape": "preshape",
@@ -86,6 +87,7 @@ FUNNEL_KINDS = {
     "hold": "hold",
     "stabilize": "stabilize",
     "manipulate": "manipulate",
+    "learned-approach": LEARNED,
 }
 _FORCE, _CONFIRMED, _MANIPULATING = (
     FEATURES.index(name) for name in ("force", "touch_confirmed", "manipulating")
@@ -233,6 +235,9 @@ def _gains_of(controller: Any, kind: str) -> _Gains:
         "integrator_limit": controller.integrator_limit,
         "force_time_constant": controller.force_time_constant,
     }
+    if kind == LEARNED:  # an agent: no law, only the observer's and the handover's
+        zeros = np.zeros(2)
+        return _Gains(K_p=zeros, K_d=zeros, K_i=zeros, **common)
     if isinstance(controller, GraspApproachController):
         return _Gains(
             K_p=controller.K_cp,
@@ -301,6 +306,7 @@ _LAW_OF = {
     "hold": batch_kernel.LAW_FORCE,
     "stabilize": batch_kernel.LAW_FORCE,
     "manipulate": batch_kernel.LAW_MANIPULATE,
+    LEARNED: batch_kernel.LAW_LEARNED,
 }
 
 
@@ -336,12 +342,18 @@ class ControllerBank:
         n: Episodes.
     """
 
-    def __init__(self, plan: GraspControllers, n: int) -> None:
+    def __init__(self, plan: GraspControllers, n: int, learned: Any = None) -> None:
         """Read each kind's settings and allocate the state."""
         self.plan = plan
         self.model = plan.model
         built = {kind: _build(plan, kind) for kind in KINDS}
-        self.gains = [_gains_of(built[kind], kind) for kind in KINDS]
+        self.kinds = list(KINDS)
+        self.agent = None
+        if learned is not None:  # a funnel's agent: one kind more
+            built[LEARNED] = learned
+            self.kinds.append(LEARNED)
+            self.agent = AgentBank(learned.policy, n)
+        self.gains = [_gains_of(built[kind], kind) for kind in self.kinds]
         # per kind: its integrator's clamp [N·m], and whether it filters the force
         self._integrator_limit = np.array([g.integrator_limit for g in self.gains])
         self._filters = np.array([g.force_time_constant > 0 for g in self.gains])
@@ -414,15 +426,23 @@ class ControllerBank:
         force[filtered] = self.force[rows[filtered]]  # the filtered force carries over
         self.force[rows] = force
         # the tendon's integrator carries the tension held
+        direction = self.tendon._direction
         if carried.any():
-            held = self.tendon.unclipped_tension(held_torque[carried])
-            spring = self.tendon.unclipped_tension(self.model.spring_torque(q[carried]))
+            held = batch_kernel.dots(held_torque[carried], direction)
+            spring = batch_kernel.dots(self.model.spring_torque(q[carried]), direction)
             self.integrator[rows[carried]] = clamp_integrator(
                 self.tendon.torque(held - spring), gains.integrator_limit
             )
         self.mode[rows] = kind
         name = gains.kind
-        if name in ("preshape", "close"):
+        if (
+            name == LEARNED
+        ):  # the agent starts from the tension held (LearnedController)
+            self.torque[rows[carried]] = held_torque[carried]
+            tension = np.full(rows.size, np.nan)  # NaN: as an episode starts
+            tension[carried] = batch_kernel.dots(held_torque[carried], direction)
+            self.agent.start(rows, tension)
+        elif name in ("preshape", "close"):
             self.q_start[rows] = q
         elif name in ("hold", "stabilize"):
             self.force_reference[rows] = (
@@ -431,7 +451,7 @@ class ControllerBank:
                 else obs[:, OBS_FORCE_REFERENCE].astype(np.float64)
             )
             self.force_start[rows] = self.force[rows]
-        else:
+        else:  # the manipulation
             tip = self.model.fingertip_position(q)
             anchor = (
                 tip
@@ -440,14 +460,22 @@ class ControllerBank:
             )
             self.anchor[rows] = anchor
             self.target[rows] = obs[:, OBS_TARGET].astype(np.float64)
-            self.displacement_start[rows] = slide_travel(
-                self.model, q, anchor, gains.slide_direction
+            self.displacement_start[rows] = batch_kernel.dots(
+                self.model.fingertip_position(q) - anchor, gains.slide_direction
             )
 
     def update(
-        self, rows: npt.NDArray[np.intp], t: Array, q: Array, measured_force: Array
+        self,
+        rows: npt.NDArray[np.intp],
+        t: Array,
+        q: Array,
+        measured_force: Array,
+        obs: Array | None = None,
     ) -> Array:
-        """The tension ``(len(rows),)`` [N] for episodes ``rows`` at their times ``t``."""
+        """The tension ``(len(rows),)`` [N] for episodes ``rows`` at their times ``t``.
+
+        ``obs``: the rows' observations (what an agent of kind :data:`LEARNED` reads).
+        """
         tension = np.empty(rows.size)
         observer = self._observer
         batch_kernel.controllers_step(
@@ -480,6 +508,12 @@ class ControllerBank:
             2.0,
             tension,
         )
+        if self.agent is not None:  # the agents' tensions (LearnedController.update)
+            mine = self.mode[rows] == len(self.kinds) - 1
+            if mine.any():
+                acting = rows[mine]
+                tension[mine] = self.agent.act(acting, obs[mine])
+                self.torque[acting] = self.tendon.torque(tension[mine])
         return tension
 
 
@@ -522,6 +556,15 @@ class AgentBank:
         self.since[rows] = 0
         if self.rate is not None:
             self.rate.reset(rows)
+
+    def start(self, rows: npt.NDArray[np.intp], tension: Array) -> None:
+        """Begin mid-episode in ``rows`` from the tensions held [N] (``SB3Policy.start``; NaN: none)."""
+        self.reset(rows)
+        if self.rate is not None:
+            given = ~np.isnan(tension)
+            self.rate.tension[rows[given]] = np.clip(
+                tension[given], self.rate.low, self.rate.high
+            )
 
     def act(self, rows: npt.NDArray[np.intp], obs: Array) -> npt.NDArray[np.float32]:
         """The tensions ``(len(rows),)`` [N] of episodes ``rows`` for their observations ``obs``."""
@@ -568,7 +611,11 @@ def batchable(policy: Any) -> bool:
             GraspEstimator
         ):
             return False
-        return all(_grasp_funnel(policy, funnel) for funnel in policy.funnels)
+        names = [getattr(funnel, "name", None) for funnel in policy.funnels]
+        learned = sum(FUNNEL_KINDS.get(name) == LEARNED for name in names)
+        return learned <= 1 and all(
+            _grasp_funnel(policy, funnel) for funnel in policy.funnels
+        )
     return type(policy) in (EventSwitching, TimedSwitching, ApproachOnly)
 
 
@@ -583,6 +630,18 @@ def _grasp_funnel(policy: FunnelSupervisor, funnel: Any) -> bool:
     if kind is None:
         return False
     plan = policy.controllers
+    if kind == LEARNED:
+        learned = sys.modules.get("funnelgrasp.rl.funnel")  # loaded with such a funnel
+        try:
+            built = funnel.controller(_PROBE, GraspEstimator(plan.params))
+        except (TypeError, ValueError, AttributeError):
+            return False
+        return (
+            learned is not None
+            and type(built) is learned.LearnedController
+            and _is_agent(built.policy)
+            and batchable(built.policy)
+        )
     try:
         built = funnel.controller(_PROBE, GraspEstimator(plan.params))
         expected = _build(plan, kind)
@@ -762,11 +821,28 @@ class _BatchRun:
         )
         self.agent = AgentBank(policy, n) if _is_agent(policy) else None
         self.supervisor = policy if isinstance(policy, FunnelSupervisor) else None
+        self.bank = None
+        if self.agent is None:
+            learned = None
+            if self.supervisor is not None:
+                learned = next(
+                    (
+                        funnel.controller(
+                            _PROBE, GraspEstimator(policy.controllers.params)
+                        )
+                        for funnel in self.supervisor.funnels
+                        if FUNNEL_KINDS[funnel.name] == LEARNED
+                    ),
+                    None,
+                )
+            self.bank = ControllerBank(policy.controllers, n, learned)
         if self.agent is not None:
             self.names, self.kinds = [], []
         elif self.supervisor is not None:
             self.names = [f.name for f in self.supervisor.funnels]
-            self.kinds = [KINDS.index(FUNNEL_KINDS[name]) for name in self.names]
+            self.kinds = [
+                self.bank.kinds.index(FUNNEL_KINDS[name]) for name in self.names
+            ]
             self.shrunk = _shrunk_domains(self.supervisor)
             self.margins = _margins(self.supervisor)
             self._funnel_index = np.arange(len(self.names))
@@ -775,7 +851,6 @@ class _BatchRun:
             self.kinds = list(range(len(KINDS)))
         source = getattr(policy, "estimator", None)
         self.estimator = None if source is None else BatchEstimator(source, n)
-        self.bank = None if self.agent else ControllerBank(policy.controllers, n)
         self.episode = np.zeros(n, dtype=np.int64)  # the index into seeds each runs
         self.steps = np.zeros(n, dtype=np.int64)  # each episode's steps so far
         self.active = np.full(n, -1)  # index into names
@@ -836,7 +911,9 @@ class _BatchRun:
                 )
             self._switch(t, estimate)
             live = np.flatnonzero(self.running)
-            tension = self.bank.update(live, t[live], q[live], measured[live])
+            tension = self.bank.update(
+                live, t[live], q[live], measured[live], self.obs[live]
+            )
             action[live, 0] = tension.astype(np.float32)
         if self.schedules is not None:
             self._push(live)

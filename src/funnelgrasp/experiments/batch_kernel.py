@@ -9,7 +9,9 @@ its episode has alone, operation by operation:
   torque, the kind's law: :func:`~funnelgrasp.controllers.approach.approach_law`
   with its reference, :func:`~funnelgrasp.controllers.force.force_law` with
   its ramp, :func:`~funnelgrasp.controllers.manipulation.manipulation_law`;
-  the tendon's map and the integrator's guard and clamp);
+  the tendon's map and the integrator's guard and clamp; for an agent in a
+  funnel's place, the observer and the contact torque, its tension asked
+  after);
 - :func:`estimate_step` is :meth:`GraspEstimator.update` of each row;
 - :func:`funnel_wake` is the funnel rule's containment tests and its dwell.
 
@@ -57,11 +59,13 @@ __all__ = [
     "G_SPEED",
     "LAW_APPROACH",
     "LAW_FORCE",
+    "LAW_LEARNED",
     "LAW_MANIPULATE",
     "N_GAINS",
     "N_MODEL",
     "controllers_step",
     "dot2",
+    "dots",
     "estimate_step",
     "fma",
     "funnel_wake",
@@ -87,6 +91,9 @@ G_K_P, G_K_D, G_K_I, G_TARGET, G_SLIDE = 0, 2, 4, 6, 8
 ) = range(10, 23)
 N_GAINS = 23
 LAW_APPROACH, LAW_FORCE, LAW_MANIPULATE = 0, 1, 2
+#: an agent in a funnel's place: the observer and the contact torque only (the
+#: agent's tension is asked after the step's laws)
+LAW_LEARNED = 3
 
 # the finger's constants the laws read (``ControllerBank``'s packed model)
 (
@@ -124,6 +131,15 @@ def fma(typingctx, a, b, c):
 def dot2(a0, a1, b0, b1):
     """``[a₀, a₁] · [b₀, b₁]`` as numpy's product of one row with BLAS: ``fma(a₁, b₁, a₀ b₀)``."""
     return fma(a1, b1, a0 * b0)
+
+
+@numba.njit(cache=True)
+def dots(a, b):
+    """``a @ b`` of rows ``a`` ``(k, 2)`` and ``b`` ``(2,)``, each as numpy's product of one row."""
+    out = np.empty(a.shape[0])
+    for k in range(a.shape[0]):
+        out[k] = dot2(a[k, 0], a[k, 1], b[0], b[1])
+    return out
 
 
 @numba.njit(cache=True, inline="always")
@@ -219,6 +235,10 @@ def controllers_step(
         contact_torque[i, 0] = -measured[j] * contact_p
         contact_torque[i, 1] = -measured[j] * contact_d
         law = int(g[G_LAW])
+        if law == LAW_LEARNED:
+            last_t[i] = t[j]
+            tension_out[j] = math.nan
+            continue
         if law != LAW_APPROACH:  # the force laws read the force through their filter
             time_constant = g[G_FORCE_TIME_CONSTANT]
             if time_constant > 0:

@@ -297,7 +297,7 @@ def make_env_batch(
 #: episodes a batched evaluation runs at once (each holds a few kB of state)
 BATCH_SIZE = 256
 #: the controllers :func:`evaluate_episodes` runs many episodes of at once
-BATCHED = ("supervisor", "events", "timed", "approach-only", "ppo", "sac")
+BATCHED = CONTROLLERS  # every one (batch.batchable: a caller's own policy may not be)
 
 
 def run_episode(
