@@ -416,14 +416,22 @@ def _finger_torques(x0, x1, x2, x3, h, cos_p, sin_p, cos_a, sin_a, u, urow, p, r
 
 
 @_inline
-def _add_disturbance(tau_p, tau_d, t, cos_d, p, row):
-    """``(τ_p, τ_d)`` [N·m] plus the torques of the sinusoidal link disturbance at ``t`` [s].
-
-    The disturbance forces act on the links through ``J_eᵀ``.
-    """
+def _disturbance_forces(t, p, row):
+    """``(F_p, F_d)`` [N]: the sinusoidal link disturbance's forces at ``t`` [s]."""
     wave = math.sin(p[row, P_DIST_FREQUENCY] * t + p[row, P_DIST_PHASE])
-    force_p = p[row, P_DIST_OFFSET_P] + p[row, P_DIST_AMPLITUDE_P] * wave
-    force_d = p[row, P_DIST_OFFSET_D] + p[row, P_DIST_AMPLITUDE_D] * wave
+    return (
+        p[row, P_DIST_OFFSET_P] + p[row, P_DIST_AMPLITUDE_P] * wave,
+        p[row, P_DIST_OFFSET_D] + p[row, P_DIST_AMPLITUDE_D] * wave,
+    )
+
+
+@_inline
+def _add_disturbance(tau_p, tau_d, force_p, force_d, cos_d, p, row):
+    """``(τ_p, τ_d)`` [N·m] plus the torques of the link disturbance's forces [N].
+
+    The disturbance forces (:func:`_disturbance_forces`) act on the links
+    through ``J_eᵀ``.
+    """
     b_d = p[row, P_DIST_B_D]
     tau_p += p[row, P_DIST_B_P] * force_p + (b_d + p[row, P_L_P] * cos_d) * force_d
     tau_d += b_d * force_d
@@ -477,6 +485,60 @@ def derivative_trig(
     ``proximal_near`` / ``distal_near`` False skip that link's contact law (the
     integrator's broad phase has shown it clear of the object for the step).
     """
+    force_p, force_d = _disturbance_forces(t, p, row) if disturbance_on else (0.0, 0.0)
+    return _derivative_forced(
+        t,
+        x0,
+        x1,
+        x2,
+        x3,
+        x4,
+        x5,
+        cos_p,
+        sin_p,
+        cos_d,
+        sin_d,
+        u,
+        urow,
+        p,
+        row,
+        disturbance_on,
+        force_p,
+        force_d,
+        proximal_near,
+        distal_near,
+    )
+
+
+@_inline
+def _derivative_forced(
+    t,
+    x0,
+    x1,
+    x2,
+    x3,
+    x4,
+    x5,
+    cos_p,
+    sin_p,
+    cos_d,
+    sin_d,
+    u,
+    urow,
+    p,
+    row,
+    disturbance_on,
+    force_p,
+    force_d,
+    proximal_near,
+    distal_near,
+):
+    """:func:`derivative_trig` with the disturbance's forces ``force_p, force_d`` [N] given.
+
+    The integrator evaluates :func:`_disturbance_forces` once per stage time
+    (RK4's middle stages share theirs), or once per sample when the
+    disturbance does not oscillate; they are read only if ``disturbance_on``.
+    """
     m11, m12, m22, h = mass_terms(p, row, cos_d, sin_d)
     # angle-sum identities: two trig calls fewer per evaluation
     cos_a = cos_p * cos_d - sin_p * sin_d
@@ -485,7 +547,7 @@ def derivative_trig(
         x0, x1, x2, x3, h, cos_p, sin_p, cos_a, sin_a, u, urow, p, row
     )
     if disturbance_on:
-        tau_p, tau_d = _add_disturbance(tau_p, tau_d, t, cos_d, p, row)
+        tau_p, tau_d = _add_disturbance(tau_p, tau_d, force_p, force_d, cos_d, p, row)
     inverse_mass = p[row, P_INVERSE_MASS]
     # a fixed object (inverse mass 0) stays where its slide coordinate puts it
     object_rate = x5 if inverse_mass != 0.0 else 0.0
@@ -598,17 +660,42 @@ def _near_object(y2, y3, y4, y5, cos_p, sin_p, cos_a, sin_a, p, row, dt):
 
 
 @_inline
-def _derivative_at(t, y, trig, u, ur, p, row, on, near_p, near_d):
-    """:func:`derivative_trig` at a state 6-tuple ``y``, ``trig = (cos q_p, sin q_p, cos q_d, sin q_d)``."""
+def _derivative_at(t, y, trig, u, ur, p, row, on, force, near_p, near_d):
+    """:func:`derivative_trig` at a state 6-tuple ``y``, ``trig = (cos q_p, sin q_p, cos q_d, sin q_d)``.
+
+    ``force`` is the disturbance's ``(F_p, F_d)`` [N] at ``t`` (read if ``on``).
+    """
     y0, y1, y2, y3, y4, y5 = y
     cp, sp, cd, sd = trig
-    return derivative_trig(
-        t, y0, y1, y2, y3, y4, y5, cp, sp, cd, sd, u, ur, p, row, on, near_p, near_d
+    fp, fd = force
+    return _derivative_forced(
+        t,
+        y0,
+        y1,
+        y2,
+        y3,
+        y4,
+        y5,
+        cp,
+        sp,
+        cd,
+        sd,
+        u,
+        ur,
+        p,
+        row,
+        on,
+        fp,
+        fd,
+        near_p,
+        near_d,
     )
 
 
 @_inline
-def _rk4_stage(t, y, k, offset, trig, rotate_p, u, ur, p, row, on, near_p, near_d):
+def _rk4_stage(
+    t, y, k, offset, trig, rotate_p, u, ur, p, row, on, force, near_p, near_d
+):
     """One inner RK4 evaluation: ``ẋ`` at time ``t`` [s] and state ``y + offset · k``.
 
     ``offset`` [s] is ``dt/2`` or ``dt``. The stage's sines and cosines are
@@ -628,7 +715,7 @@ def _rk4_stage(t, y, k, offset, trig, rotate_p, u, ur, p, row, on, near_p, near_
         y[5] + offset * k[5],
     )
     return _derivative_at(
-        t, stage, (cps, sps, cds, sds), u, ur, p, row, on, near_p, near_d
+        t, stage, (cps, sps, cds, sds), u, ur, p, row, on, force, near_p, near_d
     )
 
 
@@ -675,9 +762,22 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
     # the stage angles of q_p matter only to the contact law and the fingertip
     # force; a zero force times a stale sine or cosine is still exactly zero
     tip_force = u[ur, 3] != 0.0 or u[ur, 4] != 0.0
+    # a disturbance that does not oscillate has constant forces: no sine per
+    # evaluation (wave 0 gives offset + amplitude · 0, the forces a zero
+    # amplitude gives whatever the sine, up to the sign of a zero force)
+    waving = p[row, P_DIST_AMPLITUDE_P] != 0.0 or p[row, P_DIST_AMPLITUDE_D] != 0.0
+    steady = (
+        p[row, P_DIST_OFFSET_P] + p[row, P_DIST_AMPLITUDE_P] * 0.0,
+        p[row, P_DIST_OFFSET_D] + p[row, P_DIST_AMPLITUDE_D] * 0.0,
+    )
     for step in range(n_steps):
         t = t0 + step * dt
         on = t + h >= p[row, P_DIST_START]
+        force_a = force_b = force_d = steady
+        if on and waving:  # once per stage time: the middle stages share t + h
+            force_a = _disturbance_forces(t, p, row)
+            force_b = _disturbance_forces(t + h, p, row)
+            force_d = _disturbance_forces(t + dt, p, row)
         # exact sines and cosines once per step; the stages rotate them
         cp, sp, cd, sd = math.cos(y0), math.sin(y0), math.cos(y1), math.sin(y1)
         near_p, near_d = _near_object(
@@ -685,16 +785,16 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
         )
         y = (y0, y1, y2, y3, y4, y5)
         trig = (cp, sp, cd, sd)
-        a = _derivative_at(t, y, trig, u, ur, p, row, on, near_p, near_d)
+        a = _derivative_at(t, y, trig, u, ur, p, row, on, force_a, near_p, near_d)
         rotate_p = tip_force or near_p or near_d
         b = _rk4_stage(
-            t + h, y, a, h, trig, rotate_p, u, ur, p, row, on, near_p, near_d
+            t + h, y, a, h, trig, rotate_p, u, ur, p, row, on, force_b, near_p, near_d
         )
         c = _rk4_stage(
-            t + h, y, b, h, trig, rotate_p, u, ur, p, row, on, near_p, near_d
+            t + h, y, b, h, trig, rotate_p, u, ur, p, row, on, force_b, near_p, near_d
         )
         d = _rk4_stage(
-            t + dt, y, c, dt, trig, rotate_p, u, ur, p, row, on, near_p, near_d
+            t + dt, y, c, dt, trig, rotate_p, u, ur, p, row, on, force_d, near_p, near_d
         )
         n0, n1, n2, n3, n4, n5 = _rk4_combine(y, a, b, c, d, sixth)
         if not _within_bounds(n0, n1, n2, n3, n4, n5):
