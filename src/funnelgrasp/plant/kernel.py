@@ -105,6 +105,7 @@ __all__ = [
     "derivative_trig",
     "empty_status",
     "link_contacts",
+    "link_inertias",
     "mass_terms",
     "rk4_parallel",
     "rk4_serial",
@@ -330,28 +331,45 @@ def link_contacts(
 
 
 @_inline
-def mass_terms(p, row, cos_d, sin_d):
-    """``(M11, M12, M22, h)`` with ``C = h [[-q̇_d, -(q̇_p+q̇_d)], [q̇_p, 0]]`` (docs/design.md §3).
+def link_inertias(p, row):
+    """``(a, b, c)`` [kg·m²]: the constants of the mass matrix (:func:`mass_terms`).
 
-    Uniform rods (Assumption 3); ``cos_d, sin_d`` are of ``q_d``.
+    ``M = [[a + 2 b cos q_d, c + b cos q_d], [c + b cos q_d, c]]`` and the
+    Coriolis coefficient is ``b sin q_d``; uniform rods (Assumption 3). The
+    integrator forms them once per sample rather than at every evaluation.
     """
     l_p = p[row, P_L_P]
     l_d = p[row, P_L_D]
     m_p = p[row, P_M_P]
     m_d = p[row, P_M_D]
-    inertia_a = (
+    return (
         m_p * l_p * l_p / 3.0
         + m_d * l_d * l_d / 12.0
-        + m_d * (l_p * l_p + l_d * l_d / 4.0)
+        + m_d * (l_p * l_p + l_d * l_d / 4.0),
+        0.5 * m_d * l_p * l_d,
+        m_d * l_d * l_d / 3.0,
     )
-    inertia_b = 0.5 * m_d * l_p * l_d
-    inertia_c = m_d * l_d * l_d / 3.0
+
+
+@_inline
+def _mass_from_inertias(inertias, cos_d, sin_d):
+    """:func:`mass_terms` from :func:`link_inertias`' constants."""
+    inertia_a, inertia_b, inertia_c = inertias
     return (
         inertia_a + 2.0 * inertia_b * cos_d,
         inertia_c + inertia_b * cos_d,
         inertia_c,
         inertia_b * sin_d,
     )
+
+
+@_inline
+def mass_terms(p, row, cos_d, sin_d):
+    """``(M11, M12, M22, h)`` with ``C = h [[-q̇_d, -(q̇_p+q̇_d)], [q̇_p, 0]]`` (docs/design.md §3).
+
+    Uniform rods (Assumption 3); ``cos_d, sin_d`` are of ``q_d``.
+    """
+    return _mass_from_inertias(link_inertias(p, row), cos_d, sin_d)
 
 
 @_jit
@@ -507,6 +525,7 @@ def derivative_trig(
         force_d,
         proximal_near,
         distal_near,
+        link_inertias(p, row),
     )
 
 
@@ -532,6 +551,7 @@ def _derivative_forced(
     force_d,
     proximal_near,
     distal_near,
+    inertias,
 ):
     """:func:`derivative_trig` with the disturbance's forces ``force_p, force_d`` [N] given.
 
@@ -539,7 +559,7 @@ def _derivative_forced(
     (RK4's middle stages share theirs), or once per sample when the
     disturbance does not oscillate; they are read only if ``disturbance_on``.
     """
-    m11, m12, m22, h = mass_terms(p, row, cos_d, sin_d)
+    m11, m12, m22, h = _mass_from_inertias(inertias, cos_d, sin_d)
     # angle-sum identities: two trig calls fewer per evaluation
     cos_a = cos_p * cos_d - sin_p * sin_d
     sin_a = sin_p * cos_d + cos_p * sin_d
@@ -660,10 +680,11 @@ def _near_object(y2, y3, y4, y5, cos_p, sin_p, cos_a, sin_a, p, row, dt):
 
 
 @_inline
-def _derivative_at(t, y, trig, u, ur, p, row, on, force, near_p, near_d):
+def _derivative_at(t, y, trig, u, ur, p, row, on, force, near_p, near_d, inertias):
     """:func:`derivative_trig` at a state 6-tuple ``y``, ``trig = (cos q_p, sin q_p, cos q_d, sin q_d)``.
 
-    ``force`` is the disturbance's ``(F_p, F_d)`` [N] at ``t`` (read if ``on``).
+    ``force`` is the disturbance's ``(F_p, F_d)`` [N] at ``t`` (read if
+    ``on``), ``inertias`` the sample's :func:`link_inertias`.
     """
     y0, y1, y2, y3, y4, y5 = y
     cp, sp, cd, sd = trig
@@ -689,12 +710,13 @@ def _derivative_at(t, y, trig, u, ur, p, row, on, force, near_p, near_d):
         fd,
         near_p,
         near_d,
+        inertias,
     )
 
 
 @_inline
 def _rk4_stage(
-    t, y, k, offset, trig, rotate_p, u, ur, p, row, on, force, near_p, near_d
+    t, y, k, offset, trig, rotate_p, u, ur, p, row, on, force, near_p, near_d, inertias
 ):
     """One inner RK4 evaluation: ``ẋ`` at time ``t`` [s] and state ``y + offset · k``.
 
@@ -715,7 +737,18 @@ def _rk4_stage(
         y[5] + offset * k[5],
     )
     return _derivative_at(
-        t, stage, (cps, sps, cds, sds), u, ur, p, row, on, force, near_p, near_d
+        t,
+        stage,
+        (cps, sps, cds, sds),
+        u,
+        ur,
+        p,
+        row,
+        on,
+        force,
+        near_p,
+        near_d,
+        inertias,
     )
 
 
@@ -762,6 +795,9 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
     # the stage angles of q_p matter only to the contact law and the fingertip
     # force; a zero force times a stale sine or cosine is still exactly zero
     tip_force = u[ur, 3] != 0.0 or u[ur, 4] != 0.0
+    # the mass matrix's constants once, not at each evaluation (the calls of
+    # the contact law between evaluations keep the compiler from hoisting them)
+    m = link_inertias(p, row)
     # a disturbance that does not oscillate has constant forces: no sine per
     # evaluation (wave 0 gives offset + amplitude · 0, the forces a zero
     # amplitude gives whatever the sine, up to the sign of a zero force)
@@ -785,16 +821,58 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
         )
         y = (y0, y1, y2, y3, y4, y5)
         trig = (cp, sp, cd, sd)
-        a = _derivative_at(t, y, trig, u, ur, p, row, on, force_a, near_p, near_d)
+        a = _derivative_at(t, y, trig, u, ur, p, row, on, force_a, near_p, near_d, m)
         rotate_p = tip_force or near_p or near_d
         b = _rk4_stage(
-            t + h, y, a, h, trig, rotate_p, u, ur, p, row, on, force_b, near_p, near_d
+            t + h,
+            y,
+            a,
+            h,
+            trig,
+            rotate_p,
+            u,
+            ur,
+            p,
+            row,
+            on,
+            force_b,
+            near_p,
+            near_d,
+            m,
         )
         c = _rk4_stage(
-            t + h, y, b, h, trig, rotate_p, u, ur, p, row, on, force_b, near_p, near_d
+            t + h,
+            y,
+            b,
+            h,
+            trig,
+            rotate_p,
+            u,
+            ur,
+            p,
+            row,
+            on,
+            force_b,
+            near_p,
+            near_d,
+            m,
         )
         d = _rk4_stage(
-            t + dt, y, c, dt, trig, rotate_p, u, ur, p, row, on, force_d, near_p, near_d
+            t + dt,
+            y,
+            c,
+            dt,
+            trig,
+            rotate_p,
+            u,
+            ur,
+            p,
+            row,
+            on,
+            force_d,
+            near_p,
+            near_d,
+            m,
         )
         n0, n1, n2, n3, n4, n5 = _rk4_combine(y, a, b, c, d, sixth)
         if not _within_bounds(n0, n1, n2, n3, n4, n5):
