@@ -534,7 +534,11 @@ class FingerBatch:
 
     # ------------------------------------------------------------------- step
     def advance(
-        self, action: npt.ArrayLike, name: str = "action", checked: bool = False
+        self,
+        action: npt.ArrayLike,
+        name: str = "action",
+        checked: bool = False,
+        active: npt.NDArray[np.bool_] | None = None,
     ) -> None:
         """Advance every env one control period (results in :attr:`out` and friends).
 
@@ -546,6 +550,9 @@ class FingerBatch:
             checked: Whether ``action`` is already a float64 array of that
                 shape (the single env's, checked against its own space: the
                 check is not made twice on every step).
+            active: ``None`` (every env), or a checked bool array of shape
+                ``(num_envs,)``: only the envs where it is True advance (see
+                :meth:`step`).
 
         Raises:
             TypeError: On an action that is not an array of real numbers.
@@ -556,39 +563,84 @@ class FingerBatch:
             action = check_array(
                 name, action, self.applied_action.shape, self.action_unit
             )
-        step = step_kernel.step_parallel if self._threaded else step_kernel.step_serial
-        ok = step(
-            action,
-            self.applied_action,
-            self._u,
-            self.x,
-            self.p,
-            self.status,
-            self.task_state,
-            self.keys,
-            self.packed_config,
-            self._bounds,
-            self.out,
-            self.terms,
-            self._obs,
-        )
+        if active is None:  # the hot path: its arguments as before, named
+            step = (
+                step_kernel.step_parallel if self._threaded else step_kernel.step_serial
+            )
+            ok = step(
+                action,
+                self.applied_action,
+                self._u,
+                self.x,
+                self.p,
+                self.status,
+                self.task_state,
+                self.keys,
+                self.packed_config,
+                self._bounds,
+                self.out,
+                self.terms,
+                self._obs,
+            )
+        else:
+            step = (
+                step_kernel.step_parallel_masked
+                if self._threaded
+                else step_kernel.step_serial_masked
+            )
+            ok = step(
+                action,
+                active,
+                self.applied_action,
+                self._u,
+                self.x,
+                self.p,
+                self.status,
+                self.task_state,
+                self.keys,
+                self.packed_config,
+                self._bounds,
+                self.out,
+                self.terms,
+                self._obs,
+            )
         if not ok:  # the kernel found a NaN or infinity and changed nothing
+            if active is not None:  # the inactive rows' actions are not read
+                action = np.where(active[:, None], action, 0.0)
             check_finite_rows(name, action, self.action_unit)
 
     def step(
-        self, action: npt.ArrayLike, name: str = "action"
+        self,
+        action: npt.ArrayLike,
+        name: str = "action",
+        active: npt.ArrayLike | None = None,
     ) -> tuple[npt.NDArray[np.float32], Array, np.ndarray, np.ndarray]:
         """Advance every env one control period (``name``: the action's, for messages).
+
+        Args:
+            action: One row per env, of shape ``(num_envs, action size)``.
+            name: The argument's name in the caller, for the messages.
+            active: ``None`` (every env steps), or a bool array of shape
+                ``(num_envs,)``: the envs where it is False are not integrated
+                or scored (their state, clocks, outputs, ``info`` and
+                observation rows stay as they were, and their actions are not
+                read); their returned reward is 0 and their ``terminated`` and
+                ``truncated`` False. The envs that step do so bit for bit as
+                without a mask. For runners whose finished rows wait for the
+                others.
 
         Returns:
             ``(obs, reward, terminated, truncated)``, batched; :meth:`info`
             gives the matching ``info`` arrays.
 
         Raises:
-            TypeError: On an action that is not an array of real numbers.
-            ValueError: On an action of the wrong shape or a NaN or infinite value.
+            TypeError: On an action that is not an array of real numbers, or
+                an ``active`` that is not a bool array.
+            ValueError: On an action of the wrong shape or a NaN or infinite
+                value (in an active row), or an ``active`` of the wrong shape.
         """
-        self.advance(action, name)
+        mask = None if active is None else self._check_active(active)
+        self.advance(action, name, active=mask)
         reward = self.out[:, step_kernel.O_REWARD].copy()
         terminated = self.out[:, step_kernel.O_REASON] != 0.0
         if self.max_episode_steps is None:
@@ -598,7 +650,25 @@ class FingerBatch:
             truncated = (
                 steps >= self.max_episode_steps
             )  # as TimeLimit: even if terminated
+        if mask is not None:  # the waiting envs report nothing new
+            reward[~mask] = 0.0
+            terminated &= mask
+            truncated &= mask
         return self._obs.copy(), reward, terminated, truncated
+
+    def _check_active(self, active: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+        """``active`` as a contiguous bool array of shape ``(num_envs,)``, or raise."""
+        mask = np.asarray(active)
+        if mask.dtype != np.bool_:
+            raise TypeError(
+                f"active must be a bool array of shape ({self.num_envs},), "
+                f"got dtype {mask.dtype}"
+            )
+        if mask.shape != (self.num_envs,):
+            raise ValueError(
+                f"active must have shape ({self.num_envs},), got shape {mask.shape}"
+            )
+        return np.ascontiguousarray(mask)
 
     def push(self, i: int, force: npt.ArrayLike) -> None:
         """Push env ``i`` with constant link forces ``[F_p, F_d]`` [N] from its next step on.

@@ -105,8 +105,11 @@ __all__ = [
     "measure_one",
     "observe_row",
     "prepare_inputs",
+    "prepare_inputs_masked",
     "step_parallel",
+    "step_parallel_masked",
     "step_serial",
+    "step_serial_masked",
 ]
 
 
@@ -573,4 +576,119 @@ def step_parallel(
         finish_one(
             x, p, status, applied, task, keys, config, bounds, out, terms, obs, i
         )
+    return True
+
+
+@numba.njit(cache=True)
+def prepare_inputs_masked(action, active, bounds, applied, tendon, u):
+    """:func:`prepare_inputs` for the rows where ``active`` is True only.
+
+    The other rows' actions are not read (they may hold anything) and their
+    ``applied`` and ``u`` rows are left as they are.
+
+    Returns:
+        False if an active row of ``action`` holds a NaN or infinite value
+        (nothing is changed then).
+    """
+    for i in range(action.shape[0]):
+        if active[i]:
+            for k in range(action.shape[1]):
+                if not np.isfinite(action[i, k]):
+                    return False
+    for i in range(action.shape[0]):
+        if not active[i]:
+            continue
+        for k in range(action.shape[1]):
+            applied[i, k] = min(
+                max(action[i, k], bounds[B_ACTION_LOW, k]), bounds[B_ACTION_HIGH, k]
+            )
+        if tendon:
+            u[i, 0] = applied[i, 0]
+        else:
+            u[i, 1] = applied[i, 0]
+            u[i, 2] = applied[i, 1]
+    return True
+
+
+@numba.njit(cache=True)
+def step_serial_masked(
+    action,
+    active,
+    applied,
+    u,
+    x,
+    p,
+    status,
+    task,
+    keys,
+    config,
+    bounds,
+    out,
+    terms,
+    obs,
+):
+    """:func:`step_serial` for the envs where ``active`` is True; the others are untouched.
+
+    Each active env goes through the same per-env functions as in
+    :func:`step_serial` (``kernel.advance``, then :func:`finish_one`), so its
+    step is bit for bit the step it takes without a mask. (Separate from
+    :func:`step_serial` so that the unmasked step keeps its arguments.)
+
+    Returns:
+        False if an active row of ``action`` holds a NaN or infinite value
+        (nothing is changed then).
+    """
+    if not prepare_inputs_masked(
+        action, active, bounds, applied, config[C_TENDON] != 0.0, u
+    ):
+        return False
+    kernel.check_shapes(x, u, p, x, status)
+    substep = config[C_SUBSTEP]
+    n_substeps = np.int64(config[C_N_SUBSTEPS])
+    for i in range(x.shape[0]):
+        if active[i]:
+            kernel.advance(x, u, p, 0.0, substep, n_substeps, x, status, i)
+            finish_one(
+                x, p, status, applied, task, keys, config, bounds, out, terms, obs, i
+            )
+    return True
+
+
+@numba.njit(cache=True, parallel=True)
+def step_parallel_masked(
+    action,
+    active,
+    applied,
+    u,
+    x,
+    p,
+    status,
+    task,
+    keys,
+    config,
+    bounds,
+    out,
+    terms,
+    obs,
+):
+    """:func:`step_serial_masked` for large batches, threaded as :func:`step_parallel`.
+
+    Returns:
+        False if an active row of ``action`` holds a NaN or infinite value
+        (nothing is changed then).
+    """
+    if not prepare_inputs_masked(
+        action, active, bounds, applied, config[C_TENDON] != 0.0, u
+    ):
+        return False
+    kernel.check_shapes(x, u, p, x, status)
+    substep = config[C_SUBSTEP]
+    n_substeps = np.int64(config[C_N_SUBSTEPS])
+    for j in numba.prange(x.shape[0]):
+        i = np.int64(j)
+        if active[i]:
+            kernel.advance(x, u, p, 0.0, substep, n_substeps, x, status, i)
+            finish_one(
+                x, p, status, applied, task, keys, config, bounds, out, terms, obs, i
+            )
     return True
