@@ -78,6 +78,7 @@ _REASON = {name: code for code, name in enumerate(TERMINATION_REASONS)}
 # the columns and codes info_of reads on every single-env step, as plain names
 # (module attribute and dict lookups cost a tenth of the call there)
 _O_REASON, _O_FORCE = step_kernel.O_REASON, step_kernel.O_FORCE
+_O_REWARD = step_kernel.O_REWARD
 _S_STEPS, _S_PHASE = step_kernel.S_STEPS, step_kernel.S_PHASE
 _C_FINGERTIP_FORCE = kernel.C_FINGERTIP_FORCE
 _DIVERGED, _SUCCESS = _REASON["diverged"], _REASON["success"]
@@ -296,6 +297,23 @@ class FingerBatch:
             self._bounds[row, : values.size] = values
         self._no_truncation = np.zeros(n, dtype=bool)
         self.rngs: list[np.random.Generator | None] = [None] * n
+        # the step kernel's arrays after the action, in its order: built once
+        # (the arrays are written in place, never rebound), so that a step
+        # passes them without a dozen attribute lookups
+        self._kernel_arrays = (
+            self.applied_action,
+            self._u,
+            self.x,
+            self.p,
+            self.status,
+            self.task_state,
+            self.keys,
+            self.packed_config,
+            self._bounds,
+            self.out,
+            self.terms,
+            self._obs,
+        )
 
     # ------------------------------------------------------------------ reset
     def _parse_options(self, options: Mapping[str, Any] | None) -> dict[str, Any]:
@@ -563,47 +581,18 @@ class FingerBatch:
             action = check_array(
                 name, action, self.applied_action.shape, self.action_unit
             )
-        if active is None:  # the hot path: its arguments as before, named
+        if active is None:
             step = (
                 step_kernel.step_parallel if self._threaded else step_kernel.step_serial
             )
-            ok = step(
-                action,
-                self.applied_action,
-                self._u,
-                self.x,
-                self.p,
-                self.status,
-                self.task_state,
-                self.keys,
-                self.packed_config,
-                self._bounds,
-                self.out,
-                self.terms,
-                self._obs,
-            )
+            ok = step(action, *self._kernel_arrays)
         else:
             step = (
                 step_kernel.step_parallel_masked
                 if self._threaded
                 else step_kernel.step_serial_masked
             )
-            ok = step(
-                action,
-                active,
-                self.applied_action,
-                self._u,
-                self.x,
-                self.p,
-                self.status,
-                self.task_state,
-                self.keys,
-                self.packed_config,
-                self._bounds,
-                self.out,
-                self.terms,
-                self._obs,
-            )
+            ok = step(action, active, *self._kernel_arrays)
         if not ok:  # the kernel found a NaN or infinity and changed nothing
             if active is not None:  # the inactive rows' actions are not read
                 action = np.where(active[:, None], action, 0.0)
@@ -817,6 +806,15 @@ class FingerBatch:
 
     def info_of(self, i: int) -> dict[str, Any]:
         """:meth:`info` of env ``i`` as plain Python values (the single env's ``info``)."""
+        return self.outcome_of(i)[0]
+
+    def outcome_of(self, i: int) -> tuple[dict[str, Any], float, int, int]:
+        """Env ``i``'s last step: ``(info, reward, termination code, steps taken)``.
+
+        ``info`` is :meth:`info_of`'s; the code indexes :data:`TERMINATION_REASONS`
+        (0 while the episode runs). One read of the outputs for all four: this
+        runs on every single-env step.
+        """
         # a dict literal: this runs on every single-env step, and is the cheapest form
         x = self.x[i].copy()
         out = self.out[i].tolist()
@@ -825,13 +823,14 @@ class FingerBatch:
         distance, impact, force, position, band, ctrl, success, failure = self.terms[
             i
         ].tolist()
+        steps = state[_S_STEPS]
         info: dict[str, Any] = {
             "q": x[0:2],
             "qdot": x[2:4],
             "contact_force": out[_C_FINGERTIP_FORCE],
             "measured_contact_force": out[_O_FORCE],
             "object_position": float(x[4]),
-            "time": state[_S_STEPS] * self.control_dt,
+            "time": steps * self.control_dt,
             "termination_reason": TERMINATION_REASONS[reason],
             "diverged": reason == _DIVERGED,
             "action": self.applied_action[i].copy(),
@@ -847,4 +846,4 @@ class FingerBatch:
         if self.task != "free":
             info["phase"] = PHASES[int(state[_S_PHASE])]
             info["is_success"] = reason == _SUCCESS
-        return info
+        return info, out[_O_REWARD], reason, int(steps)

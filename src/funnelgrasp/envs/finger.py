@@ -13,7 +13,6 @@ from gymnasium.error import ResetNeeded
 from funnelgrasp.checks import check_array, check_integer, check_seed
 from funnelgrasp.envs.config import RENDER_MODES, FingerEnvConfig, PlainDataSpec
 from funnelgrasp.envs.core import FingerBatch
-from funnelgrasp.envs.step_kernel import O_REASON, O_REWARD
 
 __all__ = ["UnderactuatedFingerEnv", "make_batch"]
 
@@ -257,6 +256,8 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
             **self.metadata,
             "render_fps": 1.0 / (every * batch.control_dt),
         }
+        # the kernel's action row, reused by every step (float64, one env)
+        self._action_row = np.zeros((1, batch.action_low.size))
         self._frames: list[npt.NDArray[np.uint8]] = []
         self._window = None
         # None while an episode runs; "" before the first reset, else why the
@@ -327,22 +328,30 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
                 else "Cannot call step() before calling reset()"
             )
         batch = self._batch
-        action = check_array(
-            "action", action, self.action_space.shape, batch.action_unit
-        )
-        batch.advance(action.reshape(1, -1), checked=True)
-        out = batch.out[0]
-        on_frame = batch.steps_of(0) % self._frame_every == 0
-        if self.render_mode == "human" and on_frame:
-            self.render()
-        elif self.render_mode == "rgb_array_list" and (on_frame or out[O_REASON]):
-            self._frames.append(batch.frame(0, self.render_size))  # and the last
-        info = batch.info_of(0)
-        terminated = bool(out[O_REASON] != 0.0)
+        row = self._action_row
+        if (
+            type(action) is np.ndarray
+            and action.shape == row.shape[1:]
+            and action.dtype.kind == "f"
+        ):  # the agents' actions: written into the kernel's row, exactly in float64
+            row[0] = action
+        else:  # anything else is checked (and refused) as the space asks
+            row[0] = check_array(
+                "action", action, self.action_space.shape, batch.action_unit
+            )
+        batch.advance(row, checked=True)
+        info, reward, code, steps = batch.outcome_of(0)
+        if self.render_mode is not None:
+            on_frame = steps % self._frame_every == 0
+            if self.render_mode == "human" and on_frame:
+                self.render()
+            elif self.render_mode == "rgb_array_list" and (on_frame or code):
+                self._frames.append(batch.frame(0, self.render_size))  # and the last
+        terminated = code != 0
         if terminated:
             self._ended = info["termination_reason"]
         # truncation is Gymnasium's TimeLimit's job for the single env
-        return batch.observation_row(0), float(out[O_REWARD]), terminated, False, info
+        return batch.observation_row(0), reward, terminated, False, info
 
     def render(
         self,
