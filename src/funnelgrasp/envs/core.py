@@ -84,6 +84,7 @@ _C_FINGERTIP_FORCE = kernel.C_FINGERTIP_FORCE
 _DIVERGED, _SUCCESS = _REASON["diverged"], _REASON["success"]
 _REASON_NAMES = np.array(TERMINATION_REASONS)  # fixed-width strings index fast
 _PHASE_NAMES = np.array(PHASES)
+_Q_COLUMNS, _QDOT_COLUMNS = np.array([0, 1]), np.array([2, 3])  # of the state
 _RESET_OPTIONS = ("q", "qdot", "object", "force_reference", "target")
 #: The reset options each task accepts.
 _TASK_OPTIONS = {
@@ -786,21 +787,23 @@ class FingerBatch:
         ``is_success`` where the task has them.
         """
         reason = self.reason
+        # take, not a slice's copy: numpy copies a narrow strided slice and
+        # indexes strings by an array at half the speed (per vector-env step)
         info: dict[str, np.ndarray] = {
-            "q": self.x[:, 0:2].copy(),
-            "qdot": self.x[:, 2:4].copy(),
+            "q": self.x.take(_Q_COLUMNS, axis=1),
+            "qdot": self.x.take(_QDOT_COLUMNS, axis=1),
             "contact_force": self.contact_force.copy(),
             "measured_contact_force": self.out[:, step_kernel.O_FORCE].copy(),
             "object_position": self.x[:, 4].copy(),
             "time": self.time,
-            "termination_reason": _REASON_NAMES[reason],
+            "termination_reason": _REASON_NAMES.take(reason),
             "diverged": reason == _REASON["diverged"],
             "action": self.applied_action.copy(),
         }
         for k, name in enumerate(REWARD_TERMS):
             info[name] = self.terms[:, k].copy()
         if self.task != "free":
-            info["phase"] = _PHASE_NAMES[self.phase]
+            info["phase"] = _PHASE_NAMES.take(self.phase)
             info["is_success"] = reason == _REASON["success"]
         return info
 

@@ -83,6 +83,7 @@ _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
 _MIX2 = np.uint64(0x94D049BB133111EB)
 _TO_UNIT = 1.0 / 9007199254740992.0  # 2**-53
+_TWO_PI = 2 * math.pi
 
 
 @dataclass(frozen=True)
@@ -231,7 +232,9 @@ class NoiseStream(NamedTuple):
     def draw(cls, rng: np.random.Generator) -> NoiseStream:
         """A stream drawn from ``rng``: the key, then the phase (two draws, in this order)."""
         key = int(rng.integers(0, 2**63 - 1))
-        return cls(key, float(rng.uniform(0.0, 2 * math.pi)))
+        # uniform(0, 2π) is 0 + 2π · random() in numpy: the same number, without
+        # the bounds' checks that cost more than the draw (once per env reset)
+        return cls(key, _TWO_PI * rng.random())
 
 
 def default_sensors(scale: float = 1.0) -> tuple[CompositeNoise, ForceSensor]:
