@@ -78,11 +78,13 @@ _REASON = {name: code for code, name in enumerate(TERMINATION_REASONS)}
 # the columns and codes info_of reads on every single-env step, as plain names
 # (module attribute and dict lookups cost a tenth of the call there)
 _O_REASON, _O_FORCE = step_kernel.O_REASON, step_kernel.O_FORCE
+_O_REWARD = step_kernel.O_REWARD
 _S_STEPS, _S_PHASE = step_kernel.S_STEPS, step_kernel.S_PHASE
 _C_FINGERTIP_FORCE = kernel.C_FINGERTIP_FORCE
 _DIVERGED, _SUCCESS = _REASON["diverged"], _REASON["success"]
 _REASON_NAMES = np.array(TERMINATION_REASONS)  # fixed-width strings index fast
 _PHASE_NAMES = np.array(PHASES)
+_Q_COLUMNS, _QDOT_COLUMNS = np.array([0, 1]), np.array([2, 3])  # of the state
 _RESET_OPTIONS = ("q", "qdot", "object", "force_reference", "target")
 #: The reset options each task accepts.
 _TASK_OPTIONS = {
@@ -296,6 +298,23 @@ class FingerBatch:
             self._bounds[row, : values.size] = values
         self._no_truncation = np.zeros(n, dtype=bool)
         self.rngs: list[np.random.Generator | None] = [None] * n
+        # the step kernel's arrays after the action, in its order: built once
+        # (the arrays are written in place, never rebound), so that a step
+        # passes them without a dozen attribute lookups
+        self._kernel_arrays = (
+            self.applied_action,
+            self._u,
+            self.x,
+            self.p,
+            self.status,
+            self.task_state,
+            self.keys,
+            self.packed_config,
+            self._bounds,
+            self.out,
+            self.terms,
+            self._obs,
+        )
 
     # ------------------------------------------------------------------ reset
     def _parse_options(self, options: Mapping[str, Any] | None) -> dict[str, Any]:
@@ -534,7 +553,11 @@ class FingerBatch:
 
     # ------------------------------------------------------------------- step
     def advance(
-        self, action: npt.ArrayLike, name: str = "action", checked: bool = False
+        self,
+        action: npt.ArrayLike,
+        name: str = "action",
+        checked: bool = False,
+        active: npt.NDArray[np.bool_] | None = None,
     ) -> None:
         """Advance every env one control period (results in :attr:`out` and friends).
 
@@ -546,6 +569,9 @@ class FingerBatch:
             checked: Whether ``action`` is already a float64 array of that
                 shape (the single env's, checked against its own space: the
                 check is not made twice on every step).
+            active: ``None`` (every env), or a checked bool array of shape
+                ``(num_envs,)``: only the envs where it is True advance (see
+                :meth:`step`).
 
         Raises:
             TypeError: On an action that is not an array of real numbers.
@@ -556,39 +582,55 @@ class FingerBatch:
             action = check_array(
                 name, action, self.applied_action.shape, self.action_unit
             )
-        step = step_kernel.step_parallel if self._threaded else step_kernel.step_serial
-        ok = step(
-            action,
-            self.applied_action,
-            self._u,
-            self.x,
-            self.p,
-            self.status,
-            self.task_state,
-            self.keys,
-            self.packed_config,
-            self._bounds,
-            self.out,
-            self.terms,
-            self._obs,
-        )
+        if active is None:
+            step = (
+                step_kernel.step_parallel if self._threaded else step_kernel.step_serial
+            )
+            ok = step(action, *self._kernel_arrays)
+        else:
+            step = (
+                step_kernel.step_parallel_masked
+                if self._threaded
+                else step_kernel.step_serial_masked
+            )
+            ok = step(action, active, *self._kernel_arrays)
         if not ok:  # the kernel found a NaN or infinity and changed nothing
+            if active is not None:  # the inactive rows' actions are not read
+                action = np.where(active[:, None], action, 0.0)
             check_finite_rows(name, action, self.action_unit)
 
     def step(
-        self, action: npt.ArrayLike, name: str = "action"
+        self,
+        action: npt.ArrayLike,
+        name: str = "action",
+        active: npt.ArrayLike | None = None,
     ) -> tuple[npt.NDArray[np.float32], Array, np.ndarray, np.ndarray]:
         """Advance every env one control period (``name``: the action's, for messages).
+
+        Args:
+            action: One row per env, of shape ``(num_envs, action size)``.
+            name: The argument's name in the caller, for the messages.
+            active: ``None`` (every env steps), or a bool array of shape
+                ``(num_envs,)``: the envs where it is False are not integrated
+                or scored (their state, clocks, outputs, ``info`` and
+                observation rows stay as they were, and their actions are not
+                read); their returned reward is 0 and their ``terminated`` and
+                ``truncated`` False. The envs that step do so bit for bit as
+                without a mask. For runners whose finished rows wait for the
+                others.
 
         Returns:
             ``(obs, reward, terminated, truncated)``, batched; :meth:`info`
             gives the matching ``info`` arrays.
 
         Raises:
-            TypeError: On an action that is not an array of real numbers.
-            ValueError: On an action of the wrong shape or a NaN or infinite value.
+            TypeError: On an action that is not an array of real numbers, or
+                an ``active`` that is not a bool array.
+            ValueError: On an action of the wrong shape or a NaN or infinite
+                value (in an active row), or an ``active`` of the wrong shape.
         """
-        self.advance(action, name)
+        mask = None if active is None else self._check_active(active)
+        self.advance(action, name, active=mask)
         reward = self.out[:, step_kernel.O_REWARD].copy()
         terminated = self.out[:, step_kernel.O_REASON] != 0.0
         if self.max_episode_steps is None:
@@ -598,7 +640,25 @@ class FingerBatch:
             truncated = (
                 steps >= self.max_episode_steps
             )  # as TimeLimit: even if terminated
+        if mask is not None:  # the waiting envs report nothing new
+            reward[~mask] = 0.0
+            terminated &= mask
+            truncated &= mask
         return self._obs.copy(), reward, terminated, truncated
+
+    def _check_active(self, active: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+        """``active`` as a contiguous bool array of shape ``(num_envs,)``, or raise."""
+        mask = np.asarray(active)
+        if mask.dtype != np.bool_:
+            raise TypeError(
+                f"active must be a bool array of shape ({self.num_envs},), "
+                f"got dtype {mask.dtype}"
+            )
+        if mask.shape != (self.num_envs,):
+            raise ValueError(
+                f"active must have shape ({self.num_envs},), got shape {mask.shape}"
+            )
+        return np.ascontiguousarray(mask)
 
     def push(self, i: int, force: npt.ArrayLike) -> None:
         """Push env ``i`` with constant link forces ``[F_p, F_d]`` [N] from its next step on.
@@ -727,26 +787,37 @@ class FingerBatch:
         ``is_success`` where the task has them.
         """
         reason = self.reason
+        # take, not a slice's copy: numpy copies a narrow strided slice and
+        # indexes strings by an array at half the speed (per vector-env step)
         info: dict[str, np.ndarray] = {
-            "q": self.x[:, 0:2].copy(),
-            "qdot": self.x[:, 2:4].copy(),
+            "q": self.x.take(_Q_COLUMNS, axis=1),
+            "qdot": self.x.take(_QDOT_COLUMNS, axis=1),
             "contact_force": self.contact_force.copy(),
             "measured_contact_force": self.out[:, step_kernel.O_FORCE].copy(),
             "object_position": self.x[:, 4].copy(),
             "time": self.time,
-            "termination_reason": _REASON_NAMES[reason],
+            "termination_reason": _REASON_NAMES.take(reason),
             "diverged": reason == _REASON["diverged"],
             "action": self.applied_action.copy(),
         }
         for k, name in enumerate(REWARD_TERMS):
             info[name] = self.terms[:, k].copy()
         if self.task != "free":
-            info["phase"] = _PHASE_NAMES[self.phase]
+            info["phase"] = _PHASE_NAMES.take(self.phase)
             info["is_success"] = reason == _REASON["success"]
         return info
 
     def info_of(self, i: int) -> dict[str, Any]:
         """:meth:`info` of env ``i`` as plain Python values (the single env's ``info``)."""
+        return self.outcome_of(i)[0]
+
+    def outcome_of(self, i: int) -> tuple[dict[str, Any], float, int, int]:
+        """Env ``i``'s last step: ``(info, reward, termination code, steps taken)``.
+
+        ``info`` is :meth:`info_of`'s; the code indexes :data:`TERMINATION_REASONS`
+        (0 while the episode runs). One read of the outputs for all four: this
+        runs on every single-env step.
+        """
         # a dict literal: this runs on every single-env step, and is the cheapest form
         x = self.x[i].copy()
         out = self.out[i].tolist()
@@ -755,13 +826,14 @@ class FingerBatch:
         distance, impact, force, position, band, ctrl, success, failure = self.terms[
             i
         ].tolist()
+        steps = state[_S_STEPS]
         info: dict[str, Any] = {
             "q": x[0:2],
             "qdot": x[2:4],
             "contact_force": out[_C_FINGERTIP_FORCE],
             "measured_contact_force": out[_O_FORCE],
             "object_position": float(x[4]),
-            "time": state[_S_STEPS] * self.control_dt,
+            "time": steps * self.control_dt,
             "termination_reason": TERMINATION_REASONS[reason],
             "diverged": reason == _DIVERGED,
             "action": self.applied_action[i].copy(),
@@ -777,4 +849,4 @@ class FingerBatch:
         if self.task != "free":
             info["phase"] = PHASES[int(state[_S_PHASE])]
             info["is_success"] = reason == _SUCCESS
-        return info
+        return info, out[_O_REWARD], reason, int(steps)
