@@ -917,7 +917,9 @@ class _BatchRun:
             action[live, 0] = tension.astype(np.float32)
         if self.schedules is not None:
             self._push(live)
-        obs, _, terminated, truncated = self.batch.step(action)
+        # the fingers whose episodes are over and have no seed left wait
+        waiting = None if live.size == self.running.size else self.running
+        obs, _, terminated, truncated = self.batch.step(action, active=waiting)
         self.metrics.record(self.batch, self.running, self.bound)
         ended = self.running & (terminated | truncated)
         info = None
