@@ -76,6 +76,7 @@ def test_bench_quick_writes_json(tmp_path):
         "events batched",
         "supervisor batched, 16 episodes",
         "supervisor one at a time",
+        "ppo batched",  # the shipped agent
     }
     for row in supervision["rows"]:
         spread = row["ratio_to_acrobot"]

@@ -8,6 +8,7 @@ test: speed is reported, never asserted.
 
 from __future__ import annotations
 
+import importlib.util
 import platform
 import time
 from collections.abc import Callable
@@ -544,12 +545,19 @@ def format_closed_loop_report(report: dict[str, Any]) -> str:
 
 
 #: what ``funnelgrasp bench`` can measure
+#: the trained agent the supervision benchmark batches too (if it is there)
+SHIPPED_AGENT = (
+    Path(__file__).resolve().parents[3] / "policies" / "ppo-full" / "best_model.zip"
+)
+
+
 def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
     """Supervised episodes' env-steps per second, batched and one at a time, against Acrobot-v1.
 
     The funnel supervisor and the event switcher batched (an evaluation's
     256 episodes at once, and a study's 2048 through the same 256 fingers),
-    the supervisor one episode at a time.
+    the supervisor one episode at a time, and the shipped PPO agent batched
+    (``policies/ppo-full``, where the checkout has it and SB3 is installed).
 
     The workload is an evaluation's: ``full``-task episodes with the default
     sensors from seeds 0, 1, …, each run to its end; an env-step is a step of
@@ -585,11 +593,14 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
     )
 
     def batched(
-        name: str, count: int = episodes, fingers: int | None = None
+        name: str,
+        count: int = episodes,
+        fingers: int | None = None,
+        model: str | None = None,
     ) -> Callable[[], int]:
         def run() -> int:
             records = run_batch(
-                make_controller(name),
+                make_controller(name, model),
                 make_env_batch("full", fingers or count),
                 list(range(count)),
             )
@@ -609,6 +620,10 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
         "supervisor", study, episodes
     )
     runs["supervisor one at a time"] = one_at_a_time
+    agent = SHIPPED_AGENT if SHIPPED_AGENT.is_file() else None
+    if agent is not None and importlib.util.find_spec("stable_baselines3"):
+        runs["ppo batched"] = batched("ppo", model=str(agent))
+        batched("ppo", 2, model=str(agent))()  # warm up (load, build)
     for name in controllers:  # warm up (compile, build the controllers)
         batched(name, 2)()
     rates: dict[str, list[float]] = {name: [] for name in ["acrobot", *runs]}
