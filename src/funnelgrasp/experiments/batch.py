@@ -72,7 +72,14 @@ from funnelgrasp.tasks import (
     PHASES,
 )
 
-__all__ = ["KINDS", "BatchEstimator", "ControllerBank", "batchable", "run_batch"]
+__all__ = [
+    "KINDS",
+    "BatchEstimator",
+    "ControllerBank",
+    "batchable",
+    "batchable_funnel",
+    "run_batch",
+]
 
 Array = npt.NDArray[np.float64]
 
@@ -626,10 +633,23 @@ _PROBE[OBS_FORCE_REFERENCE], _PROBE[OBS_TARGET] = 0.7, 0.004
 
 def _grasp_funnel(policy: FunnelSupervisor, funnel: Any) -> bool:
     """Whether ``funnel`` builds the grasp's controller of its name."""
+    return batchable_funnel(funnel, policy.controllers)
+
+
+def batchable_funnel(funnel: Any, controllers: GraspControllers | None = None) -> bool:
+    """Whether :class:`ControllerBank` runs ``funnel``'s controller: the grasp's of its name.
+
+    Args:
+        funnel: A funnel (its ``name`` and ``controller(obs, estimator)``).
+        controllers: The grasp's controllers it must build (its kind
+            :data:`FUNNEL_KINDS` names, with the same laws, gains and
+            references; or a trained agent the bank runs, for
+            ``learned-approach``); the defaults if ``None``.
+    """
     kind = FUNNEL_KINDS.get(getattr(funnel, "name", None))
     if kind is None:
         return False
-    plan = policy.controllers
+    plan = GraspControllers() if controllers is None else controllers
     if kind == LEARNED:
         learned = sys.modules.get("funnelgrasp.rl.funnel")  # loaded with such a funnel
         try:

@@ -15,7 +15,9 @@ for the sensors ``default_sensors(S)``:
    counts as reached when the true state holds the funnel's goal for the
    supervisor's dwell before the horizon, without failing. The record keeps
    every start, its outcome, and a one-sided 95 % Clopper–Pearson lower bound
-   on the probability that a start drawn so reaches the goal;
+   on the probability that a start drawn so reaches the goal (the grasp's
+   funnels run many starts at once over the batched env, each to the record
+   it gets alone);
 3. **the composition**: ``verify()`` with the measured margins.
 
 ``DIR/funnels.json`` holds all of it; ``--store`` also writes it into the
@@ -56,7 +58,14 @@ from funnelgrasp.checks import check_seed
 from funnelgrasp.controllers import GraspApproachController
 from funnelgrasp.controllers.base import PIDController
 from funnelgrasp.controllers.grasp import GraspControllers
-from funnelgrasp.experiments.evaluate import make_env
+from funnelgrasp.envs.core import FingerBatch
+from funnelgrasp.experiments.batch import (
+    FUNNEL_KINDS,
+    LEARNED,
+    ControllerBank,
+    batchable_funnel,
+)
+from funnelgrasp.experiments.evaluate import make_env, make_env_batch
 from funnelgrasp.funnels import (
     GRASP_FUNNELS,
     PROPOSAL,
@@ -105,6 +114,7 @@ from funnelgrasp.tasks import (
 )
 
 __all__ = [
+    "DOMAIN_FINGERS",
     "ERROR_QUANTILES",
     "HORIZON",
     "MARGIN_QUANTILE",
@@ -166,6 +176,14 @@ PRESS_FORCE = (0.04, 0.8)
 #: the drawn ranges of the free starts' rest tension [N] and off-path offset [rad]
 FREE_CLOSURE = {"preshape": (-0.5, 2.1), "approach": (0.6, 2.1)}
 OFF_PATH = 0.1
+#: fingers a batched domain measurement runs at once (each holds a few kB)
+DOMAIN_FINGERS = 256
+#: the goal's features whose batched computation may round apart from the
+#: single start's in the last bit (matrix products and norms of ``N`` rows)
+_ROUNDED = tuple(FEATURES.index(f) for f in ("rest_tension", "off_path", "speed"))
+#: how near a goal's bound such a feature is computed again, row by row; far
+#: above the few ulps the two computations differ by
+_NEAR_BOUND = 1e-9
 
 
 @dataclass
@@ -313,6 +331,22 @@ def _draw_domain_start(
     raise RuntimeError(f"no start inside {name}'s domain in 100 draws")
 
 
+def _observer_error(rng: np.random.Generator, error_max: float) -> np.ndarray:
+    """The observer's initial velocity error ``(2,)`` [rad/s]: a random direction, up to ``error_max``."""
+    error = rng.normal(size=2)
+    error *= rng.uniform(0.0, error_max) / np.linalg.norm(error)
+    return error
+
+
+def _held_torque(
+    holder: PIDController, estimator: GraspEstimator, q: np.ndarray
+) -> np.ndarray:
+    """The torque ``(2,)`` [N·m] of the tension holding rest pose ``q`` (the holder's last)."""
+    return holder.tendon.torque(
+        np.clip(estimator.pose_features(q)[0], 0.0, holder.action_bound)
+    )
+
+
 def _enter_funnel(
     funnel: FunnelLike,
     start: _DomainStart,
@@ -341,13 +375,10 @@ def _enter_funnel(
     # poses on the tendon's path, held by their rest tension)
     holder = GraspApproachController(target=measurement.q[0], action_mode="tendon")
     holder.reset(0.0, measurement)
-    holder.torque = holder.tendon.torque(
-        np.clip(estimator.pose_features(measurement.q[0])[0], 0.0, holder.action_bound)
-    )[None, :]
+    holder.torque = _held_torque(holder, estimator, measurement.q[0])[None, :]
     controller.take_over(holder, measurement)
     # the observer starts where a handover would leave it: near the truth
-    error = rng.normal(size=2)
-    error *= rng.uniform(0.0, error_max) / np.linalg.norm(error)
+    error = _observer_error(rng, error_max)
     controller.estimator.reset(
         0.0, measurement.q, np.asarray(start.info["qdot"])[None] + error
     )
@@ -405,16 +436,16 @@ def _run_to_goal(
 
 
 def _start_record(
-    start: _DomainStart, error: np.ndarray, outcome: str, info: dict[str, Any]
+    start: _DomainStart, error: np.ndarray, outcome: str, end: float
 ) -> dict[str, Any]:
-    """One start's entry of :attr:`DomainMeasurement.starts` (``time``: its end [s])."""
+    """One start's entry of :attr:`DomainMeasurement.starts` (``time``: its ``end`` [s])."""
     return {
         "seed": start.seed,
         "options": {k: np.asarray(v).tolist() for k, v in start.options.items()},
         "features": dict(zip(FEATURES, map(float, start.features), strict=True)),
         "estimate_error": float(np.linalg.norm(error)),
         "outcome": outcome,
-        "time": float(info["time"]),
+        "time": end,
     }
 
 
@@ -437,6 +468,13 @@ def measure_domain(
 ) -> DomainMeasurement:
     """Run funnel ``name``'s controller from ``samples`` starts in its domain.
 
+    A funnel whose controller the batch's controller bank runs (the grasp's
+    of its name, or the trained agent of ``learned-approach``:
+    :func:`~funnelgrasp.experiments.batch.batchable_funnel`) runs
+    :data:`DOMAIN_FINGERS` starts at a time over the batched env; any other
+    (a user's) one start at a time. Both give the same record, start by
+    start.
+
     Args:
         name: Which of the grasp's funnels (it says how starts are drawn).
         samples: Starts.
@@ -456,34 +494,42 @@ def measure_domain(
         raise ValueError(f"samples must be at least 1, got {samples!r}")
     if funnel is None:
         funnel = next(f for f in proposed_funnels() if f.name == name)
-    speed_max = min(float(funnel.domain.bounds.get("speed", (0.0, 10.0))[1]), 10.0)
-    # contact funnels: press the objects across the domain's forces
-    ranges = None if name in FREE_CLOSURE else ObjectRanges(initial_force=PRESS_FORCE)
-    env = make_env(START_TASK[name], noise_scale, object_ranges=ranges)
-    rng = np.random.default_rng([seed, sorted(HORIZON).index(name)])
-    starts, reached = [], 0
+    measure = (
+        _measure_domain_batched if batchable_funnel(funnel) else _measure_domain_serial
+    )
+    return measure(
+        name, samples, seed, funnel, noise_scale, observer_error, dwell, progress
+    )
+
+
+def _start_ranges(name: str) -> ObjectRanges | None:
+    """Where funnel ``name``'s objects are drawn: the contact funnels press them across the domain's forces."""
+    return None if name in FREE_CLOSURE else ObjectRanges(initial_force=PRESS_FORCE)
+
+
+def _speed_max(funnel: FunnelLike) -> float:
+    """Fastest drawn start speed [rad/s]: the domain's, at most 10 rad/s."""
+    return min(float(funnel.domain.bounds.get("speed", (0.0, 10.0))[1]), 10.0)
+
+
+def _starts_rng(name: str, seed: int) -> np.random.Generator:
+    """The generator of funnel ``name``'s starts (seeded by its name too)."""
+    return np.random.default_rng([seed, sorted(HORIZON).index(name)])
+
+
+def _first_seed(seed: int, k: int) -> int:
+    """The reset seed of start ``k``'s first draw (its redraws follow it)."""
+    return MEASUREMENT_SEEDS + (seed * 1_000 + k) * 100
+
+
+def _domain_measurement(
+    name: str, samples: int, seed: int, starts: list[dict[str, Any]]
+) -> DomainMeasurement:
+    """The measurement of the starts' records, in their order."""
     outcomes: dict[str, int] = {}
-    for k in range(samples):
-        estimator = GraspEstimator()
-        start = _draw_domain_start(
-            env,
-            name,
-            funnel,
-            rng,
-            estimator,
-            speed_max,
-            MEASUREMENT_SEEDS + (seed * 1_000 + k) * 100,
-        )
-        controller, error = _enter_funnel(funnel, start, estimator, rng, observer_error)
-        outcome, info = _run_to_goal(
-            env, name, funnel, controller, estimator, start, dwell
-        )
-        reached += outcome == "reached"
-        outcomes[outcome] = outcomes.get(outcome, 0) + 1
-        starts.append(_start_record(start, error, outcome, info))
-        if progress is not None:
-            progress(1)
-    env.close()
+    for record in starts:
+        outcomes[record["outcome"]] = outcomes.get(record["outcome"], 0) + 1
+    reached = outcomes.get("reached", 0)
     return DomainMeasurement(
         name,
         samples,
@@ -494,6 +540,265 @@ def measure_domain(
         outcomes,
         starts,
     )
+
+
+def _measure_domain_serial(
+    name: str,
+    samples: int,
+    seed: int,
+    funnel: FunnelLike,
+    noise_scale: float,
+    observer_error: float,
+    dwell: float,
+    progress: Callable[[int], None] | None,
+) -> DomainMeasurement:
+    """:func:`measure_domain` one start at a time: any funnel (the reference)."""
+    speed_max = _speed_max(funnel)
+    env = make_env(START_TASK[name], noise_scale, object_ranges=_start_ranges(name))
+    rng = _starts_rng(name, seed)
+    starts = []
+    for k in range(samples):
+        estimator = GraspEstimator()
+        start = _draw_domain_start(
+            env, name, funnel, rng, estimator, speed_max, _first_seed(seed, k)
+        )
+        controller, error = _enter_funnel(funnel, start, estimator, rng, observer_error)
+        outcome, info = _run_to_goal(
+            env, name, funnel, controller, estimator, start, dwell
+        )
+        starts.append(_start_record(start, error, outcome, float(info["time"])))
+        if progress is not None:
+            progress(1)
+    env.close()
+    return _domain_measurement(name, samples, seed, starts)
+
+
+def _measure_domain_batched(
+    name: str,
+    samples: int,
+    seed: int,
+    funnel: FunnelLike,
+    noise_scale: float,
+    observer_error: float,
+    dwell: float,
+    progress: Callable[[int], None] | None,
+    fingers: int = DOMAIN_FINGERS,
+) -> DomainMeasurement:
+    """:func:`measure_domain` for a funnel of the grasp's controllers, ``fingers`` starts at a time.
+
+    The starts and the observer's errors are drawn first, one after another
+    on the single env, from the same generator in the same order as
+    :func:`_measure_domain_serial` draws them (the start, then its error);
+    then :func:`_run_to_goal_batched` runs them all.
+    """
+    speed_max = _speed_max(funnel)
+    env = make_env(START_TASK[name], noise_scale, object_ranges=_start_ranges(name))
+    rng = _starts_rng(name, seed)
+    drawn = []
+    for k in range(samples):
+        start = _draw_domain_start(
+            env, name, funnel, rng, GraspEstimator(), speed_max, _first_seed(seed, k)
+        )
+        drawn.append((start, _observer_error(rng, observer_error)))
+    env.close()
+    batch = make_env_batch(
+        START_TASK[name], min(fingers, samples), noise_scale, _start_ranges(name)
+    )
+    ends = _run_to_goal_batched(batch, name, funnel, drawn, dwell, progress)
+    starts = [
+        _start_record(start, error, outcome, end)
+        for (start, error), (outcome, end) in zip(drawn, ends, strict=True)
+    ]
+    return _domain_measurement(name, samples, seed, starts)
+
+
+def _run_to_goal_batched(
+    batch: FingerBatch,
+    name: str,
+    funnel: FunnelLike,
+    drawn: list[tuple[_DomainStart, np.ndarray]],
+    dwell: float,
+    progress: Callable[[int], None] | None,
+) -> list[tuple[str, float]]:
+    """:func:`_enter_funnel` and :func:`_run_to_goal` for every drawn start, over ``batch``.
+
+    Each finger runs one start after another: reset with the start's seed
+    and options (the state the single env was drawn in), the funnel's
+    controller entered in the :class:`ControllerBank` by its handover from a
+    holder's state (its last torque, no velocity estimate, the raw force),
+    the observer's velocity then set to the truth plus the drawn error; the
+    goal is checked on every running finger's true features at once.
+
+    The supervisor's estimate is not formed: the goal is checked on the true
+    state, and the bank's controllers read only their measurement (and an
+    agent its observation); the single path forms it for a user's controller
+    that may read it.
+
+    Args:
+        batch: At most ``len(drawn)`` fingers of the start task's env.
+        name: Which of the grasp's funnels (its horizon and start task).
+        funnel: A funnel :func:`batchable_funnel` accepts.
+        drawn: The starts, each with the observer's initial velocity error.
+        dwell: How long the goal must hold [s].
+        progress: Called with ``1`` as each start ends.
+
+    Returns:
+        Each start's ``(outcome, time at its end [s])``, in ``drawn``'s order.
+    """
+    n = batch.num_envs
+    estimator = GraspEstimator()  # for its pose features (functions of q)
+    plan = GraspControllers()
+    kind_name = FUNNEL_KINDS[funnel.name]
+    # a trained agent is one kind more of the bank (built as run_batch builds it)
+    learned = (
+        funnel.controller(drawn[0][0].obs, GraspEstimator(plan.params))
+        if kind_name == LEARNED
+        else None
+    )
+    bank = ControllerBank(plan, n, learned)
+    kind = bank.kinds.index(kind_name)
+    holding = bank.kinds.index("preshape")  # a GAC, as the single path's holder
+    holder = GraspApproachController(target=drawn[0][0].info["q"], action_mode="tendon")
+    asks = START_TASK[name] == "manipulate"  # the task asks for manipulation
+    control_dt = float(batch.control_dt)
+    horizon = round(HORIZON[name] / control_dt)
+    enough = dwell + control_dt - 1e-12  # the single path's dwell test
+    near = _near_bounds(funnel.goal.bounds)
+    job = np.full(n, -1)  # the index into drawn each finger runs, -1: none
+    steps = np.zeros(n, dtype=np.int64)
+    held = np.zeros(n, dtype=np.int64)  # consecutive steps in the goal
+    obs = np.zeros((n, batch.observation_low.size))
+    ends: list[tuple[str, float] | None] = [None] * len(drawn)
+    taken = 0
+
+    def begin(rows: np.ndarray) -> None:
+        """Reset fingers ``rows`` to the next starts and enter the funnel there."""
+        nonlocal taken
+        if rows.size == 0:
+            return
+        for i in rows.tolist():
+            start, _ = drawn[taken]
+            job[i], taken = taken, taken + 1
+            batch.reset_seeded([i], [start.seed], start.options)
+            obs[i] = batch.observation_row(i)
+        steps[rows], held[rows] = 0, 0
+        q, force = obs[rows][:, OBS_Q], obs[rows, OBS_FORCE]
+        # the holder's state, as its reset and last tension leave it
+        bank.mode[rows] = holding
+        bank.torque[rows] = [_held_torque(holder, estimator, row) for row in q]
+        bank.observer[rows, 2:4] = 0.0
+        bank.force[rows] = force
+        bank.start(rows, kind, np.zeros(rows.size), q, force, obs[rows], None)
+        bank.observer[rows, 2:4] = [
+            np.asarray(drawn[k][0].info["qdot"]) + drawn[k][1] for k in job[rows]
+        ]
+
+    begin(np.arange(n))
+    while (job >= 0).any():
+        live = np.flatnonzero(job >= 0)
+        action = np.zeros((n, 1), dtype=np.float32)
+        rows = obs[live]
+        tension = bank.update(
+            live, steps[live] * control_dt, rows[:, OBS_Q], rows[:, OBS_FORCE], rows
+        )
+        action[live, 0] = tension.astype(np.float32)
+        observed, _, terminated, truncated = batch.step(action)
+        obs = observed.astype(np.float64)
+        steps[live] += 1
+        info = batch.info()
+        reason = info["termination_reason"][live]
+        success = reason == "success"
+        # the stabilize task's success is its asking for the manipulation
+        features = _goal_features(info, obs, live, estimator, asks | success)
+        _exact_near(features, info, live, estimator, near)
+        inside = funnel.goal.contains(features)
+        held[live] = np.where(inside, held[live] + 1, 0)
+        reached = (held[live] * control_dt >= enough) | (inside & success)
+        over = terminated[live] | truncated[live]
+        ended = reached | over | (steps[live] >= horizon)
+        for j in np.flatnonzero(ended).tolist():
+            i = live[j]
+            outcome = (
+                "reached"
+                if reached[j]
+                else (str(reason[j]) or "truncated")
+                if over[j]
+                else "timeout"
+            )
+            ends[job[i]] = (outcome, float(info["time"][i]))
+            job[i] = -1
+            if progress is not None:
+                progress(1)
+        finished = live[ended]
+        begin(finished[: len(drawn) - taken])
+    return [end for end in ends if end is not None]
+
+
+def _goal_features(
+    info: dict[str, np.ndarray],
+    obs: np.ndarray,
+    rows: np.ndarray,
+    estimator: GraspEstimator,
+    manipulating: np.ndarray,
+) -> np.ndarray:
+    """:func:`_true_features` of fingers ``rows`` ``(len(rows), 11)`` (the touch as observed)."""
+    rest_tension, off_path = estimator.pose_features(info["q"][rows])
+    if "phase" in info:
+        confirmed = np.isin(info["phase"][rows], ("stabilize", "manipulate"))
+    else:
+        confirmed = np.zeros(rows.size, dtype=bool)
+    return complete(
+        np.stack(
+            [
+                rest_tension,
+                off_path,
+                np.linalg.norm(info["qdot"][rows], axis=-1),
+                info["contact_force"][rows],
+                info["object_position"][rows],
+                obs[rows, OBS_FORCE_REFERENCE],
+                obs[rows, OBS_TARGET],
+                manipulating.astype(np.float64),
+                confirmed.astype(np.float64),
+            ],
+            axis=-1,
+        )
+    )
+
+
+def _near_bounds(bounds: dict[str, tuple[float, float]]) -> list[tuple[int, float]]:
+    """The goal's finite bounds on the features :data:`_ROUNDED`: ``(column, bound)``."""
+    return [
+        (j, float(b))
+        for j in _ROUNDED
+        for b in bounds.get(FEATURES[j], ())
+        if math.isfinite(b)
+    ]
+
+
+def _exact_near(
+    features: np.ndarray,
+    info: dict[str, np.ndarray],
+    rows: np.ndarray,
+    estimator: GraspEstimator,
+    near: list[tuple[int, float]],
+) -> None:
+    """Recompute the rounded features as one start alone does, where they lie near a bound.
+
+    Rows of ``N`` round apart from one row in the last bit; only next to a
+    bound can that change the goal's verdict, so there the features are
+    those of :func:`_true_features`, and the outcome is the single path's.
+    """
+    close = np.zeros(rows.size, dtype=bool)
+    for j, bound in near:
+        close |= np.abs(features[:, j] - bound) <= _NEAR_BOUND
+    for r in np.flatnonzero(close).tolist():
+        i = rows[r]
+        rest_tension, off_path = estimator.pose_features(np.asarray(info["q"][i]))
+        features[r, list(_ROUNDED)] = (
+            float(rest_tension),
+            float(off_path),
+            float(np.linalg.norm(info["qdot"][i])),
+        )
 
 
 def estimate_errors(

@@ -1,0 +1,135 @@
+"""The batched domain measurement gives every start the record it gets one at a time.
+
+Start by start, for each of the grasp's funnels, on the measurement's sensors
+and on ten times their noise, and for the trained approach agent: the seed,
+the options, the features, the observer's error, the outcome and its time
+equal, bit for bit, with fewer fingers than starts (a finger takes the next
+start when one ends).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from funnelgrasp.controllers import GraspApproachController
+from funnelgrasp.experiments import funnels
+from funnelgrasp.experiments.batch import batchable_funnel
+from funnelgrasp.experiments.funnels import HORIZON, measure_domain
+from funnelgrasp.funnels import Box, Funnel, GraspEstimator, proposed_funnels
+from funnelgrasp.funnels.estimate import FEATURES
+from funnelgrasp.plant import FingerModel
+
+
+def _both(funnel: Funnel, name: str, samples: int, seed: int, noise_scale: float):
+    """The serial and the batched (two fingers) measurement of the same starts."""
+    args = (name, samples, seed, funnel, noise_scale, 0.3, 0.005, None)
+    serial = funnels._measure_domain_serial(*args)
+    batched = funnels._measure_domain_batched(*args, fingers=2)
+    return serial, batched
+
+
+def _assert_same(serial, batched) -> None:
+    for k, (expected, got) in enumerate(
+        zip(serial.starts, batched.starts, strict=True)
+    ):
+        assert got == expected, f"start {k}"
+    assert batched == serial
+
+
+@pytest.mark.parametrize(("noise_scale", "seed"), [(1.0, 0), (10.0, 2)])
+@pytest.mark.parametrize("name", list(HORIZON))
+def test_each_start_ends_as_it_does_alone(
+    name: str, noise_scale: float, seed: int
+) -> None:
+    funnel = next(f for f in proposed_funnels() if f.name == name)
+    assert batchable_funnel(funnel)
+    serial, batched = _both(funnel, name, 5, seed, noise_scale)
+    _assert_same(serial, batched)
+    if (name, seed) == ("manipulate", 0):  # not only successes: one fails
+        assert serial.outcomes == {"reached": 4, "force_limit": 1}
+
+
+def test_a_start_that_times_out_ends_so_in_the_batch_too() -> None:
+    """The hold's controller against a goal it cannot hold (a force it never
+    presses with): every start times out at the horizon, on either path."""
+    hold = next(f for f in proposed_funnels() if f.name == "hold")
+    never = dataclasses.replace(hold, goal=Box({"force": (50.0, 60.0)}))
+    assert batchable_funnel(never)
+    serial, batched = _both(never, "hold", 3, 1, 1.0)
+    assert serial.outcomes == {"timeout": 3}
+    assert {s["time"] for s in serial.starts} == {HORIZON["hold"]}
+    _assert_same(serial, batched)
+
+
+def test_a_funnel_of_its_own_is_measured_one_start_at_a_time(monkeypatch) -> None:
+    """A controller the bank does not run (a user's) takes the single path; the
+    grasp's take the batch."""
+    approach = proposed_funnels()[1]
+    rest = FingerModel().static_equilibrium(0.0)
+    idle = Funnel(
+        "approach",
+        approach.domain,
+        approach.goal,
+        make=lambda obs, estimate: GraspApproachController(
+            target=rest, duration=0.2, action_mode="tendon"
+        ),
+    )
+    assert not batchable_funnel(idle)
+    assert not batchable_funnel(dataclasses.replace(approach, name="my-approach"))
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the batched path ran a funnel it cannot run")
+
+    monkeypatch.setattr(funnels, "_measure_domain_batched", refuse)
+    assert measure_domain("approach", 2, 0, funnel=idle).outcomes == {"timeout": 2}
+    with pytest.raises(AssertionError, match="batched path"):
+        measure_domain("approach", 2, 0)
+
+
+def test_the_trained_approach_agent_runs_batched_to_the_same_records() -> None:
+    """The learned funnel (an SB3 agent, a kind of the bank) from the approach's
+    starts; its goal here the finger at rest, which each start reaches at its
+    own time, so the times say the trajectories are the single path's."""
+    pytest.importorskip("stable_baselines3")
+    from funnelgrasp.rl.funnel import LEARNED_ROLE, load_learned_chain
+
+    learned = load_learned_chain("policies/ppo-approach/best_model.zip")[1]
+    at_rest = dataclasses.replace(learned, goal=Box({"speed": (0.0, 0.05)}))
+    assert batchable_funnel(learned)
+    assert batchable_funnel(at_rest)
+    for noise_scale, seed in [(1.0, 0), (10.0, 2)]:
+        serial, batched = _both(at_rest, LEARNED_ROLE, 3, seed, noise_scale)
+        assert serial.outcomes == {"reached": 3}
+        assert len({s["time"] for s in serial.starts}) == 3
+        _assert_same(serial, batched)
+
+
+def test_next_to_a_goal_bound_the_features_are_the_single_starts() -> None:
+    """Where the batch's last bit could decide the goal, the features are computed
+    again as one start alone computes them (and left alone elsewhere)."""
+    estimator = GraspEstimator()
+    rng = np.random.default_rng(5)
+    info = {
+        "q": rng.uniform(0.0, 1.0, size=(4, 2)),
+        "qdot": rng.normal(size=(4, 2)),
+        "contact_force": rng.uniform(size=4),
+        "object_position": np.zeros(4),
+        "phase": np.array(["approach"] * 4),
+    }
+    obs = np.zeros((4, 16))
+    rows = np.arange(4)
+    features = funnels._goal_features(info, obs, rows, estimator, np.zeros(4, bool))
+    speed = FEATURES.index("speed")
+    off = features.copy()
+    off[:2, speed] = 0.3 + 1e-12  # as if rounded apart, next to the bound 0.3
+    off[2, speed] = 0.7  # far from it: kept
+    funnels._exact_near(off, info, rows, estimator, [(speed, 0.3)])
+    for r in range(2):
+        assert off[r, speed] == float(np.linalg.norm(info["qdot"][r]))
+        rest_tension, _ = estimator.pose_features(info["q"][r])
+        assert off[r, 0] == float(rest_tension)
+    assert off[2, speed] == 0.7
+    np.testing.assert_array_equal(off[3], features[3])
