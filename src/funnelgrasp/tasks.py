@@ -472,18 +472,18 @@ def pose_pressing(
             the object (it lies off the finger's closing path).
     """
     model = FingerModel(params)
-    plant = FingerPlant(params, obj)
+    # packed once, and the grid's poses in one call of the contact kernel: the
+    # same numbers as pose by pose (it runs row by row), for a tenth of the time
+    plant = FingerPlant(params, obj).pack()[None, :]
     wanted = (force / obj.contact_stiffness) ** (1.0 / obj.contact_exponent)
 
-    def depth(tension: float) -> float:
-        q = model.static_equilibrium(tension)
-        return (
-            float(contact_state(plant, np.r_[q, 0.0, 0.0, 0.0, 0.0]).penetration.max())
-            - wanted
-        )
+    def depth(tensions: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        x = np.zeros((tensions.size, 6))  # at rest, the object too
+        x[:, 0:2] = model.static_equilibrium(tensions)
+        return contact_state(plant, x).penetration.max(axis=-1) - wanted
 
     grid = np.linspace(0.0, tension_max, 201)
-    depths = np.array([depth(t) for t in grid])
+    depths = depth(grid)
     if depths[0] >= 0.0:
         raise ValueError("the object overlaps the finger at its rest pose")
     above = np.flatnonzero(depths >= 0.0)
@@ -495,5 +495,6 @@ def pose_pressing(
     low, high = grid[above[0] - 1], grid[above[0]]
     for _ in range(60):  # bisection on the penetration
         middle = 0.5 * (low + high)
-        low, high = (middle, high) if depth(middle) < 0.0 else (low, middle)
+        below = depth(np.array([middle]))[0] < 0.0
+        low, high = (middle, high) if below else (low, middle)
     return model.static_equilibrium(high)

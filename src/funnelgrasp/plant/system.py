@@ -122,9 +122,10 @@ class ContactState(NamedTuple):
 
 
 def contact_state(
-    plants: FingerPlant | Sequence[FingerPlant], x: npt.ArrayLike
+    plants: FingerPlant | Sequence[FingerPlant] | npt.NDArray[np.float64],
+    x: npt.ArrayLike,
 ) -> ContactState:
-    """Evaluate the contact law at states ``x`` ``(N, 6)`` (one plant or ``N``)."""
+    """Evaluate the contact law at states ``x`` ``(N, 6)`` (one plant or ``N``, or their :func:`pack_plants` rows)."""
     x = np.ascontiguousarray(np.atleast_2d(np.asarray(x, dtype=np.float64)))
     out = np.empty((x.shape[0], kernel.N_CONTACT_OUTPUTS))
     kernel.contact_batch(x, pack_plants(plants), out)
