@@ -702,7 +702,9 @@ def _run_to_goal_batched(
             live, steps[live] * control_dt, rows[:, OBS_Q], rows[:, OBS_FORCE], rows
         )
         action[live, 0] = tension.astype(np.float32)
-        observed, _, terminated, truncated = batch.step(action)
+        # fingers without a start left wait (not integrated)
+        waiting = None if live.size == n else job >= 0
+        observed, _, terminated, truncated = batch.step(action, active=waiting)
         obs = observed.astype(np.float64)
         steps[live] += 1
         info = batch.info()
