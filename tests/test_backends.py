@@ -69,6 +69,12 @@ def test_local_backends_hand_back_every_result_in_order():
     ]
     assert sorted(seen) == list(range(5))
     assert chunks(list(range(5)), LocalBackend(2)) == [[0], [1], [2], [3], [4]]
+    # batched work: at least one piece per worker, or (not spread) whole batches
+    assert chunks(list(range(5)), LocalBackend(2), batch=4) == [[0, 1, 2], [3, 4]]
+    assert chunks(list(range(5)), LocalBackend(2), batch=4, spread=False) == [
+        [0, 1, 2, 3],
+        [4],
+    ]
 
 
 def test_a_bad_backend_or_address_is_refused():

@@ -294,7 +294,11 @@ def make_backend(
 
 
 def chunks(
-    items: Sequence[Any], backend: Backend, most: int = 20, batch: int | None = None
+    items: Sequence[Any],
+    backend: Backend,
+    most: int = 20,
+    batch: int | None = None,
+    spread: bool = True,
 ) -> list[list[Any]]:
     """``items`` cut into consecutive pieces for ``backend``.
 
@@ -303,11 +307,14 @@ def chunks(
     interruption loses at most the items running); on Ray about four pieces
     per worker, at most ``most`` items each, so that each task is worth its
     start and the progress bar still moves. Work that runs ``batch`` items at
-    once (the batched episodes): pieces of at most ``batch``, and at least one
-    per worker.
+    once (the batched episodes): pieces of at most ``batch``, and with
+    ``spread`` at least one per worker (without it, as few pieces as the
+    batch allows: for work of many such parts, which keep the workers busy
+    between them, a batch's steps cost the same for few fingers as for many).
     """
     if batch is not None:
-        size = max(1, min(batch, math.ceil(len(items) / backend.workers)))
+        workers = backend.workers if spread else 1
+        size = max(1, min(batch, math.ceil(len(items) / workers)))
     elif backend.name == "local":
         size = 1
     else:

@@ -144,26 +144,23 @@ class BatchEstimator:
         (an episode's first sample reads speed 0: no controller runs yet).
         """
         single = self.single
-        if obs.shape[1] > OBS_MANIPULATING:
-            flags = np.stack(
-                [
-                    obs[:, OBS_MANIPULATING],
-                    np.maximum(obs[:, OBS_PHASE + 1], obs[:, OBS_PHASE + 2]) > 0.5,
-                ],
-                axis=-1,
-            ).astype(np.float64)
-        else:
-            flags = np.zeros((self.n, 2))
+        phases = obs.shape[1] > OBS_MANIPULATING  # a task with phases
+        columns = np.array(
+            [
+                OBS_Q.start,
+                OBS_FORCE,
+                OBS_FORCE_REFERENCE,
+                OBS_TARGET,
+                OBS_MANIPULATING if phases else -1,
+                OBS_PHASE if phases else -1,
+            ]
+        )
         self.estimate = np.empty((self.n, len(FEATURES)))  # the rules may keep the last
         batch_kernel.estimate_step(
             np.ascontiguousarray(t, dtype=np.float64),
-            np.ascontiguousarray(obs[:, OBS_Q], dtype=np.float64),
-            np.ascontiguousarray(obs[:, OBS_FORCE], dtype=np.float64),
+            obs,
+            columns,
             np.ascontiguousarray(velocity, dtype=np.float64),
-            flags,
-            np.ascontiguousarray(
-                obs[:, [OBS_FORCE_REFERENCE, OBS_TARGET]], dtype=np.float64
-            ),
             self._t,
             self.force,
             self.speed,
@@ -719,22 +716,23 @@ class _Episodes:
         self, batch: FingerBatch, running: npt.NDArray[np.bool_], bound: float
     ) -> None:
         """After a step: the metrics of the episodes still ``running``."""
-        force = batch.contact_force
-        time = batch.time
-        touched = (
-            running & np.isnan(self.contact_at) & (force > batch.limits.touch_force)
+        batch_kernel.record_step(
+            running,
+            batch.contact_force,
+            batch.time,
+            batch.applied_action,
+            batch.phase,
+            batch.limits.touch_force,
+            bound,
+            batch.control_dt,
+            -1 if batch.task == "free" else _STABILIZE,
+            self.contact_at,
+            self.peak,
+            self.effort,
+            self.force_reference,
+            self.stabilize_errors,
+            self.stabilize_count,
         )
-        self.contact_at[touched] = time[touched]
-        self.peak = np.where(running, np.maximum(self.peak, force), self.peak)
-        effort = np.sum((batch.applied_action / bound) ** 2, axis=-1) * batch.control_dt
-        self.effort = np.where(running, self.effort + effort, self.effort)
-        if batch.task != "free":
-            rows = np.flatnonzero(running & (batch.phase == _STABILIZE))
-            slot = self.stabilize_count[rows] % self.window
-            self.stabilize_errors[rows, slot] = np.abs(
-                force[rows] - self.force_reference[rows]
-            )
-            self.stabilize_count[rows] += 1
 
     def steady_error(self, i: int) -> float | None:
         """The mean ``|F − F_ref|`` over row ``i``'s last window in stabilize."""

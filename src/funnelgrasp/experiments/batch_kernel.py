@@ -355,11 +355,9 @@ def controllers_step(
 @numba.njit(cache=True)
 def estimate_step(
     t,
-    q,
-    measured,
+    obs,
+    columns,
     velocity,
-    flags,
-    references,
     last_t,
     force,
     speed,
@@ -375,25 +373,30 @@ def estimate_step(
 ):
     """:meth:`GraspEstimator.update` of every episode: ``estimate`` ``(N, 11)`` in place.
 
-    Args (per episode ``i``): ``t`` its time [s]; ``q``, ``measured`` its
-    measurement; ``velocity`` its controller's estimate (speed 0 at its first
-    sample, ``last_t`` NaN); ``flags`` ``(N, 2)``: manipulating and past the
-    approach (0 or 1); ``references`` ``(N, 2)``: ``F_ref`` and ``s*``; the
-    filters' state ``last_t``, ``force``, ``speed``, the touch point (NaN
-    before one), the newest free pose and its age, updated in place.
+    Args (per episode ``i``): ``t`` its time [s]; ``obs`` its observation,
+    read at ``columns``: ``q``'s first, the force, ``F_ref``, ``s*``, the
+    manipulation flag and the first phase flag (``-1`` for the last two: a
+    task without phases); ``velocity`` its controller's estimate (speed 0 at
+    its first sample, ``last_t`` NaN); the filters' state ``last_t``,
+    ``force``, ``speed``, the touch point (NaN before one), the newest free
+    pose and its age, updated in place.
     """
+    q_column, force_column, reference_column, target_column = columns[:4]
+    manipulating_column, phase_column = columns[4], columns[5]
     for i in range(t.size):
-        q_p, q_d = q[i, 0], q[i, 1]
+        q = obs[i, q_column : q_column + 2]
+        measured = obs[i, force_column]
+        q_p, q_d = q[0], q[1]
         first = math.isnan(last_t[i])
         if first:
-            force[i] = measured[i]
+            force[i] = measured
             speed[i] = 0.0
         else:
             v_p, v_d = velocity[i, 0], velocity[i, 1]
             # the norm of the (1, 2) estimate: BLAS's dot of it with itself
             now = math.sqrt(dot2(v_p, v_d, v_p, v_d))
             span = t[i] - last_t[i]
-            force[i] = _low_pass(force[i], measured[i], span, force_time_constant)
+            force[i] = _low_pass(force[i], measured, span, force_time_constant)
             speed[i] = _low_pass(speed[i], now, span, speed_time_constant)
         last_t[i] = t[i]
         if force[i] <= touch_force:
@@ -423,18 +426,25 @@ def estimate_step(
             travel = dot2(
                 tip_x - touch_point[i, 0], tip_y - touch_point[i, 1], slide[0], slide[1]
             )
+        manipulating = past_approach = 0.0
+        if manipulating_column >= 0:
+            manipulating = obs[i, manipulating_column]
+            # the stabilize or the manipulate phase
+            later = max(obs[i, phase_column + 1], obs[i, phase_column + 2])
+            past_approach = 1.0 if later > 0.5 else 0.0
+        reference, target = obs[i, reference_column], obs[i, target_column]
         row = estimate[i]
         row[0] = rest_tension
         row[1] = math.sqrt(off_p * off_p + off_d * off_d)
         row[2] = speed[i]
         row[3] = force[i]
         row[4] = travel
-        row[5] = references[i, 0]
-        row[6] = references[i, 1]
-        row[7] = flags[i, 0]
-        row[8] = flags[i, 1]
-        row[9] = force[i] - references[i, 0]
-        row[10] = travel - references[i, 1]
+        row[5] = reference
+        row[6] = target
+        row[7] = manipulating
+        row[8] = past_approach
+        row[9] = force[i] - reference
+        row[10] = travel - target
 
 
 @numba.njit(cache=True)
@@ -550,3 +560,46 @@ def funnel_wake(
         if top != candidate[i]:
             candidate[i], candidate_since[i] = top, t[i]
         wake[i] = not (t[i] - candidate_since[i] + 1e-12 < dwell)
+
+
+@numba.njit(cache=True)
+def record_step(
+    running,
+    force,
+    time,
+    applied,
+    phase,
+    touch_force,
+    bound,
+    control_dt,
+    stabilize,
+    contact_at,
+    peak,
+    effort,
+    force_reference,
+    errors,
+    count,
+):
+    """After a step: ``run_episode``'s metrics of every running episode, in place.
+
+    The first true touch's time (``contact_at``, NaN before), the peak force,
+    the control effort ``∑ (a / a_max)² dt`` and, in the phase ``stabilize``
+    (``-1``: a task without phases), ``|F − F_ref|`` into each row of the ring
+    ``errors`` (``count`` written so far).
+    """
+    window = errors.shape[1]
+    for i in range(running.size):
+        if not running[i]:
+            continue
+        value = force[i]
+        if math.isnan(contact_at[i]) and value > touch_force:
+            contact_at[i] = time[i]
+        peak[i] = max(peak[i], value)
+        share = 0.0
+        for k in range(applied.shape[1]):  # numpy's sum of the squares
+            scaled = np.float64(applied[i, k]) / bound
+            share += scaled * scaled
+        effort[i] += share * control_dt
+        if stabilize >= 0 and phase[i] == stabilize:
+            errors[i, count[i] % window] = abs(value - force_reference[i])
+            count[i] += 1

@@ -203,7 +203,11 @@ def run_compare(
                 resume=resume,  # the comparison's folder is checked above
             )
             logs.append(EvaluationLog(evaluation, folder, resume))
-            for seeds in chunks(logs[-1].missing, backend, batch=batch_of(evaluation)):
+            # whole cells a piece: the cells keep the workers busy
+            pieces = chunks(
+                logs[-1].missing, backend, batch=batch_of(evaluation), spread=False
+            )
+            for seeds in pieces:
                 work.append(
                     Work(
                         evaluate_episodes,
