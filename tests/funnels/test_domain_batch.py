@@ -11,24 +11,20 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
 import pytest
 
 from funnelgrasp.controllers import GraspApproachController
 from funnelgrasp.experiments import funnels
 from funnelgrasp.experiments.batch import batchable_funnel
 from funnelgrasp.experiments.funnels import HORIZON, measure_domain
-from funnelgrasp.funnels import Box, Funnel, GraspEstimator, proposed_funnels
-from funnelgrasp.funnels.estimate import FEATURES
+from funnelgrasp.funnels import Box, Funnel, proposed_funnels
 from funnelgrasp.plant import FingerModel
 
 
 def _both(funnel: Funnel, name: str, samples: int, seed: int, noise_scale: float):
     """The serial and the batched (two fingers) measurement of the same starts."""
-    args = (name, samples, seed, funnel, noise_scale, 0.3, 0.005, None)
-    serial = funnels._measure_domain_serial(*args)
-    batched = funnels._measure_domain_batched(*args, fingers=2)
-    return serial, batched
+    args = (name, samples, seed, funnel, noise_scale)
+    return measure_domain(*args, fingers=None), measure_domain(*args, fingers=2)
 
 
 def _assert_same(serial, batched) -> None:
@@ -105,31 +101,3 @@ def test_the_trained_approach_agent_runs_batched_to_the_same_records() -> None:
         assert serial.outcomes == {"reached": 3}
         assert len({s["time"] for s in serial.starts}) == 3
         _assert_same(serial, batched)
-
-
-def test_next_to_a_goal_bound_the_features_are_the_single_starts() -> None:
-    """Where the batch's last bit could decide the goal, the features are computed
-    again as one start alone computes them (and left alone elsewhere)."""
-    estimator = GraspEstimator()
-    rng = np.random.default_rng(5)
-    info = {
-        "q": rng.uniform(0.0, 1.0, size=(4, 2)),
-        "qdot": rng.normal(size=(4, 2)),
-        "contact_force": rng.uniform(size=4),
-        "object_position": np.zeros(4),
-        "phase": np.array(["approach"] * 4),
-    }
-    obs = np.zeros((4, 16))
-    rows = np.arange(4)
-    features = funnels._goal_features(info, obs, rows, estimator, np.zeros(4, bool))
-    speed = FEATURES.index("speed")
-    off = features.copy()
-    off[:2, speed] = 0.3 + 1e-12  # as if rounded apart, next to the bound 0.3
-    off[2, speed] = 0.7  # far from it: kept
-    funnels._exact_near(off, info, rows, estimator, [(speed, 0.3)])
-    for r in range(2):
-        assert off[r, speed] == float(np.linalg.norm(info["qdot"][r]))
-        rest_tension, _ = estimator.pose_features(info["q"][r])
-        assert off[r, 0] == float(rest_tension)
-    assert off[2, speed] == 0.7
-    np.testing.assert_array_equal(off[3], features[3])

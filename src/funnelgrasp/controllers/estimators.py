@@ -192,7 +192,7 @@ def _observer_combine(s, k1, k2, k3, k4, w):
 
 
 @numba.njit(cache=True)
-def _observer_rk4(state, y_start, y_end, torque, p, kod, kop, h, n_steps):
+def observer_rk4(state, y_start, y_end, torque, p, kod, kop, h, n_steps):
     """Integrate the observer over ``n_steps`` RK4 steps of ``h``, in place.
 
     ``state`` is ``(N, 4)``: ``[x̂₁, x̂₂]``. The measurement moves linearly from
@@ -319,7 +319,7 @@ class NonlinearObserver:
         float64, ``(N, 2)``.
         """
         n_steps = max(1, math.ceil(span / OBSERVER_DT - 1e-9))
-        _observer_rk4(
+        observer_rk4(
             state, q_start, q_end, torque, self._p, self.K_od, self.K_op,
             span / n_steps, n_steps,
         )  # fmt: skip

@@ -78,6 +78,7 @@ __all__ = [
     "ControllerBank",
     "batchable",
     "batchable_funnel",
+    "pack_model",
     "run_batch",
 ]
 

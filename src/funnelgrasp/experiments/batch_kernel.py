@@ -41,7 +41,7 @@ import numpy as np
 from numba import types
 from numba.extending import intrinsic
 
-from funnelgrasp.controllers.estimators import _observer_rk4
+from funnelgrasp.controllers.estimators import observer_rk4
 
 __all__ = [
     "G_DURATION",
@@ -69,6 +69,8 @@ __all__ = [
     "estimate_step",
     "fma",
     "funnel_wake",
+    "record_step",
+    "state_features",
 ]
 
 # the columns of a kind's gains row (``ControllerBank``'s packed ``_Gains``):
@@ -218,7 +220,7 @@ def controllers_step(
             steps = max(1, math.ceil(span / observer_dt - 1e-9))
             held[0, 0] = torque[i, 0] + contact_torque[i, 0]
             held[0, 1] = torque[i, 1] + contact_torque[i, 1]
-            _observer_rk4(
+            observer_rk4(
                 observer[i : i + 1],
                 last_q[i : i + 1],
                 q[j : j + 1],
@@ -352,6 +354,36 @@ def controllers_step(
         tension_out[j] = tension
 
 
+@numba.njit(cache=True, inline="always")
+def _pose_features(model, q_p, q_d):
+    """:meth:`GraspEstimator.pose_features` of one pose: ``(rest tension [N], off path [rad])``."""
+    rest_tension = (
+        dot2(
+            q_p - model[M_REST_P],
+            q_d - model[M_REST_D],
+            model[M_PATH_P],
+            model[M_PATH_D],
+        )
+        / model[M_PATH_SQUARED]
+    )
+    off_p = q_p - (model[M_REST_P] + rest_tension * model[M_TENDON_P] / model[M_K_P])
+    off_d = q_d - (model[M_REST_D] + rest_tension * model[M_TENDON_D] / model[M_K_D])
+    return rest_tension, math.sqrt(off_p * off_p + off_d * off_d)
+
+
+@numba.njit(cache=True)
+def state_features(q, qdot, model, out):
+    """The true state's pose features and speed ``out`` ``(k, 3)``, each row as one state alone.
+
+    ``(rest tension [N], off path [rad], |q̇| [rad/s])``: ``pose_features`` of
+    the pose and the norm of the velocity (numpy's of one ``(2,)`` row: BLAS's
+    dot of it with itself).
+    """
+    for i in range(q.shape[0]):
+        out[i, 0], out[i, 1] = _pose_features(model, q[i, 0], q[i, 1])
+        out[i, 2] = math.sqrt(dot2(qdot[i, 0], qdot[i, 1], qdot[i, 0], qdot[i, 1]))
+
+
 @numba.njit(cache=True)
 def estimate_step(
     t,
@@ -404,22 +436,7 @@ def estimate_step(
             free_age[i] = 0.0
         else:
             free_age[i] += 1.0
-        # the pose features: the rest tension and how far off the rest path
-        rest_tension = (
-            dot2(
-                q_p - model[M_REST_P],
-                q_d - model[M_REST_D],
-                model[M_PATH_P],
-                model[M_PATH_D],
-            )
-            / model[M_PATH_SQUARED]
-        )
-        off_p = q_p - (
-            model[M_REST_P] + rest_tension * model[M_TENDON_P] / model[M_K_P]
-        )
-        off_d = q_d - (
-            model[M_REST_D] + rest_tension * model[M_TENDON_D] / model[M_K_D]
-        )
+        rest_tension, off_path = _pose_features(model, q_p, q_d)
         travel = 0.0
         if not math.isnan(touch_point[i, 0]):
             tip_x, tip_y = _fingertip(model, q_p, q_d)
@@ -435,7 +452,7 @@ def estimate_step(
         reference, target = obs[i, reference_column], obs[i, target_column]
         row = estimate[i]
         row[0] = rest_tension
-        row[1] = math.sqrt(off_p * off_p + off_d * off_d)
+        row[1] = off_path
         row[2] = speed[i]
         row[3] = force[i]
         row[4] = travel

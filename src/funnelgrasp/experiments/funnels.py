@@ -59,11 +59,13 @@ from funnelgrasp.controllers import GraspApproachController
 from funnelgrasp.controllers.base import PIDController
 from funnelgrasp.controllers.grasp import GraspControllers
 from funnelgrasp.envs.core import FingerBatch
+from funnelgrasp.experiments import batch_kernel
 from funnelgrasp.experiments.batch import (
     FUNNEL_KINDS,
     LEARNED,
     ControllerBank,
     batchable_funnel,
+    pack_model,
 )
 from funnelgrasp.experiments.evaluate import make_env, make_env_batch
 from funnelgrasp.funnels import (
@@ -178,12 +180,6 @@ FREE_CLOSURE = {"preshape": (-0.5, 2.1), "approach": (0.6, 2.1)}
 OFF_PATH = 0.1
 #: fingers a batched domain measurement runs at once (each holds a few kB)
 DOMAIN_FINGERS = 256
-#: the goal's features whose batched computation may round apart from the
-#: single start's in the last bit (matrix products and norms of ``N`` rows)
-_ROUNDED = tuple(FEATURES.index(f) for f in ("rest_tension", "off_path", "speed"))
-#: how near a goal's bound such a feature is computed again, row by row; far
-#: above the few ulps the two computations differ by
-_NEAR_BOUND = 1e-9
 
 
 @dataclass
@@ -465,15 +461,16 @@ def measure_domain(
     observer_error: float = 0.3,
     dwell: float = 0.005,
     progress: Callable[[int], None] | None = None,
+    fingers: int | None = DOMAIN_FINGERS,
 ) -> DomainMeasurement:
     """Run funnel ``name``'s controller from ``samples`` starts in its domain.
 
     A funnel whose controller the batch's controller bank runs (the grasp's
     of its name, or the trained agent of ``learned-approach``:
     :func:`~funnelgrasp.experiments.batch.batchable_funnel`) runs
-    :data:`DOMAIN_FINGERS` starts at a time over the batched env; any other
-    (a user's) one start at a time. Both give the same record, start by
-    start.
+    ``fingers`` starts at a time over the batched env; any other (a user's)
+    one start at a time on the single env. Both give the same record, start
+    by start.
 
     Args:
         name: Which of the grasp's funnels (it says how starts are drawn).
@@ -487,6 +484,8 @@ def measure_domain(
             may leave it).
         dwell: How long the goal must hold (the supervisor's) [s].
         progress: Called with ``1`` after each start.
+        fingers: Starts run at once; ``None``: one at a time on the single env
+            (the reference the batched path is tested against).
     """
     if name not in HORIZON:
         raise ValueError(f"name must be one of {tuple(HORIZON)}, got {name!r}")
@@ -494,12 +493,12 @@ def measure_domain(
         raise ValueError(f"samples must be at least 1, got {samples!r}")
     if funnel is None:
         funnel = next(f for f in proposed_funnels() if f.name == name)
-    measure = (
-        _measure_domain_batched if batchable_funnel(funnel) else _measure_domain_serial
-    )
-    return measure(
-        name, samples, seed, funnel, noise_scale, observer_error, dwell, progress
-    )
+    args = (name, samples, seed, funnel, noise_scale, observer_error, dwell, progress)
+    if fingers is not None and fingers < 1:
+        raise ValueError(f"fingers must be at least 1 or None, got {fingers!r}")
+    if fingers is None or not batchable_funnel(funnel):
+        return _measure_domain_serial(*args)
+    return _measure_domain_batched(*args, fingers=fingers)
 
 
 def _start_ranges(name: str) -> ObjectRanges | None:
@@ -663,7 +662,7 @@ def _run_to_goal_batched(
     control_dt = float(batch.control_dt)
     horizon = round(HORIZON[name] / control_dt)
     enough = dwell + control_dt - 1e-12  # the single path's dwell test
-    near = _near_bounds(funnel.goal.bounds)
+    model = pack_model(estimator.model, estimator.tendon)
     job = np.full(n, -1)  # the index into drawn each finger runs, -1: none
     steps = np.zeros(n, dtype=np.int64)
     held = np.zeros(n, dtype=np.int64)  # consecutive steps in the goal
@@ -711,8 +710,7 @@ def _run_to_goal_batched(
         reason = info["termination_reason"][live]
         success = reason == "success"
         # the stabilize task's success is its asking for the manipulation
-        features = _goal_features(info, obs, live, estimator, asks | success)
-        _exact_near(features, info, live, estimator, near)
+        features = _goal_features(info, obs, live, model, asks | success)
         inside = funnel.goal.contains(features)
         held[live] = np.where(inside, held[live] + 1, 0)
         reached = (held[live] * control_dt >= enough) | (inside & success)
@@ -740,11 +738,23 @@ def _goal_features(
     info: dict[str, np.ndarray],
     obs: np.ndarray,
     rows: np.ndarray,
-    estimator: GraspEstimator,
+    model: np.ndarray,
     manipulating: np.ndarray,
 ) -> np.ndarray:
-    """:func:`_true_features` of fingers ``rows`` ``(len(rows), 11)`` (the touch as observed)."""
-    rest_tension, off_path = estimator.pose_features(info["q"][rows])
+    """:func:`_true_features` of fingers ``rows`` ``(len(rows), 11)`` (the touch as observed).
+
+    The pose features and the speed are each row's as one start alone computes
+    them (:func:`~funnelgrasp.experiments.batch_kernel.state_features`):
+    numpy's products of ``N`` rows would round apart in the last bit, and
+    next to a goal's bound that could decide the outcome.
+    """
+    state = np.empty((rows.size, 3))
+    batch_kernel.state_features(
+        np.ascontiguousarray(info["q"][rows]),
+        np.ascontiguousarray(info["qdot"][rows]),
+        model,
+        state,
+    )
     if "phase" in info:
         confirmed = np.isin(info["phase"][rows], ("stabilize", "manipulate"))
     else:
@@ -752,9 +762,9 @@ def _goal_features(
     return complete(
         np.stack(
             [
-                rest_tension,
-                off_path,
-                np.linalg.norm(info["qdot"][rows], axis=-1),
+                state[:, 0],
+                state[:, 1],
+                state[:, 2],
                 info["contact_force"][rows],
                 info["object_position"][rows],
                 obs[rows, OBS_FORCE_REFERENCE],
@@ -765,42 +775,6 @@ def _goal_features(
             axis=-1,
         )
     )
-
-
-def _near_bounds(bounds: dict[str, tuple[float, float]]) -> list[tuple[int, float]]:
-    """The goal's finite bounds on the features :data:`_ROUNDED`: ``(column, bound)``."""
-    return [
-        (j, float(b))
-        for j in _ROUNDED
-        for b in bounds.get(FEATURES[j], ())
-        if math.isfinite(b)
-    ]
-
-
-def _exact_near(
-    features: np.ndarray,
-    info: dict[str, np.ndarray],
-    rows: np.ndarray,
-    estimator: GraspEstimator,
-    near: list[tuple[int, float]],
-) -> None:
-    """Recompute the rounded features as one start alone does, where they lie near a bound.
-
-    Rows of ``N`` round apart from one row in the last bit; only next to a
-    bound can that change the goal's verdict, so there the features are
-    those of :func:`_true_features`, and the outcome is the single path's.
-    """
-    close = np.zeros(rows.size, dtype=bool)
-    for j, bound in near:
-        close |= np.abs(features[:, j] - bound) <= _NEAR_BOUND
-    for r in np.flatnonzero(close).tolist():
-        i = rows[r]
-        rest_tension, off_path = estimator.pose_features(np.asarray(info["q"][i]))
-        features[r, list(_ROUNDED)] = (
-            float(rest_tension),
-            float(off_path),
-            float(np.linalg.norm(info["qdot"][i])),
-        )
 
 
 def estimate_errors(
