@@ -222,7 +222,9 @@ def _deterministic_actor(policy: Any) -> Any:
     For SB3's Gaussian policies (PPO's ``ActorCriticPolicy``, SAC's actor)
     the distribution's mode is the actor's mean (squashed by ``tanh`` for
     SAC): the network's layers are called directly, without building the
-    distribution (the same operations, a fifth of the time). Any other
+    distribution, and for the default MLP (a flattened observation through
+    linear layers and ``tanh`` or ReLU) as the same torch functions its
+    modules call (the same operations, a fraction of the time). Any other
     policy: its own ``_predict``.
     """
     from stable_baselines3.common.distributions import (
@@ -235,6 +237,13 @@ def _deterministic_actor(policy: Any) -> Any:
     if type(policy) is ActorCriticPolicy and (
         type(policy.action_dist) is DiagGaussianDistribution
     ):
+        layers = _plain_layers(
+            policy.pi_features_extractor,
+            policy.mlp_extractor.policy_net,
+            policy.action_net,
+        )
+        if layers is not None:
+            return layers
 
         def mean(obs: Any) -> Any:
             features = policy.extract_features(obs, policy.pi_features_extractor)
@@ -245,6 +254,9 @@ def _deterministic_actor(policy: Any) -> Any:
         type(policy.actor.action_dist) is SquashedDiagGaussianDistribution
     ):
         actor = policy.actor
+        layers = _plain_layers(actor.features_extractor, actor.latent_pi, actor.mu)
+        if layers is not None:
+            return lambda obs: layers(obs).tanh()
 
         def squashed_mean(obs: Any) -> Any:
             features = actor.extract_features(obs, actor.features_extractor)
@@ -252,6 +264,41 @@ def _deterministic_actor(policy: Any) -> Any:
 
         return squashed_mean
     return lambda obs: policy._predict(obs, deterministic=True)
+
+
+def _plain_layers(extractor: Any, net: Any, head: Any) -> Any:
+    """``head(net(extractor(obs)))`` as the torch functions the modules call, or ``None``.
+
+    Only for SB3's flattening extractor, a ``Sequential`` of linear layers,
+    ``tanh`` and ReLU, and a linear head: what the default ``MlpPolicy``
+    builds; a float32 observation of one row, already flat, passes the
+    extractor unchanged.
+    """
+    import torch as th
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    if type(extractor) is not FlattenExtractor or type(head) is not th.nn.Linear:
+        return None
+    if type(net) is not th.nn.Sequential:
+        return None
+    steps = []
+    for module in [*net, head]:
+        if type(module) is th.nn.Linear:
+            steps.append((th.nn.functional.linear, (module.weight, module.bias)))
+        elif type(module) is th.nn.Tanh:
+            steps.append((th.tanh, ()))
+        elif type(module) is th.nn.ReLU:
+            steps.append((th.relu, ()))
+        else:
+            return None
+
+    def forward(obs: Any) -> Any:
+        value = obs
+        for function, weights in steps:
+            value = function(value, *weights)
+        return value
+
+    return forward
 
 
 def _run_files(path: Path) -> tuple[Path, Path, Path]:
