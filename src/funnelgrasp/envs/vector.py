@@ -156,26 +156,25 @@ class UnderactuatedFingerVectorEnv(PlainDataSpec, VectorEnv):
         )
         if self.autoreset_mode == AutoresetMode.SAME_STEP:
             return self._step_same_step(actions)
-        resetting = self._autoreset.copy()
-        if resetting.any() and self.autoreset_mode == AutoresetMode.DISABLED:
-            raise ResetNeeded(
-                "autoreset_mode is DISABLED and the envs "
-                f"{np.flatnonzero(resetting).tolist()} ended: reset them with "
-                "reset(options={'reset_mask': ...}) before the next step"
+        resetting = self._autoreset
+        if not resetting.any():
+            obs, reward, terminated, truncated = self.batch.step(actions, "actions")
+        else:
+            if self.autoreset_mode == AutoresetMode.DISABLED:
+                raise ResetNeeded(
+                    "autoreset_mode is DISABLED and the envs "
+                    f"{np.flatnonzero(resetting).tolist()} ended: reset them with "
+                    "reset(options={'reset_mask': ...}) before the next step"
+                )
+            # the ended envs wait out the step (not integrated: their actions
+            # are ignored, whatever they hold; reward 0, flags False), then
+            # restart; the step first, so that a refused action changes nothing
+            obs, reward, terminated, truncated = self.batch.step(
+                actions, "actions", active=~resetting
             )
-        if resetting.any():  # their actions are ignored, whatever they hold
-            actions = actions.copy()
-            actions[resetting] = 0.0
-        obs, reward, terminated, truncated = self.batch.step(actions, "actions")
-        if resetting.any():
             indices = np.flatnonzero(resetting)
-            self.batch.reset_seeded(
-                indices, [None] * len(indices)
-            )  # zeroes their terms
+            self.batch.reset_seeded(indices, [None] * len(indices))
             obs = self.batch.last_observation()
-            reward[indices] = 0.0
-            terminated[indices] = False
-            truncated[indices] = False
         self._autoreset = terminated | truncated
         return obs, reward, terminated, truncated, self._vector_info(self.batch.info())
 
