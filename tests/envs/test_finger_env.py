@@ -467,3 +467,28 @@ def test_bad_calls_raise_named_errors(call, error, match):
     env.reset(seed=0)
     with pytest.raises(error, match=match):
         call(env)
+
+
+@pytest.mark.parametrize(
+    "convert",
+    [
+        lambda a: a.astype(np.float64),
+        lambda a: a.astype(np.float16),
+        lambda a: a.astype(np.int64),
+        lambda a: a.tolist(),
+    ],
+    ids=["float64", "float16", "int64", "list"],
+)
+def test_an_action_steps_alike_whatever_holds_it(convert):
+    """The float arrays' fast path and the checked path give the same steps."""
+    envs = [gym.make("UnderactuatedFinger-v0", task="full") for _ in range(2)]
+    for env in envs:
+        env.reset(seed=3)
+    for tension in (3.0, 2.0, 0.0, 7.0, 12.0):  # exact in every dtype; 12 is clipped
+        action = np.array([tension], dtype=np.float32)
+        want = envs[0].step(action)
+        got = envs[1].step(convert(action))
+        np.testing.assert_array_equal(got[0], want[0])
+        assert got[1:4] == want[1:4]
+        np.testing.assert_array_equal(got[4]["q"], want[4]["q"])
+        np.testing.assert_array_equal(got[4]["action"], want[4]["action"])

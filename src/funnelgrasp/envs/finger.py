@@ -258,6 +258,7 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
         }
         # the kernel's action row, reused by every step (float64, one env)
         self._action_row = np.zeros((1, batch.action_low.size))
+        self._action_shape = self.action_space.shape
         self._frames: list[npt.NDArray[np.uint8]] = []
         self._window = None
         # None while an episode runs; "" before the first reset, else why the
@@ -331,7 +332,7 @@ class UnderactuatedFingerEnv(PlainDataSpec, gym.Env[np.ndarray, np.ndarray]):
         row = self._action_row
         if (
             type(action) is np.ndarray
-            and action.shape == row.shape[1:]
+            and action.shape == self._action_shape
             and action.dtype.kind == "f"
         ):  # the agents' actions: written into the kernel's row, exactly in float64
             row[0] = action
