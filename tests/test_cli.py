@@ -75,6 +75,7 @@ def test_bench_quick_writes_json(tmp_path):
         "supervisor batched",
         "events batched",
         "supervisor batched, 16 episodes",
+        "supervisor batched, 16 episodes, 2 processes",
         "supervisor one at a time",
         "ppo batched",  # the shipped agent
     }

@@ -202,6 +202,11 @@ def observer_rk4(state, y_start, y_end, torque, p, kod, kop, h, n_steps):
     span = h * n_steps
     for i in range(state.shape[0]):
         row = i if p.shape[0] > 1 else 0
+        # the mass matrix's constants once per row, and the trigonometry once per
+        # measurement point (the two middle stages share theirs): the same numbers
+        inertias = kernel.link_inertias(p, row)
+        tau_p, tau_d = torque[i, 0], torque[i, 1]
+        kod_p, kod_d, kop_p, kop_d = kod[0], kod[1], kop[0], kop[1]
         rate0 = (y_end[i, 0] - y_start[i, 0]) / span
         rate1 = (y_end[i, 1] - y_start[i, 1]) / span
         s0, s1, s2, s3 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
@@ -210,25 +215,30 @@ def observer_rk4(state, y_start, y_end, torque, p, kod, kop, h, n_steps):
             ya0, ya1 = y_start[i, 0] + rate0 * t, y_start[i, 1] + rate1 * t
             yb0, yb1 = ya0 + rate0 * 0.5 * h, ya1 + rate1 * 0.5 * h
             yd0, yd1 = ya0 + rate0 * h, ya1 + rate1 * h
-            # the compiled calls stay here: inside an inlined helper, numba would
-            # count the arrays' references at every stage
+            ma = kernel.mass_from_inertias(inertias, math.cos(ya1), math.sin(ya1))
+            mb = kernel.mass_from_inertias(inertias, math.cos(yb1), math.sin(yb1))
+            md = kernel.mass_from_inertias(inertias, math.cos(yd1), math.sin(yd1))
             s = (s0, s1, s2, s3)
-            k1 = _observer_derivative(
-                p, row, ya0, ya1, torque, kod, kop, s0, s1, s2, s3, i
-            )
+            k1 = observer_rates(
+                p, row, ma[0], ma[1], ma[2], ma[3], ya0, ya1, tau_p, tau_d,
+                kod_p, kod_d, kop_p, kop_d, s0, s1, s2, s3,
+            )  # fmt: skip
             g = 0.5 * h
             b0, b1, b2, b3 = _observer_stage(s, k1, g)
-            k2 = _observer_derivative(
-                p, row, yb0, yb1, torque, kod, kop, b0, b1, b2, b3, i
-            )
+            k2 = observer_rates(
+                p, row, mb[0], mb[1], mb[2], mb[3], yb0, yb1, tau_p, tau_d,
+                kod_p, kod_d, kop_p, kop_d, b0, b1, b2, b3,
+            )  # fmt: skip
             c0, c1, c2, c3 = _observer_stage(s, k2, g)
-            k3 = _observer_derivative(
-                p, row, yb0, yb1, torque, kod, kop, c0, c1, c2, c3, i
-            )
+            k3 = observer_rates(
+                p, row, mb[0], mb[1], mb[2], mb[3], yb0, yb1, tau_p, tau_d,
+                kod_p, kod_d, kop_p, kop_d, c0, c1, c2, c3,
+            )  # fmt: skip
             d0, d1, d2, d3 = _observer_stage(s, k3, h)
-            k4 = _observer_derivative(
-                p, row, yd0, yd1, torque, kod, kop, d0, d1, d2, d3, i
-            )
+            k4 = observer_rates(
+                p, row, md[0], md[1], md[2], md[3], yd0, yd1, tau_p, tau_d,
+                kod_p, kod_d, kop_p, kop_d, d0, d1, d2, d3,
+            )  # fmt: skip
             s0, s1, s2, s3 = _observer_combine(s, k1, k2, k3, k4, h / 6.0)
         state[i, 0], state[i, 1], state[i, 2], state[i, 3] = s0, s1, s2, s3
 

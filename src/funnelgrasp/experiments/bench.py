@@ -556,7 +556,9 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
 
     The funnel supervisor and the event switcher batched (an evaluation's
     256 episodes at once, and a study's 2048 through the same 256 fingers),
-    the supervisor one episode at a time, and the shipped PPO agent batched
+    the supervisor one episode at a time, the study's episodes on a pool of
+    two processes (``compare``'s, each batching its pieces), and the shipped
+    PPO agent batched
     (``policies/ppo-full``, where the checkout has it and SB3 is installed).
 
     The workload is an evaluation's: ``full``-task episodes with the default
@@ -608,6 +610,29 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
 
         return run
 
+    def pooled(count: int) -> Callable[[], int]:
+        """``count`` episodes as ``evaluate`` hands them to a pool of two processes."""
+
+        def run() -> int:
+            from funnelgrasp.backends import LocalBackend, Work, chunks, run_in_order
+            from funnelgrasp.experiments.evaluate import (
+                EvaluateConfig,
+                evaluate_episodes,
+            )
+
+            config = EvaluateConfig(
+                controller="supervisor", task="full", episodes=count
+            )
+            backend = LocalBackend(2)
+            pieces = chunks(list(range(count)), backend, batch=episodes)
+            work = [
+                Work(evaluate_episodes, (config, seeds), len(seeds)) for seeds in pieces
+            ]
+            records = [r for piece in run_in_order(backend, work) for r in piece]
+            return sum(round(r["duration"] / 1e-3) for r in records)
+
+        return run
+
     def one_at_a_time() -> int:
         env, policy = make_env("full"), make_controller("supervisor")
         records = [run_episode(env, policy, seed) for seed in range(single_episodes)]
@@ -619,6 +644,7 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
     runs[f"supervisor batched, {study} episodes"] = batched(
         "supervisor", study, episodes
     )
+    runs[f"supervisor batched, {study} episodes, 2 processes"] = pooled(study)
     runs["supervisor one at a time"] = one_at_a_time
     agent = SHIPPED_AGENT if SHIPPED_AGENT.is_file() else None
     if agent is not None and importlib.util.find_spec("stable_baselines3"):

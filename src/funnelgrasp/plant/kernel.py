@@ -106,6 +106,7 @@ __all__ = [
     "empty_status",
     "link_contacts",
     "link_inertias",
+    "mass_from_inertias",
     "mass_terms",
     "rk4_parallel",
     "rk4_serial",
@@ -352,7 +353,7 @@ def link_inertias(p, row):
 
 
 @_inline
-def _mass_from_inertias(inertias, cos_d, sin_d):
+def mass_from_inertias(inertias, cos_d, sin_d):
     """:func:`mass_terms` from :func:`link_inertias`' constants."""
     inertia_a, inertia_b, inertia_c = inertias
     return (
@@ -369,7 +370,7 @@ def mass_terms(p, row, cos_d, sin_d):
 
     Uniform rods (Assumption 3); ``cos_d, sin_d`` are of ``q_d``.
     """
-    return _mass_from_inertias(link_inertias(p, row), cos_d, sin_d)
+    return mass_from_inertias(link_inertias(p, row), cos_d, sin_d)
 
 
 @_jit
@@ -559,7 +560,7 @@ def _derivative_forced(
     (RK4's middle stages share theirs), or once per sample when the
     disturbance does not oscillate; they are read only if ``disturbance_on``.
     """
-    m11, m12, m22, h = _mass_from_inertias(inertias, cos_d, sin_d)
+    m11, m12, m22, h = mass_from_inertias(inertias, cos_d, sin_d)
     # angle-sum identities: two trig calls fewer per evaluation
     cos_a = cos_p * cos_d - sin_p * sin_d
     sin_a = sin_p * cos_d + cos_p * sin_d
