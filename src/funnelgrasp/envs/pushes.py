@@ -101,6 +101,13 @@ class PushSchedule:
         self._force = sign * self._rng.uniform(*self.config.magnitude)
         self.pushes.append({"phase": phase, "start": start, "force": self._force})
 
+    @property
+    def window(self) -> tuple[int, int, float] | None:
+        """The current phase's push: its steps ``[first, last)`` and force [N] (``None``: none)."""
+        if self._window is None:
+            return None
+        return (*self._window, self._force)
+
     def force_at(self, step: int) -> float:
         """The push [N] that acts during the episode's step ``step`` (0 outside a window)."""
         if self._window is not None and self._window[0] <= step < self._window[1]:

@@ -838,6 +838,12 @@ class _BatchRun:
             if pushes is None
             else [PushSchedule(pushes, batch.control_dt) for _ in range(n)]
         )
+        # each schedule's push as arrays: its steps [first, last), its force and
+        # the force acting now; the phase it last saw (PHASES' index)
+        self._push_steps = np.full((n, 2), -1, dtype=np.int64)
+        self._push_force = np.zeros(n)
+        self._push_applied = np.zeros(n)
+        self._phase = np.full(n, -1, dtype=np.int64)
         self.agent = AgentBank(policy, n) if _is_agent(policy) else None
         self.supervisor = policy if isinstance(policy, FunnelSupervisor) else None
         self.bank = None
@@ -897,8 +903,10 @@ class _BatchRun:
         self.metrics.reset(rows, self.obs[rows])
         if self.schedules is not None:
             phases = batch.info()["phase"]
+            self._phase[rows] = batch.phase[rows]
             for i, seed in zip(rows.tolist(), seeds, strict=True):
                 self.schedules[i].reset(seed, str(phases[i]))
+                self._sync_push(i)
         if self.estimator is not None:
             self.estimator.reset(rows)
         if self.agent is not None:
@@ -941,13 +949,15 @@ class _BatchRun:
         obs, _, terminated, truncated = self.batch.step(action, active=waiting)
         self.metrics.record(self.batch, self.running, self.bound)
         ended = self.running & (terminated | truncated)
-        info = None
-        if self.schedules is not None or ended.any():
-            info = self.batch.info()
-        if self.schedules is not None:
+        info = self.batch.info() if ended.any() else None
+        if self.schedules is not None:  # a phase begun draws its push
+            phases = self.batch.phase
             times = self.batch.time
-            for i in live.tolist():
-                self.schedules[i].after_step(str(info["phase"][i]), float(times[i]))
+            for i in live[phases[live] != self._phase[live]].tolist():
+                self._phase[i] = phases[i]
+                phase = PHASES[phases[i]] if phases[i] >= 0 else "free"
+                self.schedules[i].after_step(phase, float(times[i]))
+                self._sync_push(i)
         self.obs = obs.astype(np.float64)
         self.steps += 1
         self.steps_taken += 1
@@ -1070,13 +1080,25 @@ class _BatchRun:
         return choice
 
     def _push(self, live: npt.NDArray[np.intp]) -> None:
-        """The pushes that act during this step (``Pushes.step``)."""
-        for i in live.tolist():
-            schedule = self.schedules[i]
-            force = schedule.force_at(int(self.steps[i]))
-            if force != schedule.applied:
-                self.batch.push(i, (0.0, force))
-                schedule.applied = force
+        """The pushes that act during this step (``Pushes.step``: each schedule's ``force_at``)."""
+        steps = self.steps[live]
+        inside = (self._push_steps[live, 0] <= steps) & (
+            steps < self._push_steps[live, 1]
+        )
+        force = np.where(inside, self._push_force[live], 0.0)
+        for j in np.flatnonzero(force != self._push_applied[live]).tolist():
+            i = int(live[j])
+            self.batch.push(i, (0.0, float(force[j])))
+            self.schedules[i].applied = self._push_applied[i] = float(force[j])
+
+    def _sync_push(self, i: int) -> None:
+        """Finger ``i``'s schedule's push window and force, and what acts, as arrays."""
+        schedule = self.schedules[i]
+        window = schedule.window
+        first, last, force = (-1, -1, 0.0) if window is None else window
+        self._push_steps[i] = first, last
+        self._push_force[i] = force
+        self._push_applied[i] = schedule.applied
 
     def _record(self, info: dict[str, np.ndarray], i: int) -> dict[str, Any]:
         """Finger ``i``'s episode's record, as ``run_episode`` writes it."""
