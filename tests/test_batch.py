@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from funnelgrasp.controllers import GraspControllers
 from funnelgrasp.envs.pushes import PushConfig
-from funnelgrasp.experiments.batch import batchable, run_batch
+from funnelgrasp.experiments.batch import KINDS, ControllerBank, batchable, run_batch
 from funnelgrasp.experiments.evaluate import (
     OBJECTS,
     EvaluateConfig,
@@ -26,7 +27,9 @@ from funnelgrasp.experiments.evaluate import (
     make_env_batch,
     run_episode,
 )
+from funnelgrasp.sim.closed_loop import Measurement
 from funnelgrasp.supervisors import FunnelSupervisor
+from funnelgrasp.tasks import OBS_FORCE_REFERENCE, OBS_TARGET
 
 
 def _one_at_a_time(
@@ -182,3 +185,53 @@ def test_the_lent_policy_is_left_as_it_was() -> None:
     assert after.keys() == before.keys()
     assert policy.active == ""
     assert policy.switches == []
+
+
+def test_the_banks_step_is_each_controllers_update() -> None:
+    """Every kind's compiled law against its controller's ``update``, float64 for float64.
+
+    Forty rows of random kinds, poses, forces and references for 400 samples
+    of a measurement that wanders, half of them handed over to another kind
+    midway (the bumpless take-over): the tensions equal, bit for bit.
+    """
+    plan = GraspControllers()
+    rng = np.random.default_rng(3)
+    n, dt = 40, 1e-3
+    bank = ControllerBank(plan, n)
+    obs = np.zeros((n, 16))
+    obs[:, OBS_FORCE_REFERENCE] = rng.uniform(0.2, 1.5, n)
+    obs[:, OBS_TARGET] = rng.uniform(0.0, 0.008, n)
+    q = np.column_stack([rng.uniform(0.2, 1.0, n), rng.uniform(0.2, 1.4, n)])
+    force = rng.uniform(0.0, 1.5, n)
+    kinds = rng.integers(0, len(KINDS), n)
+    singles = []
+    for i in range(n):
+        controller = plan.build(KINDS[kinds[i]], obs[i])
+        controller.reset(0.0, Measurement(q[i : i + 1].copy(), force[i : i + 1].copy()))
+        singles.append(controller)
+    for kind in range(len(KINDS)):
+        rows = np.flatnonzero(kinds == kind)
+        bank.start(
+            rows, kind, np.zeros(rows.size), q[rows], force[rows], obs[rows], None
+        )
+    for step in range(400):
+        t = step * dt
+        tensions = bank.update(np.arange(n), np.full(n, t), q, force)
+        for i in range(n):
+            measured = Measurement(q[i : i + 1].copy(), force[i : i + 1].copy())
+            assert singles[i].update(t, measured)[0] == tensions[i], (step, i)
+        if step == 200:  # half the rows to another kind, as a switch hands over
+            for i in range(0, n, 2):
+                kind = int((kinds[i] + rng.integers(1, len(KINDS))) % len(KINDS))
+                measured = Measurement(q[i : i + 1].copy(), force[i : i + 1].copy())
+                controller = plan.build(KINDS[kind], obs[i])
+                controller.reset(t + dt, measured)
+                controller.take_over(singles[i], measured)
+                singles[i] = controller
+                bank.start(
+                    np.array([i]), kind, np.array([t + dt]), q[i : i + 1],
+                    force[i : i + 1], obs[i : i + 1], None,
+                )  # fmt: skip
+        q = q + rng.normal(size=q.shape) * 2e-3
+        force = np.abs(force + rng.normal(size=n) * 0.02)
+    assert len(set(kinds.tolist())) == len(KINDS)  # every law ran

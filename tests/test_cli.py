@@ -1,3 +1,4 @@
+import importlib.util
 import json
 from pathlib import Path
 
@@ -71,13 +72,14 @@ def test_bench_quick_writes_json(tmp_path):
     closed_loop = report["closed_loop"]
     assert closed_loop["sample_steps_per_second"] > 0
     supervision = report["supervision"]
+    agents = {"ppo batched"} if importlib.util.find_spec("stable_baselines3") else set()
     assert {row["controller"] for row in supervision["rows"]} == {
         "supervisor batched",
         "events batched",
         "supervisor batched, 16 episodes",
         "supervisor batched, 16 episodes, 2 processes",
         "supervisor one at a time",
-        "ppo batched",  # the shipped agent
+        *agents,  # the shipped agent, where SB3 is there
     }
     for row in supervision["rows"]:
         spread = row["ratio_to_acrobot"]

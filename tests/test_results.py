@@ -142,9 +142,10 @@ def _lines(path: Path) -> int:
 
 def test_ctrl_c_on_the_command_is_one_line_exit_130_and_keeps_the_episodes(tmp_path):
     out = tmp_path / "run"
+    # many episodes: batched, forty would all end before the signal could come
     argv = [
         sys.executable, "-m", "funnelgrasp.cli", "evaluate", "--task", "approach",
-        "--episodes", "40", "--out", str(out), "--no-progress",
+        "--episodes", "4000", "--out", str(out), "--no-progress",
     ]  # fmt: skip
     # a session of its own: SIGINT goes to its whole group, as a terminal's Ctrl-C
     run = subprocess.Popen(
@@ -157,7 +158,7 @@ def test_ctrl_c_on_the_command_is_one_line_exit_130_and_keeps_the_episodes(tmp_p
     assert run.returncode == 130, stderr
     kept = _lines(out / EPISODES_FILE) - 1
     assert stderr.strip().count("\n") == 0, stderr  # one line, no traceback
-    assert f"{kept} of 40 episodes kept" in stderr
+    assert f"{kept} of 4000 episodes kept" in stderr
     assert "--resume" in stderr
     assert not (out / REPORT_FILE).exists()
     finish = [*argv[:7], "5", *argv[8:], "--resume"]  # fewer: only the summary
@@ -170,9 +171,10 @@ def test_ctrl_c_on_the_command_is_one_line_exit_130_and_keeps_the_episodes(tmp_p
 
 def test_ctrl_c_on_a_comparison_stops_its_workers_and_resume_finishes_it(tmp_path):
     out = tmp_path / "compare"
+    # enough episodes that the cells cannot all end before the signal comes
     argv = [
         sys.executable, "-m", "funnelgrasp.cli", "compare", "--task", "approach",
-        "--episodes", "6", "--conditions", "default", "--jobs", "2",
+        "--episodes", "200", "--conditions", "default", "--jobs", "2",
         "--out", str(out), "--no-progress",
     ]  # fmt: skip
     run = subprocess.Popen(
@@ -196,5 +198,5 @@ def test_ctrl_c_on_a_comparison_stops_its_workers_and_resume_finishes_it(tmp_pat
     for name, count in kept.items():  # the kept episodes were not run again
         report = json.loads((out / "default" / name / REPORT_FILE).read_text())
         assert report["resumed_episodes"] == count
-        assert [e["seed"] for e in report["per_episode"]] == list(range(6))
+        assert [e["seed"] for e in report["per_episode"]] == list(range(200))
     assert json.loads((out / "compare.json").read_text())["table"]["default"]

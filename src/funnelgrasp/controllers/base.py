@@ -52,9 +52,9 @@ class Feedback(NamedTuple):
 def low_pass(previous: Any, measured: Any, span: float, time_constant: float) -> Any:
     """A first-order low-pass filter over ``span`` [s], exact for an input held that long.
 
-    ``previous + (1 − e^{−span/τ}) (measured − previous)``: the gain is formed
-    once, in Python's arithmetic, for a span every row shares (the batched
-    runner groups its rows by span so that each gets the same rounding).
+    ``previous + (1 − e^{−span/τ}) (measured − previous)``, the gain in
+    Python's arithmetic (``math.exp``, which the batched runner's compiled step
+    calls too: numpy's exponential of an array rounds otherwise).
     """
     return previous + (1.0 - math.exp(-span / time_constant)) * (measured - previous)
 

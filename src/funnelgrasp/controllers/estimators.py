@@ -324,9 +324,9 @@ class NonlinearObserver:
 
         The law :meth:`update` integrates (RK4 in steps of at most
         :data:`OBSERVER_DT`, the measurement moving linearly from ``q_start``
-        to ``q_end``, ``torque`` held), for states this observer does not hold
-        (the batched runner keeps every episode's). All arrays C-contiguous
-        float64, ``(N, 2)``.
+        to ``q_end``, ``torque`` held; the batched runner's compiled step
+        calls :func:`observer_rk4` with the same steps). All arrays
+        C-contiguous float64, ``(N, 2)``.
         """
         n_steps = max(1, math.ceil(span / OBSERVER_DT - 1e-9))
         observer_rk4(

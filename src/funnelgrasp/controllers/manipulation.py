@@ -61,8 +61,7 @@ def manipulation_law(
     Args:
         gains: What holds the law's settings (``model``, ``slide_direction``,
             ``K_sp``, ``K_sd``, ``K_si``, ``K_band``, ``K_band_i``,
-            ``guard_band``): a :class:`ManipulationController` or the batched
-            runner's copy of one.
+            ``guard_band``): a :class:`ManipulationController`.
         q: Measured angles ``(N, 2)`` [rad].
         error: ``ŝ − s_ref`` ``(N,)`` [m].
         force: The force the guard reads ``(N,)`` [N].

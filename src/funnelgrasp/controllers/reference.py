@@ -16,7 +16,8 @@ def minimum_jerk_share(elapsed: float, duration: float) -> float:
     """``s(τ) = 10τ³ − 15τ⁴ + 6τ⁵`` at ``τ = elapsed / duration`` clipped to [0, 1].
 
     In Python's arithmetic on a float (numpy's power of an array rounds
-    otherwise in the last bit): the batched runner calls it row by row.
+    otherwise in the last bit; the batched runner's compiled step calls the C
+    library's ``pow`` as Python does).
     """
     tau = min(max(elapsed / duration, 0.0), 1.0)
     return tau**3 * (10 - 15 * tau + 6 * tau**2)
@@ -103,7 +104,7 @@ class RampReference:
         """Position [rad], velocity [rad/s] and acceleration [rad/s²] at time ``t`` [s]."""
         delta = np.asarray(self.goal) - np.asarray(self.start)
         length = np.linalg.norm(delta, axis=-1, keepdims=True)
-        # a start time per row of a batch works too (the batched runner's)
+        # a start time per row of a batch works too
         travelled = self.speed * np.maximum(t - self.t0, 0.0)
         share = np.minimum(1.0, travelled / np.maximum(length, 1e-300))
         moving = (share < 1.0) & (t > self.t0)

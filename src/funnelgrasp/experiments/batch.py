@@ -73,7 +73,10 @@ from funnelgrasp.tasks import (
 )
 
 __all__ = [
+    "FUNNEL_KINDS",
     "KINDS",
+    "LEARNED",
+    "AgentBank",
     "BatchEstimator",
     "ControllerBank",
     "batchable",
@@ -224,6 +227,11 @@ class _Gains:
     K_band_i: float = 0.0
     guard_band: tuple[float, float] = (0.0, 0.0)
     slide_direction: Array | None = None
+    # what every kind shares in the bank, which must hold for each: the finger
+    # and the observer's gains (packed), the tendon's bound, no fixed start
+    observer: Array | None = None
+    tension_max: float = 0.0
+    start: Array | None = None
 
 
 def _gains_of(controller: Any, kind: str) -> _Gains:
@@ -235,10 +243,14 @@ def _gains_of(controller: Any, kind: str) -> _Gains:
             f"the batched runner needs the grasp's tendon-mode controllers with the "
             f"observer, got {type(controller).__name__} for {kind!r}"
         )
+    observer = controller.estimator
     common = {
         "kind": kind,
         "integrator_limit": controller.integrator_limit,
         "force_time_constant": controller.force_time_constant,
+        "observer": np.concatenate([observer._p.ravel(), observer.K_od, observer.K_op]),
+        "tension_max": controller.tendon.tension_max,
+        "start": getattr(controller, "start", None),
     }
     if kind == LEARNED:  # an agent: no law, only the observer's and the handover's
         zeros = np.zeros(2)
@@ -360,7 +372,6 @@ class ControllerBank:
             self.agent = AgentBank(learned.policy, n)
         self.gains = [_gains_of(built[kind], kind) for kind in self.kinds]
         # per kind: its integrator's clamp [N·m], and whether it filters the force
-        self._integrator_limit = np.array([g.integrator_limit for g in self.gains])
         self._filters = np.array([g.force_time_constant > 0 for g in self.gains])
         self._observer = built["preshape"].estimator
         self.tendon = built["preshape"].tendon
@@ -480,7 +491,12 @@ class ControllerBank:
         """The tension ``(len(rows),)`` [N] for episodes ``rows`` at their times ``t``.
 
         ``obs``: the rows' observations (what an agent of kind :data:`LEARNED` reads).
+
+        Raises:
+            RuntimeError: If a row runs no controller (:meth:`start` first).
         """
+        if (self.mode[rows] < 0).any():  # not an assert: it must hold under -O
+            raise RuntimeError("Call start before update: a row runs no controller")
         tension = np.empty(rows.size)
         observer = self._observer
         batch_kernel.controllers_step(
@@ -600,11 +616,17 @@ def batchable(policy: Any) -> bool:
     """Whether :func:`run_batch` runs ``policy``: a switching policy over the grasp's controllers or an agent.
 
     The funnel supervisor over funnels whose controllers are the grasp's
-    (built and compared: the same laws, gains and references), the event
+    (built and compared: the same laws, gains, references, finger, observer
+    and tendon bound) or one trained agent in the approach's place, the event
     switcher, the timetable and the approach alone, and a trained agent
     (:class:`~funnelgrasp.rl.policy.SB3Policy`, in tendon mode); not a policy
-    with a learned funnel or a controller of its own.
+    with a controller of its own. Nothing, where this machine's numpy rounds
+    its products of 2-vectors otherwise than the compiled step does
+    (:func:`.batch_kernel.blas_agrees`): the batch would not give the single
+    path's episodes.
     """
+    if not batch_kernel.blas_agrees():
+        return False
     if _is_agent(policy):
         return policy.action_low.shape == (1,)  # the tendon's tension
     if not isinstance(policy, SwitchingPolicy):
@@ -654,11 +676,16 @@ def batchable_funnel(funnel: Any, controllers: GraspControllers | None = None) -
             built = funnel.controller(_PROBE, GraspEstimator(plan.params))
         except (TypeError, ValueError, AttributeError):
             return False
+        if learned is None or type(built) is not learned.LearnedController:
+            return False
+        shared = _gains_of(built, LEARNED), _gains_of(_build(plan, "preshape"), LEARNED)
         return (
-            learned is not None
-            and type(built) is learned.LearnedController
-            and _is_agent(built.policy)
+            _is_agent(built.policy)
             and batchable(built.policy)
+            and all(
+                np.array_equal(getattr(shared[0], name), getattr(shared[1], name))
+                for name in ("observer", "tension_max", "start")
+            )
         )
     try:
         built = funnel.controller(_PROBE, GraspEstimator(plan.params))
@@ -870,7 +897,6 @@ class _BatchRun:
             ]
             self.shrunk = _shrunk_domains(self.supervisor)
             self.margins = _margins(self.supervisor)
-            self._funnel_index = np.arange(len(self.names))
         else:
             self.names = list(KINDS)
             self.kinds = list(range(len(KINDS)))

@@ -34,6 +34,7 @@ path, bit for bit.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numba
@@ -133,6 +134,21 @@ def fma(typingctx, a, b, c):
 def dot2(a0, a1, b0, b1):
     """``[a₀, a₁] · [b₀, b₁]`` as numpy's product of one row with BLAS: ``fma(a₁, b₁, a₀ b₀)``."""
     return fma(a1, b1, a0 * b0)
+
+
+@functools.cache
+def blas_agrees() -> bool:
+    """Whether numpy's product of one row with a 2-vector is :func:`dot2`'s form here.
+
+    With a BLAS that fuses the multiply-add (OpenBLAS on x86-64 with FMA, the
+    project's machines) it is; elsewhere the single path's products round
+    otherwise, and the batched runner is not used (asked once per process,
+    on numbers that tell the two forms apart).
+    """
+    rng = np.random.default_rng(0)
+    rows, vector = rng.normal(size=(256, 2)), rng.normal(size=2)
+    numpy_form = np.array([(row[None] @ vector)[0] for row in rows])
+    return bool(np.array_equal(numpy_form, dots(rows, vector)))
 
 
 @numba.njit(cache=True)

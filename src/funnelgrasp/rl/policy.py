@@ -78,6 +78,7 @@ class SB3Policy:
         )
         self._held: np.ndarray | None = None
         self._since = 0
+        self._actor: Any = None  # the deterministic actor (unit_actions)
 
     @classmethod
     def load(cls, path: str | Path, algo: str | None = None) -> SB3Policy:
@@ -204,7 +205,10 @@ class SB3Policy:
         policy = self.model.policy
         rows = np.asarray(observations, dtype=np.float32)
         units = np.empty((rows.shape[0], *self.model.action_space.shape), np.float32)
-        forward = _deterministic_actor(policy)
+        if self._actor is None:  # formed once: SB3's predict sets eval mode, so here
+            policy.set_training_mode(False)
+            self._actor = _deterministic_actor(policy)
+        forward = self._actor
         with th.no_grad():
             for k in range(rows.shape[0]):
                 action = forward(th.as_tensor(rows[k : k + 1]))
