@@ -149,16 +149,7 @@ class BatchEstimator:
         """
         single = self.single
         phases = obs.shape[1] > OBS_MANIPULATING  # a task with phases
-        columns = np.array(
-            [
-                OBS_Q.start,
-                OBS_FORCE,
-                OBS_FORCE_REFERENCE,
-                OBS_TARGET,
-                OBS_MANIPULATING if phases else -1,
-                OBS_PHASE if phases else -1,
-            ]
-        )
+        columns = _COLUMNS if phases else _COLUMNS_WITHOUT_PHASES
         self.estimate = np.empty((self.n, len(FEATURES)))  # the rules may keep the last
         batch_kernel.estimate_step(
             np.ascontiguousarray(t, dtype=np.float64),
@@ -191,6 +182,21 @@ class BatchEstimator:
         """Episode ``i``'s touch point [m], ``None`` before one is confirmed."""
         point = self.touch_point[i]
         return None if np.isnan(point[0]) else point.copy()
+
+
+#: :func:`.batch_kernel.estimate_step`'s observation columns: q's first, the
+#: force, F_ref, s*, the manipulation flag and the first phase flag (-1: none)
+_COLUMNS = np.array(
+    [
+        OBS_Q.start,
+        OBS_FORCE,
+        OBS_FORCE_REFERENCE,
+        OBS_TARGET,
+        OBS_MANIPULATING,
+        OBS_PHASE,
+    ]
+)
+_COLUMNS_WITHOUT_PHASES = np.array([*_COLUMNS[:4], -1, -1])
 
 
 class _EstimatorRow:
