@@ -358,6 +358,26 @@ def _doa(args: argparse.Namespace) -> int:
     return 0
 
 
+def _certify(args: argparse.Namespace) -> int:
+    from funnelgrasp.experiments.certify import (
+        CertifyConfig,
+        format_certify,
+        run_certify,
+    )
+
+    try:
+        import pydrake  # noqa: F401
+    except ImportError as error:
+        args.parser.error(
+            f"certify needs the certify extra (pip install 'funnelgrasp[certify]'): {error}"
+        )
+    config = config_from_args(CertifyConfig, args)
+    report = run_certify(config, args.out, progress=print)
+    print(format_certify(report))
+    _written(Path(args.out) / "certify.json")
+    return 0
+
+
 def _fig2(args: argparse.Namespace) -> int:
     from funnelgrasp.experiments.fig2 import (
         Fig2Config,
@@ -406,6 +426,14 @@ def subcommands() -> list[tuple[str, str, Callable[[argparse.Namespace], int], s
             "observer gain K_od",
             _doa,
             "funnelgrasp.experiments.doa:DoaConfig",
+        ),
+        (
+            "certify",
+            "sum-of-squares certificates of the approach loop's domain of "
+            "attraction against K_od, checked and cross-checked by simulation "
+            "(certify extra: Drake)",
+            _certify,
+            "funnelgrasp.experiments.certify:CertifyConfig",
         ),
         (
             "evaluate",
