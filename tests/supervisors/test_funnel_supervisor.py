@@ -359,3 +359,48 @@ def test_the_touch_point_is_where_the_contact_began() -> None:
         GraspEstimator(slide_direction=(0.0, 0.0))
     with pytest.raises(ValueError, match="history"):
         GraspEstimator(history=0)
+
+
+def test_each_relation_says_whether_it_rests_on_proof_or_on_samples():
+    from funnelgrasp.funnels.evidence import certificate_evidence
+    from funnelgrasp.funnels.funnel import evidence_kind
+
+    chain = grasp_funnels()
+    report = FunnelSupervisor(chain).verify(100)
+    # the grasp's funnels carry Monte-Carlo measurements: samples, however exact
+    # the inclusions
+    assert {r.source_evidence for r in report.relations} == {"montecarlo"}
+    assert {r.rests_on for r in report.relations} == {"samples"}
+    assert "rests on samples (montecarlo, montecarlo)" in str(report.relations[0])
+    assert report.as_dict()["relations"][0]["rests_on"] == "samples"
+    # a chain whose funnels both carry certificates rests on proof; one
+    # proposal makes its relations rest on nothing measured
+    record = {
+        "kind": "certificate",
+        "holds": True,
+        "rho": 1.0,
+        "P": [[1.0]],
+        "ball_radius": 1.0,
+        "degree": {"sos": 4},
+        "solver": "csdp",
+        "tolerances": {"backoff": 0.98},
+        "corners": [{"check": {"holds": True}}],
+        "covers": "a test",
+        "loop": {},
+    }
+    for funnel in chain[1:3]:
+        funnel.evidence = {
+            **certificate_evidence(record, "a test"),
+            "margin": funnel.evidence["margin"],
+        }
+    report = FunnelSupervisor(chain).verify(100)
+    kinds = {(r.source, r.destination): r.rests_on for r in report.relations}
+    assert kinds["approach", "hold"] == "proof"
+    assert kinds["preshape", "approach"] == "samples"
+    chain[0].evidence = {"status": "proposal", "margin": chain[0].evidence["margin"]}
+    report = FunnelSupervisor(chain).verify(100)
+    assert report.relations[0].rests_on == "proposal"
+    with pytest.raises(ValueError, match="evidence kind must be one of"):
+        evidence_kind({"kind": "hunch"})
+    with pytest.raises(ValueError, match="holds True"):
+        certificate_evidence({**record, "holds": False}, "a test")

@@ -26,6 +26,10 @@ stabilization loop in their own coordinates, evidence about the paper's claim):
 - :mod:`.analysis`: :class:`LoopAnalysis`, one closed loop's domain of
   attraction analysed (goal set, sampled Lyapunov level, Monte-Carlo radii),
   built by :func:`approach_analysis` and :func:`stabilization_analysis`.
+- :mod:`.polynomial`: Theorem 1's loop written exactly as a polynomial with
+  bounded parameters (:class:`PolynomialApproachLoop`, :class:`ParameterBox`).
+- :mod:`.certificate`: sum-of-squares certificates of its domain, checked
+  after the solve (needs Drake, the certify extra).
 """
 
 from funnelgrasp.funnels.analysis import (
@@ -46,8 +50,18 @@ from funnelgrasp.funnels.estimate import (
     Box,
     GraspEstimator,
 )
-from funnelgrasp.funnels.evidence import MissingEvidence, load_evidence
-from funnelgrasp.funnels.funnel import PROPOSAL, Funnel, FunnelLike
+from funnelgrasp.funnels.evidence import (
+    MissingEvidence,
+    certificate_evidence,
+    load_evidence,
+)
+from funnelgrasp.funnels.funnel import (
+    EVIDENCE_KINDS,
+    PROPOSAL,
+    Funnel,
+    FunnelLike,
+    evidence_kind,
+)
 from funnelgrasp.funnels.grasp import GRASP_FUNNELS, grasp_funnels, proposed_funnels
 from funnelgrasp.funnels.lyapunov import (
     LevelEstimate,
@@ -64,6 +78,7 @@ from funnelgrasp.funnels.montecarlo import (
     shell_points,
     terminal_set,
 )
+from funnelgrasp.funnels.polynomial import ParameterBox, PolynomialApproachLoop
 from funnelgrasp.funnels.stabilization import StabilizationLoop
 from funnelgrasp.funnels.theorem1 import (
     TuningResult,
@@ -73,6 +88,7 @@ from funnelgrasp.funnels.theorem1 import (
 )
 
 __all__ = [
+    "EVIDENCE_KINDS",
     "FEATURES",
     "FEATURE_UNITS",
     "GRASP_FUNNELS",
@@ -90,11 +106,15 @@ __all__ = [
     "LoopAnalysis",
     "MissingEvidence",
     "MonteCarloEstimate",
+    "ParameterBox",
+    "PolynomialApproachLoop",
     "Scaling",
     "StabilizationLoop",
     "TuningResult",
     "approach_analysis",
+    "certificate_evidence",
     "confidence_bound",
+    "evidence_kind",
     "failing_points",
     "gain_conditions",
     "grasp_funnels",

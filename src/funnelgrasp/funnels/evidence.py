@@ -51,6 +51,7 @@ __all__ = [
     "EVIDENCE_FORMAT",
     "MissingEvidence",
     "Sensors",
+    "certificate_evidence",
     "default_scale",
     "evidence_files",
     "fingerprint",
@@ -208,3 +209,36 @@ def store_evidence(
     path = folder / f"grasp-{label}.json"
     write_text(path, json.dumps(_plain(record), indent=1, allow_nan=False) + "\n")
     return path
+
+
+def certificate_evidence(record: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """A funnel's evidence of kind ``"certificate"`` from a certificate's record.
+
+    ``record`` is one ``"certificate"`` entry of ``certify.json``
+    (:meth:`~funnelgrasp.funnels.certificate.ApproachCertificate.as_dict`);
+    ``source`` says where it came from (the command and file). The evidence
+    keeps what a reader needs to judge the proof: the degrees, the solver,
+    the tolerances of the check and every corner's verification residuals.
+
+    Raises:
+        ValueError: If ``record`` is not a certificate that holds.
+    """
+    if record.get("kind") != "certificate" or not record.get("holds"):
+        raise ValueError(
+            "record must be a certificate that holds (kind 'certificate', holds "
+            f"True), got kind={record.get('kind')!r}, holds={record.get('holds')!r}"
+        )
+    return {
+        "status": "certified",
+        "kind": "certificate",
+        "rho": record["rho"],
+        "P": record["P"],
+        "ball_radius": record["ball_radius"],
+        "degree": record["degree"],
+        "solver": record["solver"],
+        "tolerances": record["tolerances"],
+        "verification": [corner["check"] for corner in record["corners"]],
+        "covers": record["covers"],
+        "loop": record["loop"],
+        "source": source,
+    }

@@ -8,6 +8,12 @@ for them. The evidence is data: for the grasp's funnels it is a measurement
 stored with the package (:mod:`.evidence`: samples, seed, outcomes,
 Clopper–Pearson bounds, the sensors and objects it holds for, the code
 version); a box nobody has measured yet carries ``{"status": "proposal"}``.
+Every evidence has a *kind* (:func:`evidence_kind`): ``"certificate"`` (a
+proof, e.g. a sum-of-squares certificate from ``funnelgrasp certify``,
+:func:`~.evidence.certificate_evidence`), ``"montecarlo"`` (simulated
+starts, each run to its end: the grasp's stored measurements),
+``"sampled"`` (a condition checked at sampled points, e.g. a sampled
+Lyapunov level) or ``"proposal"`` (nothing yet).
 
 Anything with the same attributes (``name``, ``domain``, ``goal``,
 ``evidence`` and ``controller(obs, estimator)``, :class:`FunnelLike`) composes
@@ -26,13 +32,35 @@ import numpy.typing as npt
 from funnelgrasp.controllers.base import PIDController
 from funnelgrasp.funnels.estimate import Box, GraspEstimator
 
-__all__ = ["PROPOSAL", "Funnel", "FunnelLike"]
+__all__ = ["EVIDENCE_KINDS", "PROPOSAL", "Funnel", "FunnelLike", "evidence_kind"]
 
 Array = npt.NDArray[np.float64]
 ControllerFactory = Callable[[Array, GraspEstimator], PIDController]
 
 #: the evidence of a box written by hand and not measured (yet)
-PROPOSAL: dict[str, Any] = {"status": "proposal"}
+PROPOSAL: dict[str, Any] = {"status": "proposal", "kind": "proposal"}
+#: what evidence can rest on, from proof to nothing
+EVIDENCE_KINDS = ("certificate", "montecarlo", "sampled", "proposal")
+
+
+def evidence_kind(evidence: Any) -> str:
+    """The kind of a funnel's evidence (:data:`EVIDENCE_KINDS`).
+
+    ``evidence["kind"]`` where given; a record without one is a Monte-Carlo
+    measurement if its status is ``"measured"`` (the layout stored before
+    kinds were recorded), else a proposal.
+
+    Raises:
+        ValueError: If the recorded kind is not one of :data:`EVIDENCE_KINDS`.
+    """
+    if not isinstance(evidence, dict):
+        return "proposal"
+    kind = evidence.get("kind")
+    if kind is None:
+        return "montecarlo" if evidence.get("status") == "measured" else "proposal"
+    if kind not in EVIDENCE_KINDS:
+        raise ValueError(f"evidence kind must be one of {EVIDENCE_KINDS}, got {kind!r}")
+    return kind
 
 
 @runtime_checkable
@@ -83,6 +111,11 @@ class Funnel:
     def measured(self) -> bool:
         """Whether the evidence is a measurement (not a proposal)."""
         return self.evidence.get("status") == "measured"
+
+    @property
+    def evidence_kind(self) -> str:
+        """:func:`evidence_kind` of :attr:`evidence`."""
+        return evidence_kind(self.evidence)
 
     def controller(self, obs: Array, estimator: GraspEstimator) -> PIDController:
         """``make(obs, estimator)``."""

@@ -231,7 +231,11 @@ def grasp_funnels(
     record = load_evidence(sensors, funnels, controllers, limits)
     source = {key: record[key] for key in _SOURCE}
     for funnel in funnels:
-        funnel.evidence = {**record["funnels"][funnel.name], "source": source}
+        funnel.evidence = {
+            **record["funnels"][funnel.name],
+            "kind": "montecarlo",  # sampled starts, each simulated to its end
+            "source": source,
+        }
     return funnels
 
 

@@ -52,7 +52,7 @@ from funnelgrasp.funnels.estimate import (
     margin_vector,
 )
 from funnelgrasp.funnels.evidence import Sensors
-from funnelgrasp.funnels.funnel import FunnelLike
+from funnelgrasp.funnels.funnel import FunnelLike, evidence_kind
 from funnelgrasp.funnels.grasp import grasp_funnels
 from funnelgrasp.sim.closed_loop import Measurement
 from funnelgrasp.supervisors.policy import SwitchingPolicy
@@ -103,6 +103,10 @@ class Relation:
         samples: Goal points drawn uniformly (evidence beside the exact check).
         inside: How many of them lie inside.
         seed: Seed of the samples.
+        source_evidence: The kind of the source's evidence
+            (:func:`~funnelgrasp.funnels.funnel.evidence_kind`): that it reaches
+            its goal from its domain.
+        destination_evidence: The kind of the destination's evidence.
     """
 
     kind: str
@@ -115,6 +119,21 @@ class Relation:
     samples: int
     inside: int
     seed: int
+    source_evidence: str = "proposal"
+    destination_evidence: str = "proposal"
+
+    @property
+    def rests_on(self) -> str:
+        """``"proof"`` if both funnels' evidence is a certificate, else ``"samples"`` (or ``"proposal"``).
+
+        The inclusion itself is decided exactly either way; what the relation
+        means (the source reaches its goal, the destination reaches its own
+        from there) is only as strong as the funnels' evidence.
+        """
+        kinds = {self.source_evidence, self.destination_evidence}
+        if "proposal" in kinds:
+            return "proposal"
+        return "proof" if kinds == {"certificate"} else "samples"
 
     def __str__(self) -> str:
         """One line."""
@@ -134,7 +153,12 @@ class Relation:
         if self.counterexample is not None:
             shown = ", ".join(f"{k}={v:.3g}" for k, v in self.counterexample.items())
             line += f"; e.g. {shown}"
-        return line
+        evidence = (
+            self.source_evidence
+            if self.kind == "keeps"
+            else f"{self.source_evidence}, {self.destination_evidence}"
+        )
+        return line + f"; rests on {self.rests_on} ({evidence})"
 
 
 @dataclass(frozen=True)
@@ -169,7 +193,7 @@ class VerifyReport:
         """For the JSON records."""
         relations = []
         for relation in self.relations:
-            record = asdict(relation)
+            record = {**asdict(relation), "rests_on": relation.rests_on}
             if not math.isfinite(record["slack"]):  # JSON has no infinities
                 record["slack"] = None
             relations.append(record)
@@ -263,7 +287,11 @@ class FunnelSupervisor(SwitchingPolicy):
         :meth:`_entry`); each goal must lie inside its own domain shrunk by
         its margin. Both are decided exactly by linear
         programs over the goal box (:meth:`~.estimate.Box.within`); ``samples``
-        points drawn from each goal are counted beside as evidence.
+        points drawn from each goal are counted beside as evidence. Each
+        relation records the kinds of the two funnels' evidence and whether it
+        therefore rests on proof or on samples (:attr:`Relation.rests_on`): the
+        inclusion is exact, but a domain measured by simulated starts is
+        sampled evidence.
         """
         if samples < 1:
             raise ValueError(f"samples must be at least 1, got {samples!r}")
@@ -305,6 +333,8 @@ class FunnelSupervisor(SwitchingPolicy):
                     samples,
                     int(inside.sum()),
                     seed,
+                    evidence_kind(source.evidence),
+                    evidence_kind(destination.evidence),
                 )
             )
         return VerifyReport(tuple(relations), self.margin)
