@@ -5,6 +5,8 @@ Needs Drake (the certify extra, which CI installs); skipped without it.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -42,6 +44,11 @@ def test_the_gram_check_accepts_a_true_decomposition_and_refuses_false_ones():
     indefinite_p = Polynomial(x[0] ** 2 - x[1] ** 2, Variables(x))
     indefinite = np.diag([1.0, -1.0])
     assert not certificate.check_gram(indefinite_p, indefinite, basis).holds
+    # a residual on a cross term the polynomial lacks (x·y) counts too
+    cross = good + np.array([[0.0, 0.3], [0.3, 0.0]])
+    check = certificate.check_gram(p, cross, basis)
+    assert not check.holds
+    assert check.residual == pytest.approx(0.6)
     # a monomial no product of the basis gives (x³) cannot be covered
     cubic = p + Polynomial(x[0] ** 3, Variables(x))
     check = certificate.check_gram(cubic, good, basis)
@@ -102,3 +109,18 @@ def test_the_linearisations_v_is_where_the_search_starts():
     proof = certificate.corner_level(ploop, P, ploop.box(0.1).upper, None, "csdp")
     assert proof.rho > 0.0
     assert proof.multiplier >= 0.0
+
+
+def test_a_proof_without_every_condition_does_not_hold(small_certificate):
+    _ploop, cert = small_certificate
+    proof = cert.proof
+    assert proof.holds
+    for broken in (
+        {"linear_margin": 1e-3},  # the quadratic part not negative definite
+        {"rho": 2.0 * proof.rho_box},  # a level beyond the box's
+        {"P": -proof.P},  # V not positive definite
+        {"corners": proof.corners[:-1]},  # a corner missing
+    ):
+        assert not dataclasses.replace(proof, **broken).holds, broken
+    unproved = dataclasses.replace(proof.corners[0], multiplier=0.0)
+    assert not dataclasses.replace(proof, corners=[unproved, *proof.corners[1:]]).holds

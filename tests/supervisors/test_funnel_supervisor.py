@@ -388,9 +388,10 @@ def test_each_relation_says_whether_it_rests_on_proof_or_on_samples():
         "covers": "a test",
         "loop": {},
     }
+    # (the bookkeeping only: no funnel here runs a certified loop)
     for funnel in chain[1:3]:
         funnel.evidence = {
-            **certificate_evidence(record, "a test"),
+            **certificate_evidence(record, "a test", "the bookkeeping's test"),
             "margin": funnel.evidence["margin"],
         }
     report = FunnelSupervisor(chain).verify(100)
@@ -403,4 +404,10 @@ def test_each_relation_says_whether_it_rests_on_proof_or_on_samples():
     with pytest.raises(ValueError, match="evidence kind must be one of"):
         evidence_kind({"kind": "hunch"})
     with pytest.raises(ValueError, match="holds True"):
-        certificate_evidence({**record, "holds": False}, "a test")
+        certificate_evidence({**record, "holds": False}, "a test", "a claim")
+    with pytest.raises(ValueError, match="claim must say why"):
+        certificate_evidence(record, "a test", " ")
+    # records stored before kinds were: a measurement is Monte Carlo
+    assert evidence_kind({"status": "measured"}) == "montecarlo"
+    assert evidence_kind({"kind": "sampled", "rho": 1.0}) == "sampled"
+    assert evidence_kind(None) == "proposal"

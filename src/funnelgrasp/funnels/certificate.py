@@ -9,16 +9,17 @@ with ``θ`` in a box that holds wherever ``|δ| ≤ δ_max``.
 
 The proof, per corner ``θ_v`` of the box (:func:`level_step`):
 
-    s(w) (V(w) − ρ) − λ_v N(w; θ_v)  is a sum of squares,   λ_v ≥ 0,
+    s(w) (V(w) − ρ) − λ_v N(w; θ_v)  is a sum of squares,   λ_v > 0,
 
-with ``s(w) = wᵀw``. Where ``N(w; θ_v) = 0`` and ``w ≠ 0`` it gives
-``V ≥ ρ``: ``N(·; θ_v)`` has no zero in ``{0 < V < ρ}``. Its quadratic part
-is ``wᵀ(PA + AᵀP)w``, negative definite (checked), so ``N(·; θ_v) < 0`` near
-the origin and, the punctured ellipsoid being connected, on all of it. For
-each ``w`` the true ``N(w; θ(w))`` is at most the largest corner value
+with ``s(w) = wᵀw``. Being nonnegative, it gives
+``λ_v N(w; θ_v) ≤ s(w)(V(w) − ρ) < 0`` wherever ``w ≠ 0`` and ``V(w) < ρ``.
+For each ``w`` the true ``N(w; θ(w))`` is at most the largest corner value
 (``N`` is multi-affine in ``θ``) as long as ``θ(w)`` is in the box, which
 ``ρ ≤`` the level whose ``|δ|`` reaches ``δ_max`` ensures. ``det M > 0``,
-so ``V̇ < 0`` on ``{0 < V < ρ}``.
+so ``V̇ < 0`` on ``{0 < V < ρ}``; with ``P ≻ 0`` each ``{V ≤ ρ'}``,
+``ρ' < ρ``, is compact, invariant and attracted to the origin. The checks
+that this needs (``P ≻ 0``, every ``λ_v > 0``, ``ρ ≤`` the box's level,
+every Gram matrix) make :attr:`LevelProof.holds`.
 
 The level is maximised for a fixed ``V`` (one semidefinite program per
 corner); ``V`` itself by alternation (:func:`shape_step`: ``λ`` fixed, ``P``
@@ -30,6 +31,7 @@ polynomial identity, after the solve, in double precision.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -83,6 +85,9 @@ class GramCheck:
     ``r = p − mᵀ Q m`` is a product of two monomials of ``m`` and
     ``λ_min(Q) ≥ dim(m) · max|r_α|``, then ``r = mᵀ R m`` for some ``R`` with
     ``‖R‖₂ ≤ dim(m) · max|r_α|`` and ``Q + R ⪰ 0``: ``p`` is a sum of squares.
+    The test here also subtracts the rounding of both sides, counted in full:
+    ``dim(m) · ε · ‖Q‖₂`` for the eigenvalue and ``4 dim(m) · ε · max|p_α|``
+    for the residual (``ε`` the double's machine epsilon).
 
     Attributes:
         size: ``dim(m)``.
@@ -129,9 +134,27 @@ def check_gram(polynomial: Any, gram: Array, basis: Any) -> GramCheck:
             residual[monomial] = value
             uncovered += 1
     worst = max((abs(v) for v in residual.values()), default=0.0)
-    smallest = float(np.linalg.eigvalsh(gram)[0])
+    # rounding: the residual's coefficients carry about ε · |p_α| of error and
+    # eigvalsh's smallest eigenvalue about dim · ε · ‖Q‖₂ (both counted in full)
+    largest = max(
+        (
+            abs(float(c.Evaluate()))
+            for c in polynomial.monomial_to_coefficient_map().values()
+        ),
+        default=0.0,
+    )
+    eigenvalues = np.linalg.eigvalsh(gram)
+    smallest = float(eigenvalues[0])
+    epsilon = float(np.finfo(np.float64).eps)
+    rounding = (
+        n * epsilon * float(np.abs(eigenvalues).max()) + n * 4 * epsilon * largest
+    )
     return GramCheck(
-        n, smallest, worst, uncovered, uncovered == 0 and smallest >= n * worst
+        n,
+        smallest,
+        worst,
+        uncovered,
+        uncovered == 0 and smallest - rounding >= n * worst,
     )
 
 
@@ -170,6 +193,7 @@ class LevelProof:
         rho_box: The level at which ``|δ|`` reaches ``box.delta_max``.
         corners: Each corner's proof, at the certified level.
         linear_margin: ``λ_max(PA + AᵀP)`` (must be negative).
+        corner_levels: Each corner's largest level (before the back-off).
     """
 
     P: Array
@@ -178,14 +202,25 @@ class LevelProof:
     rho_box: float
     corners: list[CornerProof] = field(default_factory=list)
     linear_margin: float = math.nan
+    corner_levels: list[float] = field(default_factory=list)
 
     @property
     def holds(self) -> bool:
-        """Whether every check passed and the level is positive."""
+        """Whether the argument's every condition was checked and holds.
+
+        A positive level within the box's, ``P ≻ 0``, ``PA + AᵀP ≺ 0`` (the
+        programs' quadratic part), and at every corner a positive multiplier
+        and a Gram matrix that passes :func:`check_gram`.
+        """
         return (
-            self.rho > 0.0
+            0.0 < self.rho <= self.rho_box
+            and float(np.linalg.eigvalsh(self.P)[0]) > 0.0
             and self.linear_margin < 0.0
-            and all(c.check is not None and c.check.holds for c in self.corners)
+            and len(self.corners) == len(self.box.corners())
+            and all(
+                c.multiplier > 0.0 and c.check is not None and c.check.holds
+                for c in self.corners
+            )
         )
 
     @property
@@ -247,7 +282,8 @@ def corner_level(
 ) -> CornerProof:
     """One corner's program: maximise ``ρ`` (``rho=None``), or prove the level ``rho`` and check it.
 
-    ``s(w)(V − ρ) − λ N(w; θ)`` SOS with ``λ ≥ 0``, ``V = wᵀ P w``. With
+    ``s(w)(V − ρ) − λ N(w; θ)`` SOS with ``λ ≥ 0`` (a proof needs ``λ > 0``,
+    checked by :attr:`LevelProof.holds`), ``V = wᵀ P w``. With
     ``rho`` given, the solution's Gram matrix is checked
     (:func:`check_gram`); a failed solve returns level 0 and no check.
     """
@@ -295,13 +331,16 @@ def level_step(
     delta_max: float,
     solver: str = DEFAULT_SOLVER,
     backoff: float = 0.98,
+    jobs: int = 1,
 ) -> LevelProof:
     """The largest level of ``V = wᵀ P w`` that the corners' programs prove, checked.
 
     Each corner's level is maximised; the certified level is their smallest,
     capped by the box's level and times ``backoff``, and every corner's
     program is solved again at it (an interior solution) and its Gram
-    matrix checked (:func:`check_gram`).
+    matrix checked (:func:`check_gram`). ``jobs`` processes share the
+    corners' programs. The level is 0 unless every check holds and
+    ``PA + AᵀP`` is negative definite.
     """
     P = 0.5 * (P + P.T)
     box = ploop.box(delta_max)
@@ -309,14 +348,29 @@ def level_step(
     margin = float(np.linalg.eigvalsh(P @ a + a.T @ P)[-1])
     rho_box = (delta_max / ploop.delta_bound(P, 1.0)) ** 2
     corners = box.corners()
-    best = [corner_level(ploop, P, theta, None, solver) for theta in corners]
-    rho = backoff * min([c.rho for c in best] + [rho_box])
-    proofs = [corner_level(ploop, P, theta, rho, solver) for theta in corners]
-    if not all(p.check is not None and p.check.holds for p in proofs):
-        rho_ok = 0.0
-    else:
-        rho_ok = rho
-    return LevelProof(P, box, rho_ok if margin < 0 else 0.0, rho_box, proofs, margin)
+    if margin >= 0.0 or float(np.linalg.eigvalsh(P)[0]) <= 0.0:
+        return LevelProof(P, box, 0.0, rho_box, [], margin)  # no program can help
+    with contextlib.ExitStack() as stack:
+        if jobs > 1:
+            from concurrent.futures import ProcessPoolExecutor
+
+            each: Any = stack.enter_context(ProcessPoolExecutor(jobs)).map
+        else:
+            each = map
+        best = list(each(_corner_max, [(ploop, P, t, None, solver) for t in corners]))
+        rho = backoff * min([c.rho for c in best] + [rho_box])
+        proofs = list(each(_corner_max, [(ploop, P, t, rho, solver) for t in corners]))
+    proof = LevelProof(
+        P, box, rho, rho_box, proofs, margin, [float(c.rho) for c in best]
+    )
+    if not proof.holds:
+        proof.rho = 0.0
+    return proof
+
+
+def _corner_max(args: tuple[Any, ...]) -> CornerProof:
+    """:func:`corner_level` of one tuple of arguments (for a pool's ``map``)."""
+    return corner_level(*args)
 
 
 def shape_step(
@@ -331,8 +385,9 @@ def shape_step(
     With ``λ_v`` of the chosen ``corners`` fixed, the programs are linear in
     ``P``: ``s(w)(wᵀPw − 1) − λ_v N_P(w; θ_v)`` SOS, ``PA + AᵀP ⪯ −ε I``,
     ``|δ| ≤ δ_max`` on ``{V ≤ 1}`` (a Schur complement), and ``P ⪯ t I``
-    with ``t`` minimised. ``proof``'s ``P / ρ`` is feasible. The result is
-    not a certificate: :func:`level_step` proves (or not) its level.
+    with ``t`` minimised. ``proof``'s ``P / ρ`` is feasible when it meets the
+    last two (it need not). The result is not a certificate:
+    :func:`level_step` proves (or not) its level.
 
     Returns:
         The new ``P``, or ``None`` if the solver failed.
@@ -429,6 +484,8 @@ class ApproachCertificate:
             "P": proof.P.tolist(),
             "linear_margin": proof.linear_margin,
             "rho_box": proof.rho_box,
+            "corner_levels": proof.corner_levels,
+            "delta_max_rad": proof.box.delta_max,
             "box": proof.box.as_dict(),
             "corners": [c.as_dict() for c in proof.corners],
             "degree": dict(self.degree),
@@ -456,10 +513,6 @@ COVERS = (
 )
 #: V quadratic; multiplier s(w) = wᵀw and constant λ: SOS polynomials of degree 4
 DEGREE = {"lyapunov": 2, "multiplier": 2, "rate_multiplier": 0, "sos": 4}
-
-
-def _corner_max(args: tuple[Any, ...]) -> CornerProof:
-    return corner_level(*args)
 
 
 def certify_approach(
@@ -504,8 +557,11 @@ def certify_approach(
             say("shape step failed: keeping the best V")
             break
         P = shaped
-    delta_max = min(math.pi / 2, ploop.delta_bound(best_P, best_rho) * (1 + 1e-6))
-    proof = _prove(ploop, best_P, delta_max, solver, jobs, backoff)
+    if best_rho > 0.0:
+        delta_max = min(math.pi / 2, ploop.delta_bound(best_P, best_rho) * (1 + 1e-6))
+        proof = level_step(ploop, best_P, delta_max, solver, backoff, jobs)
+    else:  # not even the nominal corner's program found a level
+        proof = LevelProof(best_P, ploop.box(delta_guard), 0.0, 0.0, [])
     say(f"proof: level {proof.rho:.4g}, holds {proof.holds}")
     return ApproachCertificate(
         ploop.loop.config(),
@@ -517,34 +573,3 @@ def certify_approach(
         time.perf_counter() - started,
         backoff,
     )
-
-
-def _prove(
-    ploop: PolynomialApproachLoop,
-    P: Array,
-    delta_max: float,
-    solver: str,
-    jobs: int,
-    backoff: float,
-) -> LevelProof:
-    """:func:`level_step` with the corners' programs on ``jobs`` processes."""
-    if jobs <= 1:
-        return level_step(ploop, P, delta_max, solver, backoff)
-    from concurrent.futures import ProcessPoolExecutor
-
-    P = 0.5 * (P + P.T)
-    box = ploop.box(delta_max)
-    a = ploop.linear_part()
-    margin = float(np.linalg.eigvalsh(P @ a + a.T @ P)[-1])
-    rho_box = (delta_max / ploop.delta_bound(P, 1.0)) ** 2
-    corners = box.corners()
-    with ProcessPoolExecutor(jobs) as pool:
-        best = list(
-            pool.map(_corner_max, [(ploop, P, t, None, solver) for t in corners])
-        )
-        rho = backoff * min([c.rho for c in best] + [rho_box])
-        proofs = list(
-            pool.map(_corner_max, [(ploop, P, t, rho, solver) for t in corners])
-        )
-    holds = margin < 0 and all(p.check is not None and p.check.holds for p in proofs)
-    return LevelProof(P, box, rho if holds else 0.0, rho_box, proofs, margin)

@@ -211,7 +211,9 @@ def store_evidence(
     return path
 
 
-def certificate_evidence(record: Mapping[str, Any], source: str) -> dict[str, Any]:
+def certificate_evidence(
+    record: Mapping[str, Any], source: str, claim: str
+) -> dict[str, Any]:
     """A funnel's evidence of kind ``"certificate"`` from a certificate's record.
 
     ``record`` is one ``"certificate"`` entry of ``certify.json``
@@ -220,9 +222,21 @@ def certificate_evidence(record: Mapping[str, Any], source: str) -> dict[str, An
     keeps what a reader needs to judge the proof: the degrees, the solver,
     the tolerances of the check and every corner's verification residuals.
 
+    A certificate proves a set of *its* loop's states. Nothing here checks
+    that the funnel runs that loop or that the funnel's domain lies inside
+    the certified set: ``claim`` states why it does, and is recorded with the
+    evidence. None of the package's own funnels can make that claim: its
+    certificates are of Theorem 1's continuous-time loop, which no
+    supervisor funnel runs.
+
     Raises:
         ValueError: If ``record`` is not a certificate that holds.
     """
+    if not isinstance(claim, str) or not claim.strip():
+        raise ValueError(
+            "claim must say why the funnel's domain lies inside the certified set "
+            f"of the funnel's own loop, got {claim!r}"
+        )
     if record.get("kind") != "certificate" or not record.get("holds"):
         raise ValueError(
             "record must be a certificate that holds (kind 'certificate', holds "
@@ -241,4 +255,5 @@ def certificate_evidence(record: Mapping[str, Any], source: str) -> dict[str, An
         "covers": record["covers"],
         "loop": record["loop"],
         "source": source,
+        "claim": claim,
     }

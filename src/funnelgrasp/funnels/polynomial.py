@@ -89,6 +89,8 @@ class ParameterBox:
         """
         if not (0.0 < delta_max <= math.pi / 2):
             raise ValueError(f"delta_max must be in (0, π/2] rad, got {delta_max!r}")
+        if not (b > 0.0 and math.isfinite(b)):
+            raise ValueError(f"b must be a positive inertia [kg·m²], got {b!r}")
         sinc = math.sin(delta_max) / delta_max
         # the lower ends rounded outwards by far more than the few ulps in
         # which libm's sin and cos may differ; the upper ends are the values at
