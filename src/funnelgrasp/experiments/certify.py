@@ -308,12 +308,23 @@ def _plot_slice(config: CertifyConfig, rows: list[dict[str, Any]], path: Path) -
     plt.close(fig)
 
 
+def _observer_radius(P: Array, rho: float) -> float:
+    """Radius of the largest ball of observer errors alone (``w₄..w₇``) inside ``{wᵀPw ≤ rho}``."""
+    block = np.asarray(P)[4:8, 4:8]
+    return math.sqrt(rho / float(np.linalg.eigvalsh(block)[-1])) if rho > 0 else 0.0
+
+
 def format_certify(report: dict[str, Any]) -> str:
-    """The README's table: certified level and ball beside the sampled evidence."""
+    """The README's table: certified level and balls beside the sampled evidence.
+
+    Every column comes from ``certify.json``: the observer-error ball from
+    the stored ``P`` and ``ρ``.
+    """
     lines = [
-        "| `K_od` [1/s] | certified `ρ` (ball radius) | holds | Monte-Carlo starts in it converged | "
-        "Monte-Carlo radius, full state | linearisation's `V`: sampled `ρ` (ball) | refuted by a local search |",
-        "|---:|---:|---|---:|---:|---:|---|",
+        "| `K_od` [1/s] | certified `ρ` | ball radius, full state | ball radius, observer "
+        "error only | distal error `δ` within ± [rad] | starts in it that converged | Monte-Carlo "
+        "radius, full state | linearisation's `V`: sampled `ρ` (ball) | sampled `ρ` refuted |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for row in report["rows"]:
         cert = row["certificate"]
@@ -323,13 +334,17 @@ def format_certify(report: dict[str, Any]) -> str:
         )
         sampled = row["sampled_level"]
         refuted = sampled["refutation"]
+        held = cert["holds"]
         lines.append(
-            f"| {row['K_od']:g} | {cert['rho']:.3g} ({cert['ball_radius']:.3g}) | "
-            f"{'yes' if cert['holds'] else 'no'} | {converged} | "
+            f"| {row['K_od']:g} | "
+            + (f"{cert['rho']:.3g}" if held else "no proof")
+            + f" | {cert['ball_radius']:.3g} | "
+            f"{_observer_radius(np.array(cert['P']), cert['rho']):.3g} | "
+            f"{cert['box']['delta_max_rad']:.3g} | {converged} | "
             f"{row['montecarlo_radius']:.3g} | {sampled['rho']:.3g} "
             f"({sampled['ball_radius']:.3g}) | "
             + (
-                f"yes (V̇ = {refuted['largest_rate_found']:.3g})"
+                f"yes (V̇ = {refuted['largest_rate_found']:.3g} > 0 found)"
                 if refuted["refuted"]
                 else "no"
             )
