@@ -24,7 +24,12 @@ PPO_FULL = 0.650
 def _run(tmp_path, *argv: str) -> dict:
     tmp_path.mkdir(parents=True, exist_ok=True)
     assert main([*argv, "--out", str(tmp_path)]) in (0, 1)
-    name = {"evaluate": "evaluate.json", "doa": "doa.json", "funnels": "funnels.json"}
+    name = {
+        "evaluate": "evaluate.json",
+        "doa": "doa.json",
+        "funnels": "funnels.json",
+        "certify": "certify.json",
+    }
     return json.loads((tmp_path / name[argv[0]]).read_text())
 
 
@@ -108,6 +113,26 @@ def test_the_approach_domain_grows_with_the_observer_gain(tmp_path):
     np.testing.assert_allclose(full, [96.6, 96.6, 96.6, 96.6, 110, 121, 170], rtol=5e-3)
     np.testing.assert_allclose(observer, [132, 132, 144, 164, 211, 304, 459], rtol=5e-3)
     assert np.all(np.diff(observer) >= 0)
+
+
+#: the README's certified level and full-state ball radius at K_od = 200
+#: (funnelgrasp certify --funnel approach --kod 20,200,2000)
+CERTIFIED_200 = (0.98755, 0.068323)
+
+
+def test_the_certificate_at_kod_200(tmp_path):
+    """README, "Certified domains": the K_od = 200 row, proved, checked and cross-checked."""
+    pytest.importorskip("pydrake")
+    report = _run(tmp_path, "certify", "--funnel", "approach", "--kod", "200")
+    row = report["rows"][0]
+    certificate = row["certificate"]
+    assert certificate["holds"]
+    # the SDP solver's tolerance (1e-8 relative) bounds how far a level moves
+    assert certificate["rho"] == pytest.approx(CERTIFIED_200[0], rel=1e-3)
+    assert certificate["ball_radius"] == pytest.approx(CERTIFIED_200[1], rel=1e-3)
+    assert row["crosscheck"]["converged"] == row["crosscheck"]["samples"] == 10000
+    assert row["sampled_level"]["refutation"]["refuted"]
+    assert row["inside_montecarlo_ball"]
 
 
 def test_the_stored_funnel_evidence_is_measured_again(tmp_path):
