@@ -400,11 +400,14 @@ def shape_step(
     prog.AddPositiveSemidefiniteConstraint(P)
     t = prog.NewContinuousVariables(1, "t")[0]
     prog.AddBoundingBoxConstraint(0.0, np.inf, t)
-    prog.AddPositiveSemidefiniteConstraint(t * np.eye(n) - P)
     a = ploop.linear_part()
-    prog.AddPositiveSemidefiniteConstraint(
-        -(P @ a + a.T @ P) - linear_margin * np.eye(n)
-    )
+    # numpy's arithmetic on arrays of symbolic expressions takes a float path
+    # that warns of invalid values; the expressions it builds are exact
+    with np.errstate(invalid="ignore"):
+        prog.AddPositiveSemidefiniteConstraint(t * np.eye(n) - P)
+        prog.AddPositiveSemidefiniteConstraint(
+            -(P @ a + a.T @ P) - linear_margin * np.eye(n)
+        )
     # |δ| ≤ δ_max on {wᵀPw ≤ 1}: (P⁻¹)₁₁ ≤ (δ_max / scale₁)², as [[P, e₁], [e₁ᵀ, c]] ⪰ 0
     bound = (proof.box.delta_max / ploop.scale[1]) ** 2
     schur = np.empty((n + 1, n + 1), dtype=object)
