@@ -30,6 +30,11 @@ stabilization loop in their own coordinates, evidence about the paper's claim):
   bounded parameters (:class:`PolynomialApproachLoop`, :class:`ParameterBox`).
 - :mod:`.certificate`: sum-of-squares certificates of its domain, checked
   after the solve (needs Drake, the certify extra).
+- :mod:`.lifted`: the stabilization loop written exactly as polynomial
+  equations in its state and lifted quantities
+  (:class:`LiftedStabilizationLoop`).
+- :mod:`.stabilization_certificate`: its level program, counted, built and
+  attempted under time and memory limits (needs Drake).
 """
 
 from funnelgrasp.funnels.analysis import (
@@ -63,6 +68,7 @@ from funnelgrasp.funnels.funnel import (
     evidence_kind,
 )
 from funnelgrasp.funnels.grasp import GRASP_FUNNELS, grasp_funnels, proposed_funnels
+from funnelgrasp.funnels.lifted import LiftedStabilizationLoop
 from funnelgrasp.funnels.lyapunov import (
     LevelEstimate,
     Scaling,
@@ -103,6 +109,7 @@ __all__ = [
     "FunnelLike",
     "GraspEstimator",
     "LevelEstimate",
+    "LiftedStabilizationLoop",
     "LoopAnalysis",
     "MissingEvidence",
     "MonteCarloEstimate",
