@@ -14,8 +14,11 @@ from funnelgrasp.experiments.certify import CertifyConfig, format_certify
         ("kod", (-1.0,), r"kod must be positive values \[1/s\], got \(-1.0,\)"),
         ("samples", 0, "samples must be at least 1, got 0"),
         ("rounds", -1, "rounds must be at least 0, got -1"),
-        ("funnel", "stabilize", "funnel must be one of"),
+        ("funnel", "manipulate", "funnel must be one of"),
         ("dt", 0.0, "dt"),
+        ("time_limit", 0.0, r"time_limit must be positive.*\[s\]"),
+        ("memory_limit", -1.0, r"memory_limit must be positive.*\[GB\]"),
+        ("angle_max", 2.0, r"angle_max must be in \(0, π/2\] rad, got 2.0"),
     ],
 )
 def test_bad_settings_are_refused_naming_the_argument(field, value, message):

@@ -33,8 +33,15 @@ from funnelgrasp.funnels.certificate import (
     certify_approach,
 )
 from funnelgrasp.funnels.closed_loop import ClosedLoop
+from funnelgrasp.funnels.lifted import LIFTED_NAMES, LiftedStabilizationLoop
 from funnelgrasp.funnels.lyapunov import Scaling, quadratic_lyapunov
 from funnelgrasp.funnels.polynomial import PolynomialApproachLoop
+from funnelgrasp.funnels.stabilization import StabilizationLoop
+from funnelgrasp.funnels.stabilization_certificate import (
+    angle_box_level,
+    attempt_stabilization_certificate,
+    program_size,
+)
 from funnelgrasp.options import option
 from funnelgrasp.results import prepare_output, write_json
 
@@ -48,7 +55,7 @@ __all__ = [
 
 Array = np.ndarray
 #: the funnels a certificate is sought for
-CERTIFIED_FUNNELS = ("approach",)
+CERTIFIED_FUNNELS = ("approach", "stabilize")
 RESULT_FILE = "certify.json"
 
 
@@ -59,7 +66,8 @@ class CertifyConfig:
     funnel: str = option(
         "approach",
         help="the loop certified: approach, Theorem 1's (GAC + observer, Table II "
-        "gains, target (π/4, π/2))",
+        "gains, target (π/4, π/2)); stabilize, the force loop on the nominal object "
+        "(its program is built and attempted under --time-limit and --memory-limit)",
         choices=CERTIFIED_FUNNELS,
     )
     kod: Sequence[float] = option(
@@ -82,6 +90,19 @@ class CertifyConfig:
         60.0, help="longest simulated run (as funnelgrasp doa's)", unit="s"
     )
     slice_points: int = option(31, help="grid points per axis of the slice plot")
+    time_limit: float = option(
+        600.0,
+        help="stabilize: the limit on building and solving its program",
+        unit="s",
+    )
+    memory_limit: float = option(
+        16.0, help="stabilize: the memory its program's process may take", unit="GB"
+    )
+    angle_max: float = option(
+        0.05,
+        help="stabilize: the joint-angle error its angle inequalities hold for",
+        unit="rad",
+    )
 
     def __post_init__(self) -> None:
         """Validate."""
@@ -101,6 +122,12 @@ class CertifyConfig:
             raise ValueError(f"rounds must be at least 0, got {self.rounds!r}")
         check_positive("dt", self.dt, "s")
         check_positive("horizon", self.horizon, "s")
+        check_positive("time_limit", self.time_limit, "s")
+        check_positive("memory_limit", self.memory_limit, "GB")
+        if not (0.0 < self.angle_max <= math.pi / 2):
+            raise ValueError(
+                f"angle_max must be in (0, π/2] rad, got {self.angle_max!r}"
+            )
 
 
 def _ellipsoid_points(P: Array, rho: float, n: int, rng: np.random.Generator) -> Array:
@@ -244,9 +271,10 @@ def run_certify(
     out = prepare_output(out, (RESULT_FILE,), overwrite=True)
     started = time.perf_counter()
     rows = []
+    row_of = _row if config.funnel == "approach" else _stabilize_row
     for kod in config.kod:
         say(f"K_od = {kod:g} 1/s")
-        rows.append(_row(config, float(kod), say))
+        rows.append(row_of(config, float(kod), say))
         # each finished K_od is kept at once: a long run loses at most one
         report = {
             "config": asdict(config),
@@ -254,9 +282,85 @@ def run_certify(
             "seconds": time.perf_counter() - started,
         }
         write_json(out / RESULT_FILE, report)
-    with contextlib.suppress(ImportError):  # matplotlib: the plot extra
-        _plot_slice(config, rows, out / "certify_slice.png")
+    if config.funnel == "approach":  # the stabilize program certifies no set to plot
+        with contextlib.suppress(ImportError):  # matplotlib: the plot extra
+            _plot_slice(config, rows, out / "certify_slice.png")
     return report
+
+
+def check_lifted_form(
+    lifted: LiftedStabilizationLoop, samples: int, seed: int
+) -> dict[str, Any]:
+    """Compare the lifted form's ``ẇ`` with the compiled loop's at random states in its region.
+
+    ``samples`` scaled states, a third each at radii 1e-3, 1e-2 and 1e-1
+    (Gaussian directions); those inside the region and the angle box are
+    kept. Reports how many, the largest relative error of ``ẇ`` (against
+    ``|ẇ|∞`` of each state) and the largest equality residual.
+    """
+    rng = np.random.default_rng(seed)
+    radii = np.repeat([1e-3, 1e-2, 1e-1], -(-samples // 3))[:samples]
+    w = rng.normal(size=(samples, lifted.n_states)) * radii[:, None]
+    y = lifted.lifted_values(w)
+    conditions = lifted.region(w.T, y.T) + lifted.inequalities(w.T, y.T)
+    inside = np.all(np.array(conditions) > 0.0, axis=0)
+    w, y = w[inside], y[inside]
+    loop = lifted.loop
+    reference = loop.z_rates(loop.from_z(w * lifted.scale)) / lifted.scale
+    lifted_rates = np.array(lifted.rates(w.T, y.T)).T
+    size = np.max(np.abs(reference), axis=1, keepdims=True)
+    residuals = np.array(lifted.equalities(w.T, y.T))
+    return {
+        "samples": samples,
+        "inside_region": int(inside.sum()),
+        "seed": seed,
+        "largest_relative_error": float(
+            np.max(np.abs(lifted_rates - reference) / size)
+        ),
+        "largest_equality_residual": float(np.max(np.abs(residuals))),
+    }
+
+
+def _stabilize_row(
+    config: CertifyConfig, kod: float, say: Callable[[str], None]
+) -> dict[str, Any]:
+    """One ``K_od`` of the force loop: its lifted form checked, its program counted and attempted."""
+    scaling = Scaling()
+    loop = StabilizationLoop(K_od=kod)
+    lifted = LiftedStabilizationLoop(loop, scaling, config.angle_max)
+    linear = quadratic_lyapunov(loop, scaling)
+    eigenvalues = np.linalg.eigvals(linear.A)
+    p_eigenvalues = np.linalg.eigvalsh(linear.P)
+    size = program_size(lifted)
+    say(
+        f"lifted form: {size['indeterminates']} indeterminates; the program's Gram "
+        f"matrix has {size['gram_size']} rows, {size['coefficient_equations']} "
+        "coefficient equations"
+    )
+    check = check_lifted_form(lifted, min(config.samples, 3000), config.seed)
+    say(
+        f"lifted form against the kernel: {check['largest_relative_error']:.2g} at "
+        f"{check['inside_region']} states"
+    )
+    attempt = attempt_stabilization_certificate(
+        lifted, linear.P, config.solver, config.time_limit, config.memory_limit
+    )
+    say(f"program: {attempt.detail}")
+    return {
+        "K_od": kod,
+        "equilibrium": loop.equilibrium().tolist(),
+        "lifted_names": list(LIFTED_NAMES),
+        "lifted_check": check,
+        "linearisation": {
+            "fastest_pole": float(eigenvalues.real.min()),
+            "slowest_pole": float(eigenvalues.real.max()),
+            "P_condition": float(p_eigenvalues[-1] / p_eigenvalues[0]),
+            "P": linear.P.tolist(),
+        },
+        "angle_box_level": angle_box_level(lifted, linear.P),
+        "program_size": size,
+        "attempt": attempt.as_dict(),
+    }
 
 
 def _plot_slice(config: CertifyConfig, rows: list[dict[str, Any]], path: Path) -> None:
@@ -318,8 +422,11 @@ def format_certify(report: dict[str, Any]) -> str:
     """The README's table: certified level and balls beside the sampled evidence.
 
     Every column comes from ``certify.json``: the observer-error ball from
-    the stored ``P`` and ``ρ``.
+    the stored ``P`` and ``ρ``. A stabilize report gives its program's size
+    and the attempt's outcome instead.
     """
+    if report.get("config", {}).get("funnel") == "stabilize":
+        return _format_stabilize(report)
     lines = [
         "| `K_od` [1/s] | certified `ρ` | ball radius, full state | ball radius, observer "
         "error only | distal error `δ` within ± [rad] | starts in it that converged | Monte-Carlo "
@@ -349,5 +456,26 @@ def format_certify(report: dict[str, Any]) -> str:
                 else "no"
             )
             + " |"
+        )
+    return "\n".join(lines)
+
+
+def _format_stabilize(report: dict[str, Any]) -> str:
+    """The stabilize report's table: the lifted form's check, the program's size, the outcome."""
+    lines = [
+        "| `K_od` [1/s] | lifted form vs kernel (states) | indeterminates | Gram rows | "
+        "coefficient equations | dense Schur complement [GB] | `cond P` (linearisation) "
+        "| outcome |",
+        "|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for row in report["rows"]:
+        check, size = row["lifted_check"], row["program_size"]
+        lines.append(
+            f"| {row['K_od']:g} | {check['largest_relative_error']:.2g} "
+            f"({check['inside_region']}) | {size['indeterminates']} | "
+            f"{size['gram_size']} | {size['coefficient_equations']} | "
+            f"{size['schur_complement_gb']:g} | "
+            f"{row['linearisation']['P_condition']:.2g} | "
+            f"{row['attempt']['status']}: {row['attempt']['detail']} |"
         )
     return "\n".join(lines)
