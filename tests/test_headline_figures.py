@@ -135,6 +135,20 @@ def test_the_certificate_at_kod_200(tmp_path):
     assert row["inside_montecarlo_ball"]
 
 
+def test_the_stabilization_program_is_out_of_reach(tmp_path):
+    """README, "Certified domains": the force loop's level program, attempted under
+    the README's limits (600 s, 16 GB), is not solved, and says why."""
+    pytest.importorskip("pydrake")
+    report = _run(tmp_path, "certify", "--funnel", "stabilize", "--kod", "500")
+    row = report["rows"][0]
+    assert row["lifted_check"]["largest_relative_error"] < 1e-8
+    assert row["program_size"]["coefficient_equations"] == 52360
+    attempt = row["attempt"]
+    # the README's outcome: the build runs out of its memory within the time
+    assert attempt["status"] in ("out of memory", "time limit")
+    assert attempt["rho"] is None
+
+
 def test_the_stored_funnel_evidence_is_measured_again(tmp_path):
     """README, "The funnel supervisor": the command beside the table measures, from
     its seed, the outcomes and margins stored with the package."""
