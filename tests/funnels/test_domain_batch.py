@@ -61,8 +61,8 @@ def test_a_start_that_times_out_ends_so_in_the_batch_too() -> None:
 
 
 def test_a_funnel_of_its_own_is_measured_one_start_at_a_time(monkeypatch) -> None:
-    """A controller the bank does not run (a user's) takes the single path; the
-    grasp's take the batch."""
+    """A controller the bank does not run (a user's) takes the single path, and
+    one that cannot reach the goal is measured so; the grasp's take the batch."""
     approach = proposed_funnels()[1]
     rest = FingerModel().static_equilibrium(0.0)
     idle = Funnel(
@@ -80,7 +80,11 @@ def test_a_funnel_of_its_own_is_measured_one_start_at_a_time(monkeypatch) -> Non
         raise AssertionError("the batched path ran a funnel it cannot run")
 
     monkeypatch.setattr(funnels, "_measure_domain_batched", refuse)
-    assert measure_domain("approach", 2, 0, funnel=idle).outcomes == {"timeout": 2}
+    # a controller that holds the rest pose never touches: measured so
+    measured = measure_domain("approach", 2, 0, funnel=idle)
+    assert measured.outcomes == {"timeout": 2}
+    assert measured.reached == 0
+    assert measured.lower_bound == 0.0
     with pytest.raises(AssertionError, match="batched path"):
         measure_domain("approach", 2, 0)
 

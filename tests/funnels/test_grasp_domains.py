@@ -6,11 +6,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from funnelgrasp.controllers import GraspApproachController
 from funnelgrasp.experiments.evaluate import make_env
 from funnelgrasp.experiments.funnels import PRESS_FORCE, measure_domain
-from funnelgrasp.funnels import Funnel, proposed_funnels
-from funnelgrasp.plant import FingerModel
+from funnelgrasp.funnels import proposed_funnels
 from funnelgrasp.tasks import ObjectRanges
 
 
@@ -33,24 +31,6 @@ def test_starts_press_in_the_domain_and_the_grasp_funnel_reaches_its_goal() -> N
     assert measured.reached == 6
     assert measured.lower_bound == pytest.approx(stats.beta.ppf(0.05, 6, 1))
     assert measured.lower_bound == pytest.approx(0.05 ** (1 / 6))
-
-
-def test_a_controller_that_cannot_reach_the_goal_is_measured_so() -> None:
-    """The approach's domain with a controller that holds the rest pose: nothing touches."""
-    approach = proposed_funnels()[1]
-    rest = FingerModel().static_equilibrium(0.0)
-    idle = Funnel(
-        "approach",
-        approach.domain,
-        approach.goal,
-        make=lambda obs, estimate: GraspApproachController(
-            target=rest, duration=0.2, action_mode="tendon"
-        ),
-    )
-    measured = measure_domain("approach", samples=3, seed=0, funnel=idle)
-    assert measured.reached == 0
-    assert measured.outcomes == {"timeout": 3}
-    assert measured.lower_bound == 0.0
 
 
 def test_bad_arguments_name_themselves() -> None:

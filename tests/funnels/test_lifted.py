@@ -90,6 +90,7 @@ def test_the_region_is_left_where_the_law_switches(lifted):
     [
         ({"angle_max": 0.0}, r"angle_max must be in \(0, π/2\] rad, got 0.0"),
         ({"angle_max": 2.0}, r"angle_max must be in \(0, π/2\] rad, got 2.0"),
+        ({"angle_max": 1.5}, r"angle_max = 1.5 rad reaches a joint limit"),
     ],
 )
 def test_bad_settings_are_refused_naming_the_argument(lifted, change, message):

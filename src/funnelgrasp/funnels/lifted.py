@@ -91,8 +91,9 @@ class LiftedStabilizationLoop:
 
     Raises:
         ValueError: If the object is movable, the loop has a disturbance,
-            ``angle_max`` is outside ``(0, π/2]``, or at the equilibrium the
-            disk does not touch the fingertip's rounded end.
+            ``angle_max`` is outside ``(0, π/2]`` or reaches a joint limit
+            from the equilibrium, or at the equilibrium the disk does not
+            touch the fingertip's rounded end.
     """
 
     loop: StabilizationLoop
@@ -116,9 +117,21 @@ class LiftedStabilizationLoop:
             )
         p = self.loop.packed_params[0]
         self.p = p
+        self.x_star = self.loop.equilibrium()
+        if self.loop.joint_limits is not None:
+            # the loop stops at its joint limits; the angle box must keep clear
+            stops = np.asarray(self.loop.joint_limits)
+            q_star = self.x_star[0:2]
+            if np.any(q_star - self.angle_max <= stops[:, 0]) or np.any(
+                q_star + self.angle_max >= stops[:, 1]
+            ):
+                raise ValueError(
+                    f"angle_max = {self.angle_max!r} rad reaches a joint limit "
+                    f"{self.loop.joint_limits!r} rad from the equilibrium angles "
+                    f"{q_star.tolist()!r} rad"
+                )
         self.inertias = tuple(float(v) for v in kernel.link_inertias(p[None, :], 0))
         self.scale = self.scaling.of(self.loop)
-        self.x_star = self.loop.equilibrium()
         q_star = self.x_star[0:2]
         self.trig_star = np.array(
             [
