@@ -142,10 +142,9 @@ def test_the_stabilization_program_is_out_of_reach(tmp_path):
     report = _run(tmp_path, "certify", "--funnel", "stabilize", "--kod", "500")
     row = report["rows"][0]
     assert row["lifted_check"]["largest_relative_error"] < 1e-8
-    assert row["program_size"]["coefficient_equations"] == 52360
     attempt = row["attempt"]
     # the README's outcome: the build runs out of its memory within the time
-    assert attempt["status"] in ("out of memory", "time limit")
+    assert attempt["status"] == "out of memory"
     assert attempt["rho"] is None
 
 

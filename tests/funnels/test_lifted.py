@@ -43,7 +43,9 @@ def test_the_lifted_rates_are_the_compiled_loops_inside_the_region(lifted, radiu
     assert np.max(np.abs(residuals)) < 1e-9
 
 
-def test_every_lifted_quantity_is_pinned_by_an_equation(lifted):
+def test_no_lifted_quantity_moves_alone_without_breaking_an_equation(lifted):
+    """Each quantity, moved by itself, breaks an equation; the angles' (C, S) may
+    still move together along C² + S² = 1 within their sector (the relaxation)."""
     w, y = _states_in_region(lifted, 1e-2, 50, seed=2)
     w, y = w[:5], y[:5]
     for k, name in enumerate(LIFTED_NAMES):
@@ -99,6 +101,9 @@ def test_bad_settings_are_refused_naming_the_argument(lifted, change, message):
 
 
 def test_loops_the_form_does_not_cover_are_refused():
+    stiffer = dataclasses.replace(nominal_object(), contact_exponent=2.0)
+    with pytest.raises(ValueError, match=r"Hertz contact.*contact_exponent = 2\.0"):
+        LiftedStabilizationLoop(StabilizationLoop(obj=stiffer), Scaling())
     with pytest.raises(ValueError, match="fixed object, got movable"):
         LiftedStabilizationLoop(
             StabilizationLoop(obj=nominal_object(movable=True)), Scaling()

@@ -5,6 +5,8 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
+import signal
 import time
 
 import numpy as np
@@ -13,10 +15,12 @@ import pytest
 pytest.importorskip("pydrake")
 
 from funnelgrasp.experiments.certify import CertifyConfig, format_certify, run_certify
+from funnelgrasp.funnels import stabilization_certificate
 from funnelgrasp.funnels.lifted import LiftedStabilizationLoop
 from funnelgrasp.funnels.lyapunov import Scaling, quadratic_lyapunov
 from funnelgrasp.funnels.stabilization import StabilizationLoop
 from funnelgrasp.funnels.stabilization_certificate import (
+    SOLVED,
     angle_box_level,
     attempt_stabilization_certificate,
     program_size,
@@ -68,6 +72,66 @@ def test_a_stopped_attempt_says_where_it_stopped(lifted_and_P):
     assert record["rho"] is None
     assert record["build_s"] is None
     json.dumps(record, allow_nan=False)
+
+
+def _tiny_program(lifted, P):
+    """A program the solver solves at once: maximise ρ with 1 + x² − ρ SOS (ρ = 1)."""
+    import pydrake.all as drake
+
+    prog = drake.MathematicalProgram()
+    x = prog.NewIndeterminates(1, "x")
+    rho, lam = prog.NewContinuousVariables(2, "v")
+    prog.AddBoundingBoxConstraint(0.0, 1.0, lam)
+    prog.AddLinearCost(-rho)
+    gram, basis = prog.AddSosConstraint(
+        drake.Polynomial(1.0 + x[0] * x[0] - rho, drake.Variables(x))
+    )
+    return {
+        "prog": prog,
+        "rho": rho,
+        "lam": lam,
+        "gram": gram,
+        "basis": basis,
+        "sizes": {"gram_size": 2, "decision_variables": 5, "equality_rows": 3},
+    }
+
+
+def _raise(error):
+    def build(lifted, P):
+        raise error
+
+    return build
+
+
+def _kill(lifted, P):
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+@pytest.mark.parametrize(
+    ("build", "status", "words"),
+    [
+        (_tiny_program, SOLVED, "returned a level of 1 in"),
+        (_raise(MemoryError("std::bad_alloc")), "out of memory", "MemoryError"),
+        (_raise(ValueError("no such term")), "failed", "ValueError: no such term"),
+        (_kill, "killed", "killed by signal 9"),
+    ],
+)
+def test_each_outcome_of_the_child_is_reported_as_it_happened(
+    lifted_and_P, monkeypatch, build, status, words
+):
+    # the child is forked, so it runs the patched builder
+    monkeypatch.setattr(stabilization_certificate, "build_level_program", build)
+    lifted, P = lifted_and_P
+    attempt = attempt_stabilization_certificate(lifted, P, time_limit=60.0)
+    assert attempt.status == status
+    assert words in attempt.detail
+    assert attempt.solved == (status == SOLVED)
+    assert attempt.peak_rss_mb > 0.0
+    if attempt.solved:
+        assert attempt.rho == pytest.approx(1.0, abs=1e-6)
+        assert attempt.gram_size == 2  # the sizes the builder reported
+    else:
+        assert math.isnan(attempt.rho)
 
 
 @pytest.mark.parametrize(

@@ -305,6 +305,14 @@ def check_lifted_form(
     conditions = lifted.region(w.T, y.T) + lifted.inequalities(w.T, y.T)
     inside = np.all(np.array(conditions) > 0.0, axis=0)
     w, y = w[inside], y[inside]
+    if not inside.any():
+        return {
+            "samples": samples,
+            "inside_region": 0,
+            "seed": seed,
+            "largest_relative_error": None,
+            "largest_equality_residual": None,
+        }
     loop = lifted.loop
     reference = loop.z_rates(loop.from_z(w * lifted.scale)) / lifted.scale
     lifted_rates = np.array(lifted.rates(w.T, y.T)).T
@@ -463,15 +471,16 @@ def format_certify(report: dict[str, Any]) -> str:
 def _format_stabilize(report: dict[str, Any]) -> str:
     """The stabilize report's table: the lifted form's check, the program's size, the outcome."""
     lines = [
-        "| `K_od` [1/s] | lifted form vs kernel (states) | indeterminates | Gram rows | "
-        "coefficient equations | dense Schur complement [GB] | `cond P` (linearisation) "
-        "| outcome |",
+        "| `K_od` [1/s] | lifted form vs kernel (states) | indeterminates | Gram rows, "
+        "full basis | coefficient equations, full basis | their dense Schur complement "
+        "[GB] (counted) | `cond P` (linearisation) | outcome |",
         "|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for row in report["rows"]:
         check, size = row["lifted_check"], row["program_size"]
+        error = check["largest_relative_error"]
         lines.append(
-            f"| {row['K_od']:g} | {check['largest_relative_error']:.2g} "
+            f"| {row['K_od']:g} | {'—' if error is None else f'{error:.2g}'} "
             f"({check['inside_region']}) | {size['indeterminates']} | "
             f"{size['gram_size']} | {size['coefficient_equations']} | "
             f"{size['schur_complement_gb']:g} | "

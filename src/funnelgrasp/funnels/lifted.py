@@ -90,7 +90,8 @@ class LiftedStabilizationLoop:
             angles' inequalities hold for.
 
     Raises:
-        ValueError: If the object is movable, the loop has a disturbance,
+        ValueError: If the object is movable or its contact is not Hertz's
+            (exponent 1.5), the loop has a disturbance,
             ``angle_max`` is outside ``(0, π/2]`` or reaches a joint limit
             from the equilibrium, or at the equilibrium the disk does not
             touch the fingertip's rounded end.
@@ -117,6 +118,12 @@ class LiftedStabilizationLoop:
             )
         p = self.loop.packed_params[0]
         self.p = p
+        if p[kernel.P_CONTACT_EXPONENT] != 1.5:
+            raise ValueError(
+                "the lifted form is written for a Hertz contact (pen^1.5 through "
+                "√pen), got the object's contact_exponent = "
+                f"{float(p[kernel.P_CONTACT_EXPONENT])!r}"
+            )
         self.x_star = self.loop.equilibrium()
         if self.loop.joint_limits is not None:
             # the loop stops at its joint limits; the angle box must keep clear

@@ -13,10 +13,11 @@ with ``s = wᵀw``, ``λ ≥ 0``, free polynomials ``μ_i`` and SOS ``σ_j``, ev
 polynomial of degree 4 (the least that holds the equalities' degree-4
 terms: the friction's sigmoid, the lever's norm, the integrator's rate).
 On the set where the equalities and inequalities hold, it gives
-``λ V̇ ≤ s (V − ρ) < 0`` inside ``{0 < V < ρ}``. A solved program would still
-need the containment of ``{V ≤ ρ}`` in the region and the angle box, each a
-program of its own; they are not built, since the level program is not
-solved here (docs/funnels.md).
+``λ V̇ ≤ s (V − ρ) < 0`` inside ``{0 < V < ρ}``. The bound on ``ρ`` keeps
+``{V ≤ ρ}`` in the angle box. A solved program would still need a check of
+its solution (as :func:`.certificate.check_gram`) and the containment of
+``{V ≤ ρ}`` in the region, a program of its own; neither is built, since the
+level program is not solved here (docs/funnels.md).
 
 :func:`attempt_stabilization_certificate` builds and solves it in a child
 process under a time limit, and reports the program's size, the solver's
@@ -42,6 +43,7 @@ from funnelgrasp.funnels.lifted import LiftedStabilizationLoop
 
 __all__ = [
     "PROGRAM_DEGREE",
+    "SOLVED",
     "StabilizationAttempt",
     "angle_box_level",
     "attempt_stabilization_certificate",
@@ -53,6 +55,8 @@ Array = npt.NDArray[np.float64]
 
 #: the degree of the SOS identity and of its multipliers' products
 PROGRAM_DEGREE = 4
+#: the status of a program the solver solved (its solution is not yet checked)
+SOLVED = "solved, unchecked"
 
 
 @dataclass
@@ -60,9 +64,9 @@ class StabilizationAttempt:
     """What one attempt at the stabilization loop's level program found.
 
     Attributes:
-        status: ``"solved"``, the solver's result name on a failed solve,
-            ``"time limit"``, ``"out of memory"`` or ``"failed"`` (the error
-            in ``detail``).
+        status: :data:`SOLVED`, the solver's result name on a failed solve,
+            ``"time limit"``, ``"out of memory"``, ``"killed"`` (by a
+            signal) or ``"failed"`` (the error in ``detail``).
         rho: The level found [-] (``nan`` unless solved).
         multiplier: ``λ`` (``nan`` unless solved).
         indeterminates: ``(w, y)``'s length.
@@ -74,7 +78,8 @@ class StabilizationAttempt:
         solve_s: Seconds the solver ran (to the limit if stopped).
         time_limit_s: The limit on build and solve together.
         memory_limit_gb: The memory the child could take.
-        peak_rss_mb: The child's peak resident memory [MB].
+        peak_rss_mb: The child's peak resident memory [MB] (``VmHWM``, pages
+            shared with the parent included).
         solver: The solver's name.
         detail: A sentence on the outcome.
     """
@@ -97,7 +102,7 @@ class StabilizationAttempt:
     @property
     def solved(self) -> bool:
         """Whether the solver returned a solution."""
-        return self.status == "solved"
+        return self.status == SOLVED
 
     def as_dict(self) -> dict[str, Any]:
         """For the JSON records (``None`` for what was not reached: a level, a time)."""
@@ -185,13 +190,15 @@ def build_level_program(lifted: LiftedStabilizationLoop, P: Array) -> dict[str, 
 
 
 def program_size(lifted: LiftedStabilizationLoop) -> dict[str, int]:
-    """The level program's size, counted: what the solver would be given.
+    """The level program's size over the full monomial bases: upper bounds, counted.
 
-    The main identity has degree :data:`PROGRAM_DEGREE` in all ``(w, y)``,
-    so its Gram matrix is indexed by every monomial of degree up to 2 and
-    its coefficients give one equation per monomial of degree up to 4. An
-    interior-point solver (CSDP) forms the dense Schur complement of those
-    equations at every iteration.
+    The main identity has degree :data:`PROGRAM_DEGREE` in all ``(w, y)``;
+    over the full bases its Gram matrix is indexed by every monomial of
+    degree up to 2 and its coefficients give one equation per monomial of
+    degree up to 4. An interior-point solver (CSDP) forms the dense Schur
+    complement of its equations at every iteration. A Newton-polytope basis
+    and the removal of the free multipliers' coefficients would make all
+    three smaller; how much is not measured here.
     """
     variables = lifted.n_states + lifted.n_lifted
     half = PROGRAM_DEGREE // 2
@@ -204,13 +211,16 @@ def program_size(lifted: LiftedStabilizationLoop) -> dict[str, int]:
     }
 
 
-def _address_space_kb() -> int:
-    """This process's virtual memory [kB] (``VmSize``)."""
-    with open("/proc/self/status", encoding="ascii") as status:
-        for line in status:
-            if line.startswith("VmSize:"):
-                return int(line.split()[1])
-    return 0  # pragma: no cover - Linux always has it
+def _status_kb(pid: int | str, field: str) -> int:
+    """A ``/proc/<pid>/status`` entry [kB] (``VmSize``, ``VmHWM``); 0 once the process is gone."""
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
 
 
 def _child(
@@ -223,30 +233,34 @@ def _child(
     """Build, report the sizes, solve, report the outcome (in a child process).
 
     The child's address space may grow by ``memory_limit_gb`` beyond what it
-    inherited; an allocation past it fails (``MemoryError``), reported.
+    inherited; an allocation past it fails (``MemoryError``), reported. Each
+    message carries the child's own peak resident memory [kB].
     """
-    limit = int(_address_space_kb() * 1024 + memory_limit_gb * 1e9)
+    limit = int(_status_kb("self", "VmSize") * 1024 + memory_limit_gb * 1e9)
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+
+    def send(kind: str, payload: Any, seconds: float) -> None:
+        queue.put((kind, payload, seconds, _status_kb("self", "VmHWM")))
+
     try:
         started = time.perf_counter()
         program = build_level_program(lifted, P)
-        build_s = time.perf_counter() - started
-        queue.put(("built", program["sizes"], build_s))
+        send("built", program["sizes"], time.perf_counter() - started)
         started = time.perf_counter()
         result = _solver(solver).Solve(program["prog"])
         solve_s = time.perf_counter() - started
-    except (MemoryError, RuntimeError) as error:
-        queue.put(("failed", f"{type(error).__name__}: {error}", math.nan))
+        if result.is_success():
+            outcome = (
+                SOLVED,
+                float(result.GetSolution(program["rho"])),
+                float(result.GetSolution(program["lam"])),
+            )
+        else:
+            outcome = (result.get_solution_result().name, math.nan, math.nan)
+    except Exception as error:  # reported, whatever it is
+        send("failed", f"{type(error).__name__}: {error}", math.nan)
         return
-    if result.is_success():
-        outcome = (
-            "solved",
-            float(result.GetSolution(program["rho"])),
-            float(result.GetSolution(program["lam"])),
-        )
-    else:
-        outcome = (result.get_solution_result().name, math.nan, math.nan)
-    queue.put(("solved", outcome, solve_s))
+    send("solved", outcome, solve_s)
 
 
 def attempt_stabilization_certificate(
@@ -291,47 +305,59 @@ def attempt_stabilization_certificate(
         target=_child, args=(lifted, P, solver, memory_limit_gb, queue)
     )
     started = time.perf_counter()
+    deadline = started + time_limit
     child.start()
-    sizes: dict[str, int] = {}
-    build_s = solve_s = math.nan
-    outcome: tuple[str, float, float] | None = None
-    failure = ""
-    while outcome is None and not failure:
-        left = time_limit - (time.perf_counter() - started)
+    messages: dict[str, tuple[Any, float]] = {}
+    peak_kb = 0
+
+    def receive(timeout: float) -> bool:
+        nonlocal peak_kb
+        try:
+            kind, payload, seconds, child_peak = queue.get(timeout=timeout)
+        except queue_module.Empty:
+            return False
+        messages[kind] = (payload, seconds)
+        peak_kb = max(peak_kb, child_peak)
+        return True
+
+    while not ({"solved", "failed"} & messages.keys()):
+        left = deadline - time.perf_counter()
         if left <= 0.0:
             break
-        try:
-            kind, payload, seconds = queue.get(timeout=min(left, 1.0))
-        except queue_module.Empty:
-            if not child.is_alive():  # killed, or crashed outside Python
-                failure = f"the child process ended with exit code {child.exitcode}"
-            continue
-        if kind == "built":
-            sizes, build_s = payload, seconds
-        elif kind == "failed":
-            failure = payload
-        else:
-            outcome, solve_s = payload, seconds
+        peak_kb = max(peak_kb, _status_kb(child.pid, "VmHWM"))
+        if not receive(min(left, 1.0)) and not child.is_alive():
+            break  # ended without a last word: killed, or crashed outside Python
+    while receive(0.2):  # what it sent as it ended, or just at the limit
+        pass
     elapsed = time.perf_counter() - started
+    peak_kb = max(peak_kb, _status_kb(child.pid, "VmHWM"))
     if child.is_alive():
         child.terminate()
     child.join()
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    sizes, build_s = messages.get("built", ({}, math.nan))
     stage = "solving" if sizes else "building the program"
-    rho = lam = math.nan
-    if outcome is not None:
-        status, rho, lam = outcome
+    rho = lam = solve_s = math.nan
+    if "solved" in messages:
+        (status, rho, lam), solve_s = messages["solved"]
         detail = (
-            f"{solver} found level {rho:.4g} in {solve_s:.0f} s"
-            if status == "solved"
+            f"{solver} returned a level of {rho:.4g} in {solve_s:.0f} s; no Gram "
+            "check is built for this program, so it is no proof yet"
+            if status == SOLVED
             else f"{solver} returned {status} after {solve_s:.0f} s"
         )
-    elif failure:
+    elif "failed" in messages:
+        failure = messages["failed"][0]
         status = "out of memory" if failure.startswith("MemoryError") else "failed"
         detail = (
             f"{stage} failed after {elapsed:.0f} s under a {memory_limit_gb:g} GB "
-            f"limit: {failure}"
+            f"address-space limit: {failure}"
         )
+    elif child.exitcode is not None and child.exitcode < 0 and elapsed < time_limit:
+        status = "killed"
+        detail = f"{stage}, the child was killed by signal {-child.exitcode}"
+    elif elapsed < time_limit:
+        status = "failed"
+        detail = f"{stage}, the child ended with exit code {child.exitcode}"
     else:
         status = "time limit"
         solve_s = elapsed - build_s if sizes else math.nan
@@ -348,7 +374,7 @@ def attempt_stabilization_certificate(
         solve_s=solve_s,
         time_limit_s=time_limit,
         memory_limit_gb=memory_limit_gb,
-        peak_rss_mb=peak,
+        peak_rss_mb=peak_kb / 1024.0,
         solver=solver,
         detail=detail,
     )
