@@ -56,6 +56,7 @@ __all__ = [
     "corner_level",
     "level_step",
     "require_drake",
+    "sdp_solver",
     "shape_step",
 ]
 
@@ -229,7 +230,12 @@ class LevelProof:
         return math.sqrt(self.rho / float(np.linalg.eigvalsh(self.P)[-1]))
 
 
-def _solver(name: str) -> Any:
+def sdp_solver(name: str) -> Any:
+    """Drake's SDP solver ``name`` (``"csdp"``, ``"clarabel"``, ``"scs"``).
+
+    Raises:
+        ValueError: If ``name`` is none of them.
+    """
     drake = require_drake()
     solvers = {
         "csdp": drake.CsdpSolver,
@@ -305,7 +311,7 @@ def corner_level(
     rate = program.rate_polynomial(P, theta)
     sos = multiplier * (value - level_poly) - program.drake.Polynomial(lam) * rate
     gram, basis = prog.AddSosConstraint(sos)
-    result = _solver(solver).Solve(prog)
+    result = sdp_solver(solver).Solve(prog)
     status = result.get_solution_result().name
     if not result.is_success():
         return CornerProof(
@@ -428,7 +434,7 @@ def shape_step(
             multiplier * (value - drake.Polynomial(1.0)) - drake.Polynomial(lam) * rate
         )
     prog.AddLinearCost(t)
-    result = _solver(solver).Solve(prog)
+    result = sdp_solver(solver).Solve(prog)
     if not result.is_success():
         return None
     return np.asarray(result.GetSolution(P), dtype=np.float64)

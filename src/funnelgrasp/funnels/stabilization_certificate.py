@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from funnelgrasp.funnels.certificate import DEFAULT_SOLVER, _solver, require_drake
+from funnelgrasp.funnels.certificate import DEFAULT_SOLVER, require_drake, sdp_solver
 from funnelgrasp.funnels.lifted import LiftedStabilizationLoop
 
 __all__ = [
@@ -247,7 +247,7 @@ def _child(
         program = build_level_program(lifted, P)
         send("built", program["sizes"], time.perf_counter() - started)
         started = time.perf_counter()
-        result = _solver(solver).Solve(program["prog"])
+        result = sdp_solver(solver).Solve(program["prog"])
         solve_s = time.perf_counter() - started
         if result.is_success():
             outcome = (
@@ -298,7 +298,7 @@ def attempt_stabilization_certificate(
             f"P must be a symmetric positive definite ({n}, {n}) matrix, got shape "
             f"{P.shape}"
         )
-    _solver(solver)  # refuses an unknown name here, not in the child
+    sdp_solver(solver)  # refuses an unknown name here, not in the child
     context = multiprocessing.get_context("fork")
     queue = context.Queue()
     child = context.Process(
