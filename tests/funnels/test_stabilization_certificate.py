@@ -126,7 +126,8 @@ def test_each_outcome_of_the_child_is_reported_as_it_happened(
     assert attempt.status == status
     assert words in attempt.detail
     assert attempt.solved == (status == SOLVED)
-    assert attempt.peak_rss_mb > 0.0
+    if status != "killed":  # a child killed at once may die before it is sampled
+        assert attempt.peak_rss_mb > 0.0  # its own report of its peak
     if attempt.solved:
         assert attempt.rho == pytest.approx(1.0, abs=1e-6)
         assert attempt.gram_size == 2  # the sizes the builder reported

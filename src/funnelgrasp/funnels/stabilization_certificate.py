@@ -128,7 +128,11 @@ def build_level_program(lifted: LiftedStabilizationLoop, P: Array) -> dict[str, 
     """The level program for ``V = wᵀ P w``: ``{"prog", "rho", "lam", "gram", "basis", "sizes"}``.
 
     ``ρ`` is bounded by :func:`angle_box_level` (beyond it the angles'
-    inequalities no longer hold on the whole set).
+    inequalities no longer hold on the whole set). The main identity's Gram
+    matrix is indexed by the full basis, every monomial of degree up to 2 in
+    ``(w, y)``: Drake's own basis (the Newton polytope's) cannot be built in
+    31 variables here (it took more than 16 GB), while the full one takes
+    about 100 s and 0.6 GB.
     """
     drake = require_drake()
     prog = drake.MathematicalProgram()
@@ -169,7 +173,8 @@ def build_level_program(lifted: LiftedStabilizationLoop, P: Array) -> dict[str, 
         else:
             sigma, _ = prog.NewSosPolynomial(every, degree)
             identity -= sigma * g
-    gram, basis = prog.AddSosConstraint(identity)
+    basis = drake.MonomialBasis(every, PROGRAM_DEGREE // 2)
+    gram = prog.AddSosConstraint(identity, basis)
     rows = sum(
         c.evaluator().num_constraints() for c in prog.linear_equality_constraints()
     )
@@ -263,6 +268,30 @@ def _child(
     send("solved", outcome, solve_s)
 
 
+def _checked_settings(
+    lifted: LiftedStabilizationLoop,
+    P: Array,
+    solver: str,
+    **limits: float,
+) -> Array:
+    """``P`` as a float array, once every setting of an attempt is checked (ValueError)."""
+    units = {"time_limit": "s", "memory_limit_gb": "GB"}
+    for name, limit in limits.items():
+        if not (limit > 0.0 and math.isfinite(limit)):
+            raise ValueError(
+                f"{name} must be positive and finite [{units[name]}], got {limit!r}"
+            )
+    P = np.asarray(P, dtype=np.float64)
+    n = lifted.n_states
+    if P.shape != (n, n) or not np.allclose(P, P.T) or np.linalg.eigvalsh(P)[0] <= 0.0:
+        raise ValueError(
+            f"P must be a symmetric positive definite ({n}, {n}) matrix, got shape "
+            f"{P.shape}"
+        )
+    sdp_solver(solver)  # refuses an unknown name here, not in the child
+    return P
+
+
 def attempt_stabilization_certificate(
     lifted: LiftedStabilizationLoop,
     P: Array,
@@ -280,25 +309,16 @@ def attempt_stabilization_certificate(
         memory_limit_gb: [GB] the memory the child may take beyond its parent's.
 
     Raises:
-        ValueError: If a limit is not positive and finite, or ``P`` is not
-            ``(n, n)`` symmetric positive definite.
+        ValueError: If a limit is not positive and finite, ``P`` is not
+            ``(n, n)`` symmetric positive definite, or ``solver`` is unknown.
     """
-    for name, limit, unit in (
-        ("time_limit", time_limit, "s"),
-        ("memory_limit_gb", memory_limit_gb, "GB"),
-    ):
-        if not (limit > 0.0 and math.isfinite(limit)):
-            raise ValueError(
-                f"{name} must be positive and finite [{unit}], got {limit!r}"
-            )
-    P = np.asarray(P, dtype=np.float64)
-    n = lifted.n_states
-    if P.shape != (n, n) or not np.allclose(P, P.T) or np.linalg.eigvalsh(P)[0] <= 0.0:
-        raise ValueError(
-            f"P must be a symmetric positive definite ({n}, {n}) matrix, got shape "
-            f"{P.shape}"
-        )
-    sdp_solver(solver)  # refuses an unknown name here, not in the child
+    P = _checked_settings(
+        lifted,
+        P,
+        solver,
+        time_limit=time_limit,
+        memory_limit_gb=memory_limit_gb,
+    )
     context = multiprocessing.get_context("fork")
     queue = context.Queue()
     child = context.Process(
@@ -366,7 +386,7 @@ def attempt_stabilization_certificate(
         status=status,
         rho=rho,
         multiplier=lam,
-        indeterminates=n + lifted.n_lifted,
+        indeterminates=lifted.n_states + lifted.n_lifted,
         gram_size=sizes.get("gram_size", -1),
         decision_variables=sizes.get("decision_variables", -1),
         equality_rows=sizes.get("equality_rows", -1),
