@@ -136,15 +136,20 @@ def test_the_certificate_at_kod_200(tmp_path):
 
 
 def test_the_stabilization_program_is_out_of_reach(tmp_path):
-    """README, "Certified domains": the force loop's level program, attempted under
-    the README's limits (600 s, 16 GB), is not solved, and says why."""
+    """README, "Certified domains": the force loop's level program is built, handed
+    to CSDP, and not solved within the README's limits (600 s, 16 GB)."""
     pytest.importorskip("pydrake")
     report = _run(tmp_path, "certify", "--funnel", "stabilize", "--kod", "500")
     row = report["rows"][0]
     assert row["lifted_check"]["largest_relative_error"] < 1e-8
     attempt = row["attempt"]
-    # the README's outcome: the build runs out of its memory within the time
-    assert attempt["status"] == "out of memory"
+    # the program Drake built, as the README gives it
+    assert attempt["gram_size"] == 528
+    assert attempt["equality_rows"] == 52360
+    assert attempt["decision_variables"] == 159007
+    # the README's outcome: the solver still at work at the limit
+    assert attempt["status"] == "time limit"
+    assert "still solving" in attempt["detail"]
     assert attempt["rho"] is None
 
 

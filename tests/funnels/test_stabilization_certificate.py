@@ -107,13 +107,27 @@ def _kill(lifted, P):
     os.kill(os.getpid(), signal.SIGKILL)
 
 
+def _built_then_abort(lifted, P):
+    """Built; the solver then aborts the process (as Clarabel's failed allocation
+    does): the report must still say that it was solving."""
+    program = _tiny_program(lifted, P)
+
+    class Aborting:
+        def Solve(self, prog):
+            os.abort()
+
+    stabilization_certificate.sdp_solver = lambda name: Aborting()
+    return program
+
+
 @pytest.mark.parametrize(
     ("build", "status", "words"),
     [
         (_tiny_program, SOLVED, "returned a level of 1 in"),
         (_raise(MemoryError("std::bad_alloc")), "out of memory", "MemoryError"),
         (_raise(ValueError("no such term")), "failed", "ValueError: no such term"),
-        (_kill, "killed", "killed by signal 9"),
+        (_kill, "killed", "killed by signal 9 (SIGKILL)"),
+        (_built_then_abort, "killed", "solving, the child was killed by signal 6"),
     ],
 )
 def test_each_outcome_of_the_child_is_reported_as_it_happened(

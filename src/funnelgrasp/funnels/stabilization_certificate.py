@@ -29,8 +29,8 @@ from __future__ import annotations
 
 import math
 import multiprocessing
-import queue as queue_module
 import resource
+import signal
 import time
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -233,7 +233,7 @@ def _child(
     P: Array,
     solver: str,
     memory_limit_gb: float,
-    queue: Any,
+    channel: Any,
 ) -> None:
     """Build, report the sizes, solve, report the outcome (in a child process).
 
@@ -245,7 +245,9 @@ def _child(
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
 
     def send(kind: str, payload: Any, seconds: float) -> None:
-        queue.put((kind, payload, seconds, _status_kb("self", "VmHWM")))
+        # a pipe's send is written before it returns: a message survives a
+        # crash right after it (a Queue's feeder thread would not)
+        channel.send((kind, payload, seconds, _status_kb("self", "VmHWM")))
 
     try:
         started = time.perf_counter()
@@ -320,21 +322,24 @@ def attempt_stabilization_certificate(
         memory_limit_gb=memory_limit_gb,
     )
     context = multiprocessing.get_context("fork")
-    queue = context.Queue()
+    receiving, sending = context.Pipe(duplex=False)
     child = context.Process(
-        target=_child, args=(lifted, P, solver, memory_limit_gb, queue)
+        target=_child, args=(lifted, P, solver, memory_limit_gb, sending)
     )
     started = time.perf_counter()
     deadline = started + time_limit
     child.start()
+    sending.close()  # the child's end: EOF here once the child is gone
     messages: dict[str, tuple[Any, float]] = {}
     peak_kb = 0
 
     def receive(timeout: float) -> bool:
         nonlocal peak_kb
         try:
-            kind, payload, seconds, child_peak = queue.get(timeout=timeout)
-        except queue_module.Empty:
+            if not receiving.poll(timeout):
+                return False
+            kind, payload, seconds, child_peak = receiving.recv()
+        except EOFError:  # the child is gone and its end closed
             return False
         messages[kind] = (payload, seconds)
         peak_kb = max(peak_kb, child_peak)
@@ -374,7 +379,8 @@ def attempt_stabilization_certificate(
         )
     elif child.exitcode is not None and child.exitcode < 0 and elapsed < time_limit:
         status = "killed"
-        detail = f"{stage}, the child was killed by signal {-child.exitcode}"
+        name = signal.Signals(-child.exitcode).name
+        detail = f"{stage}, the child was killed by signal {-child.exitcode} ({name})"
     elif elapsed < time_limit:
         status = "failed"
         detail = f"{stage}, the child ended with exit code {child.exitcode}"
