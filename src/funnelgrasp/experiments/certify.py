@@ -471,16 +471,17 @@ def format_certify(report: dict[str, Any]) -> str:
 def _format_stabilize(report: dict[str, Any]) -> str:
     """The stabilize report's table: the lifted form's check, the program's size, the outcome."""
     lines = [
-        "| `K_od` [1/s] | lifted form vs kernel (states) | indeterminates | Gram rows, "
-        "full basis | coefficient equations, full basis | their dense Schur complement "
-        "[GB] (counted) | `cond P` (linearisation) | outcome |",
-        "|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| `K_od` [1/s] | solver | lifted form vs kernel (states) | indeterminates | "
+        "Gram rows, full basis | coefficient equations, full basis | their dense Schur "
+        "complement [GB] (counted) | `cond P` (linearisation) | outcome |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---|",
     ]
     for row in report["rows"]:
         check, size = row["lifted_check"], row["program_size"]
         error = check["largest_relative_error"]
         lines.append(
-            f"| {row['K_od']:g} | {'—' if error is None else f'{error:.2g}'} "
+            f"| {row['K_od']:g} | {row['attempt']['solver']} | "
+            f"{'—' if error is None else f'{error:.2g}'} "
             f"({check['inside_region']}) | {size['indeterminates']} | "
             f"{size['gram_size']} | {size['coefficient_equations']} | "
             f"{size['schur_complement_gb']:g} | "
