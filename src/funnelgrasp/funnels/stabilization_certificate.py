@@ -132,7 +132,7 @@ def build_level_program(lifted: LiftedStabilizationLoop, P: Array) -> dict[str, 
     matrix is indexed by the full basis, every monomial of degree up to 2 in
     ``(w, y)``: Drake's own basis (the Newton polytope's) cannot be built in
     31 variables here (it took more than 16 GB), while the full one takes
-    about 100 s and 0.6 GB.
+    one to two and a half minutes and well under 1 GB.
     """
     drake = require_drake()
     prog = drake.MathematicalProgram()
