@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import faulthandler
 import itertools
 import json
 import math
+import multiprocessing
 import os
 import signal
 import time
@@ -114,6 +116,7 @@ def _built_then_abort(lifted, P):
 
     class Aborting:
         def Solve(self, prog):
+            faulthandler.disable()  # the abort is the test's, not a crash to trace
             os.abort()
 
     stabilization_certificate.sdp_solver = lambda name: Aborting()
@@ -140,13 +143,31 @@ def test_each_outcome_of_the_child_is_reported_as_it_happened(
     assert attempt.status == status
     assert words in attempt.detail
     assert attempt.solved == (status == SOLVED)
-    if status != "killed":  # a child killed at once may die before it is sampled
-        assert attempt.peak_rss_mb > 0.0  # its own report of its peak
+    if build is not _kill:  # a child killed at once may die before it is sampled
+        assert attempt.peak_rss_mib > 0.0  # its own report of its peak
     if attempt.solved:
         assert attempt.rho == pytest.approx(1.0, abs=1e-6)
         assert attempt.gram_size == 2  # the sizes the builder reported
     else:
         assert math.isnan(attempt.rho)
+
+
+def test_an_interrupted_wait_leaves_no_child_behind(lifted_and_P, monkeypatch):
+    """Ctrl-C while the child builds or solves: the child is stopped, not awaited."""
+
+    def interrupted(child, receiving, deadline):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(
+        stabilization_certificate, "build_level_program", lambda *a: time.sleep(60)
+    )
+    monkeypatch.setattr(stabilization_certificate, "_wait", interrupted)
+    lifted, P = lifted_and_P
+    started = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        attempt_stabilization_certificate(lifted, P, time_limit=60.0)
+    assert time.perf_counter() - started < 10.0
+    assert multiprocessing.active_children() == []
 
 
 @pytest.mark.parametrize(
@@ -184,5 +205,7 @@ def test_the_command_records_the_check_the_size_and_the_outcome(tmp_path):
     assert not (tmp_path / "certify_slice.png").exists()  # no certified set to draw
     table = format_certify(report).splitlines()
     assert len(table) == 3
-    assert "| 500 |" in table[2]
+    assert table[2].startswith("| 500 | csdp |")
     assert "time limit" in table[2]
+    # as many cells as the header names (no stray separator in the outcome)
+    assert table[2].count("|") == table[0].count("|")

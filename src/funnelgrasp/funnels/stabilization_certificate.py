@@ -78,8 +78,8 @@ class StabilizationAttempt:
         solve_s: Seconds the solver ran (to the limit if stopped).
         time_limit_s: The limit on build and solve together.
         memory_limit_gb: The memory the child could take.
-        peak_rss_mb: The child's peak resident memory [MB] (``VmHWM``, pages
-            shared with the parent included).
+        peak_rss_mib: The child's peak resident memory [MiB] (``VmHWM``,
+            pages shared with the parent included).
         solver: The solver's name.
         detail: A sentence on the outcome.
     """
@@ -95,7 +95,7 @@ class StabilizationAttempt:
     solve_s: float
     time_limit_s: float
     memory_limit_gb: float
-    peak_rss_mb: float
+    peak_rss_mib: float
     solver: str
     detail: str
 
@@ -195,15 +195,15 @@ def build_level_program(lifted: LiftedStabilizationLoop, P: Array) -> dict[str, 
 
 
 def program_size(lifted: LiftedStabilizationLoop) -> dict[str, int]:
-    """The level program's size over the full monomial bases: upper bounds, counted.
+    """The level program's size over the full bases, counted before it is built.
 
     The main identity has degree :data:`PROGRAM_DEGREE` in all ``(w, y)``;
-    over the full bases its Gram matrix is indexed by every monomial of
-    degree up to 2 and its coefficients give one equation per monomial of
-    degree up to 4. An interior-point solver (CSDP) forms the dense Schur
-    complement of its equations at every iteration. A Newton-polytope basis
-    and the removal of the free multipliers' coefficients would make all
-    three smaller; how much is not measured here.
+    its Gram matrix is indexed by every monomial of degree up to 2 (the basis
+    :func:`build_level_program` uses) and its coefficients give one equation
+    per monomial of degree up to 4. ``schur_complement_gb`` is the dense
+    Schur complement of those equations that an interior-point solver
+    (CSDP) forms at every iteration, counted, not measured; removing the
+    free multipliers' coefficients first makes it smaller.
     """
     variables = lifted.n_states + lifted.n_lifted
     half = PROGRAM_DEGREE // 2
@@ -246,7 +246,8 @@ def _child(
 
     def send(kind: str, payload: Any, seconds: float) -> None:
         # a pipe's send is written before it returns: a message survives a
-        # crash right after it (a Queue's feeder thread would not)
+        # crash right after it, and a long solve holding the interpreter (a
+        # Queue's feeder thread needs it to write)
         channel.send((kind, payload, seconds, _status_kb("self", "VmHWM")))
 
     try:
@@ -294,6 +295,44 @@ def _checked_settings(
     return P
 
 
+def _wait(
+    child: Any, receiving: Any, deadline: float
+) -> tuple[dict[str, tuple[Any, float]], int, bool]:
+    """The child's messages until its last word, its death or ``deadline``.
+
+    Returns:
+        ``({kind: (payload, seconds)}, peak [kB], running)``: ``running``
+        says whether the child was still at work when the wait ended.
+    """
+    messages: dict[str, tuple[Any, float]] = {}
+    peak_kb = 0
+
+    def receive(timeout: float) -> bool:
+        nonlocal peak_kb
+        try:
+            if not receiving.poll(timeout):
+                return False
+            kind, payload, seconds, child_peak = receiving.recv()
+        except (EOFError, OSError):  # the child is gone, or died mid-message
+            return False
+        messages[kind] = (payload, seconds)
+        peak_kb = max(peak_kb, child_peak)
+        return True
+
+    while not ({"solved", "failed"} & messages.keys()):
+        left = deadline - time.perf_counter()
+        if left <= 0.0:
+            break
+        peak_kb = max(peak_kb, _status_kb(child.pid, "VmHWM"))
+        if not receive(min(left, 1.0)) and not child.is_alive():
+            break  # ended without a last word: killed, or crashed outside Python
+    running = child.is_alive() and not ({"solved", "failed"} & messages.keys())
+    while receive(0.2):  # what it sent as it ended, or just at the limit
+        pass
+    peak_kb = max(peak_kb, _status_kb(child.pid, "VmHWM"))
+    return messages, peak_kb, running
+
+
 def attempt_stabilization_certificate(
     lifted: LiftedStabilizationLoop,
     P: Array,
@@ -327,38 +366,18 @@ def attempt_stabilization_certificate(
         target=_child, args=(lifted, P, solver, memory_limit_gb, sending)
     )
     started = time.perf_counter()
-    deadline = started + time_limit
     child.start()
     sending.close()  # the child's end: EOF here once the child is gone
-    messages: dict[str, tuple[Any, float]] = {}
-    peak_kb = 0
-
-    def receive(timeout: float) -> bool:
-        nonlocal peak_kb
-        try:
-            if not receiving.poll(timeout):
-                return False
-            kind, payload, seconds, child_peak = receiving.recv()
-        except EOFError:  # the child is gone and its end closed
-            return False
-        messages[kind] = (payload, seconds)
-        peak_kb = max(peak_kb, child_peak)
-        return True
-
-    while not ({"solved", "failed"} & messages.keys()):
-        left = deadline - time.perf_counter()
-        if left <= 0.0:
-            break
-        peak_kb = max(peak_kb, _status_kb(child.pid, "VmHWM"))
-        if not receive(min(left, 1.0)) and not child.is_alive():
-            break  # ended without a last word: killed, or crashed outside Python
-    while receive(0.2):  # what it sent as it ended, or just at the limit
-        pass
+    try:
+        messages, peak_kb, running = _wait(child, receiving, started + time_limit)
+    finally:  # an exception here (Ctrl-C) must not leave the child solving
+        if child.is_alive():
+            child.terminate()
+            child.join(5.0)
+        if child.is_alive():
+            child.kill()
+        child.join()
     elapsed = time.perf_counter() - started
-    peak_kb = max(peak_kb, _status_kb(child.pid, "VmHWM"))
-    if child.is_alive():
-        child.terminate()
-    child.join()
     sizes, build_s = messages.get("built", ({}, math.nan))
     stage = "solving" if sizes else "building the program"
     rho = lam = solve_s = math.nan
@@ -377,11 +396,15 @@ def attempt_stabilization_certificate(
             f"{stage} failed after {elapsed:.0f} s under a {memory_limit_gb:g} GB "
             f"address-space limit: {failure}"
         )
-    elif child.exitcode is not None and child.exitcode < 0 and elapsed < time_limit:
+    elif not running and child.exitcode < 0:
         status = "killed"
-        name = signal.Signals(-child.exitcode).name
-        detail = f"{stage}, the child was killed by signal {-child.exitcode} ({name})"
-    elif elapsed < time_limit:
+        number = -child.exitcode
+        try:
+            name = f" ({signal.Signals(number).name})"
+        except ValueError:  # a real-time signal has no name
+            name = ""
+        detail = f"{stage}, the child was killed by signal {number}{name}"
+    elif not running:
         status = "failed"
         detail = f"{stage}, the child ended with exit code {child.exitcode}"
     else:
@@ -400,7 +423,7 @@ def attempt_stabilization_certificate(
         solve_s=solve_s,
         time_limit_s=time_limit,
         memory_limit_gb=memory_limit_gb,
-        peak_rss_mb=peak_kb / 1024.0,
+        peak_rss_mib=peak_kb / 1024.0,
         solver=solver,
         detail=detail,
     )
