@@ -3,7 +3,7 @@
 The layers, from the bottom (docs/design.md draws them)::
 
     checks, options, progress, results, backends → plant → sim → tasks → controllers → funnels
-        → supervisors → envs → rl → experiments → cli → funnelgrasp/__init__
+        → supervisors → envs → rl → runner → experiments → cli → funnelgrasp/__init__
 
 A module may import its own layer and the layers below it. Every import
 counts: at module level or inside a function, absolute or relative, and a
@@ -33,6 +33,7 @@ LAYERS = (
     "supervisors",
     "envs",
     "rl",
+    "runner",
     "experiments",
     "cli",
     "__init__",

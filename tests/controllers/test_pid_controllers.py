@@ -101,9 +101,8 @@ def test_a_projected_joint_space_pid_would_wind_up():
     """The same run with the plain projection (no guard) drives ε into its clamp."""
     plant = FingerPlant()
     controller = GraspApproachController(
-        target=(0.0, 0.6), duration=0.2, action_mode="tendon"
+        target=(0.0, 0.6), duration=0.2, action_mode="tendon", anti_windup=False
     )
-    controller.tendon.guard_increment = lambda increment, unclipped: increment
     result = _hold(controller, plant, 10.0)
     integrator = result.internals["integrator"][:-1]
     assert np.abs(integrator).max() >= 0.999 * controller.integrator_limit

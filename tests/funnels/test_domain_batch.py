@@ -1,10 +1,10 @@
-"""The batched domain measurement gives every start the record it gets one at a time.
+"""The domain measurement gives every start the record it gets alone.
 
 Start by start, for each of the grasp's funnels, on the measurement's sensors
 and on ten times their noise, and for the trained approach agent: the seed,
 the options, the features, the observer's error, the outcome and its time
-equal, bit for bit, with fewer fingers than starts (a finger takes the next
-start when one ends).
+equal, bit for bit, one finger at a time and with fewer fingers than starts
+(a finger takes the next start when one ends).
 """
 
 from __future__ import annotations
@@ -14,17 +14,15 @@ import dataclasses
 import pytest
 
 from funnelgrasp.controllers import GraspApproachController
-from funnelgrasp.experiments import funnels
-from funnelgrasp.experiments.batch import batchable_funnel
 from funnelgrasp.experiments.funnels import HORIZON, measure_domain
 from funnelgrasp.funnels import Box, Funnel, proposed_funnels
 from funnelgrasp.plant import FingerModel
 
 
 def _both(funnel: Funnel, name: str, samples: int, seed: int, noise_scale: float):
-    """The serial and the batched (two fingers) measurement of the same starts."""
+    """The measurement of the same starts one at a time and two at a time."""
     args = (name, samples, seed, funnel, noise_scale)
-    return measure_domain(*args, fingers=None), measure_domain(*args, fingers=2)
+    return measure_domain(*args, fingers=1), measure_domain(*args, fingers=2)
 
 
 def _assert_same(serial, batched) -> None:
@@ -41,7 +39,6 @@ def test_each_start_ends_as_it_does_alone(
     name: str, noise_scale: float, seed: int
 ) -> None:
     funnel = next(f for f in proposed_funnels() if f.name == name)
-    assert batchable_funnel(funnel)
     serial, batched = _both(funnel, name, 5, seed, noise_scale)
     _assert_same(serial, batched)
     if (name, seed) == ("manipulate", 0):  # not only successes: one fails
@@ -53,40 +50,32 @@ def test_a_start_that_times_out_ends_so_in_the_batch_too() -> None:
     presses with): every start times out at the horizon, on either path."""
     hold = next(f for f in proposed_funnels() if f.name == "hold")
     never = dataclasses.replace(hold, goal=Box({"force": (50.0, 60.0)}))
-    assert batchable_funnel(never)
     serial, batched = _both(never, "hold", 3, 1, 1.0)
     assert serial.outcomes == {"timeout": 3}
     assert {s["time"] for s in serial.starts} == {HORIZON["hold"]}
     _assert_same(serial, batched)
 
 
-def test_a_funnel_of_its_own_is_measured_one_start_at_a_time(monkeypatch) -> None:
-    """A controller the bank does not run (a user's) takes the single path, and
-    one that cannot reach the goal is measured so; the grasp's take the batch."""
+def test_a_funnel_of_its_own_is_measured_on_the_same_runner() -> None:
+    """A user's funnel (a controller of its own, under a name of its own) runs
+    through the same runner, compiled, and one that cannot reach the goal is
+    measured so."""
     approach = proposed_funnels()[1]
     rest = FingerModel().static_equilibrium(0.0)
     idle = Funnel(
-        "approach",
+        "my-approach",
         approach.domain,
         approach.goal,
         make=lambda obs, estimate: GraspApproachController(
             target=rest, duration=0.2, action_mode="tendon"
         ),
     )
-    assert not batchable_funnel(idle)
-    assert not batchable_funnel(dataclasses.replace(approach, name="my-approach"))
-
-    def refuse(*args, **kwargs):
-        raise AssertionError("the batched path ran a funnel it cannot run")
-
-    monkeypatch.setattr(funnels, "_measure_domain_batched", refuse)
     # a controller that holds the rest pose never touches: measured so
-    measured = measure_domain("approach", 2, 0, funnel=idle)
-    assert measured.outcomes == {"timeout": 2}
-    assert measured.reached == 0
-    assert measured.lower_bound == 0.0
-    with pytest.raises(AssertionError, match="batched path"):
-        measure_domain("approach", 2, 0)
+    one, two = _both(idle, "approach", 2, 0, 1.0)
+    assert one.outcomes == {"timeout": 2}
+    assert one.reached == 0
+    assert one.lower_bound == 0.0
+    _assert_same(one, two)
 
 
 def test_the_trained_approach_agent_runs_batched_to_the_same_records() -> None:
@@ -98,8 +87,6 @@ def test_the_trained_approach_agent_runs_batched_to_the_same_records() -> None:
 
     learned = load_learned_chain("policies/ppo-approach/best_model.zip")[1]
     at_rest = dataclasses.replace(learned, goal=Box({"speed": (0.0, 0.05)}))
-    assert batchable_funnel(learned)
-    assert batchable_funnel(at_rest)
     for noise_scale, seed in [(1.0, 0), (10.0, 2)]:
         serial, batched = _both(at_rest, LEARNED_ROLE, 3, seed, noise_scale)
         assert serial.outcomes == {"reached": 3}

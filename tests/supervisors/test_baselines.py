@@ -90,6 +90,6 @@ def test_bad_arguments_name_themselves() -> None:
     with pytest.raises(ValueError, match="control_dt"):
         ApproachOnly(control_dt=0.0)
     with pytest.raises(ValueError, match="observation"):
-        ApproachOnly().predict(np.zeros((2, 8)))
+        ApproachOnly().predict(np.zeros((2, 2, 8)))
     with pytest.raises(ValueError, match=r"touch_threshold.*\[N\]"):
         EventSwitching(touch_threshold=-1.0)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from funnelgrasp.controllers import kernel
 from funnelgrasp.controllers.gains import scalar_gain
 from funnelgrasp.plant import FingerModel, FingerParams
 from funnelgrasp.tasks import TaskLimits
@@ -57,15 +58,42 @@ class TendonActuation:
         self.model = FingerModel(params)
         self.jacobian = self.model.tendon_jacobian()  # J_a [m/rad]
         self.tension_max = scalar_gain("tension_max", tension_max, "N")
-        self._direction = self.jacobian / float(self.jacobian @ self.jacobian)
+        self._model = kernel.pack_model(self.model.params)
+
+    def _through(
+        self,
+        torque: Array,
+        increment: Array | None = None,
+        unclipped: Array | None = None,
+    ) -> Array:
+        """:func:`~.kernel.tendon_rows` of designs ``(N, 2)``: the controllers' own map."""
+        design = np.ascontiguousarray(np.reshape(torque, (-1, 2)), dtype=np.float64)
+        n = design.shape[0]
+        steps = (
+            np.zeros_like(design)
+            if increment is None
+            else np.ascontiguousarray(np.reshape(increment, (-1, 2)), dtype=np.float64)
+        )
+        given = (
+            np.full(n, np.nan)
+            if unclipped is None
+            else np.ascontiguousarray(
+                np.broadcast_to(unclipped, (n,)), dtype=np.float64
+            )
+        )
+        out = np.empty((n, 4))
+        kernel.tendon_rows(
+            design, steps, given, self.tension_max, 1.0, self._model, out
+        )
+        return out
 
     def unclipped_tension(self, torque: Array) -> Array:
         """``J_a τ / |J_a|²`` [N]: the least-squares tension of a torque design ``(N, 2)``."""
-        return np.asarray(torque) @ self._direction
+        return self._through(torque)[:, 0].reshape(np.shape(torque)[:-1])
 
     def tension(self, torque: Array) -> Array:
         """The tension ``(N,)`` [N] a torque design ``(N, 2)`` [N·m] maps to, in bounds."""
-        return np.clip(self.unclipped_tension(torque), 0.0, self.tension_max)
+        return self._through(torque)[:, 1].reshape(np.shape(torque)[:-1])
 
     def torque(self, tension: Array) -> Array:
         """``J_aᵀ F_a`` ``(N, 2)`` [N·m]."""
@@ -82,12 +110,9 @@ class TendonActuation:
             increment: The joint-space integrator increment [N·m].
             unclipped: :meth:`unclipped_tension` of the current design [N].
         """
-        along = np.asarray(increment) @ self._direction  # tension it would add [N]
-        blocked = ((unclipped <= 0.0) & (along < 0.0)) | (
-            (unclipped >= self.tension_max) & (along > 0.0)
-        )
-        along = np.where(blocked, 0.0, along)
-        return along[..., None] * self.jacobian
+        increment = np.asarray(increment, dtype=np.float64)
+        out = self._through(np.zeros_like(increment), increment, np.ravel(unclipped))
+        return out[:, 2:4].reshape(increment.shape)
 
     def equilibrium(self, tension: npt.ArrayLike) -> Array:
         """The rest pose ``q_rest + K⁻¹ J_aᵀ F_a`` [rad] without contact."""

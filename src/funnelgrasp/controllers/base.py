@@ -1,39 +1,43 @@
-"""What the paper's two controllers share: estimator, actuation, integrator, records."""
+"""What the paper's controllers share: estimator, actuation, integrator, records.
+
+:class:`PIDController` is a view onto rows of a
+:class:`~funnelgrasp.controllers.kernel.ControllerRows`: one row per finger it
+controls. Its :meth:`~PIDController.update` runs the three compiled passes of
+:mod:`.kernel` over its rows (the estimator, its law, the actuator and the
+integrator), the same passes the batched runner runs over the rows of many
+episodes, so a controller gives the same numbers alone or among many.
+"""
 
 from __future__ import annotations
 
 import abc
 import math
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from funnelgrasp.checks import check_nonnegative
-from funnelgrasp.controllers.actuation import (
-    ACTION_BOUNDS,
-    TendonActuation,
-    clip_torque,
-)
+from funnelgrasp.controllers import kernel
+from funnelgrasp.controllers.actuation import ACTION_BOUNDS, TendonActuation
 from funnelgrasp.controllers.estimators import (
+    OBSERVER_DT,
     NonlinearObserver,
     NumericalDifferentiator,
-    VelocityEstimator,
-    measured_contact_torque,
 )
 from funnelgrasp.controllers.gains import scalar_gain
-from funnelgrasp.plant import FingerModel, FingerParams
+from funnelgrasp.plant import FingerModel, FingerParams, pack_plant_params
 from funnelgrasp.sim.closed_loop import ACTION_MODES, Measurement
 
 __all__ = [
     "Feedback",
     "PIDController",
     "clamp_integrator",
-    "low_pass",
     "make_estimator",
 ]
 
 Array = npt.NDArray[np.float64]
+Estimator = NonlinearObserver | NumericalDifferentiator
 
 
 class Feedback(NamedTuple):
@@ -49,36 +53,36 @@ class Feedback(NamedTuple):
     integrator_rate: Array
 
 
-def low_pass(previous: Any, measured: Any, span: float, time_constant: float) -> Any:
-    """A first-order low-pass filter over ``span`` [s], exact for an input held that long.
-
-    ``previous + (1 − e^{−span/τ}) (measured − previous)``, the gain in
-    Python's arithmetic (``math.exp``, which the batched runner's compiled step
-    calls too: numpy's exponential of an array rounds otherwise).
-    """
-    return previous + (1.0 - math.exp(-span / time_constant)) * (measured - previous)
-
-
 def clamp_integrator(integrator: Array, limit: float | Array) -> Array:
     """``integrator`` ``(N, 2)`` scaled so that no entry exceeds ``limit`` [N·m] (its direction kept).
 
-    ``limit`` a number or one per row ``(N, 1)``.
+    ``limit`` a number or one per row ``(N, 1)``. The readable statement of
+    the clamp :func:`~.kernel.finish_rows` applies.
     """
     peak = np.abs(integrator).max(axis=-1, keepdims=True)
     return integrator * np.minimum(1.0, limit / np.maximum(peak, 1e-300))
 
 
-def make_estimator(
-    estimator: str | VelocityEstimator, params: FingerParams
-) -> VelocityEstimator:
-    """``"observer"`` (Table II gains), ``"numdiff"``, or an estimator object."""
+def make_estimator(estimator: str | Estimator, params: FingerParams) -> Estimator:
+    """``"observer"`` (Table II gains), ``"numdiff"``, or an estimator object.
+
+    Raises:
+        ValueError: For another name.
+        TypeError: For an object that is neither estimator: the controllers'
+            runtime steps those two (:func:`~.kernel.advance_rows`).
+    """
     if estimator == "observer":
         return NonlinearObserver(params)
     if estimator == "numdiff":
-        return NumericalDifferentiator()
+        return NumericalDifferentiator(params=params)
     if isinstance(estimator, str):
         raise ValueError(
             f"estimator must be 'observer', 'numdiff' or an estimator, got {estimator!r}"
+        )
+    if not isinstance(estimator, NonlinearObserver | NumericalDifferentiator):
+        raise TypeError(
+            "estimator must be a NonlinearObserver or a NumericalDifferentiator "
+            f"(what the controllers' runtime steps), got {type(estimator).__name__}"
         )
     return estimator
 
@@ -86,16 +90,20 @@ def make_estimator(
 class PIDController(abc.ABC):
     """A sampled nonlinear PID with elasticity compensation and a velocity estimator.
 
-    Subclasses define the feedback and the error the integrator sees (:meth:`feedback`)
-    and the reference; this class holds the integrator ``ε``, the estimator,
-    the actuation mapping and the anti-windup:
+    A subclass names its law (:attr:`law`, a :class:`~.kernel.Law`: its
+    feedback and its start over one row, compiled) and says what the law is
+    given: its gains (:meth:`law_gains`) and each row's references
+    (:meth:`references`). This class holds the rest, in the rows every
+    controller shares (:class:`~.kernel.ControllerRows`): the integrator
+    ``ε``, the estimator, the actuation mapping and the anti-windup:
 
     - the integrator is clamped to ``±integrator_limit`` [N·m] (by scaling, so
       it keeps its direction);
     - ``joint_torque`` mode: a joint's integrator stops when its torque is at
       the bound and the increment pushes further;
-    - ``tendon`` mode: :meth:`TendonActuation.guard_increment` (only the
-      component the tendon acts on, and not into a clipped bound).
+    - ``tendon`` mode: only the component the tendon acts on is integrated,
+      and not into a clipped bound (``anti_windup=False``: a plain projected
+      joint-space PID, which winds up).
 
     Args:
         params: The finger (known to the controller).
@@ -105,18 +113,23 @@ class PIDController(abc.ABC):
             environment's bounds by default.
         integrator_limit: Clamp of the integrator [N·m].
         force_time_constant: Time constant of the first-order low-pass filter
-            on the measured force that :attr:`force` holds for the subclasses
-            [s]; 0 for the raw measurement.
+            on the measured force that :attr:`force` holds for the law [s]; 0
+            for the raw measurement.
+        anti_windup: Guard the tendon-mode integrator (see above).
     """
+
+    #: the law this controller runs (a subclass's)
+    law: ClassVar[kernel.Law]
 
     def __init__(
         self,
         params: FingerParams | None,
-        estimator: str | VelocityEstimator,
+        estimator: str | Estimator,
         action_mode: str,
         action_bound: float | None,
         integrator_limit: float,
         force_time_constant: float = 0.0,
+        anti_windup: bool = True,
     ) -> None:
         """Set up the parts shared by the controllers."""
         if action_mode not in ACTION_MODES:
@@ -132,103 +145,154 @@ class PIDController(abc.ABC):
         self.force_time_constant = check_nonnegative(
             "force_time_constant", force_time_constant, "s"
         )
-        self.force = np.zeros(1)  # the (filtered) measured force the design uses [N]
+        self.anti_windup = bool(anti_windup)
         self.estimator = make_estimator(estimator, self.params)
         self.tendon = (
             TendonActuation(self.params, self.action_bound)
             if action_mode == "tendon"
             else None
         )
-        self.integrator = np.zeros((1, 2))
-        self.torque = np.zeros((1, 2))  # what the last action applies [N·m]
-        self.contact_torque = np.zeros(
-            (1, 2)
-        )  # the measured force's, at the last sample
+        self.rows = kernel.ControllerRows(
+            1, pack_plant_params(self.params)[None, :], kernel.pack_model(self.params)
+        )
+        self.estimator.bind(self.rows)
         self._t = 0.0
 
-    # -- hooks ------------------------------------------------------------------
+    # -- what a subclass says ---------------------------------------------------------
     @abc.abstractmethod
-    def _start(self, t: float, measurement: Measurement) -> None:
-        """Subclass set-up at reset (the reference, the pose to hold)."""
+    def law_gains(self) -> dict[str, float]:
+        """The law's gains by name (:attr:`Law.gains`)."""
 
-    @abc.abstractmethod
-    def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
-        """The law's feedback at time ``t`` for a measurement and a velocity estimate.
+    def references(self, measurement: Measurement) -> Array:
+        """Each row's references ``(N, N_REFERENCES)`` for the law's start (NaN: none)."""
+        return np.full(
+            (np.atleast_2d(measurement.q).shape[0], kernel.N_REFERENCES), np.nan
+        )
 
-        Called once per sample by :meth:`update` (it may update what the
-        records show: the tracking error, the filtered force). The torque the
-        controller designs is ``K (y − q_rest) + feedback.torque + ε``.
-        """
+    # -- the rows -----------------------------------------------------------------------
+    def settings(self) -> Array:
+        """One row's settings ``(N_SETTINGS,)``: the header and the law's gains."""
+        row = np.zeros(kernel.N_SETTINGS)
+        tendon = self.action_mode == "tendon"
+        row[kernel.H_MODE] = kernel.MODE_TENDON if tendon else kernel.MODE_JOINT_TORQUE
+        row[kernel.H_BOUND] = self.action_bound
+        row[kernel.H_INTEGRATOR_LIMIT] = self.integrator_limit
+        row[kernel.H_FORCE_TIME_CONSTANT] = self.force_time_constant
+        row[kernel.H_GUARD] = 1.0 if self.anti_windup else 0.0
+        self.estimator.settings(row)
+        row[kernel.N_HEADER :] = self.law.gain_vector(self.law_gains())
+        return row
+
+    def _ensure_rows(self, n: int) -> kernel.ControllerRows:
+        if self.rows.n != n:
+            self.rows = kernel.ControllerRows(n, self.rows.plant, self.rows.model)
+            self.estimator.bind(self.rows)
+        return self.rows
+
+    @staticmethod
+    def _arrays(t: float, measurement: Measurement) -> tuple[Array, Array, Array]:
+        q = np.ascontiguousarray(np.atleast_2d(measurement.q), dtype=np.float64)
+        force = np.ascontiguousarray(
+            np.broadcast_to(np.ravel(measurement.contact_force), q.shape[:1]),
+            dtype=np.float64,
+        )
+        return np.full(q.shape[0], float(t)), q, force
+
+    def _begin(self, t: float, measurement: Measurement, previous: Array) -> None:
+        times, q, force = self._arrays(t, measurement)
+        rows = self._ensure_rows(q.shape[0])
+        index = np.arange(rows.n)
+        rows.settings[:] = self.settings()
+        rows.law = [self.law.name] * rows.n
+        kernel.begin_rows(
+            index, times, q, force, previous, rows.settings, rows.estimate,
+            rows.last_q, rows.last_t, rows.torque, rows.contact_torque,
+            rows.force, rows.integrator, rows.model,
+        )  # fmt: skip
+        references = np.ascontiguousarray(self.references(measurement))
+        kernel.law_start_rows(self.law, index, times, q, references, rows)
+        self._t = t
 
     # -- controller protocol --------------------------------------------------------
     def reset(self, t: float, measurement: Measurement) -> None:
         """Zero the integrator and start the estimator at the first measurement."""
-        q = np.atleast_2d(measurement.q)
-        self.integrator = np.zeros_like(q)
-        self.torque = np.zeros_like(q)
-        self.contact_torque = measured_contact_torque(
-            self.model, q, np.ravel(measurement.contact_force)
-        )
-        self.estimator.reset(t, q)
-        self._t = t
-        self.force = np.ravel(measurement.contact_force).astype(np.float64)
-        self._start(t, measurement)
+        n = np.atleast_2d(measurement.q).shape[0]
+        self._begin(t, measurement, np.full((n, 7), -1.0))
+
+    def take_over(self, previous: PIDController, measurement: Measurement) -> None:
+        """Continue from ``previous`` (call right after :meth:`reset`): bumpless transfer.
+
+        The estimator starts from ``previous``'s velocity estimate (and the
+        force filter from its filtered force, if it filtered), and in
+        tendon mode the integrator starts at what makes the first tension
+        ``previous``'s last one plus this controller's own feedback
+        (:func:`~.kernel.begin_rows`, the one statement of the handover).
+        """
+        handed = previous.rows.previous(np.arange(previous.rows.n))
+        self._begin(self._t, measurement, handed)
 
     def update(self, t: float, measurement: Measurement) -> Array:
         """The action to hold until the next sample: tensions ``(N,)`` or torques ``(N, 2)``."""
-        q = np.atleast_2d(measurement.q)
+        times, q, force = self._arrays(t, measurement)
+        rows = self.rows
+        index = np.arange(rows.n)
+        span = np.empty(rows.n)
         # the estimator integrates over the last period with what acted on the finger
         # then: the torque applied since the last sample and the contact torque
         # measured at it (both held, zero-order)
-        velocity = self.estimator.update(t, q, self.torque + self.contact_torque)
-        self.contact_torque = measured_contact_torque(
-            self.model, q, np.ravel(measurement.contact_force)
-        )
-        feedback, rate = self.feedback(t, measurement, velocity)
-        design = (
-            self.model.spring_torque(q) + feedback + self.integrator
-        )  # elasticity comp.
-        span = t - self._t
+        kernel.advance_rows(
+            index, times, q, force, rows.settings, rows.estimate, rows.last_q,
+            rows.last_t, rows.torque, rows.contact_torque, rows.force, rows.plant,
+            rows.model, OBSERVER_DT, span,
+        )  # fmt: skip
+        outputs = kernel.law_rows(self.law, index, times, q, rows)
+        action = np.empty((rows.n, 2))
+        kernel.finish_rows(
+            index, q, span, outputs, rows.settings, rows.torque, rows.integrator,
+            rows.model, action,
+        )  # fmt: skip
         self._t = t
-        if self.tendon is not None:
-            unclipped = self.tendon.unclipped_tension(design)
-            tension = self.tendon.tension(design)
-            increment = self.tendon.guard_increment(span * rate, unclipped)
-            self.torque = self.tendon.torque(tension)
-            action: Array = tension
-        else:
-            torque = clip_torque(design, self.action_bound)
-            increment = span * rate
-            saturated = ((design >= self.action_bound) & (increment > 0)) | (
-                (design <= -self.action_bound) & (increment < 0)
-            )
-            increment = np.where(saturated, 0.0, increment)
-            self.torque = torque
-            action = torque
-        self.integrator = self._clamp(self.integrator + increment)
-        return action
+        return action[:, 0].copy() if self.tendon is not None else action
 
-    def _filtered_force(self, t: float, measurement: Measurement) -> Array:
-        """The measured force through the low-pass filter (raw if its time constant is 0).
+    def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
+        """The law's feedback at time ``t`` for a measurement and a velocity estimate.
 
-        For :meth:`feedback` to call once per sample at time ``t``; it
-        also leaves the result in :attr:`force`.
+        The law evaluated once, on the measured force and the rows' memory,
+        leaving the rows' state as it was (for tests and analyses that set the
+        law beside another statement of it). The torque the controller designs
+        is ``K (y − q_rest) + feedback.torque + ε``.
         """
-        measured = np.ravel(measurement.contact_force)
-        if self.force_time_constant > 0:
-            self.force = low_pass(
-                self.force, measured, t - self._t, self.force_time_constant
-            )
-        else:
-            self.force = measured
-        return self.force
+        times, q, force = self._arrays(t, measurement)
+        rows = self.rows
+        n = q.shape[0]
+        index = np.arange(n)
+        scratch = kernel.ControllerRows(n, rows.plant, rows.model)
+        scratch.settings[:] = self.settings()
+        if rows.law[0] == self.law.name and rows.n == n:  # started: its memory
+            scratch.memory[:] = rows.memory
+        else:  # not started: the law as it would start here
+            scratch.force[:] = force
+            references = np.ascontiguousarray(self.references(measurement))
+            kernel.law_start_rows(self.law, index, times, q, references, scratch)
+        scratch.estimate[:, 2:4] = velocity
+        scratch.force[:] = force
+        outputs = kernel.law_rows(self.law, index, times, q, scratch)
+        return Feedback(outputs[:, 0:2].copy(), outputs[:, 2:4].copy())
 
-    def _clamp(self, integrator: Array) -> Array:
-        """Clamp by scaling, so that the integrator keeps its direction.
+    def external_rows(self, n: int) -> Any:
+        """For a law whose action comes from elsewhere: its run-time rows for ``n`` episodes.
 
-        In tendon mode it must stay along ``J_aᵀ``.
+        An agent's (:class:`funnelgrasp.rl.funnel.LearnedController`): an
+        object with ``start(rows, tensions)`` and ``act(rows, obs) -> tensions``.
+
+        Raises:
+            NotImplementedError: For a designed law (the kernel's passes act).
         """
-        return clamp_integrator(integrator, self.integrator_limit)
+        raise NotImplementedError(f"law {self.law.name!r} acts through the kernel")
+
+    def external_key(self) -> Any:
+        """What rows sharing one external runtime have in common (the agent)."""
+        return self
 
     def observe(self, observation: npt.ArrayLike) -> None:
         """The env's whole observation at this sample, before :meth:`update`.
@@ -239,32 +303,55 @@ class PIDController(abc.ABC):
         """
         del observation  # unused here: the law reads the measurement
 
-    def take_over(self, previous: PIDController, measurement: Measurement) -> None:
-        """Continue from ``previous`` (call right after :meth:`reset`): bumpless transfer.
+    # -- what the rows hold ---------------------------------------------------------
+    @property
+    def integrator(self) -> Array:
+        """``ε`` ``(N, 2)`` [N·m]."""
+        return self.rows.integrator.copy()
 
-        The estimator starts from ``previous``'s velocity estimate (and the
-        force filter from its filtered force, if it filtered), and in
-        tendon mode the integrator starts at what makes the first tension
-        ``previous``'s last one plus this controller's own feedback: the
-        tension ``previous`` held less the spring compensation's, along
-        ``J_aᵀ`` (where the tendon-mode integrator lives), clamped like the
-        integrator. Without it, a handover drops the tension a previous
-        integrator held (the force controller's, several newtons) in one sample.
-        """
-        q = np.atleast_2d(measurement.q)
-        self.estimator.reset(self._t, q, previous.estimator.velocity)
-        if previous.force_time_constant > 0:  # the filtered force too, not a raw sample
-            self.force = previous.force.copy()
-        if self.tendon is None or previous.tendon is None:
-            return
-        held = previous.tendon.unclipped_tension(previous.torque)
-        spring = self.tendon.unclipped_tension(self.model.spring_torque(q))
-        self.integrator = self._clamp(self.tendon.torque(held - spring))
+    @integrator.setter
+    def integrator(self, value: npt.ArrayLike) -> None:
+        self.rows.integrator[:] = value
+
+    @property
+    def torque(self) -> Array:
+        """What the last action applies ``(N, 2)`` [N·m]."""
+        return self.rows.torque.copy()
+
+    @torque.setter
+    def torque(self, value: npt.ArrayLike) -> None:
+        self.rows.torque[:] = value
+
+    @property
+    def contact_torque(self) -> Array:
+        """The measured force's joint torque at the last sample ``(N, 2)`` [N·m]."""
+        return self.rows.contact_torque.copy()
+
+    @property
+    def force(self) -> Array:
+        """The (filtered) measured force the law reads ``(N,)`` [N]."""
+        return self.rows.force.copy()
+
+    def memory(self, name: str) -> Array:
+        """The law's memory column ``name`` ``(N,)`` (:attr:`Law.memory`)."""
+        return self.rows.memory[:, self.law.column(name)].copy()
 
     def internals(self) -> dict[str, Array]:
         """Integrator, estimates and the applied torque, for the records."""
         return {
-            "integrator": self.integrator.copy(),
-            "torque": self.torque.copy(),
+            "integrator": self.integrator,
+            "torque": self.torque,
             **self.estimator.internals(),
+        }
+
+    def describe(self) -> dict[str, Any]:
+        """Which law runs, compiled or not, and its gains (for the records)."""
+        values = self.law_gains()
+        return {
+            "law": self.law.name,
+            "compiled": self.law.compiled,
+            "gains": {
+                name: (float(v) if math.isfinite(float(v)) else None)
+                for name, v in values.items()
+            },
         }

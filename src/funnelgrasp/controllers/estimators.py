@@ -2,22 +2,26 @@
 
 Velocities are not measured on the finger. The controllers ask an estimator at
 every sample; both kinds share one small interface (``reset``, ``update``,
-``position``, ``velocity``, ``internals``).
+``position``, ``velocity``, ``internals``). Both are views onto rows of a
+:class:`~.kernel.ControllerRows`: their own (an estimator used alone) or their
+controller's, and both advance through the one compiled pass
+:func:`~.kernel.advance_rows` the controllers and the batched runner run.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Protocol
 
-import numba
 import numpy as np
 import numpy.typing as npt
 
+from funnelgrasp.controllers import kernel
 from funnelgrasp.controllers.gains import TABLE_II, diagonal_gain, scalar_gain
-from funnelgrasp.plant import FingerModel, FingerParams, kernel, pack_plant_params
+from funnelgrasp.controllers.observer import OBSERVER_DT, observer_rates_batch
+from funnelgrasp.plant import FingerModel, FingerParams, pack_plant_params
 
 __all__ = [
+    "OBSERVER_DT",
     "NonlinearObserver",
     "NumericalDifferentiator",
     "VelocityEstimator",
@@ -25,9 +29,6 @@ __all__ = [
 ]
 
 Array = npt.NDArray[np.float64]
-
-#: [s] largest RK4 step of the observer between two samples
-OBSERVER_DT = 1e-4
 
 
 def measured_contact_torque(model: FingerModel, q: Array, force: Array) -> Array:
@@ -37,7 +38,8 @@ def measured_contact_torque(model: FingerModel, q: Array, force: Array) -> Array
     perpendicular to the distal link at the fingertip, against flexion:
     ``τ_c = J_c(q)ᵀ [0, −F]`` (eq. 2–3 with ``a_d = l_d``). The real contact
     point and normal may differ; the estimator treats the difference as model
-    error.
+    error. The readable reference of what the controllers' runtime computes
+    (:func:`~.kernel.contact_row`).
 
     Args:
         model: The finger model.
@@ -70,180 +72,93 @@ class VelocityEstimator(Protocol):
         ...
 
 
-@numba.njit(cache=True, inline="always")
-def observer_rates(
-    p,
-    row,
-    m11,
-    m12,
-    m22,
-    hh,
-    y0,
-    y1,
-    tau_p,
-    tau_d,
-    kod_p,
-    kod_d,
-    kop_p,
-    kop_d,
-    a0,
-    a1,
-    a2,
-    a3,
-):
-    """``d/dt [x̂₁, x̂₂]`` of the observer (see :class:`NonlinearObserver`).
+class _RowsView:
+    """An estimator's view onto rows of a :class:`~.kernel.ControllerRows` (its own or a controller's)."""
 
-    ``m11, m12, m22, hh`` are :func:`~funnelgrasp.plant.kernel.mass_terms` at the
-    measurement ``(y0, y1)``; ``tau_p, tau_d`` the torque known to act (actuation
-    plus measured contact) [N·m]; ``a0..a3`` the estimate ``[x̂₁, x̂₂]``. The one
-    statement of the observer law: the sampled observer and the funnels'
-    closed-loop kernel both call it.
-    """
-    e0 = y0 - a0
-    e1 = y1 - a1
-    # C(y, x̂₂) x̂₂ in the plant's Christoffel form
-    coriolis_p = -hh * a3 * (2.0 * a2 + a3)
-    coriolis_d = hh * a2 * a2
-    f_p = (
-        tau_p
-        - p[row, kernel.P_K_P] * (y0 - p[row, kernel.P_Q_P0])
-        - coriolis_p
-        - p[row, kernel.P_D_P] * a2
-        + kop_p * e0
-    )
-    f_d = (
-        tau_d
-        - p[row, kernel.P_K_D] * (y1 - p[row, kernel.P_Q_D0])
-        - coriolis_d
-        - p[row, kernel.P_D_D] * a3
-        + kop_d * e1
-    )
-    inverse_det = 1.0 / (m11 * m22 - m12 * m12)
-    return (
-        a2 + kod_p * e0,
-        a3 + kod_d * e1,
-        (m22 * f_p - m12 * f_d) * inverse_det,
-        (m11 * f_d - m12 * f_p) * inverse_det,
-    )
+    #: the estimator's kind in the rows' settings (``H_ESTIMATOR``)
+    kind = kernel.ESTIMATOR_OBSERVER
 
+    def __init__(self, params: FingerParams | None) -> None:
+        self.params = params if params is not None else FingerParams()
+        self.model = FingerModel(self.params)
+        self._plant = pack_plant_params(self.params)[None, :]  # the finger only
+        self._packed_model = kernel.pack_model(self.params)
+        self.rows: kernel.ControllerRows | None = None
 
-@numba.njit(cache=True)
-def _observer_derivative(p, row, y0, y1, torque, kod, kop, a0, a1, a2, a3, i):
-    """``d/dt [x̂₁, x̂₂]`` at measurement ``(y0, y1)`` for sample ``i``."""
-    m11, m12, m22, hh = kernel.mass_terms(p, row, math.cos(y1), math.sin(y1))
-    return observer_rates(
-        p,
-        row,
-        m11,
-        m12,
-        m22,
-        hh,
-        y0,
-        y1,
-        torque[i, 0],
-        torque[i, 1],
-        kod[0],
-        kod[1],
-        kop[0],
-        kop[1],
-        a0,
-        a1,
-        a2,
-        a3,
-    )
+    def settings(self, row: Array) -> None:
+        """Write the estimator's settings into a row's settings header."""
+        row[kernel.H_ESTIMATOR] = self.kind
 
+    def bind(self, rows: kernel.ControllerRows) -> None:
+        """Read and write ``rows`` (a controller's) from now on."""
+        self.rows = rows
 
-@numba.njit(cache=True)
-def _observer_rates_batch(state, q, torque, p, kod, kop, out):
-    """``d/dt [x̂₁, x̂₂]`` of every row at measurement ``q`` and torque ``torque``."""
-    for i in range(state.shape[0]):
-        row = i if p.shape[0] > 1 else 0
-        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = _observer_derivative(
-            p,
-            row,
-            q[i, 0],
-            q[i, 1],
-            torque,
-            kod,
-            kop,
-            state[i, 0],
-            state[i, 1],
-            state[i, 2],
-            state[i, 3],
-            i,
-        )
+    def _own(self, n: int) -> kernel.ControllerRows:
+        """The rows of an estimator used alone, ``n`` of them."""
+        if self.rows is None or self.rows.n != n:
+            self.rows = kernel.ControllerRows(n, self._plant, self._packed_model)
+            for i in range(n):
+                self.settings(self.rows.settings[i])
+        return self.rows
+
+    def reset(self, t: float, q: Array, qdot: Array | None = None) -> None:
+        """Start at the first measurement ``q`` ``(N, 2)`` with velocity ``qdot`` (0)."""
+        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        rows = self._own(q.shape[0]) if self.rows is None else self.rows
+        if rows.n != q.shape[0]:
+            rows = self._own(q.shape[0])
+        rows.estimate[:, 0:2] = q
+        rows.estimate[:, 2:4] = 0.0 if qdot is None else qdot
+        rows.last_q[:] = q
+        rows.last_t[:] = t
+
+    def update(self, t: float, q: Array, torque: Array | None = None) -> Array:
+        """Integrate from the last sample to ``t``; the velocity estimate ``(N, 2)`` [rad/s].
+
+        Args:
+            t: Time of this sample [s].
+            q: The newest measured angles ``(N, 2)`` [rad]; the observer sees the
+                measurement move linearly to it from the last sample's.
+            torque: Torque on the finger since the last sample, actuation plus
+                measured contact ``(N, 2)`` [N·m] (the observer's; the
+                differentiator reads none).
+        """
+        rows = self.rows
+        if rows is None:
+            raise RuntimeError("Call reset before update.")
+        n = rows.n
+        q = np.ascontiguousarray(np.broadcast_to(q, (n, 2)), dtype=np.float64)
+        held = 0.0 if torque is None else np.broadcast_to(torque, (n, 2))
+        rows.torque[:] = held  # used alone: the torque given is what acted
+        rows.contact_torque[:] = 0.0
+        index = np.arange(n)
+        kernel.advance_rows(
+            index, np.full(n, float(t)), q, np.zeros(n), rows.settings,
+            rows.estimate, rows.last_q, rows.last_t, rows.torque,
+            rows.contact_torque, rows.force, rows.plant, rows.model,
+            OBSERVER_DT, np.empty(n),
+        )  # fmt: skip
+        return self.velocity
+
+    @property
+    def position(self) -> Array:
+        """The position estimate ``(N, 2)`` [rad] (the differentiator's: the last measurement)."""
+        return self._state()[:, 0:2].copy()
+
+    @property
+    def velocity(self) -> Array:
+        """The velocity estimate ``(N, 2)`` [rad/s]."""
+        return self._state()[:, 2:4].copy()
+
+    def _state(self) -> Array:
+        return np.zeros((1, 4)) if self.rows is None else self.rows.estimate
+
+    def internals(self) -> dict[str, Array]:
+        """The estimates, for the records."""
+        return {"q_hat": self.position, "qdot_hat": self.velocity}
 
 
-@numba.njit(cache=True, inline="always")
-def _observer_stage(s, k, g):
-    """The RK4 stage estimate ``s + g · k`` of the 4-tuples ``s`` and ``k`` (``g`` [s])."""
-    return s[0] + g * k[0], s[1] + g * k[1], s[2] + g * k[2], s[3] + g * k[3]
-
-
-@numba.njit(cache=True, inline="always")
-def _observer_combine(s, k1, k2, k3, k4, w):
-    """The estimate 4-tuple after an RK4 step: ``s + w (k1 + 2 (k2 + k3) + k4)``, ``w = h / 6``."""
-    return (
-        s[0] + w * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
-        s[1] + w * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
-        s[2] + w * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
-        s[3] + w * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
-    )
-
-
-@numba.njit(cache=True)
-def observer_rk4(state, y_start, y_end, torque, p, kod, kop, h, n_steps):
-    """Integrate the observer over ``n_steps`` RK4 steps of ``h``, in place.
-
-    ``state`` is ``(N, 4)``: ``[x̂₁, x̂₂]``. The measurement moves linearly from
-    ``y_start`` to ``y_end`` over the span (first-order hold, so the observer
-    sees no staircase) and ``torque`` is held.
-    """
-    span = h * n_steps
-    for i in range(state.shape[0]):
-        row = i if p.shape[0] > 1 else 0
-        # the mass matrix's constants once per row, and the trigonometry once per
-        # measurement point (the two middle stages share theirs): the same numbers
-        inertias = kernel.link_inertias(p, row)
-        tau_p, tau_d = torque[i, 0], torque[i, 1]
-        kod_p, kod_d, kop_p, kop_d = kod[0], kod[1], kop[0], kop[1]
-        rate0 = (y_end[i, 0] - y_start[i, 0]) / span
-        rate1 = (y_end[i, 1] - y_start[i, 1]) / span
-        s0, s1, s2, s3 = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
-        for step in range(n_steps):
-            t = step * h
-            ya0, ya1 = y_start[i, 0] + rate0 * t, y_start[i, 1] + rate1 * t
-            yb0, yb1 = ya0 + rate0 * 0.5 * h, ya1 + rate1 * 0.5 * h
-            yd0, yd1 = ya0 + rate0 * h, ya1 + rate1 * h
-            ma = kernel.mass_from_inertias(inertias, math.cos(ya1), math.sin(ya1))
-            mb = kernel.mass_from_inertias(inertias, math.cos(yb1), math.sin(yb1))
-            md = kernel.mass_from_inertias(inertias, math.cos(yd1), math.sin(yd1))
-            s = (s0, s1, s2, s3)
-            k1 = observer_rates(
-                p, row, ma[0], ma[1], ma[2], ma[3], ya0, ya1, tau_p, tau_d,
-                kod_p, kod_d, kop_p, kop_d, s0, s1, s2, s3,
-            )  # fmt: skip
-            g = 0.5 * h
-            b0, b1, b2, b3 = _observer_stage(s, k1, g)
-            k2 = observer_rates(
-                p, row, mb[0], mb[1], mb[2], mb[3], yb0, yb1, tau_p, tau_d,
-                kod_p, kod_d, kop_p, kop_d, b0, b1, b2, b3,
-            )  # fmt: skip
-            c0, c1, c2, c3 = _observer_stage(s, k2, g)
-            k3 = observer_rates(
-                p, row, mb[0], mb[1], mb[2], mb[3], yb0, yb1, tau_p, tau_d,
-                kod_p, kod_d, kop_p, kop_d, c0, c1, c2, c3,
-            )  # fmt: skip
-            d0, d1, d2, d3 = _observer_stage(s, k3, h)
-            k4 = observer_rates(
-                p, row, md[0], md[1], md[2], md[3], yd0, yd1, tau_p, tau_d,
-                kod_p, kod_d, kop_p, kop_d, d0, d1, d2, d3,
-            )  # fmt: skip
-            s0, s1, s2, s3 = _observer_combine(s, k1, k2, k3, k4, h / 6.0)
-        state[i, 0], state[i, 1], state[i, 2], state[i, 3] = s0, s1, s2, s3
-
-
-class NonlinearObserver:
+class NonlinearObserver(_RowsView):
     """The Nicosia–Tomei velocity observer, in one consistent form (docs/paper-deviations.md §7).
 
     With the estimation error ``e = y − x̂₁`` (measurement minus estimate):
@@ -257,13 +172,15 @@ class NonlinearObserver:
     gains, faster and noisier as they grow. Between samples the observer is
     integrated with RK4 (steps of at most :data:`OBSERVER_DT`), the measurement
     interpolated linearly from the last sample to the newest and the torque
-    applied since the last sample held.
+    applied since the last sample held (:func:`~.observer.observer_rk4`).
 
     Args:
         params: The finger's parameters (the finger is known; the object is not).
         K_od: Position-injection gain [1/s] (Table II: 500).
         K_op: Velocity-injection gain [N·m/rad] (Table II: 5.8).
     """
+
+    kind = kernel.ESTIMATOR_OBSERVER
 
     def __init__(
         self,
@@ -272,67 +189,15 @@ class NonlinearObserver:
         K_op: npt.ArrayLike = TABLE_II.K_op,
     ) -> None:
         """Validate the gains."""
-        self.params = params if params is not None else FingerParams()
-        self.model = FingerModel(self.params)
+        super().__init__(params)
         self.K_od = diagonal_gain("K_od", K_od, "1/s", positive=True)
         self.K_op = diagonal_gain("K_op", K_op, "N·m/rad", positive=True)
-        self._p = pack_plant_params(self.params)[None, :]  # the finger only
-        self._state = np.zeros((1, 4))
-        self._last_q = np.zeros((1, 2))
-        self._t = 0.0
 
-    def reset(self, t: float, q: Array, qdot: Array | None = None) -> None:
-        """Start at the first measurement ``q`` ``(N, 2)`` with velocity ``qdot`` (0)."""
-        q = np.atleast_2d(np.asarray(q, dtype=np.float64))
-        self._state = np.zeros((q.shape[0], 4))
-        self._state[:, 0:2] = q
-        if qdot is not None:
-            self._state[:, 2:4] = qdot
-        self._last_q = q.copy()
-        self._t = t
-
-    def update(self, t: float, q: Array, torque: Array) -> Array:
-        """Integrate from the last sample to ``t`` holding ``q`` and ``torque``.
-
-        Args:
-            t: Time of this sample [s].
-            q: The newest measured angles ``(N, 2)`` [rad]; the observer sees the
-                measurement move linearly to it from the last sample's.
-            torque: Torque on the finger since the last sample, actuation plus
-                measured contact ``(N, 2)`` [N·m].
-
-        Returns:
-            The velocity estimate ``x̂₂`` ``(N, 2)`` [rad/s].
-        """
-        q = np.ascontiguousarray(
-            np.broadcast_to(q, self._last_q.shape), dtype=np.float64
-        )
-        span = t - self._t
-        if span > 0.0:
-            torque = np.ascontiguousarray(
-                np.broadcast_to(torque, q.shape), dtype=np.float64
-            )
-            self.integrate(self._state, self._last_q, q, torque, span)
-        self._last_q = q.copy()
-        self._t = t
-        return self.velocity
-
-    def integrate(
-        self, state: Array, q_start: Array, q_end: Array, torque: Array, span: float
-    ) -> None:
-        """Advance observer states ``state`` ``(N, 4)`` in place over ``span`` [s].
-
-        The law :meth:`update` integrates (RK4 in steps of at most
-        :data:`OBSERVER_DT`, the measurement moving linearly from ``q_start``
-        to ``q_end``, ``torque`` held; the batched runner's compiled step
-        calls :func:`observer_rk4` with the same steps). All arrays
-        C-contiguous float64, ``(N, 2)``.
-        """
-        n_steps = max(1, math.ceil(span / OBSERVER_DT - 1e-9))
-        observer_rk4(
-            state, q_start, q_end, torque, self._p, self.K_od, self.K_op,
-            span / n_steps, n_steps,
-        )  # fmt: skip
+    def settings(self, row: Array) -> None:
+        """The observer and its gains, in a row's settings header."""
+        super().settings(row)
+        row[kernel.H_K_OD : kernel.H_K_OD + 2] = self.K_od
+        row[kernel.H_K_OP : kernel.H_K_OP + 2] = self.K_op
 
     def rates(self, q: npt.ArrayLike, torque: npt.ArrayLike) -> Array:
         """``d/dt [x̂₁, x̂₂]`` ``(N, 4)`` at the current estimate, for a measurement and a torque.
@@ -344,31 +209,16 @@ class NonlinearObserver:
             q: Measured angles ``(N, 2)`` [rad].
             torque: Torque known to act, actuation plus measured contact ``(N, 2)`` [N·m].
         """
-        shape = self._state[:, 0:2].shape
+        state = self._state()
+        shape = state[:, 0:2].shape
         q = np.ascontiguousarray(np.broadcast_to(q, shape), dtype=np.float64)
         torque = np.ascontiguousarray(np.broadcast_to(torque, shape), dtype=np.float64)
-        out = np.empty_like(self._state)
-        _observer_rates_batch(
-            self._state, q, torque, self._p, self.K_od, self.K_op, out
-        )
+        out = np.empty_like(state)
+        observer_rates_batch(state, q, torque, self._plant, self.K_od, self.K_op, out)
         return out
 
-    @property
-    def position(self) -> Array:
-        """``x̂₁`` ``(N, 2)`` [rad]."""
-        return self._state[:, 0:2].copy()
 
-    @property
-    def velocity(self) -> Array:
-        """``x̂₂`` ``(N, 2)`` [rad/s]."""
-        return self._state[:, 2:4].copy()
-
-    def internals(self) -> dict[str, Array]:
-        """The estimates, for the records."""
-        return {"q_hat": self.position, "qdot_hat": self.velocity}
-
-
-class NumericalDifferentiator:
+class NumericalDifferentiator(_RowsView):
     """Backward difference of the measured angles, optionally low-pass filtered.
 
     ``v_k = (y_k − y_{k−1}) / T`` at the sample period ``T``; with ``cutoff``
@@ -378,50 +228,20 @@ class NumericalDifferentiator:
 
     Args:
         cutoff: Filter cut-off [rad/s]; ``None`` for the raw difference.
+        params: The finger (only for the rows it keeps; the difference knows
+            no model).
     """
 
-    def __init__(self, cutoff: float | None = None) -> None:
+    kind = kernel.ESTIMATOR_NUMDIFF
+
+    def __init__(
+        self, cutoff: float | None = None, params: FingerParams | None = None
+    ) -> None:
         """Validate the cut-off."""
+        super().__init__(params)
         self.cutoff = None if cutoff is None else scalar_gain("cutoff", cutoff, "rad/s")
-        self._previous = np.zeros((1, 2))
-        self._velocity = np.zeros((1, 2))
-        self._t = 0.0
 
-    def reset(self, t: float, q: Array, qdot: Array | None = None) -> None:
-        """Start at the first measurement (velocity ``qdot`` or 0)."""
-        self._previous = np.atleast_2d(np.asarray(q, dtype=np.float64)).copy()
-        self._velocity = (
-            np.zeros_like(self._previous)
-            if qdot is None
-            else np.array(qdot, dtype=np.float64)
-        )
-        self._t = t
-
-    def update(self, t: float, q: Array, torque: Array | None = None) -> Array:
-        """The difference quotient since the last sample (``torque`` is unused)."""
-        q = np.asarray(q, dtype=np.float64)
-        span = t - self._t
-        if span > 0.0:
-            raw = (q - self._previous) / span
-            if self.cutoff is None:
-                self._velocity = raw
-            else:
-                alpha = span * self.cutoff / (1.0 + span * self.cutoff)
-                self._velocity = self._velocity + alpha * (raw - self._velocity)
-        self._previous = q.copy()
-        self._t = t
-        return self.velocity
-
-    @property
-    def position(self) -> Array:
-        """The last measurement ``(N, 2)`` [rad]."""
-        return self._previous.copy()
-
-    @property
-    def velocity(self) -> Array:
-        """The velocity estimate ``(N, 2)`` [rad/s]."""
-        return self._velocity.copy()
-
-    def internals(self) -> dict[str, Array]:
-        """The estimates, for the records."""
-        return {"q_hat": self.position, "qdot_hat": self.velocity}
+    def settings(self, row: Array) -> None:
+        """The differentiator and its cut-off, in a row's settings header."""
+        super().settings(row)
+        row[kernel.H_CUTOFF] = np.nan if self.cutoff is None else self.cutoff

@@ -2,20 +2,116 @@
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 import numpy.typing as npt
 
-from funnelgrasp.controllers.base import Feedback, PIDController
+from funnelgrasp.controllers import kernel
+from funnelgrasp.controllers.base import PIDController
 from funnelgrasp.controllers.estimators import VelocityEstimator
 from funnelgrasp.controllers.gains import FORCE_GAINS, diagonal_gain
-from funnelgrasp.plant import FingerModel, FingerParams
+from funnelgrasp.plant import FingerParams
 from funnelgrasp.sim.closed_loop import Measurement
 
-__all__ = ["ContactForceController", "contact_normal", "force_law", "ramp_toward"]
+__all__ = [
+    "FORCE_LAW",
+    "ContactForceController",
+    "contact_normal",
+    "force_feedback",
+    "force_reference_at",
+]
 
 Array = npt.NDArray[np.float64]
 
-Array = npt.NDArray[np.float64]
+# the law's gains and memory (FORCE_LAW.gains, .memory)
+_K_FP, _K_FD, _K_FI, _K_HOLD, _RAISING, _LOWERING = 0, 2, 4, 6, 8, 9
+_STARTED, _F_REF, _FORCE_START, _HOLD, _REFERENCE, _FORCE_ERROR = 0, 1, 2, 3, 5, 6
+
+
+@numba.njit(cache=True, inline="always")
+def contact_normal(model, q_d):
+    """``n = J_cᵀ [0, 1] / |J_cᵀ [0, 1]|`` ``(n_p, n_d)``: the joint direction of the fingertip's force."""
+    lever_p, lever_d = kernel.contact_row(model, q_d)
+    norm = math.sqrt(lever_p * lever_p + lever_d * lever_d)
+    return lever_p / norm, lever_d / norm
+
+
+@numba.njit(cache=True, inline="always")
+def force_reference_at(t, gains, memory):
+    """``F_ref`` at ``t`` [N]: from the force it started at toward ``F_ref``, at most as fast as the rates.
+
+    ``gains[_RAISING]``, ``gains[_LOWERING]`` [N/s], NaN: a step that way.
+    """
+    reference = memory[_F_REF]
+    raising, lowering = gains[_RAISING], gains[_LOWERING]
+    if math.isnan(raising) and math.isnan(lowering):
+        return reference
+    elapsed = max(t - memory[_STARTED], 0.0)
+    up = math.inf if math.isnan(raising) else raising * elapsed
+    down = math.inf if math.isnan(lowering) else lowering * elapsed
+    start = memory[_FORCE_START]
+    return start + min(max(reference - start, -down), up)
+
+
+@numba.njit(cache=True, inline="always")
+def force_feedback(force_error, n_p, n_d, v_p, v_d, gains):
+    """The force law along ``n``: feedback ``−K_fp F̃ n − K_fd x̂₂`` and rate ``−K_fi F̃ n`` kept along ``n``.
+
+    The law the analysed stabilization loop runs too.
+    """
+    error_p, error_d = force_error * n_p, force_error * n_d
+    feedback_p = -gains[_K_FP] * error_p - gains[_K_FD] * v_p
+    feedback_d = -gains[_K_FP + 1] * error_d - gains[_K_FD + 1] * v_d
+    rate_p, rate_d = -gains[_K_FI] * error_p, -gains[_K_FI + 1] * error_d
+    along = rate_p * n_p + rate_d * n_d  # one force: one direction
+    return feedback_p, feedback_d, along * n_p, along * n_d
+
+
+@numba.njit(cache=True)
+def _feedback(t, q_p, q_d, v_p, v_d, force, gains, memory, model):
+    """The CFC's law over one row (:mod:`.kernel`'s signature)."""
+    reference = force_reference_at(t, gains, memory)
+    error = force - reference  # F̃
+    memory[_REFERENCE], memory[_FORCE_ERROR] = reference, error
+    n_p, n_d = contact_normal(model, q_d)
+    feedback_p, feedback_d, rate_p, rate_d = force_feedback(
+        error, n_p, n_d, v_p, v_d, gains
+    )
+    hold_p, hold_d = gains[_K_HOLD], gains[_K_HOLD + 1]
+    if hold_p != 0.0 or hold_d != 0.0:  # joint-torque mode: hold across n
+        drift_p, drift_d = q_p - memory[_HOLD], q_d - memory[_HOLD + 1]
+        along = drift_p * n_p + drift_d * n_d
+        feedback_p -= hold_p * (drift_p - along * n_p)
+        feedback_d -= hold_d * (drift_d - along * n_d)
+    return feedback_p, feedback_d, rate_p, rate_d
+
+
+@numba.njit(cache=True)
+def _start(t, q_p, q_d, force, references, gains, memory, model):
+    """The CFC's start: ``F_ref``, the force the ramp starts from, the pose to hold."""
+    memory[_STARTED], memory[_F_REF], memory[_FORCE_START] = t, references[0], force
+    memory[_HOLD], memory[_HOLD + 1] = q_p, q_d
+    memory[_REFERENCE] = force_reference_at(t, gains, memory)
+    memory[_FORCE_ERROR] = force - memory[_REFERENCE]
+
+
+#: the CFC's law: gains ``K_fp``, ``K_fd``, ``K_fi``, ``K_hold`` (diagonal; the
+#: hold 0 in tendon mode) and the reference's rates [N/s] (NaN: a step)
+FORCE_LAW = kernel.register_law(
+    "force",
+    _feedback,
+    _start,
+    gains=(
+        "K_fp_p", "K_fp_d", "K_fd_p", "K_fd_d", "K_fi_p", "K_fi_d", "K_hold_p",
+        "K_hold_d", "raising", "lowering",
+    ),
+    memory=(
+        "started_at", "force_reference", "force_start", "hold_p", "hold_d",
+        "reference", "force_error",
+    ),
+)  # fmt: skip
 
 
 class ContactForceController(PIDController):
@@ -72,6 +168,8 @@ class ContactForceController(PIDController):
             overshoot the displacement its spring asks for.
     """
 
+    law = FORCE_LAW
+
     def __init__(
         self,
         params: FingerParams | None = None,
@@ -108,94 +206,55 @@ class ContactForceController(PIDController):
         self.force_reference = reference
         self.reference_rate = reference_rate
         self._rates = _raise_and_lower(reference_rate)
-        self._ramp: tuple[float, Array] | None = None  # (t0, the force it starts from)
-        self.force_error = np.zeros(1)
-        self.hold_pose = np.zeros((1, 2))
 
-    def _start(self, t: float, measurement: Measurement) -> None:
-        self.hold_pose = np.atleast_2d(measurement.q).copy()
-        self.force_error = self.force - self.force_reference
-        self._ramp = None  # set at the first sample (after a handover's filter)
+    def law_gains(self) -> dict[str, float]:
+        """See :meth:`PIDController.law_gains` (the hold only in joint-torque mode)."""
+        hold = self.K_hold if self.tendon is None else np.zeros(2)
+        raising, lowering = self._rates
+        return {
+            "K_fp_p": self.K_fp[0],
+            "K_fp_d": self.K_fp[1],
+            "K_fd_p": self.K_fd[0],
+            "K_fd_d": self.K_fd[1],
+            "K_fi_p": self.K_fi[0],
+            "K_fi_d": self.K_fi[1],
+            "K_hold_p": hold[0],
+            "K_hold_d": hold[1],
+            "raising": math.nan if raising is None else raising,
+            "lowering": math.nan if lowering is None else lowering,
+        }
+
+    def references(self, measurement: Measurement) -> Array:
+        """``F_ref`` of each row."""
+        out = super().references(measurement)
+        out[:, 0] = self.force_reference
+        return out
 
     def reference(self, t: float) -> Array:
-        """``F_ref`` at time ``t`` [N]: the ramp from the first sample's force, if any."""
+        """``F_ref`` at time ``t`` [N] ``(N,)``: the ramp from the start's force, if any."""
         if self._rates == (None, None):
             return self.force_reference
-        if self._ramp is None:
-            self._ramp = (t, self.force.copy())
-        t0, start = self._ramp
-        return ramp_toward(start, self.force_reference, max(t - t0, 0.0), self._rates)
-
-    def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
-        """See :meth:`PIDController.feedback`."""
-        q = np.atleast_2d(measurement.q)
-        reference = self.reference(t)
-        self.force_error = self._filtered_force(t, measurement) - reference  # F̃
-        (feedback, rate), direction = force_law(
-            self.model, q, self.force_error, velocity, self.K_fp, self.K_fd, self.K_fi
+        gains = self.rows.settings[:, kernel.N_HEADER :]
+        return np.array(
+            [
+                force_reference_at(float(t), gains[i], self.rows.memory[i])
+                for i in range(self.rows.n)
+            ]
         )
-        if self.tendon is None:
-            drift = q - self.hold_pose
-            across = (
-                drift - np.sum(drift * direction, axis=-1, keepdims=True) * direction
-            )
-            feedback = feedback - self.K_hold * across
-        return Feedback(feedback, rate)
+
+    @property
+    def force_error(self) -> Array:
+        """``F̃ = F − F_ref`` at the last sample ``(N,)`` [N]."""
+        return self.memory("force_error")
+
+    @property
+    def hold_pose(self) -> Array:
+        """The pose held across the force's direction (joint-torque mode) ``(N, 2)`` [rad]."""
+        return self.rows.memory[:, _HOLD : _HOLD + 2].copy()
 
     def internals(self) -> dict[str, Array]:
         """The PID's internals plus the force error [N]."""
-        return {
-            **super().internals(),
-            "force_error": np.array(self.force_error, copy=True),
-        }
-
-
-def ramp_toward(
-    start: Array,
-    reference: Array,
-    elapsed: float | Array,
-    rates: tuple[float | None, float | None],
-) -> Array:
-    """A reference moving from ``start`` to ``reference`` [N] at ``(raising, lowering)`` [N/s].
-
-    Where it is ``elapsed`` [s] after it started (``None`` rates: a step that way).
-    """
-    raising, lowering = (np.inf if rate is None else rate * elapsed for rate in rates)
-    return start + np.clip(reference - start, -lowering, raising)
-
-
-def contact_normal(model: FingerModel, q: Array) -> Array:
-    """``n = J_cᵀ [0, 1] / |J_cᵀ [0, 1]|`` ``(N, 2)``: the joint direction of the fingertip's force."""
-    direction = model.contact_jacobian(q)[..., 1, :]
-    return direction / np.linalg.norm(direction, axis=-1, keepdims=True)
-
-
-def force_law(
-    model: FingerModel,
-    q: Array,
-    force_error: Array,
-    velocity: Array,
-    K_fp: Array,
-    K_fd: Array,
-    K_fi: Array,
-) -> tuple[Feedback, Array]:
-    """The force law's feedback along ``n`` (tendon mode's whole law), and ``n``.
-
-    Args:
-        model: The finger.
-        q: Measured angles ``(N, 2)`` [rad].
-        force_error: ``F̃ = F − F_ref`` ``(N,)`` [N].
-        velocity: The velocity estimate ``(N, 2)`` [rad/s].
-        K_fp: Proportional gain [-].
-        K_fd: Damping gain [N·m·s/rad].
-        K_fi: Integral gain [1/s].
-    """
-    direction = contact_normal(model, q)
-    error = force_error[..., None] * direction  # along n only
-    feedback = -K_fp * error - K_fd * velocity
-    rate = -K_fi * error
-    rate = np.sum(rate * direction, axis=-1, keepdims=True) * direction
-    return Feedback(feedback, rate), direction
+        return {**super().internals(), "force_error": self.force_error}
 
 
 def _raise_and_lower(

@@ -6,21 +6,22 @@ its limits are in docs/manipulation.md.
 
 from __future__ import annotations
 
-from typing import Any
+import math
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
-from funnelgrasp.controllers.base import Feedback, PIDController
+from funnelgrasp.controllers import kernel
+from funnelgrasp.controllers.base import PIDController
 from funnelgrasp.controllers.estimators import VelocityEstimator
 from funnelgrasp.controllers.force import contact_normal
 from funnelgrasp.controllers.gains import diagonal_gain, scalar_gain
-from funnelgrasp.controllers.reference import MinimumJerkReference
-from funnelgrasp.plant import FingerModel, FingerParams
+from funnelgrasp.plant import FingerParams
 from funnelgrasp.sim.closed_loop import Measurement
 from funnelgrasp.tasks import SLIDE_DIRECTION, TaskLimits
 
-__all__ = ["ManipulationController", "manipulation_law", "slide_travel"]
+__all__ = ["MANIPULATION_LAW", "ManipulationController", "slide_travel"]
 
 Array = npt.NDArray[np.float64]
 
@@ -48,40 +49,83 @@ def _guard_band(force_band: tuple[float, float], margin: float) -> tuple[float, 
     return low + inset, high - inset
 
 
-def slide_travel(model: FingerModel, q: Array, anchor: Array, slide: Array) -> Array:
-    """``ŝ = dᵀ (p(q) − p_touch)`` [m]: the fingertip's travel along the slide since ``anchor``."""
-    return (model.fingertip_position(q) - anchor) @ slide
+@numba.njit(cache=True, inline="always")
+def slide_travel(model, q_p, q_d, anchor_x, anchor_y, slide_x, slide_y):
+    """``ŝ = dᵀ (p(q) − p_touch)`` [m]: the fingertip's travel along the slide since the anchor."""
+    tip_x, tip_y = kernel.fingertip(model, q_p, q_d)
+    return (tip_x - anchor_x) * slide_x + (tip_y - anchor_y) * slide_y
 
 
-def manipulation_law(
-    gains: Any, q: Array, error: Array, force: Array, velocity: Array
-) -> Feedback:
-    """The manipulation's feedback for a travel error ``e`` [m] and the guard's force [N].
+# the law's gains and memory (MANIPULATION_LAW.gains, .memory)
+_K_SD, _K_SP, _K_SI, _K_BAND, _K_BAND_I, _GUARD, _SLIDE, _MOVE_TIME = (
+    0, 2, 3, 4, 5, 6, 8, 10,
+)  # fmt: skip
+_STARTED, _TARGET, _ANCHOR, _BEGIN, _DISPLACEMENT = 0, 1, 2, 4, 5
 
-    Args:
-        gains: What holds the law's settings (``model``, ``slide_direction``,
-            ``K_sp``, ``K_sd``, ``K_si``, ``K_band``, ``K_band_i``,
-            ``guard_band``): a :class:`ManipulationController`.
-        q: Measured angles ``(N, 2)`` [rad].
-        error: ``ŝ − s_ref`` ``(N,)`` [m].
-        force: The force the guard reads ``(N,)`` [N].
-        velocity: The velocity estimate ``(N, 2)`` [rad/s].
-    """
-    model = gains.model
-    error = error[..., None]
-    # g = Jᵀ d: joint torque of a unit fingertip force along the slide
-    push = np.einsum(
-        "...ij,i->...j", model.fingertip_jacobian(q), gains.slide_direction
+
+@numba.njit(cache=True)
+def _feedback(t, q_p, q_d, v_p, v_d, force, gains, memory, model):
+    """The manipulation's law over one row (:mod:`.kernel`'s signature)."""
+    slide_x, slide_y = gains[_SLIDE], gains[_SLIDE + 1]
+    displacement = slide_travel(
+        model, q_p, q_d, memory[_ANCHOR], memory[_ANCHOR + 1], slide_x, slide_y
+    )  # ŝ
+    memory[_DISPLACEMENT] = displacement
+    move_time = gains[_MOVE_TIME]
+    reference = memory[_TARGET]
+    if move_time > 0:
+        share = kernel.minimum_jerk_share(t - memory[_STARTED], move_time)
+        begin = memory[_BEGIN]
+        reference = begin + share * (memory[_TARGET] - begin)
+    error = displacement - reference
+    # g = Jᵀ d: the joint torque of a unit fingertip force along the slide
+    angle = q_p + q_d
+    column_d_x = model[kernel.M_L_D] * -math.sin(angle)
+    column_d_y = model[kernel.M_L_D] * math.cos(angle)
+    column_p_x = model[kernel.M_L_P] * -math.sin(q_p) + column_d_x
+    column_p_y = model[kernel.M_L_P] * math.cos(q_p) + column_d_y
+    push_p = column_p_x * slide_x + column_p_y * slide_y
+    push_d = column_d_x * slide_x + column_d_y * slide_y
+    outside = force - min(max(force, gains[_GUARD]), gains[_GUARD + 1])
+    n_p, n_d = contact_normal(model, q_d)
+    k_sp, k_band = gains[_K_SP], gains[_K_BAND]
+    k_si, k_band_i = gains[_K_SI], gains[_K_BAND_I]
+    return (
+        -k_sp * error * push_p - gains[_K_SD] * v_p - k_band * outside * n_p,
+        -k_sp * error * push_d - gains[_K_SD + 1] * v_d - k_band * outside * n_d,
+        -k_si * error * push_p - k_band_i * outside * n_p,
+        -k_si * error * push_d - k_band_i * outside * n_d,
     )
-    outside = (force - np.clip(force, *gains.guard_band))[..., None]
-    normal = contact_normal(model, q)
-    feedback = (
-        -gains.K_sp * error * push
-        - gains.K_sd * velocity
-        - gains.K_band * outside * normal
-    )
-    rate = -gains.K_si * error * push - gains.K_band_i * outside * normal
-    return Feedback(feedback, rate)
+
+
+@numba.njit(cache=True)
+def _start(t, q_p, q_d, force, references, gains, memory, model):
+    """The manipulation's start: ``s*``, the anchor (the touch point, or the fingertip now)."""
+    memory[_STARTED], memory[_TARGET] = t, references[0]
+    if math.isnan(references[1]):
+        memory[_ANCHOR], memory[_ANCHOR + 1] = kernel.fingertip(model, q_p, q_d)
+    else:
+        memory[_ANCHOR], memory[_ANCHOR + 1] = references[1], references[2]
+    memory[_BEGIN] = slide_travel(
+        model, q_p, q_d, memory[_ANCHOR], memory[_ANCHOR + 1],
+        gains[_SLIDE], gains[_SLIDE + 1],
+    )  # fmt: skip
+    memory[_DISPLACEMENT] = memory[_BEGIN]
+
+
+#: the manipulation's law: gains ``K_sd`` (diagonal), ``K_sp``, ``K_si``,
+#: ``K_band``, ``K_band_i``, the guard's band [N], the slide direction and the
+#: move's time [s] (0: a step to ``s*``)
+MANIPULATION_LAW = kernel.register_law(
+    "manipulation",
+    _feedback,
+    _start,
+    gains=(
+        "K_sd_p", "K_sd_d", "K_sp", "K_si", "K_band", "K_band_i", "guard_low",
+        "guard_high", "slide_x", "slide_y", "move_time",
+    ),
+    memory=("started_at", "target", "anchor_x", "anchor_y", "begin", "displacement"),
+)  # fmt: skip
 
 
 class ManipulationController(PIDController):
@@ -135,6 +179,8 @@ class ManipulationController(PIDController):
         force_time_constant: Low-pass filter on the measured force the band
             guard reads [s] (:class:`~.base.PIDController`; 0: raw).
     """
+
+    law = MANIPULATION_LAW
 
     def __init__(
         self,
@@ -192,43 +238,41 @@ class ManipulationController(PIDController):
                 f"move_time must be non-negative and finite [s], got {move_time!r}"
             )
         self.move_time = float(move_time)
-        self.reference: MinimumJerkReference | None = None
-        self.displacement = np.zeros(1)
-        self.anchor = np.zeros((1, 2))
 
-    def _start(self, t: float, measurement: Measurement) -> None:
-        q = np.atleast_2d(measurement.q)
-        self.anchor = (
-            self.model.fingertip_position(q)
-            if self.touch_point is None
-            else np.broadcast_to(self.touch_point, q.shape).copy()
-        )
-        self.displacement = self._displacement(q)
-        self.reference = (
-            MinimumJerkReference(
-                self.displacement.copy(),
-                np.broadcast_to(self.target, self.displacement.shape).copy(),
-                self.move_time,
-                t0=t,
-            )
-            if self.move_time > 0
-            else None
-        )
+    def law_gains(self) -> dict[str, float]:
+        """See :meth:`PIDController.law_gains`."""
+        return {
+            "K_sd_p": self.K_sd[0],
+            "K_sd_d": self.K_sd[1],
+            "K_sp": self.K_sp,
+            "K_si": self.K_si,
+            "K_band": self.K_band,
+            "K_band_i": self.K_band_i,
+            "guard_low": self.guard_band[0],
+            "guard_high": self.guard_band[1],
+            "slide_x": self.slide_direction[0],
+            "slide_y": self.slide_direction[1],
+            "move_time": self.move_time,
+        }
 
-    def _displacement(self, q: Array) -> Array:
-        return slide_travel(self.model, q, self.anchor, self.slide_direction)
+    def references(self, measurement: Measurement) -> Array:
+        """``s*`` and the touch point (NaN: the fingertip at the start) of each row."""
+        out = super().references(measurement)
+        out[:, 0] = self.target
+        if self.touch_point is not None:
+            out[:, 1:3] = self.touch_point
+        return out
 
-    def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
-        """See :meth:`PIDController.feedback`."""
-        q = np.atleast_2d(measurement.q)
-        self.displacement = self._displacement(q)  # ŝ
-        reference = self.target if self.reference is None else self.reference(t)[0]
-        force = self._filtered_force(t, measurement)
-        return manipulation_law(self, q, self.displacement - reference, force, velocity)
+    @property
+    def displacement(self) -> Array:
+        """``ŝ`` at the last sample ``(N,)`` [m]."""
+        return self.memory("displacement")
+
+    @property
+    def anchor(self) -> Array:
+        """Where the travel is counted from ``(N, 2)`` [m]."""
+        return self.rows.memory[:, _ANCHOR : _ANCHOR + 2].copy()
 
     def internals(self) -> dict[str, Array]:
         """The PID's internals plus the displacement estimate ``ŝ`` [m]."""
-        return {
-            **super().internals(),
-            "displacement": np.array(self.displacement, copy=True),
-        }
+        return {**super().internals(), "displacement": self.displacement}

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from funnelgrasp.controllers import kernel
+
 __all__ = ["MinimumJerkReference", "RampReference", "minimum_jerk_share"]
 
 Array = npt.NDArray[np.float64]
@@ -15,12 +17,9 @@ Array = npt.NDArray[np.float64]
 def minimum_jerk_share(elapsed: float, duration: float) -> float:
     """``s(τ) = 10τ³ − 15τ⁴ + 6τ⁵`` at ``τ = elapsed / duration`` clipped to [0, 1].
 
-    In Python's arithmetic on a float (numpy's power of an array rounds
-    otherwise in the last bit; the batched runner's compiled step calls the C
-    library's ``pow`` as Python does).
+    The controllers' own (:func:`~.kernel.minimum_jerk_share`), for one time.
     """
-    tau = min(max(elapsed / duration, 0.0), 1.0)
-    return tau**3 * (10 - 15 * tau + 6 * tau**2)
+    return float(kernel.minimum_jerk_share(float(elapsed), float(duration)))
 
 
 @dataclass(frozen=True)

@@ -566,9 +566,9 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
     an episode (the rows of ended episodes that wait for the batch's others
     are not counted). Per repeat, in turn: Acrobot-v1 through ``gym.make``
     (uniformly random actions, resets whenever an episode ends), each
-    controller batched (:func:`~funnelgrasp.experiments.batch.run_batch`, the
+    controller batched (:func:`~funnelgrasp.runner.run_episodes`, the
     evaluation's 256 episodes at once) and the supervisor one episode at a
-    time (:func:`~funnelgrasp.experiments.evaluate.run_episode`).
+    time (:func:`~funnelgrasp.runner.run_episode`: its own ``predict``'s row).
 
     Returns:
         ``{"config", "acrobot_steps_per_second", "rows"}``, each row a
@@ -576,14 +576,13 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
     """
     import gymnasium as gym  # the ids are registered: funnelgrasp is imported
 
-    from funnelgrasp.experiments.batch import run_batch
     from funnelgrasp.experiments.evaluate import (
         BATCH_SIZE,
         make_controller,
         make_env,
         make_env_batch,
-        run_episode,
     )
+    from funnelgrasp.runner import run_episode, run_episodes
 
     episodes, single_episodes, repeats = (8, 1, 2) if quick else (BATCH_SIZE, 4, 3)
     study = 2 * episodes if quick else 8 * BATCH_SIZE  # through `episodes` fingers
@@ -601,7 +600,7 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
         model: str | None = None,
     ) -> Callable[[], int]:
         def run() -> int:
-            records = run_batch(
+            records = run_episodes(
                 make_controller(name, model),
                 make_env_batch("full", fingers or count),
                 list(range(count)),

@@ -37,8 +37,6 @@ from funnelgrasp.checks import check_seed
 from funnelgrasp.envs.core import FingerBatch
 from funnelgrasp.envs.finger import make_batch
 from funnelgrasp.envs.pushes import PushConfig, Pushes
-from funnelgrasp.experiments.batch import batchable, run_batch
-from funnelgrasp.experiments.episode import STEADY_WINDOW, episode_cause, episode_record
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
 from funnelgrasp.progress import bar
@@ -49,14 +47,12 @@ from funnelgrasp.results import (
     write_json,
     write_text,
 )
+from funnelgrasp.runner import episode_cause, policy_path, run_episode, run_episodes
 from funnelgrasp.tasks import (
     MAX_EPISODE_STEPS,
-    OBS_FORCE_REFERENCE,
-    OBS_TARGET,
     OUTSIDE_RANGES,
     TASKS,
     ObjectRanges,
-    TaskLimits,
 )
 
 __all__ = [
@@ -141,7 +137,8 @@ class EvaluateConfig:
 
     Attributes:
         controller: One of :data:`CONTROLLERS`.
-        task: The task.
+        task: The task; ``None``: the one a ``ppo`` or ``sac`` model was
+            trained on, else ``full``.
         episodes: Episode ``k`` resets with ``seed + k``.
         seed: The first episode's seed.
         noise_scale: Multiplies the default sensors' noise.
@@ -160,7 +157,12 @@ class EvaluateConfig:
         "trained agent (--model)",
         choices=CONTROLLERS,
     )
-    task: str = option("full", help="the task", choices=EVALUATED_TASKS)
+    task: str | None = option(
+        None,
+        help="the task; the one a ppo or sac model was trained on if omitted, "
+        "else full",
+        choices=EVALUATED_TASKS,
+    )
     episodes: int = option(200, help="episodes; episode k resets with seed + k")
     seed: int = option(0, help="the first episode's seed")
     noise_scale: float = option(
@@ -188,6 +190,12 @@ class EvaluateConfig:
             raise ValueError(
                 f"controller must be one of {CONTROLLERS}, got {self.controller!r}"
             )
+        if self.task is None:  # an agent's own task, else the whole grasp
+            self.task = "full"
+            if self.controller in LEARNED and self.model is not None:
+                from funnelgrasp.rl.policy import trained_task
+
+                self.task = trained_task(self.model)
         if self.task not in EVALUATED_TASKS:
             raise ValueError(
                 f"task must be one of {EVALUATED_TASKS}, got {self.task!r}"
@@ -296,71 +304,6 @@ def make_env_batch(
 
 #: episodes a batched evaluation runs at once (each holds a few kB of state)
 BATCH_SIZE = 256
-#: the controllers :func:`evaluate_episodes` runs many episodes of at once
-BATCHED = CONTROLLERS  # every one (batch.batchable: a caller's own policy may not be)
-
-
-def run_episode(
-    env: gym.Env,
-    policy: Any,
-    seed: int,
-    on_step: Callable[[np.ndarray, dict[str, Any]], None] | None = None,
-) -> dict[str, Any]:
-    """One episode of ``policy`` on ``env`` reset with ``seed``: its metrics and outcome.
-
-    Args:
-        env: A single env.
-        policy: Anything with SB3's ``predict``.
-        seed: The reset's seed.
-        on_step: Called after every step with the observation and ``info``
-            (the demo records its trace and frames through it).
-    """
-    obs, info = env.reset(seed=seed)
-    limits: TaskLimits = env.unwrapped.batch.limits
-    bound = float(env.action_space.high.max())
-    control_dt = float(env.unwrapped.batch.control_dt)
-    force_reference, target = float(obs[OBS_FORCE_REFERENCE]), float(obs[OBS_TARGET])
-    contact_at: float | None = None
-    peak = 0.0
-    effort = 0.0
-    stabilize_errors: list[float] = []
-    start = True
-    while True:
-        action, _ = policy.predict(obs, episode_start=start, deterministic=True)
-        start = False
-        obs, _, terminated, truncated, info = env.step(action)
-        if on_step is not None:
-            on_step(obs, info)
-        force = float(info["contact_force"])
-        if contact_at is None and force > limits.touch_force:
-            contact_at = float(info["time"])
-        peak = max(peak, force)
-        effort += float(np.sum((np.asarray(info["action"]) / bound) ** 2)) * control_dt
-        if info["phase"] == "stabilize":
-            stabilize_errors.append(abs(force - force_reference))
-        if terminated or truncated:
-            break
-    window = max(1, round(STEADY_WINDOW / control_dt))
-    manipulates = env.unwrapped.task in ("manipulate", "full")
-    return episode_record(
-        seed=seed,
-        termination_reason=info["termination_reason"],
-        phase=info.get("phase", "free"),
-        active=getattr(policy, "active", ""),
-        duration=float(info["time"]),
-        time_to_contact=contact_at,
-        peak_force=peak,
-        force_reference=force_reference,
-        steady_force_error=float(np.mean(stabilize_errors[-window:]))
-        if stabilize_errors
-        else None,
-        manipulation_error=abs(float(info["object_position"]) - target)
-        if manipulates
-        else None,
-        control_effort=effort,
-        switches=policy.switch_log() if hasattr(policy, "switch_log") else [],
-        pushes=list(getattr(env, "pushes", [])),
-    )
 
 
 def _summary(values: list[float | None]) -> dict[str, float | int | None]:
@@ -397,7 +340,7 @@ def evaluate_episodes(
     config: EvaluateConfig,
     seeds: Sequence[int],
     policy: Any | None = None,
-    env: gym.Env | None = None,
+    env: Any = None,
     batch_size: int | None = None,
     each: Callable[[dict[str, Any]], None] | None = None,
     stop: Callable[[], bool] | None = None,
@@ -405,22 +348,21 @@ def evaluate_episodes(
     """The episodes of ``config`` reset with ``seeds``, in that order: one piece of work.
 
     A backend runs it anywhere (:mod:`funnelgrasp.backends`): without
-    ``policy`` and ``env`` it builds the controller and the env of ``config``
-    once per process and keeps them for the next piece of the same
-    evaluation. Episode ``seed``'s record does not depend on the episodes run
-    before it, so any split of the seeds gives the same records.
+    ``policy`` it builds the controller of ``config`` once per process and
+    keeps it for the next piece of the same evaluation. Episode ``seed``'s
+    record does not depend on the episodes run before it or beside it, so any
+    split of the seeds gives the same records.
 
     Args:
         config: The evaluation.
         seeds: The resets' seeds.
         policy: The controller (a caller's own); ``config``'s if ``None``.
-        env: The env; ``config``'s if ``None``.
-        batch_size: A switching policy over the grasp's controllers or a
-            trained agent (:func:`~funnelgrasp.experiments.batch.batchable`)
-            runs this many episodes at once, each finger starting the next seed when its
-            episode ends (:func:`~funnelgrasp.experiments.batch.run_batch`,
-            the same records as one at a time); :data:`BATCH_SIZE` if ``None``.
-            Any other policy runs one episode at a time on ``env``.
+        env: Unused (kept for callers of the earlier signature): the episodes
+            run on the runner's batched env.
+        batch_size: Episodes at once for a policy the runner batches
+            (:func:`~funnelgrasp.runner.policy_path`), each finger starting
+            the next seed when its episode ends; :data:`BATCH_SIZE` if
+            ``None``. Any other policy runs one episode at a time.
         each: In this process: called with each record as its episode ends
             (in the order they end), and the piece returns none (an
             interruption then keeps every episode that ended).
@@ -430,43 +372,19 @@ def evaluate_episodes(
     Raises:
         KeyboardInterrupt: When ``stop()`` says so.
     """
+    del env
     if batch_size is None:
         batch_size = BATCH_SIZE
-    if policy is None or env is None:
-        built_policy, built_env = _process_setup(config)
-        policy = built_policy if policy is None else policy
-        env = built_env if env is None else env
-    if batchable(policy):
-        records = _batched_episodes(config, policy, list(seeds), batch_size, each, stop)
-    else:
-        records = []
-        for seed in seeds:
-            if stop is not None and stop():
-                raise KeyboardInterrupt
-            records.append(run_episode(env, policy, seed))
-            if each is not None:
-                each(records[-1])
-    return [] if each is not None else records
-
-
-def _batched_episodes(
-    config: EvaluateConfig,
-    policy: Any,
-    seeds: list[int],
-    batch_size: int,
-    each: Callable[[dict[str, Any]], None] | None,
-    stop: Callable[[], bool] | None,
-) -> list[dict[str, Any]]:
-    """:func:`evaluate_episodes` of a batchable policy: ``batch_size`` fingers at a time."""
+    if policy is None:
+        policy = _process_setup(config)
+    seeds = list(seeds)
     if not seeds:
         return []
+    fingers = min(batch_size, len(seeds)) if policy_path(policy).batched else 1
     batch = make_env_batch(
-        config.task,
-        min(batch_size, len(seeds)),
-        config.noise_scale,
-        OBJECTS[config.objects],
+        config.task, fingers, config.noise_scale, OBJECTS[config.objects]
     )
-    return run_batch(
+    records = run_episodes(
         policy,
         batch,
         seeds,
@@ -474,22 +392,22 @@ def _batched_episodes(
         on_episode=None if each is None else lambda _, record: each(record),
         stop=stop,
     )
+    return [] if each is not None else records
 
 
-#: this process's controllers and envs, by the evaluation they are for
-_SETUPS: dict[tuple[Any, ...], tuple[Any, gym.Env]] = {}
-#: evaluations whose controller and env a process keeps at once
+#: this process's controllers, by the evaluation they are for
+_SETUPS: dict[tuple[Any, ...], Any] = {}
+#: evaluations whose controller a process keeps at once
 _SETUPS_KEPT = 4
 
 
 def release_setups() -> None:
-    """Close the envs :func:`evaluate_episodes` kept in this process."""
-    while _SETUPS:
-        _SETUPS.popitem()[1][1].close()
+    """Forget the controllers :func:`evaluate_episodes` kept in this process."""
+    _SETUPS.clear()
 
 
-def _process_setup(config: EvaluateConfig) -> tuple[Any, gym.Env]:
-    """The controller and env of ``config`` in this process, built at its first piece."""
+def _process_setup(config: EvaluateConfig) -> Any:
+    """The controller of ``config`` in this process, built at its first piece."""
     key = tuple(v for k, v in asdict(config).items() if k not in ("episodes", "seed"))
     if key not in _SETUPS:
         if config.controller in LEARNED:  # as every worker: same numbers anywhere
@@ -497,12 +415,9 @@ def _process_setup(config: EvaluateConfig) -> tuple[Any, gym.Env]:
 
             torch.set_num_threads(1)
         policy = make_controller(config.controller, config.model, config.noise_scale)
-        env = make_env(
-            config.task, config.noise_scale, config.pushes, OBJECTS[config.objects]
-        )
         while len(_SETUPS) >= _SETUPS_KEPT:
-            _SETUPS.pop(next(iter(_SETUPS)))[1].close()
-        _SETUPS[key] = (policy, env)
+            _SETUPS.pop(next(iter(_SETUPS)))
+        _SETUPS[key] = policy
     return _SETUPS[key]
 
 
@@ -637,12 +552,7 @@ def run_evaluate(
     )
     started = time.perf_counter()
     log = EvaluationLog(config, out, resume)
-    env = None
     try:
-        if backend.in_process:
-            env = make_env(
-                config.task, config.noise_scale, config.pushes, OBJECTS[config.objects]
-            )
         remote = remote_config(config)
         with bar(
             config.episodes,
@@ -663,12 +573,12 @@ def run_evaluate(
             work = [
                 Work(
                     evaluate_episodes,
-                    (config, seeds, policy, env, None, ended, stop),
+                    (config, seeds, policy, None, None, ended, stop),
                     len(seeds),
                 )
                 if backend.in_process
                 else Work(evaluate_episodes, (remote, seeds), len(seeds))
-                for seeds in chunks(log.missing, backend, batch=batch_of(config))
+                for seeds in chunks(log.missing, backend, batch=batch_of(policy))
             ]
             backend.run(work, done, stop)
     except KeyboardInterrupt:
@@ -681,15 +591,18 @@ def run_evaluate(
     except BaseException:
         log.close()
         raise
-    finally:
-        if env is not None:
-            env.close()
     return log.report(policy, started, backend.describe())
 
 
-def batch_of(config: EvaluateConfig) -> int | None:
-    """How many of ``config``'s episodes a piece of work batches (``None``: one at a time)."""
-    return BATCH_SIZE if config.controller in BATCHED else None
+def batch_of(what: EvaluateConfig | Any) -> int | None:
+    """How many episodes a piece of work batches (``None``: one at a time).
+
+    ``what``: an evaluation's configuration (its controllers are all
+    batched) or a policy (:func:`~funnelgrasp.runner.policy_path`).
+    """
+    if isinstance(what, EvaluateConfig) or policy_path(what).batched:
+        return BATCH_SIZE
+    return None
 
 
 def remote_config(config: EvaluateConfig) -> EvaluateConfig:

@@ -55,18 +55,9 @@ from scipy import stats
 
 from funnelgrasp.backends import Backend, LocalBackend, Work, run_in_order
 from funnelgrasp.checks import check_seed
-from funnelgrasp.controllers import GraspApproachController
-from funnelgrasp.controllers.base import PIDController
+from funnelgrasp.controllers import kernel
+from funnelgrasp.controllers.bank import ControllerBank
 from funnelgrasp.controllers.grasp import GraspControllers
-from funnelgrasp.envs.core import FingerBatch
-from funnelgrasp.experiments import batch_kernel
-from funnelgrasp.experiments.batch import (
-    FUNNEL_KINDS,
-    LEARNED,
-    ControllerBank,
-    batchable_funnel,
-    pack_model,
-)
 from funnelgrasp.experiments.evaluate import make_env, make_env_batch
 from funnelgrasp.funnels import (
     GRASP_FUNNELS,
@@ -77,6 +68,7 @@ from funnelgrasp.funnels import (
     proposed_funnels,
 )
 from funnelgrasp.funnels.estimate import FEATURE_UNITS, FEATURES, complete
+from funnelgrasp.funnels.estimate_kernel import state_features
 from funnelgrasp.funnels.evidence import (
     EVIDENCE_FORMAT,
     fingerprint,
@@ -101,7 +93,7 @@ from funnelgrasp.rl.funnel import (
     learned_chain,
     learned_evidence_path,
 )
-from funnelgrasp.sim.closed_loop import Measurement
+from funnelgrasp.runner import run_episodes
 from funnelgrasp.supervisors import FunnelSupervisor
 from funnelgrasp.supervisors.supervisor import PROPOSED_MARGIN
 from funnelgrasp.tasks import (
@@ -280,11 +272,6 @@ class _DomainStart:
     features: np.ndarray
 
 
-def _measurement(obs: np.ndarray) -> Measurement:
-    """What the controller reads of an observation: joint angles [rad] and force [N]."""
-    return Measurement(obs[None, OBS_Q].astype(np.float64), np.array([obs[OBS_FORCE]]))
-
-
 def _draw_domain_start(
     env: Any,
     name: str,
@@ -334,103 +321,6 @@ def _observer_error(rng: np.random.Generator, error_max: float) -> np.ndarray:
     return error
 
 
-def _held_torque(
-    holder: PIDController, estimator: GraspEstimator, q: np.ndarray
-) -> np.ndarray:
-    """The torque ``(2,)`` [N·m] of the tension holding rest pose ``q`` (the holder's last)."""
-    return holder.tendon.torque(
-        np.clip(estimator.pose_features(q)[0], 0.0, holder.action_bound)
-    )
-
-
-def _enter_funnel(
-    funnel: FunnelLike,
-    start: _DomainStart,
-    estimator: GraspEstimator,
-    rng: np.random.Generator,
-    error_max: float,
-) -> tuple[PIDController, np.ndarray]:
-    """The funnel's controller, handed over to as the supervisor would, observer near the truth.
-
-    Args:
-        funnel: The funnel whose controller runs.
-        start: The start it runs from.
-        estimator: The start's estimator.
-        rng: The starts' generator (it draws the observer's error).
-        error_max: Largest drawn error of the observer's velocity [rad/s].
-
-    Returns:
-        The controller and the observer's initial velocity error ``(2,)`` [rad/s].
-    """
-    measurement = _measurement(start.obs)
-    estimator.update(0.0, start.obs, None)
-    controller = funnel.controller(start.obs, estimator)
-    controller.reset(0.0, measurement)
-    # entered as the supervisor enters a funnel, by a bumpless handover: from a
-    # controller that held the start pose (the environment's starts are rest
-    # poses on the tendon's path, held by their rest tension)
-    holder = GraspApproachController(target=measurement.q[0], action_mode="tendon")
-    holder.reset(0.0, measurement)
-    holder.torque = _held_torque(holder, estimator, measurement.q[0])[None, :]
-    controller.take_over(holder, measurement)
-    # the observer starts where a handover would leave it: near the truth
-    error = _observer_error(rng, error_max)
-    controller.estimator.reset(
-        0.0, measurement.q, np.asarray(start.info["qdot"])[None] + error
-    )
-    return controller, error
-
-
-def _run_to_goal(
-    env: Any,
-    name: str,
-    funnel: FunnelLike,
-    controller: PIDController,
-    estimator: GraspEstimator,
-    start: _DomainStart,
-    dwell: float,
-) -> tuple[str, dict[str, Any]]:
-    """Run the controller alone until the true state holds the goal, fails or times out.
-
-    Args:
-        env: The environment, reset to ``start``.
-        name: Which of the grasp's funnels (its horizon and start task).
-        funnel: The funnel whose goal is checked.
-        controller: Its controller, entered at the start.
-        estimator: The start's estimator.
-        start: Where the run starts.
-        dwell: How long the goal must hold (the supervisor's handover) [s].
-
-    Returns:
-        The outcome (``"reached"``, ``"timeout"`` or the termination reason)
-        and the last step's info.
-    """
-    asks = START_TASK[name] == "manipulate"  # the task asks for manipulation
-    control_dt = float(env.unwrapped.batch.control_dt)
-    obs, info = start.obs, start.info
-    held = 0  # consecutive steps in the goal
-    for step in range(round(HORIZON[name] / control_dt)):
-        t = step * control_dt
-        measurement = _measurement(obs)
-        estimator.update(t, obs, controller.estimator)
-        controller.observe(obs)
-        action = np.asarray(controller.update(t, measurement), np.float32)
-        obs, _, terminated, truncated, info = env.step(action.reshape(1))
-        success = info["termination_reason"] == "success"
-        # the stabilize task's success is its asking for the manipulation
-        inside = funnel.goal.contains(
-            _true_features(info, obs, estimator, asks or success)
-        )
-        held = held + 1 if inside else 0
-        # held for the supervisor's dwell (its handover), or at a success that
-        # ends the task
-        if held * control_dt >= dwell + control_dt - 1e-12 or (inside and success):
-            return "reached", info
-        if terminated or truncated:
-            return info["termination_reason"] or "truncated", info
-    return "timeout", info
-
-
 def _start_record(
     start: _DomainStart, error: np.ndarray, outcome: str, end: float
 ) -> dict[str, Any]:
@@ -461,16 +351,19 @@ def measure_domain(
     observer_error: float = 0.3,
     dwell: float = 0.005,
     progress: Callable[[int], None] | None = None,
-    fingers: int | None = DOMAIN_FINGERS,
+    fingers: int = DOMAIN_FINGERS,
 ) -> DomainMeasurement:
     """Run funnel ``name``'s controller from ``samples`` starts in its domain.
 
-    A funnel whose controller the batch's controller bank runs (the grasp's
-    of its name, or the trained agent of ``learned-approach``:
-    :func:`~funnelgrasp.experiments.batch.batchable_funnel`) runs
-    ``fingers`` starts at a time over the batched env; any other (a user's)
-    one start at a time on the single env. Both give the same record, start
-    by start.
+    The starts and the observer's errors are drawn first, one after another
+    on the single env; then the runner (:func:`~funnelgrasp.runner.run_episodes`)
+    runs them ``fingers`` at a time: each finger reset with its start's seed
+    and options, the funnel's controller entered by a bumpless handover from
+    a controller that held the start pose (its tension, no velocity estimate,
+    the raw force), the observer's velocity then set to the truth plus the
+    drawn error; the goal is checked on the true state. Any funnel's
+    controller runs so (a user's included); a start's record does not depend
+    on the starts run beside it.
 
     Args:
         name: Which of the grasp's funnels (it says how starts are drawn).
@@ -484,21 +377,209 @@ def measure_domain(
             may leave it).
         dwell: How long the goal must hold (the supervisor's) [s].
         progress: Called with ``1`` after each start.
-        fingers: Starts run at once; ``None``: one at a time on the single env
-            (the reference the batched path is tested against).
+        fingers: Starts run at once.
     """
     if name not in HORIZON:
         raise ValueError(f"name must be one of {tuple(HORIZON)}, got {name!r}")
     if samples < 1:
         raise ValueError(f"samples must be at least 1, got {samples!r}")
+    if not (isinstance(fingers, int) and fingers >= 1):
+        raise ValueError(f"fingers must be a whole number >= 1, got {fingers!r}")
     if funnel is None:
         funnel = next(f for f in proposed_funnels() if f.name == name)
-    args = (name, samples, seed, funnel, noise_scale, observer_error, dwell, progress)
-    if fingers is not None and fingers < 1:
-        raise ValueError(f"fingers must be at least 1 or None, got {fingers!r}")
-    if fingers is None or not batchable_funnel(funnel):
-        return _measure_domain_serial(*args)
-    return _measure_domain_batched(*args, fingers=fingers)
+    speed_max = _speed_max(funnel)
+    env = make_env(START_TASK[name], noise_scale, object_ranges=_start_ranges(name))
+    rng = _starts_rng(name, seed)
+    drawn = []
+    for k in range(samples):
+        start = _draw_domain_start(
+            env, name, funnel, rng, GraspEstimator(), speed_max, _first_seed(seed, k)
+        )
+        drawn.append((start, _observer_error(rng, observer_error)))
+    env.close()
+    batch = make_env_batch(
+        START_TASK[name], min(fingers, samples), noise_scale, _start_ranges(name)
+    )
+    entry = _FunnelEntry(funnel, drawn, float(batch.control_dt))
+    judge = _GoalJudge(name, funnel, drawn, dwell, float(batch.control_dt), progress)
+    ends = run_episodes(
+        entry,
+        batch,
+        [(start.seed, start.options) for start, _ in drawn],
+        judge=judge,
+        quiet=True,
+    )
+    starts = [
+        _start_record(start, error, end["outcome"], end["time"])
+        for (start, error), end in zip(drawn, ends, strict=True)
+    ]
+    return _domain_measurement(name, samples, seed, starts)
+
+
+class _FunnelEntry:
+    """The domain measurement's "policy": a funnel's controller entered at each drawn start."""
+
+    def __init__(
+        self,
+        funnel: FunnelLike,
+        drawn: list[tuple[_DomainStart, np.ndarray]],
+        control_dt: float,
+    ) -> None:
+        self.funnel, self.drawn, self.control_dt = funnel, drawn, control_dt
+
+    def runtime(self, n: int) -> _EntryRows:
+        return _EntryRows(self, n)
+
+    def compiled_path(self) -> tuple[list[str], dict[str, bool]]:
+        law = self.funnel.controller(self.drawn[0][0].obs, GraspEstimator()).law
+        slow = [] if law.compiled or law.external else [f"law {law.name!r}"]
+        return slow, {law.name: law.compiled}
+
+
+class _EntryRows:
+    """The rows of :class:`_FunnelEntry`: a controller bank, each row entered at its start."""
+
+    def __init__(self, entry: _FunnelEntry, n: int) -> None:
+        self.entry = entry
+        self.estimator = GraspEstimator()  # for the held pose's tension
+        self.bank = ControllerBank(self.estimator.params, n)
+        self.steps = np.zeros(n, dtype=np.int64)
+
+    def start(self, rows: np.ndarray, episodes: np.ndarray) -> None:
+        """Enter the funnel at the drawn starts ``episodes`` in ``rows``."""
+        drawn = [self.entry.drawn[k] for k in episodes.tolist()]
+        obs = np.array([start.obs for start, _ in drawn], dtype=np.float64)
+        q, force = obs[:, OBS_Q], obs[:, OBS_FORCE]
+        # what a controller that held the start pose hands over: its tension
+        # (the rest tension of the pose, in the tendon's bounds), no velocity
+        # estimate, the raw force
+        held = np.clip(
+            self.estimator.pose_features(q)[0], 0.0, TaskLimits().tension_max
+        )
+        model = self.bank.rows.model
+        previous = np.zeros((rows.size, 7))
+        previous[:, 0] = kernel.MODE_TENDON
+        previous[:, 3] = force
+        previous[:, 5] = held * model[kernel.M_TENDON_P]
+        previous[:, 6] = held * model[kernel.M_TENDON_D]
+        built = [
+            self.entry.funnel.controller(start.obs, GraspEstimator())
+            for start, _ in drawn
+        ]
+        self.bank.begin(rows, np.zeros(rows.size), q, force, built, previous)
+        # the observer starts where a handover would leave it: near the truth
+        self.bank.rows.estimate[rows, 2:4] = [
+            np.asarray(start.info["qdot"]) + error for start, error in drawn
+        ]
+        self.steps[rows] = 0
+
+    def act(self, rows: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        t = self.steps[rows] * self.entry.control_dt
+        self.steps[rows] += 1
+        action = self.bank.act(rows, t, obs, obs[:, OBS_Q], obs[:, OBS_FORCE])
+        return action[:, 0]
+
+    def describe(self, i: int) -> dict[str, Any]:
+        laws = self.bank.laws(i)
+        return {"path": "compiled" if all(laws.values()) else "python",
+                "rule": "", "laws": laws}  # fmt: skip
+
+
+class _GoalJudge:
+    """When a start's run ends: its goal held for the dwell on the true state, a failure, or the horizon."""
+
+    def __init__(
+        self,
+        name: str,
+        funnel: FunnelLike,
+        drawn: list[tuple[_DomainStart, np.ndarray]],
+        dwell: float,
+        control_dt: float,
+        progress: Callable[[int], None] | None,
+    ) -> None:
+        self.funnel, self.progress, self.control_dt = funnel, progress, control_dt
+        self.asks = START_TASK[name] == "manipulate"  # the task asks for manipulation
+        self.horizon = round(HORIZON[name] / control_dt)
+        self.enough = dwell + control_dt - 1e-12  # held for the supervisor's dwell
+        self.model = kernel.pack_model(GraspEstimator().params)
+        self.held = np.zeros(len(drawn), dtype=np.int64)  # steps in the goal, per start
+
+    def __call__(
+        self,
+        rows: np.ndarray,
+        episodes: np.ndarray,
+        obs: np.ndarray,
+        info: dict[str, np.ndarray],
+        steps: np.ndarray,
+        over: np.ndarray,
+    ) -> dict[int, dict[str, Any]]:
+        reason = info["termination_reason"][rows]
+        success = reason == "success"
+        # the stabilize task's success is its asking for the manipulation
+        features = _goal_features(info, obs, rows, self.model, self.asks | success)
+        inside = self.funnel.goal.contains(features)
+        self.held[episodes] = np.where(inside, self.held[episodes] + 1, 0)
+        reached = (self.held[episodes] * self.control_dt >= self.enough) | (
+            inside & success
+        )
+        ended = reached | over | (steps >= self.horizon)
+        out = {}
+        for j in np.flatnonzero(ended).tolist():
+            outcome = (
+                "reached"
+                if reached[j]
+                else (str(reason[j]) or "truncated")
+                if over[j]
+                else "timeout"
+            )
+            out[int(rows[j])] = {
+                "outcome": outcome,
+                "time": float(info["time"][rows[j]]),
+            }
+            if self.progress is not None:
+                self.progress(1)
+        return out
+
+
+def _goal_features(
+    info: dict[str, np.ndarray],
+    obs: np.ndarray,
+    rows: np.ndarray,
+    model: np.ndarray,
+    manipulating: np.ndarray,
+) -> np.ndarray:
+    """:func:`_true_features` of fingers ``rows`` ``(len(rows), 11)`` (the touch as observed).
+
+    The pose features and the speed through the estimate's own compiled
+    statement of them (:func:`~funnelgrasp.funnels.estimate_kernel.state_features`).
+    """
+    state = np.empty((rows.size, 3))
+    state_features(
+        np.ascontiguousarray(info["q"][rows]),
+        np.ascontiguousarray(info["qdot"][rows]),
+        model,
+        state,
+    )
+    if "phase" in info:
+        confirmed = np.isin(info["phase"][rows], ("stabilize", "manipulate"))
+    else:
+        confirmed = np.zeros(rows.size, dtype=bool)
+    return complete(
+        np.stack(
+            [
+                state[:, 0],
+                state[:, 1],
+                state[:, 2],
+                info["contact_force"][rows],
+                info["object_position"][rows],
+                obs[:, OBS_FORCE_REFERENCE],
+                obs[:, OBS_TARGET],
+                manipulating.astype(np.float64),
+                confirmed.astype(np.float64),
+            ],
+            axis=-1,
+        )
+    )
 
 
 def _start_ranges(name: str) -> ObjectRanges | None:
@@ -538,242 +619,6 @@ def _domain_measurement(
         _success_lower_bound(reached, samples),
         outcomes,
         starts,
-    )
-
-
-def _measure_domain_serial(
-    name: str,
-    samples: int,
-    seed: int,
-    funnel: FunnelLike,
-    noise_scale: float,
-    observer_error: float,
-    dwell: float,
-    progress: Callable[[int], None] | None,
-) -> DomainMeasurement:
-    """:func:`measure_domain` one start at a time: any funnel (the reference)."""
-    speed_max = _speed_max(funnel)
-    env = make_env(START_TASK[name], noise_scale, object_ranges=_start_ranges(name))
-    rng = _starts_rng(name, seed)
-    starts = []
-    for k in range(samples):
-        estimator = GraspEstimator()
-        start = _draw_domain_start(
-            env, name, funnel, rng, estimator, speed_max, _first_seed(seed, k)
-        )
-        controller, error = _enter_funnel(funnel, start, estimator, rng, observer_error)
-        outcome, info = _run_to_goal(
-            env, name, funnel, controller, estimator, start, dwell
-        )
-        starts.append(_start_record(start, error, outcome, float(info["time"])))
-        if progress is not None:
-            progress(1)
-    env.close()
-    return _domain_measurement(name, samples, seed, starts)
-
-
-def _measure_domain_batched(
-    name: str,
-    samples: int,
-    seed: int,
-    funnel: FunnelLike,
-    noise_scale: float,
-    observer_error: float,
-    dwell: float,
-    progress: Callable[[int], None] | None,
-    fingers: int = DOMAIN_FINGERS,
-) -> DomainMeasurement:
-    """:func:`measure_domain` for a funnel of the grasp's controllers, ``fingers`` starts at a time.
-
-    The starts and the observer's errors are drawn first, one after another
-    on the single env, from the same generator in the same order as
-    :func:`_measure_domain_serial` draws them (the start, then its error);
-    then :func:`_run_to_goal_batched` runs them all.
-    """
-    speed_max = _speed_max(funnel)
-    env = make_env(START_TASK[name], noise_scale, object_ranges=_start_ranges(name))
-    rng = _starts_rng(name, seed)
-    drawn = []
-    for k in range(samples):
-        start = _draw_domain_start(
-            env, name, funnel, rng, GraspEstimator(), speed_max, _first_seed(seed, k)
-        )
-        drawn.append((start, _observer_error(rng, observer_error)))
-    env.close()
-    batch = make_env_batch(
-        START_TASK[name], min(fingers, samples), noise_scale, _start_ranges(name)
-    )
-    ends = _run_to_goal_batched(batch, name, funnel, drawn, dwell, progress)
-    starts = [
-        _start_record(start, error, outcome, end)
-        for (start, error), (outcome, end) in zip(drawn, ends, strict=True)
-    ]
-    return _domain_measurement(name, samples, seed, starts)
-
-
-def _run_to_goal_batched(
-    batch: FingerBatch,
-    name: str,
-    funnel: FunnelLike,
-    drawn: list[tuple[_DomainStart, np.ndarray]],
-    dwell: float,
-    progress: Callable[[int], None] | None,
-) -> list[tuple[str, float]]:
-    """:func:`_enter_funnel` and :func:`_run_to_goal` for every drawn start, over ``batch``.
-
-    Each finger runs one start after another: reset with the start's seed
-    and options (the state the single env was drawn in), the funnel's
-    controller entered in the :class:`ControllerBank` by its handover from a
-    holder's state (its last torque, no velocity estimate, the raw force),
-    the observer's velocity then set to the truth plus the drawn error; the
-    goal is checked on every running finger's true features at once.
-
-    The supervisor's estimate is not formed: the goal is checked on the true
-    state, and the bank's controllers read only their measurement (and an
-    agent its observation); the single path forms it for a user's controller
-    that may read it.
-
-    Args:
-        batch: At most ``len(drawn)`` fingers of the start task's env.
-        name: Which of the grasp's funnels (its horizon and start task).
-        funnel: A funnel :func:`batchable_funnel` accepts.
-        drawn: The starts, each with the observer's initial velocity error.
-        dwell: How long the goal must hold [s].
-        progress: Called with ``1`` as each start ends.
-
-    Returns:
-        Each start's ``(outcome, time at its end [s])``, in ``drawn``'s order.
-    """
-    n = batch.num_envs
-    estimator = GraspEstimator()  # for its pose features (functions of q)
-    plan = GraspControllers()
-    kind_name = FUNNEL_KINDS[funnel.name]
-    # a trained agent is one kind more of the bank (built as run_batch builds it)
-    learned = (
-        funnel.controller(drawn[0][0].obs, GraspEstimator(plan.params))
-        if kind_name == LEARNED
-        else None
-    )
-    bank = ControllerBank(plan, n, learned)
-    kind = bank.kinds.index(kind_name)
-    holding = bank.kinds.index("preshape")  # a GAC, as the single path's holder
-    holder = GraspApproachController(target=drawn[0][0].info["q"], action_mode="tendon")
-    asks = START_TASK[name] == "manipulate"  # the task asks for manipulation
-    control_dt = float(batch.control_dt)
-    horizon = round(HORIZON[name] / control_dt)
-    enough = dwell + control_dt - 1e-12  # the single path's dwell test
-    model = pack_model(estimator.model, estimator.tendon)
-    job = np.full(n, -1)  # the index into drawn each finger runs, -1: none
-    steps = np.zeros(n, dtype=np.int64)
-    held = np.zeros(n, dtype=np.int64)  # consecutive steps in the goal
-    obs = np.zeros((n, batch.observation_low.size))
-    ends: list[tuple[str, float] | None] = [None] * len(drawn)
-    taken = 0
-
-    def begin(rows: np.ndarray) -> None:
-        """Reset fingers ``rows`` to the next starts and enter the funnel there."""
-        nonlocal taken
-        if rows.size == 0:
-            return
-        for i in rows.tolist():
-            start, _ = drawn[taken]
-            job[i], taken = taken, taken + 1
-            batch.reset_seeded([i], [start.seed], start.options)
-            obs[i] = batch.observation_row(i)
-        steps[rows], held[rows] = 0, 0
-        q, force = obs[rows][:, OBS_Q], obs[rows, OBS_FORCE]
-        # the holder's state, as its reset and last tension leave it
-        bank.mode[rows] = holding
-        bank.torque[rows] = [_held_torque(holder, estimator, row) for row in q]
-        bank.observer[rows, 2:4] = 0.0
-        bank.force[rows] = force
-        bank.start(rows, kind, np.zeros(rows.size), q, force, obs[rows], None)
-        bank.observer[rows, 2:4] = [
-            np.asarray(drawn[k][0].info["qdot"]) + drawn[k][1] for k in job[rows]
-        ]
-
-    begin(np.arange(n))
-    while (job >= 0).any():
-        live = np.flatnonzero(job >= 0)
-        action = np.zeros((n, 1), dtype=np.float32)
-        rows = obs[live]
-        tension = bank.update(
-            live, steps[live] * control_dt, rows[:, OBS_Q], rows[:, OBS_FORCE], rows
-        )
-        action[live, 0] = tension.astype(np.float32)
-        # fingers without a start left wait (not integrated)
-        waiting = None if live.size == n else job >= 0
-        observed, _, terminated, truncated = batch.step(action, active=waiting)
-        obs = observed.astype(np.float64)
-        steps[live] += 1
-        info = batch.info()
-        reason = info["termination_reason"][live]
-        success = reason == "success"
-        # the stabilize task's success is its asking for the manipulation
-        features = _goal_features(info, obs, live, model, asks | success)
-        inside = funnel.goal.contains(features)
-        held[live] = np.where(inside, held[live] + 1, 0)
-        reached = (held[live] * control_dt >= enough) | (inside & success)
-        over = terminated[live] | truncated[live]
-        ended = reached | over | (steps[live] >= horizon)
-        for j in np.flatnonzero(ended).tolist():
-            i = live[j]
-            outcome = (
-                "reached"
-                if reached[j]
-                else (str(reason[j]) or "truncated")
-                if over[j]
-                else "timeout"
-            )
-            ends[job[i]] = (outcome, float(info["time"][i]))
-            job[i] = -1
-            if progress is not None:
-                progress(1)
-        finished = live[ended]
-        begin(finished[: len(drawn) - taken])
-    return [end for end in ends if end is not None]
-
-
-def _goal_features(
-    info: dict[str, np.ndarray],
-    obs: np.ndarray,
-    rows: np.ndarray,
-    model: np.ndarray,
-    manipulating: np.ndarray,
-) -> np.ndarray:
-    """:func:`_true_features` of fingers ``rows`` ``(len(rows), 11)`` (the touch as observed).
-
-    The pose features and the speed are each row's as one start alone computes
-    them (:func:`~funnelgrasp.experiments.batch_kernel.state_features`):
-    numpy's products of ``N`` rows would round apart in the last bit, and
-    next to a goal's bound that could decide the outcome.
-    """
-    state = np.empty((rows.size, 3))
-    batch_kernel.state_features(
-        np.ascontiguousarray(info["q"][rows]),
-        np.ascontiguousarray(info["qdot"][rows]),
-        model,
-        state,
-    )
-    if "phase" in info:
-        confirmed = np.isin(info["phase"][rows], ("stabilize", "manipulate"))
-    else:
-        confirmed = np.zeros(rows.size, dtype=bool)
-    return complete(
-        np.stack(
-            [
-                state[:, 0],
-                state[:, 1],
-                state[:, 2],
-                info["contact_force"][rows],
-                info["object_position"][rows],
-                obs[rows, OBS_FORCE_REFERENCE],
-                obs[rows, OBS_TARGET],
-                manipulating.astype(np.float64),
-                confirmed.astype(np.float64),
-            ],
-            axis=-1,
-        )
     )
 
 

@@ -9,7 +9,7 @@ RK4 body compiled once per loop (:func:`simulate_approach_batch`,
 The paper's eq. (20) in the continuous time its Theorem 1 is about: the finger
 (the plant kernel's own derivative), the Grasp Approach Controller (16)–(17)
 holding a fixed target, and the Nicosia–Tomei observer in the one form this
-package implements (:func:`~funnelgrasp.controllers.estimators.observer_rates`).
+package implements (:func:`~funnelgrasp.controllers.observer.observer_rates`).
 No sampling, no noise: the object of a domain-of-attraction estimate.
 
 Closed-loop state ``X`` (length :data:`N_CLOSED_LOOP`)::
@@ -43,8 +43,8 @@ import numpy.typing as npt
 from scipy.optimize import fsolve
 
 from funnelgrasp.controllers.approach import FIG2_TARGET
-from funnelgrasp.controllers.estimators import observer_rates
 from funnelgrasp.controllers.gains import TABLE_II, diagonal_gain
+from funnelgrasp.controllers.observer import observer_rates
 from funnelgrasp.plant import FingerModel, FingerParams, kernel, pack_plant_params
 
 __all__ = [
@@ -911,7 +911,7 @@ def observer_reference_rates(
     """``(dx̂₁/dt, dx̂₂/dt)`` of the observer in numpy, knowing the joint ``torque`` [N·m].
 
     The reference statements' observer (the kernels call
-    :func:`~funnelgrasp.controllers.estimators.observer_rates`).
+    :func:`~funnelgrasp.controllers.observer.observer_rates`).
     """
     model = loop.model
     innovation = q - q_hat

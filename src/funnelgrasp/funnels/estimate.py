@@ -35,24 +35,24 @@ imply membership of the truth.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
 
+from funnelgrasp.controllers import kernel
 from funnelgrasp.controllers.actuation import TendonActuation
-from funnelgrasp.controllers.base import low_pass
 from funnelgrasp.controllers.estimators import VelocityEstimator
+from funnelgrasp.funnels.estimate_kernel import (
+    EstimateRows,
+    confirm_touch_rows,
+    estimate_rows,
+    observation_columns,
+    state_features,
+)
 from funnelgrasp.plant import FingerModel, FingerParams
 from funnelgrasp.tasks import (
-    OBS_FORCE,
-    OBS_FORCE_REFERENCE,
-    OBS_MANIPULATING,
-    OBS_PHASE,
-    OBS_Q,
-    OBS_TARGET,
     SLIDE_DIRECTION,
     ObjectRanges,
     TaskLimits,
@@ -396,7 +396,12 @@ def margin_vector(margin: Mapping[str, float] | npt.ArrayLike | None) -> Array:
 
 
 class GraspEstimator:
-    """Forms the estimate ``ξ̂`` (:data:`FEATURES`) at every sample.
+    """Forms the estimate ``ξ̂`` (:data:`FEATURES`) at every sample of one episode.
+
+    A view onto one row of an :class:`~.estimate_kernel.EstimateRows`: the
+    batched runner forms many episodes' estimates with the same compiled
+    :func:`~.estimate_kernel.estimate_rows` (:meth:`settings`,
+    :meth:`packed_model` are what it needs of this estimator).
 
     Args:
         params: The finger (known to the supervisor).
@@ -443,30 +448,55 @@ class GraspEstimator:
         self.force_time_constant = float(force_time_constant)
         self.speed_time_constant = float(speed_time_constant)
         self.touch_force = float(touch_force)
-        self._history: deque[tuple[float, Array]] = deque(maxlen=int(history))
-        self.slide_direction = np.asarray(slide_direction, dtype=np.float64)
-        self.slide_direction /= np.linalg.norm(self.slide_direction)
+        self.history = int(history)
+        self.slide_direction = direction / np.linalg.norm(direction)
         self.tendon = TendonActuation(self.params)
-        self.force = 0.0
-        self.speed = 0.0
-        self.touch_point: Array | None = None
-        self._t: float | None = None
+        self._model = kernel.pack_model(self.params)
+        self.rows = EstimateRows(1)
+
+    def settings(self) -> Array:
+        """The settings :func:`~.estimate_kernel.estimate_rows` takes (filters, touch, slide)."""
+        return np.array(
+            [
+                self.force_time_constant,
+                self.speed_time_constant,
+                self.touch_force,
+                *self.slide_direction,
+            ]
+        )
+
+    def packed_model(self) -> Array:
+        """The finger's constants the estimate reads (:func:`~funnelgrasp.controllers.kernel.pack_model`)."""
+        return self._model
+
+    @property
+    def force(self) -> float:
+        """The filtered measured force [N]."""
+        return float(self.rows.force[0])
+
+    @property
+    def speed(self) -> float:
+        """The filtered speed estimate [rad/s]."""
+        return float(self.rows.speed[0])
+
+    @property
+    def touch_point(self) -> Array | None:
+        """Where the contact began [m] (``None`` before one is confirmed)."""
+        point = self.rows.touch_point[0]
+        return None if np.isnan(point[0]) else point.copy()
 
     def reset(self) -> None:
         """Forget the episode."""
-        self.force = 0.0
-        self.speed = 0.0
-        self.touch_point = None
-        self._t = None
-        self._history.clear()
+        self.rows.reset(0)
 
     def pose_features(self, q: npt.ArrayLike) -> tuple[Array, Array]:
         """``(rest_tension [N], off_path [rad])`` of poses ``q`` ``(..., 2)``."""
         q = np.asarray(q, dtype=np.float64)
-        rest_tension = self.tendon.rest_tension(q)
-        return rest_tension, np.linalg.norm(
-            q - self.tendon.equilibrium(rest_tension), axis=-1
-        )
+        flat = np.ascontiguousarray(q.reshape(-1, 2))
+        out = np.empty((flat.shape[0], 3))
+        state_features(flat, np.zeros_like(flat), self._model, out)
+        shape = q.shape[:-1]
+        return out[:, 0].reshape(shape), out[:, 1].reshape(shape)
 
     def confirm_touch(self) -> None:
         """A contact is confirmed now: take where it began as the touch point.
@@ -481,16 +511,15 @@ class GraspEstimator:
         early, and keeps the approach's light pushing after the touch from
         anchoring it late.
         """
-        if self.touch_point is not None:
-            return
-        for force, q in reversed(self._history):
-            if force <= self.touch_force:
-                self.touch(q)
-                return
+        rows = self.rows
+        confirm_touch_rows(
+            np.zeros(1, dtype=np.intp), rows.touch_point, rows.free_q,
+            rows.free_age, float(self.history), self._model,
+        )  # fmt: skip
 
     def touch(self, q: npt.ArrayLike) -> None:
         """Take the fingertip at pose ``q`` as the touch point (the travel's origin)."""
-        self.touch_point = self.model.fingertip_position(
+        self.rows.touch_point[0] = self.model.fingertip_position(
             np.asarray(q, dtype=np.float64)
         )
 
@@ -506,45 +535,17 @@ class GraspEstimator:
             estimator: The active controller's velocity estimator (``None``
                 before the first controller runs: speed 0).
         """
-        q = np.array(obs[OBS_Q], dtype=np.float64)  # a copy: the history keeps it
-        measured = float(obs[OBS_FORCE])
-        speed = 0.0 if estimator is None else float(np.linalg.norm(estimator.velocity))
-        if self._t is None:
-            self.force, self.speed = measured, speed
-        else:
-            span = t - self._t
-            self.force = low_pass(self.force, measured, span, self.force_time_constant)
-            self.speed = low_pass(self.speed, speed, span, self.speed_time_constant)
-        self._t = t
-        self._history.append((self.force, q))
-        rest_tension, off_path = self.pose_features(q)
-        travel = (
-            0.0
-            if self.touch_point is None
-            else float(
-                (self.model.fingertip_position(q) - self.touch_point)
-                @ self.slide_direction
-            )
+        obs = np.ascontiguousarray(np.asarray(obs, dtype=np.float64).reshape(1, -1))
+        velocity = (
+            np.full((1, 2), np.nan)
+            if estimator is None
+            else np.ascontiguousarray(estimator.velocity[:1], dtype=np.float64)
         )
-        manipulating = (
-            float(obs[OBS_MANIPULATING]) if obs.shape[0] > OBS_MANIPULATING else 0.0
-        )
-        # the stabilize or the manipulate phase (the free task has no phase)
-        past_approach = (
-            float(max(obs[OBS_PHASE + 1], obs[OBS_PHASE + 2]) > 0.5)
-            if obs.shape[0] > OBS_MANIPULATING
-            else 0.0
-        )
-        return complete(
-            [
-                float(rest_tension),
-                float(off_path),
-                self.speed,
-                self.force,
-                travel,
-                float(obs[OBS_FORCE_REFERENCE]),
-                float(obs[OBS_TARGET]),
-                manipulating,
-                past_approach,
-            ]
-        )
+        rows = self.rows
+        estimate_rows(
+            np.zeros(1, dtype=np.intp), np.array([float(t)]), obs,
+            observation_columns(obs.shape[1]), velocity, rows.last_t, rows.force,
+            rows.speed, rows.touch_point, rows.free_q, rows.free_age, self._model,
+            self.settings(), rows.estimate,
+        )  # fmt: skip
+        return rows.estimate[0].copy()

@@ -20,8 +20,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from funnelgrasp.controllers.base import Feedback, PIDController
-from funnelgrasp.controllers.estimators import measured_contact_torque
+from funnelgrasp.controllers import kernel
+from funnelgrasp.controllers.base import PIDController
+from funnelgrasp.controllers.estimators import OBSERVER_DT
+from funnelgrasp.controllers.kernel import register_law
 from funnelgrasp.funnels import (
     GRASP_FUNNELS,
     PROPOSAL,
@@ -40,6 +42,7 @@ from funnelgrasp.plant.sensors import default_sensors
 from funnelgrasp.sim.closed_loop import Measurement
 
 __all__ = [
+    "LEARNED_LAW",
     "LEARNED_NAME",
     "LEARNED_ROLE",
     "LearnedController",
@@ -53,6 +56,20 @@ __all__ = [
 Array = npt.NDArray[np.float64]
 
 
+def _no_law(*args: Any) -> tuple[float, float, float, float]:
+    """An agent's "law": never called (its tension comes from the agent)."""
+    raise NotImplementedError("a learned controller has no feedback law")
+
+
+def _no_start(*args: Any) -> None:
+    """An agent's start: nothing to keep (the agent's own rows start it)."""
+
+
+#: an agent in a controller's place: the passes keep its observer and its
+#: contact torque; its tension is the agent's (external)
+LEARNED_LAW = register_law("learned", _no_law, _no_start, gains=(), external=True)
+
+
 class LearnedController(PIDController):
     """An SB3 agent acting in the supervisor's place of a controller (tendon mode).
 
@@ -63,6 +80,8 @@ class LearnedController(PIDController):
         params: The finger (the observer's model); the default finger if ``None``.
     """
 
+    law = LEARNED_LAW
+
     def __init__(
         self, policy: Any, observation: npt.ArrayLike, params: Any = None
     ) -> None:
@@ -70,48 +89,54 @@ class LearnedController(PIDController):
         super().__init__(params, "observer", "tendon", None, 1.0)
         self.policy = policy
         self.observation = np.asarray(observation, dtype=np.float32)
-        self._first = True
-        self._handover_tension: float | None = None
+        self._agent = policy.runtime(1)
 
-    def _start(self, t: float, measurement: Measurement) -> None:
-        self._first = True
+    def law_gains(self) -> dict[str, float]:
+        """None: the agent is its own law."""
+        return {}
+
+    def external_rows(self, n: int) -> Any:
+        """The agent's run-time rows (:meth:`~funnelgrasp.rl.policy.SB3Policy.runtime`)."""
+        return self.policy.runtime(n)
+
+    def external_key(self) -> Any:
+        """Rows of one agent share its rows."""
+        return self.policy
 
     def observe(self, observation: npt.ArrayLike) -> None:
         """The env's observation at this sample (the supervisor passes it before :meth:`update`)."""
         self.observation = np.asarray(observation, dtype=np.float32)
 
+    def reset(self, t: float, measurement: Measurement) -> None:
+        """Start the observer; the agent decides at its first sample."""
+        super().reset(t, measurement)
+        self._agent.start(np.zeros(1, dtype=np.intp), np.array([np.nan]))
+
     def take_over(self, previous: PIDController, measurement: Measurement) -> None:
         """Start from ``previous``'s velocity estimate and tension (a rate agent's too)."""
         super().take_over(previous, measurement)
-        self.torque = previous.torque.copy()
-        self._handover_tension = (
-            float(previous.tendon.unclipped_tension(previous.torque)[0])
-            if previous.tendon is not None
-            else None
-        )
-
-    def feedback(self, t: float, measurement: Measurement, velocity: Array) -> Feedback:
-        """Not used: :meth:`update` asks the agent instead of a feedback law.
-
-        The base class's update (spring compensation + feedback + integrator)
-        does not apply to an agent's tension; this keeps the abstract method
-        from being called by mistake.
-        """
-        raise NotImplementedError("a learned controller has no feedback law")
+        self.rows.torque[:] = previous.torque
+        held = np.nan
+        if previous.tendon is not None:
+            torque = previous.torque[0]
+            held = float(kernel.tendon_tension(torque[0], torque[1], self.rows.model))
+        self._agent.start(np.zeros(1, dtype=np.intp), np.array([held]))
 
     def update(self, t: float, measurement: Measurement) -> Array:
         """The agent's tension ``(1,)`` [N]; the observer integrates what acted."""
-        q = np.atleast_2d(measurement.q)
-        self.estimator.update(t, q, self.torque + self.contact_torque)
-        self.contact_torque = measured_contact_torque(
-            self.model, q, np.ravel(measurement.contact_force)
+        times, q, force = self._arrays(t, measurement)
+        rows = self.rows
+        kernel.advance_rows(
+            np.zeros(1, dtype=np.intp), times, q, force, rows.settings,
+            rows.estimate, rows.last_q, rows.last_t, rows.torque,
+            rows.contact_torque, rows.force, rows.plant, rows.model, OBSERVER_DT,
+            np.empty(1),
+        )  # fmt: skip
+        tension = self._agent.act(
+            np.zeros(1, dtype=np.intp), self.observation.reshape(1, -1)
         )
-        if self._first:  # decide now, from the handover's tension
-            self.policy.start(self._handover_tension)
-            self._first = False
-        action, _ = self.policy.predict(self.observation)
-        tension = np.asarray(action, dtype=np.float64).reshape(1)
-        self.torque = self.tendon.torque(tension)
+        rows.torque[0, 0] = tension[0] * rows.model[kernel.M_TENDON_P]
+        rows.torque[0, 1] = tension[0] * rows.model[kernel.M_TENDON_D]
         self._t = t
         return tension
 

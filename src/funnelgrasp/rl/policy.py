@@ -13,6 +13,7 @@ runs the funnel supervisor.
 
 from __future__ import annotations
 
+import copy
 import re
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,7 @@ from funnelgrasp.rl.rate import TensionRate
 from funnelgrasp.rl.train import ALGOS, check_env_kwargs
 from funnelgrasp.tasks import CONTROL_DT, ENV_ID
 
-__all__ = ["SB3Policy"]
+__all__ = ["AgentRows", "SB3Policy", "trained_task"]
 
 
 class SB3Policy:
@@ -76,9 +77,8 @@ class SB3Policy:
                 tension_rate, hold * CONTROL_DT, action_low[0], action_high[0]
             )
         )
-        self._held: np.ndarray | None = None
-        self._since = 0
         self._actor: Any = None  # the deterministic actor (unit_actions)
+        self._own = AgentRows(self, 1)  # predict's episode
 
     @classmethod
     def load(cls, path: str | Path, algo: str | None = None) -> SB3Policy:
@@ -134,6 +134,14 @@ class SB3Policy:
             config.get("tension_rate"),
         )
 
+    def runtime(self, n: int) -> AgentRows:
+        """A fresh run-time state of this agent for ``n`` episodes (one per row)."""
+        return AgentRows(self, n)
+
+    def own_runtime(self) -> AgentRows:
+        """The run-time state :meth:`predict` runs (one episode)."""
+        return self._own
+
     def start(self, tension: float | None = None) -> None:
         """Begin an episode mid-grasp: decide at the next call, from ``tension`` [N].
 
@@ -141,16 +149,13 @@ class SB3Policy:
         ``tension`` (a handover's held tension) instead of the episode's start
         at the lowest; ``None`` starts as an episode does.
         """
-        self._held, self._since = None, 0
-        if self.rate is not None:
-            self.rate.reset()
-            if tension is not None:
-                self.rate.tension[:] = np.clip(tension, self.rate.low, self.rate.high)
+        given = np.nan if tension is None else float(tension)
+        self._own.start(np.zeros(1, dtype=np.intp), np.array([given]))
 
     @property
     def steps_since_decision(self) -> int:
         """Env steps the held action has acted, the current one included (0: none yet)."""
-        return self._since
+        return int(self._own.since[0])
 
     def predict(
         self,
@@ -165,30 +170,15 @@ class SB3Policy:
             observation: The env's observation, unnormalised.
             state: Unused (the policies are feed-forward).
             episode_start: True at an episode's first step: the hold restarts.
-            deterministic: Use the policy's mean action (the evaluation does).
+            deterministic: Use the policy's mean action (the evaluation does);
+                ``False`` samples it through SB3's ``predict``.
         """
+        first = np.zeros(1, dtype=np.intp)
         if episode_start is not None and np.any(episode_start):
-            self._held, self._since = None, 0
-            if self.rate is not None:
-                self.rate.reset()
-        if self._held is not None and self._since < self.hold:
-            self._since += 1
-            return self._held, None
-        obs = np.asarray(observation, dtype=np.float32)
-        if self.rate is not None:
-            obs = self.rate.observe(obs)
-        if self.normalization is not None:
-            obs = self.normalization.normalize_obs(obs)
-        if deterministic:
-            unit = self.unit_actions(np.asarray(obs)[None])[0]
-        else:
-            unit, _ = self.model.predict(obs, deterministic=False)
-        if self.rate is not None:
-            action = self.rate.step(unit)[0]
-        else:
-            action = rescale_action(unit, self.action_low, self.action_high)
-        self._held, self._since = action.astype(np.float32), 1
-        return self._held, None
+            self._own.start(first, np.array([np.nan]))
+        obs = np.asarray(observation, dtype=np.float32).reshape(1, -1)
+        action = self._own.act(first, obs, deterministic)
+        return action.astype(np.float32).reshape(1), None
 
     def unit_actions(self, observations: np.ndarray) -> np.ndarray:
         """The model's deterministic actions ``(k, 1)`` in ``[-1, 1]`` for observations ``(k, m)``.
@@ -218,6 +208,72 @@ class SB3Policy:
             return policy.unscale_action(units)
         space = self.model.action_space
         return np.clip(units, space.low, space.high)
+
+
+class AgentRows:
+    """An agent's run-time state for ``n`` episodes: each one's held action and commanded tension.
+
+    :meth:`act` is one step of every given row: the action held for ``hold``
+    steps, then a new one from the observation (the commanded tension
+    appended for a rate agent, normalised), each row asked of the model on its
+    own (:meth:`SB3Policy.unit_actions`: the numbers SB3's ``predict`` gives
+    one observation, whatever the rows beside it). The agent's ``predict``
+    and the batched runner both run it.
+
+    Args:
+        policy: The agent.
+        n: Rows.
+    """
+
+    def __init__(self, policy: SB3Policy, n: int) -> None:
+        """Allocate; every row starts without an action."""
+        self.policy = policy
+        self.n = n
+        self.held = np.zeros(n, dtype=np.float32)  # the action held [N]
+        self.since = np.zeros(n, dtype=np.int64)  # steps it acted (0: none yet)
+        self.rate = None
+        if policy.rate is not None:  # each row's integrator, the agent's settings
+            self.rate = copy.copy(policy.rate)
+            self.rate.tension = np.full(n, policy.rate.low)
+
+    def start(self, rows: np.ndarray, tension: np.ndarray | None = None) -> None:
+        """Begin in ``rows`` (a new episode, or mid-episode from the tensions held [N]; NaN: none)."""
+        self.since[rows] = 0
+        if tension is None:
+            tension = np.full(np.size(rows), np.nan)
+        if self.rate is not None:
+            self.rate.reset(rows)
+            given = ~np.isnan(tension)
+            self.rate.tension[rows[given]] = np.clip(
+                tension[given], self.rate.low, self.rate.high
+            )
+
+    def act(
+        self, rows: np.ndarray, obs: np.ndarray, deterministic: bool = True
+    ) -> np.ndarray:
+        """The tensions ``(k,)`` [N] of rows ``rows`` for their observations ``obs`` ``(k, m)``."""
+        policy = self.policy
+        since = self.since[rows]
+        holds = (since > 0) & (since < policy.hold)
+        self.since[rows[holds]] += 1
+        deciding = rows[~holds]
+        if deciding.size:
+            seen = np.asarray(obs, dtype=np.float32)[~holds]
+            if self.rate is not None:
+                seen = self.rate.observe(seen, deciding)
+            if policy.normalization is not None:
+                seen = policy.normalization.normalize_obs(seen)
+            if deterministic:
+                unit = policy.unit_actions(seen)
+            else:
+                unit, _ = policy.model.predict(seen, deterministic=False)
+            if self.rate is not None:
+                action = self.rate.step(unit, deciding)
+            else:
+                action = rescale_action(unit, policy.action_low, policy.action_high)
+            self.held[deciding] = np.asarray(action)[:, 0].astype(np.float32)
+            self.since[deciding] = 1
+        return self.held[rows].astype(np.float64)
 
 
 def _deterministic_actor(policy: Any) -> Any:
@@ -303,6 +359,16 @@ def _plain_layers(extractor: Any, net: Any, head: Any) -> Any:
         return value
 
     return forward
+
+
+def trained_task(path: str | Path) -> str:
+    """The task a ``funnelgrasp train`` output (or a model in one) was trained on.
+
+    Raises:
+        FileNotFoundError: If the model or the run's configuration is missing.
+    """
+    _, config_path, _ = _run_files(Path(path))
+    return str(yaml.safe_load(config_path.read_text())["env_kwargs"]["task"])
 
 
 def _run_files(path: Path) -> tuple[Path, Path, Path]:

@@ -17,32 +17,29 @@ import math
 import numpy as np
 
 from funnelgrasp.controllers.grasp import GraspControllers
-from funnelgrasp.funnels.estimate import FEATURES, GraspEstimator
-from funnelgrasp.sim.closed_loop import Measurement
+from funnelgrasp.supervisors import rules
 from funnelgrasp.supervisors.policy import SwitchingPolicy
 from funnelgrasp.tasks import ObjectRanges
 
 __all__ = ["ApproachOnly", "EventSwitching", "TimedSwitching"]
 
-_FORCE, _CONFIRMED, _MANIPULATING = (
-    FEATURES.index(name) for name in ("force", "touch_confirmed", "manipulating")
-)
-
 
 class ApproachOnly(SwitchingPolicy):
     """Preshape, then close; nothing else."""
 
-    def _decide(
-        self, estimate: np.ndarray | None, measurement: Measurement
-    ) -> tuple[str, str] | None:
-        if self.active == "":
-            return "preshape", "start"
-        if self.active == "preshape" and self.time >= self.controllers.preshape_time:
-            return "close", "timetable"
-        return None
+    reads_estimate = False
+
+    def rule(self) -> rules.Rule:
+        """The timetable with no switch after the close."""
+        return rules.Rule(
+            "approach-only",
+            rules.timetable_decide,
+            np.array([self.controllers.preshape_time, math.inf, math.inf]),
+            self.choices(),
+        )
 
 
-class TimedSwitching(ApproachOnly):
+class TimedSwitching(SwitchingPolicy):
     """The grasp's controllers on a fixed timetable.
 
     Preshape from 0, close from ``preshape_time``, stabilize from
@@ -59,6 +56,8 @@ class TimedSwitching(ApproachOnly):
         manipulate_at: When manipulation starts [s]; if ``None``, 1.2 s after
             ``stabilize_at``.
     """
+
+    reads_estimate = False
 
     def __init__(
         self,
@@ -88,22 +87,19 @@ class TimedSwitching(ApproachOnly):
         self.stabilize_at = float(stabilize_at)
         self.manipulate_at = float(manipulate_at)
 
-    def _decide(
-        self, estimate: np.ndarray | None, measurement: Measurement
-    ) -> tuple[str, str] | None:
-        approach = super()._decide(estimate, measurement)  # preshape, then close
-        if approach is not None:
-            return approach
-        if self.active == "close" and self.time >= self.stabilize_at:
-            tip = self.controllers.model.fingertip_position(measurement.q)
-            self.touch_point = tip[0]
-            return "stabilize", "timetable"
-        if self.active == "stabilize" and self.time >= self.manipulate_at:
-            return "manipulate", "timetable"
-        return None
+    def rule(self) -> rules.Rule:
+        """The timetable."""
+        return rules.Rule(
+            "timetable",
+            rules.timetable_decide,
+            np.array(
+                [self.controllers.preshape_time, self.stabilize_at, self.manipulate_at]
+            ),
+            self.choices(),
+        )
 
 
-class EventSwitching(ApproachOnly):
+class EventSwitching(SwitchingPolicy):
     """The grasp's controllers switched on events, bumpless, never back.
 
     Preshape from 0, close from ``preshape_time``; at the first measured touch
@@ -136,31 +132,12 @@ class EventSwitching(ApproachOnly):
                 f"got {touch_threshold!r}"
             )
         self.touch_threshold = float(touch_threshold)
-        self.estimator = GraspEstimator(self.controllers.params)
 
-    def _estimate(self, obs: np.ndarray) -> np.ndarray:
-        if self.active == "":
-            self.estimator.reset()
-        estimator = None if self.controller is None else self.controller.estimator
-        return self.estimator.update(self.time, obs, estimator)
-
-    def _decide(
-        self, estimate: np.ndarray | None, measurement: Measurement
-    ) -> tuple[str, str] | None:
-        if estimate is None:  # a bug here, not the caller's
-            raise RuntimeError("the event rule reads the estimate")
-        approach = super()._decide(estimate, measurement)  # preshape, then close
-        if approach is not None:
-            return approach
-        if (
-            self.active in ("preshape", "close")
-            and estimate[_FORCE] > self.touch_threshold
-        ):
-            self.estimator.confirm_touch()
-            self.touch_point = self.estimator.touch_point
-            return "hold", "touch measured"
-        if self.active == "hold" and estimate[_CONFIRMED] > 0.5:
-            return "stabilize", "the task confirms the touch"
-        if self.active in ("hold", "stabilize") and estimate[_MANIPULATING] > 0.5:
-            return "manipulate", "the task asks for manipulation"
-        return None
+    def rule(self) -> rules.Rule:
+        """The events."""
+        return rules.Rule(
+            "events",
+            rules.event_decide,
+            np.array([self.controllers.preshape_time, self.touch_threshold]),
+            self.choices(),
+        )

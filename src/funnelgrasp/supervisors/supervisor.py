@@ -51,10 +51,11 @@ from funnelgrasp.funnels.estimate import (
     GraspEstimator,
     margin_vector,
 )
+from funnelgrasp.funnels.estimate_kernel import EstimateRows
 from funnelgrasp.funnels.evidence import Sensors
 from funnelgrasp.funnels.funnel import FunnelLike, evidence_kind
 from funnelgrasp.funnels.grasp import grasp_funnels
-from funnelgrasp.sim.closed_loop import Measurement
+from funnelgrasp.supervisors import rules
 from funnelgrasp.supervisors.policy import SwitchingPolicy
 
 __all__ = ["PROPOSED_MARGIN", "FunnelSupervisor", "Relation", "VerifyReport"]
@@ -271,11 +272,8 @@ class FunnelSupervisor(SwitchingPolicy):
         self.entry_band = float(entry_band)
         self.dwell = float(dwell)
         self.estimator = estimator or GraspEstimator(self.controllers.params)
-        self.estimate = np.zeros(len(FEATURES))
         self._shrunk: dict[tuple[int, int, float], tuple[Array, Array]] = {}
-        self._index = -1
-        self._candidate = -1
-        self._candidate_since = 0.0
+        self._rule: rules.Rule | None = None
 
     # -- composition -----------------------------------------------------------
     def verify(self, samples: int = 2000, seed: int = 0) -> VerifyReport:
@@ -350,9 +348,8 @@ class FunnelSupervisor(SwitchingPolicy):
             (1.0 + self.entry_band) * self._margins[source], self._margins[destination]
         )
 
-    def _margin_of(self, index: int, extra: float = 0.0) -> Array:
-        """The margin funnel ``index``'s domain is checked with while the active one runs."""
-        active = self._index
+    def _margin_of(self, index: int, active: int, extra: float = 0.0) -> Array:
+        """The margin funnel ``index``'s domain is checked with while ``active`` runs."""
         if active < 0:  # before the first controller: each funnel's own
             return (1.0 + extra) * self._margins[index]
         if index == active:
@@ -363,16 +360,18 @@ class FunnelSupervisor(SwitchingPolicy):
     @property
     def active_index(self) -> int:
         """Position of the running funnel in :attr:`funnels` (-1 before the episode starts)."""
-        return self._index
+        name = self.active
+        return -1 if name == "" else self._position(name)
 
     def contains(self, index: int, estimate: Array, extra: float = 0.0) -> bool:
         """Whether funnel ``index``'s domain contains ``estimate`` with its margin now.
 
         The running funnel's own domain is checked with its own margin;
         another's with the larger of ``(1 + extra)`` × the running one's and
-        its own (:meth:`_entry`'s rule).
+        its own (:meth:`_entry`'s rule). The readable statement of the test
+        the compiled rule makes (:func:`~.rules.funnel_decide`).
         """
-        low, high = self.shrunk_domain(index, self._index, extra)
+        low, high = self.shrunk_domain(index, self.active_index, extra)
         return bool(np.all((estimate >= low) & (estimate <= high)))
 
     def shrunk_domain(
@@ -381,18 +380,12 @@ class FunnelSupervisor(SwitchingPolicy):
         """Funnel ``index``'s domain shrunk by its margin while ``active`` runs ``(low, high)``.
 
         :meth:`contains`'s bounds (the margin is :meth:`_margin_of`'s for
-        that pair; ``active`` −1 before the first controller), remembered: they
-        depend on the pair and ``extra`` alone, and the rule asks for them at
-        every sample.
+        that pair; ``active`` −1 before the first controller), remembered.
         """
         key = (index, active, extra)
         bounds = self._shrunk.get(key)
         if bounds is None:
-            running, self._index = self._index, active
-            try:
-                margin = margin_vector(self._margin_of(index, extra))
-            finally:
-                self._index = running
+            margin = margin_vector(self._margin_of(index, active, extra))
             bounds = self._shrunk[key] = self.funnels[index].domain._shrunk(margin)
         return bounds
 
@@ -404,35 +397,41 @@ class FunnelSupervisor(SwitchingPolicy):
             f"name must be one of the funnels {[f.name for f in self.funnels]}, got {name!r}"
         )
 
-    def build(self, name: str, obs: Array) -> PIDController:
+    def choices(self) -> tuple[str, ...]:
+        """The funnels' names, in priority order."""
+        return tuple(f.name for f in self.funnels)
+
+    def estimator_settings(self) -> GraspEstimator:
+        """The supervisor's estimator."""
+        return self.estimator
+
+    def build_row(
+        self, name: str, obs: Array, estimator: GraspEstimator
+    ) -> PIDController:
         """A fresh controller for funnel ``name``, from the observation and the estimate.
 
         Raises:
             ValueError: If no funnel has that name.
         """
-        return self.funnels[self._position(name)].controller(obs, self.estimator)
+        return self.funnels[self._position(name)].controller(obs, estimator)
 
-    def switch(
-        self, name: str, reason: str, obs: Array, measurement: Measurement
-    ) -> None:
-        """Start funnel ``name`` (bumpless, :meth:`SwitchingPolicy.switch`).
-
-        At a handover into contact the estimator first confirms the touch, so
-        that the manipulation's travel is measured from where the contact began.
-        """
-        index = self._position(name)
-        if self._needs_contact(index) and not (
-            self._index >= 0 and self._needs_contact(self._index)
-        ):
-            self.estimator.confirm_touch()
-        super().switch(name, reason, obs, measurement)
-        self._index = index
+    def build(
+        self, name: str, obs: Array, touch_point: Array | None = None
+    ) -> PIDController:
+        """:meth:`build_row` with the supervisor's estimator (its touch point set, if given)."""
+        estimator = GraspEstimator(self.estimator.params)
+        estimator.__dict__.update(self.estimator.__dict__)
+        estimator.rows = EstimateRows(1)
+        if touch_point is not None:
+            estimator.rows.touch_point[0] = touch_point
+        return self.build_row(name, obs, estimator)
 
     def _needs_contact(self, index: int) -> bool:
         """Whether funnel ``index``'s domain holds only states in contact.
 
         A positive lower bound on the force, or a task past its approach (the
-        touch confirmed, the manipulation asked for).
+        touch confirmed, the manipulation asked for): the handover into such a
+        funnel confirms the touch (where the contact began).
         """
         bounds = self.funnels[index].domain.bounds
         low = bounds.get("force", (-math.inf, math.inf))[0]
@@ -441,75 +440,66 @@ class FunnelSupervisor(SwitchingPolicy):
         )
         return low > 0 or any(flag >= 1.0 for flag in flags)
 
-    def _estimate(self, obs: Array) -> Array:
-        if self.active == "":
-            self.estimator.reset()
-            self._index = -1
-            self._candidate = -1
-        estimator = None if self.controller is None else self.controller.estimator
-        self.estimate = self.estimator.update(self.time, obs, estimator)
-        return self.estimate
+    def rule(self) -> rules.Rule:
+        """The funnels' rule (:func:`~.rules.funnel_decide`) with this chain's tables."""
+        if self._rule is None:
+            count = len(self.funnels)
+            shrunk = []
+            for extra in (0.0, self.entry_band):
+                pairs = [
+                    [self.shrunk_domain(k, a, extra) for k in range(count)]
+                    for a in range(-1, count)
+                ]
+                shrunk += [
+                    np.array([[low for low, _ in row] for row in pairs]),
+                    np.array([[high for _, high in row] for row in pairs]),
+                ]
+            margins = np.array(
+                [
+                    [margin_vector(self._margin_of(k, a)) for k in range(count)]
+                    for a in range(-1, count)
+                ]
+            )
+            self._rule = rules.Rule(
+                "funnels",
+                rules.funnel_decide,
+                rules.pack_funnel_params(
+                    tuple(shrunk),
+                    margins,
+                    self._scale,
+                    [self._needs_contact(k) for k in range(count)],
+                    self.entry_band,
+                    self.dwell,
+                ),
+                self.choices(),
+            )
+        return self._rule
 
-    def _decide(
-        self, estimate: Array | None, measurement: Measurement
-    ) -> tuple[str, str] | None:
-        if estimate is None:  # a bug here, not the caller's
-            raise RuntimeError("the funnels' rule reads the estimate")
-        containing = [k for k in range(len(self.funnels)) if self.contains(k, estimate)]
-        if self._index < 0:  # the episode starts
-            if containing:
-                name = self.funnels[containing[-1]].name
-                return name, "start: its domain contains the estimate"
-            return self._nearest_choice(estimate)
-        if self._index not in containing:
-            self._candidate = -1
-            why = f"left {self.active}'s domain ({self._left(self._index, estimate)})"
-            below = [k for k in containing if k < self._index]
-            if below:  # fall back down the chain
-                return self.funnels[below[-1]].name, why
-            # nothing below holds: the active funnel cannot run on outside its
-            # domain, so a higher one whose domain holds the estimate takes over
-            # at once (the entry band and the dwell are for switches by choice)
-            above = [k for k in containing if k > self._index]
-            if above:
-                name = self.funnels[above[-1]].name
-                return name, f"{why}; none below holds, {name}'s does"
-            return self._nearest_choice(estimate)
-        # the active funnel still applies: a higher one must earn the switch
-        higher = [
-            k
-            for k in containing
-            if k > self._index and self.contains(k, estimate, self.entry_band)
-        ]
-        if not higher:
-            self._candidate = -1
-            return None
-        top = higher[-1]
-        if top != self._candidate:
-            self._candidate, self._candidate_since = top, self.time
-        if self.time - self._candidate_since + 1e-12 < self.dwell:
-            return None
-        self._candidate = -1
-        return self.funnels[top].name, "its domain contains the estimate"
-
-    def _nearest_choice(self, estimate: Array) -> tuple[str, str] | None:
-        """Rule 5: no domain holds the estimate; the nearest runs (the active one if close)."""
-        nearest = self.nearest(estimate)
-        if nearest == self._index or (
-            self._index >= 0
-            and self.violation(self._index, estimate)
-            <= self.violation(nearest, estimate) + 1.0 + self.entry_band
-        ):  # hysteresis here too: the active one stays unless clearly farther
-            return None
-        name = self.funnels[nearest].name
-        return name, f"no domain contains the estimate; the nearest is {name}'s"
+    def reason_text(
+        self, reason: int, detail: int, source: str, destination: str, estimate: Array
+    ) -> str:
+        """The funnels' reasons in words (rules 1–5 of the module)."""
+        if reason == rules.REASON_START_CONTAINS:
+            return "start: its domain contains the estimate"
+        if reason == rules.REASON_NEAREST:
+            return f"no domain contains the estimate; the nearest is {destination}'s"
+        if reason == rules.REASON_HIGHER:
+            return "its domain contains the estimate"
+        feature = FEATURES[detail]
+        why = (
+            f"left {source}'s domain ({feature} = {estimate[detail]:.3g} "
+            f"{FEATURE_UNITS[feature]})"
+        )
+        if reason == rules.REASON_LEFT_ABOVE:
+            return f"{why}; none below holds, {destination}'s does"
+        return why
 
     def violation(self, index: int, estimate: Array) -> float:
         """How far ``estimate`` lies outside funnel ``index``'s domain: its worst bound, in margins.
 
         Infinite where it violates a bound on a feature without a margin.
         """
-        margin = self._margin_of(index)
+        margin = self._margin_of(index, self.active_index)
         slack = self.funnels[index].domain.slack(estimate, margin)
         # a bound without margin is a condition, not a distance (the task asking
         # for manipulation): a funnel that violates one is never near
@@ -518,16 +508,10 @@ class FunnelSupervisor(SwitchingPolicy):
         return float(np.max(-slack / self._scale))
 
     def nearest(self, estimate: Array) -> int:
-        """The funnel whose domain is nearest ``estimate`` (least :meth:`_violation`)."""
+        """The funnel whose domain is nearest ``estimate`` (least :meth:`violation`)."""
         return int(
             np.argmin([self.violation(k, estimate) for k in range(len(self.funnels))])
         )
-
-    def _left(self, index: int, estimate: Array) -> str:
-        """Which feature put the estimate outside funnel ``index``'s domain."""
-        slack = self.funnels[index].domain.slack(estimate, self._margin_of(index))
-        j = int(np.argmin(slack))
-        return f"{FEATURES[j]} = {estimate[j]:.3g} {FEATURE_UNITS[FEATURES[j]]}"
 
     def evidence(self) -> dict[str, Any]:
         """The funnels' boxes, margins and evidence, for the records."""
