@@ -37,6 +37,25 @@ def test_a_bar_shows_a_rate_and_the_time_left_on_a_terminal(monkeypatch) -> None
     assert "<" in text  # elapsed<left
 
 
+def test_a_terminal_that_reports_no_size_still_shows_the_bar(monkeypatch) -> None:
+    """A pty without a size reports 0 x 0: tqdm would read -1 rows and show nothing."""
+    import os
+
+    class _Sizeless(_Terminal):
+        def fileno(self) -> int:
+            return 2
+
+    terminal = _Sizeless()
+    monkeypatch.setattr("sys.stderr", terminal)
+    monkeypatch.delenv(progress.ENV_VAR, raising=False)
+    monkeypatch.setattr(os, "get_terminal_size", lambda *a: os.terminal_size((0, 0)))
+    monkeypatch.delenv("COLUMNS", raising=False)
+    monkeypatch.delenv("LINES", raising=False)
+    with progress.bar(3, "compare", "episode") as shown:
+        shown.update(3)
+    assert "3/3" in terminal.getvalue()
+
+
 def test_no_bar_when_stderr_is_not_a_terminal(monkeypatch) -> None:
     screen = io.StringIO()
     monkeypatch.setattr("sys.stderr", screen)

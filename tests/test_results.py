@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -140,6 +142,28 @@ def _lines(path: Path) -> int:
     return len(path.read_text().splitlines()) if path.exists() else 0
 
 
+@contextlib.contextmanager
+def _interruptible(argv: list[str]) -> Iterator[subprocess.Popen]:
+    """The command in a session of its own, Ctrl-C as a terminal's; ended if the test fails.
+
+    SIGINT goes to its whole group, as a terminal's Ctrl-C does. The child gets
+    the default handler back: started from a shell that ignores SIGINT (the
+    suite as a background job), it would inherit SIG_IGN, and Python keeps it.
+    """
+    run = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
+    try:
+        yield run
+    finally:
+        if run.poll() is None:  # a failed test leaves no command and no workers
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(run.pid, signal.SIGKILL)
+            run.wait(timeout=30)
+
+
 def test_ctrl_c_on_the_command_is_one_line_exit_130_and_keeps_the_episodes(tmp_path):
     out = tmp_path / "run"
     # many episodes: batched, forty would all end before the signal could come
@@ -147,14 +171,10 @@ def test_ctrl_c_on_the_command_is_one_line_exit_130_and_keeps_the_episodes(tmp_p
         sys.executable, "-m", "funnelgrasp.cli", "evaluate", "--task", "approach",
         "--episodes", "4000", "--out", str(out), "--no-progress",
     ]  # fmt: skip
-    # a session of its own: SIGINT goes to its whole group, as a terminal's Ctrl-C
-    run = subprocess.Popen(
-        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        start_new_session=True,
-    )  # fmt: skip
-    _until(lambda: _lines(out / EPISODES_FILE) >= 1 + 2)
-    os.killpg(run.pid, signal.SIGINT)
-    _stdout, stderr = run.communicate(timeout=120)
+    with _interruptible(argv) as run:
+        _until(lambda: _lines(out / EPISODES_FILE) >= 1 + 2)
+        os.killpg(run.pid, signal.SIGINT)
+        _stdout, stderr = run.communicate(timeout=120)
     assert run.returncode == 130, stderr
     kept = _lines(out / EPISODES_FILE) - 1
     assert stderr.strip().count("\n") == 0, stderr  # one line, no traceback
@@ -177,14 +197,11 @@ def test_ctrl_c_on_a_comparison_stops_its_workers_and_resume_finishes_it(tmp_pat
         "--episodes", "200", "--conditions", "default", "--jobs", "2",
         "--out", str(out), "--no-progress",
     ]  # fmt: skip
-    run = subprocess.Popen(
-        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        start_new_session=True,
-    )  # fmt: skip
     logs = lambda: list(out.glob(f"default/*/{EPISODES_FILE}"))  # noqa: E731
-    _until(lambda: sum(_lines(p) - 1 for p in logs()) >= 2)
-    os.killpg(run.pid, signal.SIGINT)
-    _, stderr = run.communicate(timeout=120)
+    with _interruptible(argv) as run:
+        _until(lambda: sum(_lines(p) - 1 for p in logs()) >= 2)
+        os.killpg(run.pid, signal.SIGINT)
+        _, stderr = run.communicate(timeout=120)
     assert run.returncode == 130, stderr
     assert stderr.strip().count("\n") == 0, stderr
     assert "episodes kept" in stderr
@@ -200,3 +217,17 @@ def test_ctrl_c_on_a_comparison_stops_its_workers_and_resume_finishes_it(tmp_pat
         assert report["resumed_episodes"] == count
         assert [e["seed"] for e in report["per_episode"]] == list(range(200))
     assert json.loads((out / "compare.json").read_text())["table"]["default"]
+
+
+def test_a_result_file_gets_the_mode_the_umask_gives(tmp_path):
+    """Not the temporary file's private 0600: a results folder shared with a
+    group stays readable to it."""
+    mask = os.umask(0o002)
+    try:
+        written = write_json(tmp_path / "report.json", {"a": 1})
+        with replacing(tmp_path / "figure.png") as temporary:
+            temporary.write_bytes(b"png")
+    finally:
+        os.umask(mask)
+    for path in (written, tmp_path / "figure.png"):
+        assert path.stat().st_mode & 0o777 == 0o664, path

@@ -102,7 +102,7 @@ def add_config_options(
         if choices is not None:
             keywords["choices"] = choices
         if keywords.get("nargs") == "+":
-            default = list(default)
+            default = None if default is None else list(default)
         elif keywords.get("type") in (_numbers, _pair) and default is not None:
             # as the command line writes it (argparse parses a string default);
             # repr-exact, so the parsed default is the field's to the last bit

@@ -50,6 +50,9 @@ def bar(
     """
     from tqdm import tqdm
 
+    # a terminal that reports no size (a pty without one) gets 80 columns and 24
+    # rows (shutil's fallback): tqdm reads 0 x 0 as -1 rows and shows nothing
+    size = shutil.get_terminal_size()
     return tqdm(
         total=total,
         initial=initial,
@@ -57,8 +60,8 @@ def bar(
         unit=unit,
         disable=not (show and enabled()),
         file=sys.stderr,
-        # a terminal that reports no width (a pty without a size) gets 80 columns
-        ncols=shutil.get_terminal_size().columns,
+        ncols=size.columns,
+        nrows=size.lines,
         smoothing=0.1,
     )
 

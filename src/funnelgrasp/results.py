@@ -122,6 +122,24 @@ def provenance() -> dict[str, Any]:
     }
 
 
+def _created_mode() -> int:
+    """The mode a new file gets from ``open``: ``0o666`` less the process's umask.
+
+    ``mkstemp`` makes its file ``0o600`` (private), which the rename would
+    keep: a results folder shared with a group would be unreadable to it.
+    """
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def _temporary(path: Path, prefix: str, suffix: str) -> tuple[int, str]:
+    """A temporary file beside ``path`` with the mode ``open`` would give ``path``."""
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=prefix, suffix=suffix)
+    os.chmod(temporary, _created_mode())
+    return handle, temporary
+
+
 @contextlib.contextmanager
 def replacing(path: str | Path) -> Iterator[Path]:
     """A temporary path beside ``path`` that replaces it when the block ends well.
@@ -132,9 +150,7 @@ def replacing(path: str | Path) -> Iterator[Path]:
     as it was.
     """
     path = Path(path)
-    handle, temporary = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix
-    )
+    handle, temporary = _temporary(path, f".{path.stem}.", path.suffix)
     os.close(handle)
     try:
         yield Path(temporary)
@@ -152,9 +168,7 @@ def write_text(path: str | Path, text: str) -> Path:
         The path written.
     """
     path = Path(path)
-    handle, temporary = tempfile.mkstemp(
-        dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"
-    )
+    handle, temporary = _temporary(path, f".{path.name}.", ".tmp")
     try:
         with os.fdopen(handle, "w", encoding="utf-8") as file:
             file.write(text)

@@ -59,6 +59,7 @@ __all__ = [
     "object_material",
     "place_touching",
     "pose_pressing",
+    "task_phases",
 ]
 
 #: Task names, in the order of a grasp ("free" is the finger alone).
@@ -72,6 +73,22 @@ TASK_IDS = {task: f"UnderactuatedFinger{task.capitalize()}-v0" for task in TASKS
 PHASES = ("approach", "stabilize", "manipulate")
 #: The phase each single-phase task runs (``None``: no phase).
 TASK_PHASE = {"free": None, "approach": 0, "stabilize": 1, "manipulate": 2, "full": 0}
+
+
+def task_phases(task: str) -> tuple[str, ...]:
+    """The phases an episode of ``task`` can pass through, in order.
+
+    Raises:
+        ValueError: For an unknown task.
+    """
+    if task not in TASK_PHASE:
+        raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+    first = TASK_PHASE[task]
+    if first is None:
+        return ()
+    return PHASES if task == "full" else (PHASES[first],)
+
+
 #: The slide of a movable object: the fingertip pushes it along -x (the palm's
 #: length), and its spring pulls it back.
 SLIDE_DIRECTION = (-1.0, 0.0)

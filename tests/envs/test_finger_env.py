@@ -195,7 +195,7 @@ def test_out_of_range_actions_are_clipped():
 @pytest.mark.parametrize(
     ("kwargs", "error", "match"),
     [
-        ({"colour": "red"}, TypeError, "unrecognized keyword: colour"),
+        ({"colour": "red"}, TypeError, "unexpected keyword argument 'colour'"),
         ({"task": "juggle"}, ValueError, "task must be one of"),
         ({"action_mode": "motor"}, ValueError, "action_mode must be one of"),
         (
@@ -492,3 +492,17 @@ def test_an_action_steps_alike_whatever_holds_it(convert):
         assert got[1:4] == want[1:4]
         np.testing.assert_array_equal(got[4]["q"], want[4]["q"])
         np.testing.assert_array_equal(got[4]["action"], want[4]["action"])
+
+
+def test_an_unknown_keyword_is_refused_in_pythons_own_words():
+    """TorchRL's ``GymEnv`` passes ``frameskip`` and retries without it only when
+    the error says ``unexpected keyword argument 'frameskip'`` (Python's words)."""
+    from funnelgrasp.plant import FingerParams
+
+    with pytest.raises(TypeError) as refused:
+        gym.make("UnderactuatedFinger-v0", frameskip=4)
+    assert "__init__() got an unexpected keyword argument 'frameskip'" in str(
+        refused.value
+    )
+    with pytest.raises(TypeError, match="unexpected keyword argument 'frameskip'"):
+        FingerParams.from_dict({"frameskip": 4})

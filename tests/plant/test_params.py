@@ -107,5 +107,5 @@ def test_dict_and_json_round_trip():
 
 
 def test_from_dict_rejects_unknown_keys():
-    with pytest.raises(TypeError, match="unrecognized keyword: r_a"):
+    with pytest.raises(TypeError, match="unexpected keyword argument 'r_a'"):
         FingerParams.from_dict({"r_a": 0.02})

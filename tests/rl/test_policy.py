@@ -239,3 +239,13 @@ def test_the_agents_rows_act_as_sb3s_predict_of_one_observation(agent) -> None:
         [policy.model.predict(row, deterministic=True)[0] for row in rows]
     )
     np.testing.assert_array_equal(policy.unit_actions(rows), one_by_one)
+
+
+def test_an_evaluation_of_an_agent_takes_its_task_from_the_model() -> None:
+    """``evaluate --controller ppo --model M`` without ``--task``: the agent's own task."""
+    from funnelgrasp.experiments.evaluate import EvaluateConfig
+
+    approach = str(POLICIES / "ppo-approach" / "best_model.zip")
+    assert EvaluateConfig(controller="ppo", model=approach).task == "approach"
+    assert EvaluateConfig(controller="ppo", model=approach, task="full").task == "full"
+    assert EvaluateConfig().task == "full"

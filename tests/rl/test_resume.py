@@ -97,7 +97,9 @@ def _progress_steps(out) -> list[float]:
         return [float(row["time/total_timesteps"]) for row in csv.DictReader(file)]
 
 
-def test_ctrl_c_keeps_a_loadable_agent_and_resume_goes_on_from_it(tmp_path) -> None:
+def test_ctrl_c_keeps_a_loadable_agent_and_resume_goes_on_from_it(
+    tmp_path, sigint_default
+) -> None:
     out = tmp_path / "run"
     with pytest.raises(Interrupted, match="--resume") as stopped:
         train(_ppo(), out, callbacks=ctrl_c_at(1500))

@@ -341,8 +341,11 @@ class FingerEnvConfig:
         names = [f.name for f in dataclasses.fields(cls)]
         for key in kwargs:
             if key not in names:
+                # Python's own wording, which tools match on (TorchRL's GymEnv
+                # retries without an argument the env does not take)
                 raise TypeError(
-                    f"unrecognized keyword: {key}; expected some of {names}"
+                    f"UnderactuatedFingerEnv.__init__() got an unexpected keyword "
+                    f"argument {key!r}; expected some of {names}"
                 )
         return cls(**kwargs)
 

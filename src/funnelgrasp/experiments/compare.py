@@ -32,6 +32,7 @@ from typing import Any
 
 from funnelgrasp.backends import Backend, LocalBackend, Work, chunks
 from funnelgrasp.checks import check_seed
+from funnelgrasp.envs.pushes import PushConfig
 from funnelgrasp.experiments.evaluate import (
     EPISODES_FILE,
     METRICS,
@@ -51,6 +52,7 @@ from funnelgrasp.experiments.evaluate import (
 from funnelgrasp.options import option
 from funnelgrasp.progress import bar
 from funnelgrasp.results import Interrupted, prepare_output, write_json, write_text
+from funnelgrasp.tasks import task_phases
 
 __all__ = [
     "CONDITIONS",
@@ -88,7 +90,8 @@ class CompareConfig:
         models: Controller with a model (``ppo``, ``sac``, ``supervisor-learned``)
             → its ``funnelgrasp
             train`` output folder.
-        conditions: Names from :data:`CONDITIONS`.
+        conditions: Names from :data:`CONDITIONS`; ``None``: every one the
+            task has (no pushes for ``approach``: they come in later phases).
         jobs: Episodes run at once (processes of the local backend).
     """
 
@@ -104,10 +107,11 @@ class CompareConfig:
         default_factory=dict,
         command_line=False,
     )
-    conditions: tuple[str, ...] = option(
-        tuple(CONDITIONS),
+    conditions: tuple[str, ...] | None = option(
+        None,
         help="default, noise10 (ten times the noise), pushes, outside (objects "
-        "outside the training ranges)",
+        "outside the training ranges); every one the task has if omitted (the "
+        "pushes come in the stabilize and manipulate phases: not in approach)",
         choices=tuple(CONDITIONS),
     )
     jobs: int = option(2, help="episodes run at once (processes; --backend local only)")
@@ -122,11 +126,22 @@ class CompareConfig:
         for name in self.models:
             if name not in NEEDS_MODEL:
                 raise ValueError(f"models keys must be in {NEEDS_MODEL}, got {name!r}")
+        pushed = set(PushConfig().phases) & set(task_phases(self.task))
+        if self.conditions is None:  # the conditions the task has
+            self.conditions = tuple(
+                name for name in CONDITIONS if name != "pushes" or pushed
+            )
         for name in self.conditions:
             if name not in CONDITIONS:
                 raise ValueError(
                     f"conditions must be in {tuple(CONDITIONS)}, got {name!r}"
                 )
+        if "pushes" in self.conditions and not pushed:
+            raise ValueError(
+                f"conditions must not hold 'pushes' for task {self.task!r}: the "
+                f"pushes come in the phases {PushConfig().phases}, which it does "
+                f"not have (its phases: {task_phases(self.task)})"
+            )
         if self.jobs < 1:
             raise ValueError(f"jobs must be at least 1, got {self.jobs!r}")
         self.conditions = tuple(self.conditions)

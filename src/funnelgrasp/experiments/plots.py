@@ -12,6 +12,8 @@ from funnelgrasp.results import replacing
 from funnelgrasp.sim.result import SimulationResult
 
 __all__ = [
+    "compare_metrics",
+    "learning_curve_figure",
     "plot_compare",
     "plot_grasp",
     "plot_learning_curves",
@@ -232,13 +234,15 @@ def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from funnelgrasp.experiments.evaluate import METRIC_DISPLAY, METRICS
+    from funnelgrasp.experiments.evaluate import METRIC_DISPLAY
 
     table = result["table"]
     conditions = list(table)
     controllers = list(next(iter(table.values())))
+    reference = conditions[0]
+    metrics = compare_metrics(table, reference)
     fig = plt.figure(figsize=(12, 6.5), constrained_layout=True)
-    grid = fig.add_gridspec(2, len(METRICS))
+    grid = fig.add_gridspec(2, max(1, len(metrics)))
     top = fig.add_subplot(grid[0, :])
     width = 0.8 / len(controllers)
     for j, controller in enumerate(controllers):
@@ -257,8 +261,7 @@ def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
     top.set_ylim(0, 120)  # the legend sits above the 100 % line
     top.set_yticks(range(0, 101, 20))
     top.legend(ncol=len(controllers), fontsize="small", loc="upper center")
-    reference = conditions[0]
-    for k, metric in enumerate(METRICS):
+    for k, metric in enumerate(metrics):
         axis = fig.add_subplot(grid[1, k])
         unit, scale = METRIC_DISPLAY[metric]
         for j, controller in enumerate(controllers):
@@ -282,6 +285,62 @@ def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
     return _finish(fig, [top], path, title)
 
 
+def compare_metrics(table: Mapping[str, Any], condition: str) -> list[str]:
+    """The metrics some controller has under ``condition`` (a task without one shows no panel)."""
+    from funnelgrasp.experiments.evaluate import METRICS
+
+    rows = table[condition].values()
+    return [
+        m for m in METRICS if any(r["metrics"][m]["mean"] is not None for r in rows)
+    ]
+
+
+def learning_curve_figure(result: Mapping[str, Any]) -> tuple[Any, Any]:
+    """The learning curves' figure and axes ``(2, agents)``: a column per agent, its own x-range.
+
+    A short run beside a long one is not squeezed against the long one's steps.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves = result["learning_curves"]
+    fig, axes = plt.subplots(
+        2,
+        max(1, len(curves)),
+        sharex="col",
+        sharey="row",
+        figsize=(4.5 * max(1, len(curves)), 6),
+        constrained_layout=True,
+        squeeze=False,
+    )
+    table = result["table"]
+    condition = "default" if "default" in table else next(iter(table))
+    supervisor = table[condition]["supervisor"]["success_rate"]
+    for j, (name, curve) in enumerate(curves.items()):
+        steps = np.asarray(curve["eval_timesteps"], dtype=float)
+        top, bottom = axes[0, j], axes[1, j]
+        top.plot(steps, 100 * np.asarray(curve["success_rate"]), "o-", ms=3,
+                 color=f"C{j + 1}", label=name)  # fmt: skip
+        bottom.plot(steps, curve["mean_return"], "o-", ms=3, color=f"C{j + 1}")
+        top.axhline(
+            100 * supervisor,
+            color="C0",
+            ls="--",
+            label=f"funnel supervisor, {condition} (no training)",
+        )
+        top.set_title(
+            f"{name} ({curve['seconds']:.0f} s of training)", fontsize="small"
+        )
+        top.set_ylim(-2, 102)
+        top.legend(fontsize="x-small")
+        bottom.set_xlabel("training steps (all environments)")
+    axes[0, 0].set_ylabel("evaluation success [%]")
+    axes[1, 0].set_ylabel("mean evaluation return")
+    return fig, axes
+
+
 def plot_learning_curves(result: Mapping[str, Any], path: str | Path) -> Path:
     """The agents' evaluation success and return during training, the supervisor beside.
 
@@ -290,37 +349,6 @@ def plot_learning_curves(result: Mapping[str, Any], path: str | Path) -> Path:
             (its ``learning_curves`` and the supervisor's default-condition row).
         path: The PNG.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(7, 6), constrained_layout=True)
-    for j, (name, curve) in enumerate(result["learning_curves"].items()):
-        steps = np.asarray(curve["eval_timesteps"], dtype=float)
-        label = f"{name} ({curve['seconds']:.0f} s of training)"
-        axes[0].plot(
-            steps,
-            100 * np.asarray(curve["success_rate"]),
-            "o-",
-            ms=3,
-            color=f"C{j + 1}",
-            label=label,
-        )
-        axes[1].plot(steps, curve["mean_return"], "o-", ms=3, color=f"C{j + 1}")
-    table = result["table"]
-    condition = "default" if "default" in table else next(iter(table))
-    supervisor = table[condition]["supervisor"]["success_rate"]
-    axes[0].axhline(
-        100 * supervisor,
-        color="C0",
-        ls="--",
-        label=f"funnel supervisor, {condition} (no training)",
-    )
-    axes[0].set_ylabel("evaluation success [%]")
-    axes[0].set_ylim(-2, 102)
-    axes[0].legend(fontsize="small")
-    axes[1].set_ylabel("mean evaluation return")
-    axes[1].set_xlabel("training steps (all environments)")
-    title = f"{result['config']['task']} task: learning curves"
-    return _finish(fig, axes, path, title)
+    fig, axes = learning_curve_figure(result)
+    fig.suptitle(f"{result['config']['task']} task: learning curves")
+    return _finish(fig, axes[0], path, "")

@@ -148,7 +148,11 @@ class FingerParams:
         """
         unknown = set(data) - set(_FIELD_RULES)
         if unknown:
-            raise TypeError(f"unrecognized keyword: {sorted(unknown)[0]}")
+            # Python's own wording, as FingerParams(**data) would say it
+            raise TypeError(
+                "FingerParams.__init__() got an unexpected keyword argument "
+                f"{sorted(unknown)[0]!r}; expected some of {sorted(_FIELD_RULES)}"
+            )
         return cls(**data)
 
     def to_json(self) -> str:
