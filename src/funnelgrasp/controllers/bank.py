@@ -54,13 +54,38 @@ class ControllerBank:
             n, pack_plant_params(params)[None, :], kernel.pack_model(params)
         )
         self.objects: list[PIDController | None] = [None] * n
+        #: each row's law, as an index into :attr:`laws` (-1: none)
+        self.law_index = np.full(n, -1, dtype=np.int64)
+        self.laws: list[kernel.Law] = []  # the laws the rows have run
         self._external: dict[Any, Any] = {}  # an agent's own rows, by the agent
 
     def forget(self, rows: npt.ArrayLike) -> None:
         """Rows ``rows`` run nothing: nothing carries over into their next start."""
-        for i in np.asarray(rows, dtype=np.intp).tolist():
+        rows = np.asarray(rows, dtype=np.intp)
+        self.law_index[rows] = -1
+        for i in rows.tolist():
             self.rows.law[i] = ""
             self.objects[i] = None
+
+    def _law_of(self, law: kernel.Law) -> int:
+        for k, known in enumerate(self.laws):
+            if known is law:
+                return k
+        self.laws.append(law)
+        return len(self.laws) - 1
+
+    def running(self, rows: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+        """Which of ``rows`` run a controller."""
+        return self.law_index[np.asarray(rows, dtype=np.intp)] >= 0
+
+    def _groups(self, rows: npt.NDArray[np.intp]) -> list[tuple[kernel.Law, Any]]:
+        """Rows' positions grouped by their law: ``[(law, positions)]``."""
+        index = self.law_index[rows]
+        return [
+            (self.laws[k], np.flatnonzero(index == k))
+            for k in range(len(self.laws))
+            if (index == k).any()
+        ]
 
     def begin(
         self,
@@ -96,6 +121,7 @@ class ControllerBank:
             c.settings[i] = built[j].settings()
             c.law[i] = built[j].law.name
             self.objects[i] = built[j]
+            self.law_index[i] = self._law_of(built[j].law)
         kernel.begin_rows(
             rows, t, q, force, previous, c.settings, c.estimate, c.last_q,
             c.last_t, c.torque, c.contact_torque, c.force, c.integrator, c.model,
@@ -153,7 +179,7 @@ class ControllerBank:
             force: Their measured forces ``(k,)`` [N].
         """
         c = self.rows
-        if any(self.objects[i] is None for i in rows.tolist()):  # -O too
+        if not self.running(rows).all():  # not an assert: -O too
             raise RuntimeError("a row runs no controller: begin it first")
         q = np.ascontiguousarray(q, dtype=np.float64)
         force = np.ascontiguousarray(force, dtype=np.float64)
@@ -166,7 +192,7 @@ class ControllerBank:
         outputs = np.empty((rows.size, 4))
         action = np.zeros((rows.size, 2))
         designed = np.ones(rows.size, dtype=bool)
-        for law, members in by_law([self.objects[i] for i in rows.tolist()]).items():
+        for law, members in self._groups(rows):
             if law.external:
                 designed[members] = False
                 action[members, 0] = self._external_act(rows[members], obs[members])

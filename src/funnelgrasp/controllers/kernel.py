@@ -532,7 +532,7 @@ def begin_rows(
 
 
 # -- laws: what a controller adds to the shared passes -------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Law:
     """A control law: its feedback and its start over one row (see the module's signatures).
 

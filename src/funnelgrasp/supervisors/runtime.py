@@ -161,9 +161,7 @@ class PolicyRows:
 
     def _estimate(self, rows: npt.NDArray[np.intp], t: Array, obs: Array) -> None:
         velocity = self.bank.rows.estimate[rows, 2:4].copy()
-        for j, i in enumerate(rows.tolist()):
-            if self.bank.objects[i] is None:  # no controller runs yet: speed 0
-                velocity[j] = np.nan
+        velocity[~self.bank.running(rows)] = np.nan  # no controller yet: speed 0
         e = self.estimates
         estimate_rows(
             rows, t, obs, observation_columns(obs.shape[1]), velocity, e.last_t,
