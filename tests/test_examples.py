@@ -37,4 +37,4 @@ def test_example_runs(script, tmp_path):
 
 
 def test_some_example_verifies():
-    assert [p.stem for p in VERIFYING] == ["custom_funnels"]
+    assert [p.stem for p in VERIFYING] == ["custom_controller", "custom_funnels"]

@@ -187,7 +187,13 @@ def _evaluate(args: argparse.Namespace) -> int:
         run_evaluate,
     )
 
-    config = config_from_args(EvaluateConfig, args)
+    values = {}
+    if args.policy is not None:
+        from funnelgrasp.runner.loading import split_named
+
+        name, spec = split_named(args.policy)
+        values = {"controller": "policy", "name": name, "policy": spec}
+    config = config_from_args(EvaluateConfig, args, **values)
     with _backend(args) as backend:
         report = run_evaluate(
             config,
@@ -214,13 +220,23 @@ def _compare(args: argparse.Namespace) -> int:
         _written(Path(args.out))
         return 0
 
+    from funnelgrasp.runner.loading import split_named
+
     given = (
-        ("ppo", args.ppo),
-        ("sac", args.sac),
-        ("supervisor-learned", args.supervisor_learned),
+        ("ppo", args.ppo or []),
+        ("sac", args.sac or []),
+        (
+            "supervisor-learned",
+            [args.supervisor_learned] if args.supervisor_learned else [],
+        ),
     )
-    models = {name: path for name, path in given if path}
-    config = config_from_args(CompareConfig, args, models=models)
+    models = {
+        name: paths[0] if len(paths) == 1 else list(paths)
+        for name, paths in given
+        if paths
+    }
+    policies = dict(split_named(text) for text in args.policy)
+    config = config_from_args(CompareConfig, args, models=models, policies=policies)
     with _backend(args, config.jobs) as backend:
         result = run_compare(
             config,
@@ -528,6 +544,15 @@ def _extra_options(name: str, parser: argparse.ArgumentParser) -> None:
             "`ray start` runs on this machine) or ray://HOST:10001; a Ray "
             "started here if omitted",
         )
+    if name == "evaluate":
+        parser.add_argument(
+            "--policy",
+            default=None,
+            metavar="NAME=module:attribute",
+            help="evaluate a policy of your own under NAME (instead of --controller): "
+            "anything with SB3's predict, or a factory called with the env's "
+            "configuration (runner.loading.PolicySettings)",
+        )
     if name == "fig2":
         parser.add_argument(
             "--sweep",
@@ -549,9 +574,21 @@ def _extra_options(name: str, parser: argparse.ArgumentParser) -> None:
         for algo in ("ppo", "sac"):
             parser.add_argument(
                 f"--{algo}",
+                nargs="+",
                 default=None,
-                help=f"a {algo.upper()} model, e.g. policies/{algo}-full/best_model.zip",
+                metavar="MODEL",
+                help=f"a {algo.upper()} model, e.g. policies/{algo}-full/best_model.zip; "
+                "several: a row each, named by its model",
             )
+        parser.add_argument(
+            "--policy",
+            action="append",
+            default=[],
+            metavar="NAME=module:attribute",
+            help="a policy of your own, a row named NAME: anything with SB3's "
+            "predict, or a factory called with the cell's env configuration "
+            "(runner.loading.PolicySettings); several: one --policy each",
+        )
         parser.add_argument(
             "--render",
             action="store_true",

@@ -612,7 +612,7 @@ def register_law(
     """
     if not isinstance(name, str) or not name:
         raise ValueError(f"name must be a non-empty string, got {name!r}")
-    if name in LAWS and not replace:
+    if name in LAWS and not (replace or _same_code(LAWS[name].feedback, feedback)):
         raise ValueError(f"a law named {name!r} is registered already (replace=True)")
     for what, function in (("feedback", feedback), ("start", start)):
         if not callable(function):
@@ -632,6 +632,18 @@ def register_law(
     law = Law(name, feedback, start, gains, memory, compiled[0], external)
     LAWS[name] = law
     return law
+
+
+def _same_code(a: Any, b: Any) -> bool:
+    """Whether two functions are one definition (a module loaded twice: a script and its import)."""
+    code_a = getattr(getattr(a, "py_func", a), "__code__", None)
+    code_b = getattr(getattr(b, "py_func", b), "__code__", None)
+    return (
+        code_a is not None
+        and code_b is not None
+        and (code_a.co_filename, code_a.co_firstlineno, code_a.co_name)
+        == (code_b.co_filename, code_b.co_firstlineno, code_b.co_name)
+    )
 
 
 def law_rows(law: Law, rows: Any, t: Any, q: Any, state: ControllerRows) -> Array:

@@ -25,6 +25,7 @@ noise), ``pushes`` (:class:`~funnelgrasp.envs.pushes.Pushes`) and ``outside``
 from __future__ import annotations
 
 import json
+import re
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -38,12 +39,13 @@ from funnelgrasp.experiments.evaluate import (
     METRICS,
     NEEDS_MODEL,
     REPORT_FILE,
+    USER_POLICY,
     EvaluateConfig,
     EvaluationLog,
     batch_of,
     check_trained_task,
     evaluate_episodes,
-    make_controller,
+    make_config_controller,
     metric_label,
     metric_shown,
     release_setups,
@@ -60,6 +62,7 @@ __all__ = [
     "format_causes",
     "format_compare",
     "format_supervisor_failures",
+    "model_label",
     "render_compare",
     "run_compare",
 ]
@@ -88,8 +91,11 @@ class CompareConfig:
         episodes: Episodes per controller and condition.
         seed: Episode ``k`` resets with ``seed + k``, for every controller.
         models: Controller with a model (``ppo``, ``sac``, ``supervisor-learned``)
-            → its ``funnelgrasp
-            train`` output folder.
+            → its ``funnelgrasp train`` output folder or model; several models
+            of one (a list): a row each, named by its model
+            (:func:`model_label`).
+        policies: A policy of your own per row name → ``module:attribute``
+            (:func:`~funnelgrasp.runner.loading.load_policy`).
         conditions: Names from :data:`CONDITIONS`; ``None``: every one the
             task has (no pushes for ``approach``: they come in later phases).
         jobs: Episodes run at once (processes of the local backend).
@@ -102,8 +108,14 @@ class CompareConfig:
     )
     episodes: int = option(100, help="episodes per controller and condition")
     seed: int = option(0, help="episode k resets with seed + k, for every controller")
-    models: dict[str, str] = option(
-        help="controller with a model (ppo, sac, supervisor-learned) -> its model",
+    models: dict[str, str | list[str]] = option(
+        help="controller with a model (ppo, sac, supervisor-learned) -> its model "
+        "(or several)",
+        default_factory=dict,
+        command_line=False,
+    )
+    policies: dict[str, str] = option(
+        help="a row name -> a policy of your own, module:attribute",
         default_factory=dict,
         command_line=False,
     )
@@ -126,6 +138,12 @@ class CompareConfig:
         for name in self.models:
             if name not in NEEDS_MODEL:
                 raise ValueError(f"models keys must be in {NEEDS_MODEL}, got {name!r}")
+        names = [name for name, _, _ in self.rows()]
+        if len(set(names)) != len(names):
+            raise ValueError(
+                f"the rows must have distinct names (a policy may not take a "
+                f"built-in controller's), got {names}"
+            )
         pushed = set(PushConfig().phases) & set(task_phases(self.task))
         if self.conditions is None:  # the conditions the task has
             self.conditions = tuple(
@@ -146,25 +164,63 @@ class CompareConfig:
             raise ValueError(f"jobs must be at least 1, got {self.jobs!r}")
         self.conditions = tuple(self.conditions)
 
+    def rows(self) -> list[tuple[str, str, str | None]]:
+        """``(name, controller, model or policy)`` of each row, in the table's order.
+
+        The supervisor, the agents given, the policies of your own, then the
+        simple baselines.
+        """
+        rows: list[tuple[str, str, str | None]] = [(BASELINES[0], BASELINES[0], None)]
+        for controller, given in self.models.items():
+            if isinstance(given, str):
+                rows.append((controller, controller, given))
+            else:
+                rows += [
+                    (f"{controller} {model_label(m)}", controller, m) for m in given
+                ]
+        rows += [(name, USER_POLICY, spec) for name, spec in self.policies.items()]
+        return rows + [(name, name, None) for name in BASELINES[1:]]
+
     def controllers(self) -> tuple[str, ...]:
-        """The supervisor, the agents given, then the simple baselines."""
-        return (BASELINES[0], *self.models, *BASELINES[1:])
+        """The rows' names."""
+        return tuple(name for name, _, _ in self.rows())
 
     def evaluations(self) -> list[tuple[str, EvaluateConfig]]:
         """Every evaluation with its condition, condition by condition."""
         pairs = []
         for condition in self.conditions:
-            for controller in self.controllers():
+            for name, controller, given in self.rows():
                 evaluation = EvaluateConfig(
                     controller=controller,
                     task=self.task,
                     episodes=self.episodes,
                     seed=self.seed,
-                    model=self.models.get(controller),
+                    model=given if controller in NEEDS_MODEL else None,
+                    policy=given if controller == USER_POLICY else None,
+                    name=None if name == controller else name,
                     **CONDITIONS[condition],
                 )
                 pairs.append((condition, evaluation))
         return pairs
+
+    def models_by_row(self) -> dict[str, str]:
+        """Each agent row's model (for its learning curve)."""
+        return {
+            name: given
+            for name, controller, given in self.rows()
+            if controller in NEEDS_MODEL and given is not None
+        }
+
+
+def model_label(model: str | Path) -> str:
+    """A model's short name: its run's folder and its file (``ppo-full/best_model``)."""
+    path = Path(model)
+    return path.name if path.is_dir() else f"{path.parent.name}/{path.stem}"
+
+
+def _folder_name(name: str) -> str:
+    """A row's name as a folder's (no path separators or colons)."""
+    return re.sub(r"[^\w.+-]+", "-", name).strip("-") or "row"
 
 
 def run_compare(
@@ -191,11 +247,8 @@ def run_compare(
         Interrupted: On Ctrl-C, after keeping the finished episodes.
     """
     labelled = config.evaluations()
-    policies = {
-        key: make_controller(*key)
-        for key in {(e.controller, e.model, e.noise_scale) for _, e in labelled}
-    }
-    for (_, model, _), policy in policies.items():
+    policies = {_key(e): make_config_controller(e) for _, e in labelled}
+    for (_, model, _, _, _), policy in policies.items():
         if model:
             check_trained_task(policy, config.task)
     out = prepare_output(
@@ -213,14 +266,17 @@ def run_compare(
     try:
         for condition, evaluation in labelled:
             folder = prepare_output(
-                out / condition / evaluation.controller,
+                out / condition / _folder_name(evaluation.label),
                 (EPISODES_FILE, REPORT_FILE),
                 resume=resume,  # the comparison's folder is checked above
             )
             logs.append(EvaluationLog(evaluation, folder, resume))
             # whole cells a piece: the cells keep the workers busy
             pieces = chunks(
-                logs[-1].missing, backend, batch=batch_of(evaluation), spread=False
+                logs[-1].missing,
+                backend,
+                batch=batch_of(policies[_key(evaluation)]),
+                spread=False,
             )
             for seeds in pieces:
                 work.append(
@@ -257,12 +313,12 @@ def run_compare(
         release_setups()
     where = backend.describe()
     reports = [
-        log.report(policies[e.controller, e.model, e.noise_scale], started, where)
+        log.report(policies[_key(e)], started, where)
         for log, (_, e) in zip(logs, labelled, strict=True)
     ]
     table: dict[str, dict[str, Any]] = {}
     for (condition, evaluation), report in zip(labelled, reports, strict=True):
-        table.setdefault(condition, {})[evaluation.controller] = {
+        table.setdefault(condition, {})[evaluation.label] = {
             "success_rate": report["success_rate"],
             "metrics": report["metrics"],
             "termination_reasons": report["termination_reasons"],
@@ -277,7 +333,8 @@ def run_compare(
         "conditions": {name: CONDITIONS[name] for name in config.conditions},
         "table": table,
         "learning_curves": {
-            name: _read_curve(Path(model)) for name, model in config.models.items()
+            name: _read_curve(Path(model))
+            for name, model in config.models_by_row().items()
         },
         "seconds": time.perf_counter() - started,
         "backend": where,  # how it ran, not what: resumable on another
@@ -285,6 +342,17 @@ def run_compare(
     write_json(out / RESULT_FILE, result)
     render_compare(out)
     return result
+
+
+def _key(evaluation: EvaluateConfig) -> tuple[Any, ...]:
+    """What builds an evaluation's controller (the sensors' noise included)."""
+    return (
+        evaluation.controller,
+        evaluation.model,
+        evaluation.noise_scale,
+        evaluation.policy,
+        (evaluation.pushes, evaluation.objects) if evaluation.policy else None,
+    )
 
 
 def render_compare(out: str | Path) -> dict[str, Any]:

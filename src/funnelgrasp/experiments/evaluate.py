@@ -48,6 +48,7 @@ from funnelgrasp.results import (
     write_text,
 )
 from funnelgrasp.runner import episode_cause, policy_path, run_episode, run_episodes
+from funnelgrasp.runner.loading import PolicySettings, absolute_spec, load_policy
 from funnelgrasp.tasks import (
     MAX_EPISODE_STEPS,
     OUTSIDE_RANGES,
@@ -63,11 +64,13 @@ __all__ = [
     "METRIC_UNITS",
     "NEEDS_MODEL",
     "OBJECTS",
+    "USER_POLICY",
     "EvaluateConfig",
     "EvaluationLog",
     "episode_cause",
     "evaluate_episodes",
     "format_evaluate",
+    "make_config_controller",
     "make_controller",
     "make_env",
     "make_env_batch",
@@ -89,7 +92,10 @@ CONTROLLERS = (
     "approach-only",
     "ppo",
     "sac",
+    "policy",
 )
+#: a policy of the user's own (``policy="module:attribute"``, under its ``name``)
+USER_POLICY = "policy"
 #: controllers that are a trained model
 LEARNED = ("ppo", "sac")
 #: controllers that need a model (``--model``)
@@ -145,6 +151,10 @@ class EvaluateConfig:
         pushes: Push the finger once in stabilize and once in manipulate.
         objects: A key of :data:`OBJECTS`.
         model: For ``ppo`` and ``sac``: the ``funnelgrasp train`` output folder.
+        policy: For ``policy``: a policy of your own, ``module:attribute``
+            (:func:`~funnelgrasp.runner.loading.load_policy`).
+        name: What the records call the controller (its folder in a
+            comparison); ``controller`` if ``None``.
     """
 
     controller: str = option(
@@ -154,7 +164,7 @@ class EvaluateConfig:
         "controllers switched "
         "on the measured touch and the task's phase; timed: the grasp's controllers on a "
         "fixed timetable; approach-only: the approach controller alone; ppo, sac: a "
-        "trained agent (--model)",
+        "trained agent (--model); policy: your own (--policy NAME=module:attribute)",
         choices=CONTROLLERS,
     )
     task: str | None = option(
@@ -183,6 +193,20 @@ class EvaluateConfig:
         help="for ppo, sac and supervisor-learned: a `funnelgrasp train` output folder "
         "(its final agent) or a model in one, e.g. policies/ppo-full/best_model.zip",
     )
+    policy: str | None = option(
+        None,
+        help="for policy: module:attribute, anything with SB3's predict or a factory "
+        "called with the env's configuration",
+        command_line=False,
+    )
+    name: str | None = option(
+        None, help="what the records call the controller", command_line=False
+    )
+
+    @property
+    def label(self) -> str:
+        """What the records call the controller."""
+        return self.name or self.controller
 
     def __post_init__(self) -> None:
         """Validate."""
@@ -217,17 +241,47 @@ class EvaluateConfig:
                 f"model must be given for the controllers {NEEDS_MODEL} and only for them, "
                 f"got model={self.model!r} for controller {self.controller!r}"
             )
+        if (self.policy is not None) != (self.controller == USER_POLICY):
+            raise ValueError(
+                f"policy (module:attribute) must be given for controller "
+                f"{USER_POLICY!r} and only for it, got policy={self.policy!r} for "
+                f"controller {self.controller!r}"
+            )
+        if self.name is not None and not (
+            isinstance(self.name, str) and self.name.strip()
+        ):
+            raise ValueError(f"name must be a non-empty string, got {self.name!r}")
+
+    def settings(self) -> PolicySettings:
+        """The env configuration a policy factory is called with."""
+        return PolicySettings(
+            self.task,
+            self.noise_scale,
+            self.pushes,
+            self.objects,
+            _env_kwargs(self.task, self.noise_scale, OBJECTS[self.objects]),
+        )
 
 
 def make_controller(
-    name: str, model: str | None = None, noise_scale: float = 1.0
+    name: str,
+    model: str | None = None,
+    noise_scale: float = 1.0,
+    policy: str | None = None,
+    settings: PolicySettings | None = None,
 ) -> Any:
     """The controller ``name`` (one of :data:`CONTROLLERS`); ``ppo``/``sac`` load ``model``.
 
     The supervisor is built for the sensors ``default_sensors(noise_scale)``:
     it loads the evidence (domains, margins) measured for them, or refuses
-    (:class:`~funnelgrasp.funnels.MissingEvidence`).
+    (:class:`~funnelgrasp.funnels.MissingEvidence`). ``policy`` (for
+    ``name="policy"``) is a user's ``module:attribute``, a factory of which is
+    called with ``settings``.
     """
+    if name == USER_POLICY:
+        if policy is None or settings is None:
+            raise ValueError("policy and settings must be given for a user's policy")
+        return load_policy(policy, settings)
     if name in LEARNED:
         from funnelgrasp.rl import SB3Policy
 
@@ -250,6 +304,17 @@ def make_controller(
         "timed": TimedSwitching,
         "approach-only": ApproachOnly,
     }[name]()
+
+
+def make_config_controller(config: EvaluateConfig) -> Any:
+    """The controller of an evaluation's configuration (:func:`make_controller`)."""
+    return make_controller(
+        config.controller,
+        config.model,
+        config.noise_scale,
+        config.policy,
+        config.settings(),
+    )
 
 
 def make_env(
@@ -414,7 +479,7 @@ def _process_setup(config: EvaluateConfig) -> Any:
             import torch
 
             torch.set_num_threads(1)
-        policy = make_controller(config.controller, config.model, config.noise_scale)
+        policy = make_config_controller(config)
         while len(_SETUPS) >= _SETUPS_KEPT:
             _SETUPS.pop(next(iter(_SETUPS)))
         _SETUPS[key] = policy
@@ -545,7 +610,7 @@ def run_evaluate(
         )
     # everything that can refuse the configuration comes before the folder
     if policy is None:
-        policy = make_controller(config.controller, config.model, config.noise_scale)
+        policy = make_config_controller(config)
     check_trained_task(policy, config.task)
     out = prepare_output(
         out, (EPISODES_FILE, REPORT_FILE), overwrite=overwrite, resume=resume
@@ -556,7 +621,7 @@ def run_evaluate(
         remote = remote_config(config)
         with bar(
             config.episodes,
-            f"evaluate {config.controller} on {config.task}",
+            f"evaluate {config.label} on {config.task}",
             "episode",
             show=progress is None,
             initial=log.resumed,
@@ -606,10 +671,12 @@ def batch_of(what: EvaluateConfig | Any) -> int | None:
 
 
 def remote_config(config: EvaluateConfig) -> EvaluateConfig:
-    """``config`` as another process or machine runs it: its model path made absolute."""
-    if config.model is None:
-        return config
-    return replace(config, model=str(Path(config.model).resolve()))
+    """``config`` as another process or machine runs it: its paths made absolute."""
+    if config.model is not None:
+        config = replace(config, model=str(Path(config.model).resolve()))
+    if config.policy is not None:
+        config = replace(config, policy=absolute_spec(config.policy))
+    return config
 
 
 def summarize(
@@ -617,7 +684,7 @@ def summarize(
 ) -> dict[str, Any]:
     """The evaluation's report from its episodes (in seed order)."""
     return {
-        "controller": config.controller,
+        "controller": config.label,
         "task": config.task,
         "episodes": config.episodes,
         "seed": config.seed,
@@ -633,6 +700,7 @@ def summarize(
             for cause in sorted({e["cause"] for e in episodes})
         },
         "per_episode": episodes,
+        "paths": _paths(episodes),
         "funnels": policy.evidence() if hasattr(policy, "evidence") else None,
         "config": {
             **asdict(config),
@@ -640,6 +708,28 @@ def summarize(
             "object_ranges": OBJECTS[config.objects].to_dict(),
         },
     }
+
+
+def _path_line(report: dict[str, Any]) -> str:
+    """One line: which code ran the episodes."""
+    paths = report.get("paths", {})
+    laws = ", ".join(
+        f"{law} ({'compiled' if compiled else 'Python'})"
+        for law, compiled in paths.get("laws", {}).items()
+    )
+    return (
+        f"  ran: {paths.get('compiled', 0)} episodes compiled, "
+        f"{paths.get('python', 0)} in Python; laws: {laws or '-'}"
+    )
+
+
+def _paths(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """Which code ran the episodes: how many compiled, how many in Python, the laws run."""
+    laws: dict[str, bool] = {}
+    for episode in episodes:
+        laws.update(episode.get("path", {}).get("laws", {}))
+    compiled = sum(bool(e.get("path", {}).get("compiled")) for e in episodes)
+    return {"compiled": compiled, "python": len(episodes) - compiled, "laws": laws}
 
 
 def format_evaluate(report: dict[str, Any]) -> str:
@@ -651,6 +741,7 @@ def format_evaluate(report: dict[str, Any]) -> str:
         f"{', pushes' if report['config']['pushes'] else ''}): {report['episodes']} episodes from "
         f"seed {report['seed']}, success {100 * report['success_rate']:.1f} %",
         f"  ends: {report['termination_reasons']}",
+        _path_line(report),
         *(
             f"    {count:>4} {cause}"
             for cause, count in report.get("causes", {}).items()

@@ -81,6 +81,14 @@ class SwitchingPolicy:
         """What the rule picks among (the grasp's controllers by default)."""
         return rules.APPROACH_CHOICES
 
+    def contact_choices(self) -> tuple[str, ...]:
+        """The choices that run in contact.
+
+        A switch into one from one out of contact confirms the touch (where
+        the contact began: the manipulation's travel is counted from there).
+        """
+        return ("hold", "stabilize", "manipulate")
+
     def rule(self) -> rules.Rule | None:
         """The compiled switching rule; ``None``: :meth:`decide` is asked, in Python."""
         return None

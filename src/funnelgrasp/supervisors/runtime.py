@@ -186,8 +186,14 @@ class PolicyRows:
     def _python_rule(
         self, rows: npt.NDArray[np.intp], t: Array, obs: Array
     ) -> tuple[npt.NDArray[np.int64], ...]:
-        """A policy's own Python rule (its ``decide``), row by row."""
+        """A policy's own Python rule (its ``decide``), row by row.
+
+        A switch from a choice out of contact into one in contact
+        (:meth:`~.policy.SwitchingPolicy.contact_choices`) confirms the
+        touch, as the funnels' rule does.
+        """
         out = [np.full(rows.size, -1, dtype=np.int64) for _ in range(4)]
+        contact = set(self.policy.contact_choices())
         for j, i in enumerate(rows.tolist()):
             measurement = Measurement(
                 obs[j : j + 1, OBS_Q].copy(), obs[j : j + 1, OBS_FORCE].copy()
@@ -200,6 +206,8 @@ class PolicyRows:
                 continue
             name, reason = decided
             out[0][j] = self.choices.index(name)
+            if name in contact and self.active_name(i) not in contact:
+                out[3][j] = rules.TOUCH_CONFIRM
             self._reasons[i] = reason
         return tuple(out)
 
