@@ -75,7 +75,9 @@ class SqueezeController(PIDController):
     law = SQUEEZE
 
     def __init__(self, force_reference, k_p=1.5, k_i=25.0, k_d=0.005):
-        super().__init__(None, "observer", "tendon", None, 1.0, force_time_constant=0.05)
+        super().__init__(
+            None, "observer", "tendon", None, 1.0, force_time_constant=0.05
+        )
         self.force_reference = float(force_reference)
         self.gains = {"k_p": k_p, "k_i": k_i, "k_d": k_d}
 
@@ -152,12 +154,18 @@ if __name__ == "__main__":
     for name in config.controllers():
         evaluation = json.loads((out / "default" / name / "evaluate.json").read_text())
         path = evaluation["per_episode"][0]["path"]
-        laws = ", ".join(f"{law} ({'compiled' if c else 'Python'})" for law, c in path["laws"].items())
+        laws = ", ".join(
+            f"{law} ({'compiled' if c else 'Python'})"
+            for law, c in path["laws"].items()
+        )
         print(f"  {name:<20} {'compiled' if path['compiled'] else 'Python':<9} "
               f"rule {path.get('rule', '-')}; laws {laws}")  # fmt: skip
     figure = Path(args.out) / "custom_controller.png"
     figure.write_bytes((out / "compare.png").read_bytes())
-    success = {name: result["table"]["default"][name]["success_rate"] for name in config.controllers()}
+    success = {
+        name: result["table"]["default"][name]["success_rate"]
+        for name in config.controllers()
+    }
     print("success:", {k: f"{100 * v:.0f} %" for k, v in success.items()})
     print(f"figure: {figure}")
     assert np.isfinite(list(success.values())).all()

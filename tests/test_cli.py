@@ -276,9 +276,9 @@ def test_fig2_writes_the_documented_json(tmp_path, mplcleanup):
 
 
 def test_funnels_writes_the_evidence_and_stores_only_when_asked(tmp_path, capsys):
-    from funnelgrasp.funnels.evidence import evidence_files
+    from funnelgrasp.funnels.evidence import DATA_FOLDER
 
-    stored = {p: p.stat().st_mtime_ns for p in evidence_files()}
+    package = {p: p.stat().st_mtime_ns for p in DATA_FOLDER.iterdir()}
     argv = ["funnels", "--samples", "2", "--episodes", "1", "--seed", "1"]
     assert main([*argv, "--out", str(tmp_path)]) == 0
     report = json.loads((tmp_path / "funnels.json").read_text())
@@ -298,8 +298,18 @@ def test_funnels_writes_the_evidence_and_stores_only_when_asked(tmp_path, capsys
     assert report["config"]["seed"] == 1
     assert report["sensors"]["force_sensor"]["noise_std"] == 0.01
     assert "95% lower" in capsys.readouterr().out
-    # the package's evidence is rewritten by --store only
-    assert {p: p.stat().st_mtime_ns for p in evidence_files()} == stored
+    assert not list(tmp_path.glob("grasp-*"))  # stored only when asked
+    # for objects of one's own, into the folder named: found there, not elsewhere
+    ranges = tmp_path / "objects.json"
+    ranges.write_text(json.dumps({"force_reference": [0.2, 0.4]}))
+    store = tmp_path / "evidence"
+    assert main([*argv, "--object-ranges", str(ranges), "--store", str(store),
+                 "--out", str(tmp_path / "mine")]) == 0  # fmt: skip
+    (stored,) = store.glob("grasp-noise-1-objects-*.json")
+    record = json.loads(stored.read_text())
+    assert record["objects"]["force_reference"] == [0.2, 0.4]
+    assert f"--object-ranges {ranges}" in record["command"]
+    assert {p: p.stat().st_mtime_ns for p in DATA_FOLDER.iterdir()} == package
 
 
 def _subcommand_configs():

@@ -165,3 +165,20 @@ def test_bad_arguments_name_themselves() -> None:
         ClosedLoop(torque_bound=-1.0)
     with pytest.raises(ValueError, match="columns"):
         ClosedLoop().rates(np.zeros((3, 4)))
+
+
+def test_the_analysed_loops_read_the_laws_gains_at_the_laws_columns() -> None:
+    """Theorem 1's loop and the force loop call the running laws' feedback with
+    their own gain vectors: the columns must be the laws'."""
+    from funnelgrasp.controllers.approach import APPROACH_LAW
+    from funnelgrasp.controllers.force import FORCE_LAW
+    from funnelgrasp.funnels import closed_loop
+
+    approach = APPROACH_LAW.gains
+    assert approach[closed_loop.G_KCP : closed_loop.G_KCP + 2] == ("K_cp_p", "K_cp_d")
+    assert approach[closed_loop.G_KCD : closed_loop.G_KCD + 2] == ("K_cd_p", "K_cd_d")
+    assert approach[closed_loop.G_KCI : closed_loop.G_KCI + 2] == ("K_ci_p", "K_ci_d")
+    force = FORCE_LAW.gains
+    assert force[closed_loop.G_KFP : closed_loop.G_KFP + 2] == ("K_fp_p", "K_fp_d")
+    assert force[closed_loop.G_KFD : closed_loop.G_KFD + 2] == ("K_fd_p", "K_fd_d")
+    assert force[closed_loop.G_KFI : closed_loop.G_KFI + 2] == ("K_fi_p", "K_fi_d")

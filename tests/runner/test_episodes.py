@@ -88,7 +88,8 @@ def _one_at_a_time(controller, task, seeds, model=None, **condition):
         condition.get("pushes", False),
         OBJECTS[condition.get("objects", "training")],
     )
-    policy = make_controller(controller, model, noise)
+    objects = condition.get("objects", "training")
+    policy = make_controller(controller, model, noise, objects=objects)
     return [_gym_episode(env, policy, seed) for seed in seeds]
 
 
@@ -100,7 +101,8 @@ def _batched(controller, task, seeds, fingers=None, model=None, **condition):
         noise,
         OBJECTS[condition.get("objects", "training")],
     )
-    policy = make_controller(controller, model, noise)
+    objects = condition.get("objects", "training")
+    policy = make_controller(controller, model, noise, objects=objects)
     pushes = PushConfig() if condition.get("pushes", False) else None
     return run_episodes(policy, batch, seeds, pushes=pushes)
 

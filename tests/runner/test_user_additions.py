@@ -114,7 +114,9 @@ def test_a_plain_python_law_runs_row_by_row_and_says_so(capsys) -> None:
     float64), announced at the start and recorded per episode."""
     compiled = _records(_supervisor(COMPILED), 3)
     python = _records(_supervisor(PYTHON), 3)
-    assert "law 'test-press-python' runs row by row in Python" in capsys.readouterr().err
+    assert (
+        "law 'test-press-python' runs row by row in Python" in capsys.readouterr().err
+    )
     for a, b in zip(compiled, python, strict=True):
         assert b["path"]["compiled"] is False
         assert b["path"]["laws"]["test-press-python"] is False

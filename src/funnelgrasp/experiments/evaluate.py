@@ -269,14 +269,16 @@ def make_controller(
     noise_scale: float = 1.0,
     policy: str | None = None,
     settings: PolicySettings | None = None,
+    objects: str = "training",
 ) -> Any:
     """The controller ``name`` (one of :data:`CONTROLLERS`); ``ppo``/``sac`` load ``model``.
 
-    The supervisor is built for the sensors ``default_sensors(noise_scale)``:
-    it loads the evidence (domains, margins) measured for them, or refuses
-    (:class:`~funnelgrasp.funnels.MissingEvidence`). ``policy`` (for
-    ``name="policy"``) is a user's ``module:attribute``, a factory of which is
-    called with ``settings``.
+    The supervisor is built for the sensors ``default_sensors(noise_scale)``
+    and the training objects: it loads the evidence (domains, margins)
+    measured for them, or refuses (:class:`~funnelgrasp.funnels.MissingEvidence`).
+    For the ``outside`` objects (past the ranges by design) it runs on that
+    evidence marked as not holding. ``policy`` (for ``name="policy"``) is a
+    user's ``module:attribute``, a factory of which is called with ``settings``.
     """
     if name == USER_POLICY:
         if policy is None or settings is None:
@@ -293,12 +295,16 @@ def make_controller(
         TimedSwitching,
     )
 
+    # outside objects are outside the evidence by design: run it marked so
+    off = "mark" if objects == "outside" else "refuse"
     if name == "supervisor":
-        return FunnelSupervisor(sensors=default_sensors(noise_scale))
+        return FunnelSupervisor(sensors=default_sensors(noise_scale), off_evidence=off)
     if name == "supervisor-learned":
         from funnelgrasp.rl.funnel import load_learned_chain
 
-        return FunnelSupervisor(load_learned_chain(model, noise_scale))
+        return FunnelSupervisor(
+            load_learned_chain(model, noise_scale), off_evidence=off
+        )
     return {
         "events": EventSwitching,
         "timed": TimedSwitching,
@@ -314,6 +320,7 @@ def make_config_controller(config: EvaluateConfig) -> Any:
         config.noise_scale,
         config.policy,
         config.settings(),
+        config.objects,
     )
 
 
@@ -701,6 +708,7 @@ def summarize(
         },
         "per_episode": episodes,
         "paths": _paths(episodes),
+        "evidence_holds": getattr(policy, "evidence_holds", None),
         "funnels": policy.evidence() if hasattr(policy, "evidence") else None,
         "config": {
             **asdict(config),

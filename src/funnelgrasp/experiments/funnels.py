@@ -41,6 +41,8 @@ start of that kind can be):
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import importlib.metadata
 import json
 import math
@@ -71,11 +73,12 @@ from funnelgrasp.funnels.estimate import FEATURE_UNITS, FEATURES, complete
 from funnelgrasp.funnels.estimate_kernel import state_features
 from funnelgrasp.funnels.evidence import (
     EVIDENCE_FORMAT,
+    Setting,
     fingerprint,
-    measure_command,
     sensor_record,
     store_evidence,
 )
+from funnelgrasp.funnels.funnel import controller_record
 from funnelgrasp.options import option
 from funnelgrasp.plant.sensors import default_sensors
 from funnelgrasp.progress import bar
@@ -352,6 +355,7 @@ def measure_domain(
     dwell: float = 0.005,
     progress: Callable[[int], None] | None = None,
     fingers: int = DOMAIN_FINGERS,
+    objects: ObjectRanges | None = None,
 ) -> DomainMeasurement:
     """Run funnel ``name``'s controller from ``samples`` starts in its domain.
 
@@ -378,6 +382,7 @@ def measure_domain(
         dwell: How long the goal must hold (the supervisor's) [s].
         progress: Called with ``1`` after each start.
         fingers: Starts run at once.
+        objects: The objects the starts meet; the env's defaults if ``None``.
     """
     if name not in HORIZON:
         raise ValueError(f"name must be one of {tuple(HORIZON)}, got {name!r}")
@@ -388,7 +393,8 @@ def measure_domain(
     if funnel is None:
         funnel = next(f for f in proposed_funnels() if f.name == name)
     speed_max = _speed_max(funnel)
-    env = make_env(START_TASK[name], noise_scale, object_ranges=_start_ranges(name))
+    ranges = _start_ranges(name, objects)
+    env = make_env(START_TASK[name], noise_scale, object_ranges=ranges)
     rng = _starts_rng(name, seed)
     drawn = []
     for k in range(samples):
@@ -397,9 +403,7 @@ def measure_domain(
         )
         drawn.append((start, _observer_error(rng, observer_error)))
     env.close()
-    batch = make_env_batch(
-        START_TASK[name], min(fingers, samples), noise_scale, _start_ranges(name)
-    )
+    batch = make_env_batch(START_TASK[name], min(fingers, samples), noise_scale, ranges)
     entry = _FunnelEntry(funnel, drawn, float(batch.control_dt))
     judge = _GoalJudge(name, funnel, drawn, dwell, float(batch.control_dt), progress)
     ends = run_episodes(
@@ -582,9 +586,12 @@ def _goal_features(
     )
 
 
-def _start_ranges(name: str) -> ObjectRanges | None:
+def _start_ranges(name: str, objects: ObjectRanges | None = None) -> ObjectRanges:
     """Where funnel ``name``'s objects are drawn: the contact funnels press them across the domain's forces."""
-    return None if name in FREE_CLOSURE else ObjectRanges(initial_force=PRESS_FORCE)
+    objects = objects or ObjectRanges()
+    if name in FREE_CLOSURE:
+        return objects
+    return dataclasses.replace(objects, initial_force=PRESS_FORCE)
 
 
 def _speed_max(funnel: FunnelLike) -> float:
@@ -629,6 +636,7 @@ def estimate_errors(
     settle: float = SETTLE,
     supervisor: FunnelSupervisor | None = None,
     progress: Callable[[int], None] | None = None,
+    objects: ObjectRanges | None = None,
 ) -> dict[str, dict[str, dict[str, float]]]:
     """How far the supervisor's estimate is from the truth, per running funnel and feature.
 
@@ -646,6 +654,7 @@ def estimate_errors(
         supervisor: The supervisor that runs; over the proposed funnels with
             :data:`~funnelgrasp.supervisors.supervisor.PROPOSED_MARGIN` if ``None``.
         progress: Called with ``1`` after each episode.
+        objects: The objects; the env's defaults if ``None``.
 
     Returns:
         ``{funnel: {feature: {"std", "p50", ..., "max", "samples"}}}`` of
@@ -653,7 +662,7 @@ def estimate_errors(
     """
     from funnelgrasp.experiments.evaluate import run_episode
 
-    env = make_env("full", noise_scale)
+    env = make_env("full", noise_scale, object_ranges=objects)
     if supervisor is None:
         supervisor = FunnelSupervisor(proposed_funnels(), margin=PROPOSED_MARGIN)
     errors: dict[str, list[np.ndarray]] = {}
@@ -736,7 +745,11 @@ class FunnelsConfig:
         seed: Seed of the starts, the objects and the noise.
         noise_scale: The sensors measured for: ``default_sensors(noise_scale)``.
         episodes: Full-task episodes the margins are measured on.
-        store: Rewrite the package's stored evidence for these sensors.
+        store: A folder to store the evidence in, where a supervisor finds it
+            (``FunnelSupervisor(evidence=DIR)`` or ``$FUNNELGRASP_EVIDENCE``);
+            with ``learned``, any value stores it beside the model.
+        object_ranges: A JSON file of ``ObjectRanges`` fields: the objects
+            (and references) to measure for; the env's defaults if ``None``.
     """
 
     samples: int = option(100, help="starts per funnel")
@@ -749,11 +762,18 @@ class FunnelsConfig:
     episodes: int = option(
         20, help="full-task episodes the runtime margins are measured on"
     )
-    store: bool = option(
-        False,
-        help="rewrite the evidence stored with the package for these sensors "
-        "(funnelgrasp/funnels/data/grasp-noise-S.json), which the supervisor loads; "
-        "with --learned, the learned funnel's beside its model",
+    store: str | None = option(
+        None,
+        help="a folder to store the evidence in (grasp-noise-S[-objects-H].json), "
+        "where a supervisor finds it: FunnelSupervisor(evidence=DIR) or "
+        "$FUNNELGRASP_EVIDENCE; the package's own is src/funnelgrasp/funnels/data "
+        "in a checkout; with --learned, any DIR stores it beside the model",
+    )
+    object_ranges: str | None = option(
+        None,
+        help='a JSON file of ObjectRanges fields (e.g. {"force_reference": [0.6, '
+        "1.2]}): the objects and references to measure for; the env's defaults if "
+        "omitted",
     )
     learned: str | None = option(
         None,
@@ -774,6 +794,41 @@ class FunnelsConfig:
                 "noise_scale must be non-negative and finite (1: the default "
                 f"sensors), got {self.noise_scale!r}"
             )
+        self.objects()  # a file that is not one is refused now
+
+    def objects(self) -> ObjectRanges:
+        """The object ranges measured for.
+
+        Raises:
+            FileNotFoundError: If ``object_ranges`` names no file.
+            ValueError: If it holds no valid ``ObjectRanges``.
+        """
+        if self.object_ranges is None:
+            return ObjectRanges()
+        path = Path(self.object_ranges)
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"object_ranges must be a JSON file of ObjectRanges fields, "
+                f"{path} does not exist"
+            )
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as error:
+            raise ValueError(f"object_ranges {path} is not JSON: {error}") from None
+        return ObjectRanges.from_dict(data)
+
+    def setting(self) -> Setting:
+        """The setting measured in: these sensors and objects, the rest the env's defaults."""
+        return Setting(default_sensors(self.noise_scale), self.objects())
+
+    def label(self) -> str:
+        """The stored file's label: the sensors, and the objects' hash if not the defaults."""
+        label = f"noise-{self.noise_scale:g}"
+        objects = self.objects()
+        if objects != ObjectRanges():
+            text = json.dumps(objects.to_dict(), sort_keys=True)
+            label += "-objects-" + hashlib.sha256(text.encode()).hexdigest()[:8]
+        return label
 
 
 def _domain_record(
@@ -785,6 +840,7 @@ def _domain_record(
     observer_error: float,
     dwell: float,
     progress: Callable[[int], None] | None,
+    objects: ObjectRanges | None = None,
 ) -> dict[str, Any]:
     """:func:`measure_domain`'s record: one funnel's domain as a piece of work."""
     return measure_domain(
@@ -796,6 +852,7 @@ def _domain_record(
         observer_error=observer_error,
         dwell=dwell,
         progress=progress,
+        objects=objects,
     ).as_dict()
 
 
@@ -826,7 +883,8 @@ def measure_evidence(
     if backend is None:
         backend = LocalBackend()
     started = time.perf_counter()
-    sensors = default_sensors(config.noise_scale)
+    setting = config.setting()
+    objects = setting.object_ranges
     runs = config.episodes + config.samples * len(proposed_funnels())
     with bar(runs, "funnels (episodes, then starts)", "run") as shown:
         errors = estimate_errors(
@@ -834,6 +892,7 @@ def measure_evidence(
             MEASUREMENT_SEEDS + config.seed,
             config.noise_scale,
             progress=shown.update,
+            objects=objects,
         )
         margins = margins_from_errors(errors)
         funnels = _with_margins(proposed_funnels(), margins)
@@ -852,6 +911,7 @@ def measure_evidence(
                     margins[f.name]["speed"],
                     supervisor.dwell,
                     shown.update if here else None,
+                    objects,
                 ),
                 config.samples,
             )
@@ -865,15 +925,17 @@ def measure_evidence(
     version = importlib.metadata.version("funnelgrasp")
     record = {
         "format": EVIDENCE_FORMAT,
-        "sensors": sensor_record(sensors),
+        "sensors": sensor_record(setting.sensors),
         "noise_scale": config.noise_scale,
-        "objects": ObjectRanges().to_dict(),
+        "objects": objects.to_dict(),
         "limits": TaskLimits().to_dict(),
         "controllers": asdict(GraspControllers()),
-        "fingerprint": fingerprint(proposed_funnels()),
-        "command": measure_command(sensors).replace(
-            "--store", f"--samples {config.samples} --seed {config.seed} --store"
+        "setting": setting.record(),
+        "fingerprint": fingerprint(proposed_funnels(), setting),
+        "fingerprint_boxes": fingerprint(
+            proposed_funnels(), setting, controllers=False
         ),
+        "command": _command(config),
         "config": asdict(config),
         "code_version": version,
         "margin_quantile": MARGIN_QUANTILE,
@@ -887,6 +949,7 @@ def measure_evidence(
                 "domain": f.domain.as_dict(),
                 "goal": f.goal.as_dict(),
                 "margin": margins[f.name],
+                "controller": controller_record(f),
                 **domains[f.name],
             }
             for f in funnels
@@ -894,6 +957,22 @@ def measure_evidence(
         "seconds": time.perf_counter() - started,
     }
     return record
+
+
+def _command(config: FunnelsConfig) -> str:
+    """The command that measured ``config`` (and stores it again)."""
+    parts = [
+        "funnelgrasp funnels",
+        f"--noise-scale {config.noise_scale:g}",
+        f"--samples {config.samples} --seed {config.seed}",
+    ]
+    if config.learned is not None:
+        parts.insert(1, f"--learned {config.learned}")
+    if config.object_ranges is not None:
+        parts.append(f"--object-ranges {config.object_ranges}")
+    # a learned funnel's is stored beside its model, whatever folder is named
+    store = "DIR" if config.learned is not None else config.store or "DIR"
+    return " ".join([*parts, f"--store {store}"])
 
 
 def measure_learned(config: FunnelsConfig) -> dict[str, Any]:
@@ -905,6 +984,11 @@ def measure_learned(config: FunnelsConfig) -> dict[str, Any]:
     """
     if config.learned is None:
         raise ValueError("measure_learned needs config.learned (an agent), got None")
+    if config.object_ranges is not None:
+        raise ValueError(
+            "object_ranges must be omitted with learned: a learned funnel's "
+            f"evidence is measured on the default objects, got {config.object_ranges!r}"
+        )
     started = time.perf_counter()
     chain = learned_chain(config.learned, config.noise_scale)
     shown = bar(config.episodes + config.samples, "funnels --learned", "run")
@@ -942,9 +1026,9 @@ def measure_learned(config: FunnelsConfig) -> dict[str, Any]:
         "role": LEARNED_ROLE,
         "sensors": sensor_record(default_sensors(config.noise_scale)),
         "noise_scale": config.noise_scale,
-        "fingerprint": fingerprint(proposed_funnels()),
-        "command": f"funnelgrasp funnels --learned {config.learned} --noise-scale "
-        f"{config.noise_scale:g} --samples {config.samples} --seed {config.seed} --store",
+        "setting": config.setting().record(),
+        "fingerprint": fingerprint(proposed_funnels(), config.setting()),
+        "command": _command(config),
         "config": asdict(config),
         "code_version": importlib.metadata.version("funnelgrasp"),
         "margin_quantile": MARGIN_QUANTILE,
@@ -957,6 +1041,7 @@ def measure_learned(config: FunnelsConfig) -> dict[str, Any]:
                 "domain": learned.domain.as_dict(),
                 "goal": learned.goal.as_dict(),
                 "margin": margin,
+                "controller": controller_record(learned),
                 **domain,
             }
         },
@@ -968,6 +1053,9 @@ def run_funnels(
     config: FunnelsConfig, out: str | Path, backend: Backend | None = None
 ) -> dict[str, Any]:
     """Measure the evidence, write ``out/funnels.json``, and with ``store`` the stored file.
+
+    The stored file goes into the folder ``store`` names (a learned funnel's
+    beside its model), never elsewhere.
 
     The folder is checked first and made once the measurement is done: a
     model that is not one is refused before anything is written. ``backend``
@@ -986,8 +1074,7 @@ def run_funnels(
         record = measure_evidence(config, backend)
         record["provenance"] = provenance()
     if config.store and config.learned is None:
-        label = f"noise-{config.noise_scale:g}"
-        record["stored_as"] = str(store_evidence(record, label).name)
+        record["stored_as"] = str(store_evidence(record, config.label(), config.store))
     out = prepare_output(out)
     write_json(out / "funnels.json", record, with_provenance=False)  # it has its own
     return record

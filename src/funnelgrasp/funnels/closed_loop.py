@@ -42,7 +42,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import fsolve
 
-from funnelgrasp.controllers.approach import FIG2_TARGET
+from funnelgrasp.controllers.approach import FIG2_TARGET, approach_feedback
+from funnelgrasp.controllers.force import force_feedback
 from funnelgrasp.controllers.gains import TABLE_II, diagonal_gain
 from funnelgrasp.controllers.observer import observer_rates
 from funnelgrasp.plant import FingerModel, FingerParams, kernel, pack_plant_params
@@ -202,21 +203,16 @@ def _approach_rates(x, g, p, row, u, i):
     q_p, q_d, v_p, v_d = x[0], x[1], x[2], x[3]
     cos_p, sin_p = math.cos(q_p), math.sin(q_p)
     cos_d, sin_d = math.cos(q_d), math.sin(q_d)
-    # GAC (16)-(17): elasticity compensation + PID on the measured angles and x̂₂
+    # GAC (16)-(17): elasticity compensation + PID on the measured angles and x̂₂,
+    # the running controller's own law (its gains at the same columns: K_cp,
+    # K_cd, K_ci), with a fixed target
     error_p = q_p - g[G_TARGET]
     error_d = q_d - g[G_TARGET + 1]
-    tau_p = (
-        p[row, kernel.P_K_P] * (q_p - p[row, kernel.P_Q_P0])
-        - g[G_KCP] * error_p
-        - g[G_KCD] * x[6]
-        + x[8]
+    feedback_p, feedback_d, rate_p, rate_d = approach_feedback(
+        error_p, error_d, x[6], x[7], g
     )
-    tau_d = (
-        p[row, kernel.P_K_D] * (q_d - p[row, kernel.P_Q_D0])
-        - g[G_KCP + 1] * error_d
-        - g[G_KCD + 1] * x[7]
-        + x[9]
-    )
+    tau_p = p[row, kernel.P_K_P] * (q_p - p[row, kernel.P_Q_P0]) + feedback_p + x[8]
+    tau_d = p[row, kernel.P_K_D] * (q_d - p[row, kernel.P_Q_D0]) + feedback_d + x[9]
     bound = g[G_TORQUE_BOUND]
     tau_p = min(max(tau_p, -bound), bound)
     tau_d = min(max(tau_d, -bound), bound)
@@ -241,8 +237,8 @@ def _approach_rates(x, g, p, row, u, i):
         o1,
         o2,
         o3,
-        -g[G_KCI] * error_p,
-        -g[G_KCI + 1] * error_d,
+        rate_p,
+        rate_d,
         0.0,
     )
 
@@ -261,24 +257,16 @@ def _fingertip_normal(p, row, cos_d):
 
 
 @numba.njit(cache=True, inline="always")
-def _tension_command(x, g, p, row, q_p, q_d, error, n_p, n_d, r_p, r_d, jj):
+def _tension_command(x, g, p, row, q_p, q_d, feedback_p, feedback_d, r_p, r_d, jj):
     """``(unclipped, tension)`` [N]: the force controller's tendon tension, before and after its bounds.
 
-    The design torque (elasticity compensation, ``K_fp`` on the force error
-    ``error`` [N] along ``n``, ``K_fd`` on ``x̂₂``) as its least-squares
-    tension through ``r`` (``jj = |r|²``) plus the integrator ``x[8]``,
-    clipped to ``[0, tension_max]``.
+    The design torque (elasticity compensation plus the force law's feedback,
+    :func:`~funnelgrasp.controllers.force.force_feedback`) as its
+    least-squares tension through ``r`` (``jj = |r|²``) plus the integrator
+    ``x[8]`` (a tension here), clipped to ``[0, tension_max]``.
     """
-    design_p = (
-        p[row, kernel.P_K_P] * (q_p - p[row, kernel.P_Q_P0])
-        - g[G_KFP] * error * n_p
-        - g[G_KFD] * x[6]
-    )
-    design_d = (
-        p[row, kernel.P_K_D] * (q_d - p[row, kernel.P_Q_D0])
-        - g[G_KFP + 1] * error * n_d
-        - g[G_KFD + 1] * x[7]
-    )
+    design_p = p[row, kernel.P_K_P] * (q_p - p[row, kernel.P_Q_P0]) + feedback_p
+    design_d = p[row, kernel.P_K_D] * (q_d - p[row, kernel.P_Q_D0]) + feedback_d
     unclipped = (r_p * design_p + r_d * design_d) / jj + x[8]
     return unclipped, min(max(unclipped, 0.0), g[G_TENSION_MAX])
 
@@ -303,19 +291,14 @@ def _contact_accelerations(contact, cos_p, sin_p, cos_a, sin_a, m11, m12, m22, p
 
 
 @numba.njit(cache=True, inline="always")
-def _integrator_rate(error, g, n_p, n_d, r_p, r_d, jj, unclipped):
+def _integrator_rate(rate_p, rate_d, g, r_p, r_d, jj, unclipped):
     """``ẇ`` [N/s]: the force controller's integrator rate as a tension, with anti-windup.
 
-    The rate −K_fi F̃ n, kept along n (one force, one direction), then along
-    J_aᵀ as a tension: ``ẇ = −F̃ (nᵀK_fi n)(n·J_a)/|J_a|²``, and not further
-    into a clipped bound.
+    The force law's rate (−K_fi F̃ n, kept along n) along J_aᵀ as a tension,
+    ``ẇ = J_a · rate / |J_a|²``, and not further into a clipped bound (the
+    running controller's guard, stated for a tension-valued integrator).
     """
-    w_rate = (
-        -error
-        * (g[G_KFI] * n_p * n_p + g[G_KFI + 1] * n_d * n_d)
-        * (n_p * r_p + n_d * r_d)
-        / jj
-    )
+    w_rate = (r_p * rate_p + r_d * rate_d) / jj
     if (unclipped <= 0.0 and w_rate < 0.0) or (
         unclipped >= g[G_TENSION_MAX] and w_rate > 0.0
     ):
@@ -346,11 +329,15 @@ def _stabilize_rates(x, g, p, row, u, i, movable):
     error = force - g[G_FORCE_REF]  # F̃
     # n ∝ J_cᵀ [0, 1] (fingertip force perpendicular to the distal link)
     lever_p, lever_d, n_p, n_d = _fingertip_normal(p, row, cos_d)
+    # the running controller's law along n
+    feedback_p, feedback_d, rate_p, rate_d = force_feedback(
+        error, n_p, n_d, x[6], x[7], g
+    )
     # one tendon: the least-squares tension of the design plus the integrator
     r_p, r_d = p[row, kernel.P_R_P], p[row, kernel.P_R_D]
     jj = r_p * r_p + r_d * r_d
     unclipped, tension = _tension_command(
-        x, g, p, row, q_p, q_d, error, n_p, n_d, r_p, r_d, jj
+        x, g, p, row, q_p, q_d, feedback_p, feedback_d, r_p, r_d, jj
     )
     u[i, 0] = tension
     u[i, 1] = g[G_TAU_E]
@@ -374,7 +361,7 @@ def _stabilize_rates(x, g, p, row, u, i, movable):
     o0, o1, o2, o3 = _estimate_rates(
         x, g, p, row, m11, m12, m22, hh, q_p, q_d, known_p, known_d
     )
-    w_rate = _integrator_rate(error, g, n_p, n_d, r_p, r_d, jj, unclipped)
+    w_rate = _integrator_rate(rate_p, rate_d, g, r_p, r_d, jj, unclipped)
     return (v_p, v_d, a_p, a_d, o0, o1, o2, o3, w_rate, s_rate, s_accel)
 
 

@@ -70,6 +70,8 @@ __all__ = [
     "GraspEstimator",
     "complete",
     "margin_vector",
+    "sampling_range",
+    "world_of",
 ]
 
 Array = npt.NDArray[np.float64]
@@ -101,31 +103,51 @@ _INDEX = {name: k for k, name in enumerate(FEATURES)}
 _FLOOR = np.array(
     [0.0 if name in ("off_path", "speed") else -math.inf for name in FEATURES]
 )
-#: what the world allows, whatever a box says: the references lie in the
-#: environment's ranges, the flag in [0, 1], norms are non-negative
-#: (:meth:`Box.within` reasons with these; the rest is unbounded)
-WORLD = {
-    "force_reference": ObjectRanges().force_reference,
-    "target": ObjectRanges().target,
-    "manipulating": (0.0, 1.0),
-    "touch_confirmed": (0.0, 1.0),
-    "speed": (0.0, math.inf),
-    "off_path": (0.0, math.inf),
-}
-#: where :meth:`Box.sample` draws a base feature that a box leaves unbounded:
-#: the physically meaningful span of each (tension up to F_max, speeds the
-#: finger reaches, forces up to the safety limit); the world's where it has one
-SAMPLING_RANGE = {
-    "rest_tension": (-1.0, TaskLimits().tension_max),
-    "off_path": (0.0, 0.5),
-    "speed": (0.0, 10.0),
-    "force": (0.0, TaskLimits().safety_force),
-    "travel": (-0.02, 0.02),
-    "force_reference": WORLD["force_reference"],
-    "target": WORLD["target"],
-    "manipulating": WORLD["manipulating"],
-    "touch_confirmed": WORLD["touch_confirmed"],
-}
+
+
+def world_of(objects: ObjectRanges | None = None) -> dict[str, tuple[float, float]]:
+    """What the world allows, whatever a box says, for objects drawn from ``objects``.
+
+    The references lie in the objects' ranges (``F_ref``, ``s*``), the flags
+    in [0, 1], norms are non-negative (:meth:`Box.within` reasons with these;
+    the rest is unbounded). The env's default objects if ``None``.
+    """
+    objects = objects or ObjectRanges()
+    return {
+        "force_reference": objects.force_reference,
+        "target": objects.target,
+        "manipulating": (0.0, 1.0),
+        "touch_confirmed": (0.0, 1.0),
+        "speed": (0.0, math.inf),
+        "off_path": (0.0, math.inf),
+    }
+
+
+def sampling_range(
+    world: Mapping[str, tuple[float, float]],
+) -> dict[str, tuple[float, float]]:
+    """Where :meth:`Box.sample` draws a base feature that a box leaves unbounded.
+
+    The physically meaningful span of each (tension up to F_max, speeds the
+    finger reaches, forces up to the safety limit); the world's where it has one.
+    """
+    return {
+        "rest_tension": (-1.0, TaskLimits().tension_max),
+        "off_path": (0.0, 0.5),
+        "speed": (0.0, 10.0),
+        "force": (0.0, TaskLimits().safety_force),
+        "travel": (-0.02, 0.02),
+        **{
+            name: world[name]
+            for name in ("force_reference", "target", "manipulating", "touch_confirmed")
+        },
+    }
+
+
+#: the world of the env's default objects (:func:`world_of`)
+WORLD = world_of()
+#: :func:`sampling_range` of :data:`WORLD`
+SAMPLING_RANGE = sampling_range(WORLD)
 #: the features as linear maps of the base features: features = base @ _LINEAR.T
 _LINEAR = np.vstack(
     [
@@ -239,11 +261,18 @@ class Box:
         low, high = self._shrunk(margin_vector(margin))
         return np.minimum(features - low, high - features)
 
-    def sample(self, n: int, rng: np.random.Generator, max_rounds: int = 50) -> Array:
+    def sample(
+        self,
+        n: int,
+        rng: np.random.Generator,
+        max_rounds: int = 50,
+        world: Mapping[str, tuple[float, float]] | None = None,
+    ) -> Array:
         """``n`` feature vectors drawn uniformly from the box (rejection on derived features).
 
         Base features are drawn in the box's bounds intersected with
-        :data:`SAMPLING_RANGE`; the :data:`FLAGS` are 0 or 1.
+        :func:`sampling_range` of ``world`` (:data:`WORLD` if ``None``); the
+        :data:`FLAGS` are 0 or 1.
 
         Raises:
             ValueError: If ``n`` is not positive, or the box holds no sample
@@ -251,10 +280,11 @@ class Box:
         """
         if n < 1:
             raise ValueError(f"n must be at least 1 sample, got {n!r}")
+        spans = SAMPLING_RANGE if world is None else sampling_range(world)
         low = np.empty(len(BASE_FEATURES))
         high = np.empty(len(BASE_FEATURES))
         for k, name in enumerate(BASE_FEATURES):
-            lo, hi = SAMPLING_RANGE[name]
+            lo, hi = spans[name]
             low[k] = max(lo, self._low[k])
             high[k] = min(hi, self._high[k])
             if low[k] > high[k]:  # the box lies outside the sampled span
@@ -287,6 +317,7 @@ class Box:
         outer: Box,
         margin: Mapping[str, float] | Array | None = None,
         scale: Array | None = None,
+        world: Mapping[str, tuple[float, float]] | None = None,
     ) -> Containment:
         """Whether this box lies inside ``outer`` shrunk by ``margin``, exactly.
 
@@ -300,6 +331,8 @@ class Box:
             margin: Shrinks ``outer`` (see :meth:`contains`).
             scale: Per-feature units the least slack is judged in (the
                 margins); ones if ``None``.
+            world: What the world allows (:func:`world_of`); :data:`WORLD`
+                if ``None``.
 
         Raises:
             ValueError: If this box holds no point of the world.
@@ -307,7 +340,7 @@ class Box:
         from scipy.optimize import linprog
 
         low, high = outer._shrunk(margin_vector(margin))
-        a_ub, b_ub, variables = self._polytope()
+        a_ub, b_ub, variables = self._polytope(WORLD if world is None else world)
         slack = np.full(len(FEATURES), math.inf)
         points: list[Array] = [np.zeros(len(BASE_FEATURES))] * len(FEATURES)
         for j in range(len(FEATURES)):
@@ -338,7 +371,7 @@ class Box:
         return Containment(bool(np.all(slack >= 0)), slack, _LINEAR @ points[tightest])
 
     def _polytope(
-        self,
+        self, world: Mapping[str, tuple[float, float]]
     ) -> tuple[Array | None, Array | None, list[tuple[float | None, float | None]]]:
         """The box in the base features, as ``linprog`` takes it: ``A_ub``, ``b_ub``, bounds.
 
@@ -353,10 +386,10 @@ class Box:
             if math.isfinite(self._low[j]):
                 rows.append(-_LINEAR[j])
                 bounds.append(-self._low[j])
-        world = [WORLD.get(name, (-math.inf, math.inf)) for name in BASE_FEATURES]
+        bounds_of = [world.get(name, (-math.inf, math.inf)) for name in BASE_FEATURES]
         variables = [
             (None if not math.isfinite(a) else a, None if not math.isfinite(b) else b)
-            for a, b in world
+            for a, b in bounds_of
         ]
         if not rows:
             return None, None, variables

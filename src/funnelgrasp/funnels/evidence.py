@@ -1,28 +1,39 @@
-"""The grasp funnels' evidence as data: measured domains, goals and margins, stored with the package.
+"""The grasp funnels' evidence as data: measured domains, goals and margins, bound to what they hold for.
 
-``funnelgrasp funnels --noise-scale S --store`` measures the grasp's funnels
-for a sensor setting and writes one JSON file into ``funnelgrasp/funnels/data/``:
+``funnelgrasp funnels --noise-scale S [--object-ranges FILE] --store DIR``
+measures the grasp's funnels in one :class:`Setting` (the sensors, the
+objects and their references, the limits, the controllers, the finger and the
+step) and writes one JSON file into ``DIR``:
 
-- ``sensors``: the joint noise and the force sensor it holds for (plain data);
-- ``objects``, ``limits``, ``controllers``: the configuration it was measured in;
-- ``fingerprint``: a hash of the funnels' proposed boxes, the controllers and
-  the limits (numbers to 9 significant digits); :func:`load_evidence` refuses
-  a file whose fingerprint is not the code's (the boxes or the controllers
-  changed since it was measured);
+- ``setting``: the setting it was measured in, as plain data (``sensors``
+  and ``objects`` also at the top, for the lookup);
+- ``fingerprint``: a hash of the funnels' proposed boxes, the setting and each
+  funnel's controller (its law and gains, :func:`~.funnel.controller_record`),
+  and ``fingerprint_boxes`` of the boxes and the setting alone:
+  :func:`load_evidence` refuses a file whose boxes or setting are not the
+  code's, naming what changed; a funnel whose controller is not the one
+  measured (its ``controller`` record) carries a proposal in the supervisor;
 - ``estimate_errors``, ``margin_quantile``, ``settle``: the estimate's error
   while each funnel ran (quantiles per feature) and how the margins follow
   from it;
 - ``verify``: the composition's relations with the measured margins;
 - ``funnels``: per funnel, ``{"status": "measured", "domain", "goal",
-  "margin", "samples", "reached", "lower_bound", "outcomes", "seed", "starts",
-  ...}``;
+  "margin", "controller", "samples", "reached", "lower_bound", "outcomes",
+  "seed", "starts", ...}``;
 - ``command``, ``config``, ``code_version``, ``seconds``: how and with what it
   was made.
 
+Where the evidence is looked for, in this order (:func:`evidence_folders`):
+the folders a caller names (``grasp_funnels(evidence=...)``,
+``FunnelSupervisor(evidence=...)``), then those in ``$FUNNELGRASP_EVIDENCE``
+(separated by ``os.pathsep``), then the package's own (the default sensors and
+ten times their noise, on the default objects). The command writes only into
+the folder it is given.
+
 Nothing here measures: the measurement runs environments, which live above
 this layer (:mod:`funnelgrasp.experiments.funnels`). What this module does is
-find the file that holds for a sensor setting and check it still matches the
-code, so that a supervisor never runs on another setting's margins in silence.
+find the file that holds for a setting and check it still matches the code, so
+that a supervisor never runs on another setting's margins in silence.
 """
 
 from __future__ import annotations
@@ -30,13 +41,16 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from funnelgrasp.controllers.grasp import GraspControllers
+from funnelgrasp.funnels.funnel import controller_record
 from funnelgrasp.plant.sensors import (
     ForceSensor,
     MeasurementNoise,
@@ -44,16 +58,21 @@ from funnelgrasp.plant.sensors import (
     noise_to_data,
 )
 from funnelgrasp.results import write_text
-from funnelgrasp.tasks import TaskLimits
+from funnelgrasp.sim import DEFAULT_PHYSICS_DT
+from funnelgrasp.tasks import CONTROL_DT, ObjectRanges, TaskLimits
 
 __all__ = [
     "DATA_FOLDER",
+    "ENV_VAR",
     "EVIDENCE_FORMAT",
     "MissingEvidence",
     "Sensors",
+    "Setting",
     "certificate_evidence",
     "default_scale",
+    "differences",
     "evidence_files",
+    "evidence_folders",
     "fingerprint",
     "load_evidence",
     "measure_command",
@@ -61,10 +80,12 @@ __all__ = [
     "store_evidence",
 ]
 
-#: where the stored measurements live (package data)
+#: where the package's own measurements live (package data; read, never written)
 DATA_FOLDER = Path(__file__).with_name("data")
+#: folders of evidence of one's own, looked in before the package's
+ENV_VAR = "FUNNELGRASP_EVIDENCE"
 #: the layout version of the files
-EVIDENCE_FORMAT = 1
+EVIDENCE_FORMAT = 2
 #: ``(joint noise, force sensor)``, as :func:`~funnelgrasp.plant.sensors.default_sensors` gives them
 Sensors = tuple[MeasurementNoise | None, ForceSensor]
 
@@ -110,6 +131,71 @@ def sensor_record(sensors: Sensors | None = None) -> dict[str, Any]:
     return {"joints": noise_to_data(joints), "force_sensor": _plain(force_sensor)}
 
 
+@dataclass(frozen=True)
+class Setting:
+    """What evidence is measured in, and holds for: the sensors, the objects, the rest of the env.
+
+    Attributes:
+        sensors: ``(joint noise, force sensor)``; the default sensors if ``None``.
+        objects: The object ranges (their references, ``F_ref`` and ``s*``,
+            included); the env's defaults if ``None``.
+        limits: The task's thresholds.
+        controllers: The grasp's controllers (the finger they know is the plant's).
+        control_dt: The control period [s].
+        physics_dt: The physics' step [s].
+    """
+
+    sensors: Sensors | None = None
+    objects: ObjectRanges | None = None
+    limits: TaskLimits = field(default_factory=TaskLimits)
+    controllers: GraspControllers = field(default_factory=GraspControllers)
+    control_dt: float = CONTROL_DT
+    physics_dt: float = DEFAULT_PHYSICS_DT
+
+    @property
+    def object_ranges(self) -> ObjectRanges:
+        """The objects (the defaults for ``None``)."""
+        return ObjectRanges() if self.objects is None else self.objects
+
+    def record(self) -> dict[str, Any]:
+        """As plain data, part by part (what a file stores and the lookup compares)."""
+        return {
+            "sensors": sensor_record(self.sensors),
+            "objects": self.object_ranges.to_dict(),
+            "limits": self.limits.to_dict(),
+            "controllers": _plain(self.controllers),
+            "plant": _plain(self.controllers.params),
+            "step": {"control_dt": self.control_dt, "physics_dt": self.physics_dt},
+        }
+
+    @classmethod
+    def of_env(
+        cls, config: Any, controllers: GraspControllers | None = None
+    ) -> Setting:
+        """The setting of an env's configuration (``FingerEnvConfig``), the controllers given."""
+        return cls(
+            (config.joint_noise, config.force_sensor),
+            config.object_ranges,
+            config.limits,
+            controllers or GraspControllers(),
+            config.control_dt,
+            config.physics_dt,
+        )
+
+
+#: the parts of a setting a file's record is compared on, in the order reported
+PARTS = ("sensors", "objects", "limits", "controllers", "plant", "step")
+
+
+def differences(stored: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[str]:
+    """The parts of two settings' records that differ (:data:`PARTS`' order)."""
+    return [
+        part
+        for part in PARTS
+        if _rounded(stored.get(part)) != _rounded(wanted.get(part))
+    ]
+
+
 def default_scale(sensors: Sensors | None) -> float | None:
     """The ``s`` with ``default_sensors(s) == sensors``, or ``None`` if there is none."""
     if sensors is None:
@@ -121,71 +207,108 @@ def default_scale(sensors: Sensors | None) -> float | None:
     return None
 
 
-def measure_command(sensors: Sensors | None) -> str:
-    """The command that measures the evidence for ``sensors``."""
-    scale = default_scale(sensors)
+def measure_command(setting: Setting | Sensors | None) -> str:
+    """The command that measures the evidence for ``setting`` (or for these sensors)."""
+    if not isinstance(setting, Setting):
+        setting = Setting(setting)
+    scale = default_scale(setting.sensors)
     if scale is None:
         return (
             "no command: funnelgrasp funnels measures the default sensors with "
             "their noise scaled (--noise-scale S), not other sensor models"
         )
-    return f"funnelgrasp funnels --noise-scale {scale:g} --store"
+    objects = (
+        ""
+        if setting.object_ranges == ObjectRanges()
+        else " --object-ranges FILE (a JSON of these ObjectRanges' fields)"
+    )
+    return f"funnelgrasp funnels --noise-scale {scale:g}{objects} --store DIR"
 
 
 def fingerprint(
-    funnels: Sequence[Any],
-    controllers: GraspControllers | None = None,
-    limits: TaskLimits | None = None,
+    funnels: Sequence[Any], setting: Setting | None = None, controllers: bool = True
 ) -> str:
-    """A hash of the funnels' boxes, the controllers and the limits (what evidence is about)."""
+    """A hash of the funnels' boxes and controllers and the setting (what evidence is about).
+
+    ``controllers=False``: of the boxes and the setting alone (a file whose
+    boxes and setting still hold, measured with other controllers for some
+    funnels: those funnels carry a proposal, the others their measurement).
+    """
+    setting = setting or Setting()
     content = {
         "funnels": {
-            f.name: {"domain": f.domain.as_dict(), "goal": f.goal.as_dict()}
+            f.name: {
+                "domain": f.domain.as_dict(),
+                "goal": f.goal.as_dict(),
+                **({"controller": controller_record(f)} if controllers else {}),
+            }
             for f in funnels
         },
-        "controllers": _plain(controllers or GraspControllers()),
-        "limits": (limits or TaskLimits()).to_dict(),
+        "setting": setting.record(),
     }
     text = json.dumps(_rounded(_plain(content)), sort_keys=True, allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def evidence_files(folder: Path | None = None) -> list[Path]:
-    """The stored measurements, by name."""
-    return sorted((folder or DATA_FOLDER).glob("grasp-*.json"))
+def evidence_folders(folders: Sequence[str | Path] | None = None) -> list[Path]:
+    """Where evidence is looked for, in order: ``folders``, ``$FUNNELGRASP_EVIDENCE``, the package's."""
+    named = [Path(f) for f in (folders or ())]
+    extra = [Path(f) for f in os.environ.get(ENV_VAR, "").split(os.pathsep) if f]
+    return [*named, *extra, DATA_FOLDER]
+
+
+def evidence_files(folders: Sequence[str | Path] | None = None) -> list[Path]:
+    """The stored measurements in the lookup order (each folder's by name)."""
+    files: list[Path] = []
+    for folder in evidence_folders(folders):
+        files += sorted(folder.glob("grasp-*.json")) if folder.is_dir() else []
+    return files
 
 
 def load_evidence(
-    sensors: Sensors | None,
+    setting: Setting | Sensors | None,
     funnels: Sequence[Any],
-    controllers: GraspControllers | None = None,
-    limits: TaskLimits | None = None,
-    folder: Path | None = None,
+    folders: Sequence[str | Path] | None = None,
 ) -> dict[str, Any]:
-    """The stored measurement that holds for ``sensors`` and matches ``funnels``.
+    """The first stored measurement (:func:`evidence_folders`' order) that holds for ``setting`` and ``funnels``.
 
     Raises:
-        MissingEvidence: If none was measured for these sensors, or the one
-            that was no longer matches the funnels' boxes, the controllers or
-            the limits; the message names the command that measures it.
+        MissingEvidence: If none was measured for these sensors and objects,
+            or the one that was no longer matches the funnels' boxes, their
+            controllers or the rest of the setting; the message names what
+            differs and the command that measures it.
     """
-    wanted = sensor_record(sensors)
-    command = measure_command(sensors)
-    for path in evidence_files(folder):
+    if not isinstance(setting, Setting):
+        setting = Setting(setting)
+    wanted = setting.record()
+    command = measure_command(setting)
+    for path in evidence_files(folders):
         record = json.loads(path.read_text())
-        if record.get("sensors") != wanted:
-            continue
+        # an earlier layout has no setting: its sensors and objects at the top
+        stored = record.get("setting") or {
+            "sensors": record.get("sensors"),
+            "objects": record.get("objects"),
+        }
+        if {"sensors", "objects"} & set(differences(stored, wanted)):
+            continue  # other sensors or other objects: another file's
         if record.get("format") != EVIDENCE_FORMAT:
             raise MissingEvidence(
-                f"{path.name} is in format {record.get('format')!r}, not "
+                f"{path} is in format {record.get('format')!r}, not "
                 f"{EVIDENCE_FORMAT}: measure it again with `{command}`"
             )
-        if record.get("fingerprint") != fingerprint(funnels, controllers, limits):
+        changed = differences(stored, wanted)
+        if changed:
             raise MissingEvidence(
-                f"{path.name} was measured on other funnel boxes, controllers or "
-                f"limits than these (the command measures the code's defaults, "
-                f"GraspControllers() and TaskLimits(): change those, then measure "
-                f"again with `{command}`)"
+                f"{path.name} was measured with other {', '.join(changed)} than "
+                f"these: measure it again with `{command}`"
+            )
+        boxes = fingerprint(funnels, setting, controllers=False)
+        if record.get("fingerprint") != fingerprint(funnels, setting) and (
+            record.get("fingerprint_boxes") != boxes
+        ):
+            raise MissingEvidence(
+                f"{path.name} was measured on other funnel boxes than these: "
+                f"measure it again with `{command}`"
             )
         missing = [f.name for f in funnels if f.name not in record["funnels"]]
         if missing:
@@ -194,17 +317,16 @@ def load_evidence(
             )
         return record
     raise MissingEvidence(
-        f"no stored funnel evidence holds for these sensors ({wanted}); the "
-        f"supervisor does not reuse another setting's margins: measure it with "
-        f"`{command}`"
+        f"no stored funnel evidence holds for these sensors and objects (looked in "
+        f"{', '.join(str(f) for f in evidence_folders(folders))}); the supervisor does "
+        f"not reuse another setting's margins: measure it with `{command}` and "
+        f"name DIR (evidence=DIR, or ${ENV_VAR})"
     )
 
 
-def store_evidence(
-    record: Mapping[str, Any], label: str, folder: Path | None = None
-) -> Path:
-    """Write ``record`` as ``grasp-<label>.json`` into the data folder; its path."""
-    folder = folder or DATA_FOLDER
+def store_evidence(record: Mapping[str, Any], label: str, folder: str | Path) -> Path:
+    """Write ``record`` as ``grasp-<label>.json`` into ``folder``; its path."""
+    folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"grasp-{label}.json"
     write_text(path, json.dumps(_plain(record), indent=1, allow_nan=False) + "\n")

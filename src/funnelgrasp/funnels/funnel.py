@@ -22,6 +22,7 @@ too. :func:`~.grasp.grasp_funnels` builds the grasp's five.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
@@ -32,7 +33,15 @@ import numpy.typing as npt
 from funnelgrasp.controllers.base import PIDController
 from funnelgrasp.funnels.estimate import Box, GraspEstimator
 
-__all__ = ["EVIDENCE_KINDS", "PROPOSAL", "Funnel", "FunnelLike", "evidence_kind"]
+__all__ = [
+    "EVIDENCE_KINDS",
+    "PROBE",
+    "PROPOSAL",
+    "Funnel",
+    "FunnelLike",
+    "controller_record",
+    "evidence_kind",
+]
 
 Array = npt.NDArray[np.float64]
 ControllerFactory = Callable[[Array, GraspEstimator], PIDController]
@@ -41,6 +50,32 @@ ControllerFactory = Callable[[Array, GraspEstimator], PIDController]
 PROPOSAL: dict[str, Any] = {"status": "proposal", "kind": "proposal"}
 #: what evidence can rest on, from proof to nothing
 EVIDENCE_KINDS = ("certificate", "montecarlo", "sampled", "proposal")
+#: an observation a funnel's controller is built from to read its law and
+#: gains (``F_ref`` and ``s*`` set apart: they are references, not gains)
+PROBE = np.zeros(16)
+PROBE[3], PROBE[4] = 0.7, 0.004
+
+
+def controller_record(funnel: Any) -> dict[str, Any] | None:
+    """The law and gains of the controller ``funnel`` builds (``None``: it builds none from a probe).
+
+    What evidence records of the controller it was measured with: a funnel
+    whose controller changes (``dataclasses.replace(f, make=...)``) no longer
+    matches its evidence.
+    """
+    try:
+        controller = funnel.controller(PROBE.copy(), GraspEstimator())
+    except (TypeError, ValueError, AttributeError, IndexError):
+        return None
+    describe = getattr(controller, "describe", None)
+    record = describe() if callable(describe) else {"type": type(controller).__name__}
+    settings = getattr(controller, "settings", None)
+    if callable(settings):  # the header too: the bound, the filter, the estimator
+        record = {
+            **record,
+            "settings": [float(v) if math.isfinite(v) else None for v in settings()],
+        }
+    return record
 
 
 def evidence_kind(evidence: Any) -> str:

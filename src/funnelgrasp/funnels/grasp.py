@@ -24,10 +24,17 @@ configured sensors (:mod:`.evidence`), and refuses when none holds.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from pathlib import Path
 
 from funnelgrasp.controllers.grasp import GraspControllers
 from funnelgrasp.funnels.estimate import Box
-from funnelgrasp.funnels.evidence import MissingEvidence, Sensors, load_evidence
+from funnelgrasp.funnels.evidence import (
+    MissingEvidence,
+    Sensors,
+    Setting,
+    load_evidence,
+)
 from funnelgrasp.funnels.funnel import Funnel
 from funnelgrasp.tasks import ObjectRanges, TaskLimits
 
@@ -213,6 +220,8 @@ def grasp_funnels(
     controllers: GraspControllers | None = None,
     limits: TaskLimits | None = None,
     sensors: Sensors | None = None,
+    object_ranges: ObjectRanges | None = None,
+    evidence: Sequence[str | Path] | None = None,
 ) -> list[Funnel]:
     """The grasp's funnels with their stored evidence: preshape, approach, hold, stabilize, manipulate.
 
@@ -221,14 +230,24 @@ def grasp_funnels(
         limits: The task's thresholds (touch force, force band).
         sensors: ``(joint noise, force sensor)`` the evidence must hold for;
             :func:`~funnelgrasp.plant.sensors.default_sensors` if ``None``.
+        object_ranges: The objects (and references) it must hold for; the
+            env's defaults if ``None``.
+        evidence: Folders to look in first (:func:`~.evidence.evidence_folders`).
 
     Raises:
-        MissingEvidence: If no stored measurement holds for these sensors, or
-            the stored one was measured on other boxes, controllers or limits
-            (the message names the command that measures it).
+        MissingEvidence: If no stored measurement holds for these sensors and
+            objects, or the stored one was measured on other boxes,
+            controllers, limits, finger or step (the message names what and the
+            command that measures it).
     """
+    setting = Setting(
+        sensors,
+        object_ranges,
+        limits or TaskLimits(),
+        controllers or GraspControllers(),
+    )
     funnels = proposed_funnels(controllers, limits)
-    record = load_evidence(sensors, funnels, controllers, limits)
+    record = load_evidence(setting, funnels, evidence)
     source = {key: record[key] for key in _SOURCE}
     for funnel in funnels:
         funnel.evidence = {
@@ -247,4 +266,5 @@ _SOURCE = (
     "noise_scale",
     "sensors",
     "objects",
+    "setting",
 )

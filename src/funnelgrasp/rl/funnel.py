@@ -35,6 +35,7 @@ from funnelgrasp.funnels import (
 )
 from funnelgrasp.funnels.evidence import (
     EVIDENCE_FORMAT,
+    Setting,
     fingerprint,
     sensor_record,
 )
@@ -207,8 +208,10 @@ def load_learned_chain(model: str | Path, noise_scale: float = 1.0) -> list[Funn
     """
     path = learned_evidence_path(model, noise_scale)
     command = (
-        f"funnelgrasp funnels --learned {model} --noise-scale {noise_scale:g} --store"
+        f"funnelgrasp funnels --learned {model} --noise-scale {noise_scale:g} "
+        "--store DIR (stored beside the model)"
     )
+    setting = Setting(default_sensors(noise_scale))
     if not path.exists():
         raise MissingEvidence(
             f"the learned funnel {model} has no evidence for noise x{noise_scale:g} "
@@ -222,9 +225,9 @@ def load_learned_chain(model: str | Path, noise_scale: float = 1.0) -> list[Funn
             sensor_record(default_sensors(noise_scale)),
         ),
         "the agent": (record.get("model_sha256"), file_hash(model)),
-        "the designed funnels and controllers": (
+        "the designed funnels, their controllers and the setting": (
             record.get("fingerprint"),
-            fingerprint(proposed_funnels()),
+            fingerprint(proposed_funnels(), setting),
         ),
     }
     for what, (stored, wanted) in checks.items():

@@ -216,6 +216,8 @@ def run_episodes(
     Raises:
         KeyboardInterrupt: When ``stop()`` says so.
         ValueError: If the policy has no ``predict`` or the batch does not fit.
+        MissingEvidence: If the policy checks the env (``policy.check(batch)``,
+            the funnel supervisor) and its evidence does not hold for it.
     """
     path = policy_path(policy)
     if not 1 <= batch.num_envs <= max(1, len(seeds)):
@@ -228,6 +230,9 @@ def run_episodes(
         )
     if not seeds:
         return []
+    check = getattr(policy, "check", None)
+    if callable(check):  # the evidence it runs on must hold for this env
+        check(batch)
     if not quiet:
         _announce(path)
     run = _Run(

@@ -34,9 +34,11 @@ from the previous one's velocity estimate and tension. Every switch is logged wi
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -50,13 +52,26 @@ from funnelgrasp.funnels.estimate import (
     FLAGS,
     GraspEstimator,
     margin_vector,
+    world_of,
 )
 from funnelgrasp.funnels.estimate_kernel import EstimateRows
-from funnelgrasp.funnels.evidence import Sensors
-from funnelgrasp.funnels.funnel import FunnelLike, evidence_kind
+from funnelgrasp.funnels.evidence import (
+    MissingEvidence,
+    Sensors,
+    Setting,
+    differences,
+    measure_command,
+)
+from funnelgrasp.funnels.funnel import (
+    PROPOSAL,
+    FunnelLike,
+    controller_record,
+    evidence_kind,
+)
 from funnelgrasp.funnels.grasp import grasp_funnels
 from funnelgrasp.supervisors import rules
 from funnelgrasp.supervisors.policy import SwitchingPolicy
+from funnelgrasp.tasks import ObjectRanges
 
 __all__ = ["PROPOSED_MARGIN", "FunnelSupervisor", "Relation", "VerifyReport"]
 
@@ -164,10 +179,20 @@ class Relation:
 
 @dataclass(frozen=True)
 class VerifyReport:
-    """Every relation of a sequence, and the margins (per funnel) they were checked with."""
+    """Every relation of a sequence, and the margins (per funnel) they were checked with.
+
+    Attributes:
+        relations: Each relation, decided.
+        margin: Each funnel's margins.
+        evidence_holds: Whether the funnels' evidence holds for the env the
+            supervisor was checked against (:meth:`FunnelSupervisor.check`).
+        not_holding: Why it does not (empty if it does).
+    """
 
     relations: tuple[Relation, ...]
     margin: dict[str, dict[str, float]]
+    evidence_holds: bool = True
+    not_holding: str = ""
 
     @property
     def ok(self) -> bool:
@@ -182,12 +207,18 @@ class VerifyReport:
     def __str__(self) -> str:
         """One line per relation, then the verdict."""
         lines = [str(r) for r in self.relations]
-        lines.append(
-            "sequential composition verified"
-            if self.ok
-            else "NOT verified: "
-            + ", ".join(f"{r.source} → {r.destination}" for r in self.failing)
-        )
+        if not self.ok:
+            lines.append(
+                "NOT verified: "
+                + ", ".join(f"{r.source} → {r.destination}" for r in self.failing)
+            )
+        elif self.evidence_holds:
+            lines.append("sequential composition verified")
+        else:
+            lines.append(
+                "sequential composition verified on evidence that does not hold "
+                f"here: {self.not_holding}"
+            )
         return "\n".join(lines)
 
     def as_dict(self) -> dict[str, Any]:
@@ -198,7 +229,13 @@ class VerifyReport:
             if not math.isfinite(record["slack"]):  # JSON has no infinities
                 record["slack"] = None
             relations.append(record)
-        return {"ok": self.ok, "margin": self.margin, "relations": relations}
+        return {
+            "ok": self.ok,
+            "evidence_holds": self.evidence_holds,
+            "not_holding": self.not_holding,
+            "margin": self.margin,
+            "relations": relations,
+        }
 
 
 class FunnelSupervisor(SwitchingPolicy):
@@ -225,10 +262,19 @@ class FunnelSupervisor(SwitchingPolicy):
         sensors: ``(joint noise, force sensor)`` the grasp's funnels'
             evidence must hold for (:func:`grasp_funnels`); the default
             sensors if ``None``.
+        object_ranges: The objects (and references) it must hold for; the
+            env's defaults if ``None``.
+        evidence: Folders to look for the evidence in first
+            (:func:`~funnelgrasp.funnels.evidence.evidence_folders`).
+        off_evidence: When an env differs from what the evidence was measured
+            for (:meth:`check`): ``"refuse"`` (raise, naming the command that
+            measures it) or ``"mark"`` (run, the evidence marked as not
+            holding, and :meth:`verify` says so).
 
     Raises:
         MissingEvidence: If ``funnels`` is ``None`` and no stored evidence
-            holds for ``sensors`` (the message names the command that measures it).
+            holds for ``sensors`` and ``object_ranges`` (the message names the
+            command that measures it).
         ValueError: If no margin is given and no funnel carries measured ones.
     """
 
@@ -242,11 +288,24 @@ class FunnelSupervisor(SwitchingPolicy):
         estimator: GraspEstimator | None = None,
         controllers: GraspControllers | None = None,
         sensors: Sensors | None = None,
+        object_ranges: ObjectRanges | None = None,
+        evidence: Sequence[str | Path] | None = None,
+        off_evidence: str = "refuse",
     ) -> None:
         """Check the funnels and the switching settings."""
         super().__init__(controllers, control_dt)
+        if off_evidence not in OFF_EVIDENCE:
+            raise ValueError(
+                f"off_evidence must be one of {OFF_EVIDENCE}, got {off_evidence!r}"
+            )
+        self.off_evidence = off_evidence
         if funnels is None:
-            funnels = grasp_funnels(self.controllers, sensors=sensors)
+            funnels = grasp_funnels(
+                self.controllers,
+                sensors=sensors,
+                object_ranges=object_ranges,
+                evidence=evidence,
+            )
         funnels = list(funnels)
         if not funnels:
             raise ValueError("funnels must hold at least one funnel, got none")
@@ -274,6 +333,61 @@ class FunnelSupervisor(SwitchingPolicy):
         self.estimator = estimator or GraspEstimator(self.controllers.params)
         self._shrunk: dict[tuple[int, int, float], tuple[Array, Array]] = {}
         self._rule: rules.Rule | None = None
+        #: each funnel's evidence as the composition uses it: a proposal where
+        #: its controller is no longer the one it was measured with
+        self.evidence_of = [_current_evidence(f) for f in funnels]
+        setting = _measured_setting(self.evidence_of)
+        #: what the world allows: the objects the evidence was measured on, or
+        #: those of the env the supervisor was checked against
+        self.world = world_of(
+            ObjectRanges.from_dict(setting["objects"]) if setting else object_ranges
+        )
+        self.evidence_holds = True
+        self.not_holding = ""
+
+    # -- evidence and env ----------------------------------------------------------
+    def check(self, env: Any) -> list[str]:
+        """Check the env the supervisor is to run on against what its evidence holds for.
+
+        The sensors, the objects and their references, the limits, the
+        controllers, the finger and the step of ``env`` (a Gymnasium env or a
+        batch) against the setting each measured funnel's evidence was
+        measured in. :meth:`verify` then reasons over the env's references.
+
+        Returns:
+            The parts that differ (``[]``: the evidence holds).
+
+        Raises:
+            MissingEvidence: If a part differs and ``off_evidence`` is
+                ``"refuse"``, naming the parts and the command that measures
+                evidence for this env.
+        """
+        config = getattr(getattr(env, "unwrapped", env), "config", None)
+        if config is None:  # a single env: its batch holds the configuration
+            config = env.unwrapped.batch.config
+        setting = Setting.of_env(config, self.controllers)
+        wanted = setting.record()
+        stored = _measured_setting(self.evidence_of)
+        changed = [] if stored is None else differences(stored, wanted)
+        self.world = world_of(config.object_ranges)
+        self._rule = None
+        if changed:
+            why = (
+                f"measured with other {', '.join(changed)} than the env's "
+                f"(for it: `{measure_command(setting)}`)"
+            )
+            if self.off_evidence == "refuse":
+                raise MissingEvidence(
+                    f"the funnels' evidence was {why}; or run it with the evidence "
+                    "marked as not holding: FunnelSupervisor(off_evidence='mark')"
+                )
+            self.mark_not_holding(why)
+        return changed
+
+    def mark_not_holding(self, why: str) -> None:
+        """Run with the evidence marked as not holding (:meth:`verify` and the records say so)."""
+        self.evidence_holds = False
+        self.not_holding = why
 
     # -- composition -----------------------------------------------------------
     def verify(self, samples: int = 2000, seed: int = 0) -> VerifyReport:
@@ -295,12 +409,14 @@ class FunnelSupervisor(SwitchingPolicy):
             raise ValueError(f"samples must be at least 1, got {samples!r}")
         count = len(self.funnels)
         checks = [
-            ("prepares", self.funnels[k], self.funnels[k + 1], self._entry(k, k + 1))
-            for k in range(count - 1)
-        ] + [("keeps", f, f, self._margins[k]) for k, f in enumerate(self.funnels)]
+            ("prepares", k, k + 1, self._entry(k, k + 1)) for k in range(count - 1)
+        ] + [("keeps", k, k, self._margins[k]) for k in range(count)]
         relations = []
-        for k, (kind, source, destination, margin) in enumerate(checks):
-            exact = source.goal.within(destination.domain, margin, self._scale)
+        for n, (kind, i, j, margin) in enumerate(checks):
+            source, destination = self.funnels[i], self.funnels[j]
+            exact = source.goal.within(
+                destination.domain, margin, self._scale, self.world
+            )
             # a flag both boxes pin to one value has no slack worth reporting:
             # report the least slack among the other bounds (all bounds count
             # for the verdict)
@@ -311,7 +427,9 @@ class FunnelSupervisor(SwitchingPolicy):
                 tightest = int(np.argmin(judged / self._scale))
             else:
                 tightest = int(np.argmin(exact.slack / self._scale))
-            points = source.goal.sample(samples, np.random.default_rng([seed, k]))
+            points = source.goal.sample(
+                samples, np.random.default_rng([seed, n]), world=self.world
+            )
             inside = destination.domain.contains(points, margin)
             example = None
             if not exact.holds and math.isfinite(exact.slack[tightest]):
@@ -331,11 +449,13 @@ class FunnelSupervisor(SwitchingPolicy):
                     samples,
                     int(inside.sum()),
                     seed,
-                    evidence_kind(source.evidence),
-                    evidence_kind(destination.evidence),
+                    evidence_kind(self.evidence_of[i]),
+                    evidence_kind(self.evidence_of[j]),
                 )
             )
-        return VerifyReport(tuple(relations), self.margin)
+        return VerifyReport(
+            tuple(relations), self.margin, self.evidence_holds, self.not_holding
+        )
 
     def _entry(self, source: int, destination: int) -> Array:
         """The margin of a handover from funnel ``source`` into ``destination``.
@@ -514,17 +634,70 @@ class FunnelSupervisor(SwitchingPolicy):
         )
 
     def evidence(self) -> dict[str, Any]:
-        """The funnels' boxes, margins and evidence, for the records."""
+        """The funnels' boxes, margins and evidence, for the records (whether it holds here too)."""
         return {
             f.name: {
                 "domain": f.domain.as_dict(),
                 "goal": f.goal.as_dict(),
                 "margin": self.margin[f.name],
                 # the summary: the stored starts stay in the evidence file
-                "evidence": {k: v for k, v in f.evidence.items() if k != "starts"},
+                "evidence": {k: v for k, v in evidence.items() if k != "starts"},
+                "holds": self.evidence_holds,
+                "not_holding": self.not_holding,
             }
-            for f in self.funnels
+            for f, evidence in zip(self.funnels, self.evidence_of, strict=True)
         }
+
+
+#: what a supervisor does with an env its evidence was not measured for
+OFF_EVIDENCE = ("refuse", "mark")
+
+
+def _current_evidence(funnel: FunnelLike) -> dict[str, Any]:
+    """A funnel's evidence, or a proposal if its controller is no longer the one measured.
+
+    The measured evidence records the law and gains of the controller it was
+    measured with (:func:`~funnelgrasp.funnels.funnel.controller_record`); a
+    funnel whose controller was replaced since carries a proposal, its
+    margins kept, until it is measured again.
+    """
+    evidence = funnel.evidence if isinstance(funnel.evidence, dict) else {}
+    measured = evidence.get("controller")
+    if measured is None or evidence_kind(evidence) == "proposal":
+        return evidence
+    if _same_record(measured, controller_record(funnel)):
+        return evidence
+    return {
+        **PROPOSAL,
+        "margin": evidence.get("margin"),
+        "why": "its controller is not the one its evidence was measured with",
+    }
+
+
+def _same_record(a: Any, b: Any) -> bool:
+    """Two controller records equal to 9 significant digits (what the fingerprint keeps)."""
+    text = [json.dumps(_rounded(x), sort_keys=True) for x in (a, b)]
+    return text[0] == text[1]
+
+
+def _rounded(value: Any) -> Any:
+    if isinstance(value, float):
+        return float(f"{value:.9g}")
+    if isinstance(value, dict):
+        return {k: _rounded(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_rounded(v) for v in value]
+    return value
+
+
+def _measured_setting(evidence: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """The setting the measured funnels' evidence holds for (``None``: none is measured)."""
+    for record in evidence:
+        source = record.get("source")
+        setting = source.get("setting") if isinstance(source, dict) else None
+        if setting is not None and evidence_kind(record) != "proposal":
+            return setting
+    return None
 
 
 def _pinned(goal: Any, domain: Any) -> Array:
