@@ -62,31 +62,142 @@ __all__ = [
     "task_phases",
 ]
 
-#: Task names, in the order of a grasp ("free" is the finger alone).
-TASKS = ("free", "approach", "stabilize", "manipulate", "full")
+#: Phase names, in a grasp's order; the observation holds them one-hot. Each
+#: phase is scored by the env's step kernel (``envs/step_kernel.py``, ``_score``).
+PHASES = ("approach", "stabilize", "manipulate")
+#: How a task's episodes start (:attr:`Task.start`)
+STARTS = ("rest", "before_object", "pressing")
+#: What a task's object is (:attr:`Task.object`)
+OBJECT_KINDS = ("none", "drawn", "movable")
+
+
+@dataclass(frozen=True)
+class Task:
+    """What a task is, as data: its phases, its object, how it starts, what it draws.
+
+    Everything that differs between tasks reads these fields (the env's draws
+    and checks, its step kernel's phases, the runner's metrics); a new task is
+    one more entry of :data:`TASK_SPECS`, built of the phases the step kernel
+    scores.
+
+    Attributes:
+        name: Its name (``task=`` of the env).
+        phases: The phases its episodes go through, in order (each scored by
+            the step kernel; the episode succeeds at the end of the last; none:
+            the finger alone, no success).
+        object: ``"none"`` (no object), ``"drawn"`` (movable or fixed, drawn
+            with ``ObjectRanges.movable_probability``) or ``"movable"``
+            (always on its slide).
+        start: ``"rest"`` (near the rest pose, no object), ``"before_object"``
+            (near the rest pose, the object placed where the closing finger
+            meets it) or ``"pressing"`` (the grasp pose a drawn tension holds,
+            pressing the object with a drawn force).
+        start_spread: The spread of a start near the rest pose [rad].
+    """
+
+    name: str
+    phases: tuple[str, ...]
+    object: str
+    start: str
+    start_spread: float = 0.0
+
+    def __post_init__(self) -> None:
+        """Check the phases, the object and the start."""
+        if not set(self.phases) <= set(PHASES):
+            raise ValueError(f"phases must be some of {PHASES}, got {self.phases!r}")
+        if self.object not in OBJECT_KINDS:
+            raise ValueError(
+                f"object must be one of {OBJECT_KINDS}, got {self.object!r}"
+            )
+        if self.start not in STARTS:
+            raise ValueError(f"start must be one of {STARTS}, got {self.start!r}")
+        if (self.object == "none") != (self.start == "rest"):
+            raise ValueError(
+                f"a task starts at rest exactly when it has no object, got object "
+                f"{self.object!r} and start {self.start!r}"
+            )
+
+    @property
+    def has_object(self) -> bool:
+        """Whether an object is drawn."""
+        return self.object != "none"
+
+    @property
+    def draws_movable(self) -> bool:
+        """Whether the object's mobility is drawn (else it is always movable, or absent)."""
+        return self.object == "drawn"
+
+    @property
+    def first_phase(self) -> int | None:
+        """The index of its first phase in :data:`PHASES` (``None``: no phase)."""
+        return PHASES.index(self.phases[0]) if self.phases else None
+
+    @property
+    def last_phase(self) -> int:
+        """The index of its last phase in :data:`PHASES` (``-1``: no phase)."""
+        return PHASES.index(self.phases[-1]) if self.phases else -1
+
+    @property
+    def stabilizes(self) -> bool:
+        """Whether it has a stabilize phase (its steady force error is measured)."""
+        return "stabilize" in self.phases
+
+    @property
+    def draws_force_reference(self) -> bool:
+        """Whether it draws ``F_ref`` (its stabilization holds it, its manipulation starts at it)."""
+        return self.stabilizes or self.manipulates
+
+    @property
+    def manipulates(self) -> bool:
+        """Whether it moves the object to a target (it draws ``s*``)."""
+        return "manipulate" in self.phases
+
+    @property
+    def starts_near_rest(self) -> bool:
+        """Whether its starts are drawn around the rest pose."""
+        return self.start in ("rest", "before_object")
+
+
+#: every task, in the order of a grasp ("free" is the finger alone)
+TASK_SPECS = {
+    task.name: task
+    for task in (
+        Task("free", (), "none", "rest", start_spread=0.2),
+        Task("approach", ("approach",), "drawn", "before_object", start_spread=0.1),
+        Task("stabilize", ("stabilize",), "drawn", "pressing"),
+        Task("manipulate", ("manipulate",), "movable", "pressing"),
+        Task("full", PHASES, "movable", "before_object", start_spread=0.1),
+    )
+}
+#: Task names, in the order of a grasp.
+TASKS = tuple(TASK_SPECS)
 #: the env's registered id, the task a keyword (``task="full"`` by default)
 ENV_ID = "UnderactuatedFinger-v0"
 #: one registered id per task, the task preset (the other keywords as for
 #: :data:`ENV_ID`): for tools that key their settings by id
 TASK_IDS = {task: f"UnderactuatedFinger{task.capitalize()}-v0" for task in TASKS}
-#: Phase names; the observation holds them one-hot.
-PHASES = ("approach", "stabilize", "manipulate")
-#: The phase each single-phase task runs (``None``: no phase).
-TASK_PHASE = {"free": None, "approach": 0, "stabilize": 1, "manipulate": 2, "full": 0}
+#: The phase each task starts in (``None``: no phase).
+TASK_PHASE = {name: task.first_phase for name, task in TASK_SPECS.items()}
 
 
-def task_phases(task: str) -> tuple[str, ...]:
-    """The phases an episode of ``task`` can pass through, in order.
+def task_spec(task: str) -> Task:
+    """The description of ``task``.
 
     Raises:
         ValueError: For an unknown task.
     """
-    if task not in TASK_PHASE:
+    if task not in TASK_SPECS:
         raise ValueError(f"task must be one of {TASKS}, got {task!r}")
-    first = TASK_PHASE[task]
-    if first is None:
-        return ()
-    return PHASES if task == "full" else (PHASES[first],)
+    return TASK_SPECS[task]
+
+
+def task_phases(task: str) -> tuple[str, ...]:
+    """The phases an episode of ``task`` goes through, in order.
+
+    Raises:
+        ValueError: For an unknown task.
+    """
+    return task_spec(task).phases
 
 
 #: The slide of a movable object: the fingertip pushes it along -x (the palm's

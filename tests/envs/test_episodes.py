@@ -5,11 +5,11 @@ import pytest
 
 import funnelgrasp  # noqa: F401  (registers the ids)
 from funnelgrasp.envs import ObjectRanges
-from funnelgrasp.envs.episodes import START_SPREAD, EpisodeSampler, sample_episode
+from funnelgrasp.envs.episodes import EpisodeSampler, sample_episode
 from funnelgrasp.envs.finger import make_batch
 from funnelgrasp.plant import FingerModel, FingerParams, FingerPlant, contact_state
 from funnelgrasp.plant.sensors import NoiseStream
-from funnelgrasp.tasks import TASKS, object_material, place_touching
+from funnelgrasp.tasks import TASKS, object_material, place_touching, task_spec
 
 
 def reference_sample_episode(task, params, ranges, rng):
@@ -35,10 +35,14 @@ def reference_sample_episode(task, params, ranges, rng):
     target = uniform(ranges.target)
     force = uniform(ranges.initial_force)
     if task == "free":
-        q = params.q_rest + rng.uniform(-START_SPREAD[task], START_SPREAD[task], 2)
+        q = params.q_rest + rng.uniform(
+            -task_spec(task).start_spread, task_spec(task).start_spread, 2
+        )
         obj = None
     elif task in ("approach", "full"):
-        q = params.q_rest + rng.uniform(-START_SPREAD[task], START_SPREAD[task], 2)
+        q = params.q_rest + rng.uniform(
+            -task_spec(task).start_spread, task_spec(task).start_spread, 2
+        )
         for _ in range(20):  # redraw the rare object that overlaps the open finger
             tries += 1
             obj = place_touching(

@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import funnelgrasp  # noqa: F401  (registers the ids)
+import funnelgrasp
 from funnelgrasp.envs import ObjectRanges, TaskLimits
 from funnelgrasp.plant import DiskObject, FingerParams
 
@@ -205,3 +205,61 @@ def test_render_fps_is_the_control_rate():
         "UnderactuatedFinger-v0", control_dt=2e-3, render_mode="rgb_array_list"
     )
     assert listed.metadata["render_fps"] == 50
+
+
+def test_what_differs_between_tasks_is_read_from_their_description():
+    """No module tests a task by its name: its phases, object and starts are data
+    (``tasks.TASK_SPECS``), and a new task is one entry there."""
+    import ast
+    from pathlib import Path
+
+    from funnelgrasp.tasks import TASK_SPECS
+
+    names = set(TASK_SPECS)
+    found = []
+    for path in Path(funnelgrasp.__file__).parent.rglob("*.py"):
+        if path.name == "tasks.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.Compare):
+                continue
+            values = [node.left, *node.comparators]
+            literals = [
+                v.value
+                for value in values
+                for v in (
+                    [value]
+                    if isinstance(value, ast.Constant)
+                    else getattr(value, "elts", [])
+                )
+                if isinstance(v, ast.Constant)
+            ]
+            named = [
+                v
+                for v in values
+                if isinstance(v, ast.Name | ast.Attribute)
+                and (
+                    getattr(v, "id", None) == "task"
+                    or getattr(v, "attr", None) == "task"
+                )
+            ]
+            if named and names & set(literals):
+                found.append(f"{path.name}:{node.lineno}")
+    assert found == []
+
+
+def test_each_task_is_described_consistently():
+    from funnelgrasp.tasks import PHASES, TASK_PHASE, TASK_SPECS, Task
+
+    for name, task in TASK_SPECS.items():
+        assert task.name == name
+        assert TASK_PHASE[name] == task.first_phase
+        assert task.has_object == (task.object != "none")
+        assert task.manipulates == ("manipulate" in task.phases)
+    assert TASK_SPECS["full"].phases == PHASES
+    with pytest.raises(ValueError, match="phases must be some of"):
+        Task("juggle", ("juggle",), "drawn", "pressing")
+    with pytest.raises(
+        ValueError, match="starts at rest exactly when it has no object"
+    ):
+        Task("odd", ("approach",), "none", "before_object")

@@ -29,7 +29,6 @@ from funnelgrasp.checks import (
     dataclass_from_data,
     dataclass_to_data,
 )
-from funnelgrasp.envs.episodes import START_SPREAD
 from funnelgrasp.plant import FingerModel, FingerParams
 from funnelgrasp.plant.sensors import (
     NOISE_MODELS,
@@ -50,6 +49,7 @@ from funnelgrasp.tasks import (
     ObjectRanges,
     TaskLimits,
     check_task_physics_dt,
+    task_spec,
 )
 
 __all__ = [
@@ -285,7 +285,8 @@ class FingerEnvConfig:
                 f"[0, {limits.safety_force:g}] [N] (a start above it would end at "
                 f"once), got {ranges.initial_force!r}"
             )
-        if self.task != "free" and ranges.touch_tension[1] > limits.tension_max:
+        spec = task_spec(self.task)
+        if spec.has_object and ranges.touch_tension[1] > limits.tension_max:
             raise ValueError(
                 "object_ranges.touch_tension must lie in [0, limits.tension_max] = "
                 f"[0, {limits.tension_max:g}] [N] (the tendon must reach the object), "
@@ -294,10 +295,10 @@ class FingerEnvConfig:
         # every start the task draws, and the pose that touches its object, must
         # lie within the joint limits, or the episode fails whatever the agent does
         poses: list[tuple[str, npt.NDArray[np.float64], float]] = []
-        if self.task in START_SPREAD:  # starts drawn around the rest pose
-            spread = START_SPREAD[self.task]
+        if spec.starts_near_rest:  # starts drawn around the rest pose
+            spread = spec.start_spread
             poses.append(("params' rest pose q_rest", params.q_rest, spread))
-        if self.task != "free":
+        if spec.has_object:
             model = FingerModel(params)
             for tension in ranges.touch_tension:
                 what = f"the pose touching the object at {tension:g} N of tension"

@@ -34,9 +34,9 @@ from funnelgrasp.tasks import (
     OBSERVATION_NAMES,
     PHASES,
     TARGET_BOUND,
-    TASK_PHASE,
     VELOCITY_NAMES,
     pose_pressing,
+    task_spec,
 )
 
 __all__ = [
@@ -129,7 +129,7 @@ def _pack_config(config: FingerEnvConfig, substep: float, n_substeps: int) -> Ar
     limits, weights = config.limits, config.reward_weights
     (qp_lo, qp_hi), (qd_lo, qd_hi) = limits.joint_limits
     task = config.task
-    last_phase = {"free": -1, "full": 2}.get(task, TASK_PHASE[task])
+    last_phase = task_spec(task).last_phase
     packed = np.concatenate(
         [
             compile_sensors(config.joint_noise, config.sensor),
@@ -246,6 +246,8 @@ class FingerBatch:
             config.action_mode,
             config.params,
         )
+        #: what the task is (its phases, object and starts: ``tasks.Task``)
+        self.spec = task_spec(config.task)
         self.control_dt, self.observe_velocity = (
             config.control_dt,
             config.observe_velocity,
@@ -260,7 +262,7 @@ class FingerBatch:
             1, math.ceil(config.control_dt / config.physics_dt - 1e-9)
         )
         self.substep = config.control_dt / self.n_substeps
-        phase = TASK_PHASE[self.task]
+        phase = self.spec.first_phase
         self._start_phase = -1.0 if phase is None else float(phase)
         self._plain = FingerPlant(self.params)
         # each env's plant, None where it is built from the drawn object's rows
@@ -375,7 +377,7 @@ class FingerBatch:
             raise TypeError(
                 f"reset option 'object' must be a DiskObject or its dict, got {type(obj).__name__}"
             )
-        if self.task in ("manipulate", "full") and not obj.movable:
+        if self.spec.object == "movable" and not obj.movable:
             raise ValueError(
                 f"reset option 'object' must be movable (finite mass) for task={self.task!r}, "
                 f"got mass={obj.mass!r}"
@@ -391,7 +393,7 @@ class FingerBatch:
         """The episodes' start poses, placed against a given object where the task needs it."""
         if "q" in parsed:
             return np.tile(parsed["q"], (episodes.q.shape[0], 1))
-        if obj is None or self.task not in ("stabilize", "manipulate"):
+        if obj is None or self.spec.start != "pressing":
             return episodes.q
         # a given object: each env presses on it with its own drawn initial force
         return np.array(
@@ -481,7 +483,7 @@ class FingerBatch:
             self.terms,
             self._obs,
         )
-        if self.task != "free":  # the starts are written: check them
+        if self.spec.has_object:  # the starts are written: check them
             self._check_starts(envs, parsed)
 
     def _check_starts(
@@ -500,7 +502,7 @@ class FingerBatch:
         normal_force = per_link[..., kernel.C_NORMAL].max(axis=1)
         overlap = (
             penetration >= 0.0
-            if self.task in ("approach", "full")
+            if self.spec.start == "before_object"
             else np.zeros(envs.size, dtype=bool)
         )
         pressing = normal_force > self.limits.safety_force
@@ -802,7 +804,7 @@ class FingerBatch:
         }
         for k, name in enumerate(REWARD_TERMS):
             info[name] = self.terms[:, k].copy()
-        if self.task != "free":
+        if self.spec.has_object:
             info["phase"] = _PHASE_NAMES.take(self.phase)
             info["is_success"] = reason == _REASON["success"]
         return info
@@ -846,7 +848,7 @@ class FingerBatch:
             "reward_success": success,
             "reward_failure": failure,
         }
-        if self.task != "free":
+        if self.spec.has_object:
             info["phase"] = PHASES[int(state[_S_PHASE])]
             info["is_success"] = reason == _SUCCESS
         return info, out[_O_REWARD], reason, int(steps)

@@ -26,11 +26,10 @@ import numpy.typing as npt
 from funnelgrasp.plant import DiskObject, FingerModel, FingerParams, kernel
 from funnelgrasp.plant.objects import pack_plant_params
 from funnelgrasp.plant.sensors import NoiseStream
-from funnelgrasp.tasks import SLIDE_DIRECTION, ObjectRanges
+from funnelgrasp.tasks import SLIDE_DIRECTION, ObjectRanges, task_spec
 
 __all__ = [
     "MATERIAL_FIELDS",
-    "START_SPREAD",
     "Episode",
     "EpisodeBatch",
     "EpisodeSampler",
@@ -41,7 +40,6 @@ Array = npt.NDArray[np.float64]
 
 #: [rad] how far each joint's start is drawn from the rest pose, uniformly,
 #: in the tasks that start at rest (the others start in a grasp pose)
-START_SPREAD = {"free": 0.2, "approach": 0.1, "full": 0.1}
 #: the drawn object's material, in the order of :func:`~funnelgrasp.tasks.object_material`'s
 #: draws (a fixed object draws the first four only)
 MATERIAL_FIELDS = (
@@ -172,15 +170,16 @@ class EpisodeSampler:
     def __init__(self, task: str, params: FingerParams, ranges: ObjectRanges) -> None:
         """Precompute the configuration's bounds and constants."""
         self.task, self.params, self.ranges = task, params, ranges
+        self.spec = task_spec(task)
         self.model = FingerModel(params)
         #: the movable-or-not draw (a number in [0, 1)) comes first where the task allows both
-        self._draws_movable = task not in ("manipulate", "full")
-        self._starts_at_rest = task in START_SPREAD
+        self._draws_movable = not self.spec.has_object or self.spec.draws_movable
+        self._starts_at_rest = self.spec.starts_near_rest
         head = [ranges.force_reference, ranges.target, ranges.initial_force]
         if self._draws_movable:
             head.insert(0, (0.0, 1.0))
         if self._starts_at_rest:
-            spread = START_SPREAD[task]
+            spread = self.spec.start_spread
             head += [(-spread, spread), (-spread, spread)]
         self._head = _Draws(head, list(range(len(head))))
         material = [getattr(ranges, name) for name in MATERIAL_FIELDS]
@@ -191,7 +190,7 @@ class EpisodeSampler:
         for movable in (False, True):
             drawn = material[: _material_count(movable)]
             columns = list(range(2 + len(drawn)))
-            if task in ("approach", "full"):
+            if self.spec.start == "before_object":
                 bounds = [ranges.touch_tension, ranges.approach_angle, *drawn]
             else:
                 bounds = [ranges.touch_tension, *drawn, ranges.approach_angle]
@@ -233,7 +232,7 @@ class EpisodeSampler:
                 uniforms[k] = rng.random(head)
             # the Generator's uniform(0, 1) is 0 + 1 * random(): the number itself
             movable = uniforms[:, 0] < self.ranges.movable_probability
-            if self.task != "free":
+            if self.spec.has_object:
                 self._draw_objects(rngs, np.arange(n), movable, draws)
         else:  # always movable: the reset's first numbers in one call per env
             movable = np.ones(n, dtype=bool)
@@ -247,7 +246,7 @@ class EpisodeSampler:
         q = np.zeros((n, 2))
         if self._starts_at_rest:
             q = self.params.q_rest + references[:, 3:5]
-        if self.task == "free":
+        if not self.spec.has_object:
             center = np.zeros((n, 2))
             material = np.zeros((n, len(MATERIAL_FIELDS)))
             rows = np.tile(self._plain_row, (n, 1))
@@ -256,18 +255,17 @@ class EpisodeSampler:
                 rngs, q, movable, initial_force, draws
             )
         noise = [NoiseStream.draw(rng) for rng in rngs]  # last: after any redraw
-        task = self.task
         return EpisodeBatch(
             q=q,
             qdot=np.zeros((n, 2)),
-            has_object=task != "free",
+            has_object=self.spec.has_object,
             center=center,
             material=material,
             plant_rows=rows,
             force_reference=force_reference
-            if task in ("stabilize", "manipulate", "full")
+            if self.spec.draws_force_reference
             else np.zeros(n),
-            target=target if task in ("manipulate", "full") else np.zeros(n),
+            target=target if self.spec.manipulates else np.zeros(n),
             initial_force=initial_force,
             noise_key=np.array([stream.key for stream in noise], dtype=np.uint64),
             noise_phase=np.array([stream.phase for stream in noise]),
@@ -305,7 +303,7 @@ class EpisodeSampler:
             ``(q, center, material, plant_rows)``.
         """
         tension = draws[:, 0]
-        if self.task in ("approach", "full"):
+        if self.spec.start == "before_object":
             penetration = np.zeros(len(rngs))
         else:  # start in the grasp pose the tension holds, pressing with the force
             q = self.model.static_equilibrium(tension)
@@ -320,7 +318,7 @@ class EpisodeSampler:
             )
         center = self._touching_centers(tension, draws[:, 1], draws[:, 2], penetration)
         rows = self._object_rows(center, draws[:, 2:])
-        if self.task in ("approach", "full"):
+        if self.spec.start == "before_object":
             pending = np.arange(len(rngs))
             for _ in range(_OBJECT_TRIES - 1):
                 pending = pending[~self._clear_of_finger(q[pending], rows[pending])]

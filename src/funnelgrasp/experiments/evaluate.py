@@ -52,7 +52,7 @@ from funnelgrasp.runner.loading import PolicySettings, absolute_spec, load_polic
 from funnelgrasp.tasks import (
     MAX_EPISODE_STEPS,
     OUTSIDE_RANGES,
-    TASKS,
+    TASK_SPECS,
     ObjectRanges,
 )
 
@@ -101,7 +101,7 @@ LEARNED = ("ppo", "sac")
 #: controllers that need a model (``--model``)
 NEEDS_MODEL = (*LEARNED, "supervisor-learned")
 #: the tasks an evaluation can run (all but the finger alone)
-EVALUATED_TASKS = tuple(task for task in TASKS if task != "free")
+EVALUATED_TASKS = tuple(name for name, task in TASK_SPECS.items() if task.has_object)
 #: where the unknown objects come from: the ranges the agents were trained on,
 #: or every physical property of the object past them (:data:`OUTSIDE_RANGES`)
 OBJECTS = {"training": ObjectRanges(), "outside": OUTSIDE_RANGES}

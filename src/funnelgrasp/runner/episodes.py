@@ -38,7 +38,7 @@ from funnelgrasp.runner.record import (
     episode_record,
     metrics_step,
 )
-from funnelgrasp.tasks import OBS_FORCE_REFERENCE, OBS_TARGET, PHASES
+from funnelgrasp.tasks import OBS_FORCE_REFERENCE, OBS_TARGET, PHASES, task_spec
 
 __all__ = ["STOP_EVERY", "PolicyPath", "policy_path", "run_episode", "run_episodes"]
 
@@ -443,7 +443,7 @@ class _Run:
             batch.limits.touch_force,
             self.bound,
             batch.control_dt,
-            -1 if batch.task == "free" else _STABILIZE,
+            _STABILIZE if task_spec(batch.task).stabilizes else -1,
             m.contact_at,
             m.peak,
             m.effort,
@@ -509,7 +509,7 @@ class _Run:
             force_reference=float(metrics.force_reference[i]),
             steady_force_error=metrics.steady_error(i),
             manipulation_error=abs(position - float(metrics.target[i]))
-            if self.batch.task in ("manipulate", "full")
+            if task_spec(self.batch.task).manipulates
             else None,
             control_effort=float(metrics.effort[i]),
             switches=log(i) if callable(log) else [],
