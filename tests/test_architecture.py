@@ -1,5 +1,7 @@
 """The package's architecture: imports run down the data's way, in no circle, through public names.
 
+No function is longer than :data:`MAX_FUNCTION_LINES`.
+
 The layers, from the bottom (docs/design.md draws them)::
 
     checks, options, progress, results, backends → plant → sim → tasks → controllers → funnels
@@ -217,6 +219,27 @@ def test_every_module_states_its_public_names(module):
     assert "__all__" in names, f"{module} has no __all__"
 
 
+#: the longest a function may be [lines], its decorators and docstring included
+MAX_FUNCTION_LINES = 80
+
+
+def _long_functions(modules: Mapping[str, Path]) -> list[str]:
+    """``module:line name (n lines)`` for each function longer than the limit."""
+    found = []
+    for module, path in modules.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                start = min([node.lineno, *(d.lineno for d in node.decorator_list)])
+                lines = node.end_lineno - start + 1
+                if lines > MAX_FUNCTION_LINES:
+                    found.append(f"{module}:{node.lineno} {node.name} ({lines} lines)")
+    return found
+
+
+def test_no_function_is_longer_than_the_limit():
+    assert _long_functions(MODULES) == []
+
+
 def _fake_package(tmp_path: Path, files: Mapping[str, str]) -> dict[str, Path]:
     """Modules written under ``tmp_path/funnelgrasp`` from ``{relative path: source}``."""
     root = tmp_path / "funnelgrasp"
@@ -250,6 +273,12 @@ def test_the_checks_see_what_they_forbid(tmp_path):
     assert sorted(_private_uses(modules)) == [
         "funnelgrasp.plant.b:3 m._hidden",
         "funnelgrasp.plant.c:1 imports funnelgrasp.plant.b._secret",
+    ]
+    long = "def long():\n" + "    x = 1\n" * MAX_FUNCTION_LINES
+    limit = "def fits():\n" + "    x = 1\n" * (MAX_FUNCTION_LINES - 1)
+    lengthy = _fake_package(tmp_path / "lengthy", {"a.py": long + limit})
+    assert _long_functions(lengthy) == [
+        f"funnelgrasp.a:1 long ({MAX_FUNCTION_LINES + 1} lines)"
     ]
 
 

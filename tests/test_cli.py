@@ -76,6 +76,7 @@ def test_bench_quick_writes_json(tmp_path):
     assert {row["controller"] for row in supervision["rows"]} == {
         "supervisor batched",
         "events batched",
+        "supervisor batched, 2 processes of 8 at once",
         "supervisor batched, 16 episodes",
         "supervisor batched, 16 episodes, 2 processes",
         "supervisor one at a time",

@@ -172,13 +172,13 @@ def test_the_analysed_loops_read_the_laws_gains_at_the_laws_columns() -> None:
     their own gain vectors: the columns must be the laws'."""
     from funnelgrasp.controllers.approach import APPROACH_LAW
     from funnelgrasp.controllers.force import FORCE_LAW
-    from funnelgrasp.funnels import closed_loop
+    from funnelgrasp.funnels import loop_kernel
 
     approach = APPROACH_LAW.gains
-    assert approach[closed_loop.G_KCP : closed_loop.G_KCP + 2] == ("K_cp_p", "K_cp_d")
-    assert approach[closed_loop.G_KCD : closed_loop.G_KCD + 2] == ("K_cd_p", "K_cd_d")
-    assert approach[closed_loop.G_KCI : closed_loop.G_KCI + 2] == ("K_ci_p", "K_ci_d")
+    assert approach[loop_kernel.G_KCP : loop_kernel.G_KCP + 2] == ("K_cp_p", "K_cp_d")
+    assert approach[loop_kernel.G_KCD : loop_kernel.G_KCD + 2] == ("K_cd_p", "K_cd_d")
+    assert approach[loop_kernel.G_KCI : loop_kernel.G_KCI + 2] == ("K_ci_p", "K_ci_d")
     force = FORCE_LAW.gains
-    assert force[closed_loop.G_KFP : closed_loop.G_KFP + 2] == ("K_fp_p", "K_fp_d")
-    assert force[closed_loop.G_KFD : closed_loop.G_KFD + 2] == ("K_fd_p", "K_fd_d")
-    assert force[closed_loop.G_KFI : closed_loop.G_KFI + 2] == ("K_fi_p", "K_fi_d")
+    assert force[loop_kernel.G_KFP : loop_kernel.G_KFP + 2] == ("K_fp_p", "K_fp_d")
+    assert force[loop_kernel.G_KFD : loop_kernel.G_KFD + 2] == ("K_fd_p", "K_fd_d")
+    assert force[loop_kernel.G_KFI : loop_kernel.G_KFI + 2] == ("K_fi_p", "K_fi_d")

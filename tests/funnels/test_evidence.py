@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from funnelgrasp.controllers import GraspControllers
+from funnelgrasp.controllers import ContactForceController, GraspControllers
 from funnelgrasp.experiments.evaluate import make_env_batch
 from funnelgrasp.experiments.funnels import margins_from_errors, measure_domain
 from funnelgrasp.funnels import (
@@ -202,7 +202,9 @@ def test_controllers_of_ones_own_load_the_evidence_their_changed_funnels_a_propo
 
     class Pressing(GraspControllers):
         def stabilize_controller(self, obs):
-            return self._force_controller(1.2, (0.25, 1.0))
+            return ContactForceController(
+                force_reference=1.2, force_time_constant=0.1, reference_rate=(0.25, 1.0)
+            )
 
     supervisor = FunnelSupervisor(controllers=Pressing())
     kinds = [evidence_kind(e) for e in supervisor.evidence_of]

@@ -345,18 +345,8 @@ def advance_rows(
                     elapsed / steps,
                     steps,
                 )
-        else:  # the numerical differentiator (backward difference, filtered)
-            if elapsed > 0.0:
-                raw_p = (q_p - estimate[i, 0]) / elapsed
-                raw_d = (q_d - estimate[i, 1]) / elapsed
-                cutoff = s[H_CUTOFF]
-                if math.isnan(cutoff):
-                    estimate[i, 2], estimate[i, 3] = raw_p, raw_d
-                else:
-                    alpha = elapsed * cutoff / (1.0 + elapsed * cutoff)
-                    estimate[i, 2] += alpha * (raw_p - estimate[i, 2])
-                    estimate[i, 3] += alpha * (raw_d - estimate[i, 3])
-            estimate[i, 0], estimate[i, 1] = q_p, q_d
+        else:
+            _differentiate(estimate, i, q_p, q_d, elapsed, s[H_CUTOFF])
         last_q[i, 0], last_q[i, 1] = q_p, q_d
         last_t[i] = t[j]
         lever_p, lever_d = contact_row(model, q_d)
@@ -367,6 +357,21 @@ def advance_rows(
             force[i] = low_pass(force[i], measured[j], elapsed, time_constant)
         else:
             force[i] = measured[j]
+
+
+@numba.njit(cache=True, inline="always")
+def _differentiate(estimate, i, q_p, q_d, elapsed, cutoff):
+    """The numerical differentiator of row ``i``: a backward difference, filtered (cut-off NaN: raw)."""
+    if elapsed > 0.0:
+        raw_p = (q_p - estimate[i, 0]) / elapsed
+        raw_d = (q_d - estimate[i, 1]) / elapsed
+        if math.isnan(cutoff):
+            estimate[i, 2], estimate[i, 3] = raw_p, raw_d
+        else:
+            alpha = elapsed * cutoff / (1.0 + elapsed * cutoff)
+            estimate[i, 2] += alpha * (raw_p - estimate[i, 2])
+            estimate[i, 3] += alpha * (raw_d - estimate[i, 3])
+    estimate[i, 0], estimate[i, 1] = q_p, q_d
 
 
 @numba.njit

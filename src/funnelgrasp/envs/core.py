@@ -280,24 +280,7 @@ class FingerBatch:
         self._u = np.zeros((n, kernel.N_INPUTS))
         self._threaded = n >= kernel.PARALLEL_THRESHOLD
         self.packed_config = _pack_config(config, self.substep, self.n_substeps)
-
-        self.observation_low, self.observation_high = _observation_bounds(config)
-        self._obs = np.zeros((n, self.observation_low.size), dtype=np.float32)
-        # clip with the exact physical bounds; the Box gets their float32 images
-        self._action_low, self._action_high = _action_bounds(config)
-        self.action_low = self._action_low.astype(np.float32)
-        self.action_high = self._action_high.astype(np.float32)
-        self.applied_action = np.zeros((n, self.action_low.shape[0]))
-        #: the actions' unit, for messages
-        self.action_unit = "N" if self.action_mode == "tendon" else "N·m"
-        self._bounds = np.zeros((4, max(self.observation_low.size, 2)))
-        for row, values in (
-            (step_kernel.B_ACTION_LOW, self._action_low),
-            (step_kernel.B_ACTION_HIGH, self._action_high),
-            (step_kernel.B_OBS_LOW, self.observation_low),
-            (step_kernel.B_OBS_HIGH, self.observation_high),
-        ):
-            self._bounds[row, : values.size] = values
+        self._set_bounds(config)
         self._no_truncation = np.zeros(n, dtype=bool)
         self.rngs: list[np.random.Generator | None] = [None] * n
         # the step kernel's arrays after the action, in its order: built once
@@ -317,6 +300,27 @@ class FingerBatch:
             self.terms,
             self._obs,
         )
+
+    def _set_bounds(self, config: FingerEnvConfig) -> None:
+        """The observation's and the action's bounds, and the arrays they size."""
+        n = self.num_envs
+        self.observation_low, self.observation_high = _observation_bounds(config)
+        self._obs = np.zeros((n, self.observation_low.size), dtype=np.float32)
+        # clip with the exact physical bounds; the Box gets their float32 images
+        self._action_low, self._action_high = _action_bounds(config)
+        self.action_low = self._action_low.astype(np.float32)
+        self.action_high = self._action_high.astype(np.float32)
+        self.applied_action = np.zeros((n, self.action_low.shape[0]))
+        #: the actions' unit, for messages
+        self.action_unit = "N" if self.action_mode == "tendon" else "N·m"
+        self._bounds = np.zeros((4, max(self.observation_low.size, 2)))
+        for row, values in (
+            (step_kernel.B_ACTION_LOW, self._action_low),
+            (step_kernel.B_ACTION_HIGH, self._action_high),
+            (step_kernel.B_OBS_LOW, self.observation_low),
+            (step_kernel.B_OBS_HIGH, self.observation_high),
+        ):
+            self._bounds[row, : values.size] = values
 
     # ------------------------------------------------------------------ reset
     def _parse_options(self, options: Mapping[str, Any] | None) -> dict[str, Any]:

@@ -61,7 +61,7 @@ class PushSchedule:
     """One episode's pushes: drawn as its phases begin, and the force of each step.
 
     What :class:`Pushes` does to one env, apart from the env: the batched
-    runner (:mod:`funnelgrasp.experiments.batch`) keeps one per episode.
+    runner (:mod:`funnelgrasp.runner.episodes`) keeps one per episode.
 
     Args:
         config: The pushes.

@@ -381,26 +381,7 @@ def run_env_benchmark(quick: bool = False) -> dict[str, Any]:
                     "ratio_to_acrobot_spread": _spread(ratios),
                 }
             )
-    vector = []
-    for workload in WORKLOADS:
-        for task, physics_dt in (
-            ("free", DEFAULT_PHYSICS_DT),
-            ("full", DEFAULT_PHYSICS_DT),
-            ("full", 2.5e-4),
-        ):
-            rates_v = _vector_rates(
-                1024, vector_steps, repeats, workload, task=task, physics_dt=physics_dt
-            )
-            vector.append(
-                {
-                    "task": task,
-                    "workload": workload,
-                    "num_envs": 1024,
-                    "physics_dt": physics_dt,
-                    "env_steps_per_second": float(np.median(rates_v)),
-                    "env_steps_per_second_spread": _spread(rates_v),
-                }
-            )
+    vector = _vector_rows(vector_steps, repeats)
     return {
         "config": {
             "quick": quick,
@@ -418,6 +399,31 @@ def run_env_benchmark(quick: bool = False) -> dict[str, Any]:
         "single": single,
         "vector": vector,
     }
+
+
+def _vector_rows(vector_steps: int, repeats: int) -> list[dict[str, Any]]:
+    """The vector env's rate at 1024 envs, per workload, task and physics step."""
+    vector = []
+    for workload in WORKLOADS:
+        for task, physics_dt in (
+            ("free", DEFAULT_PHYSICS_DT),
+            ("full", DEFAULT_PHYSICS_DT),
+            ("full", 2.5e-4),
+        ):
+            rates = _vector_rates(
+                1024, vector_steps, repeats, workload, task=task, physics_dt=physics_dt
+            )
+            vector.append(
+                {
+                    "task": task,
+                    "workload": workload,
+                    "num_envs": 1024,
+                    "physics_dt": physics_dt,
+                    "env_steps_per_second": float(np.median(rates)),
+                    "env_steps_per_second_spread": _spread(rates),
+                }
+            )
+    return vector
 
 
 def format_env_report(report: dict[str, Any]) -> str:
@@ -556,10 +562,11 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
 
     The funnel supervisor and the event switcher batched (an evaluation's
     256 episodes at once, and a study's 2048 through the same 256 fingers),
-    the supervisor one episode at a time, the study's episodes on a pool of
-    two processes (``compare``'s, each batching its pieces), and the shipped
-    PPO agent batched
-    (``policies/ppo-full``, where the checkout has it and SB3 is installed).
+    the supervisor one episode at a time, the evaluation's episodes on the
+    machine's two cores (a pool of two processes, each 256 at once) and the
+    study's on the same pool (``compare``'s, each batching its pieces), and
+    the shipped PPO agent batched (``policies/ppo-full``, where the checkout
+    has it and SB3 is installed).
 
     The workload is an evaluation's: ``full``-task episodes with the default
     sensors from seeds 0, 1, …, each run to its end; an env-step is a step of
@@ -576,13 +583,7 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
     """
     import gymnasium as gym  # the ids are registered: funnelgrasp is imported
 
-    from funnelgrasp.experiments.evaluate import (
-        BATCH_SIZE,
-        make_controller,
-        make_env,
-        make_env_batch,
-    )
-    from funnelgrasp.runner import run_episode, run_episodes
+    from funnelgrasp.experiments.evaluate import BATCH_SIZE
 
     episodes, single_episodes, repeats = (8, 1, 2) if quick else (BATCH_SIZE, 4, 3)
     study = 2 * episodes if quick else 8 * BATCH_SIZE  # through `episodes` fingers
@@ -592,82 +593,27 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
     acrobot_run = _stepping(
         acrobot, _actions(acrobot.action_space, "random", acrobot_steps)
     )
-
-    def batched(
-        name: str,
-        count: int = episodes,
-        fingers: int | None = None,
-        model: str | None = None,
-    ) -> Callable[[], int]:
-        def run() -> int:
-            records = run_episodes(
-                make_controller(name, model),
-                make_env_batch("full", fingers or count),
-                list(range(count)),
-            )
-            return sum(round(r["duration"] / 1e-3) for r in records)
-
-        return run
-
-    def pooled(count: int) -> Callable[[], int]:
-        """``count`` episodes as ``evaluate`` hands them to a pool of two processes."""
-
-        def run() -> int:
-            from funnelgrasp.backends import LocalBackend, Work, chunks, run_in_order
-            from funnelgrasp.experiments.evaluate import (
-                EvaluateConfig,
-                evaluate_episodes,
-            )
-
-            config = EvaluateConfig(
-                controller="supervisor", task="full", episodes=count
-            )
-            backend = LocalBackend(2)
-            pieces = chunks(list(range(count)), backend, batch=episodes)
-            work = [
-                Work(evaluate_episodes, (config, seeds), len(seeds)) for seeds in pieces
-            ]
-            records = [r for piece in run_in_order(backend, work) for r in piece]
-            return sum(round(r["duration"] / 1e-3) for r in records)
-
-        return run
-
-    def one_at_a_time() -> int:
-        env, policy = make_env("full"), make_controller("supervisor")
-        records = [run_episode(env, policy, seed) for seed in range(single_episodes)]
-        return sum(round(r["duration"] / 1e-3) for r in records)
-
-    runs = {f"{name} batched": batched(name) for name in controllers}
+    runs = {f"{name} batched": _batched(name, episodes) for name in controllers}
+    # the machine's two cores: a process each, each running `episodes` at once
+    runs[f"supervisor batched, 2 processes of {episodes} at once"] = _pooled(
+        2 * episodes, episodes
+    )
     # a study: many episodes through the same fingers (the last round's wait
     # for its longest episode shared by more of them)
-    runs[f"supervisor batched, {study} episodes"] = batched(
+    runs[f"supervisor batched, {study} episodes"] = _batched(
         "supervisor", study, episodes
     )
-    runs[f"supervisor batched, {study} episodes, 2 processes"] = pooled(study)
-    runs["supervisor one at a time"] = one_at_a_time
+    runs[f"supervisor batched, {study} episodes, 2 processes"] = _pooled(
+        study, episodes
+    )
+    runs["supervisor one at a time"] = _one_at_a_time(single_episodes)
     agent = SHIPPED_AGENT if SHIPPED_AGENT.is_file() else None
     if agent is not None and importlib.util.find_spec("stable_baselines3"):
-        runs["ppo batched"] = batched("ppo", model=str(agent))
-        batched("ppo", 2, model=str(agent))()  # warm up (load, build)
+        runs["ppo batched"] = _batched("ppo", episodes, model=str(agent))
+        _batched("ppo", 2, model=str(agent))()  # warm up (load, build)
     for name in controllers:  # warm up (compile, build the controllers)
-        batched(name, 2)()
-    rates: dict[str, list[float]] = {name: [] for name in ["acrobot", *runs]}
-    for _ in range(repeats):
-        rates["acrobot"].append(acrobot_steps / _timings(acrobot_run, 1)[0])
-        for name, run in runs.items():
-            start = time.perf_counter()
-            steps = run()
-            rates[name].append(steps / (time.perf_counter() - start))
-    rows = []
-    for name in runs:
-        ratios = [r / a for r, a in zip(rates[name], rates["acrobot"], strict=True)]
-        rows.append(
-            {
-                "controller": name,
-                "env_steps_per_second": _spread(rates[name]),
-                "ratio_to_acrobot": _spread(ratios),
-            }
-        )
+        _batched(name, 2)()
+    rates = _rates(runs, acrobot_run, acrobot_steps, repeats)
     return {
         "config": {
             "quick": quick,
@@ -680,8 +626,83 @@ def run_supervision_benchmark(quick: bool = False) -> dict[str, Any]:
             "acrobot_workload": "random",
         },
         "acrobot_steps_per_second": _spread(rates["acrobot"]),
-        "rows": rows,
+        "rows": [
+            {
+                "controller": name,
+                "env_steps_per_second": _spread(rates[name]),
+                "ratio_to_acrobot": _spread(
+                    [r / a for r, a in zip(rates[name], rates["acrobot"], strict=True)]
+                ),
+            }
+            for name in runs
+        ],
     }
+
+
+def _steps(records: list[dict[str, Any]]) -> int:
+    """The env-steps of episodes' records (each its duration over the 1 ms step)."""
+    return sum(round(r["duration"] / 1e-3) for r in records)
+
+
+def _batched(
+    name: str, count: int, fingers: int | None = None, model: str | None = None
+) -> Callable[[], int]:
+    """A run of ``count`` full-task episodes of controller ``name``, ``fingers`` at once."""
+    from funnelgrasp.experiments.evaluate import make_controller, make_env_batch
+    from funnelgrasp.runner import run_episodes
+
+    def run() -> int:
+        policy = make_controller(name, model)
+        batch = make_env_batch("full", fingers or count)
+        return _steps(run_episodes(policy, batch, list(range(count))))
+
+    return run
+
+
+def _pooled(count: int, batch: int) -> Callable[[], int]:
+    """``count`` supervisor episodes as ``evaluate`` hands them to a pool of two processes."""
+    from funnelgrasp.backends import LocalBackend, Work, chunks, run_in_order
+    from funnelgrasp.experiments.evaluate import EvaluateConfig, evaluate_episodes
+
+    def run() -> int:
+        config = EvaluateConfig(controller="supervisor", task="full", episodes=count)
+        backend = LocalBackend(2)
+        pieces = chunks(list(range(count)), backend, batch=batch)
+        work = [
+            Work(evaluate_episodes, (config, seeds), len(seeds)) for seeds in pieces
+        ]
+        return _steps([r for piece in run_in_order(backend, work) for r in piece])
+
+    return run
+
+
+def _one_at_a_time(count: int) -> Callable[[], int]:
+    """``count`` supervisor episodes one after another on the single env."""
+    from funnelgrasp.experiments.evaluate import make_controller, make_env
+    from funnelgrasp.runner import run_episode
+
+    def run() -> int:
+        env, policy = make_env("full"), make_controller("supervisor")
+        return _steps([run_episode(env, policy, seed) for seed in range(count)])
+
+    return run
+
+
+def _rates(
+    runs: dict[str, Callable[[], int]],
+    acrobot_run: Callable[[], Any],
+    acrobot_steps: int,
+    repeats: int,
+) -> dict[str, list[float]]:
+    """Each run's env-steps per second per repeat, Acrobot-v1 timed in turn beside them."""
+    rates: dict[str, list[float]] = {name: [] for name in ["acrobot", *runs]}
+    for _ in range(repeats):
+        rates["acrobot"].append(acrobot_steps / _timings(acrobot_run, 1)[0])
+        for name, run in runs.items():
+            start = time.perf_counter()
+            steps = run()
+            rates[name].append(steps / (time.perf_counter() - start))
+    return rates
 
 
 def format_supervision_report(report: dict[str, Any]) -> str:

@@ -261,41 +261,8 @@ def run_compare(
         backend = LocalBackend(config.jobs)
     started = time.perf_counter()
     logs: list[EvaluationLog] = []
-    work: list[Work] = []
-    owner: list[int] = []  # the evaluation each piece is of
     try:
-        for condition, evaluation in labelled:
-            folder = prepare_output(
-                out / condition / _folder_name(evaluation.label),
-                (EPISODES_FILE, REPORT_FILE),
-                resume=resume,  # the comparison's folder is checked above
-            )
-            logs.append(EvaluationLog(evaluation, folder, resume))
-            # whole cells a piece: the cells keep the workers busy
-            pieces = chunks(
-                logs[-1].missing,
-                backend,
-                batch=batch_of(policies[_key(evaluation)]),
-                spread=False,
-            )
-            for seeds in pieces:
-                work.append(
-                    Work(
-                        evaluate_episodes,
-                        (remote_config(evaluation), seeds),
-                        len(seeds),
-                    )
-                )
-                owner.append(len(logs) - 1)
-
-        def done(index: int, episodes: list[dict[str, Any]]) -> None:
-            logs[owner[index]].add(episodes)
-            shown.update(len(episodes))
-
-        resumed = sum(log.resumed for log in logs)
-        total = len(labelled) * config.episodes
-        with bar(total, "compare", "episode", initial=resumed) as shown:
-            backend.run(work, done)
+        _run_cells(config, labelled, policies, out, resume, backend, logs)
     except KeyboardInterrupt:
         for log in logs:
             log.close()
@@ -316,6 +283,68 @@ def run_compare(
         log.report(policies[_key(e)], started, where)
         for log, (_, e) in zip(logs, labelled, strict=True)
     ]
+    result = {
+        "config": asdict(config),
+        "conditions": {name: CONDITIONS[name] for name in config.conditions},
+        "table": _table(labelled, reports),
+        "learning_curves": {
+            name: _read_curve(Path(model))
+            for name, model in config.models_by_row().items()
+        },
+        "seconds": time.perf_counter() - started,
+        "backend": where,  # how it ran, not what: resumable on another
+    }
+    write_json(out / RESULT_FILE, result)
+    render_compare(out)
+    return result
+
+
+def _run_cells(
+    config: CompareConfig,
+    labelled: list[tuple[str, EvaluateConfig]],
+    policies: dict[tuple[Any, ...], Any],
+    out: Path,
+    resume: bool,
+    backend: Backend,
+    logs: list[EvaluationLog],
+) -> None:
+    """Every cell's episodes as pieces of work for ``backend``, each written as it ends (into ``logs``)."""
+    work: list[Work] = []
+    owner: list[int] = []  # the evaluation each piece is of
+    for condition, evaluation in labelled:
+        folder = prepare_output(
+            out / condition / _folder_name(evaluation.label),
+            (EPISODES_FILE, REPORT_FILE),
+            resume=resume,  # the comparison's folder is checked above
+        )
+        logs.append(EvaluationLog(evaluation, folder, resume))
+        # whole cells a piece: the cells keep the workers busy
+        pieces = chunks(
+            logs[-1].missing,
+            backend,
+            batch=batch_of(policies[_key(evaluation)]),
+            spread=False,
+        )
+        for seeds in pieces:
+            work.append(
+                Work(evaluate_episodes, (remote_config(evaluation), seeds), len(seeds))
+            )
+            owner.append(len(logs) - 1)
+
+    def done(index: int, episodes: list[dict[str, Any]]) -> None:
+        logs[owner[index]].add(episodes)
+        shown.update(len(episodes))
+
+    resumed = sum(log.resumed for log in logs)
+    total = len(labelled) * config.episodes
+    with bar(total, "compare", "episode", initial=resumed) as shown:
+        backend.run(work, done)
+
+
+def _table(
+    labelled: list[tuple[str, EvaluateConfig]], reports: list[dict[str, Any]]
+) -> dict[str, dict[str, Any]]:
+    """Per condition and row: the success rate, the metrics, the ends, the failing seeds by cause."""
     table: dict[str, dict[str, Any]] = {}
     for (condition, evaluation), report in zip(labelled, reports, strict=True):
         table.setdefault(condition, {})[evaluation.label] = {
@@ -328,20 +357,7 @@ def run_compare(
                 if cause != "success"
             },
         }
-    result = {
-        "config": asdict(config),
-        "conditions": {name: CONDITIONS[name] for name in config.conditions},
-        "table": table,
-        "learning_curves": {
-            name: _read_curve(Path(model))
-            for name, model in config.models_by_row().items()
-        },
-        "seconds": time.perf_counter() - started,
-        "backend": where,  # how it ran, not what: resumable on another
-    }
-    write_json(out / RESULT_FILE, result)
-    render_compare(out)
-    return result
+    return table
 
 
 def _key(evaluation: EvaluateConfig) -> tuple[Any, ...]:

@@ -367,7 +367,7 @@ def make_env_batch(
     """:func:`make_env`'s env as ``num_envs`` fingers in one batch (its time limit too).
 
     Finger ``i`` reset with seed ``s`` meets what :func:`make_env`'s env reset
-    with ``s`` meets (the pushes are the batched runner's own, ``run_batch(pushes=...)``).
+    with ``s`` meets (the pushes are the runner's own, ``run_episodes(pushes=...)``).
     """
     return make_batch(
         num_envs, MAX_EPISODE_STEPS, **_env_kwargs(task, noise_scale, object_ranges)
@@ -625,34 +625,7 @@ def run_evaluate(
     started = time.perf_counter()
     log = EvaluationLog(config, out, resume)
     try:
-        remote = remote_config(config)
-        with bar(
-            config.episodes,
-            f"evaluate {config.label} on {config.task}",
-            "episode",
-            show=progress is None,
-            initial=log.resumed,
-        ) as own:
-            count = own.update if progress is None else progress
-
-            def done(index: int, episodes: list[dict[str, Any]]) -> None:
-                log.add(episodes)
-                count(len(episodes))
-
-            def ended(episode: dict[str, Any]) -> None:  # here: as each one ends
-                done(-1, [episode])
-
-            work = [
-                Work(
-                    evaluate_episodes,
-                    (config, seeds, policy, None, None, ended, stop),
-                    len(seeds),
-                )
-                if backend.in_process
-                else Work(evaluate_episodes, (remote, seeds), len(seeds))
-                for seeds in chunks(log.missing, backend, batch=batch_of(policy))
-            ]
-            backend.run(work, done, stop)
+        _run_pieces(config, policy, log, backend, progress, stop)
     except KeyboardInterrupt:
         log.close()
         raise Interrupted(
@@ -664,6 +637,45 @@ def run_evaluate(
         log.close()
         raise
     return log.report(policy, started, backend.describe())
+
+
+def _run_pieces(
+    config: EvaluateConfig,
+    policy: Any,
+    log: EvaluationLog,
+    backend: Backend,
+    progress: Callable[[int], None] | None,
+    stop: Callable[[], bool] | None,
+) -> None:
+    """The episodes ``log`` still misses, as pieces of work for ``backend``, each kept as it ends."""
+    remote = remote_config(config)
+    with bar(
+        config.episodes,
+        f"evaluate {config.label} on {config.task}",
+        "episode",
+        show=progress is None,
+        initial=log.resumed,
+    ) as own:
+        count = own.update if progress is None else progress
+
+        def done(index: int, episodes: list[dict[str, Any]]) -> None:
+            log.add(episodes)
+            count(len(episodes))
+
+        def ended(episode: dict[str, Any]) -> None:  # here: as each one ends
+            done(-1, [episode])
+
+        work = [
+            Work(
+                evaluate_episodes,
+                (config, seeds, policy, None, None, ended, stop),
+                len(seeds),
+            )
+            if backend.in_process
+            else Work(evaluate_episodes, (remote, seeds), len(seeds))
+            for seeds in chunks(log.missing, backend, batch=batch_of(policy))
+        ]
+        backend.run(work, done, stop)
 
 
 def batch_of(what: EvaluateConfig | Any) -> int | None:

@@ -269,30 +269,7 @@ def plot_fig2(results: dict[str, SimulationResult], path: Path, title: str) -> P
         axis.plot(t, q_ref[:, joint], "k--", lw=1.2, label="reference")
         axis.set_ylabel(f"{name} [rad]")
         axis.legend(fontsize="small")
-        speed = axes[2 + joint]
-        for method, colour in drawn:
-            estimate = results[method].internals["qdot_hat"][:-1, joint]
-            error = estimate - results[method].qdot[:-1, joint]
-            rms = float(np.sqrt(np.nanmean(error**2)))
-            if method == "observer":  # the truth beneath the observer's estimate
-                speed.plot(
-                    t,
-                    results[method].qdot[:-1, joint],
-                    color="0.6",
-                    lw=3.0,
-                    label=f"true d{name}/dt (observer run)",
-                )
-            speed.plot(
-                t,
-                estimate,
-                colour,
-                lw=0.6,
-                alpha=1.0 if method == "observer" else 0.4,
-                label=f"{method} estimate (rms error {rms:.2g} rad/s)",
-            )
-        speed.set_yscale("symlog", linthresh=1.0)
-        speed.set_ylabel(f"d{name}/dt [rad/s]")
-        speed.legend(fontsize="small", loc="upper right")
+        _velocity_panel(axes[2 + joint], results, joint, name, t, drawn)
     for method, colour in drawn:
         style = {"lw": 1.0, "alpha": 1.0 if method == "observer" else 0.6}
         mid, error = _block_means(t, results[method].q[:-1] - q_ref, PLOT_WINDOW)
@@ -315,6 +292,40 @@ def plot_fig2(results: dict[str, SimulationResult], path: Path, title: str) -> P
         fig.savefig(temporary, dpi=120)
     plt.close(fig)
     return path
+
+
+def _velocity_panel(
+    speed: Any,
+    results: dict[str, SimulationResult],
+    joint: int,
+    name: str,
+    t: np.ndarray,
+    drawn: tuple[tuple[str, str], ...],
+) -> None:
+    """One joint's velocity estimates against the truth (a symmetric-log axis)."""
+    for method, colour in drawn:
+        estimate = results[method].internals["qdot_hat"][:-1, joint]
+        error = estimate - results[method].qdot[:-1, joint]
+        rms = float(np.sqrt(np.nanmean(error**2)))
+        if method == "observer":  # the truth beneath the observer's estimate
+            speed.plot(
+                t,
+                results[method].qdot[:-1, joint],
+                color="0.6",
+                lw=3.0,
+                label=f"true d{name}/dt (observer run)",
+            )
+        speed.plot(
+            t,
+            estimate,
+            colour,
+            lw=0.6,
+            alpha=1.0 if method == "observer" else 0.4,
+            label=f"{method} estimate (rms error {rms:.2g} rad/s)",
+        )
+    speed.set_yscale("symlog", linthresh=1.0)
+    speed.set_ylabel(f"d{name}/dt [rad/s]")
+    speed.legend(fontsize="small", loc="upper right")
 
 
 def write_fig2(config: Fig2Config, out: str | Path) -> dict[str, Any]:

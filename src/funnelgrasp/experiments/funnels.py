@@ -896,33 +896,10 @@ def measure_evidence(
         )
         margins = margins_from_errors(errors)
         funnels = _with_margins(proposed_funnels(), margins)
-        supervisor = FunnelSupervisor(funnels)
-        # each funnel's domain is a piece of work (its starts seeded by its name)
-        here = backend.in_process
-        work = [
-            Work(
-                _domain_record,
-                (
-                    f.name,
-                    config.samples,
-                    config.seed,
-                    f,
-                    config.noise_scale,
-                    margins[f.name]["speed"],
-                    supervisor.dwell,
-                    shown.update if here else None,
-                    objects,
-                ),
-                config.samples,
-            )
-            for f in funnels
-        ]
-        records = run_in_order(
-            backend, work, None if here else lambda i, _: shown.update(work[i].size)
+        supervisor = FunnelSupervisor(funnels, object_ranges=objects)
+        domains = _measured_domains(
+            config, funnels, margins, supervisor, backend, shown
         )
-        domains = {f.name: record for f, record in zip(funnels, records, strict=True)}
-    verify = supervisor.verify(seed=config.seed).as_dict()
-    version = importlib.metadata.version("funnelgrasp")
     record = {
         "format": EVIDENCE_FORMAT,
         "sensors": sensor_record(setting.sensors),
@@ -937,12 +914,12 @@ def measure_evidence(
         ),
         "command": _command(config),
         "config": asdict(config),
-        "code_version": version,
+        "code_version": importlib.metadata.version("funnelgrasp"),
         "margin_quantile": MARGIN_QUANTILE,
         "settle": SETTLE,
         "estimate_errors": errors,
         "estimate_errors_margin": PROPOSED_MARGIN,
-        "verify": verify,
+        "verify": supervisor.verify(seed=config.seed).as_dict(),
         "funnels": {
             f.name: {
                 "status": "measured",
@@ -957,6 +934,40 @@ def measure_evidence(
         "seconds": time.perf_counter() - started,
     }
     return record
+
+
+def _measured_domains(
+    config: FunnelsConfig,
+    funnels: list[Funnel],
+    margins: dict[str, dict[str, float]],
+    supervisor: FunnelSupervisor,
+    backend: Backend,
+    shown: Any,
+) -> dict[str, dict[str, Any]]:
+    """Each funnel's domain measurement, a piece of work each (its starts seeded by its name)."""
+    here = backend.in_process
+    work = [
+        Work(
+            _domain_record,
+            (
+                f.name,
+                config.samples,
+                config.seed,
+                f,
+                config.noise_scale,
+                margins[f.name]["speed"],
+                supervisor.dwell,
+                shown.update if here else None,
+                config.objects(),
+            ),
+            config.samples,
+        )
+        for f in funnels
+    ]
+    records = run_in_order(
+        backend, work, None if here else lambda i, _: shown.update(work[i].size)
+    )
+    return {f.name: record for f, record in zip(funnels, records, strict=True)}
 
 
 def _command(config: FunnelsConfig) -> str:

@@ -14,8 +14,10 @@ The funnel:
 Closed-loop analyses (domains of attraction of Theorem 1's loop and the
 stabilization loop in their own coordinates, evidence about the paper's claim):
 
-- :mod:`.closed_loop`: Theorem 1's closed loop (plant + GAC + observer) as one
-  compiled batched kernel, with its equilibrium, linearisation and state map.
+- :mod:`.loop_kernel`: the analysed closed loops' compiled kernel (their rates
+  and batched RK4, numba), one for every loop.
+- :mod:`.closed_loop`: Theorem 1's closed loop (plant + GAC + observer) over
+  that kernel, with its equilibrium, linearisation and state map.
 - :mod:`.lyapunov`: the linearisation's quadratic Lyapunov function and the
   paper's ``V = zᵀ B(y) z``, with sampled levels (evidence, not proofs).
 - :mod:`.montecarlo`: shells, bisection and confidence.

@@ -152,25 +152,28 @@ def estimate_rows(
             travel = slide_travel(
                 model, q_p, q_d, touch_point[i, 0], touch_point[i, 1], slide_x, slide_y
             )
-        manipulating = past_approach = 0.0
-        if manipulating_column >= 0:
-            manipulating = obs[j, manipulating_column]
-            # the stabilize or the manipulate phase
-            later = max(obs[j, phase_column + 1], obs[j, phase_column + 2])
-            past_approach = 1.0 if later > 0.5 else 0.0
+        manipulating, past_approach = _phase_flags(
+            obs, j, manipulating_column, phase_column
+        )
         reference, target = obs[j, reference_column], obs[j, target_column]
-        row = estimate[i]
-        row[0] = rest_tension
-        row[1] = off_path
-        row[2] = speed[i]
-        row[3] = force[i]
-        row[4] = travel
-        row[5] = reference
-        row[6] = target
-        row[7] = manipulating
-        row[8] = past_approach
-        row[9] = force[i] - reference
-        row[10] = travel - target
+        row = estimate[i]  # in funnels.estimate.FEATURES' order
+        row[0], row[1], row[2], row[3] = rest_tension, off_path, speed[i], force[i]
+        row[4], row[5], row[6] = travel, reference, target
+        row[7], row[8] = manipulating, past_approach
+        row[9], row[10] = force[i] - reference, travel - target
+
+
+@numba.njit(cache=True, inline="always")
+def _phase_flags(obs, j, manipulating_column, phase_column):
+    """``(manipulating, touch confirmed)`` of observation ``j`` (both 0 for a task without phases).
+
+    The touch counts as confirmed once the task is past its approach (its
+    stabilize or its manipulate phase).
+    """
+    if manipulating_column < 0:
+        return 0.0, 0.0
+    later = max(obs[j, phase_column + 1], obs[j, phase_column + 2])
+    return obs[j, manipulating_column], 1.0 if later > 0.5 else 0.0
 
 
 @numba.njit(cache=True)

@@ -173,8 +173,12 @@ class LiftedStabilizationLoop:
         """Length of ``y``."""
         return len(LIFTED_NAMES)
 
-    def _parts(self, w: Any, y: Any) -> dict[str, Any]:
-        """The loop's quantities as polynomials in ``(w, y)``."""
+    def _contact_parts(self, w: Any, y: Any) -> dict[str, Any]:
+        """The finger's pose, its fingertip's contact and the contact's load.
+
+        Polynomials in ``(w, y)``: what the plant's contact model gives, before
+        the controller and the dynamics (:meth:`_parts`).
+        """
         p, s = self.p, self.scale
         c_p, s_p, c_d, s_d = self.trig_star
         z = [w[k] * s[k] for k in range(9)]
@@ -210,6 +214,34 @@ class LiftedStabilizationLoop:
         # τ = Jᵀ F at the fingertip plus the friction's moment (kernel.contact_load)
         contact_d = l_d * (-sin_a * force[0] + cos_a * force[1]) - pad * friction
         contact_p = l_p * (-sin_p * force[0] + cos_p * force[1]) + contact_d
+        # the closest point's distance along the distal link, for the region
+        along = (centre[0] - l_p * cos_p) * cos_a + (centre[1] - l_p * sin_p) * sin_a
+        return {
+            "z": z,
+            "q": q,
+            "v": v,
+            "innovation": innovation,
+            "estimate": estimate,
+            "cos_p": cos_p,
+            "sin_p": sin_p,
+            "cos_d": cos_d,
+            "sin_d": sin_d,
+            "offset": offset,
+            "tip_velocity": tip_velocity,
+            "penetration": penetration,
+            "slip": slip,
+            "along": along,
+            "normal_force": normal_force,
+            "contact_torque": [contact_p, contact_d],
+        }
+
+    def _parts(self, w: Any, y: Any) -> dict[str, Any]:
+        """The loop's quantities as polynomials in ``(w, y)``."""
+        t = self._contact_parts(w, y)
+        p, z, q, v = self.p, t["z"], t["q"], t["v"]
+        estimate, innovation = t["estimate"], t["innovation"]
+        cos_d, sin_d, normal_force = t["cos_d"], t["sin_d"], t["normal_force"]
+        l_p, l_d = p[kernel.P_L_P], p[kernel.P_L_D]
         # the controller: n ∝ J_cᵀ[0, 1], the design torque's least-squares tension
         error = normal_force - self.loop.force_reference
         lever = [l_d + l_p * cos_d, l_d]
@@ -239,7 +271,7 @@ class LiftedStabilizationLoop:
         cor_plant, cor_estimate = coriolis(v), coriolis(estimate)
         plant_torque = [
             r[j] * tension - cor_plant[j] - damping[j] * v[j] - springs[j] + contact
-            for j, contact in enumerate((contact_p, contact_d))
+            for j, contact in enumerate(t["contact_torque"])
         ]
         kop = self.loop.K_op
         observer_torque = [
@@ -251,30 +283,17 @@ class LiftedStabilizationLoop:
             + kop[j] * innovation[j]
             for j in range(2)
         ]
-        # the closest point's distance along the distal link, for the region
-        along = (centre[0] - l_p * cos_p) * cos_a + (centre[1] - l_p * sin_p) * sin_a
-        return {
-            "v": v,
-            "innovation": innovation,
-            "estimate": estimate,
-            "cos_p": cos_p,
-            "sin_p": sin_p,
-            "cos_d": cos_d,
-            "sin_d": sin_d,
-            "offset": offset,
-            "tip_velocity": tip_velocity,
-            "penetration": penetration,
-            "slip": slip,
-            "along": along,
-            "error": error,
-            "lever": lever,
-            "r": r,
-            "jj": jj,
-            "tension": tension,
-            "mass": mass,
-            "plant_torque": plant_torque,
-            "observer_torque": observer_torque,
-        }
+        t.update(
+            error=error,
+            lever=lever,
+            r=r,
+            jj=jj,
+            tension=tension,
+            mass=mass,
+            plant_torque=plant_torque,
+            observer_torque=observer_torque,
+        )
+        return t
 
     def _integrator_rate(self, t: dict[str, Any], y: Any) -> Any:
         """The controller's integrator rate: ``−F̃ (nᵀK_fi n)(n·J_a)/|J_a|²`` [N/s]."""

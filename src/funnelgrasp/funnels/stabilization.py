@@ -5,7 +5,7 @@ The continuous-time counterpart of
 (what the finger has: one tendon that only pulls), pressing on an object the
 controller does not know, with the Nicosia–Tomei observer in the loop. It
 runs in the same compiled kernel as Theorem 1's loop
-(:mod:`.closed_loop`, ``G_MODE = MODE_STABILIZE``).
+(:mod:`.loop_kernel`, ``G_MODE = MODE_STABILIZE``).
 
 Why tendon mode. In ``joint_torque`` mode the force controller integrates
 along one torque direction (one force is one degree of freedom), so its
@@ -42,18 +42,20 @@ import numpy.typing as npt
 from funnelgrasp.controllers.actuation import ACTION_BOUNDS
 from funnelgrasp.controllers.gains import FORCE_GAINS, TABLE_II
 from funnelgrasp.funnels.closed_loop import (
-    G_FORCE_REF,
-    G_KFD,
-    G_KFI,
-    G_KFP,
-    G_TENSION_MAX,
     MAX_INTEGRATOR,
-    MODE_STABILIZE,
     STATE_NAMES,
     Z_OF_X,
     BatchedLoop,
     ClosedLoop,
     observer_reference_rates,
+)
+from funnelgrasp.funnels.loop_kernel import (
+    G_FORCE_REF,
+    G_KFD,
+    G_KFI,
+    G_KFP,
+    G_TENSION_MAX,
+    MODE_STABILIZE,
 )
 from funnelgrasp.plant import (
     DiskObject,

@@ -333,6 +333,39 @@ def _wait(
     return messages, peak_kb, running
 
 
+def _solve_in_child(
+    lifted: LiftedStabilizationLoop,
+    P: Array,
+    solver: str,
+    time_limit: float,
+    memory_limit_gb: float,
+) -> tuple[dict[str, tuple[Any, float]], int, bool, int, float]:
+    """Run :func:`_child` in a forked process until it ends or ``time_limit`` [s].
+
+    Returns:
+        The messages it sent, its peak resident memory [kB], whether it was
+        still running at the limit, its exit code and the seconds it took.
+    """
+    context = multiprocessing.get_context("fork")
+    receiving, sending = context.Pipe(duplex=False)
+    child = context.Process(
+        target=_child, args=(lifted, P, solver, memory_limit_gb, sending)
+    )
+    started = time.perf_counter()
+    child.start()
+    sending.close()  # the child's end: EOF here once the child is gone
+    try:
+        messages, peak_kb, running = _wait(child, receiving, started + time_limit)
+    finally:  # an exception here (Ctrl-C) must not leave the child solving
+        if child.is_alive():
+            child.terminate()
+            child.join(5.0)
+        if child.is_alive():
+            child.kill()
+        child.join()
+    return messages, peak_kb, running, child.exitcode, time.perf_counter() - started
+
+
 def attempt_stabilization_certificate(
     lifted: LiftedStabilizationLoop,
     P: Array,
@@ -360,24 +393,9 @@ def attempt_stabilization_certificate(
         time_limit=time_limit,
         memory_limit_gb=memory_limit_gb,
     )
-    context = multiprocessing.get_context("fork")
-    receiving, sending = context.Pipe(duplex=False)
-    child = context.Process(
-        target=_child, args=(lifted, P, solver, memory_limit_gb, sending)
+    messages, peak_kb, running, exitcode, elapsed = _solve_in_child(
+        lifted, P, solver, time_limit, memory_limit_gb
     )
-    started = time.perf_counter()
-    child.start()
-    sending.close()  # the child's end: EOF here once the child is gone
-    try:
-        messages, peak_kb, running = _wait(child, receiving, started + time_limit)
-    finally:  # an exception here (Ctrl-C) must not leave the child solving
-        if child.is_alive():
-            child.terminate()
-            child.join(5.0)
-        if child.is_alive():
-            child.kill()
-        child.join()
-    elapsed = time.perf_counter() - started
     sizes, build_s = messages.get("built", ({}, math.nan))
     stage = "solving" if sizes else "building the program"
     rho = lam = solve_s = math.nan
@@ -396,9 +414,9 @@ def attempt_stabilization_certificate(
             f"{stage} failed after {elapsed:.0f} s under a {memory_limit_gb:g} GB "
             f"address-space limit: {failure}"
         )
-    elif not running and child.exitcode < 0:
+    elif not running and exitcode < 0:
         status = "killed"
-        number = -child.exitcode
+        number = -exitcode
         try:
             name = f" ({signal.Signals(number).name})"
         except ValueError:  # a real-time signal has no name
@@ -406,7 +424,7 @@ def attempt_stabilization_certificate(
         detail = f"{stage}, the child was killed by signal {number}{name}"
     elif not running:
         status = "failed"
-        detail = f"{stage}, the child ended with exit code {child.exitcode}"
+        detail = f"{stage}, the child ended with exit code {exitcode}"
     else:
         status = "time limit"
         solve_s = elapsed - build_s if sizes else math.nan

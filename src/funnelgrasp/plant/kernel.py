@@ -825,56 +825,17 @@ def _rk4_sample(x, u, p, t0, dt, n_steps, out, status, i):
         a = _derivative_at(t, y, trig, u, ur, p, row, on, force_a, near_p, near_d, m)
         rotate_p = tip_force or near_p or near_d
         b = _rk4_stage(
-            t + h,
-            y,
-            a,
-            h,
-            trig,
-            rotate_p,
-            u,
-            ur,
-            p,
-            row,
-            on,
-            force_b,
-            near_p,
-            near_d,
-            m,
-        )
+            t + h, y, a, h, trig, rotate_p, u, ur, p, row, on, force_b, near_p,
+            near_d, m,
+        )  # fmt: skip
         c = _rk4_stage(
-            t + h,
-            y,
-            b,
-            h,
-            trig,
-            rotate_p,
-            u,
-            ur,
-            p,
-            row,
-            on,
-            force_b,
-            near_p,
-            near_d,
-            m,
-        )
+            t + h, y, b, h, trig, rotate_p, u, ur, p, row, on, force_b, near_p,
+            near_d, m,
+        )  # fmt: skip
         d = _rk4_stage(
-            t + dt,
-            y,
-            c,
-            dt,
-            trig,
-            rotate_p,
-            u,
-            ur,
-            p,
-            row,
-            on,
-            force_d,
-            near_p,
-            near_d,
-            m,
-        )
+            t + dt, y, c, dt, trig, rotate_p, u, ur, p, row, on, force_d, near_p,
+            near_d, m,
+        )  # fmt: skip
         n0, n1, n2, n3, n4, n5 = _rk4_combine(y, a, b, c, d, sixth)
         if not _within_bounds(n0, n1, n2, n3, n4, n5):
             ok = False

@@ -2,7 +2,16 @@
 
 - :mod:`.train`: :func:`train` (PPO, SAC) from the YAML hyperparameters in
   ``hyperparams/`` (RL Zoo's layout), saving the model, its observation
-  normalisation, the resolved configuration and the learning curve.
+  normalisation, the resolved configuration and the learning curve; and
+  sweeps of such runs.
+- :mod:`.hyperparameters`: RL Zoo's hyperparameter files, read and
+  overridden, and the VecEnv wrappers an entry may list.
+- :mod:`.config`: :class:`TrainConfig`, the run's options, and the entry
+  resolved against them (what ``config.yaml`` records).
+- :mod:`.runs`: a run's folder: its files, the checks before a run, the
+  checkpoints to resume from, the atomic writes.
+- :mod:`.session`: a run as it learns: its best agent, checkpoints and
+  learning curve, the SB3 callbacks that write them, Ctrl-C.
 - :mod:`.rate`: the agent's own timing and action: an action repeat over the
   env's 1 ms step and a tension-rate integrator, as VecEnv wrappers.
 - :mod:`.policy`: :class:`SB3Policy`, a trained agent acting on the single env in
@@ -19,13 +28,9 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from funnelgrasp.rl.train import (
-    ALGOS,
-    TrainConfig,
-    load_hyperparams,
-    make_vec_env,
-    train,
-)
+from funnelgrasp.rl.config import TrainConfig
+from funnelgrasp.rl.hyperparameters import ALGOS, load_hyperparams
+from funnelgrasp.rl.train import make_vec_env, train
 
 __all__ = [
     "ALGOS",

@@ -22,8 +22,8 @@ import numpy as np
 import yaml
 
 from funnelgrasp.envs.sb3 import rescale_action
+from funnelgrasp.rl.hyperparameters import ALGOS, check_env_kwargs
 from funnelgrasp.rl.rate import TensionRate
-from funnelgrasp.rl.train import ALGOS, check_env_kwargs
 from funnelgrasp.tasks import CONTROL_DT, ENV_ID
 
 __all__ = ["AgentRows", "SB3Policy", "trained_task"]

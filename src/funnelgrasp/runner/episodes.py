@@ -219,15 +219,7 @@ def run_episodes(
         MissingEvidence: If the policy checks the env (``policy.check(batch)``,
             the funnel supervisor) and its evidence does not hold for it.
     """
-    path = policy_path(policy)
-    if not 1 <= batch.num_envs <= max(1, len(seeds)):
-        raise ValueError(
-            f"batch must hold 1 to {len(seeds)} fingers (the seeds), got {batch.num_envs}"
-        )
-    if not path.batched and batch.num_envs != 1:
-        raise ValueError(
-            f"batch must hold 1 finger for {path.slow[0]}, got {batch.num_envs}"
-        )
+    path = _checked_path(policy, batch, len(seeds))
     if not seeds:
         return []
     check = getattr(policy, "check", None)
@@ -246,15 +238,26 @@ def run_episodes(
         max_steps,
         judge,
     )
-    records: list[dict[str, Any] | None] = [None] * len(seeds)
-    while run.running.any():
-        if stop is not None and run.steps_taken % STOP_EVERY == 0 and stop():
-            raise KeyboardInterrupt
-        for k, record in run.advance():
-            records[k] = record
-            if on_episode is not None:
-                on_episode(k, record)
-    return [r for r in records if r is not None]
+    return run.until_done(len(seeds), on_episode, stop)
+
+
+def _checked_path(policy: Any, batch: FingerBatch, seeds: int) -> PolicyPath:
+    """How ``policy`` runs, once the batch is seen to fit it and the seeds.
+
+    Raises:
+        ValueError: If the batch holds more fingers than seeds, or more than
+            one for a policy that runs one episode at a time.
+    """
+    path = policy_path(policy)
+    if not 1 <= batch.num_envs <= max(1, seeds):
+        raise ValueError(
+            f"batch must hold 1 to {seeds} fingers (the seeds), got {batch.num_envs}"
+        )
+    if not path.batched and batch.num_envs != 1:
+        raise ValueError(
+            f"batch must hold 1 finger for {path.slow[0]}, got {batch.num_envs}"
+        )
+    return path
 
 
 def run_episode(
@@ -352,6 +355,23 @@ class _Run:
         self.steps_taken = 0
         self.obs = np.zeros((n, batch.observation_low.size))
         self._begin(np.arange(n))
+
+    def until_done(
+        self,
+        count: int,
+        on_episode: Callable[[int, dict[str, Any]], None] | None,
+        stop: Callable[[], bool] | None,
+    ) -> list[dict[str, Any]]:
+        """Advance until every episode has ended: the records in the seeds' order."""
+        records: list[dict[str, Any] | None] = [None] * count
+        while self.running.any():
+            if stop is not None and self.steps_taken % STOP_EVERY == 0 and stop():
+                raise KeyboardInterrupt
+            for k, record in self.advance():
+                records[k] = record
+                if on_episode is not None:
+                    on_episode(k, record)
+        return [r for r in records if r is not None]
 
     def _begin(self, rows: npt.NDArray[np.intp]) -> None:
         """Reset the fingers ``rows`` with the next seeds: new episodes there."""
