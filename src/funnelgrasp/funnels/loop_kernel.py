@@ -373,21 +373,22 @@ def _rk4_step(s, stage, total, g, p, row, u, i, width, mode, dt):
     ``stage`` and ``total`` ``(N_KERNEL,)`` are scratch (the stage state and
     the weighted sum of the rates); ``u[i]`` too (see :func:`_rates`).
     """
-    k1 = _rates(s, g, p, row, u, i, width, mode)
+    # one call of the rates in a loop over the stages, not four: numba inlines
+    # the rates' code at each call, and four copies take minutes to compile
     for k in range(N_KERNEL):
-        total[k] = k1[k]
-        stage[k] = s[k] + 0.5 * dt * k1[k]
-    k2 = _rates(stage, g, p, row, u, i, width, mode)
+        stage[k] = s[k]
+    for step in range(4):
+        rate = _rates(stage, g, p, row, u, i, width, mode)
+        advance = dt if step == 2 else 0.5 * dt
+        for k in range(N_KERNEL):
+            if step == 0:
+                total[k] = rate[k]
+            else:  # k1 + 2 k2 + 2 k3 + k4, summed in that order
+                total[k] += (1.0 if step == 3 else 2.0) * rate[k]
+            if step < 3:
+                stage[k] = s[k] + advance * rate[k]
     for k in range(N_KERNEL):
-        total[k] += 2.0 * k2[k]
-        stage[k] = s[k] + 0.5 * dt * k2[k]
-    k3 = _rates(stage, g, p, row, u, i, width, mode)
-    for k in range(N_KERNEL):
-        total[k] += 2.0 * k3[k]
-        stage[k] = s[k] + dt * k3[k]
-    k4 = _rates(stage, g, p, row, u, i, width, mode)
-    for k in range(N_KERNEL):
-        s[k] += dt / 6.0 * (total[k] + k4[k])
+        s[k] += dt / 6.0 * total[k]
 
 
 @numba.njit(cache=True, inline="always")
